@@ -1,0 +1,44 @@
+"""User-facing errors.
+
+Every problem with a user's input (a file, a scene key, a value) is raised as
+:class:`InputError`. The command line turns it into one line
+``vbake: error: <message>`` and exit status 2; anything else is an internal
+error (exit status 1).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class InputError(ValueError):
+    """Bad input: names the file and, where there is one, the key.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong, in plain words.
+    file : str or Path, optional
+        The file the problem is in.
+    key : str, optional
+        The dotted key inside the file (``lights[2].cutoff``), or a line
+        (``line 14``).
+
+    Examples
+    --------
+    >>> str(InputError("must be >= 0", file="scene.toml", key="materials.red.shininess"))
+    'scene.toml: materials.red.shininess: must be >= 0'
+    """
+
+    def __init__(self, message: str, *, file: str | Path | None = None, key: str | None = None):
+        self.message = message
+        self.file = None if file is None else str(file)
+        self.key = key
+        parts = [p for p in (self.file, key, message) if p]
+        super().__init__(": ".join(parts))
+
+
+def warn(message: str) -> None:
+    """Send a warning to the ``vbake`` logger (stderr on the command line)."""
+    import logging
+
+    logging.getLogger("vbake").warning(message)

@@ -1,0 +1,349 @@
+"""Lights and the viewer, one frozen dataclass per type (in the manner of pbrt).
+
+Each light knows, at a batch of points, the unit vector towards it (``l``), its
+distance, its attenuation and its spot factor; the lighting equation itself
+lives in :mod:`bake.shading` (fast path) and :mod:`bake.reference` (the float64
+check), both following ``lighting.md``.
+
+Conventions (OpenGL 2.1, section 2.14.1):
+
+- ``DirectionalLight.direction`` is the way the light *travels*; ``l = -normalize(direction)``.
+- Point and spot lights have a ``position`` and ``attenuation = (kc, kl, kq)``.
+- ``SpotLight.direction`` is the cone's axis; ``cutoff`` is the half-angle in degrees
+  (0..90), ``exponent >= 0``.
+- ``radius > 0`` with ``samples > 1`` makes a point or spot light a sphere light for
+  soft shadows (it changes nothing else).
+
+Examples
+--------
+>>> import numpy as np
+>>> sun = DirectionalLight(direction=(0.0, -1.0, 0.0))
+>>> l, dist, ok = sun.to_light(np.zeros((2, 3)))
+>>> l[0].tolist(), bool(np.isinf(dist[0]))
+([-0.0, 1.0, -0.0], True)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+Vec3 = tuple[float, float, float]
+
+_EPS = np.finfo(np.float64).eps
+
+
+def _vec3(v, name: str) -> Vec3:
+    a = np.asarray(v, dtype=np.float64).reshape(-1)
+    if a.shape != (3,):
+        raise ValueError(f"{name} must have 3 components, got {a.shape[0]}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite")
+    return tuple(float(x) for x in a)
+
+
+def _unit(v: Vec3, name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=np.float64)
+    n = float(np.linalg.norm(a))
+    if not n > 0.0:
+        raise ValueError(f"{name} must not be zero-length")
+    return a / n
+
+
+@dataclass(frozen=True)
+class _LightBase:
+    ambient: Vec3 = (0.0, 0.0, 0.0)
+    diffuse: Vec3 = (1.0, 1.0, 1.0)
+    specular: Vec3 = (1.0, 1.0, 1.0)
+    shadows: bool = False
+    name: str = ""
+
+    def _check_colours(self):
+        for f in ("ambient", "diffuse", "specular"):
+            object.__setattr__(self, f, _vec3(getattr(self, f), f))
+
+
+@dataclass(frozen=True)
+class DirectionalLight(_LightBase):
+    """A light at infinity travelling along ``direction`` (the sun).
+
+    Parameters
+    ----------
+    direction : (3,) float
+        The way the light travels (need not be unit length; must not be zero).
+    ambient, diffuse, specular : (3,) float
+        Light colours ``La``, ``Ld``, ``Ls``.
+    shadows : bool
+        Trace shadow rays for this light.
+    """
+
+    direction: Vec3 = (0.0, 0.0, -1.0)
+
+    kind = "directional"
+
+    def __post_init__(self):
+        self._check_colours()
+        object.__setattr__(self, "direction", _vec3(self.direction, "direction"))
+        _unit(self.direction, "direction")
+
+    @property
+    def unit_direction(self) -> np.ndarray:
+        """(3,) float64: the normalised direction of travel."""
+        return _unit(self.direction, "direction")
+
+    def to_light(self, points: np.ndarray):
+        """Unit vector towards the light, distance and validity at ``points``.
+
+        Parameters
+        ----------
+        points : (k, 3) float64
+
+        Returns
+        -------
+        l : (k, 3) float64
+            Unit vectors from each point towards the light.
+        dist : (k,) float64
+            ``inf`` for a directional light.
+        ok : (k,) bool
+            Where ``l`` is defined (always, for a directional light).
+        """
+        k = len(points)
+        l = np.broadcast_to(-self.unit_direction, (k, 3)).copy()
+        return l, np.full(k, np.inf), np.ones(k, dtype=bool)
+
+    def attenuation(self, dist: np.ndarray) -> np.ndarray:
+        """(k,) float64 ones: a directional light is not attenuated."""
+        return np.ones(np.shape(dist))
+
+    def spot(self, l: np.ndarray) -> np.ndarray:
+        """(k,) float64 ones: not a spot."""
+        return np.ones(len(l))
+
+
+@dataclass(frozen=True)
+class PointLight(_LightBase):
+    """A light at ``position`` shining in every direction (a bulb).
+
+    Parameters
+    ----------
+    position : (3,) float
+    attenuation : (3,) float
+        ``(kc, kl, kq)``; ``att = 1 / (kc + kl d + kq d^2)``. Not all zero, none negative.
+    radius : float
+        Radius of the sphere light for soft shadows (0: a point).
+    samples : int
+        Shadow rays per vertex for a sphere light.
+    """
+
+    position: Vec3 = (0.0, 0.0, 1.0)
+    attenuation_factors: Vec3 = (1.0, 0.0, 0.0)
+    radius: float = 0.0
+    samples: int = 1
+
+    kind = "point"
+
+    def __post_init__(self):
+        self._check_colours()
+        object.__setattr__(self, "position", _vec3(self.position, "position"))
+        att = _vec3(self.attenuation_factors, "attenuation")
+        if min(att) < 0:
+            raise ValueError("attenuation factors must not be negative")
+        if not max(att) > 0:
+            raise ValueError("attenuation factors must not all be zero")
+        object.__setattr__(self, "attenuation_factors", att)
+        if not (np.isfinite(self.radius) and self.radius >= 0):
+            raise ValueError("radius must be finite and >= 0")
+        if int(self.samples) != self.samples or self.samples < 1:
+            raise ValueError("samples must be a whole number >= 1")
+
+    def to_light(self, points: np.ndarray):
+        """Unit vector towards the light, distance and validity at ``points``.
+
+        A point closer to the light than the rounding noise of its coordinates
+        (``|p - position| <= 8 eps max(|p|, |position|)``) is *at* the light:
+        ``l`` is undefined there, ``ok`` is False and ``l`` is zero.
+
+        Parameters
+        ----------
+        points : (k, 3) float64
+
+        Returns
+        -------
+        l : (k, 3) float64
+        dist : (k,) float64
+        ok : (k,) bool
+        """
+        p = np.asarray(points, dtype=np.float64)
+        d = np.asarray(self.position) - p
+        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+        scale = np.maximum(np.abs(p).max(axis=1), np.abs(self.position).max())
+        ok = dist > 8.0 * _EPS * scale
+        l = np.zeros_like(d)
+        l[ok] = d[ok] / dist[ok, None]
+        return l, dist, ok
+
+    def attenuation(self, dist: np.ndarray) -> np.ndarray:
+        """(k,) float64: ``1 / (kc + kl d + kq d^2)``."""
+        kc, kl, kq = self.attenuation_factors
+        d = np.asarray(dist, dtype=np.float64)
+        return 1.0 / (kc + kl * d + kq * d * d)
+
+    def spot(self, l: np.ndarray) -> np.ndarray:
+        """(k,) float64 ones: not a spot."""
+        return np.ones(len(l))
+
+
+@dataclass(frozen=True)
+class SpotLight(PointLight):
+    """A point light restricted to a cone (a torch).
+
+    Parameters
+    ----------
+    direction : (3,) float
+        The cone's axis, ``ŝ`` (need not be unit length; must not be zero).
+    cutoff : float
+        The cone's half-angle in degrees, 0..90.
+    exponent : float
+        ``spot = max(dot(-l, ŝ), 0) ** exponent`` inside the cone, 0 outside.
+    """
+
+    direction: Vec3 = (0.0, 0.0, -1.0)
+    cutoff: float = 45.0
+    exponent: float = 0.0
+
+    kind = "spot"
+
+    def __post_init__(self):
+        super().__post_init__()
+        object.__setattr__(self, "direction", _vec3(self.direction, "direction"))
+        _unit(self.direction, "direction")
+        if not (np.isfinite(self.cutoff) and 0.0 <= self.cutoff <= 90.0):
+            raise ValueError("cutoff must be between 0 and 90 degrees")
+        if not (np.isfinite(self.exponent) and self.exponent >= 0.0):
+            raise ValueError("exponent must be finite and >= 0")
+
+    @property
+    def unit_direction(self) -> np.ndarray:
+        """(3,) float64: the normalised cone axis."""
+        return _unit(self.direction, "direction")
+
+    @property
+    def cos_cutoff(self) -> float:
+        """``cos(cutoff)``, the cone test's threshold."""
+        return float(np.cos(np.radians(self.cutoff)))
+
+    def spot(self, l: np.ndarray) -> np.ndarray:
+        """(k,) float64: ``c ** exponent`` where ``c = dot(-l, ŝ) >= cos(cutoff)``, else 0.
+
+        ``0 ** 0 = 1``. Where ``l`` is zero (a point at the light) ``c = 0``.
+        """
+        c = -(np.asarray(l) @ self.unit_direction)
+        inside = c >= self.cos_cutoff
+        out = np.zeros(len(c))
+        out[inside] = np.power(np.maximum(c[inside], 0.0), self.exponent)
+        return out
+
+
+Light = DirectionalLight | PointLight | SpotLight
+
+
+@dataclass(frozen=True)
+class Viewer:
+    """Where the eye is: a local viewer at ``position``, or infinitely far along ``direction``.
+
+    Parameters
+    ----------
+    position : (3,) float or None
+        A local viewer's position. ``None``: infinite viewer.
+    direction : (3,) float
+        For the infinite viewer, the unit vector from the scene towards the viewer
+        (OpenGL's default ``(0, 0, 1)``).
+    """
+
+    position: Vec3 | None = None
+    direction: Vec3 = (0.0, 0.0, 1.0)
+
+    def __post_init__(self):
+        if self.position is not None:
+            object.__setattr__(self, "position", _vec3(self.position, "position"))
+        d = _vec3(self.direction, "direction")
+        object.__setattr__(self, "direction", tuple(float(x) for x in _unit(d, "direction")))
+
+    @property
+    def is_local(self) -> bool:
+        return self.position is not None
+
+    def to_viewer(self, points: np.ndarray):
+        """Unit vectors towards the viewer at ``points``.
+
+        Returns
+        -------
+        v : (k, 3) float64
+        ok : (k,) bool
+            False where a local viewer sits on the point (``v`` is zero there).
+        """
+        p = np.asarray(points, dtype=np.float64)
+        k = len(p)
+        if not self.is_local:
+            return np.broadcast_to(np.asarray(self.direction), (k, 3)).copy(), np.ones(k, bool)
+        d = np.asarray(self.position) - p
+        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+        scale = np.maximum(np.abs(p).max(axis=1), np.abs(self.position).max())
+        ok = dist > 8.0 * _EPS * scale
+        v = np.zeros_like(d)
+        v[ok] = d[ok] / dist[ok, None]
+        return v, ok
+
+
+LIGHT_DIRECTIONAL, LIGHT_POINT, LIGHT_SPOT = 0, 1, 2
+
+
+def pack_lights(lights) -> dict[str, np.ndarray]:
+    """Pack lights into flat float64 arrays for compiled kernels.
+
+    Parameters
+    ----------
+    lights : sequence of Light
+
+    Returns
+    -------
+    dict with
+        ``kind (L,) int64`` (0 directional, 1 point, 2 spot), ``vec (L, 3)`` (the
+        position, or for a directional light ``l = -direction`` normalised),
+        ``axis (L, 3)`` (spot axis, normalised), ``att (L, 3)`` (kc, kl, kq),
+        ``cos_cutoff (L,)``, ``exponent (L,)``, ``ambient``/``diffuse``/``specular (L, 3)``.
+
+    Examples
+    --------
+    >>> pack_lights([PointLight(position=(0, 1, 0))])["kind"].tolist()
+    [1]
+    """
+    L = len(lights)
+    out = {
+        "kind": np.zeros(L, np.int64),
+        "vec": np.zeros((L, 3)),
+        "axis": np.zeros((L, 3)),
+        "att": np.zeros((L, 3)),
+        "cos_cutoff": np.full(L, -1.0),
+        "exponent": np.zeros(L),
+        "ambient": np.zeros((L, 3)),
+        "diffuse": np.zeros((L, 3)),
+        "specular": np.zeros((L, 3)),
+    }
+    for i, li in enumerate(lights):
+        out["ambient"][i] = li.ambient
+        out["diffuse"][i] = li.diffuse
+        out["specular"][i] = li.specular
+        if isinstance(li, DirectionalLight):
+            out["kind"][i] = LIGHT_DIRECTIONAL
+            out["vec"][i] = -li.unit_direction
+            out["att"][i] = (1.0, 0.0, 0.0)
+        else:
+            out["kind"][i] = LIGHT_SPOT if isinstance(li, SpotLight) else LIGHT_POINT
+            out["vec"][i] = li.position
+            out["att"][i] = li.attenuation_factors
+            if isinstance(li, SpotLight):
+                out["axis"][i] = li.unit_direction
+                out["cos_cutoff"][i] = li.cos_cutoff
+                out["exponent"][i] = li.exponent
+    return out

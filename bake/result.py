@@ -1,0 +1,89 @@
+"""What a bake returns: per object, the arrays a writer or a viewer needs."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True, eq=False)
+class BakedObject:
+    """One baked scene object.
+
+    Parameters
+    ----------
+    name : str
+    positions : (n, 3) float64
+        Object-space (local) positions of the output vertices.
+    normals : (n, 3) float64
+        Object-space unit normals (zero where ``normal_valid`` is False).
+    faces : (m, 3) int64
+        Triangles in the object's own winding.
+    colors : (n, 4) float32
+        Baked RGBA in the scene's colour space (``linear`` or ``display``); in [0, 1]
+        unless the scene has ``clamp = false``.
+    transform : (4, 4) float64
+        The object's model matrix (object space to world space).
+    uv : (n, 2) float64 or None
+    vertex_map : (n,) int64 or None
+        Input vertex of each output vertex, where creases or flat normals split vertices;
+        None when the output has the input's vertices in the input's order.
+    normal_valid : (n,) bool or None
+        False where the normal had no answer (zero normal: ambient and emission only).
+    """
+
+    name: str
+    positions: np.ndarray
+    normals: np.ndarray
+    faces: np.ndarray
+    colors: np.ndarray
+    transform: np.ndarray = field(default_factory=lambda: np.eye(4))
+    uv: np.ndarray | None = None
+    vertex_map: np.ndarray | None = None
+    normal_valid: np.ndarray | None = None
+
+    @property
+    def world_positions(self) -> np.ndarray:
+        """(n, 3) float64 positions in world space."""
+        from normals import transform_points
+
+        return transform_points(self.positions, self.transform)
+
+    @property
+    def world_normals(self) -> np.ndarray:
+        """(n, 3) float64 unit normals in world space (normal matrix, renormalised)."""
+        from normals import transform_normals
+
+        return transform_normals(self.normals, self.transform)
+
+    @property
+    def world_faces(self) -> np.ndarray:
+        """(m, 3) int64 faces with winding reversed when the transform mirrors."""
+        if np.linalg.det(self.transform[:3, :3]) < 0:
+            return self.faces[:, ::-1].copy()
+        return self.faces
+
+
+@dataclass(frozen=True, eq=False)
+class BakeResult:
+    """Everything a bake produced.
+
+    Parameters
+    ----------
+    objects : tuple of BakedObject
+    colorspace : str
+        ``"linear"`` or ``"display"``.
+    clamp : bool
+        Whether colours were clamped to [0, 1].
+    timings : dict
+        Seconds per stage.
+    """
+
+    objects: tuple
+    colorspace: str = "linear"
+    clamp: bool = True
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def n_vertices(self) -> int:
+        return sum(len(o.positions) for o in self.objects)
