@@ -1,0 +1,231 @@
+"""Smooth vertex normals: the normalised weighted sum of the normals of the faces sharing a vertex."""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _kernels as K
+
+DEFAULT_WEIGHTING = "max"
+"""The default weighting, chosen by ``benchmarks/bench_normals.py``: on the irregularly
+triangulated ellipsoid and torus Max's weights have the lowest mean and max error of the
+four at every resolution (see BENCHMARKS.md), and they are exact on any sphere."""
+
+DEFAULT_WELD_TOLERANCE = 1e-9
+"""Vertices closer than this fraction of the bounding-box diagonal are welded."""
+
+CANCEL_FACTOR = 1024.0
+"""A weighted sum shorter than ``CANCEL_FACTOR · eps · Σ|w|`` has cancelled (a folded fin)."""
+
+
+def _n_parts() -> int:
+    import numba
+
+    return max(1, min(numba.get_num_threads(), 64))
+
+
+def check_mesh(vertices, faces):
+    """Validate and convert a triangle mesh to float64 vertices and int64 faces.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+
+    Returns
+    -------
+    vertices : (n, 3) float64, C-contiguous
+    faces : (m, 3) int64, C-contiguous
+
+    Raises
+    ------
+    ValueError
+        Wrong shapes, non-finite coordinates, indices out of range or negative.
+
+    Examples
+    --------
+    >>> v, f = check_mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
+    >>> v.dtype, f.dtype
+    (dtype('float64'), dtype('int64'))
+    """
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise ValueError(f"vertices must have shape (n, 3), got {v.shape}")
+    f = np.asarray(faces)
+    if f.size == 0:
+        f = f.reshape(0, 3)
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"faces must have shape (m, 3), got {f.shape}")
+    if f.size and not np.issubdtype(f.dtype, np.integer):
+        if not np.all(np.mod(f, 1) == 0):
+            raise ValueError("face indices must be whole numbers")
+    f = np.ascontiguousarray(f, dtype=np.int64)
+    bad = ~np.isfinite(v)
+    if bad.any():
+        i = int(np.argwhere(bad.any(axis=1))[0, 0])
+        raise ValueError(f"vertex {i} has a non-finite coordinate ({v[i].tolist()})")
+    if f.size:
+        lo, hi = int(f.min()), int(f.max())
+        if lo < 0:
+            raise ValueError(f"faces hold a negative index ({lo})")
+        if hi >= len(v):
+            raise ValueError(f"faces index vertex {hi} but there are only {len(v)} vertices")
+    return v, f
+
+
+def weld_groups(vertices, tolerance: float = DEFAULT_WELD_TOLERANCE, *, scale_from=None):
+    """Representative of each vertex among the vertices at the same position.
+
+    Positions are snapped to a grid whose cell is ``tolerance`` times the bounding
+    box's diagonal; vertices in one cell form a group. Bit-identical positions
+    (a UV seam, an unwelded export) always share a cell.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    tolerance : float
+        Relative to the bounding-box diagonal.
+    scale_from : (k, 3) float64, optional
+        Points whose bounding box sets the scale (default ``vertices``).
+
+    Returns
+    -------
+    group : (n,) int64
+        The first vertex of each vertex's group (``group[i] == i`` for the first).
+    n_welded : int
+        Number of vertices that joined an earlier vertex.
+
+    Examples
+    --------
+    >>> g, k = weld_groups(np.array([[0., 0, 0], [1, 0, 0], [0, 0, 0]]))
+    >>> g.tolist(), k
+    ([0, 1, 0], 1)
+    """
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    if len(v) == 0:
+        return np.zeros(0, np.int64), 0
+    ref = v if scale_from is None else np.asarray(scale_from, dtype=np.float64)
+    diag = float(np.linalg.norm(ref.max(axis=0) - ref.min(axis=0)))
+    if not diag > 0.0:
+        return np.zeros(len(v), np.int64), len(v) - 1
+    return K.weld_groups(v, tolerance * diag)
+
+
+@dataclass(frozen=True)
+class NormalsInfo:
+    """What :func:`vertex_normals` noticed.
+
+    Attributes
+    ----------
+    n_degenerate_faces : int
+        Faces whose area is below rounding noise (they contribute nothing).
+    n_welded : int
+        Vertices that share a position with an earlier vertex and so its normal.
+    n_invalid : int
+        Vertices flagged in the validity mask.
+    """
+
+    n_degenerate_faces: int
+    n_welded: int
+    n_invalid: int
+
+
+def vertex_normals(vertices, faces, *, weighting: str = DEFAULT_WEIGHTING, weld: bool = True,
+                   weld_tolerance: float = DEFAULT_WELD_TOLERANCE, return_info: bool = False):
+    """Smooth unit normals at the vertices of a triangle mesh.
+
+    The normal of a vertex is the normalised weighted sum of the unit normals of the
+    triangles that use it. Weightings (per triangle corner):
+
+    - ``"uniform"``: 1;
+    - ``"area"``: the triangle's area (``|e1 × e2|``);
+    - ``"angle"``: the corner's angle, ``atan2(|e1 × e2|, e1 · e2)``;
+    - ``"max"`` (default): ``|e1 × e2| / (|e1|² |e2|²)`` (Max 1999), exact on any
+      sphere and the most accurate on irregular meshes in ``benchmarks/bench_normals.py``.
+
+    Degenerate triangles (``|e1 × e2| <= 64 eps |e1| |e2|``) contribute nothing.
+    With ``weld`` (default), vertices at the same position share one normal (the sum
+    over all their faces) without changing the vertex layout.
+
+    A vertex has no answer when no non-degenerate face uses it (isolated, or only
+    degenerate faces) or when its faces' normals cancel (a folded fin: the sum is
+    below ``1024 eps Σw``). Its normal is the zero vector, never NaN and never an
+    arbitrary unit vector, and ``valid`` is False there: the lighting gives such a
+    vertex ambient and emission only.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+        Positions; computed in float64 (float32 input is accepted).
+    faces : (m, 3) int
+        Triangles, counter-clockwise seen from the outside.
+    weighting : {"uniform", "area", "angle", "max"}
+    weld : bool
+        Pool vertices at the same position (default True).
+    weld_tolerance : float
+        Welding distance as a fraction of the bounding-box diagonal.
+    return_info : bool
+        Also return a :class:`NormalsInfo`.
+
+    Returns
+    -------
+    normals : (n, 3) float64
+        Unit normals, zero where ``valid`` is False.
+    valid : (n,) bool
+    info : NormalsInfo
+        Only with ``return_info=True``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> v = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0], [5, 5, 5]])
+    >>> n, ok = vertex_normals(v, [[0, 1, 2]])
+    >>> n.tolist(), ok.tolist()
+    ([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]], [True, True, True, False])
+    """
+    if weighting not in K.WEIGHTINGS:
+        raise ValueError(f"weighting must be one of {sorted(K.WEIGHTINGS)}, got {weighting!r}")
+    v, f = check_mesh(vertices, faces)
+    n_parts = _n_parts() if len(f) > 50_000 else 1
+    acc, link, n_degen = K.accumulate(v, f, K.WEIGHTINGS[weighting], n_parts)
+    tot, boundary = K.reduce_parts(acc, link)
+    del acc, link
+    n_welded = 0
+    if weld and len(v) > 1:
+        # only boundary vertices (whose faces do not close into a fan) can have a twin
+        members = np.flatnonzero(boundary)
+        if len(members) > 1:
+            group, n_welded = weld_groups(v[members], weld_tolerance, scale_from=v)
+            if n_welded:
+                K.pool_groups(tot, members, group)
+    nrm, valid = K.normalise(tot, CANCEL_FACTOR)
+    if return_info:
+        return nrm, valid, NormalsInfo(int(n_degen), int(n_welded), int((~valid).sum()))
+    return nrm, valid
+
+
+def face_normals(vertices, faces):
+    """Unit face normals and twice the face areas.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+
+    Returns
+    -------
+    normals : (m, 3) float64
+        Unit normals (right-handed winding); zero for degenerate faces.
+    double_area : (m,) float64
+        ``|e1 × e2|``; zero for degenerate faces.
+
+    Examples
+    --------
+    >>> n, a2 = face_normals([[0., 0, 0], [2, 0, 0], [0, 2, 0]], [[0, 1, 2]])
+    >>> n.tolist(), a2.tolist()
+    ([[0.0, 0.0, 1.0]], [4.0])
+    """
+    v, f = check_mesh(vertices, faces)
+    return K.face_normals_kernel(v, f)

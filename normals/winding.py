@@ -1,0 +1,131 @@
+"""Faces whose winding disagrees with their neighbours: find them, and repair them."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .topology import edge_pairs
+from .vertex import check_mesh
+
+
+@dataclass(frozen=True)
+class WindingReport:
+    """Result of :func:`winding_report`.
+
+    Attributes
+    ----------
+    flip : (m,) bool
+        Faces to flip so that every edge-connected patch winds one way: in a closed
+        patch, the way that encloses a positive volume (outward); in an open patch,
+        the way most of its faces already wind.
+    n_flipped : int
+        ``flip.sum()``: faces whose winding disagrees with their patch.
+    n_patches : int
+        Edge-connected patches.
+    n_nonorientable : int
+        Patches that cannot be wound consistently (a Möbius strip); left as they are.
+    """
+
+    flip: np.ndarray
+    n_flipped: int
+    n_patches: int
+    n_nonorientable: int
+
+
+def winding_report(vertices, faces) -> WindingReport:
+    """Find the faces whose winding disagrees with their neighbours.
+
+    Two faces sharing an edge agree when they run it in opposite directions.
+    Each patch (faces connected through manifold edges) is two-coloured by
+    "same as the seed face / flipped"; the colour to keep is the outward one for a
+    closed patch (positive enclosed volume, measured about the patch's centroid so
+    it does not depend on where the mesh sits) and the majority for an open one.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+
+    Returns
+    -------
+    WindingReport
+
+    Examples
+    --------
+    >>> v = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]])
+    >>> winding_report(v, [[0, 1, 2], [2, 1, 3], [1, 2, 3]][:2]).n_flipped
+    0
+    >>> r = winding_report(v, [[0, 1, 2], [1, 2, 3]])
+    >>> r.n_flipped, r.n_patches
+    (1, 1)
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    v, f = check_mesh(vertices, faces)
+    m = len(f)
+    if m == 0:
+        return WindingReport(np.zeros(0, bool), 0, 0, 0)
+    p = edge_pairs(f, len(v))
+    # node 2f+o: face f kept (o=0) or flipped (o=1); an agreeing pair links equal o's
+    s = p.same_direction.astype(np.int64)
+    rows = np.r_[2 * p.f, 2 * p.f + 1]
+    cols = np.r_[2 * p.g + s, 2 * p.g + 1 - s]
+    graph = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(2 * m, 2 * m))
+    _, lab = connected_components(graph, directed=False)
+    lab0, lab1 = lab[0::2], lab[1::2]
+    nonorientable = lab0 == lab1
+    patch = np.minimum(lab0, lab1)
+    side = lab0 > lab1  # faces of one patch with equal side wind alike
+    _, patch = np.unique(patch, return_inverse=True)
+    n_patches = int(patch.max()) + 1
+    # closed patch: every face has all three edges paired
+    paired = np.bincount(np.r_[p.f, p.g], minlength=m)
+    open_patch = np.bincount(patch, weights=(paired < 3), minlength=n_patches) > 0
+    sign = np.where(side, -1.0, 1.0)
+    n_side = np.bincount(patch, weights=side, minlength=n_patches)
+    n_all = np.bincount(patch, minlength=n_patches)
+    # majority; on a tie, the patch's first face keeps its winding
+    first = np.full(n_patches, m, np.int64)
+    np.minimum.at(first, patch, np.arange(m))
+    keep_true = np.where(2 * n_side == n_all, side[first], 2 * n_side > n_all)
+    # closed patches: the colour with positive volume about the patch centroid
+    centroid = np.stack([np.bincount(patch, weights=v[f[:, 0], c], minlength=n_patches) / n_all
+                         for c in range(3)], axis=1)
+    c = centroid[patch]
+    a, b, d = v[f[:, 0]] - c, v[f[:, 1]] - c, v[f[:, 2]] - c
+    vol = np.einsum("ij,ij->i", a, np.cross(b, d)) * sign
+    vol_patch = np.bincount(patch, weights=vol, minlength=n_patches)
+    closed = ~open_patch
+    keep_true[closed] = vol_patch[closed] < 0
+    flip = side != keep_true[patch]
+    bad_patch = np.bincount(patch, weights=nonorientable, minlength=n_patches) > 0
+    flip &= ~bad_patch[patch]
+    return WindingReport(flip, int(flip.sum()), n_patches, int(bad_patch.sum()))
+
+
+def fix_winding(vertices, faces):
+    """Faces rewound so that every patch winds consistently (outward when closed).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+
+    Returns
+    -------
+    faces : (m, 3) int64
+        A copy with the disagreeing faces reversed.
+    n_flipped : int
+
+    Examples
+    --------
+    >>> v = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]])
+    >>> fix_winding(v, [[0, 1, 2], [1, 2, 3]])[0].tolist()
+    [[0, 1, 2], [3, 2, 1]]
+    """
+    rep = winding_report(vertices, faces)
+    out = np.array(faces, dtype=np.int64, copy=True).reshape(-1, 3)
+    out[rep.flip] = out[rep.flip, ::-1]
+    return out, rep.n_flipped
