@@ -1,0 +1,137 @@
+"""The ``vbake`` command line: argument parsing and messages only.
+
+Exit status: 0 on success; 2 and one line ``vbake: error: ...`` for bad input
+(:class:`bake.errors.InputError`, argument errors); 1 for an unexpected internal
+error (``--debug`` shows its traceback).
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+WEIGHTINGS = ("uniform", "area", "angle", "max")
+
+EPILOG = "Docs: README.md. Scene format: the scene file contract (spec/scene.md)."
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2 (argparse prints usage first otherwise)
+        sys.stderr.write(f"vbake: error: {message} (see 'vbake --help')\n")
+        sys.exit(2)
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress display, no summary line")
+    p.add_argument("--debug", action="store_true", help="show the traceback of an internal error")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="vbake",
+        description="Bake smooth vertex normals and OpenGL fixed-function lighting into vertex colours.",
+        epilog=EPILOG,
+    )
+    parser.add_argument("--version", action="store_true", help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    b = sub.add_parser("bake", help="bake a scene file into vertex-coloured PLY/glTF",
+                       description="Evaluate the lighting equation at every vertex of a scene and "
+                                   "write the colours. OUT may be .ply, .glb or .gltf; give -o "
+                                   "several times to write several files from one bake.")
+    b.add_argument("scene", metavar="SCENE", help="scene file (.toml or .json)")
+    b.add_argument("-o", "--output", metavar="OUT", action="append", required=True,
+                   help="output file: .ply (sRGB uchar colours, world space), .glb or .gltf "
+                        "(linear COLOR_0, one node per object)")
+    b.add_argument("--precision", choices=("float32", "float64"), default="float32",
+                   help="shading precision (default float32: within a quarter of an 8-bit step "
+                        "of float64)")
+    _add_common(b)
+
+    n = sub.add_parser("normals", help="compute smooth vertex normals of a mesh",
+                       description="Read a mesh (OBJ, PLY, STL, OFF, glTF/GLB) and write it with "
+                                   "smooth vertex normals, in the input's vertex order unless "
+                                   "creases split vertices.")
+    n.add_argument("mesh", metavar="MESH", help="input mesh file")
+    n.add_argument("-o", "--output", metavar="OUT", required=True, help="output: .ply, .obj or .glb")
+    n.add_argument("--weighting", choices=WEIGHTINGS, default=None,
+                   help="corner weights of face normals (default: max, the most accurate in the "
+                        "benchmark)")
+    n.add_argument("--crease-angle", metavar="DEG", type=float, default=180.0,
+                   help="edges whose faces meet at more than DEG degrees stay hard (default 180: "
+                        "no creases)")
+    n.add_argument("--no-weld", action="store_true",
+                   help="do not share normals between vertices at the same position")
+    n.add_argument("--fix-winding", action="store_true",
+                   help="rewind faces that disagree with their neighbours before computing normals")
+    _add_common(n)
+
+    p = sub.add_parser("preview", help="show a baked file in PyVista (or save a PNG)",
+                       description="Show baked vertex colours as they are (lighting off).")
+    p.add_argument("file", metavar="FILE", help="a .ply, .glb or .gltf file")
+    p.add_argument("--screenshot", metavar="PNG", help="save a PNG instead of opening a window")
+    p.add_argument("--size", metavar=("W", "H"), nargs=2, type=int, default=None, help="window size")
+    p.add_argument("--compare", metavar="FILE2", help="show a second file beside it, cameras linked")
+    p.add_argument("--normals", action="store_true", help="draw normal glyphs")
+    p.add_argument("--wireframe", action="store_true", help="draw the edges")
+    _add_common(p)
+
+    be = sub.add_parser("bench", help="speed against error, side by side with peer libraries",
+                        description="Run the benchmarks and print Markdown tables.")
+    be.add_argument("--quick", action="store_true", help="small inputs: every section in under a minute")
+    be.add_argument("--out", metavar="DIR", default=None, help="write tables and plots to DIR")
+    _add_common(be)
+    return parser
+
+
+def _setup_logging(quiet: bool) -> None:
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("vbake: %(levelname)s: %(message)s"))
+    log = logging.getLogger("vbake")
+    log.handlers[:] = [handler]
+    log.propagate = False
+    log.setLevel(logging.WARNING if quiet else logging.INFO)
+
+
+def _run(args) -> int:
+    from . import commands
+
+    return getattr(commands, f"cmd_{args.command}")(args)
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``vbake`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.version:
+        from importlib.metadata import version
+
+        print(f"vbake {version('vbake')}")
+        return 0
+    if not args.command:
+        parser.print_help()
+        return 2
+    _setup_logging(args.quiet)
+    from bake.errors import InputError
+
+    try:
+        return _run(args) or 0
+    except InputError as e:
+        sys.stderr.write(f"vbake: error: {e}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("vbake: interrupted\n")
+        return 130
+    except MemoryError:
+        sys.stderr.write("vbake: error: out of memory (try a smaller mesh or --precision float32)\n")
+        return 1
+    except Exception as e:  # an internal error: short message, traceback on request
+        if args.debug:
+            raise
+        sys.stderr.write(f"vbake: internal error: {type(e).__name__}: {e} "
+                         f"(run again with --debug for the traceback)\n")
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
