@@ -41,7 +41,7 @@ class Texture:
         Where it came from (for messages).
     """
 
-    pixels: np.ndarray
+    pixels: np.ndarray = field(repr=False)
     path: str = ""
 
     @property

@@ -1,0 +1,618 @@
+"""Scene files (TOML or JSON, the keys of ``scene.md``) read into frozen dataclasses.
+
+Every problem is an :class:`~bake.errors.InputError` naming the scene file and the dotted
+key (``lights[2].cutoff``, ``materials.porcelain.shininess``, ``objects[0].transform``) or,
+for a syntax error, the line. Missing keys take OpenGL's defaults (``lighting.md``).
+
+Beyond ``scene.md``, each light may have ``name`` (optional), ``shadows`` (bool),
+and point and spot lights ``radius`` (>= 0, default 0) and ``samples`` (whole number >= 1,
+default 1) for soft shadows; each object may have ``name`` (default: the mesh file's stem,
+made unique with ``_2``, ``_3``...; explicit duplicates are an error).
+
+Decisions the contract leaves open:
+
+- A key that belongs to another light type (``cutoff`` on a point light, ``position`` on
+  a directional one) is an error, like any unknown key: it would be silently ignored.
+- A spot light takes OpenGL's default cutoff, 180, when it has none, which makes it a
+  point light (with a warning); a spot with cutoff exactly 180 is a :class:`PointLight`.
+- ``[viewer]`` takes ``position`` (local viewer) or ``direction`` (infinite), not both;
+  an empty or missing ``[viewer]`` is OpenGL's infinite viewer along ``+z``.
+- Numbers: integers and floats; booleans are not numbers. Whole-number keys (``samples``)
+  accept ``4`` and ``4.0``. Colours are not range-checked (OpenGL allows any value) but
+  must be finite.
+
+Examples
+--------
+>>> import tempfile, pathlib
+>>> d = pathlib.Path(tempfile.mkdtemp())
+>>> _ = (d / "tri.obj").write_text("v 0 0 0\\nv 1 0 0\\nv 0 1 0\\nf 1 2 3\\n")
+>>> _ = (d / "s.toml").write_text('[[objects]]\\nmesh = "tri.obj"\\n')
+>>> s = load_scene(d / "s.toml")
+>>> s.ambient, s.objects[0].name, s.objects[0].material is None
+((0.2, 0.2, 0.2), 'tri', True)
+"""
+from __future__ import annotations
+
+import difflib
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError, warn
+from .lights import DirectionalLight, PointLight, SpotLight, Viewer
+from .material import Material
+
+__all__ = ["Scene", "SceneObject", "load_scene"]
+
+_EPS = float(np.finfo(np.float64).eps)
+
+NORMALS_MODES = ("auto", "file", "smooth", "flat")
+WEIGHTINGS = ("uniform", "area", "angle", "max")
+SPECULAR_MODELS = ("blinn-phong", "phong")
+COLORSPACES = ("linear", "display")
+LIGHT_TYPES = ("directional", "point", "spot")
+
+_TOP_KEYS = ("ambient", "specular_model", "clamp", "colorspace", "viewer", "lights",
+             "materials", "objects")
+_VIEWER_KEYS = ("position", "direction")
+_LIGHT_COMMON = ("type", "name", "ambient", "diffuse", "specular", "shadows")
+_LIGHT_KEYS = {
+    "directional": _LIGHT_COMMON + ("direction",),
+    "point": _LIGHT_COMMON + ("position", "attenuation", "radius", "samples"),
+    "spot": _LIGHT_COMMON + ("position", "attenuation", "radius", "samples", "direction",
+                             "cutoff", "exponent"),
+}
+_ALL_LIGHT_KEYS = tuple(dict.fromkeys(k for ks in _LIGHT_KEYS.values() for k in ks))
+_MATERIAL_KEYS = ("ambient", "diffuse", "specular", "emission", "shininess",
+                  "diffuse_texture", "specular_texture")
+_OBJECT_KEYS = ("mesh", "name", "material", "transform", "normals", "weighting",
+                "crease_angle", "vertex_colors")
+
+
+@dataclass(frozen=True, eq=False)
+class SceneObject:
+    """One mesh placed in the scene.
+
+    Parameters
+    ----------
+    name : str
+        Unique within the scene (default: the mesh file's stem, made unique).
+    mesh : Path
+        Absolute path of the mesh file (resolved relative to the scene file).
+    material : Material or None
+        None: the mesh file's own material, else the default.
+    transform : (4, 4) float64, read-only
+        Model matrix (object to world), affine and invertible.
+    normals : str
+        ``"auto"``, ``"file"``, ``"smooth"`` or ``"flat"``.
+    weighting : str or None
+        ``"uniform"``, ``"area"``, ``"angle"``, ``"max"``, or None: the normals package's
+        default.
+    crease_angle : float
+        Degrees in [0, 180]; 180: no creases.
+    vertex_colors : bool
+        Whether the mesh's own vertex colours multiply ambient and diffuse.
+    """
+
+    name: str
+    mesh: Path
+    material: Material | None = None
+    transform: np.ndarray = field(default_factory=lambda: _readonly(np.eye(4)))
+    normals: str = "auto"
+    weighting: str | None = None
+    crease_angle: float = 180.0
+    vertex_colors: bool = True
+
+    def __eq__(self, other):
+        if not isinstance(other, SceneObject):
+            return NotImplemented
+        return (self.name == other.name and self.mesh == other.mesh
+                and self.material == other.material
+                and np.array_equal(self.transform, other.transform)
+                and self.normals == other.normals and self.weighting == other.weighting
+                and self.crease_angle == other.crease_angle
+                and self.vertex_colors == other.vertex_colors)
+
+    __hash__ = None
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A scene file's content.
+
+    Parameters
+    ----------
+    path : Path
+        The scene file (absolute).
+    ambient : (3,) float
+        Global ambient ``Ag``.
+    specular_model : str
+        ``"blinn-phong"`` or ``"phong"``.
+    clamp : bool
+        False: unclamped (HDR) colours.
+    colorspace : str
+        ``"linear"`` or ``"display"``.
+    viewer : Viewer
+    lights : tuple of DirectionalLight | PointLight | SpotLight
+    materials : dict[str, Material]
+        The ``[materials]`` table, by name.
+    objects : tuple of SceneObject
+        At least one.
+    """
+
+    path: Path
+    ambient: tuple[float, float, float] = (0.2, 0.2, 0.2)
+    specular_model: str = "blinn-phong"
+    clamp: bool = True
+    colorspace: str = "linear"
+    viewer: Viewer = field(default_factory=Viewer)
+    lights: tuple = ()
+    materials: dict = field(default_factory=dict)
+    objects: tuple = ()
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=np.float64)
+    a.flags.writeable = False
+    return a
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+class _DupDict(dict):
+    """A JSON object that remembers the keys it saw twice."""
+
+    dups: list
+
+
+def _json_pairs(pairs):
+    d = _DupDict()
+    d.dups = []
+    for k, v in pairs:
+        if k in d and k not in d.dups:
+            d.dups.append(k)
+        d[k] = v
+    return d
+
+
+def _parse(path: Path) -> dict:
+    ext = path.suffix.lower()
+    if ext not in (".toml", ".json"):
+        raise InputError(f"a scene file must be .toml or .json, not '{path.suffix or '(none)'}'",
+                         file=path)
+    if not path.exists():
+        raise InputError("scene file not found", file=path)
+    if path.is_dir():
+        raise InputError("is a directory, not a scene file", file=path)
+    try:
+        text = path.read_bytes().decode("utf-8-sig")
+    except OSError as e:
+        raise InputError(f"cannot read: {e.strerror}", file=path) from None
+    except UnicodeDecodeError:
+        raise InputError("not UTF-8 text", file=path) from None
+    if ext == ".toml":
+        import tomllib
+
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as e:
+            msg = str(e)
+            m = re.search(r"\(at line (\d+), column \d+\)|\(at end of document\)", msg)
+            line = None
+            if m:
+                line = f"line {m.group(1)}" if m.group(1) else \
+                    f"line {text.count(chr(10)) + 1}"
+                msg = (msg[:m.start()] + msg[m.end():]).strip()
+            elif getattr(e, "lineno", None):
+                line = f"line {e.lineno}"
+            raise InputError(f"TOML syntax error: {msg}", file=path, key=line) from None
+    else:
+        try:
+            data = json.loads(text, object_pairs_hook=_json_pairs)
+        except json.JSONDecodeError as e:
+            raise InputError(f"JSON syntax error: {e.msg}", file=path,
+                             key=f"line {e.lineno}") from None
+        except RecursionError:
+            raise InputError("JSON nested too deeply", file=path) from None
+        if not isinstance(data, dict):
+            raise InputError("the top level must be an object", file=path)
+    return data
+
+
+class _Reader:
+    """Typed access to scene values, raising InputError naming the file and the key."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def err(self, key: str | None, msg: str) -> InputError:
+        return InputError(msg, file=self.path, key=key)
+
+    def table(self, value, key: str, allowed, *, other: dict | None = None) -> dict:
+        """Check that ``value`` is a table with only ``allowed`` keys; returns it."""
+        if not isinstance(value, dict):
+            raise self.err(key, f"must be a table, not {_kind(value)}")
+        prefix = f"{key}." if key else ""
+        for k in getattr(value, "dups", []):
+            raise self.err(prefix + k, "duplicate key")
+        for k in value:
+            if k not in allowed:
+                if other and k in other:
+                    raise self.err(prefix + k, other[k])
+                close = difflib.get_close_matches(k, allowed, n=1, cutoff=0.6)
+                hint = f" (did you mean '{close[0]}'?)" if close else \
+                    f" (valid keys: {', '.join(allowed)})"
+                raise self.err(prefix + k, f"unknown key '{k}'{hint}")
+        return value
+
+    def number(self, value, key: str, *, minimum=None, maximum=None) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.err(key, f"must be a number, not {_kind(value)}")
+        x = float(value)
+        if not math.isfinite(x):
+            raise self.err(key, f"must be finite, not {value}")
+        if minimum is not None and x < minimum:
+            raise self.err(key, f"must be >= {minimum:g}, not {value}")
+        if maximum is not None and x > maximum:
+            raise self.err(key, f"must be <= {maximum:g}, not {value}")
+        return x
+
+    def whole(self, value, key: str, *, minimum: int) -> int:
+        x = self.number(value, key)
+        if x != int(x):
+            raise self.err(key, f"must be a whole number, not {value}")
+        if x < minimum:
+            raise self.err(key, f"must be >= {minimum}, not {value}")
+        return int(x)
+
+    def vector(self, value, key: str, sizes=(3,), *, what="a list") -> tuple[float, ...]:
+        want = " or ".join(map(str, sizes))
+        if not isinstance(value, list):
+            raise self.err(key, f"must be {what} of {want} numbers, not {_kind(value)}")
+        if len(value) not in sizes:
+            raise self.err(key, f"must have {want} components, not {len(value)}")
+        out = []
+        for i, x in enumerate(value):
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                raise self.err(f"{key}[{i}]", f"must be a number, not {_kind(x)}")
+            if not math.isfinite(float(x)):
+                raise self.err(f"{key}[{i}]", f"must be finite, not {x}")
+            out.append(float(x))
+        return tuple(out)
+
+    def direction(self, value, key: str) -> tuple[float, float, float]:
+        v = self.vector(value, key)
+        a = np.asarray(v)
+        # a direction only needs to be normalisable: any non-zero component will do
+        # (scaled by its largest component first, so tiny vectors do not underflow)
+        scale = float(np.abs(a).max())
+        if not scale > 0.0:
+            raise self.err(key, "must not be zero-length")
+        return tuple(float(x) for x in a / scale) if float(np.linalg.norm(a)) == 0.0 else v
+
+    def boolean(self, value, key: str) -> bool:
+        if not isinstance(value, bool):
+            raise self.err(key, f"must be true or false, not {_kind(value)}")
+        return value
+
+    def string(self, value, key: str) -> str:
+        if not isinstance(value, str):
+            raise self.err(key, f"must be a string, not {_kind(value)}")
+        return value
+
+    def choice(self, value, key: str, options) -> str:
+        s = self.string(value, key)
+        if s not in options:
+            close = difflib.get_close_matches(s, options, n=1, cutoff=0.6)
+            hint = f"did you mean '{close[0]}'? " if close else ""
+            raise self.err(key, f"unknown value '{s}' ({hint}expected "
+                                f"{', '.join(repr(o) for o in options)})")
+        return s
+
+    def name(self, value, key: str) -> str:
+        s = self.string(value, key)
+        if not s.strip():
+            raise self.err(key, "must not be empty")
+        return s
+
+
+def _kind(v) -> str:
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return f"a boolean ({'true' if v else 'false'})"
+    if isinstance(v, (int, float)):
+        return f"a number ({v})"
+    if isinstance(v, str):
+        return f"a string ({v!r})" if len(v) <= 40 else "a string"
+    if isinstance(v, list):
+        return f"a list of {len(v)}"
+    if isinstance(v, dict):
+        return "a table"
+    return type(v).__name__
+
+
+# --------------------------------------------------------------------------- sections
+
+
+def _viewer(r: _Reader, value) -> Viewer:
+    t = r.table(value, "viewer", _VIEWER_KEYS)
+    if "position" in t and "direction" in t:
+        raise r.err("viewer", "give either position (a local viewer) or direction "
+                              "(an infinite viewer), not both")
+    if "position" in t:
+        return Viewer(position=r.vector(t["position"], "viewer.position"))
+    if "direction" in t:
+        return Viewer(direction=r.direction(t["direction"], "viewer.direction"))
+    return Viewer()
+
+
+def _light(r: _Reader, value, key: str):
+    if not isinstance(value, dict):
+        raise r.err(key, f"must be a table, not {_kind(value)}")
+    if "type" not in value:
+        # report unknown keys first: a misspelt 'type' is the likely cause
+        r.table(value, key, _ALL_LIGHT_KEYS)
+        raise r.err(f"{key}.type", "missing (one of 'directional', 'point', 'spot')")
+    kind = r.choice(value["type"], f"{key}.type", LIGHT_TYPES)
+    allowed = _LIGHT_KEYS[kind]
+    other = {k: f"'{k}' does not apply to a {kind} light"
+             for k in _ALL_LIGHT_KEYS if k not in allowed}
+    t = r.table(value, key, allowed, other=other)
+    k = lambda name: f"{key}.{name}"  # noqa: E731
+    kw = {}
+    if "name" in t:
+        kw["name"] = r.name(t["name"], k("name"))
+    for c in ("ambient", "diffuse", "specular"):
+        if c in t:
+            kw[c] = r.vector(t[c], k(c))
+    if "shadows" in t:
+        kw["shadows"] = r.boolean(t["shadows"], k("shadows"))
+    if kind == "directional":
+        if "direction" not in t:
+            raise r.err(k("direction"), "missing (required for a directional light)")
+        kw["direction"] = r.direction(t["direction"], k("direction"))
+        return DirectionalLight(**kw)
+
+    if "position" not in t:
+        raise r.err(k("position"), f"missing (required for a {kind} light)")
+    kw["position"] = r.vector(t["position"], k("position"))
+    if "attenuation" in t:
+        att = r.vector(t["attenuation"], k("attenuation"))
+        for i, a in enumerate(att):
+            if a < 0:
+                raise r.err(f"{k('attenuation')}[{i}]", f"must be >= 0, not {a:g}")
+        if not max(att) > 0:
+            raise r.err(k("attenuation"), "must not be all zero (kc, kl, kq)")
+        kw["attenuation_factors"] = att
+    if "radius" in t:
+        kw["radius"] = r.number(t["radius"], k("radius"), minimum=0.0)
+    if "samples" in t:
+        kw["samples"] = r.whole(t["samples"], k("samples"), minimum=1)
+    if (kw.get("radius", 0.0) > 0 or kw.get("samples", 1) > 1) and not kw.get("shadows"):
+        warn(f"{r.path}: {key}: radius and samples only matter with shadows = true")
+
+    if kind == "spot":
+        if "direction" not in t:
+            raise r.err(k("direction"), "missing (required for a spot light: the cone's axis)")
+        direction = r.direction(t["direction"], k("direction"))
+        cutoff = 180.0
+        if "cutoff" in t:
+            cutoff = r.number(t["cutoff"], k("cutoff"))
+            if cutoff != 180.0 and not 0.0 <= cutoff <= 90.0:
+                raise r.err(k("cutoff"), f"must be between 0 and 90 degrees (or 180: no cone), "
+                                         f"not {t['cutoff']}")
+        else:
+            warn(f"{r.path}: {key}: a spot light without cutoff takes OpenGL's default, 180, "
+                 f"which makes it a point light")
+        exponent = 0.0
+        if "exponent" in t:
+            exponent = r.number(t["exponent"], k("exponent"), minimum=0.0)
+        if cutoff != 180.0:
+            return SpotLight(direction=direction, cutoff=cutoff, exponent=exponent, **kw)
+    return PointLight(**kw)
+
+
+def _material(r: _Reader, value, name: str, key: str) -> Material:
+    t = r.table(value, key, _MATERIAL_KEYS)
+    k = lambda n: f"{key}.{n}"  # noqa: E731
+    kw = {"name": name}
+    for c in ("ambient", "specular", "emission"):
+        if c in t:
+            kw[c] = r.vector(t[c], k(c))
+    if "diffuse" in t:
+        kw["diffuse"] = r.vector(t["diffuse"], k("diffuse"), (3, 4))
+    if "shininess" in t:
+        kw["shininess"] = r.number(t["shininess"], k("shininess"), minimum=0.0)
+    for tk in ("diffuse_texture", "specular_texture"):
+        if tk in t:
+            from .textures import load_texture
+
+            rel = r.string(t[tk], k(tk))
+            if not rel.strip():
+                raise r.err(k(tk), "must not be empty")
+            tp = (r.path.parent / rel).resolve()
+            try:
+                kw[tk] = load_texture(tp)
+            except InputError as e:
+                raise r.err(k(tk), f"{rel}: {e.message}") from None
+    try:
+        return Material(**kw)
+    except ValueError as e:  # pragma: no cover - the checks above come first
+        raise r.err(key, str(e)) from None
+
+
+def _transform(r: _Reader, value, key: str) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != 4 or \
+            not all(isinstance(row, list) for row in value):
+        raise r.err(key, "must be a 4x4 matrix: a list of 4 rows of 4 numbers (row-major)")
+    m = np.array([r.vector(row, f"{key}[{i}]", (4,), what="a row")
+                  for i, row in enumerate(value)])
+    scale = float(np.abs(m).max())
+    if not np.array_equal(m[3], [0.0, 0.0, 0.0, 1.0]):
+        if not np.allclose(m[3], [0.0, 0.0, 0.0, 1.0], rtol=0.0,
+                           atol=16 * _EPS * max(scale, 1.0)):
+            raise r.err(key, "must be affine: the last row must be [0, 0, 0, 1]")
+        m[3] = (0.0, 0.0, 0.0, 1.0)
+    a = m[:3, :3]
+    cols = np.linalg.norm(a, axis=0)
+    det = float(np.linalg.det(a))
+    if not abs(det) > 1e3 * _EPS * float(np.prod(cols)):
+        raise r.err(key, "is singular (not invertible): its 3x3 part squashes space flat")
+    return _readonly(m)
+
+
+def _object(r: _Reader, value, key: str, materials: dict) -> dict:
+    t = r.table(value, key, _OBJECT_KEYS)
+    k = lambda n: f"{key}.{n}"  # noqa: E731
+    if "mesh" not in t:
+        raise r.err(k("mesh"), "missing (the mesh file is required)")
+    rel = r.string(t["mesh"], k("mesh"))
+    if not rel.strip():
+        raise r.err(k("mesh"), "must not be empty")
+    mesh = (r.path.parent / rel).resolve()
+    from .meshio import SUPPORTED_EXTENSIONS
+
+    if not mesh.exists():
+        raise r.err(k("mesh"), f"mesh file not found: {rel}")
+    if mesh.is_dir():
+        raise r.err(k("mesh"), f"is a directory, not a mesh file: {rel}")
+    if mesh.suffix.lower() not in SUPPORTED_EXTENSIONS:
+        raise r.err(k("mesh"), f"unsupported mesh format '{mesh.suffix or '(none)'}' "
+                               f"(supported: {', '.join(SUPPORTED_EXTENSIONS)})")
+    out = {"mesh": mesh, "name": None}
+    if "name" in t:
+        out["name"] = r.name(t["name"], k("name"))
+    if "material" in t:
+        mname = r.string(t["material"], k("material"))
+        if mname not in materials:
+            close = difflib.get_close_matches(mname, list(materials), n=1, cutoff=0.6)
+            hint = f" (did you mean '{close[0]}'?)" if close else \
+                (f" (defined: {', '.join(materials)})" if materials else
+                 " (there is no [materials] table)")
+            raise r.err(k("material"), f"no material named '{mname}'{hint}")
+        out["material"] = materials[mname]
+    if "transform" in t:
+        out["transform"] = _transform(r, t["transform"], k("transform"))
+    if "normals" in t:
+        out["normals"] = r.choice(t["normals"], k("normals"), NORMALS_MODES)
+    if "weighting" in t:
+        out["weighting"] = r.choice(t["weighting"], k("weighting"), WEIGHTINGS)
+    if "crease_angle" in t:
+        out["crease_angle"] = r.number(t["crease_angle"], k("crease_angle"), minimum=0.0,
+                                       maximum=180.0)
+    if "vertex_colors" in t:
+        out["vertex_colors"] = r.boolean(t["vertex_colors"], k("vertex_colors"))
+    return out
+
+
+def load_scene(path) -> Scene:
+    """Read and validate a scene file.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``.toml`` or ``.json`` file with the keys of ``scene.md``.
+
+    Returns
+    -------
+    Scene
+        With every mesh path resolved (absolute) and checked to exist, and every texture
+        loaded.
+
+    Raises
+    ------
+    InputError
+        Naming the file and the key (or line): a syntax error, an unknown key (with the
+        closest valid one), a wrong type, a value out of range, NaN or infinity, a missing
+        required key, an unknown material, a missing mesh or texture file, a singular or
+        non-affine transform, duplicate names, no objects.
+    """
+    p = Path(path).resolve()
+    data = _parse(p)
+    r = _Reader(p)
+    r.table(data, "", _TOP_KEYS)
+
+    kw: dict = {"path": p}
+    if "ambient" in data:
+        kw["ambient"] = r.vector(data["ambient"], "ambient")
+    if "specular_model" in data:
+        kw["specular_model"] = r.choice(data["specular_model"], "specular_model",
+                                        SPECULAR_MODELS)
+    if "clamp" in data:
+        kw["clamp"] = r.boolean(data["clamp"], "clamp")
+    if "colorspace" in data:
+        kw["colorspace"] = r.choice(data["colorspace"], "colorspace", COLORSPACES)
+    if "viewer" in data:
+        kw["viewer"] = _viewer(r, data["viewer"])
+
+    lights = []
+    if "lights" in data:
+        ls = data["lights"]
+        if isinstance(ls, dict):  # a single [lights] table instead of [[lights]]
+            raise r.err("lights", "must be a list of lights ([[lights]] in TOML)")
+        if not isinstance(ls, list):
+            raise r.err("lights", f"must be a list of lights, not {_kind(ls)}")
+        names: dict[str, int] = {}
+        for i, lv in enumerate(ls):
+            try:
+                light = _light(r, lv, f"lights[{i}]")
+            except ValueError as e:
+                if isinstance(e, InputError):
+                    raise
+                raise r.err(f"lights[{i}]", str(e)) from None
+            if light.name:
+                if light.name in names:
+                    raise r.err(f"lights[{i}].name", f"duplicate light name '{light.name}' "
+                                                     f"(also lights[{names[light.name]}])")
+                names[light.name] = i
+            lights.append(light)
+    kw["lights"] = tuple(lights)
+
+    materials: dict[str, Material] = {}
+    if "materials" in data:
+        mt = data["materials"]
+        if not isinstance(mt, dict):
+            raise r.err("materials", f"must be a table of named materials, not {_kind(mt)}")
+        for k in getattr(mt, "dups", []):
+            raise r.err(f"materials.{k}", "duplicate material name")
+        for name, mv in mt.items():
+            if not name.strip():
+                raise r.err("materials", "a material name must not be empty")
+            materials[name] = _material(r, mv, name, f"materials.{name}")
+    kw["materials"] = materials
+
+    if "objects" not in data:
+        raise r.err("objects", "missing: a scene needs at least one [[objects]] entry")
+    obs = data["objects"]
+    if not isinstance(obs, list):
+        raise r.err("objects", f"must be a list of objects ([[objects]] in TOML), "
+                               f"not {_kind(obs)}")
+    if not obs:
+        raise r.err("objects", "is empty: a scene needs at least one object")
+    specs = [_object(r, ov, f"objects[{i}]", materials) for i, ov in enumerate(obs)]
+    taken: dict[str, int] = {}
+    for i, s in enumerate(specs):
+        if s["name"] is not None:
+            if s["name"] in taken:
+                raise r.err(f"objects[{i}].name", f"duplicate object name '{s['name']}' "
+                                                  f"(also objects[{taken[s['name']]}])")
+            taken[s["name"]] = i
+    objects = []
+    for i, s in enumerate(specs):
+        if s["name"] is None:
+            base = s["mesh"].stem or "object"
+            name, n = base, 1
+            while name in taken:
+                n += 1
+                name = f"{base}_{n}"
+            s["name"] = name
+            taken[name] = i
+        objects.append(SceneObject(**s))
+    kw["objects"] = tuple(objects)
+    return Scene(**kw)
