@@ -1,0 +1,799 @@
+"""Show baked vertex colours as they are, in a PyVista window or a PNG.
+
+What the screen shows
+---------------------
+Each vertex gets the 8-bit sRGB colour a file viewer would show, and PyVista/VTK draws
+exactly those bytes:
+
+- PLY (and OBJ, STL, OFF): the file's colours are display-referred already (PLY holds
+  sRGB bytes): a ``uchar`` colour is drawn as the same byte; 16-bit and float colours are
+  rounded to 8 bits.
+- glTF/GLB: ``COLOR_0`` is linear (FLOAT or normalized ``UNSIGNED_BYTE``/``UNSIGNED_SHORT``,
+  decoded by :mod:`bake.gltf_read`), so it is sRGB-encoded for the screen; nodes' world
+  matrices are applied.
+- a :class:`~bake.result.BakeResult` is shown as its PLY would be: colours of the
+  ``linear`` colour space are sRGB-encoded, ``display`` colours are shown as they are;
+  values outside [0, 1] (``clamp = false``) show as 0 or 255.
+- arrays (``positions (n, 3)``, ``faces (m, 3)``, ``colors (n, 3 | 4)``): float colours
+  are in ``colorspace``, by default ``"linear"`` (vbake's default); integer colours are
+  taken as display bytes (like PLY's) unless ``colorspace="linear"`` is given (then
+  ``uint8 / 255`` or ``uint16 / 65535`` are linear values).
+
+A mesh without vertex colours is shown grey (:data:`NO_COLOUR`) with a warning. Alpha is
+not shown (the surface is drawn opaque).
+
+The rendering is set up so that a pixel is a vertex colour, or an interpolation of
+vertex colours, and nothing else: lighting off (PyVista's default lights would turn a
+baked ``(200, 100, 50)`` into ``(157, 77, 37)``), no lights at all, the colours passed
+as ``uint8`` RGB scalars drawn directly (no colour map, no scalar bar; PyVista wraps float
+colours above 1 modulo 256, so floats never reach it), ambient 0 / diffuse 1 / specular
+0, no anti-aliasing (no MSAA, FXAA or SSAA), no depth peeling, no sRGB framebuffer, a
+flat neutral-grey background (:data:`BACKGROUND`). Colours are interpolated linearly
+across each triangle (Gouraud) in the displayed sRGB values, as MeshLab and other PLY
+viewers do. A flat patch of one colour is that colour, byte for byte.
+
+Window or PNG
+-------------
+A window opens where there is a display. With ``screenshot`` (``--screenshot PNG``) the
+scene is rendered off screen to that PNG instead (written whole or not at all). Where
+there is no display (Linux without ``DISPLAY`` and ``WAYLAND_DISPLAY``, or
+``PYVISTA_OFF_SCREEN=true``, or a ``DISPLAY`` that VTK cannot open: a warning says so)
+and no screenshot is asked for, the preview of a *file* is written beside it as
+``<stem>.preview.png`` and the path is logged (``vbake`` logger, INFO): the command does
+what the user asked as far as it can (over ssh, the picture is there to copy), and says
+where it went; the name is one a user's own files are unlikely to have (a ``<stem>.png``
+may be a texture), and a previous preview of that name is replaced. A directory that
+cannot be written is an InputError asking for ``--screenshot``. A preview of arrays or a
+BakeResult has no file to name the PNG after and raises :class:`~bake.errors.InputError`
+asking for ``screenshot=``. Off screen without a display, VTK is pointed at its EGL
+render window (``VTK_DEFAULT_OPENGL_WINDOW``, for that window only; VTK still falls back
+to OSMesa); on Debian/Ubuntu that needs the packages ``libegl1`` and ``libgl1-mesa-dri``.
+A system with neither EGL nor OSMesa gets an InputError saying so instead of VTK's crash.
+
+View
+----
+The camera looks at the centre of the scene's bounding box from the ``view`` direction
+(default ``"iso"``: 30 degrees to the right of +z and 25 degrees above, +y up) and is
+as close as it can be with the whole box in the picture (perspective, 30 degree vertical
+view angle).
+``--compare`` shows two files side by side, each labelled with its name, one camera for
+both (fitted to both scenes, linked: moving one moves the other). ``--normals`` draws
+each vertex normal as a line of :data:`NORMAL_LENGTH` times the bounding-box diagonal, in
+:data:`NORMAL_COLOUR` (at most :data:`MAX_GLYPHS` of them, evenly spaced through the
+vertices); ``--wireframe`` draws the triangles' edges in black over the colours.
+
+Examples
+--------
+>>> import numpy as np
+>>> quad = np.array([[-1.0, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]])
+>>> m = display_mesh(quad, [[0, 1, 2], [0, 2, 3]], np.full((4, 3), 0.2140))  # linear
+>>> m.rgb[0].tolist()
+[127, 127, 127]
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .colour import linear_to_srgb, to_unorm8
+from .errors import InputError, warn
+
+__all__ = ["DisplayMesh", "display_mesh", "has_display", "preview", "preview_file", "render",
+           "default_screenshot_path", "RenderUnavailable", "DEFAULT_SIZE", "COMPARE_SIZE",
+           "FILE_EXTENSIONS", "VIEWS"]
+
+log = logging.getLogger("vbake")
+
+#: Window / PNG size (width, height) of one view, and of two views side by side.
+DEFAULT_SIZE = (1024, 768)
+COMPARE_SIZE = (1536, 768)
+#: Background, a neutral grey (sRGB bytes).
+BACKGROUND = (80, 80, 80)
+#: Colour of a mesh without vertex colours.
+NO_COLOUR = (191, 191, 191)
+#: Edges (``wireframe``) and normal glyphs (``show_normals``).
+EDGE_COLOUR = (0, 0, 0)
+NORMAL_COLOUR = (255, 0, 255)
+#: Normal glyph length, as a fraction of the bounding-box diagonal.
+NORMAL_LENGTH = 0.04
+#: At most this many normal glyphs per view (more would hide the colours: every k-th
+#: vertex is drawn).
+MAX_GLYPHS = 3_000
+#: Files the preview reads (by lower-case extension).
+FILE_EXTENSIONS = (".ply", ".glb", ".gltf", ".obj", ".stl", ".off")
+_MAX_SIZE = 16384
+# VTK render windows that draw off screen only: a window "opened" as one of these means
+# that the display could not be used.
+_OFF_SCREEN_WINDOWS = ("vtkEGLRenderWindow", "vtkOSOpenGLRenderWindow")
+
+
+def _dir(azimuth: float, elevation: float) -> tuple[float, float, float]:
+    a, e = math.radians(azimuth), math.radians(elevation)
+    return (math.cos(e) * math.sin(a), math.sin(e), math.cos(e) * math.cos(a))
+
+
+#: Named view directions (from the scene's centre towards the camera), +y up.
+VIEWS = {
+    "iso": _dir(30.0, 25.0),
+    "front": (0.0, 0.0, 1.0),
+    "back": (0.0, 0.0, -1.0),
+    "right": (1.0, 0.0, 0.0),
+    "left": (-1.0, 0.0, 0.0),
+    "top": (0.0, 1.0, 0.0),
+    "bottom": (0.0, -1.0, 0.0),
+}
+
+
+class RenderUnavailable(InputError):
+    """VTK cannot render here (no display, and neither EGL nor OSMesa is installed)."""
+
+
+@dataclass(frozen=True, eq=False)
+class DisplayMesh:
+    """A mesh ready for the screen.
+
+    Parameters
+    ----------
+    label : str
+        What it is (the file name, ``"BakeResult"``, ``"arrays"``).
+    positions : (n, 3) float64
+        World-space positions.
+    faces : (m, 3) int64
+    rgb : (n, 3) uint8
+        The sRGB bytes the screen shows at each vertex.
+    normals : (n, 3) float64 or None
+        World-space normals (unit, or zero for "none"), for ``show_normals``.
+    """
+
+    label: str
+    positions: np.ndarray
+    faces: np.ndarray
+    rgb: np.ndarray
+    normals: np.ndarray | None = None
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+def has_display() -> bool:
+    """Whether a window can be opened: False on Linux/BSD without ``DISPLAY`` and
+    ``WAYLAND_DISPLAY``, and anywhere with ``PYVISTA_OFF_SCREEN=true``."""
+    if os.environ.get("PYVISTA_OFF_SCREEN", "").strip().lower() == "true":
+        return False
+    if sys.platform in ("win32", "cygwin", "darwin"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _screen_bytes(colors, colorspace: str | None, label: str) -> np.ndarray:
+    """(n, 3) uint8 sRGB bytes from (n, 3|4) colours (float or integer) in ``colorspace``."""
+    c = np.asarray(colors)
+    if c.ndim != 2 or c.shape[1] not in (3, 4):
+        raise ValueError(f"{label}: colors must be (n, 3) or (n, 4), got {c.shape}")
+    c = c[:, :3]
+    integer = np.issubdtype(c.dtype, np.integer)
+    if colorspace is None:
+        colorspace = "display" if integer else "linear"
+    if colorspace not in ("linear", "display"):
+        raise ValueError(f"colorspace must be 'linear' or 'display', got {colorspace!r}")
+    if integer:
+        if colorspace == "display" and c.dtype == np.uint8:
+            return np.ascontiguousarray(c)
+        top = float(np.iinfo(c.dtype).max) if c.dtype.kind == "u" and c.dtype.itemsize <= 2 \
+            else 255.0
+        c = c.astype(np.float64) / top
+    else:
+        c = c.astype(np.float64)
+    bad = ~np.isfinite(c)
+    if bad.any():
+        raise ValueError(f"{label}: {int(bad.any(axis=1).sum())} colours are NaN or infinite")
+    if colorspace == "linear":
+        c = linear_to_srgb(c)
+    return to_unorm8(c)
+
+
+def _check_geometry(positions, faces, label: str) -> tuple[np.ndarray, np.ndarray]:
+    p = np.asarray(positions, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
+        raise ValueError(f"{label}: positions must be (n, 3) with n > 0, got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"{label}: positions hold NaN or infinite values")
+    f = np.asarray(faces)
+    if f.size == 0:
+        raise ValueError(f"{label}: there are no faces to show")
+    if f.ndim != 2 or f.shape[1] != 3 or not np.issubdtype(f.dtype, np.integer):
+        raise ValueError(f"{label}: faces must be (m, 3) integers, got {f.shape} {f.dtype}")
+    f = f.astype(np.int64)
+    if f.min() < 0 or f.max() >= len(p):
+        raise ValueError(f"{label}: faces index vertices outside 0..{len(p) - 1}")
+    return p, f
+
+
+def _grey(n: int) -> np.ndarray:
+    return np.tile(np.asarray(NO_COLOUR, np.uint8), (n, 1))
+
+
+def display_mesh(obj, faces=None, colors=None, *, normals=None,
+                 colorspace: str | None = None) -> DisplayMesh:
+    """What :func:`preview` shows for ``obj``.
+
+    Parameters
+    ----------
+    obj : str or Path, BakeResult, BakedObject, DisplayMesh, (n, 3) array or tuple
+        A ``.ply``, ``.glb``, ``.gltf`` (or ``.obj``, ``.stl``, ``.off``) file; a bake; one
+        baked object (in world space, colours in ``colorspace``, default linear); positions
+        with ``faces`` and ``colors``; or a tuple ``(positions, faces[, colors[, normals]])``.
+    faces : (m, 3) int, optional
+        With positions.
+    colors : (n, 3) or (n, 4), optional
+        With positions: floats in ``colorspace`` or integer display bytes (see the module
+        docstring). None: grey, with a warning.
+    normals : (n, 3) float, optional
+        With positions: world-space normals for ``show_normals``.
+    colorspace : {"linear", "display"}, optional
+        The colours' space. Default: a BakeResult's own, linear for floats, display for
+        integers. Ignored for files (a file's format says).
+
+    Returns
+    -------
+    DisplayMesh
+
+    Raises
+    ------
+    InputError
+        A file that is missing, of an unknown kind, or unreadable (naming it).
+    ValueError
+        Malformed arrays.
+    """
+    from .result import BakedObject, BakeResult
+
+    if isinstance(obj, DisplayMesh):
+        return obj
+    if isinstance(obj, (str, os.PathLike)):
+        return _load_file(Path(os.fspath(obj)))
+    if isinstance(obj, BakeResult):
+        return _from_objects(obj.objects, colorspace or obj.colorspace, "BakeResult")
+    if isinstance(obj, BakedObject):
+        return _from_objects((obj,), colorspace or "linear", obj.name or "BakedObject")
+    if isinstance(obj, (tuple, list)) and faces is None:
+        if not 2 <= len(obj) <= 4:
+            raise ValueError("a tuple to preview is (positions, faces[, colors[, normals]])")
+        parts = list(obj) + [None] * (4 - len(obj))
+        return display_mesh(parts[0], parts[1], parts[2], normals=parts[3],
+                            colorspace=colorspace)
+    if faces is None:
+        raise ValueError("preview() takes a file, a BakeResult, a BakedObject, or positions "
+                         "with faces= and colors=")
+    p, f = _check_geometry(obj, faces, "arrays")
+    if colors is None:
+        warn("arrays: no vertex colours; showing the mesh grey")
+        rgb = _grey(len(p))
+    else:
+        rgb = _screen_bytes(colors, colorspace, "arrays")
+        if len(rgb) != len(p):
+            raise ValueError(f"arrays: {len(rgb)} colours for {len(p)} positions")
+    nrm = None
+    if normals is not None:
+        nrm = np.asarray(normals, dtype=np.float64)
+        if nrm.shape != p.shape:
+            raise ValueError(f"arrays: normals must be {p.shape}, got {nrm.shape}")
+    return DisplayMesh("arrays", p, f, rgb, nrm)
+
+
+def _from_objects(objects, colorspace: str, label: str) -> DisplayMesh:
+    if not objects:
+        raise ValueError(f"{label}: there are no objects to show")
+    P, F, C, N = [], [], [], []
+    base = 0
+    grey = []
+    for o in objects:
+        name = f"{label} object {o.name!r}"
+        p, f = _check_geometry(o.world_positions, o.world_faces, name)
+        if o.colors is None:
+            grey.append(str(o.name))
+            rgb = _grey(len(p))
+        else:
+            rgb = _screen_bytes(o.colors, colorspace, name)
+            if len(rgb) != len(p):
+                raise ValueError(f"{name}: {len(rgb)} colours for {len(p)} positions")
+        n = np.zeros_like(p)
+        if o.normals is not None and np.shape(o.normals) == p.shape:
+            n = np.asarray(o.world_normals, dtype=np.float64)
+            ok = np.isfinite(n).all(axis=1)
+            if o.normal_valid is not None:
+                ok &= np.asarray(o.normal_valid, bool)
+            n = np.where(ok[:, None], n, 0.0)
+        P.append(p)
+        F.append(f + base)
+        C.append(rgb)
+        N.append(n)
+        base += len(p)
+    if grey:
+        warn(f"{label}: no vertex colours in {', '.join(grey)}; showing them grey")
+    return DisplayMesh(label, np.concatenate(P), np.concatenate(F), np.concatenate(C),
+                       np.concatenate(N))
+
+
+def _check_input(p: Path) -> None:
+    if not p.exists():
+        raise InputError("file not found", file=p)
+    if p.is_dir():
+        raise InputError("is a directory, not a mesh file", file=p)
+    ext = p.suffix.lower()
+    if ext not in FILE_EXTENSIONS:
+        hint = (" (a scene file: bake it first, 'vbake bake SCENE -o OUT.glb')"
+                if ext in (".toml", ".json") else "")
+        raise InputError(f"cannot preview '{p.suffix or '(no extension)'}' files: use .ply, "
+                         f".glb or .gltf (or .obj, .stl, .off){hint}", file=p)
+
+
+def _load_file(p: Path) -> DisplayMesh:
+    _check_input(p)
+    if p.suffix.lower() in (".glb", ".gltf"):
+        return _load_gltf(p)
+    from .meshio import load_mesh
+
+    m = load_mesh(p)  # trimesh's raw PLY/STL/OFF parsers, never a processed Trimesh
+    if m.colors is None:
+        warn(f"{p}: no vertex colours; showing it grey")
+        rgb = _grey(len(m.vertices))
+    else:
+        # PLY bytes are sRGB already: uchar c / 255 comes back as c exactly.
+        rgb = to_unorm8(m.colors[:, :3])
+    return DisplayMesh(p.name, np.asarray(m.vertices, np.float64), np.asarray(m.faces),
+                       rgb, None if m.normals is None else np.asarray(m.normals, np.float64))
+
+
+def _load_gltf(p: Path) -> DisplayMesh:
+    from .gltf_read import read_gltf
+
+    prims = read_gltf(p).primitives()
+    if not prims:
+        raise InputError("has no triangle meshes to show", file=p)
+    P, F, C, N = [], [], [], []
+    base, grey, has_normals = 0, 0, False
+    for pr in prims:
+        pos = pr.world_positions
+        P.append(pos)
+        F.append(pr.world_faces + base)
+        if pr.colors is None:
+            grey += 1
+            C.append(_grey(len(pos)))
+        else:
+            C.append(to_unorm8(linear_to_srgb(pr.colors[:, :3])))  # glTF COLOR_0 is linear
+        wn = pr.world_normals
+        has_normals |= wn is not None
+        N.append(np.zeros_like(pos) if wn is None else wn)
+        base += len(pos)
+    if grey:
+        warn(f"{p}: no vertex colours (COLOR_0) in {grey} of {len(prims)} primitive(s); "
+             f"showing {'them' if grey > 1 else 'it'} grey")
+    return DisplayMesh(p.name, np.concatenate(P), np.concatenate(F), np.concatenate(C),
+                       np.concatenate(N) if has_normals else None)
+
+
+# --------------------------------------------------------------------------- options
+
+
+def _check_size(size, n_views: int) -> tuple[int, int]:
+    if size is None:
+        return COMPARE_SIZE if n_views > 1 else DEFAULT_SIZE
+    try:
+        w, h = size
+    except (TypeError, ValueError):
+        raise InputError(f"must be two numbers, width and height, got {size!r}",
+                         key="--size") from None
+    for v in (w, h):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or \
+                not 16 <= int(v) <= _MAX_SIZE:
+            raise InputError(f"width and height must be whole numbers from 16 to {_MAX_SIZE}, "
+                             f"got {w} {h}", key="--size")
+    return int(w), int(h)
+
+
+def _view_vectors(view) -> tuple[np.ndarray, np.ndarray]:
+    """(unit direction from the scene towards the camera, view-up)."""
+    if isinstance(view, str):
+        if view not in VIEWS:
+            raise InputError(f"unknown view {view!r} (use one of {', '.join(VIEWS)} or a "
+                             f"direction [x, y, z])", key="view")
+        d = np.asarray(VIEWS[view], np.float64)
+    else:
+        d = np.asarray(view, np.float64).reshape(-1)
+        if d.shape != (3,) or not np.all(np.isfinite(d)) or not np.linalg.norm(d) > 0:
+            raise InputError(f"a view direction must be 3 finite numbers, not all 0, got {view!r}",
+                             key="view")
+        d = d / np.linalg.norm(d)
+    up = np.array([0.0, 1.0, 0.0])
+    if abs(d @ up) > 0.999:  # looking straight down (or up) the y axis
+        up = np.array([0.0, 0.0, -1.0 if d[1] > 0 else 1.0])
+    return d, up
+
+
+def default_screenshot_path(path) -> Path:
+    """Where a headless preview of ``path`` goes without ``screenshot``:
+    ``<dir>/<stem>.preview.png``."""
+    p = Path(os.fspath(path))
+    return p.with_name(p.stem + ".preview.png")
+
+
+def _check_png(target: Path, inputs, key: str = "--screenshot") -> Path:
+    """The real path to write ``target`` through, or InputError."""
+    if target.suffix.lower() != ".png":
+        raise InputError("the screenshot must be a .png file", file=target, key=key)
+    real = Path(os.path.realpath(target))
+    if real.is_dir():
+        raise InputError("is a directory", file=target, key=key)
+    parent = real.parent
+    if not parent.is_dir():
+        raise InputError(f"directory {parent} does not exist", file=target, key=key)
+    if real.exists():
+        if not real.is_file():
+            raise InputError("exists and is not a regular file", file=target, key=key)
+        if not os.access(real, os.W_OK):
+            raise InputError("the file is read-only", file=target, key=key)
+    for i in inputs:
+        try:
+            if real.exists() and os.path.samefile(real, i):
+                raise InputError("is an input of the preview; it would be overwritten",
+                                 file=target, key=key)
+        except OSError:
+            pass
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"directory {parent} is not writable", file=target, key=key)
+    return real
+
+
+def _write_png(img: np.ndarray, target: Path, real: Path) -> None:
+    """Write ``img`` (h, w, 3) uint8 to ``real`` atomically (temporary file + rename)."""
+    from PIL import Image
+
+    fd, tmp = tempfile.mkstemp(dir=real.parent, prefix=f".{real.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            Image.fromarray(np.ascontiguousarray(img), "RGB").save(f, format="PNG")
+            f.flush()
+            os.fsync(f.fileno())
+        if real.exists():
+            mode = real.stat().st_mode & 0o7777
+        else:
+            mask = os.umask(0)
+            os.umask(mask)
+            mode = 0o666 & ~mask
+        os.chmod(tmp, mode)
+        os.replace(tmp, real)
+    except OSError as e:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise InputError(f"cannot write the PNG: {e.strerror or e}", file=target) from None
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+# --------------------------------------------------------------------------- rendering
+
+
+@contextlib.contextmanager
+def _gl_environment(off_screen: bool):
+    """Without an X display, have VTK try its EGL window first (it falls back to OSMesa)
+    instead of X, which can only fail (and says so on stderr)."""
+    key = "VTK_DEFAULT_OPENGL_WINDOW"
+    if off_screen and sys.platform.startswith("linux") and not os.environ.get("DISPLAY") \
+            and key not in os.environ:
+        os.environ[key] = "vtkEGLRenderWindow"
+        try:
+            yield
+        finally:
+            os.environ.pop(key, None)
+    else:
+        yield
+
+
+@contextlib.contextmanager
+def _quiet_vtk():
+    """Hide VTK's warnings while it looks for a render window (it tries X, then EGL, then
+    OSMesa, and warns at each miss); a failure is reported by :func:`_plotter` instead."""
+    try:
+        from vtkmodules.vtkCommonCore import vtkLogger
+    except ImportError:  # pragma: no cover
+        yield
+        return
+    before = vtkLogger.GetCurrentVerbosityCutoff()
+    vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_ERROR)
+    try:
+        yield
+    finally:
+        vtkLogger.SetStderrVerbosity(before)
+
+
+def _osmesa_available() -> bool:
+    import ctypes.util
+
+    return ctypes.util.find_library("OSMesa") is not None
+
+
+def _plotter(size, n_views: int, off_screen: bool, title: str):
+    import pyvista as pv
+
+    theme = pv.themes.Theme()
+    for name, value in (("background", tuple(c / 255.0 for c in BACKGROUND)),
+                        ("anti_aliasing", None), ("lighting", False),
+                        ("show_scalar_bar", False), ("smooth_shading", False),
+                        ("split_sharp_edges", False), ("render_lines_as_tubes", False),
+                        ("enable_camera_orientation_widget", False), ("image_scale", 1),
+                        ("transparent_background", False), ("allow_empty_mesh", False)):
+        if hasattr(theme, name):
+            setattr(theme, name, value)
+    with contextlib.suppress(AttributeError):
+        theme.depth_peeling.enabled = False
+    with _gl_environment(off_screen), _quiet_vtk():
+        pl = pv.Plotter(off_screen=off_screen, shape=(1, n_views), window_size=list(size),
+                        theme=theme, lighting=None, border=False, title=title,
+                        line_smoothing=False, point_smoothing=False, polygon_smoothing=False)
+    window = pl.render_window.GetClassName()
+    if window == "vtkOSOpenGLRenderWindow" and not _osmesa_available():
+        # VTK found neither a display nor EGL and would crash in OSMesa's absence.
+        raise RenderUnavailable(
+            "cannot render: there is no display, and VTK found neither EGL nor OSMesa "
+            "(on Debian/Ubuntu: apt-get install libegl1 libgl1-mesa-dri, or libosmesa6)")
+    pl.disable_anti_aliasing()
+    pl.render_window.SetMultiSamples(0)
+    with contextlib.suppress(AttributeError):
+        pl.render_window.SetUseSRGBColorSpace(False)
+    return pl
+
+
+def _add_mesh(pl, dm: DisplayMesh, *, wireframe: bool, show_normals: bool) -> None:
+    import pyvista as pv
+
+    mesh = pv.PolyData.from_regular_faces(dm.positions, dm.faces)
+    mesh.point_data["vbake_rgb"] = np.ascontiguousarray(dm.rgb, dtype=np.uint8)
+    pl.add_mesh(mesh, scalars="vbake_rgb", rgb=True, lighting=False, show_scalar_bar=False,
+                smooth_shading=False, interpolation="gouraud", ambient=0.0, diffuse=1.0,
+                specular=0.0, show_edges=wireframe, edge_color=EDGE_COLOUR, line_width=1.0,
+                reset_camera=False)
+    if show_normals:
+        lines = _normal_lines(dm)
+        if lines is not None:
+            pl.add_mesh(lines, color=NORMAL_COLOUR, lighting=False, line_width=1.0,
+                        render_lines_as_tubes=False, show_scalar_bar=False,
+                        reset_camera=False)
+
+
+def _normal_lines(dm: DisplayMesh):
+    """A PolyData of one line per vertex along its normal, or None (with a warning)."""
+    import pyvista as pv
+
+    n = dm.normals
+    if n is None:
+        warn(f"{dm.label}: the file has no normals to draw")
+        return None
+    length = np.linalg.norm(n, axis=1)
+    ok = np.isfinite(length) & (length > 1e-12)
+    idx = np.flatnonzero(ok)
+    if len(idx) == 0:
+        warn(f"{dm.label}: no vertex has a normal to draw")
+        return None
+    if len(idx) > MAX_GLYPHS:
+        step = -(-len(idx) // MAX_GLYPHS)
+        log.info(f"{dm.label}: drawing the normals of every {step}th vertex "
+                 f"({len(idx[::step]):,} of {len(idx):,})")
+        idx = idx[::step]
+    lo, hi = dm.positions.min(axis=0), dm.positions.max(axis=0)
+    diag = float(np.linalg.norm(hi - lo)) or 1.0
+    p0 = dm.positions[idx]
+    p1 = p0 + n[idx] / length[idx, None] * (NORMAL_LENGTH * diag)
+    k = len(idx)
+    cells = np.column_stack([np.full(k, 2), np.arange(k), np.arange(k, 2 * k)]).ravel()
+    return pv.PolyData(np.vstack([p0, p1]), lines=cells)
+
+
+def _fit_camera(pl, meshes, view, aspect: float) -> None:
+    """Point renderer 0's camera at the centre of all meshes' bounding box from ``view``,
+    as close as it can be with the box's eight corners inside the picture (with a margin).
+
+    ``aspect`` is one view's width / height.
+    """
+    lo = np.min([m.positions.min(axis=0) for m in meshes], axis=0)
+    hi = np.max([m.positions.max(axis=0) for m in meshes], axis=0)
+    centre = (lo + hi) / 2.0
+    radius = 0.5 * float(np.linalg.norm(hi - lo))
+    if not radius > 0:  # a single point: any sensible scale
+        radius = max(1.0, float(np.abs(centre).max()) * 1e-3)
+        lo, hi = centre - radius, centre + radius
+    d, up = _view_vectors(view)
+    right = np.cross(up, d)
+    right /= np.linalg.norm(right)
+    up = np.cross(d, right)
+    pl.subplot(0, 0)
+    cam = pl.renderer.camera
+    tan_v = math.tan(math.radians(cam.GetViewAngle()) / 2.0)
+    tan_h = tan_v * aspect
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                        for z in (lo[2], hi[2])]) - centre
+    margin = 1.08
+    dist = max(float(np.max(corners @ d + margin * np.abs(corners @ right) / tan_h)),
+               float(np.max(corners @ d + margin * np.abs(corners @ up) / tan_v)),
+               1.05 * float(np.max(corners @ d)) + 1e-6 * radius)
+    cam.SetFocalPoint(*centre)
+    cam.SetPosition(*(centre + d * dist))
+    cam.SetViewUp(*up)
+    pl.renderer.ResetCameraClippingRange(lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
+    pl.renderer.camera_set = True  # else PyVista puts its own default view in on first render
+
+
+def _scene(meshes, size, *, off_screen: bool, show_normals: bool, wireframe: bool, view,
+           title: str):
+    pl = _plotter(size, len(meshes), off_screen, title)
+    try:
+        for i, dm in enumerate(meshes):
+            pl.subplot(0, i)
+            _add_mesh(pl, dm, wireframe=wireframe, show_normals=show_normals)
+            if len(meshes) > 1:
+                pl.add_text(dm.label, position="upper_left", font_size=10, color="white")
+        _fit_camera(pl, meshes, view, size[0] / len(meshes) / size[1])
+        if len(meshes) > 1:
+            pl.link_views()
+    except BaseException:
+        pl.close()
+        raise
+    return pl
+
+
+def _displays(obj, faces, colors, normals, colorspace, compare) -> list[DisplayMesh]:
+    meshes = [display_mesh(obj, faces, colors, normals=normals, colorspace=colorspace)]
+    if compare is not None:
+        meshes.append(display_mesh(compare, colorspace=colorspace))
+    return meshes
+
+
+def render(obj, faces=None, colors=None, *, normals=None, colorspace: str | None = None,
+           size=None, compare=None, show_normals: bool = False, wireframe: bool = False,
+           view="iso") -> np.ndarray:
+    """Render off screen and return the picture, without writing a file.
+
+    Parameters are those of :func:`preview`.
+
+    Returns
+    -------
+    (h, w, 3) uint8
+        The sRGB pixels, row 0 at the top.
+    """
+    meshes = _displays(obj, faces, colors, normals, colorspace, compare)
+    w, h = _check_size(size, len(meshes))
+    return _render(meshes, (w, h), show_normals=show_normals, wireframe=wireframe, view=view)
+
+
+def _render(meshes, size, **kw) -> np.ndarray:
+    pl = _scene(meshes, size, off_screen=True, title="vbake preview", **kw)
+    try:
+        img = pl.screenshot(return_img=True, transparent_background=False)
+    finally:
+        pl.close()
+    img = np.asarray(img)[..., :3]
+    if img.shape[:2] != (size[1], size[0]):
+        raise RuntimeError(f"VTK rendered {img.shape[1]}x{img.shape[0]} pixels, "
+                           f"not {size[0]}x{size[1]}")
+    return np.ascontiguousarray(img, dtype=np.uint8)
+
+
+def preview(obj, faces=None, colors=None, *, normals=None, colorspace: str | None = None,
+            screenshot=None, size=None, compare=None, show_normals: bool = False,
+            wireframe: bool = False, view="iso") -> Path | None:
+    """Show baked colours as they are: a window, or a PNG.
+
+    Parameters
+    ----------
+    obj : str or Path, BakeResult, BakedObject, (n, 3) array or tuple
+        What to show (see :func:`display_mesh`): a ``.ply``/``.glb``/``.gltf`` file, a
+        bake, or ``positions (n, 3)`` with ``faces (m, 3)`` and ``colors (n, 3 | 4)``.
+    faces, colors, normals, colorspace
+        With positions (see :func:`display_mesh`): float colours are linear by default,
+        integer colours display bytes.
+    screenshot : str or Path, optional
+        Render off screen into this ``.png`` instead of opening a window.
+    size : (int, int), optional
+        Width and height in pixels of the whole window/picture (default
+        :data:`DEFAULT_SIZE`, or :data:`COMPARE_SIZE` with ``compare``).
+    compare : same kinds as ``obj``, optional
+        A second scene, shown to the right, the two cameras linked.
+    show_normals : bool
+        Draw vertex normals as short lines.
+    wireframe : bool
+        Draw the triangles' edges.
+    view : str or (3,) float
+        Direction from the scene towards the camera: one of :data:`VIEWS` (default
+        ``"iso"``) or a vector; +y is up.
+
+    Returns
+    -------
+    Path or None
+        The PNG written (``screenshot``, or :func:`default_screenshot_path` when there is no
+        display), or None after a window was closed.
+
+    Raises
+    ------
+    InputError
+        A missing, unknown or unreadable file; a bad ``size`` or screenshot path; no display
+        and nothing to name a PNG after; no way to render at all.
+    """
+    paths = [os.fspath(x) for x in (obj, compare) if isinstance(x, (str, os.PathLike))]
+    meshes = None
+    if screenshot is None and has_display():
+        meshes = _displays(obj, faces, colors, normals, colorspace, compare)
+        size = _check_size(size, len(meshes))
+        title = "vbake preview: " + "  |  ".join(m.label for m in meshes)
+        pl = _scene(meshes, size, off_screen=False, show_normals=show_normals,
+                    wireframe=wireframe, view=view, title=title)
+        if pl.render_window.GetClassName() not in _OFF_SCREEN_WINDOWS:
+            try:
+                pl.show(title=title)
+            finally:
+                pl.close()
+            return None
+        # DISPLAY is set but VTK could not open it (and fell back to EGL or OSMesa)
+        pl.close()
+        where = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+        warn(f"cannot open a window on the display {where!r}; rendering off screen instead")
+    automatic = False
+    if screenshot is None:
+        if not isinstance(obj, (str, os.PathLike)):
+            raise InputError("there is no display to open a window on (DISPLAY and "
+                             "WAYLAND_DISPLAY are unset, or unusable): pass "
+                             "screenshot='preview.png'")
+        _check_input(Path(os.fspath(obj)))
+        screenshot = default_screenshot_path(obj)
+        automatic = True
+    target = Path(os.fspath(screenshot))
+    try:
+        real = _check_png(target, paths)
+    except InputError as e:
+        if not automatic:
+            raise
+        raise InputError(f"there is no display, and the preview cannot be written beside "
+                         f"the file ({e.message}): pass --screenshot PNG",
+                         file=os.fspath(obj)) from None
+    if meshes is None:
+        meshes = _displays(obj, faces, colors, normals, colorspace, compare)
+        size = _check_size(size, len(meshes))
+    img = _render(meshes, size, show_normals=show_normals, wireframe=wireframe, view=view)
+    _write_png(img, target, real)
+    if automatic:
+        log.info(f"no display: wrote the preview to {target} "
+                 f"(--screenshot PNG chooses the file)")
+    return target
+
+
+def preview_file(path, *, screenshot=None, size=None, compare=None, show_normals: bool = False,
+                 wireframe: bool = False, view="iso") -> Path | None:
+    """:func:`preview` of a file (what ``vbake preview FILE`` runs).
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``.ply``, ``.glb`` or ``.gltf`` file (``.obj``, ``.stl``, ``.off`` are read too).
+    screenshot, size, compare, show_normals, wireframe, view
+        As for :func:`preview`; ``compare`` is a second file.
+
+    Returns
+    -------
+    Path or None
+        The PNG written, or None after a window was closed.
+    """
+    p = Path(os.fspath(path))
+    _check_input(p)
+    if compare is not None:
+        _check_input(Path(os.fspath(compare)))
+    return preview(p, screenshot=screenshot, size=size,
+                   compare=None if compare is None else Path(os.fspath(compare)),
+                   show_normals=show_normals, wireframe=wireframe, view=view)
