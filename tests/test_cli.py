@@ -1,0 +1,148 @@
+"""The command line: exit statuses, one-line errors, files written whole, vertex order."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "samples" / "three_lights" / "scene.toml"
+
+
+def vbake(*args, cwd=None, env=None):
+    e = dict(os.environ)
+    e.update(env or {})
+    return subprocess.run([sys.executable, "-m", "cli", *map(str, args)], capture_output=True,
+                          text=True, cwd=cwd or ROOT, env=e)
+
+
+def assert_one_line_error(r, *needles):
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    errors = [ln for ln in lines if ln.startswith("vbake: error: ")]
+    assert len(errors) == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    for n in needles:
+        assert n in errors[0], (n, errors[0])
+
+
+def test_help_lists_every_command_and_imports_nothing_heavy():
+    r = vbake("--help")
+    assert r.returncode == 0
+    for cmd in ("bake", "normals", "preview", "bench"):
+        assert cmd in r.stdout
+    code = ("import sys; sys.argv=['vbake','--help']\n"
+            "from cli.main import main\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+            "heavy = [m for m in ('pyvista', 'vtk', 'embreex', 'trimesh', 'numba') if m in sys.modules]\n"
+            "print('HEAVY', heavy)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT).stdout
+    assert "HEAVY []" in out
+
+
+@pytest.mark.parametrize("cmd", ["bake", "normals", "preview", "bench"])
+def test_subcommand_help(cmd):
+    r = vbake(cmd, "--help")
+    assert r.returncode == 0 and "usage: vbake " + cmd in r.stdout
+
+
+def test_unknown_command_and_missing_argument_exit_2():
+    assert_one_line_error(vbake("frobnicate"), "frobnicate")
+    assert_one_line_error(vbake("bake", str(SAMPLE)), "-o")
+
+
+def _sphere_file(tmp_path, name="sphere.ply"):
+    m = trimesh.creation.icosphere(subdivisions=2)
+    p = tmp_path / name
+    m.export(p)
+    return p, trimesh.load(p, process=False)
+
+
+def test_normals_command_keeps_vertex_order_and_writes_unit_normals(tmp_path):
+    src, mesh = _sphere_file(tmp_path)
+    out = tmp_path / "out.ply"
+    r = vbake("normals", src, "-o", out)
+    assert r.returncode == 0, r.stderr
+    back = trimesh.load(out, process=False)
+    np.testing.assert_allclose(back.vertices, mesh.vertices, atol=1e-6)
+    n = np.asarray(back.vertex_normals)
+    expected = mesh.vertices / np.linalg.norm(mesh.vertices, axis=1)[:, None]
+    assert np.degrees(np.arccos(np.clip((n * expected).sum(1), -1, 1))).max() < 2.0
+
+
+def test_normals_command_crease_splits_and_says_so(tmp_path):
+    box = trimesh.creation.box()
+    src = tmp_path / "box.ply"
+    box.export(src)
+    out = tmp_path / "box_out.ply"
+    r = vbake("normals", src, "-o", out, "--crease-angle", "30")
+    assert r.returncode == 0, r.stderr
+    assert "split 8 vertices into 24" in r.stderr
+    assert len(trimesh.load(out, process=False).vertices) == 24
+
+
+def test_normals_reports_flipped_faces(tmp_path):
+    m = trimesh.creation.icosphere(subdivisions=2)
+    f = m.faces.copy()
+    f[::2] = f[::2, ::-1]
+    src = tmp_path / "half.ply"
+    trimesh.Trimesh(m.vertices, f, process=False).export(src)
+    r = vbake("normals", src, "-o", tmp_path / "o.ply")
+    assert r.returncode == 0 and "faces wind against their neighbours" in r.stderr
+    assert f"{len(f) // 2} faces" in r.stderr
+
+
+@pytest.mark.parametrize("case", ["missing", "directory", "bad_ext", "crease"])
+def test_normals_bad_input(tmp_path, case):
+    src, _ = _sphere_file(tmp_path)
+    if case == "missing":
+        r = vbake("normals", tmp_path / "nope.ply", "-o", tmp_path / "o.ply")
+        assert_one_line_error(r, "nope.ply")
+    elif case == "directory":
+        r = vbake("normals", tmp_path, "-o", tmp_path / "o.ply")
+        assert_one_line_error(r, str(tmp_path))
+    elif case == "bad_ext":
+        r = vbake("normals", src, "-o", tmp_path / "o.xyz")
+        assert_one_line_error(r, "o.xyz")
+    else:
+        r = vbake("normals", src, "-o", tmp_path / "o.ply", "--crease-angle", "200")
+        assert_one_line_error(r, "--crease-angle")
+    assert not (tmp_path / "o.ply").exists()
+
+
+def test_bake_sample_writes_both_files(tmp_path):
+    glb, ply = tmp_path / "s.glb", tmp_path / "s.ply"
+    r = vbake("bake", SAMPLE, "-o", glb, "-o", ply)
+    assert r.returncode == 0, r.stderr
+    assert glb.stat().st_size > 1000 and ply.stat().st_size > 1000
+    assert "baked" in r.stderr and "vertices" in r.stderr
+    r = vbake("bake", SAMPLE, "-o", tmp_path / "q.glb", "--quiet")
+    assert r.returncode == 0 and r.stderr == ""
+
+
+def test_bake_errors_leave_existing_file_untouched(tmp_path):
+    out = tmp_path / "keep.glb"
+    out.write_bytes(b"precious")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('ambient = [0.2, 0.2]\n[[objects]]\nmesh = "x.ply"\n')
+    assert_one_line_error(vbake("bake", bad, "-o", out), "bad.toml", "ambient")
+    assert out.read_bytes() == b"precious"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml", "keep.glb"]
+
+
+def test_bake_output_path_errors(tmp_path):
+    assert_one_line_error(vbake("bake", SAMPLE, "-o", tmp_path / "o.png"), "o.png")
+    assert_one_line_error(vbake("bake", SAMPLE, "-o", tmp_path / "nodir" / "o.glb"), "nodir")
+    same = tmp_path / "o.glb"
+    assert_one_line_error(vbake("bake", SAMPLE, "-o", same, "-o", same), "twice")
+    assert_one_line_error(vbake("bake", SAMPLE, "-o", SAMPLE.with_name("floor.ply")), "floor.ply")
+    assert not same.exists()
+
+
+def test_bake_missing_scene():
+    assert_one_line_error(vbake("bake", "no_such_scene.toml", "-o", "x.glb"), "no_such_scene.toml")
