@@ -1,0 +1,769 @@
+"""Shadow visibility with Embree (embreex): ``vis`` per vertex and light.
+
+One :class:`ShadowScene` holds the world-space triangles of every object in one
+Embree scene, built once per bake and shared by every light with
+``shadows = true``; every object casts and receives. :func:`visibility` traces
+occlusion rays from the vertices to one light and returns ``vis`` in [0, 1],
+which the lighting equation (``lighting.md``) uses to scale the light's diffuse
+and specular terms, never its ambient.
+
+Rays
+----
+- Point and spot lights: from the vertex to the light's position, stopping
+  ``STOP = 2**-16`` of the way short of it (``tfar = 1 - STOP`` with the
+  direction running to the light), so an occluder beyond the light casts no
+  shadow and a light sitting on a surface is not hidden by that surface.
+  A light inside a closed object is hidden from everything outside it.
+- Directional lights: a ray of unbounded length against the light's direction.
+- Sphere lights (``radius > 0`` and ``samples = N > 1``): ``N`` rays to points on
+  the sphere, stratified uniformly over the solid angle it subtends (a rank-1
+  Fibonacci lattice in the cone of directions, Cranley-Patterson rotated by a
+  hash of the vertex index); each ray stops (as above) at the near side of the sphere.
+  ``vis`` is the fraction that arrives. The sample points depend only on the
+  vertex index and the sample number, so the result is the same bytes on every
+  run, with any chunking and any number of threads. A vertex inside the sphere
+  samples the hemisphere around the direction to the centre.
+- No ray, and ``vis = 1``, where the light cannot contribute diffuse or
+  specular anyway: a zero (or non-finite) normal, a vertex facing away from the
+  light, outside a spot's cone, at the light (as :mod:`bake.lights` decides it),
+  or not in ``need``. "Facing" is the sign of ``dot(n, position - p)`` (or of
+  ``dot(n, -direction)``), which is that of ``dot(n, l)`` up to rounding.
+
+Robustness
+----------
+embreex fixes ``tnear = 0`` and reports the hit on the ray's own triangle (a ray
+from the vertex itself is occluded 99.9% of the time), so the origin must leave
+the surface. The geometry and the lights are recentred and rescaled together,
+in float64, so the triangles fill [-1, 1]; only then are they cast to float32.
+The ray origin is the float32 vertex moved by integer ULPs along its smooth
+normal (which faces the light wherever a ray is traced, so it never needs
+turning), as in Wächter & Binder, "A Fast and Robust Method for Avoiding
+Self-Intersection" (Ray Tracing Gems, 2019, ch. 6): ``int(256 n)`` ULPs per
+coordinate, and ``n / 65536`` for coordinates below 1/32 in magnitude. In the
+[-1, 1] scene that is at most about 3e-5 of the half-size per coordinate: an
+occluder closer than that to the surface is missed; float32's rounding at the
+vertex is a hundred times smaller. Because the offset is relative to the
+normalised scene, the answer does not change when the scene is scaled or moved.
+
+Where the smooth normal faces the light but a neighbouring triangle does not (the
+shadow terminator), the ray still clears the surface: on a convex surface the
+normal is a positive mix of the normals of the triangles around the vertex, so
+one of them faces the light and the ray leaves every one of their planes' far
+sides for good. The tests count zero false shadows on spheres, boxes, cylinders,
+cones and capsules, with smooth normals and with split (face) normals, at scales
+1, 1e-3, 1e3 and moved by 1e5. (Near a sharp concave or saddle vertex the offset,
+being per coordinate, can tilt away from ``n``; there the result is what a point
+3e-5 off the surface sees.)
+
+The Embree scene uses its robust mode (watertight triangle tests): without it,
+rays through the shared edges of an occluder slip through (measured: 47 of 2401
+shadowed vertices leaked under a tessellated sheet).
+
+Speed
+-----
+The vertices are first put in trace order: kept as they are when consecutive
+vertices mostly lie in the same cell of a 16^3 grid, otherwise sorted by cell
+(Morton order, a counting sort) - on a mesh with an incoherent vertex order
+(trimesh's icosphere) that makes Embree's own tracing about 1.15 times faster. Ray
+set-up is a compiled (numba, ``nogil``) kernel per chunk of vertices; the chunks
+run on a thread pool, each setting up its rays, tracing them with Embree's
+``OCCLUDED`` query (``EmbreeScene.run`` releases the GIL) and reducing them to
+``vis``. See ``benchmarks/bench_shadows.py``.
+
+Examples
+--------
+>>> import numpy as np
+>>> from bake.lights import PointLight
+>>> plane = (np.array([[-1., -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]]), np.array([[0, 1, 2], [0, 2, 3]]))
+>>> roof = (np.array([[-.25, -.25, 1], [.25, -.25, 1], [.25, .25, 1], [-.25, .25, 1]]), np.array([[0, 1, 2], [0, 2, 3]]))
+>>> scene = ShadowScene([plane, roof])
+>>> pts = np.array([[0.0, 0.0, 0.0], [0.9, 0.9, 0.0]])
+>>> vis = visibility(scene, pts, np.array([[0., 0, 1], [0, 0, 1]]), PointLight(position=(0, 0, 2), shadows=True))
+>>> vis.tolist()
+[0.0, 1.0]
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+from typing import Callable, NamedTuple, Sequence
+
+import numpy as np
+
+__all__ = [
+    "ShadowScene", "visibility", "visibility_all", "shadow_rays", "ShadowRays",
+    "StderrProgress", "STOP", "TFAR", "ORIGIN_INT_SCALE", "ORIGIN_FLOAT_SCALE", "ORIGIN_THRESHOLD",
+]
+
+# Wächter & Binder's constants, applied in the [-1, 1] normalised scene.
+ORIGIN_INT_SCALE = 256.0          # ULPs per unit of normal
+ORIGIN_FLOAT_SCALE = 1.0 / 65536  # fixed offset for coordinates near zero
+ORIGIN_THRESHOLD = 1.0 / 32       # "near zero"
+# Rays to a point/spot/sphere light end at ``tfar = 1 - STOP`` of the way there:
+# short of the light by far more than float32's rounding of their direction.
+STOP = 2.0 ** -16
+TFAR = 1.0 - STOP                 # exact in float32
+
+_KIND_DIRECTIONAL, _KIND_POINT, _KIND_SPOT = 0, 1, 2
+_RAYS_PER_CHUNK = 65536           # at most this many rays set up per chunk
+_MIN_RAYS_PER_CHUNK = 8192        # at least (unless the pass is smaller)
+_MIN_RAYS_THREADED = 65536        # smaller passes run on the calling thread
+_ORDER_BITS = 4                   # trace order: cells of a 16^3 grid, in Morton order
+_MIN_CHUNKS = 64                  # chunks per pass (load balance, progress)
+
+
+# --------------------------------------------------------------------------- kernels
+# Plain Python here; compiled with numba on first use (numba is imported lazily
+# so that ``import bake.shadows`` stays cheap).
+
+def _setup_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
+              centre, scale, seed, out_o, out_d, out_v):
+    """Rays for vertices ``order[a:b]``. Returns (vertices with rays, rays).
+
+    P, Nrm : (n, 3) float64 world points and unit normals.
+    order : (m,) int64 vertex indices, in the order to trace them.
+    lw : (3,) world light vector (``l`` for directional, position otherwise).
+    tn : (3,) the light's position in the normalised scene.
+    out_o, out_d : (cap * samples, 3) float32; out_v : (cap,) int64.
+    """
+    kv = 0
+    kr = 0
+    lx, ly, lz = lw[0], lw[1], lw[2]
+    tx, ty, tz = tn[0], tn[1], tn[2]
+    ax, ay, az = axis[0], axis[1], axis[2]
+    cx, cy, cz = centre[0], centre[1], centre[2]
+    pm_light = max(abs(lx), max(abs(ly), abs(lz)))
+    at_light = 8.0 * 2.220446049250313e-16
+    cc2 = cos_cut * cos_cut
+    inv_s = 1.0 / samples
+    golden = 0.6180339887498949
+    two_pi = 2.0 * math.pi
+    fs = np.float32(ORIGIN_FLOAT_SCALE)    # Wächter & Binder's float_scale
+    small = np.float32(ORIGIN_THRESHOLD)   # their origin()
+    ks = ORIGIN_INT_SCALE                  # their int_scale
+    for j in range(a, b):
+        i = order[j]
+        nx = Nrm[i, 0]
+        ny = Nrm[i, 1]
+        nz = Nrm[i, 2]
+        nn = nx * nx + ny * ny + nz * nz
+        if not (nn > 0.25 and nn < 4.0):   # zero or non-finite normal (they are unit or 0)
+            continue
+        px = P[i, 0]
+        py = P[i, 1]
+        pz = P[i, 2]
+        # the tests bake.lights makes (facing: the sign of dot(n, l) is that of dot(n, d))
+        if kind == 0:
+            if not (nx * lx + ny * ly + nz * lz > 0.0):
+                continue                       # facing away
+        else:
+            dx = lx - px
+            dy = ly - py
+            dz = lz - pz
+            if not (nx * dx + ny * dy + nz * dz > 0.0):
+                continue                       # facing away
+            d2 = dx * dx + dy * dy + dz * dz
+            pm = max(max(abs(px), max(abs(py), abs(pz))), pm_light) * at_light
+            if not (d2 > pm * pm):
+                continue                       # at the light
+            if kind == 2:
+                # c = dot(-l, axis) >= cos_cut with l = d / |d|, without the division
+                c = -(dx * ax + dy * ay + dz * az)
+                if cos_cut >= 0.0:
+                    if not (c >= 0.0 and c * c >= cc2 * d2):
+                        continue               # outside the cone
+                elif not (c >= 0.0 or c * c <= cc2 * d2):
+                    continue
+        # origin: the float32 normalised vertex moved by integer ULPs along n
+        # (Wächter & Binder 2019: int_scale 256, float_scale 1/65536, origin 1/32)
+        o0 = np.float32((px - cx) * scale)
+        o1 = np.float32((py - cy) * scale)
+        o2 = np.float32((pz - cz) * scale)
+        if abs(o0) < small:
+            o0 = o0 + np.float32(nx) * fs
+        else:
+            b0 = o0.view(np.int32)
+            of = np.int32(ks * nx)
+            o0 = np.int32(b0 - of if o0 < 0 else b0 + of).view(np.float32)
+        if abs(o1) < small:
+            o1 = o1 + np.float32(ny) * fs
+        else:
+            b1 = o1.view(np.int32)
+            of = np.int32(ks * ny)
+            o1 = np.int32(b1 - of if o1 < 0 else b1 + of).view(np.float32)
+        if abs(o2) < small:
+            o2 = o2 + np.float32(nz) * fs
+        else:
+            b2 = o2.view(np.int32)
+            of = np.int32(ks * nz)
+            o2 = np.int32(b2 - of if o2 < 0 else b2 + of).view(np.float32)
+        if kind == 0:
+            out_o[kr, 0] = o0
+            out_o[kr, 1] = o1
+            out_o[kr, 2] = o2
+            out_d[kr, 0] = lx
+            out_d[kr, 1] = ly
+            out_d[kr, 2] = lz
+            out_v[kv] = i
+            kv += 1
+            kr += 1
+            continue
+        # to the light (the ray's tfar, 1 - STOP, stops it just short)
+        wx = tx - np.float64(o0)
+        wy = ty - np.float64(o1)
+        wz = tz - np.float64(o2)
+        if samples == 1:
+            out_o[kr, 0] = o0
+            out_o[kr, 1] = o1
+            out_o[kr, 2] = o2
+            out_d[kr, 0] = wx
+            out_d[kr, 1] = wy
+            out_d[kr, 2] = wz
+            out_v[kv] = i
+            kv += 1
+            kr += 1
+            continue
+        D = math.sqrt(wx * wx + wy * wy + wz * wz)
+        if not (D > 0.0):
+            continue
+        wx /= D
+        wy /= D
+        wz /= D
+        # orthonormal basis around w (Duff et al. 2017)
+        sg = 1.0 if wz >= 0.0 else -1.0
+        aa = -1.0 / (sg + wz)
+        bb = wx * wy * aa
+        e1x = 1.0 + sg * wx * wx * aa
+        e1y = sg * bb
+        e1z = -sg * wx
+        e2x = bb
+        e2y = sg + wy * wy * aa
+        e2z = -wy
+        # the cone of directions the sphere subtends (the hemisphere if inside it)
+        inside = not (D > radius)
+        if inside:
+            cmin = 0.0
+        else:
+            sa = radius / D
+            cmin = math.sqrt(max(0.0, 1.0 - sa * sa))
+        # per-vertex Cranley-Patterson rotation from a hash of (vertex index, seed): splitmix64
+        z = np.uint64(i) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(seed)
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z = z ^ (z >> np.uint64(31))
+        r1 = np.float64(z >> np.uint64(40)) * (1.0 / 16777216.0)
+        r2 = np.float64((z >> np.uint64(8)) & np.uint64(0xFFFFFF)) * (1.0 / 16777216.0)
+        for k in range(samples):
+            # a rank-1 (Fibonacci) lattice in [0, 1)^2, rotated
+            u = (k + 0.5) * inv_s + r1
+            u -= math.floor(u)
+            v = k * golden + r2
+            v -= math.floor(v)
+            ct = 1.0 - u * (1.0 - cmin)        # uniform in solid angle over the cone
+            st = math.sqrt(max(0.0, 1.0 - ct * ct))
+            ph = two_pi * v
+            cp = st * math.cos(ph)
+            sp = st * math.sin(ph)
+            dx = cp * e1x + sp * e2x + ct * wx
+            dy = cp * e1y + sp * e2y + ct * wy
+            dz = cp * e1z + sp * e2z + ct * wz
+            # distance along it to the sphere: the near side, or the way out if inside
+            sq = math.sqrt(max(0.0, radius * radius - D * D * st * st))
+            t = D * ct + sq if inside else D * ct - sq
+            out_o[kr, 0] = o0
+            out_o[kr, 1] = o1
+            out_o[kr, 2] = o2
+            out_d[kr, 0] = dx * t
+            out_d[kr, 1] = dy * t
+            out_d[kr, 2] = dz * t
+            kr += 1
+        out_v[kv] = i
+        kv += 1
+    return kv, kr
+
+
+def _cell_code_py(P, i, cx, cy, cz, scale, half, side, spread):
+    """Morton code of the grid cell of vertex i."""
+    gx = int(min(max(((P[i, 0] - cx) * scale + 1.0) * half, 0.0), side - 1.0))
+    gy = int(min(max(((P[i, 1] - cy) * scale + 1.0) * half, 0.0), side - 1.0))
+    gz = int(min(max(((P[i, 2] - cz) * scale + 1.0) * half, 0.0), side - 1.0))
+    return spread[gx] | (spread[gy] << 1) | (spread[gz] << 2)
+
+
+_cell_code = _cell_code_py
+
+
+def _order_py(P, need, use_need, centre, scale, bits, spread):
+    """The vertices to consider (all, or those in ``need``) in the order to trace them.
+
+    Each vertex has the Morton code of its cell in a ``2**bits`` grid over the
+    normalised scene. If consecutive vertices mostly share a cell (judged on every
+    8th pair: the vertex order is already coherent) the order is kept; otherwise
+    the vertices are sorted by cell with a stable counting sort (vertex order
+    within a cell). Either way rays from nearby vertices run one after another and
+    on the same thread, which keeps Embree's caches warm.
+    ``spread`` : (2**bits,) int64, the bits of i spread to every third bit.
+    """
+    n = P.shape[0]
+    side = 1 << bits
+    ncell = 1 << (3 * bits)
+    half = 0.5 * side
+    cx, cy, cz = centre[0], centre[1], centre[2]
+    pairs = 0
+    changes = 0
+    for i in range(0, n - 1, 8):
+        pairs += 1
+        if _cell_code(P, i, cx, cy, cz, scale, half, side, spread) != \
+                _cell_code(P, i + 1, cx, cy, cz, scale, half, side, spread):
+            changes += 1
+    if changes * 16 <= pairs:           # coherent already: keep the vertex order
+        m = 0
+        for i in range(n):
+            if not use_need or need[i]:
+                m += 1
+        order = np.empty(m, np.int64)
+        k = 0
+        for i in range(n):
+            if not use_need or need[i]:
+                order[k] = i
+                k += 1
+        return order
+    code = np.empty(n, np.int64)
+    count = np.zeros(ncell + 1, np.int64)
+    m = 0
+    for i in range(n):
+        if use_need and not need[i]:
+            code[i] = -1
+            continue
+        c = _cell_code(P, i, cx, cy, cz, scale, half, side, spread)
+        code[i] = c
+        count[c + 1] += 1
+        m += 1
+    for c in range(ncell):
+        count[c + 1] += count[c]
+    order = np.empty(m, np.int64)
+    for i in range(n):
+        c = code[i]
+        if c >= 0:
+            order[count[c]] = i
+            count[c] += 1
+    return order
+
+
+def _spread_bits(bits: int) -> np.ndarray:
+    out = np.zeros(1 << bits, np.int64)
+    for g in range(1 << bits):
+        out[g] = sum(((g >> b) & 1) << (3 * b) for b in range(bits))
+    return out
+
+
+def _reduce_py(res, vidx, kv, samples, vis):
+    """vis[vidx[j]] = fraction of rays j*samples .. (j+1)*samples-1 not occluded."""
+    for j in range(kv):
+        c = 0
+        for k in range(samples):
+            if res[j * samples + k] == -1:
+                c += 1
+        vis[vidx[j]] = np.float32(c / samples)
+    return 0
+
+
+_K = None
+
+
+def _kernels():
+    """Compile (or load from numba's disk cache) the kernels, once."""
+    global _K
+    if _K is None:
+        import numba as nb
+
+        global _cell_code  # compiled first: _order_py calls it by this global name
+        _cell_code = nb.njit(cache=True, nogil=True)(_cell_code_py)
+        setup = nb.njit(cache=True, nogil=True)(_setup_py)
+        reduce = nb.njit(cache=True, nogil=True)(_reduce_py)
+        order = nb.njit(cache=True, nogil=True)(_order_py)
+        _K = (setup, reduce, order)
+    return _K
+
+
+# --------------------------------------------------------------------------- scene
+
+class ShadowScene:
+    """One Embree scene over the world-space triangles of every object, built once per bake.
+
+    Parameters
+    ----------
+    meshes : sequence of (vertices (n, 3) float64 world, faces (m, 3) int)
+        Every object's triangles; all of them cast (and receive) shadows.
+    robust : bool
+        Embree's robust (watertight) mode; default True. Without it a ray through
+        an occluder's shared edge or vertex may slip through.
+
+    Attributes
+    ----------
+    build_seconds : float
+        Wall time to normalise, copy and commit the geometry (the BVH build).
+    centre : (3,) float64, scale : float
+        The normalisation ``q = (p - centre) * scale`` that puts the triangles in [-1, 1].
+    n_triangles : int
+    """
+
+    def __init__(self, meshes: Sequence, *, robust: bool = True):
+        t0 = time.perf_counter()
+        verts, faces, off = [], [], 0
+        for k, m in enumerate(meshes):
+            v, f = m
+            v = np.asarray(v, dtype=np.float64)
+            f = np.asarray(f)
+            if v.ndim != 2 or v.shape[1] != 3:
+                raise ValueError(f"mesh {k}: vertices must be (n, 3), got {v.shape}")
+            if f.size == 0:
+                f = np.zeros((0, 3), np.int64)
+            if f.ndim != 2 or f.shape[1] != 3 or not np.issubdtype(f.dtype, np.integer):
+                raise ValueError(f"mesh {k}: faces must be (m, 3) integers, got {f.shape} {f.dtype}")
+            if not np.all(np.isfinite(v)):
+                raise ValueError(f"mesh {k}: vertices must be finite")
+            if len(f) and (f.min() < 0 or f.max() >= len(v)):
+                raise ValueError(f"mesh {k}: face index out of range")
+            verts.append(v)
+            faces.append(f.astype(np.int64) + off)
+            off += len(v)
+        V = np.concatenate(verts) if verts else np.zeros((0, 3))
+        F = np.concatenate(faces) if faces else np.zeros((0, 3), np.int64)
+        if len(V) >= 2**31:
+            raise ValueError("too many vertices for Embree (2**31)")
+        if len(V):
+            lo, hi = V.min(axis=0), V.max(axis=0)
+            centre = 0.5 * (lo + hi)
+            half = float(0.5 * np.max(hi - lo))
+        else:
+            centre, half = np.zeros(3), 0.0
+        if not (half > 0.0 and np.isfinite(half)):
+            half = 1.0
+        self.centre = centre
+        self.scale = 1.0 / half
+        self.n_triangles = int(len(F))
+        self.robust = bool(robust)
+        self._embree = None
+        self._mesh = None
+        if len(F):
+            from embreex import mesh_construction, rtcore_scene
+
+            # plain C-contiguous arrays (embreex copies element by element)
+            Vn = np.ascontiguousarray((V - centre) * self.scale, dtype=np.float32)
+            Fi = np.ascontiguousarray(F, dtype=np.int32)
+            sc = rtcore_scene.EmbreeScene(robust=self.robust)
+            self._mesh = mesh_construction.TriangleMesh(sc, Vn, Fi)  # keep the geometry's owner
+            # commit now (run() commits on first use; not from several threads at once)
+            sc.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32),
+                   query="OCCLUDED")
+            self._embree = sc
+        self.build_seconds = time.perf_counter() - t0
+
+    def normalise_points(self, p: np.ndarray) -> np.ndarray:
+        """(k, 3) float64 world -> the normalised scene (float64)."""
+        return (np.asarray(p, dtype=np.float64) - self.centre) * self.scale
+
+    def occluded(self, origins: np.ndarray, directions: np.ndarray, tfar=None) -> np.ndarray:
+        """Raw Embree ``OCCLUDED`` query in the normalised scene: (k,) bool.
+
+        ``origins``, ``directions`` : (k, 3) float32 C-contiguous; ``tfar`` None
+        (unbounded) or a float (in units of the direction's length).
+        """
+        k = len(origins)
+        if self._embree is None or k == 0:
+            return np.zeros(k, bool)
+        dists = None if tfar is None or not np.isfinite(tfar) else np.full(k, tfar, np.float32)
+        return self._embree.run(origins, directions, dists=dists, query="OCCLUDED") != -1
+
+
+# --------------------------------------------------------------------------- light parameters
+
+def _light_params(scene: ShadowScene, light):
+    from .lights import DirectionalLight, SpotLight
+
+    if isinstance(light, DirectionalLight):
+        kind = _KIND_DIRECTIONAL
+        lw = -light.unit_direction
+        tn = np.zeros(3)
+        axis = np.zeros(3)
+        cos_cut = -2.0
+        radius, samples = 0.0, 1
+    else:
+        kind = _KIND_SPOT if isinstance(light, SpotLight) else _KIND_POINT
+        lw = np.asarray(light.position, dtype=np.float64)
+        tn = (lw - scene.centre) * scene.scale
+        axis = light.unit_direction if kind == _KIND_SPOT else np.zeros(3)
+        cos_cut = light.cos_cutoff if kind == _KIND_SPOT else -2.0
+        radius = float(light.radius) * scene.scale
+        samples = int(light.samples) if (light.radius > 0 and light.samples > 1) else 1
+        radius = radius if samples > 1 else 0.0
+    return (kind, np.ascontiguousarray(lw, np.float64), np.ascontiguousarray(tn, np.float64),
+            np.ascontiguousarray(axis, np.float64), float(cos_cut), float(radius), samples)
+
+
+def _check_inputs(points, normals, need):
+    P = np.ascontiguousarray(points, dtype=np.float64)
+    N = np.ascontiguousarray(normals, dtype=np.float64)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise ValueError(f"points must be (n, 3), got {P.shape}")
+    if N.shape != P.shape:
+        raise ValueError(f"normals must be {P.shape}, got {N.shape}")
+    if need is None:
+        nd, use = np.zeros(1, bool), False
+    else:
+        nd = np.ascontiguousarray(need, dtype=bool)
+        if nd.shape != (len(P),):
+            raise ValueError(f"need must be ({len(P)},), got {nd.shape}")
+        use = True
+    return P, N, nd, use
+
+
+class ShadowRays(NamedTuple):
+    """The rays one pass traces, in the scene's normalised space.
+
+    origins, directions : (k, 3) float32; a ray is ``o + t d`` for ``0 <= t <= tfar``.
+    tfar : float (``TFAR = 1 - 2**-16`` for point/spot/sphere lights, inf for directional).
+    vertex : (k // samples,) int64, the vertex of each group of ``samples`` rays.
+    samples : int
+    """
+    origins: np.ndarray
+    directions: np.ndarray
+    tfar: float
+    vertex: np.ndarray
+    samples: int
+
+
+def shadow_rays(scene: ShadowScene, points, normals, light, *, need=None,
+                order: str = "vertex") -> ShadowRays:
+    """The occlusion rays :func:`visibility` traces, all at once (for tests and benchmarks).
+
+    ``order="vertex"``: in vertex order; ``"trace"``: in the order visibility traces them
+    (vertices sorted by grid cell, see ``_order_py``).
+    """
+    P, N, nd, use = _check_inputs(points, normals, need)
+    setup, _, order_k = _kernels()
+    kind, lw, tn, axis, cos_cut, radius, S = _light_params(scene, light)
+    if order == "trace":
+        idx = order_k(P, nd, use, scene.centre, scene.scale, _ORDER_BITS, _SPREAD)
+    elif order == "vertex":
+        idx = np.flatnonzero(nd) if use else np.arange(len(P))
+    else:
+        raise ValueError(f"order must be 'vertex' or 'trace', got {order!r}")
+    m = len(idx)
+    o = np.empty((m * S, 3), np.float32)
+    d = np.empty((m * S, 3), np.float32)
+    v = np.empty(m, np.int64)
+    kv, kr = setup(P, N, idx, 0, m, kind, lw, tn, axis, cos_cut, radius, S,
+                   scene.centre, scene.scale, _SEED, o, d, v)
+    return ShadowRays(o[:kr].copy(), d[:kr].copy(), math.inf if kind == _KIND_DIRECTIONAL else TFAR,
+                      v[:kv].copy(), S)
+
+
+_SEED = 0x5DEECE66D
+_SPREAD = _spread_bits(_ORDER_BITS)
+
+
+def _default_threads() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+_POOLS: dict = {}
+_POOLS_LOCK = None
+_TLS = None
+
+
+def _pool(nthreads: int):
+    """A thread pool of ``nthreads`` workers, made once and kept (threads are reused)."""
+    global _POOLS_LOCK
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    if _POOLS_LOCK is None:
+        _POOLS_LOCK = threading.Lock()
+    with _POOLS_LOCK:
+        ex = _POOLS.get(nthreads)
+        if ex is None:
+            ex = _POOLS[nthreads] = ThreadPoolExecutor(max_workers=nthreads,
+                                                       thread_name_prefix="vbake-shadows")
+        return ex
+
+
+def _buffers(rays: int, verts: int):
+    """Per-thread ray buffers, reused from chunk to chunk (no fresh pages per chunk)."""
+    global _TLS
+    import threading
+
+    if _TLS is None:
+        _TLS = threading.local()
+    b = getattr(_TLS, "b", None)
+    if b is None or len(b[0]) < rays or len(b[2]) < verts:
+        b = _TLS.b = (np.empty((rays, 3), np.float32), np.empty((rays, 3), np.float32),
+                      np.empty(verts, np.int64))
+    return b
+
+
+def visibility(scene: ShadowScene, points, normals, light, *, need=None,
+               progress: Callable[[int, int], None] | None = None,
+               threads: int | None = None, stats: dict | None = None) -> np.ndarray:
+    """Fraction of ``light`` that reaches each vertex.
+
+    Parameters
+    ----------
+    scene : ShadowScene
+    points : (n, 3) float64
+        World vertex positions.
+    normals : (n, 3) float64
+        World unit smooth normals (zero = invalid).
+    light : DirectionalLight | PointLight | SpotLight
+        Traced whatever its ``shadows`` flag says (the caller decides).
+    need : (n,) bool, optional
+        The vertices the caller wants (default all); the others get 1.
+    progress : callable(done, total), optional
+        Called from the calling thread as chunks of vertices finish (``done``
+        and ``total`` count vertices), last with ``done == total``. See
+        :class:`StderrProgress` for a display that appears after one second.
+    threads : int, optional
+        Worker threads (default: the CPUs this process may use). The result
+        does not depend on it.
+    stats : dict, optional
+        Filled with ``rays``, ``vertices`` (traced), ``samples``, ``chunks``,
+        ``seconds`` for this call.
+
+    Returns
+    -------
+    vis : (n,) float32 in [0, 1]
+        1 where no ray was traced (see the module docstring).
+    """
+    t0 = time.perf_counter()
+    P, N, nd, use = _check_inputs(points, normals, need)
+    n = len(P)
+    vis = np.ones(n, np.float32)
+    kind, lw, tn, axis, cos_cut, radius, S = _light_params(scene, light)
+    info = {"rays": 0, "vertices": 0, "samples": S, "chunks": 0, "seconds": 0.0}
+    if scene._embree is None or n == 0:
+        if progress is not None:
+            m = int(np.count_nonzero(nd)) if use else n
+            progress(m, m)
+        if stats is not None:
+            info["seconds"] = time.perf_counter() - t0
+            stats.update(info)
+        return vis
+    setup, reduce, order_k = _kernels()
+    nthreads = _default_threads() if threads is None else max(1, int(threads))
+    order = order_k(P, nd, use, scene.centre, scene.scale, _ORDER_BITS, _SPREAD)
+    m_all = len(order)
+    lo = max(64, _MIN_RAYS_PER_CHUNK // S)
+    hi = max(lo, _RAYS_PER_CHUNK // S)
+    per = min(max(-(-m_all // _MIN_CHUNKS), lo), hi)   # vertices per chunk
+    bounds = [(a, min(m_all, a + per)) for a in range(0, m_all, per)]
+    emb = scene._embree
+    tfar1 = np.full(per * S, TFAR, np.float32) if kind != _KIND_DIRECTIONAL else None
+    centre = np.ascontiguousarray(scene.centre, np.float64)
+    sc = scene.scale
+
+    def work(ab):
+        a, b = ab
+        m = b - a
+        o, d, vi = _buffers(per * S, per)
+        kv, kr = setup(P, N, order, a, b, kind, lw, tn, axis, cos_cut, radius, S,
+                       centre, sc, _SEED, o, d, vi)
+        if kr:
+            res = emb.run(o[:kr], d[:kr], dists=None if tfar1 is None else tfar1[:kr],
+                          query="OCCLUDED")
+            reduce(res, vi, kv, S, vis)
+        return m, kv, kr
+
+    done = 0
+    if progress is not None:
+        progress(0, m_all)
+    if nthreads == 1 or len(bounds) == 1 or m_all * S < _MIN_RAYS_THREADED:
+        results = []
+        for ab in bounds:
+            r = work(ab)
+            results.append(r)
+            done += r[0]
+            if progress is not None:
+                progress(done, m_all)
+    else:
+        from concurrent.futures import as_completed
+
+        results = []
+        futs = [_pool(nthreads).submit(work, ab) for ab in bounds]
+        for f in as_completed(futs):
+            r = f.result()
+            results.append(r)
+            done += r[0]
+            if progress is not None:
+                progress(done, m_all)
+    info["vertices"] = int(sum(r[1] for r in results))
+    info["rays"] = int(sum(r[2] for r in results))
+    info["chunks"] = len(bounds)
+    info["seconds"] = time.perf_counter() - t0
+    if stats is not None:
+        stats.update(info)
+    return vis
+
+
+def visibility_all(scene: ShadowScene, points, normals, lights, *, need=None,
+                   progress: Callable[[int, int], None] | None = None,
+                   threads: int | None = None, stats: list | None = None) -> np.ndarray:
+    """``vis`` for several lights: (n, L) float32; a column of ones where ``shadows`` is off.
+
+    ``progress(done, total)`` counts vertices over all shadowed lights;
+    ``stats``, if given, is a list that receives one dict per light (empty for
+    lights without shadows).
+    """
+    P = np.asarray(points, dtype=np.float64)
+    n = len(P)
+    out = np.ones((n, len(lights)), np.float32)
+    m = n if need is None else int(np.count_nonzero(need))
+    total = m * sum(1 for li in lights if getattr(li, "shadows", False))
+    base = 0
+    for i, li in enumerate(lights):
+        st = {}
+        if getattr(li, "shadows", False):
+            cb = None if progress is None else (lambda d, t, b=base: progress(b + d, total))
+            out[:, i] = visibility(scene, P, normals, li, need=need, progress=cb,
+                                   threads=threads, stats=st)
+            base += m
+        if stats is not None:
+            stats.append(st)
+    return out
+
+
+class StderrProgress:
+    """A ``progress(done, total)`` callable that draws a bar on stderr once a pass
+    has taken more than ``delay`` seconds (so quick passes print nothing).
+
+    >>> p = StderrProgress(delay=1e9); p(0, 10); p(10, 10)
+    """
+
+    def __init__(self, label: str = "shadows", delay: float = 1.0, stream=None):
+        self.label = label
+        self.delay = delay
+        self.stream = stream
+        self._t0 = None
+        self._drawn = False
+
+    def __call__(self, done: int, total: int) -> None:
+        import sys
+
+        now = time.perf_counter()
+        if self._t0 is None or done == 0:
+            self._t0, self._drawn = now, False
+        if now - self._t0 < self.delay and not self._drawn:
+            return
+        s = self.stream or sys.stderr
+        frac = 1.0 if total <= 0 else min(1.0, done / total)
+        s.write(f"\r{self.label}: [{'#' * int(30 * frac):<30}] {100 * frac:5.1f}%  "
+                f"{now - self._t0:6.1f} s")
+        self._drawn = True
+        if done >= total:
+            s.write("\n")
+            self._t0, self._drawn = None, False
+        s.flush()

@@ -1,0 +1,614 @@
+"""Tests for bake/shadows.py: the Embree shadow pass (issue #4).
+
+Every geometric test runs on the scene as built, scaled by 1e-3 and 1e3, and
+translated by 1e5, and must give exact counts: zero false shadows ("acne") and
+zero leaks. No test is timed (speed: benchmarks/bench_shadows.py).
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import normals
+from bake.lights import DirectionalLight, PointLight, SpotLight
+from bake.shadows import (ShadowScene, StderrProgress, shadow_rays, visibility,
+                          visibility_all)
+
+# (scale, translation): p' = scale * p + translation
+FRAMES = [
+    pytest.param(1.0, 0.0, id="unit"),
+    pytest.param(1e-3, 0.0, id="scale1e-3"),
+    pytest.param(1e3, 0.0, id="scale1e3"),
+    pytest.param(1.0, 1e5, id="moved1e5"),
+]
+T_DIR = np.array([1.0, -0.6, 0.8])  # translation direction (times the amount)
+
+
+# --------------------------------------------------------------------------- geometry
+
+def icosphere(sub, radius=1.0, centre=(0.0, 0.0, 0.0)):
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=sub, radius=radius)
+    return np.array(m.vertices, dtype=np.float64) + np.asarray(centre), np.array(m.faces)
+
+
+def rect(x0, x1, y0, y1, z, nx, ny, up=True):
+    """A grid of (nx-1)(ny-1)*2 triangles at height z, facing +z (or -z)."""
+    x = np.linspace(x0, x1, nx)
+    y = np.linspace(y0, y1, ny)
+    X, Y = np.meshgrid(x, y, indexing="ij")
+    V = np.stack([X.ravel(), Y.ravel(), np.full(X.size, float(z))], axis=1)
+    idx = np.arange(nx * ny).reshape(nx, ny)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    F = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    return V, (F if up else F[:, ::-1])
+
+
+def box(lo, hi):
+    """A closed axis-aligned box, outward-facing, 12 triangles."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    V = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    F = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    return V, F
+
+
+class Frame:
+    """Moves a scene (geometry and lights together) by p' = s p + t."""
+
+    def __init__(self, s, t):
+        self.s = float(s)
+        self.t = float(t) * T_DIR
+
+    def p(self, x):
+        return self.s * np.asarray(x, dtype=np.float64) + self.t
+
+    def mesh(self, m):
+        return self.p(m[0]), m[1]
+
+    def light(self, li):
+        if isinstance(li, DirectionalLight):
+            return li
+        kw = dict(position=tuple(self.p(li.position)), radius=li.radius * self.s,
+                  samples=li.samples, shadows=li.shadows)
+        if isinstance(li, SpotLight):
+            return SpotLight(direction=li.direction, cutoff=li.cutoff, **kw)
+        return PointLight(**kw)
+
+
+def build(frame, meshes):
+    """World meshes, stacked points and smooth normals, and the ShadowScene."""
+    world = [frame.mesh(m) for m in meshes]
+    P = np.concatenate([v for v, _ in world])
+    N = np.concatenate([normals.vertex_normals(v, f)[0] for v, f in world])
+    return world, P, N, ShadowScene(world)
+
+
+def facing(P, N, light):
+    l, _, ok = light.to_light(P)
+    return ok & (np.einsum("ij,ij->i", N, l) > 0) & (light.spot(l) > 0)
+
+
+def seg_sphere_distance(x, target, centre, directional):
+    """Distance from ``centre`` to the segment x -> target (or the ray x + t*target)."""
+    d = target[None, :] if directional else target[None, :] - x
+    w = centre[None, :] - x
+    t = np.einsum("ij,ij->i", w, d) / np.einsum("ij,ij->i", d, d)
+    t = np.maximum(t, 0.0) if directional else np.clip(t, 0.0, 1.0)
+    return np.linalg.norm(x + t[:, None] * d - centre[None, :], axis=1)
+
+
+# --------------------------------------------------------------------------- import
+
+def test_import_is_cheap():
+    code = ("import sys, bake.shadows; "
+            "print(int('embreex' in sys.modules), int('numba' in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["0", "0"]
+
+
+# --------------------------------------------------------------------------- acne
+
+SPHERE_LIGHTS = [
+    PointLight(position=(3.0, 2.0, 1.0), shadows=True),
+    PointLight(position=(0.0, 0.0, 1.001), shadows=True),     # almost on the surface
+    PointLight(position=(-0.3, 1.2, -0.2), shadows=True),
+    PointLight(position=(40.0, -70.0, 20.0), shadows=True),
+    DirectionalLight(direction=(-0.3, -1.0, 0.2), shadows=True),
+    DirectionalLight(direction=(0.0, 0.0, -1.0), shadows=True),
+    SpotLight(position=(0.0, 3.0, 0.0), direction=(0.0, -1.0, 0.0), cutoff=25.0, shadows=True),
+]
+
+
+@pytest.mark.parametrize("s,t", FRAMES)
+@pytest.mark.parametrize("sub", [1, 3, 5])
+def test_sphere_lit_from_outside_has_no_false_shadow(s, t, sub):
+    fr = Frame(s, t)
+    _, P, N, scene = build(fr, [icosphere(sub)])
+    total = 0
+    for li in SPHERE_LIGHTS:
+        L = fr.light(li)
+        st = {}
+        vis = visibility(scene, P, N, L, stats=st)
+        f = facing(P, N, L)
+        assert st["vertices"] == f.sum()
+        assert np.count_nonzero(vis[f] < 1) == 0, (type(L).__name__, L)
+        total += f.sum()
+    assert total > 0
+
+
+def _flat(v, f):
+    """Per-face normals on split vertices (a hard-edged model)."""
+    V = v[f].reshape(-1, 3)
+    n = np.cross(V[1::3] - V[0::3], V[2::3] - V[0::3])
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    return V, np.arange(len(V)).reshape(-1, 3), np.repeat(n, 3, axis=0)
+
+
+@pytest.mark.parametrize("s,t", FRAMES)
+@pytest.mark.parametrize("shading", ["smooth", "flat"])
+def test_convex_solids_have_no_false_shadow(s, t, shading):
+    # boxes, cylinders, cones: smooth normals averaged across hard edges, or split
+    # vertices with face normals (the offset then runs along one face, past the
+    # edge of its neighbour)
+    import trimesh
+
+    solids = [trimesh.creation.box(extents=(1.0, 2.0, 0.5)),
+              trimesh.creation.cylinder(radius=0.5, height=2.0, sections=24),
+              trimesh.creation.cone(radius=1.0, height=1.0, sections=16),
+              trimesh.creation.capsule(height=1.0, radius=0.4, count=[12, 12])]
+    fr = Frame(s, t)
+    rng = np.random.default_rng(7)
+    total = 0
+    for m in solids:
+        v, f = fr.p(np.array(m.vertices)), np.array(m.faces)
+        if shading == "smooth":
+            P, F, N = v, f, normals.vertex_normals(v, f)[0]
+        else:
+            P, F, N = _flat(v, f)
+        scene = ShadowScene([(P, F)])
+        for k in range(12):
+            d = rng.normal(size=3)
+            d /= np.linalg.norm(d)
+            for L in (PointLight(position=tuple(fr.p(d * (1.5, 3.0, 40.0)[k % 3])), shadows=True),
+                      DirectionalLight(direction=tuple(-d), shadows=True)):
+                vis = visibility(scene, P, N, L)
+                ff = facing(P, N, L)
+                assert np.count_nonzero(vis[ff] < 1) == 0, (m, L)
+                total += ff.sum()
+    assert total > 1000
+
+
+def test_rays_from_the_vertex_itself_would_shadow_everything():
+    # the fact the offset is built for: embreex accepts the hit on the ray's own triangle
+    _, P, N, scene = build(Frame(1, 0), [icosphere(4)])
+    L = PointLight(position=(3.0, 2.0, 1.0), shadows=True)
+    r = shadow_rays(scene, P, N, L)
+    q = scene.normalise_points(P[r.vertex]).astype(np.float32)
+    tn = scene.normalise_points(np.array([L.position]))
+    d = (tn - q).astype(np.float32) * np.float32(1 - 2**-16)
+    assert scene.occluded(q, d, 1.0).mean() > 0.99
+    assert not scene.occluded(r.origins, r.directions, r.tfar).any()
+
+
+# --------------------------------------------------------------------------- sphere over plane
+
+SOP_LIGHTS = [
+    PointLight(position=(0.0, 0.0, 5.0), shadows=True),
+    PointLight(position=(1.5, -0.7, 4.0), shadows=True),
+    DirectionalLight(direction=(0.0, 0.0, -1.0), shadows=True),
+    DirectionalLight(direction=(0.5, 0.3, -1.0), shadows=True),
+    SpotLight(position=(0.3, 0.2, 6.0), direction=(0.0, 0.0, -1.0), cutoff=40.0, shadows=True),
+]
+
+
+@pytest.mark.parametrize("s,t", FRAMES)
+def test_sphere_over_plane_casts_the_analytic_shadow(s, t):
+    C, R = np.array([0.0, 0.0, 1.5]), 1.0
+    plane = rect(-4, 4, -4, 4, 0.0, 161, 161)
+    sphere = icosphere(4, R, C)
+    fr = Frame(s, t)
+    _, P, N, scene = build(fr, [plane, sphere])
+    npl = len(plane[0])
+    X = plane[0]  # the plane's vertices in the unmoved frame
+    band = 0.02   # the icosphere's silhouette lies within 0.1% of R; grid step 0.05
+    for li in SOP_LIGHTS:
+        L = fr.light(li)
+        vis = visibility(scene, P, N, L)
+        directional = isinstance(li, DirectionalLight)
+        tgt = -li.unit_direction if directional else np.asarray(li.position)
+        dist = seg_sphere_distance(X, tgt, C, directional)
+        f = facing(P, N, L)[:npl]
+        inside = f & (dist < R * (1 - band))
+        outside = f & (dist > R * (1 + band))
+        assert inside.sum() > 100 and outside.sum() > 100
+        assert np.count_nonzero(vis[:npl][inside] > 0) == 0, "light leaks into the shadow"
+        assert np.count_nonzero(vis[:npl][outside] < 1) == 0, "false shadow on the plane"
+        # nothing is above the sphere: its lit side is fully lit
+        fs = facing(P, N, L)[npl:]
+        assert np.count_nonzero(vis[npl:][fs] < 1) == 0
+
+
+# --------------------------------------------------------------------------- thin sheet
+
+SHEET_LIGHTS = [
+    DirectionalLight(direction=(0.0, 0.0, -1.0), shadows=True),  # rays through the sheet's vertices
+    DirectionalLight(direction=(0.3, 0.1, -1.0), shadows=True),
+    PointLight(position=(0.0, 0.0, 1.0), shadows=True),
+    PointLight(position=(0.2, 0.1, 0.5), shadows=True),          # leaks through edges without robust mode
+    PointLight(position=(0.05, -0.02, 0.01), shadows=True),      # low: grazing rays
+]
+
+
+@pytest.mark.parametrize("up", [True, False], ids=["sheet_up", "sheet_down"])
+@pytest.mark.parametrize("s,t", FRAMES)
+def test_thin_sheet_over_plane_lets_no_light_through(s, t, up):
+    size = 2.0                 # the plane is the scene: 2 x 2
+    gap = 1e-4 * size          # the sheet is 1e-4 of the scene's size above it
+    plane = rect(-1, 1, -1, 1, 0.0, 101, 101)
+    sheet = rect(-0.5, 0.5, -0.5, 0.5, gap, 51, 51, up=up)  # single-sided: one layer
+    fr = Frame(s, t)
+    _, P, N, scene = build(fr, [plane, sheet])
+    npl = len(plane[0])
+    X = plane[0]
+    checked = 0
+    for li in SHEET_LIGHTS:
+        L = fr.light(li)
+        vis = visibility(scene, P, N, L)[:npl]
+        if isinstance(li, DirectionalLight):
+            l = np.broadcast_to(-li.unit_direction, X.shape)
+        else:
+            l = np.asarray(li.position) - X
+        above = l[:, 2] > 0
+        tt = np.where(above, gap / np.where(above, l[:, 2], 1.0), np.inf)
+        if not isinstance(li, DirectionalLight):
+            above &= tt < 1.0      # the light is above the sheet
+        hit = X + l * tt[:, None]
+        m = np.max(np.abs(hit[:, :2]), axis=1)
+        f = facing(P, N, L)[:npl]
+        inside = f & above & (m < 0.5 * (1 - 1e-3))
+        outside = f & ((m > 0.5 * (1 + 1e-3)) | ~above)
+        assert np.count_nonzero(vis[inside] > 0) == 0, f"leak under the sheet: {L}"
+        assert np.count_nonzero(vis[outside] < 1) == 0, f"false shadow: {L}"
+        checked += inside.sum()
+    assert checked > 5000
+
+
+# --------------------------------------------------------------------------- light extent
+
+@pytest.mark.parametrize("s,t", FRAMES)
+def test_occluder_beyond_a_point_light_casts_no_shadow(s, t):
+    fr = Frame(s, t)
+    plane = rect(-1, 1, -1, 1, 0.0, 41, 41)
+    roof = rect(-2, 2, -2, 2, 2.0, 5, 5, up=False)   # above the light
+    _, P, N, scene = build(fr, [plane, roof])
+    npl = len(plane[0])
+    L = fr.light(PointLight(position=(0.1, 0.2, 1.0), shadows=True))
+    vis = visibility(scene, P, N, L)
+    assert np.all(vis[:npl] == 1)
+    # the same roof between plane and light does shadow it
+    L2 = fr.light(PointLight(position=(0.1, 0.2, 3.0), shadows=True))
+    vis2 = visibility(scene, P, N, L2)
+    assert np.all(vis2[:npl] == 0)
+    # and a directional light is not limited: the roof shadows everything
+    vis3 = visibility(scene, P, N, DirectionalLight(direction=(0.1, 0.0, -1.0), shadows=True))
+    assert np.all(vis3[:npl] == 0)
+
+
+@pytest.mark.parametrize("s,t", FRAMES)
+def test_light_inside_a_closed_box_is_hidden_from_outside(s, t):
+    fr = Frame(s, t)
+    plane = rect(-3, 3, -3, 3, 0.0, 31, 31)
+    shell = box((-0.5, -0.5, 0.5), (0.5, 0.5, 1.5))
+    _, P, N, scene = build(fr, [plane, shell])
+    npl = len(plane[0])
+    L = fr.light(PointLight(position=(0.1, -0.05, 1.0), shadows=True))
+    vis = visibility(scene, P, N, L)
+    f = facing(P, N, L)
+    assert f[:npl].all()
+    assert np.count_nonzero(vis[:npl] > 0) == 0
+    # the box's outside faces the light from nowhere (the light is inside): no rays there
+    st = {}
+    visibility(scene, P[npl:], N[npl:], L, stats=st)
+    assert st["rays"] == 0
+
+
+def test_light_on_a_surface_is_not_hidden_by_it():
+    # a bulb sitting exactly on a wall lights the floor in front of the wall
+    floor = rect(0, 2, -1, 1, 0.0, 21, 21)
+    w = rect(-1, 1, -1, 1, 0.0, 3, 3)
+    wall = (w[0][:, [2, 1, 0]] + [0.0, 0.0, 1.0], w[1])      # the plane x = 0, z in [0, 2]
+    _, P, N, scene = build(Frame(1, 0), [floor, wall])
+    nfl = len(floor[0])
+    L = PointLight(position=(0.0, 0.0, 1.0), shadows=True)   # on the wall
+    vis = visibility(scene, P[:nfl], N[:nfl], L)
+    f = facing(P[:nfl], N[:nfl], L) & (floor[0][:, 0] > 0.05)
+    assert f.sum() > 300 and np.all(vis[f] == 1)
+
+
+# --------------------------------------------------------------------------- which rays
+
+def test_no_rays_where_they_cannot_matter():
+    sphere = icosphere(3)
+    _, P, N, scene = build(Frame(1, 0), [sphere, rect(-3, 3, -3, 3, -1.5, 11, 11)])
+    N = N.copy()
+    N[:5] = 0.0                                          # invalid normals
+    for li in [PointLight(position=(2.0, 1.0, 3.0), shadows=True),
+               DirectionalLight(direction=(0.2, -0.3, -1.0), shadows=True),
+               SpotLight(position=(0.0, 0.0, 4.0), direction=(0, 0, -1), cutoff=10.0, shadows=True),
+               PointLight(position=(2.0, 1.0, 3.0), radius=0.2, samples=7, shadows=True)]:
+        st = {}
+        vis = visibility(scene, P, N, li, stats=st)
+        f = facing(P, N, li) & (np.linalg.norm(N, axis=1) > 0)
+        S = li.samples if getattr(li, "radius", 0) > 0 else 1
+        assert st["vertices"] == f.sum() and st["rays"] == S * f.sum()
+        assert np.all(vis[~f] == 1)
+        r = shadow_rays(scene, P, N, li)
+        assert np.array_equal(r.vertex, np.flatnonzero(f))
+        # need: only those vertices
+        need = np.zeros(len(P), bool)
+        need[::3] = True
+        st2 = {}
+        vis2 = visibility(scene, P, N, li, need=need, stats=st2)
+        assert st2["vertices"] == (f & need).sum()
+        assert np.array_equal(vis2[need], vis[need]) and np.all(vis2[~need] == 1)
+
+
+@pytest.mark.parametrize("kind", ["icosphere", "grid"])
+def test_trace_order_is_a_permutation_and_gives_the_same_answer(kind):
+    # an icosphere's vertex order is incoherent (the pass sorts it by grid cell), a
+    # grid's is coherent (kept); either way the rays are the vertex-order rays, permuted
+    if kind == "icosphere":
+        meshes = [icosphere(5)]
+        L = PointLight(position=(3.0, 2.0, 1.0), shadows=True)
+    else:
+        meshes = [rect(-2, 2, -2, 2, 0.0, 401, 401), icosphere(3, 0.5, (0.0, 0.0, 1.0))]
+        L = PointLight(position=(0.3, 0.2, 4.0), shadows=True)
+    _, P, N, scene = build(Frame(1, 0), meshes)
+    rv = shadow_rays(scene, P, N, L, order="vertex")
+    rt = shadow_rays(scene, P, N, L, order="trace")
+    assert sorted(rt.vertex.tolist()) == rv.vertex.tolist()
+    pos = np.searchsorted(rv.vertex, rt.vertex)
+    assert np.array_equal(rv.origins[pos], rt.origins)
+    assert np.array_equal(rv.directions[pos], rt.directions)
+    if kind == "icosphere":
+        assert not np.array_equal(rt.vertex, rv.vertex)   # sorted
+    else:
+        assert np.array_equal(rt.vertex, rv.vertex)       # kept
+    # visibility is the raw Embree answer on those rays
+    vis = visibility(scene, P, N, L)
+    want = np.ones(len(P), np.float32)
+    want[rv.vertex] = ~scene.occluded(rv.origins, rv.directions, rv.tfar)
+    assert np.array_equal(vis, want)
+    if kind == "icosphere":
+        assert np.all(vis == 1)                            # convex: nothing in the way
+    else:
+        assert (vis[rv.vertex] == 0).sum() > 100           # the ball's shadow
+
+
+def test_vertex_at_the_light_gets_no_ray():
+    plane = rect(-1, 1, -1, 1, 0.0, 3, 3)
+    _, P, N, scene = build(Frame(1, 0), [plane])
+    L = PointLight(position=tuple(P[4]), shadows=True)
+    st = {}
+    vis = visibility(scene, P, N, L, stats=st)
+    assert st["rays"] == 0 and np.all(vis == 1)   # the rest lie in the light's plane
+
+
+# --------------------------------------------------------------------------- soft shadows
+
+def _penumbra_reference(xs, H, r, ho):
+    """Fraction of the sphere light's solid angle seen from (x, 0, 0) past an occluder
+    covering x < 0 at height ho: a 1-D integral over the cone, to 1e-5."""
+    out = np.empty(len(xs))
+    C = np.array([0.0, 0.0, H])
+    K = 20000
+    for i, x in enumerate(xs):
+        p = np.array([x, 0.0, 0.0])
+        w = C - p
+        D = np.linalg.norm(w)
+        w /= D
+        ca = np.sqrt(1 - (r / D) ** 2)
+        m = np.array([ho, 0.0, x])           # visible iff dot(m, omega) >= 0
+        mw = m @ w
+        mp = np.linalg.norm(m - mw * w)
+        c = ca + (1 - ca) * (np.arange(K) + 0.5) / K
+        s = np.sqrt(1 - c * c)
+        out[i] = np.mean(np.arccos(np.clip(-mw * c / (mp * s), -1, 1)) / np.pi)
+    return out
+
+
+def _penumbra_scene(frame):
+    H, r, ho = 2.0, 0.3, 0.5
+    ground = rect(-1, 1, -0.05, 0.05, 0.0, 801, 3)
+    occ = rect(-4, 0, -4, 4, ho, 9, 9)
+    _, P, N, scene = build(frame, [ground, occ])
+    mid = np.flatnonzero(np.abs(ground[0][:, 1]) < 1e-12)
+    return H, r, ho, ground[0][mid, 0], P, N, scene, mid
+
+
+@pytest.mark.parametrize("s,t", FRAMES)
+def test_penumbra_width_matches_the_analytic_one(s, t):
+    fr = Frame(s, t)
+    H, r, ho, xs, P, N, scene, mid = _penumbra_scene(fr)
+    L = fr.light(PointLight(position=(0.0, 0.0, H), radius=r, samples=256, shadows=True))
+    vis = visibility(scene, P, N, L)[mid]
+    xe = ho * np.tan(np.arcsin(r / (H - ho)))   # penumbra: |x| < xe on the ground
+    step = xs[1] - xs[0]
+    assert np.count_nonzero(vis[xs < -xe] > 0) == 0         # umbra
+    assert np.count_nonzero(vis[xs > xe] < 1) == 0          # fully lit
+    part = (vis > 0) & (vis < 1)
+    width = xs[part].max() - xs[part].min()
+    assert abs(width - 2 * xe) <= 2 * step, (width, 2 * xe)
+    ref = _penumbra_reference(xs, H, r, ho)
+    assert np.max(np.abs(vis - ref)) < 0.03
+    # 10%-90% width against the reference's
+    def w1090(v):
+        return np.interp(0.9, v, xs) - np.interp(0.1, v, xs)
+    assert abs(w1090(np.maximum.accumulate(vis)) - w1090(ref)) < 2 * step
+
+
+def test_soft_shadow_converges_as_samples_grow():
+    H, r, ho, xs, P, N, scene, mid = _penumbra_scene(Frame(1, 0))
+    ref = _penumbra_reference(xs, H, r, ho)
+    pen = np.abs(xs) < ho * np.tan(np.arcsin(r / (H - ho)))
+    errs = []
+    for S in (4, 16, 64, 256, 1024):
+        L = PointLight(position=(0.0, 0.0, H), radius=r, samples=S, shadows=True)
+        vis = visibility(scene, P, N, L)[mid]
+        errs.append(float(np.mean(np.abs(vis - ref)[pen])))
+    assert all(b < 0.6 * a for a, b in zip(errs, errs[1:])), errs
+    assert errs[-1] < 0.003, errs
+
+
+def test_soft_shadow_values_are_fractions_of_samples():
+    H, r, ho, xs, P, N, scene, mid = _penumbra_scene(Frame(1, 0))
+    S = 13
+    vis = visibility(scene, P, N, PointLight(position=(0.0, 0.0, H), radius=r, samples=S,
+                                             shadows=True))
+    k = np.rint(vis.astype(np.float64) * S)
+    assert np.array_equal(vis, (k / S).astype(np.float32))
+    assert vis.dtype == np.float32 and vis.min() == 0 and vis.max() == 1
+
+
+def test_radius_with_one_sample_is_a_hard_shadow():
+    H, r, ho, xs, P, N, scene, mid = _penumbra_scene(Frame(1, 0))
+    hard = visibility(scene, P, N, PointLight(position=(0.0, 0.0, H), shadows=True))
+    one = visibility(scene, P, N, PointLight(position=(0.0, 0.0, H), radius=r, samples=1,
+                                             shadows=True))
+    assert np.array_equal(hard, one)
+    assert set(np.unique(hard)) == {0.0, 1.0}
+
+
+def test_vertex_inside_a_sphere_light():
+    # inside the sphere the rays sample the hemisphere around l (continuous with the cone
+    # just outside it); the part of it below the surface is hidden by the surface itself:
+    # vis = 1 - psi / pi, psi the angle between l and the normal
+    plane = rect(-1, 1, -1, 1, 0.0, 21, 21)
+    _, P, N, scene = build(Frame(1, 0), [plane])
+    c = np.array([0.0, 0.0, 0.1])
+    L = PointLight(position=tuple(c), radius=0.5, samples=256, shadows=True)
+    vis = visibility(scene, P, N, L)
+    inside = np.linalg.norm(P - c, axis=1) < 0.5
+    l = (c - P) / np.linalg.norm(c - P, axis=1)[:, None]
+    want = 1 - np.arccos(l[:, 2]) / np.pi
+    assert inside.sum() > 50
+    assert np.max(np.abs(vis - want)[inside]) < 0.02
+    assert vis[np.argmin(np.linalg.norm(P[:, :2], axis=1))] == 1.0   # right under the centre
+
+
+# --------------------------------------------------------------------------- determinism
+
+def _soft_scene():
+    sphere = icosphere(4, 1.0, (0.0, 0.0, 1.5))
+    plane = rect(-4, 4, -4, 4, 0.0, 121, 121)
+    return build(Frame(1, 0), [plane, sphere])
+
+
+def test_deterministic_bytes_runs_threads_and_chunks():
+    _, P, N, scene = _soft_scene()
+    L = PointLight(position=(0.4, 0.2, 5.0), radius=0.6, samples=24, shadows=True)
+    a = visibility(scene, P, N, L)
+    b = visibility(scene, P, N, L)
+    c = visibility(scene, P, N, L, threads=1)
+    d = visibility(scene, P, N, L, threads=2)
+    e = visibility(scene, P, N, L, threads=5)
+    assert a.tobytes() == b.tobytes() == c.tobytes() == d.tobytes() == e.tobytes()
+    assert ((a > 0) & (a < 1)).sum() > 100     # there is a penumbra
+    # a vertex's value does not depend on which other vertices are traced with it
+    need = np.zeros(len(P), bool)
+    need[7::11] = True
+    f = visibility(scene, P, N, L, need=need, threads=2)
+    assert f[need].tobytes() == a[need].tobytes()
+    # a fresh scene over the same meshes: the same bytes
+    _, P2, N2, scene2 = _soft_scene()
+    assert visibility(scene2, P2, N2, L, threads=1).tobytes() == a.tobytes()
+
+
+def test_deterministic_in_a_fresh_process():
+    code = r"""
+import hashlib, numpy as np, sys
+sys.path.insert(0, %r)
+import test_shadows as T
+from bake.lights import PointLight
+from bake.shadows import visibility
+_, P, N, scene = T._soft_scene()
+L = PointLight(position=(0.4, 0.2, 5.0), radius=0.6, samples=24, shadows=True)
+print(hashlib.sha256(visibility(scene, P, N, L, threads=%d).tobytes()).hexdigest())
+"""
+    import hashlib
+    import os
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    _, P, N, scene = _soft_scene()
+    L = PointLight(position=(0.4, 0.2, 5.0), radius=0.6, samples=24, shadows=True)
+    want = hashlib.sha256(visibility(scene, P, N, L).tobytes()).hexdigest()
+    out = subprocess.run([sys.executable, "-c", code % (here, 1)], capture_output=True,
+                         text=True, check=True)
+    assert out.stdout.strip() == want
+
+
+# --------------------------------------------------------------------------- API
+
+def test_visibility_all_and_unshadowed_lights():
+    _, P, N, scene = _soft_scene()
+    lights = [PointLight(position=(0.0, 0.0, 5.0), shadows=True),
+              PointLight(position=(0.0, 0.0, 5.0), shadows=False),
+              DirectionalLight(direction=(0, 0, -1), shadows=True)]
+    calls = []
+    stats = []
+    V = visibility_all(scene, P, N, lights, progress=lambda d, t: calls.append((d, t)),
+                       stats=stats)
+    assert V.shape == (len(P), 3) and V.dtype == np.float32
+    assert np.array_equal(V[:, 0], visibility(scene, P, N, lights[0]))
+    assert np.all(V[:, 1] == 1)
+    assert np.array_equal(V[:, 2], visibility(scene, P, N, lights[2]))
+    assert len(stats) == 3 and stats[1] == {} and stats[0]["rays"] > 0
+    done = [d for d, _ in calls]
+    assert done == sorted(done) and calls[-1] == (2 * len(P), 2 * len(P))
+
+
+def test_progress_callback_and_display():
+    import io
+
+    _, P, N, scene = _soft_scene()
+    L = PointLight(position=(0.0, 0.0, 5.0), shadows=True)
+    calls = []
+    visibility(scene, P, N, L, progress=lambda d, t: calls.append((d, t)))
+    assert calls[0] == (0, len(P)) and calls[-1] == (len(P), len(P))
+    assert [d for d, _ in calls] == sorted(d for d, _ in calls) and len(calls) > 2
+    quiet = io.StringIO()
+    visibility(scene, P, N, L, progress=StderrProgress(delay=1e9, stream=quiet))
+    assert quiet.getvalue() == ""                 # a pass under the delay shows nothing
+    loud = io.StringIO()
+    visibility(scene, P, N, L, progress=StderrProgress(delay=0.0, stream=loud))
+    assert "100.0%" in loud.getvalue() and loud.getvalue().endswith("\n")
+
+
+def test_empty_scene_and_inputs():
+    scene = ShadowScene([])
+    P = np.zeros((4, 3))
+    N = np.tile([0, 0, 1.0], (4, 1))
+    assert np.all(visibility(scene, P, N, PointLight(position=(0, 0, 1), shadows=True)) == 1)
+    s2 = ShadowScene([rect(-1, 1, -1, 1, 0, 3, 3)])
+    assert s2.n_triangles == 8 and s2.build_seconds >= 0
+    with pytest.raises(ValueError):
+        visibility(s2, P, N[:3], PointLight(position=(0, 0, 1)))
+    with pytest.raises(ValueError):
+        visibility(s2, P, N, PointLight(position=(0, 0, 1)), need=np.ones(3, bool))
+    with pytest.raises(ValueError):
+        ShadowScene([(np.zeros((3, 3)), np.array([[0, 1, 3]]))])
+    with pytest.raises(ValueError):
+        ShadowScene([(np.full((3, 3), np.nan), np.array([[0, 1, 2]]))])
+    assert visibility(s2, np.zeros((0, 3)), np.zeros((0, 3)), PointLight()).shape == (0,)
+
+
+def test_normalisation_fills_unit_cube():
+    m = Frame(1e-3, 1e5).mesh(icosphere(2))
+    scene = ShadowScene([m])
+    q = scene.normalise_points(m[0])
+    assert np.isclose(np.abs(q).max(), 1.0) and np.all(np.abs(q) <= 1.0)
