@@ -4,9 +4,10 @@ Weighting codes: 0 uniform, 1 area, 2 angle, 3 max (Nelson Max 1999).
 
 Every triangle's contribution to each of its corners is ``w_k · n_f`` with
 ``n_f`` its unit normal. A triangle is degenerate, and contributes nothing,
-when ``|e01 × e02| <= 64 · eps · |e01| · |e02|``: the cross product is then
-below its own rounding noise, relative to the triangle's own edges, so the test
-does not change when the mesh is scaled or moved.
+when ``|e_a × e_b| <= 64 · eps · |e_a| · |e_b|`` for any two of its edges: the
+cross product is then below its own rounding noise, relative to the triangle's
+own edges, so the test does not change when the mesh is scaled or moved. (It is
+evaluated squared, without a square root.)
 """
 from __future__ import annotations
 
@@ -20,11 +21,14 @@ DEGENERATE_FACTOR = 64.0
 EPS = float(np.finfo(np.float64).eps)
 
 
+TOL2 = (DEGENERATE_FACTOR * EPS) ** 2
+
+
 @nb.njit(cache=True, inline="always")
 def _corner_weights(ax, ay, az, bx, by, bz, cx, cy, cz, mode):
     """Unit normal and the three corner weights of triangle (a, b, c).
 
-    Returns (nx, ny, nz, w0, w1, w2, ok).
+    Returns (nx, ny, nz, w0, w1, w2, ok); ok is False for a degenerate triangle.
     """
     e01x = bx - ax; e01y = by - ay; e01z = bz - az  # noqa: E702
     e02x = cx - ax; e02y = cy - ay; e02z = cz - az  # noqa: E702
@@ -36,11 +40,10 @@ def _corner_weights(ax, ay, az, bx, by, bz, cx, cy, cz, mode):
     l01 = e01x * e01x + e01y * e01y + e01z * e01z
     l02 = e02x * e02x + e02y * e02y + e02z * e02z
     l12 = e12x * e12x + e12y * e12y + e12z * e12z
-    clen = math.sqrt(c2)
-    tol = DEGENERATE_FACTOR * EPS
-    if not (clen > tol * math.sqrt(l01 * l02)) or not (clen > tol * math.sqrt(l01 * l12)) \
-            or not (clen > tol * math.sqrt(l02 * l12)):
+    p0 = l01 * l02; p1 = l01 * l12; p2 = l02 * l12  # noqa: E702
+    if not (c2 > TOL2 * p0 and c2 > TOL2 * p1 and c2 > TOL2 * p2):
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False
+    clen = math.sqrt(c2)
     inv = 1.0 / clen
     nx = crx * inv; ny = cry * inv; nz = crz * inv  # noqa: E702
     if mode == 0:
@@ -49,119 +52,94 @@ def _corner_weights(ax, ay, az, bx, by, bz, cx, cy, cz, mode):
         w0 = clen; w1 = clen; w2 = clen  # noqa: E702
     elif mode == 2:
         # corner angles from atan2(|cross|, dot) of the two edges leaving each corner
-        d0 = e01x * e02x + e01y * e02y + e01z * e02z
-        d1 = -(e01x * e12x + e01y * e12y + e01z * e12z)
-        d2 = e02x * e12x + e02y * e12y + e02z * e12z
-        w0 = math.atan2(clen, d0)
-        w1 = math.atan2(clen, d1)
-        w2 = math.atan2(clen, d2)
+        w0 = math.atan2(clen, e01x * e02x + e01y * e02y + e01z * e02z)
+        w1 = math.atan2(clen, -(e01x * e12x + e01y * e12y + e01z * e12z))
+        w2 = math.atan2(clen, e02x * e12x + e02y * e12y + e02z * e12z)
     else:
         # Max 1999: |cross| / (|e1|^2 |e2|^2) for the two edges at each corner
-        w0 = clen / (l01 * l02)
-        w1 = clen / (l01 * l12)
-        w2 = clen / (l02 * l12)
+        w0 = clen / p0; w1 = clen / p1; w2 = clen / p2  # noqa: E702
     return nx, ny, nz, w0, w1, w2, True
 
 
-@nb.njit(cache=True, parallel=True)
-def accumulate(vertices, faces, mode, n_parts):
-    """Per-part sums of corner contributions, and of each vertex's link.
+@nb.njit(cache=True, inline="always")
+def _link_hash(i):
+    """A 31-bit hash of a vertex index, exact in float64 (so sums of +-h are exact)."""
+    x = np.uint64(i) * np.uint64(0x9E3779B97F4A7C15)
+    return np.float64(x >> np.uint64(33))
 
-    Besides the weighted normals, each corner adds the vector of the edge
-    opposite it (``p[k+1] - p[k-1]``). Around a vertex whose faces close into a
-    fan these edges form a closed loop and sum to zero; at a boundary (an
-    unwelded seam, a hole) they sum to the chord across the gap. Only such
-    boundary vertices can have a twin at the same position, so welding looks
-    only at them.
+
+@nb.njit(cache=True)
+def accumulate(vertices, faces, mode):
+    """Sum every corner's contribution into its vertex.
+
+    Besides the weighted normal and the weight, each corner adds
+    ``h(next) - h(prev)`` of a hash ``h`` of its two neighbours' indices. Around a
+    vertex whose faces close into a fan every neighbour comes once as "next" and
+    once as "prev", so the sum is exactly zero; at a boundary (an unwelded seam, a
+    hole) it is not. Only such boundary vertices can have a twin at the same
+    position, so welding looks only at them. The sums are exact integers, so the
+    test needs no tolerance and works at any scale.
 
     Parameters
     ----------
     vertices : (n, 3) float64
-    faces : (m, 3) int64
+    faces : (m, 3) int32 or int64
+        Indices are checked here: the first out-of-range one stops the loop.
     mode : int
         Weighting code.
-    n_parts : int
-        Number of independent accumulators (one per thread): the faces are split
-        into ``n_parts`` contiguous ranges, so the sum is deterministic for a given
-        ``n_parts`` whatever the thread scheduling.
 
     Returns
     -------
-    acc : (n_parts, n, 4) float64
-        ``acc[..., :3]`` the weighted normal sums, ``acc[..., 3]`` the sum of the
-        weights (the scale against which cancellation is judged).
-    link : (n_parts, n, 4) float32
-        ``link[..., :3]`` the sum of opposite edges, ``link[..., 3]`` the sum of
-        their L1 lengths.
+    acc : (n, 5) float64
+        Weighted normal sum (3), weight sum, link-hash sum.
     n_degenerate : int
+    bad_face : int
+        Index of a face with an out-of-range index, or -1.
     """
     n = vertices.shape[0]
-    m = faces.shape[0]
-    acc = np.zeros((n_parts, n, 4))
-    link = np.zeros((n_parts, n, 4), np.float32)
-    degen = np.zeros(n_parts, np.int64)
-    for part in nb.prange(n_parts):
-        start = (m * part) // n_parts
-        stop = (m * (part + 1)) // n_parts
-        a = acc[part]
-        lk = link[part]
-        nd = 0
-        for f in range(start, stop):
-            i0 = faces[f, 0]; i1 = faces[f, 1]; i2 = faces[f, 2]  # noqa: E702
-            ax = vertices[i0, 0]; ay = vertices[i0, 1]; az = vertices[i0, 2]  # noqa: E702
-            bx = vertices[i1, 0]; by = vertices[i1, 1]; bz = vertices[i1, 2]  # noqa: E702
-            cx = vertices[i2, 0]; cy = vertices[i2, 1]; cz = vertices[i2, 2]  # noqa: E702
-            # opposite edges, oriented with the face: at a: b->c, at b: c->a, at c: a->b
-            x = cx - bx; y = cy - by; z = cz - bz  # noqa: E702
-            lk[i0, 0] += x; lk[i0, 1] += y; lk[i0, 2] += z  # noqa: E702
-            lk[i0, 3] += abs(x) + abs(y) + abs(z)
-            x = ax - cx; y = ay - cy; z = az - cz  # noqa: E702
-            lk[i1, 0] += x; lk[i1, 1] += y; lk[i1, 2] += z  # noqa: E702
-            lk[i1, 3] += abs(x) + abs(y) + abs(z)
-            x = bx - ax; y = by - ay; z = bz - az  # noqa: E702
-            lk[i2, 0] += x; lk[i2, 1] += y; lk[i2, 2] += z  # noqa: E702
-            lk[i2, 3] += abs(x) + abs(y) + abs(z)
-            nx, ny, nz, w0, w1, w2, ok = _corner_weights(ax, ay, az, bx, by, bz, cx, cy, cz, mode)
-            if not ok:
-                nd += 1
-                continue
-            a[i0, 0] += w0 * nx; a[i0, 1] += w0 * ny; a[i0, 2] += w0 * nz; a[i0, 3] += w0  # noqa: E702
-            a[i1, 0] += w1 * nx; a[i1, 1] += w1 * ny; a[i1, 2] += w1 * nz; a[i1, 3] += w1  # noqa: E702
-            a[i2, 0] += w2 * nx; a[i2, 1] += w2 * ny; a[i2, 2] += w2 * nz; a[i2, 3] += w2  # noqa: E702
-        degen[part] = nd
-    return acc, link, degen.sum()
-
-
-LINK_OPEN = 1e-4
-"""A link sum longer than this fraction of the link's length marks a boundary vertex
-(float32 sums: rounding noise is ~1e-7 per term; a real gap is an edge long)."""
-
-
-@nb.njit(cache=True, parallel=True)
-def reduce_parts(acc, link):
-    """Sum the per-part accumulators; flag boundary vertices (weld candidates).
-
-    Returns
-    -------
-    tot : (n, 4) float64
-    boundary : (n,) bool
-    """
-    p, n = acc.shape[0], acc.shape[1]
-    tot = np.empty((n, 4))
-    boundary = np.zeros(n, np.bool_)
-    for i in nb.prange(n):
-        s0 = 0.0; s1 = 0.0; s2 = 0.0; s3 = 0.0  # noqa: E702
-        l0 = 0.0; l1 = 0.0; l2 = 0.0; l3 = 0.0  # noqa: E702
-        for k in range(p):
-            s0 += acc[k, i, 0]; s1 += acc[k, i, 1]; s2 += acc[k, i, 2]; s3 += acc[k, i, 3]  # noqa: E702
-            l0 += link[k, i, 0]; l1 += link[k, i, 1]; l2 += link[k, i, 2]; l3 += link[k, i, 3]  # noqa: E702
-        tot[i, 0] = s0; tot[i, 1] = s1; tot[i, 2] = s2; tot[i, 3] = s3  # noqa: E702
-        boundary[i] = abs(l0) + abs(l1) + abs(l2) > LINK_OPEN * l3
-    return tot, boundary
+    acc = np.zeros((n, 5))
+    nd = 0
+    for f in range(faces.shape[0]):
+        i0 = faces[f, 0]; i1 = faces[f, 1]; i2 = faces[f, 2]  # noqa: E702
+        if i0 < 0 or i1 < 0 or i2 < 0 or i0 >= n or i1 >= n or i2 >= n:
+            return acc, nd, f
+        h0 = _link_hash(i0); h1 = _link_hash(i1); h2 = _link_hash(i2)  # noqa: E702
+        acc[i0, 4] += h1 - h2; acc[i1, 4] += h2 - h0; acc[i2, 4] += h0 - h1  # noqa: E702
+        ax = vertices[i0, 0]; ay = vertices[i0, 1]; az = vertices[i0, 2]  # noqa: E702
+        e01x = vertices[i1, 0] - ax; e01y = vertices[i1, 1] - ay; e01z = vertices[i1, 2] - az  # noqa: E702
+        e02x = vertices[i2, 0] - ax; e02y = vertices[i2, 1] - ay; e02z = vertices[i2, 2] - az  # noqa: E702
+        e12x = e02x - e01x; e12y = e02y - e01y; e12z = e02z - e01z  # noqa: E702
+        crx = e01y * e02z - e01z * e02y
+        cry = e01z * e02x - e01x * e02z
+        crz = e01x * e02y - e01y * e02x
+        c2 = crx * crx + cry * cry + crz * crz
+        l01 = e01x * e01x + e01y * e01y + e01z * e01z
+        l02 = e02x * e02x + e02y * e02y + e02z * e02z
+        l12 = e12x * e12x + e12y * e12y + e12z * e12z
+        p0 = l01 * l02; p1 = l01 * l12; p2 = l02 * l12  # noqa: E702
+        if not (c2 > TOL2 * p0 and c2 > TOL2 * p1 and c2 > TOL2 * p2):
+            nd += 1
+            continue
+        clen = math.sqrt(c2)
+        # contribution w_k * n_f with n_f = cr / clen, folded into one factor q_k
+        if mode == 3:  # Max 1999: w_k = clen / (|e|^2 |e'|^2)
+            q0 = 1.0 / p0; q1 = 1.0 / p1; q2 = 1.0 / p2  # noqa: E702
+        elif mode == 2:  # angle: atan2(|cross|, dot)
+            q0 = math.atan2(clen, e01x * e02x + e01y * e02y + e01z * e02z) / clen
+            q1 = math.atan2(clen, -(e01x * e12x + e01y * e12y + e01z * e12z)) / clen
+            q2 = math.atan2(clen, e02x * e12x + e02y * e12y + e02z * e12z) / clen
+        elif mode == 1:  # area: w_k = clen
+            q0 = 1.0; q1 = 1.0; q2 = 1.0  # noqa: E702
+        else:  # uniform: w_k = 1
+            q0 = 1.0 / clen; q1 = q0; q2 = q0  # noqa: E702
+        acc[i0, 0] += crx * q0; acc[i0, 1] += cry * q0; acc[i0, 2] += crz * q0; acc[i0, 3] += clen * q0  # noqa: E702,E501
+        acc[i1, 0] += crx * q1; acc[i1, 1] += cry * q1; acc[i1, 2] += crz * q1; acc[i1, 3] += clen * q1  # noqa: E702,E501
+        acc[i2, 0] += crx * q2; acc[i2, 1] += cry * q2; acc[i2, 2] += crz * q2; acc[i2, 3] += clen * q2  # noqa: E702,E501
+    return acc, nd, -1
 
 
 @nb.njit(cache=True)
-def pool_groups(tot, members, group):
+def pool_groups(acc, members, group):
     """Replace the sums of the ``members`` by the sums over their weld groups.
 
     ``group[j]`` is the position in ``members`` of member ``j``'s representative.
@@ -171,21 +149,36 @@ def pool_groups(tot, members, group):
     for j in range(k):
         r = group[j]
         for c in range(4):
-            pooled[r, c] += tot[members[j], c]
+            pooled[r, c] += acc[members[j], c]
     for j in range(k):
         r = group[j]
         for c in range(4):
-            tot[members[j], c] = pooled[r, c]
+            acc[members[j], c] = pooled[r, c]
+
+
+@nb.njit(cache=True, inline="always")
+def _normalise_row(acc, i, out, valid, tol):
+    x = acc[i, 0]; y = acc[i, 1]; z = acc[i, 2]; w = acc[i, 3]  # noqa: E702
+    length = math.sqrt(x * x + y * y + z * z)
+    if w > 0.0 and length > tol * w:
+        # divide (not multiply by 1/length): an axis-aligned sum then gives exactly 1
+        out[i, 0] = x / length; out[i, 1] = y / length; out[i, 2] = z / length  # noqa: E702
+        valid[i] = True
+    else:
+        out[i, 0] = 0.0; out[i, 1] = 0.0; out[i, 2] = 0.0  # noqa: E702
+        valid[i] = False
 
 
 @nb.njit(cache=True, parallel=True)
-def normalise(tot, cancel_factor):
-    """Normalise the sums; flag those with no answer.
+def normalise(acc, vertices, cancel_factor):
+    """Normalise the sums, flag those with no answer, find boundary vertices.
 
     Parameters
     ----------
-    tot : (n, 4) float64
-        Weighted normal sums and weight sums.
+    acc : (n, 5) float64
+        From :func:`accumulate`.
+    vertices : (n, 3) float64
+        Checked for finiteness in the same pass.
     cancel_factor : float
         A sum whose length is at most ``cancel_factor · eps · (sum of weights)`` has
         cancelled (a folded fin) and is flagged.
@@ -195,18 +188,32 @@ def normalise(tot, cancel_factor):
     normals : (n, 3) float64
         Unit normals; zero where flagged.
     valid : (n,) bool
+    boundary : (n,) bool
+        Vertices whose faces do not close into a fan.
+    n_nonfinite : int
+        Vertices with a non-finite coordinate.
     """
-    n = tot.shape[0]
-    out = np.zeros((n, 3))
-    valid = np.zeros(n, np.bool_)
+    n = acc.shape[0]
+    out = np.empty((n, 3))
+    valid = np.empty(n, np.bool_)
+    boundary = np.empty(n, np.bool_)
     tol = cancel_factor * EPS
+    bad = 0
     for i in nb.prange(n):
-        x = tot[i, 0]; y = tot[i, 1]; z = tot[i, 2]  # noqa: E702
-        length = math.sqrt(x * x + y * y + z * z)
-        if tot[i, 3] > 0.0 and length > tol * tot[i, 3]:
-            out[i, 0] = x / length; out[i, 1] = y / length; out[i, 2] = z / length  # noqa: E702
-            valid[i] = True
-    return out, valid
+        if not (math.isfinite(vertices[i, 0]) and math.isfinite(vertices[i, 1])
+                and math.isfinite(vertices[i, 2])):
+            bad += 1
+        boundary[i] = acc[i, 4] != 0.0
+        _normalise_row(acc, i, out, valid, tol)
+    return out, valid, boundary, bad
+
+
+@nb.njit(cache=True)
+def normalise_rows(acc, rows, out, valid, cancel_factor):
+    """Renormalise only ``rows`` (after pooling a weld) in place."""
+    tol = cancel_factor * EPS
+    for j in range(rows.shape[0]):
+        _normalise_row(acc, rows[j], out, valid, tol)
 
 
 @nb.njit(cache=True)

@@ -78,6 +78,8 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
         raise ValueError(f"weighting must be one of {sorted(K.WEIGHTINGS)}, got {weighting!r}")
     v, f = check_mesh(vertices, faces)
     n, m = len(v), len(f)
+    if m == 0:
+        return SplitMesh(v.copy(), f, np.zeros((n, 3)), np.zeros(n, bool), np.arange(n), 0)
     w, fn = K.corner_weights_kernel(v, f, K.WEIGHTINGS[weighting])
     ids = weld_groups(v, weld_tolerance)[0] if (weld and n > 1) else np.arange(n)
     p = edge_pairs(ids[f], n)
@@ -130,10 +132,11 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     for c in range(3):
         comp_tot[:, c] = np.bincount(comp, weights=contrib[:, c], minlength=len(comp_tot))
     comp_tot[:, 3] = np.bincount(comp, weights=w.reshape(-1), minlength=len(comp_tot))
-    tot = np.zeros((k, 4))
-    tot[corner_new] = comp_tot[comp]
-    nrm, valid = K.normalise(tot, CANCEL_FACTOR)
-    return SplitMesh(v[vertex_map], corner_new.reshape(m, 3), nrm, valid, vertex_map, n_hard)
+    tot = np.zeros((k, 5))
+    tot[corner_new, :4] = comp_tot[comp]
+    new_vertices = v[vertex_map]
+    nrm, valid, _, _ = K.normalise(tot, new_vertices, CANCEL_FACTOR)
+    return SplitMesh(new_vertices, corner_new.reshape(m, 3), nrm, valid, vertex_map, n_hard)
 
 
 def flat_normals(vertices, faces) -> SplitMesh:

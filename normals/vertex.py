@@ -9,21 +9,18 @@ import numpy as np
 from . import _kernels as K
 
 DEFAULT_WEIGHTING = "max"
-"""The default weighting, chosen by ``benchmarks/bench_normals.py``: on the irregularly
-triangulated ellipsoid and torus Max's weights have the lowest mean and max error of the
-four at every resolution (see BENCHMARKS.md), and they are exact on any sphere."""
+"""The default weighting, chosen by ``benchmarks/bench_normals.py`` (see BENCHMARKS.md):
+on irregularly triangulated (jittered) surfaces Max's weights rank first overall
+(geometric mean of error relative to the best weighting: max 1.07, angle 1.34,
+uniform 1.92, area 2.91). Max wins on the torus at every resolution, with about
+0.57 times the angle weighting's error, and on the finest ellipsoid; angle wins the
+coarse ellipsoids. Max is exact on any sphere."""
 
 DEFAULT_WELD_TOLERANCE = 1e-9
 """Vertices closer than this fraction of the bounding-box diagonal are welded."""
 
 CANCEL_FACTOR = 1024.0
 """A weighted sum shorter than ``CANCEL_FACTOR · eps · Σ|w|`` has cancelled (a folded fin)."""
-
-
-def _n_parts() -> int:
-    import numba
-
-    return max(1, min(numba.get_num_threads(), 64))
 
 
 def check_mesh(vertices, faces):
@@ -73,6 +70,16 @@ def check_mesh(vertices, faces):
         if hi >= len(v):
             raise ValueError(f"faces index vertex {hi} but there are only {len(v)} vertices")
     return v, f
+
+
+def _as_arrays(vertices, faces):
+    """float64 vertices and int32/int64 faces, C-contiguous, copied only when needed."""
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    if f.dtype not in (np.int32, np.int64) or v.ndim != 2 or v.shape[1] != 3 \
+            or f.ndim != 2 or f.shape[1] != 3:
+        return check_mesh(v, f)
+    return v, np.ascontiguousarray(f)
 
 
 def weld_groups(vertices, tolerance: float = DEFAULT_WELD_TOLERANCE, *, scale_from=None):
@@ -187,11 +194,13 @@ def vertex_normals(vertices, faces, *, weighting: str = DEFAULT_WEIGHTING, weld:
     """
     if weighting not in K.WEIGHTINGS:
         raise ValueError(f"weighting must be one of {sorted(K.WEIGHTINGS)}, got {weighting!r}")
-    v, f = check_mesh(vertices, faces)
-    n_parts = _n_parts() if len(f) > 50_000 else 1
-    acc, link, n_degen = K.accumulate(v, f, K.WEIGHTINGS[weighting], n_parts)
-    tot, boundary = K.reduce_parts(acc, link)
-    del acc, link
+    v, f = _as_arrays(vertices, faces)
+    acc, n_degen, bad_face = K.accumulate(v, f, K.WEIGHTINGS[weighting])
+    if bad_face >= 0:
+        check_mesh(v, f)  # raises with the details
+    nrm, valid, boundary, n_nonfinite = K.normalise(acc, v, CANCEL_FACTOR)
+    if n_nonfinite:
+        check_mesh(v, f)
     n_welded = 0
     if weld and len(v) > 1:
         # only boundary vertices (whose faces do not close into a fan) can have a twin
@@ -199,8 +208,8 @@ def vertex_normals(vertices, faces, *, weighting: str = DEFAULT_WEIGHTING, weld:
         if len(members) > 1:
             group, n_welded = weld_groups(v[members], weld_tolerance, scale_from=v)
             if n_welded:
-                K.pool_groups(tot, members, group)
-    nrm, valid = K.normalise(tot, CANCEL_FACTOR)
+                K.pool_groups(acc, members, group)
+                K.normalise_rows(acc, members, nrm, valid, CANCEL_FACTOR)
     if return_info:
         return nrm, valid, NormalsInfo(int(n_degen), int(n_welded), int((~valid).sum()))
     return nrm, valid

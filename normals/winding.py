@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .topology import edge_pairs
-from .vertex import check_mesh
+from .vertex import check_mesh, weld_groups
 
 
 @dataclass(frozen=True)
@@ -67,7 +67,9 @@ def winding_report(vertices, faces) -> WindingReport:
     m = len(f)
     if m == 0:
         return WindingReport(np.zeros(0, bool), 0, 0, 0)
-    p = edge_pairs(f, len(v))
+    # pair edges between positions, not indices, so an unwelded seam joins its patches
+    ids = weld_groups(v)[0] if len(v) > 1 else np.arange(len(v))
+    p = edge_pairs(ids[f], len(v))
     # node 2f+o: face f kept (o=0) or flipped (o=1); an agreeing pair links equal o's
     s = p.same_direction.astype(np.int64)
     rows = np.r_[2 * p.f, 2 * p.f + 1]

@@ -1,0 +1,846 @@
+"""Tests of the normals package: accuracy on analytic surfaces, hard cases, properties,
+creases, winding, transforms and input validation.
+
+The analytic surfaces live in ``benchmarks/surfaces.py`` (shared with
+``benchmarks/bench_normals.py``). No test here is timed.
+"""
+from __future__ import annotations
+
+import functools
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+_ROOT = Path(__file__).resolve().parents[1]
+if str(_ROOT) not in sys.path:  # `pytest` as well as `python -m pytest` from the root
+    sys.path.insert(0, str(_ROOT))
+
+import normals  # noqa: E402
+from benchmarks import surfaces as S  # noqa: E402
+
+pytest.importorskip("hypothesis")
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+WEIGHTINGS = ("uniform", "area", "angle", "max")
+EXACT_DEG = 1e-10  # "exact": below this many degrees
+
+
+def vn(v, f, **kw):
+    return normals.vertex_normals(v, f, **kw)
+
+
+def err_deg(n, ref):
+    return S.angular_error_deg(n, ref)
+
+
+# =========================================================================== accuracy
+_MESHES = {
+    ("uv_sphere", "coarse"): lambda: S.uv_sphere(8, 16),
+    ("uv_sphere", "fine"): lambda: S.uv_sphere(32, 64),
+    ("icosphere", "coarse"): lambda: S.icosphere(2),
+    ("icosphere", "fine"): lambda: S.icosphere(4),
+    ("torus", "coarse"): lambda: S.torus(24, 8),
+    ("torus", "fine"): lambda: S.torus(96, 32),
+    ("ellipsoid", "coarse"): lambda: S.ellipsoid(2),
+    ("ellipsoid", "fine"): lambda: S.ellipsoid(4),
+}
+
+
+@functools.lru_cache(maxsize=None)
+def mesh(name, res, jittered):
+    s = _MESHES[name, res]()
+    return S.jitter(s, seed=0) if jittered else s
+
+
+# Measured (mean, max) degrees with the code as written (seed-0 jitter). The bounds below
+# allow 10 % on the mean and 20 % on the max: a regression fails, rounding noise does not.
+# Entries below 1e-10 are exact (Max on any sphere, and on the regular torus grid).
+MEASURED = {
+    ("uv_sphere", "coarse", False): {"uniform": (0.9541, 2.591), "area": (2.059, 4.132), "angle": (0.771, 1.272), "max": (4.811e-15, 1.147e-14)},
+    ("uv_sphere", "coarse", True): {"uniform": (1.726, 3.78), "area": (2.985, 6.029), "angle": (1.16, 2.417), "max": (1.463e-14, 5.9e-14)},
+    ("uv_sphere", "fine", False): {"uniform": (0.06244, 0.5689), "area": (0.2032, 0.9452), "angle": (0.05473, 0.08741), "max": (1.665e-14, 6.868e-14)},
+    ("uv_sphere", "fine", True): {"uniform": (0.3386, 1.114), "area": (0.5782, 1.733), "angle": (0.222, 0.7923), "max": (7.687e-14, 1.263e-12)},
+    ("icosphere", "coarse", False): {"uniform": (0.5603, 0.7599), "area": (0.7806, 1.354), "angle": (0.2639, 0.5956), "max": (7.14e-15, 1.908e-14)},
+    ("icosphere", "coarse", True): {"uniform": (1.56, 3.978), "area": (2.437, 6.469), "angle": (0.9894, 2.512), "max": (1.446e-14, 4.537e-14)},
+    ("icosphere", "fine", False): {"uniform": (0.08033, 0.2485), "area": (0.1177, 0.3384), "angle": (0.04278, 0.1493), "max": (2.878e-14, 7.535e-14)},
+    ("icosphere", "fine", True): {"uniform": (0.3971, 1.198), "area": (0.6207, 1.847), "angle": (0.255, 0.7337), "max": (5.388e-14, 2.169e-13)},
+    ("torus", "coarse", False): {"uniform": (0.6276, 1.041), "area": (1.218, 1.974), "angle": (1.102, 1.826), "max": (1.399e-14, 6.192e-14)},
+    ("torus", "coarse", True): {"uniform": (2.326, 6.467), "area": (3.606, 10.43), "angle": (1.92, 5.586), "max": (0.9894, 3.804)},
+    ("torus", "fine", False): {"uniform": (0.03906, 0.06158), "area": (0.08285, 0.1263), "angle": (0.07424, 0.117), "max": (2.986e-14, 1.545e-13)},
+    ("torus", "fine", True): {"uniform": (0.6388, 2.391), "area": (0.9813, 3.885), "angle": (0.448, 1.692), "max": (0.2577, 0.972)},
+    ("ellipsoid", "coarse", False): {"uniform": (1.031, 4.944), "area": (0.7912, 3.626), "angle": (1.626, 6.83), "max": (2.455, 10.1)},
+    ("ellipsoid", "coarse", True): {"uniform": (1.673, 10.78), "area": (2.308, 16.46), "angle": (1.721, 8.272), "max": (2.575, 10.56)},
+    ("ellipsoid", "fine", False): {"uniform": (0.1078, 0.8643), "area": (0.12, 1.239), "angle": (0.1201, 0.8798), "max": (0.1927, 1.951)},
+    ("ellipsoid", "fine", True): {"uniform": (0.3915, 3.77), "area": (0.5924, 5.288), "angle": (0.2612, 2.307), "max": (0.2904, 3.107)},
+}
+
+
+def _bound(x, headroom):
+    return max(headroom * x, EXACT_DEG)
+
+
+@pytest.mark.parametrize("weighting", WEIGHTINGS)
+@pytest.mark.parametrize("key", list(MEASURED), ids=lambda k: f"{k[0]}-{k[1]}-{'jitter' if k[2] else 'regular'}")
+def test_accuracy_bounds(key, weighting):
+    s = mesh(*key)
+    n, valid = vn(s.vertices, s.faces, weighting=weighting)
+    assert valid.all()
+    e = err_deg(n, s.normals)
+    mean, mx = MEASURED[key][weighting]
+    assert e.mean() <= _bound(mean, 1.10), (e.mean(), mean)
+    assert e.max() <= _bound(mx, 1.20), (e.max(), mx)
+
+
+@pytest.mark.parametrize("key", list(MEASURED), ids=lambda k: f"{k[0]}-{k[1]}-{'jitter' if k[2] else 'regular'}")
+def test_accuracy_default_weighting(key):
+    """The default is one of the four and gets that weighting's bounds."""
+    assert normals.DEFAULT_WEIGHTING in WEIGHTINGS
+    s = mesh(*key)
+    n, _ = vn(s.vertices, s.faces)
+    n2, _ = vn(s.vertices, s.faces, weighting=normals.DEFAULT_WEIGHTING)
+    assert np.array_equal(n, n2)
+    mean, mx = MEASURED[key][normals.DEFAULT_WEIGHTING]
+    e = err_deg(n, s.normals)
+    assert e.mean() <= _bound(mean, 1.10) and e.max() <= _bound(mx, 1.20)
+
+
+@pytest.mark.parametrize("make", [
+    lambda: S.uv_sphere(8, 16), lambda: S.uv_sphere(32, 64), lambda: S.icosphere(2), lambda: S.icosphere(4),
+    lambda: S.jitter(S.uv_sphere(32, 64), seed=7), lambda: S.jitter(S.icosphere(4), amount=0.45, seed=8),
+    lambda: S.uv_sphere(8, 16, seam=True),
+], ids=["uv-coarse", "uv-fine", "ico-coarse", "ico-fine", "uv-jitter", "ico-jitter", "uv-seam"])
+def test_max_is_exact_on_spheres(make):
+    s = make()
+    n, valid = vn(s.vertices, s.faces, weighting="max")
+    assert valid.all()
+    assert err_deg(n, s.normals).max() < EXACT_DEG
+
+
+def test_max_is_exact_on_any_sphere_radius_and_centre():
+    s = S.jitter(S.icosphere(3), seed=2)
+    for radius, centre in [(1e-3, (0.0, 0.0, 0.0)), (250.0, (5.0, -3.0, 2.0)), (7.0, (1e3, 2e3, -1e3))]:
+        n, _ = vn(s.vertices * radius + np.array(centre), s.faces, weighting="max")
+        assert err_deg(n, s.normals).max() < 1e-8  # the shift costs a few ulps of |centre| / edge
+
+
+@pytest.mark.parametrize("weighting", WEIGHTINGS)
+@pytest.mark.parametrize("name", ["uv_sphere", "icosphere", "torus", "ellipsoid"])
+@pytest.mark.parametrize("jittered", [False, True])
+def test_error_falls_with_resolution(name, weighting, jittered):
+    coarse = err_deg(*_nref(mesh(name, "coarse", jittered), weighting))
+    fine = err_deg(*_nref(mesh(name, "fine", jittered), weighting))
+    if coarse.max() < EXACT_DEG:  # exact at both resolutions
+        assert fine.max() < EXACT_DEG
+        return
+    # 4x the resolution: the mean error falls at least ~3x, the max at least ~1.7x
+    assert fine.mean() < 0.35 * coarse.mean()
+    assert fine.max() < 0.6 * coarse.max()
+
+
+def _nref(s, weighting):
+    return vn(s.vertices, s.faces, weighting=weighting)[0], s.normals
+
+
+# =========================================================================== hard cases
+def _octahedron(k=4.0):
+    v = np.array([[k, 0, 0], [-k, 0, 0], [0, k, 0], [0, -k, 0], [0, 0, k], [0, 0, -k]])
+    f = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+    return v, f
+
+
+def _rotation(seed):
+    q = np.random.default_rng(seed).normal(size=4)
+    q /= np.linalg.norm(q)
+    return _quat(q)
+
+
+def _quat(q):
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+@pytest.mark.parametrize("weighting", WEIGHTINGS)
+def test_octahedron_exact(weighting):
+    v, f = _octahedron()
+    n, valid = vn(v, f, weighting=weighting)
+    assert valid.all()
+    assert np.array_equal(n, v / 4.0)
+
+
+@pytest.mark.parametrize("weighting", WEIGHTINGS)
+def test_zero_area_face_contributes_nothing(weighting):
+    v, f = _octahedron()
+    # vertex 6 lies on edge 0-2 (exactly: (2, 2, 0)), used only by the flat face (0, 6, 2)
+    v2 = np.vstack([v, [[2.0, 2.0, 0.0]]])
+    f2 = np.vstack([f, [[0, 6, 2]]])
+    n, valid, info = vn(v2, f2, weighting=weighting, return_info=True)
+    assert info.n_degenerate_faces == 1
+    assert np.array_equal(n[:6], v / 4.0)  # bit-identical: the flat face adds exactly nothing
+    assert np.array_equal(n[6], [0.0, 0.0, 0.0]) and not valid[6]
+    assert valid[:6].all() and info.n_invalid == 1
+    fn, dbl = normals.face_normals(v2, f2)
+    assert dbl[-1] == 0.0 and np.array_equal(fn[-1], [0.0, 0.0, 0.0])
+
+
+def test_rounding_level_area_is_degenerate_at_any_scale():
+    # the midpoint of a rotated edge is collinear only up to rounding: still degenerate
+    rot = _rotation(1)
+    for scale in (1e-12, 1.0, 1e12):
+        a, b = rot @ np.array([0.3, 0.1, 0.2]) * scale, rot @ np.array([1.7, -0.4, 0.9]) * scale
+        v = np.array([a, b, 0.5 * (a + b)])
+        n, valid, info = vn(v, [[0, 1, 2]], return_info=True)
+        assert info.n_degenerate_faces == 1 and not valid.any() and np.array_equal(n, np.zeros((3, 3)))
+
+
+@pytest.mark.parametrize("weighting", WEIGHTINGS)
+def test_sliver_1e7_rad(weighting):
+    # cap sliver (0, 1, 4): angles 1e-7, ~pi, 1e-7 rad; all in the plane z = 0
+    v = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2.0, 2e-7, 0]])
+    f = np.array([[0, 1, 2], [0, 2, 3], [0, 1, 4]])
+    n, valid, info = vn(v, f, weighting=weighting, return_info=True)
+    assert info.n_degenerate_faces == 0 and valid.all()
+    assert np.array_equal(n, np.tile([0.0, 0.0, 1.0], (5, 1)))
+    # needle sliver: a 1e-7 rad corner between two unit edges
+    t = 1e-7
+    v = np.array([[0.0, 0, 0], [1, 0, 0], [np.cos(t), np.sin(t), 0]])
+    n, valid = vn(v, [[0, 1, 2]], weighting=weighting)
+    assert valid.all() and np.array_equal(n, np.tile([0.0, 0.0, 1.0], (3, 1)))
+    # tilted: the sliver's normal is the plane's to ~eps / 1e-7
+    rot = _rotation(5)
+    v = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2.0, 2e-7, 0]]) @ rot.T
+    n, valid = vn(v, f, weighting=weighting)
+    assert valid.all()
+    assert err_deg(n, np.tile(rot[:, 2], (5, 1))).max() < 1e-6
+
+
+def _integer_bumps(nx=9, ny=7, seed=5):
+    rng = np.random.default_rng(seed)
+    x, y = np.meshgrid(np.arange(nx) * 4.0, np.arange(ny) * 4.0, indexing="ij")
+    z = rng.integers(0, 4, size=x.shape).astype(float)
+    v = np.stack([x, y, z], axis=-1).reshape(-1, 3)
+    f = []
+    for i in range(nx - 1):
+        for j in range(ny - 1):
+            p, q, r, s = i * ny + j, (i + 1) * ny + j, (i + 1) * ny + j + 1, i * ny + j + 1
+            f += [(p, q, r), (p, r, s)]
+    return v, np.array(f, np.int64)
+
+
+@pytest.mark.parametrize("weighting", WEIGHTINGS)
+def test_float32_translated_1e7_is_exact(weighting):
+    v, f = _integer_bumps()
+    moved = (v + 1e7).astype(np.float32)
+    assert np.array_equal(moved.astype(np.float64) - 1e7, v)  # exactly representable
+    n0, ok0, i0 = vn(v, f, weighting=weighting, return_info=True)
+    n1, ok1, i1 = vn(moved, f, weighting=weighting, return_info=True)
+    assert np.array_equal(n1, n0) and np.array_equal(ok1, ok0) and i1 == i0
+    assert ok0.all()
+    # and the octahedron's exact axis normals survive the shift too
+    vo, fo = _octahedron()
+    n, ok = vn((vo + 1e7).astype(np.float32), fo, weighting=weighting)
+    assert np.array_equal(n, vo / 4.0)
+
+
+def test_float32_input_equals_float64_of_the_same_values():
+    s = mesh("torus", "coarse", True)
+    v32 = s.vertices.astype(np.float32)
+    n32, ok32 = vn(v32, s.faces)
+    n64, ok64 = vn(v32.astype(np.float64), s.faces)
+    assert n32.dtype == np.float64 and np.array_equal(n32, n64) and np.array_equal(ok32, ok64)
+
+
+@pytest.mark.parametrize("scale", [1e-12, 1e12])
+@pytest.mark.parametrize("weighting", WEIGHTINGS)
+def test_scaled_mesh_same_normals(scale, weighting):
+    for s in (mesh("torus", "coarse", True), S.jitter(S.uv_sphere(8, 16, seam=True), seed=3)):
+        n0, ok0, i0 = vn(s.vertices, s.faces, weighting=weighting, return_info=True)
+        n1, ok1, i1 = vn(s.vertices * scale, s.faces, weighting=weighting, return_info=True)
+        assert np.abs(n1 - n0).max() < 1e-12
+        assert np.array_equal(ok1, ok0) and i1 == i0
+
+
+def test_translated_1e7_float64_same_normals_and_welding():
+    s = S.jitter(S.uv_sphere(8, 16, seam=True), seed=3)
+    n0, ok0, i0 = vn(s.vertices, s.faces, return_info=True)
+    n1, ok1, i1 = vn(s.vertices + 1e7, s.faces, return_info=True)
+    # coordinates lose ~1e-9 to rounding at 1e7; the edges are ~0.2 long
+    assert np.abs(n1 - n0).max() < 1e-6
+    assert np.array_equal(ok1, ok0) and i1.n_welded == i0.n_welded == 37
+
+
+@pytest.mark.parametrize("scale", [1e-70, 1e40])
+def test_weld_survives_extreme_scales(scale):
+    """Beyond the 1e±12 of the issue, but inside float64's comfortable range: welding
+    must not depend on float32 (the link sums in K.accumulate over/underflow there)."""
+    s = S.jitter(S.uv_sphere(8, 16, seam=True), seed=3)
+    n0, _, i0 = vn(s.vertices, s.faces, return_info=True)
+    n1, _, i1 = vn(s.vertices * scale, s.faces, return_info=True)
+    assert i1.n_welded == i0.n_welded
+    assert np.abs(n1 - n0).max() < 1e-12
+
+
+@pytest.mark.parametrize("weighting", WEIGHTINGS)
+def test_folded_fin_exact(weighting):
+    # unit square in z = 0 plus a fin on edge 0-1: two coincident faces with opposite winding
+    v = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 0, 1]])
+    f = np.array([[0, 1, 2], [0, 2, 3], [0, 1, 4], [1, 0, 4]])
+    n, valid, info = vn(v, f, weighting=weighting, return_info=True)
+    assert valid.tolist() == [True, True, True, True, False]
+    assert np.array_equal(n[4], [0.0, 0.0, 0.0])
+    assert np.array_equal(n[:4], np.tile([0.0, 0.0, 1.0], (4, 1)))
+    assert info.n_invalid == 1 and info.n_degenerate_faces == 0
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_folded_fin_rounding_cancellation(seed):
+    # non-dyadic, rotated, scaled, moved: the fin's two normals cancel only up to rounding
+    rng = np.random.default_rng(seed)
+    rot = _rotation(seed + 10)
+    base = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.3, 0.1, 0.7]])
+    v = base @ rot.T * rng.uniform(1e-3, 1e3) + rng.uniform(-10, 10, 3)
+    f = np.array([[0, 1, 2], [0, 2, 3], [0, 1, 4], [1, 0, 4]])
+    for w in WEIGHTINGS:
+        n, valid = vn(v, f, weighting=w)
+        assert valid.tolist() == [True, True, True, True, False]
+        assert np.array_equal(n[4], [0.0, 0.0, 0.0])
+        assert err_deg(n[:4], np.tile(rot[:, 2], (4, 1))).max() < 1e-9
+
+
+def test_isolated_vertex():
+    v, f = _octahedron()
+    v2 = np.vstack([v, [[9.0, 9.0, 9.0]]])
+    n, valid, info = vn(v2, f, return_info=True)
+    assert np.array_equal(n[6], [0.0, 0.0, 0.0]) and not valid[6]
+    assert np.array_equal(n[:6], v / 4.0) and valid[:6].all()
+    assert info.n_invalid == 1
+    # an isolated vertex at the same position as a used one is not made valid either way
+    n, valid = vn(np.vstack([v, v[:1]]), f, weld=False)
+    assert not valid[6] and np.array_equal(n[6], [0.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("weighting", WEIGHTINGS)
+def test_face_with_repeated_index(weighting):
+    v, f = _octahedron()
+    v2 = np.vstack([v, [[9.0, 0.0, 0.0]]])
+    f2 = np.vstack([f, [[0, 0, 6], [6, 6, 6]]])
+    n, valid, info = vn(v2, f2, weighting=weighting, return_info=True)
+    assert info.n_degenerate_faces == 2
+    assert np.array_equal(n[:6], v / 4.0) and valid[:6].all()
+    assert not valid[6] and np.array_equal(n[6], [0.0, 0.0, 0.0])
+    # the other functions cope too
+    assert normals.winding_report(v2, f2).n_flipped == 0
+    sm = normals.split_creases(v2, f2, 30.0)
+    assert np.isfinite(sm.normals).all()
+
+
+def test_all_faces_degenerate_everything_invalid():
+    v = np.array([[0.0, 0, 0], [1, 1, 1], [2, 2, 2], [0, 0, 0]])
+    n, valid, info = vn(v, [[0, 1, 2], [0, 3, 1], [1, 1, 2]], return_info=True)
+    assert not valid.any() and np.array_equal(n, np.zeros((4, 3)))
+    assert info.n_degenerate_faces == 3 and info.n_invalid == 4
+
+
+# ---------------------------------------------------------------- welding (UV seam)
+def _seam_octahedron():
+    """The octahedron with vertex 0, (4, 0, 0), split into two copies: 0 (y >= 0 faces), 6 (y < 0)."""
+    v, f = _octahedron()
+    v2 = np.vstack([v, v[:1]])
+    f2 = f.copy()
+    for i, face in enumerate(f2):
+        if 3 in face and 0 in face:  # the faces on the y < 0 side
+            f2[i][face == 0] = 6
+    return v, f, v2, f2
+
+
+def test_seam_duplicate_exact():
+    v, f, v2, f2 = _seam_octahedron()
+    n, valid, info = vn(v2, f2, return_info=True)
+    assert info.n_welded == 1 and valid.all()
+    assert np.array_equal(n[0], [1.0, 0.0, 0.0]) and np.array_equal(n[6], [1.0, 0.0, 0.0])
+    assert np.array_equal(n[:6], vn(v, f)[0])
+    n, valid, info = vn(v2, f2, weld=False, return_info=True)
+    assert info.n_welded == 0
+    h = np.sqrt(0.5)
+    assert np.allclose(n[0], [h, h, 0.0], atol=1e-15) and np.allclose(n[6], [h, -h, 0.0], atol=1e-15)
+
+
+@pytest.mark.parametrize("weighting", WEIGHTINGS)
+def test_uv_seam_welded(weighting):
+    s = S.jitter(S.uv_sphere(8, 16, seam=True), seed=1)
+    vw, fw, index = S.weld_exact(s.vertices, s.faces)
+    n, valid, info = vn(s.vertices, s.faces, weighting=weighting, return_info=True)
+    assert valid.all() and info.n_welded == len(s.vertices) - len(vw) == 37
+    # copies of one position get bit-identical normals, equal to the welded mesh's
+    for g in range(len(vw)):
+        rows = n[index == g]
+        assert (rows == rows[0]).all()
+    nw, _ = vn(vw, fw, weighting=weighting)
+    assert np.abs(n - nw[index]).max() < 1e-14
+    # weld=False: the copies differ (half fans), and the error grows a lot
+    n2, _ = vn(s.vertices, s.faces, weighting=weighting, weld=False)
+    dup = np.flatnonzero(np.bincount(index)[index] > 1)
+    assert err_deg(n2[dup], nw[index[dup]]).min() > 1.0
+    assert err_deg(n2, s.normals).mean() > 1.5 * err_deg(n, s.normals).mean()
+    # and the unwelded vertices are untouched by welding
+    single = np.flatnonzero(np.bincount(index)[index] == 1)
+    assert np.abs(n2[single] - n[single]).max() < 1e-15
+
+
+def test_weld_tolerance_relative_to_mesh_size():
+    s = S.jitter(S.uv_sphere(8, 16, seam=True), seed=1)
+    v = s.vertices.copy()
+    index = S.weld_exact(v, s.faces)[2]
+    first = np.zeros(len(v), bool)
+    first[np.unique(index, return_index=True)[1]] = True
+    twins = np.flatnonzero(~first)  # the later copies of each position (37 of them)
+    assert len(twins) == 37
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(len(twins), 3))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    for scale in (1e-6, 1.0, 1e6):
+        w = v * scale
+        w2 = w.copy()
+        # nudge each later copy by 1e-14 of the size: still one position; by 1e-6 of it: not
+        # (the bounding-box diagonal is ~3.4; the default tolerance 1e-9 of it)
+        w2[twins] += 1e-14 * scale * d
+        assert vn(w2, s.faces, return_info=True)[2].n_welded == 37
+        w3 = w.copy()
+        w3[twins] += 1e-6 * scale * d
+        assert vn(w3, s.faces, return_info=True)[2].n_welded == 0
+        assert vn(w3, s.faces, weld_tolerance=1e-4, return_info=True)[2].n_welded == 37
+
+
+def test_triangle_soup_welds_to_the_indexed_mesh():
+    s = mesh("torus", "coarse", True)
+    soup_v = s.vertices[s.faces.ravel()]
+    soup_f = np.arange(len(soup_v)).reshape(-1, 3)
+    n, valid, info = vn(soup_v, soup_f, return_info=True)
+    assert info.n_welded == len(soup_v) - len(s.vertices) and valid.all()
+    n0, _ = vn(s.vertices, s.faces)
+    assert np.abs(n - n0[s.faces.ravel()]).max() < 1e-14
+
+
+def test_weld_groups_direct():
+    g, k = normals.weld_groups(np.array([[0.0, 0, 0], [1, 0, 0], [0, 0, 0], [1, 0, 0]]))
+    assert g.tolist() == [0, 1, 0, 1] and k == 2
+    g, k = normals.weld_groups(np.zeros((3, 3)))
+    assert g.tolist() == [0, 0, 0] and k == 2
+    g, k = normals.weld_groups(np.zeros((0, 3)))
+    assert len(g) == 0 and k == 0
+
+
+# ---------------------------------------------------------------- winding
+@pytest.mark.parametrize("make", [lambda: mesh("icosphere", "coarse", True), lambda: mesh("torus", "coarse", True),
+                                  lambda: mesh("ellipsoid", "coarse", True)], ids=["icosphere", "torus", "ellipsoid"])
+def test_half_flipped(make):
+    s = make()
+    f2, flip = S.half_flipped(s.faces, seed=2)
+    rep = normals.winding_report(s.vertices, f2)
+    assert rep.n_flipped == len(s.faces) // 2 == flip.sum()
+    assert np.array_equal(rep.flip, flip)
+    assert rep.n_patches == 1 and rep.n_nonorientable == 0
+    fixed, k = normals.fix_winding(s.vertices, f2)
+    assert k == rep.n_flipped and np.array_equal(fixed, s.faces)
+    assert np.array_equal(vn(s.vertices, fixed)[0], vn(s.vertices, s.faces)[0])
+    # unfixed, the normals are badly off (the reason fix_winding exists)
+    assert err_deg(vn(s.vertices, f2)[0], s.normals).mean() > 45.0
+
+
+def test_half_flipped_far_from_origin():
+    s = mesh("icosphere", "coarse", True)
+    f2, flip = S.half_flipped(s.faces, seed=4)
+    for shift in (1e7, -1e12):
+        assert np.array_equal(normals.winding_report(s.vertices + shift, f2).flip, flip)
+
+
+def test_fully_inverted_closed_mesh_is_turned_outward():
+    s = mesh("torus", "coarse", True)
+    rep = normals.winding_report(s.vertices, s.faces[:, ::-1])
+    assert rep.n_flipped == len(s.faces)
+    fixed, _ = normals.fix_winding(s.vertices, s.faces[:, ::-1])
+    assert np.array_equal(fixed, s.faces)
+
+
+def test_torus_with_a_few_inverted_faces():
+    s = mesh("torus", "fine", True)
+    bad = np.array([3, 50, 51, 1000, 4000, 6000])
+    f2 = s.faces.copy()
+    f2[bad] = f2[bad, ::-1]
+    rep = normals.winding_report(s.vertices, f2)
+    assert rep.n_flipped == len(bad) and np.flatnonzero(rep.flip).tolist() == bad.tolist()
+    fixed, k = normals.fix_winding(s.vertices, f2)
+    assert k == len(bad) and np.array_equal(fixed, s.faces)
+    assert np.array_equal(vn(s.vertices, fixed)[0], vn(s.vertices, s.faces)[0])
+    # before fixing, the vertices around the inverted faces are off
+    e = err_deg(vn(s.vertices, f2)[0], s.normals)
+    assert e.max() > 5.0
+
+
+def test_open_patch_majority_and_two_patches():
+    v = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0, 2, 0]])
+    rep = normals.winding_report(v, [[0, 1, 2], [1, 2, 3], [2, 3, 4]])
+    assert rep.n_flipped == 1 and rep.flip.tolist() == [False, True, False]
+    a = mesh("icosphere", "coarse", False)
+    b = mesh("torus", "coarse", False)
+    v = np.vstack([a.vertices, b.vertices + 5.0])
+    f = np.vstack([a.faces[:, ::-1], b.faces + len(a.vertices)])
+    rep = normals.winding_report(v, f)
+    assert rep.n_patches == 2 and rep.n_flipped == len(a.faces)
+    assert rep.flip[: len(a.faces)].all() and not rep.flip[len(a.faces):].any()
+
+
+def test_moebius_is_nonorientable():
+    k = 12
+    t = np.linspace(0, 2 * np.pi, k, endpoint=False)
+    rows = []
+    for s in (-0.2, 0.2):
+        rows.append(np.stack([(1 + s * np.cos(t / 2)) * np.cos(t), (1 + s * np.cos(t / 2)) * np.sin(t),
+                              s * np.sin(t / 2)], axis=1))
+    v = np.vstack(rows)
+    f = []
+    for i in range(k):
+        a, b = i, k + i
+        if i + 1 < k:
+            c, d = i + 1, k + i + 1
+        else:
+            c, d = k, 0  # the half twist
+        f += [(a, b, c), (c, b, d)]
+    rep = normals.winding_report(v, f)
+    assert rep.n_nonorientable == 1 and rep.n_flipped == 0
+    n, valid = vn(v, f)
+    assert np.isfinite(n).all()
+
+
+def test_half_flipped_uv_seam_sphere():
+    """A UV-seamed sphere is closed by position, not by index: fix_winding must judge it
+    as a closed surface (outward), as vertex_normals' welding and split_creases do,
+    not as an open patch where a tie picks the first face's winding."""
+    s = S.jitter(S.uv_sphere(8, 16, seam=True), seed=0)
+    f2, flip = S.half_flipped(s.faces, seed=2)
+    rep = normals.winding_report(s.vertices, f2)
+    assert np.array_equal(rep.flip, flip)
+    fixed, _ = normals.fix_winding(s.vertices, f2)
+    assert np.array_equal(fixed, s.faces)
+
+
+# =========================================================================== properties
+PROPS = settings(max_examples=25, deadline=None, derandomize=True)
+
+
+@functools.lru_cache(maxsize=None)
+def _prop_meshes():
+    return (mesh("torus", "coarse", True), S.jitter(S.uv_sphere(8, 16, seam=True), seed=5),
+            mesh("ellipsoid", "coarse", True))
+
+
+quaternions = st.tuples(*[st.floats(-1, 1, allow_nan=False)] * 4).filter(lambda q: np.linalg.norm(q) > 0.1)
+
+
+@PROPS
+@given(q=quaternions, which=st.integers(0, 2), weighting=st.sampled_from(WEIGHTINGS))
+def test_property_rotation_rotates_normals(q, which, weighting):
+    s = _prop_meshes()[which]
+    rot = _quat(np.asarray(q) / np.linalg.norm(q))
+    n0, ok0, i0 = vn(s.vertices, s.faces, weighting=weighting, return_info=True)
+    n1, ok1, i1 = vn(s.vertices @ rot.T, s.faces, weighting=weighting, return_info=True)
+    assert np.abs(n1 - n0 @ rot.T).max() < 1e-12
+    assert np.array_equal(ok1, ok0) and i1 == i0
+
+
+@PROPS
+@given(log_scale=st.floats(-12, 12), shift=st.tuples(*[st.floats(-100, 100)] * 3), which=st.integers(0, 2),
+       weighting=st.sampled_from(WEIGHTINGS))
+def test_property_translation_and_scale_invariant(log_scale, shift, which, weighting):
+    s = _prop_meshes()[which]
+    scale = 10.0 ** log_scale
+    n0, ok0, i0 = vn(s.vertices, s.faces, weighting=weighting, return_info=True)
+    n1, ok1, i1 = vn(s.vertices * scale + np.asarray(shift) * scale, s.faces, weighting=weighting,
+                     return_info=True)
+    assert np.abs(n1 - n0).max() < 1e-10
+    assert np.array_equal(ok1, ok0) and i1 == i0
+
+
+_coord = st.sampled_from([0.0, 1.0, -1.0, 0.5, 2.0, 1e-9, -3.0, 1e6]) | st.floats(-10, 10)
+
+
+@st.composite
+def soups(draw):
+    n = draw(st.integers(1, 9))
+    v = np.array(draw(st.lists(st.tuples(_coord, _coord, _coord), min_size=n, max_size=n)), float)
+    m = draw(st.integers(0, 12))
+    f = np.array(draw(st.lists(st.tuples(*[st.integers(0, n - 1)] * 3), min_size=m, max_size=m)),
+                 np.int64).reshape(-1, 3)
+    scale = draw(st.sampled_from([1.0, 1e-12, 1e12]))
+    return v * scale, f
+
+
+def _unit_or_flagged(n, valid):
+    assert np.isfinite(n).all()
+    length = np.linalg.norm(n, axis=1)
+    assert np.all(np.abs(length[valid] - 1.0) < 1e-12)
+    assert np.all(n[~valid] == 0.0)
+
+
+@settings(max_examples=150, deadline=None, derandomize=True)
+@given(mesh_=soups(), weighting=st.sampled_from(WEIGHTINGS), weld=st.booleans())
+def test_property_always_finite_unit_or_flagged(mesh_, weighting, weld):
+    v, f = mesh_
+    n, valid, info = vn(v, f, weighting=weighting, weld=weld, return_info=True)
+    _unit_or_flagged(n, valid)
+    assert info.n_invalid == int((~valid).sum())
+    used = np.zeros(len(v), bool)
+    used[f.ravel()] = True
+    if not weld:
+        _, dbl = normals.face_normals(v, f)
+        live = np.zeros(len(v), bool)
+        live[f[dbl > 0].ravel()] = True
+        assert not (valid & ~live).any()  # valid needs a non-degenerate face
+        assert info.n_degenerate_faces == int((dbl == 0).sum())
+    else:
+        assert not (valid & ~used).any() or info.n_welded > 0
+    sm = normals.split_creases(v, f, 45.0, weighting=weighting, weld=weld)
+    _unit_or_flagged(sm.normals, sm.valid)
+    assert np.array_equal(sm.vertices, np.asarray(v, float)[sm.vertex_map])
+    fl = normals.flat_normals(v, f)
+    _unit_or_flagged(fl.normals, fl.valid)
+    normals.winding_report(v, f)
+
+
+# =========================================================================== creases
+def _box():
+    import trimesh
+
+    b = trimesh.creation.box()
+    return np.asarray(b.vertices, float), np.asarray(b.faces, np.int64)
+
+
+def test_split_creases_cube():
+    v, f = _box()
+    s = normals.split_creases(v, f, 30.0)
+    assert len(s.vertices) == 24 and s.n_hard_edges == 12 and s.valid.all()
+    assert s.vertex_map.tolist() == np.repeat(np.arange(8), 3).tolist()
+    assert np.array_equal(s.vertices, v[s.vertex_map])
+    assert np.array_equal(s.vertices[s.faces], v[f])  # same triangles, re-indexed
+    assert np.array_equal(s.vertex_map[s.faces], f)
+    fn, _ = normals.face_normals(v, f)
+    assert np.array_equal(s.normals[s.faces], np.repeat(fn[:, None], 3, axis=1))
+    # exact axis normals: every one is a signed unit axis
+    assert np.array_equal(np.sort(np.abs(s.normals), axis=1), np.tile([0.0, 0.0, 1.0], (24, 1)))
+    # each corner vertex carries three different axes, matching its position's signs
+    for i in range(8):
+        rows = s.normals[s.vertex_map == i]
+        assert np.array_equal(np.abs(rows).sum(axis=0), [1.0, 1.0, 1.0])
+        assert np.array_equal(rows.sum(axis=0), np.sign(v[i]))
+
+
+@pytest.mark.parametrize("angle", [0.0, 89.0])
+def test_split_creases_cube_other_angles(angle):
+    v, f = _box()
+    s = normals.split_creases(v, f, angle)
+    assert len(s.vertices) == 24
+    # 0°: the coplanar diagonal edges are still soft (their angle is exactly 0)
+    assert s.n_hard_edges == 12
+
+
+@pytest.mark.parametrize("key", [("torus", "coarse", True), ("ellipsoid", "coarse", True), ("icosphere", "fine", True)])
+def test_split_creases_180_equals_vertex_normals(key):
+    s = mesh(*key)
+    sm = normals.split_creases(s.vertices, s.faces, 180.0)
+    n, valid = vn(s.vertices, s.faces)
+    assert np.array_equal(sm.vertex_map, np.arange(len(s.vertices)))
+    assert np.array_equal(sm.faces, s.faces) and np.array_equal(sm.vertices, s.vertices)
+    assert np.abs(sm.normals - n).max() < 1e-14 and np.array_equal(sm.valid, valid)
+    assert sm.n_hard_edges == 0
+
+
+def test_split_creases_keeps_uv_seam_and_welds_its_normal():
+    s = S.jitter(S.uv_sphere(8, 16, seam=True), seed=1)
+    sm = normals.split_creases(s.vertices, s.faces, 60.0)
+    assert np.array_equal(sm.vertex_map, np.arange(len(s.vertices)))  # the seam is no crease
+    n, _ = vn(s.vertices, s.faces)
+    assert np.abs(sm.normals - n).max() < 1e-14
+    sm2 = normals.split_creases(s.vertices, s.faces, 60.0, weld=False)
+    n2, _ = vn(s.vertices, s.faces, weld=False)
+    assert np.abs(sm2.normals - n2[sm2.vertex_map]).max() < 1e-14  # unwelded: half fans
+
+
+def test_split_creases_keeps_unused_vertices_and_flags_them():
+    v, f = _box()
+    v2 = np.vstack([v, [[5.0, 5, 5]]])
+    s = normals.split_creases(v2, f, 30.0)
+    assert len(s.vertices) == 25 and s.vertex_map[-1] == 8
+    assert not s.valid[-1] and np.array_equal(s.normals[-1], [0.0, 0.0, 0.0])
+
+
+def test_flat_normals():
+    s = mesh("torus", "coarse", True)
+    fl = normals.flat_normals(s.vertices, s.faces)
+    fn, dbl = normals.face_normals(s.vertices, s.faces)
+    m = len(s.faces)
+    assert len(fl.vertices) == 3 * m and np.array_equal(fl.vertex_map, s.faces.ravel())
+    assert np.array_equal(fl.faces, np.arange(3 * m).reshape(-1, 3))
+    assert np.array_equal(fl.normals, np.repeat(fn, 3, axis=0)) and fl.valid.all()
+    assert np.array_equal(fl.vertices, s.vertices[s.faces.ravel()])
+    c = s.vertices[s.faces].mean(axis=1)
+    assert ((fn * s.shape.normal(s.shape.project(c))).sum(1) > 0.9).all()  # outward
+    assert np.allclose(dbl, np.linalg.norm(np.cross(*(s.vertices[s.faces][:, 1:] - s.vertices[s.faces][:, :1]).transpose(1, 0, 2)), axis=1))
+    v, f = _octahedron()
+    fl = normals.flat_normals(np.vstack([v, [[2.0, 2, 0]]]), np.vstack([f, [[0, 6, 2]]]))
+    assert not fl.valid[-3:].any() and np.array_equal(fl.normals[-3:], np.zeros((3, 3)))
+
+
+# =========================================================================== transforms
+def _model(mirror=False):
+    m = np.diag([2.0, 0.5, 3.0, 1.0])
+    r = np.eye(4)
+    r[:3, :3] = _rotation(11)
+    m = r @ m
+    m[:3, 3] = (1.0, -2.0, 3.0)
+    if mirror:
+        m = np.diag([1.0, -1.0, 1.0, 1.0]) @ m
+    return m
+
+
+@pytest.mark.parametrize("mirror", [False, True])
+def test_transform_face_normals_exact(mirror):
+    s = mesh("torus", "coarse", True)
+    m = _model(mirror)
+    vt, ft = normals.transform_mesh(s.vertices, s.faces, m)
+    assert np.array_equal(ft, s.faces[:, ::-1] if mirror else s.faces)
+    fn, _ = normals.face_normals(s.vertices, s.faces)
+    fnt, _ = normals.face_normals(vt, ft)
+    assert np.abs(normals.transform_normals(fn, m) - fnt).max() < 1e-12
+
+
+@pytest.mark.parametrize("mirror", [False, True])
+def test_transform_box_creases_exact(mirror):
+    v, f = _box()
+    m = _model(mirror)
+    s = normals.split_creases(v, f, 30.0)
+    vt, ft = normals.transform_mesh(v, f, m)
+    st_ = normals.split_creases(vt, ft, 30.0)
+    assert np.array_equal(st_.vertex_map, s.vertex_map)
+    assert np.abs(normals.transform_normals(s.normals, m) - st_.normals).max() < 1e-12
+
+
+@pytest.mark.parametrize("mirror", [False, True])
+def test_transform_sphere_to_ellipsoid(mirror):
+    s = mesh("icosphere", "fine", True)
+    m = np.diag([1.0, 0.5, 0.25, 1.0])
+    if mirror:
+        m = np.diag([-1.0, 1.0, 1.0, 1.0]) @ m
+    vt, ft = normals.transform_mesh(s.vertices, s.faces, m)
+    exact = S.Ellipsoid((1.0, 0.5, 0.25)).normal(vt)
+    # the normal matrix takes the exact sphere normals to the exact ellipsoid normals
+    assert np.abs(normals.transform_normals(s.normals, m) - exact).max() < 1e-12
+    # recomputing on the transformed mesh agrees with transforming, to discretisation error
+    nt, _ = vn(vt, ft)
+    tn = normals.transform_normals(vn(s.vertices, s.faces)[0], m)
+    assert err_deg(nt, tn).max() < 5.0 and err_deg(nt, exact).mean() < 0.5
+    assert (np.einsum("ij,ij->i", nt, exact) > 0.99).all()  # outward, also mirrored
+
+
+def test_transform_mirror_isometry_exact():
+    s = mesh("torus", "coarse", True)
+    m = np.diag([-1.0, 1.0, 1.0, 1.0])
+    m[:3, 3] = (0.25, 0.5, -1.0)
+    vt, ft = normals.transform_mesh(s.vertices, s.faces, m)
+    nt, _ = vn(vt, ft)
+    assert np.abs(nt - normals.transform_normals(vn(s.vertices, s.faces)[0], m)).max() < 1e-12
+
+
+def test_normal_matrix_and_helpers():
+    m = _model()
+    assert np.allclose(normals.normal_matrix(m), np.linalg.inv(m[:3, :3]).T)
+    assert np.array_equal(normals.transform_normals([[0.0, 0, 0], [0, 0, 1]], m)[0], [0.0, 0, 0])
+    assert normals.transform_normals([[1.0, 1.0, 0.0]], np.eye(4)).tolist() == [[1.0, 1.0, 0.0]]
+    p = np.array([[1.0, 2, 3]])
+    assert np.allclose(normals.transform_points(p, m), p @ m[:3, :3].T + m[:3, 3])
+    assert not normals.is_singular(np.diag([1e-9, 1e-9, 1e-9, 1.0]))
+    assert normals.is_singular(np.diag([1.0, 1.0, 0.0, 1.0]))
+    assert not normals.is_singular(np.diag([1e12, 1e12, 1e-9, 1.0]))  # flat, but invertible
+    dependent = np.eye(4)
+    dependent[:3, 1] = (1.0, 1e-15, 0.0)  # column 1 parallel to column 0 up to rounding
+    assert normals.is_singular(dependent)
+    assert not normals.is_singular(np.diag([1e6, 1e6, 1e6, 1.0]) @ _model())
+
+
+# =========================================================================== validation
+def _tri():
+    return np.eye(3), np.array([[0, 1, 2]])
+
+
+@pytest.mark.parametrize("fn", [
+    lambda v, f: normals.vertex_normals(v, f), lambda v, f: normals.face_normals(v, f),
+    lambda v, f: normals.split_creases(v, f, 30.0), lambda v, f: normals.flat_normals(v, f),
+    lambda v, f: normals.winding_report(v, f), lambda v, f: normals.fix_winding(v, f),
+    lambda v, f: normals.check_mesh(v, f),
+], ids=["vertex_normals", "face_normals", "split_creases", "flat_normals", "winding_report", "fix_winding",
+        "check_mesh"])
+@pytest.mark.parametrize("bad", ["nan", "inf", "out_of_range", "negative", "v_shape", "v_1d", "f_shape",
+                                 "f_1d", "f_fraction", "f_nan"])
+def test_invalid_input_raises_value_error(fn, bad):
+    v, f = _tri()
+    v = v.astype(float)
+    if bad == "nan":
+        v[1, 2] = np.nan
+    elif bad == "inf":
+        v[0, 0] = -np.inf
+    elif bad == "out_of_range":
+        f = np.array([[0, 1, 3]])
+    elif bad == "negative":
+        f = np.array([[0, -1, 2]])
+    elif bad == "v_shape":
+        v = v[:, :2]
+    elif bad == "v_1d":
+        v = v.ravel()
+    elif bad == "f_shape":
+        f = np.array([[0, 1, 2, 0]])
+    elif bad == "f_1d":
+        f = np.array([0, 1, 2])
+    elif bad == "f_fraction":
+        f = np.array([[0.0, 1.0, 1.5]])
+    elif bad == "f_nan":
+        f = np.array([[0.0, 1.0, np.nan]])
+    with pytest.raises(ValueError):
+        fn(v, f)
+
+
+def test_other_invalid_arguments():
+    v, f = _tri()
+    with pytest.raises(ValueError):
+        normals.vertex_normals(v, f, weighting="Max")
+    with pytest.raises(ValueError):
+        normals.split_creases(v, f, 30.0, weighting="cotan")
+    for angle in (-1.0, 180.5, float("nan")):
+        with pytest.raises(ValueError):
+            normals.split_creases(v, f, angle)
+    with pytest.raises(ValueError):
+        normals.normal_matrix(np.diag([1.0, 1.0, 0.0, 1.0]))
+    with pytest.raises(ValueError):
+        normals.transform_normals([[0.0, 0, 1]], np.eye(3))
+    with pytest.raises(ValueError):
+        normals.transform_points([[0.0, 0, 1]], np.diag([1.0, 1.0, np.nan, 1.0]))
+
+
+def test_valid_edge_inputs():
+    n, valid = normals.vertex_normals(np.zeros((0, 3)), np.zeros((0, 3), int))
+    assert n.shape == (0, 3) and valid.shape == (0,)
+    n, valid = normals.vertex_normals(np.ones((4, 3)), [])
+    assert n.shape == (4, 3) and not valid.any() and np.array_equal(n, np.zeros((4, 3)))
+    n, valid = normals.vertex_normals(np.eye(3), [[0.0, 1.0, 2.0]])  # whole-number floats are fine
+    assert valid.all()
+    n, valid = normals.vertex_normals(np.eye(3).tolist(), [[0, 1, 2]])  # lists are fine
+    assert np.allclose(n, np.sqrt(1 / 3))
+    n, valid = normals.vertex_normals(np.eye(3), np.array([[0, 1, 2]], np.uint32))
+    assert valid.all()
+
+
+def test_split_creases_empty_mesh():
+    s = normals.split_creases(np.zeros((0, 3)), np.zeros((0, 3), int), 30.0)
+    assert s.vertices.shape == (0, 3) and s.faces.shape == (0, 3) and len(s.vertex_map) == 0
