@@ -235,9 +235,14 @@ class SpotLight(PointLight):
     def spot(self, l: np.ndarray) -> np.ndarray:
         """(k,) float64: ``c ** exponent`` where ``c = dot(-l, ŝ) >= cos(cutoff)``, else 0.
 
-        ``0 ** 0 = 1``. Where ``l`` is zero (a point at the light) ``c = 0``.
+        ``0 ** 0 = 1``. Where ``l`` is zero (a point at the light, where ``l`` is
+        undefined) the spot factor is 1: the light adds its attenuated ambient only
+        (``lighting.md``), as a point light does.
         """
-        c = -(np.asarray(l) @ self.unit_direction)
+        la = np.asarray(l, dtype=np.float64)
+        at_light = ~np.any(la != 0.0, axis=1)
+        c = -(la @ self.unit_direction)
+        c[at_light] = 1.0
         inside = c >= self.cos_cutoff
         out = np.zeros(len(c))
         out[inside] = np.power(np.maximum(c[inside], 0.0), self.exponent)

@@ -86,8 +86,8 @@ class Material:
 
     @property
     def has_specular(self) -> bool:
-        """Whether any specular term can be non-zero (specular colour > 0)."""
-        return max(self.specular) > 0.0
+        """Whether any specular term can be non-zero (a specular colour component is not 0)."""
+        return any(c != 0.0 for c in self.specular)
 
     @property
     def has_textures(self) -> bool:

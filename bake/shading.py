@@ -1,0 +1,883 @@
+"""The lighting equation, fast: one fused, chunked, compiled (numba) kernel.
+
+This module is *the* implementation a bake uses of the OpenGL 2.1 fixed-function
+vertex lighting equation as ``/work/shared/spec/lighting.md`` states it::
+
+    P = e + Ag·a + Σi att·spot·( La·a + vis·ndl·Ld·d )
+    S = Σi att·spot·vis·f·spec·Ls·s
+    C = clamp( clamp(P)·Td + clamp(S)·Ts )        (without textures: clamp(P + S))
+
+:mod:`bake.reference` is an independent, plain-numpy float64 implementation of
+the same equation; the tests hold the two together.
+
+How the kernel is organised
+---------------------------
+- :func:`shade` walks the vertices in chunks of ``chunk_size`` (inputs that are not
+  C-contiguous float64 are converted one chunk at a time, so memory besides the
+  inputs and the output is bounded by the chunk). The kernel cuts a chunk into
+  blocks of ``BLOCK`` vertices and hands contiguous runs of blocks to the threads
+  (``prange``); each run allocates its scratch rows once.
+- A block copies its positions and normals into structure-of-arrays scratch rows
+  (cache resident), then, per light, runs two tight loops over its vertices that
+  LLVM vectorises (branch-free, unit stride, no calls): the first in float64 (the
+  geometry and every decision), the second in the colour type only (``pow``, the
+  sums), so that float32 gets twice the SIMD lanes there. A last loop applies the
+  material, vertex colours, textures and clamps and writes RGBA.
+- ``pow`` (spot exponent and shininess) is :func:`pow01`, a branch-free
+  ``exp2(y·log2(x))`` for ``x`` in [0, 1] written out with polynomials so that it
+  vectorises (libm's ``pow`` does not): relative error below 1e-13 in float64,
+  absolute error below 2e-7 in float32; ``0^0 = 1``, ``1^y = 1`` and ``x^0 = 1``
+  exactly.
+- Geometry is float64 whatever ``precision`` is: ``position − p`` (so a scene far
+  from the origin keeps its accuracy), distances, ``l``, the attenuation, the
+  spot cone test and ``n·l``. Every *decision* of the equation (the cone test
+  ``c ≥ cos γ``, ``f = n·l > 0``, "at the light", "viewer at the vertex", "zero
+  normal") is therefore taken in float64, as the float64 reference takes it, and
+  float32 does not move a vertex across a discontinuity. ``precision`` chooses the
+  type of the colour arithmetic (the viewer and half vectors, ``n·h``, the two
+  ``pow`` terms, the sums, the clamps) and of the output.
+- Work the scene does not need is not done: no specular loop unless the
+  material's and that light's specular colours are non-zero (and, for Blinn-Phong
+  with a directional light and an infinite viewer, a half vector exists), no spot
+  ``pow`` for an exponent of 0, no vertex colours, textures or visibility unless
+  given. The half vector of a directional light seen by an infinite viewer, and
+  the ambient of the directional lights plus the global ambient, are constants.
+- Each output vertex depends only on its own inputs, through the same IEEE
+  operations in the same order (``fastmath=False``: no reassociation, no fused
+  multiply-add contraction, so vectorised and scalar code round alike): the
+  result is bit-for-bit the same for any ``chunk_size`` and any number of threads.
+
+The cases where the equation has no answer (``lighting.md``) give:
+
+- zero normal (``|n|² < 0.25``): ambient and emission only;
+- a vertex at a point or spot light (``|position − p| <= 8 eps max(|p|, |position|)``,
+  :meth:`bake.lights.PointLight.to_light`): ``l = 0``, so that light adds its
+  attenuated ambient only; for a spot light ``c = dot(−l, ŝ) = 0``, outside any
+  cone (``cos γ > 0`` for every cutoff up to 90°), so a spot light adds nothing
+  there (:meth:`bake.lights.SpotLight.spot`);
+- an attenuation that is not finite (only ``kc = 0`` at the light, or a
+  denominator that underflows): that light adds nothing at that vertex; in float32
+  an attenuation above 1e30 (``kc = 0`` within 1e-30 of the light) counts as 1e30;
+- a local viewer at the vertex (same distance test as the lights): no specular;
+- Blinn-Phong with ``|l + v| <= 64 eps`` of the colour type (no half vector):
+  no specular from that light;
+- ``0^0 = 1``: shininess 0 gives full specular wherever ``n·l > 0``.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numba as nb
+import numpy as np
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
+
+from .lights import (
+    LIGHT_DIRECTIONAL,
+    LIGHT_SPOT,
+    DirectionalLight,
+    PointLight,
+    Viewer,
+    pack_lights,
+)
+from .material import Material
+
+__all__ = ["shade", "pow01", "SPECULAR_MODELS", "PRECISIONS", "BLOCK"]
+
+SPECULAR_MODELS = ("blinn-phong", "phong")
+PRECISIONS = {"float32": np.float32, "float64": np.float64}
+
+BLOCK = 256
+"""Vertices per block: the scratch rows of a block (this long) stay in cache."""
+_RUNS_PER_THREAD = 4
+"""Each thread takes about this many runs of blocks per chunk (load balance on a busy machine)."""
+_STRIDE = BLOCK + 40
+"""Scratch row length, padded so that rows do not sit 4 KiB apart (store/load aliasing)."""
+_EPS = float(np.finfo(np.float64).eps)
+AT_POINT_FACTOR = 8.0
+"""A vertex within ``8 eps max(|p|, |q|)`` of a light or local viewer ``q`` is *at* it."""
+HALFWAY_FACTOR = 64.0
+"""Blinn-Phong: ``|l + v| <= 64 eps`` (rounding noise of two unit vectors): no half vector."""
+ZERO_NORMAL_SQ = 0.25
+"""A normal with ``|n|² <`` this is the zero normal ("no answer")."""
+
+_AT_TOL = AT_POINT_FACTOR * _EPS
+_H_TOL2_64 = (HALFWAY_FACTOR * _EPS) ** 2
+_H_TOL2_32 = np.float32((HALFWAY_FACTOR * float(np.finfo(np.float32).eps)) ** 2)
+
+
+# --------------------------------------------------------------------------------------
+# a vectorisable pow for bases in [0, 1]
+# --------------------------------------------------------------------------------------
+def _ir_float(bitwidth):
+    return ir.DoubleType() if bitwidth == 64 else ir.FloatType()
+
+
+def _format(bitwidth):
+    """(mantissa bits, exponent bias) of IEEE binary64 / binary32."""
+    return (52, 1023) if bitwidth == 64 else (23, 127)
+
+
+@intrinsic
+def _frexp(typingctx, x):
+    """``(e, m)`` with ``x = 2^e · m``, ``m`` in [sqrt(1/2), sqrt(2)), both of x's float type.
+
+    From the bits (a few integer instructions that vectorise); ``x`` must be normal.
+    """
+    if not isinstance(x, types.Float):
+        return None
+    W = x.bitwidth
+    MB, BIAS = _format(W)
+
+    def codegen(context, builder, sig, args):
+        it = ir.IntType(W)
+        ft = _ir_float(W)
+        bits = builder.bitcast(args[0], it)
+        ef = builder.and_(builder.lshr(bits, ir.Constant(it, MB)),
+                          ir.Constant(it, (1 << (W - 1 - MB)) - 1))
+        mb = builder.or_(builder.and_(bits, ir.Constant(it, (1 << MB) - 1)),
+                         ir.Constant(it, BIAS << MB))
+        m = builder.bitcast(mb, ft)
+        e = builder.sitofp(builder.sub(ef, ir.Constant(it, BIAS)), ft)
+        big = builder.fcmp_ordered(">", m, ir.Constant(ft, math.sqrt(2.0)))
+        m = builder.select(big, builder.fmul(m, ir.Constant(ft, 0.5)), m)
+        e = builder.select(big, builder.fadd(e, ir.Constant(ft, 1.0)), e)
+        return context.make_tuple(builder, sig.return_type, [e, m])
+
+    return types.UniTuple(x, 2)(x), codegen
+
+
+@intrinsic
+def _exp2i(typingctx, k):
+    """``2^k`` for an integral float ``k`` in its type's normal exponent range (from the bits)."""
+    if not isinstance(k, types.Float):
+        return None
+    W = k.bitwidth
+    MB, BIAS = _format(W)
+
+    def codegen(context, builder, sig, args):
+        it = ir.IntType(W)
+        ki = builder.fptosi(args[0], it)
+        b = builder.shl(builder.add(ki, ir.Constant(it, BIAS)), ir.Constant(it, MB))
+        return builder.bitcast(b, _ir_float(W))
+
+    return k(k), codegen
+
+
+@intrinsic
+def _is_float64(typingctx, x):
+    """True for a float64 argument: a constant, so LLVM keeps only one branch."""
+    if not isinstance(x, types.Float):
+        return None
+
+    def codegen(context, builder, sig, args):
+        return ir.Constant(ir.IntType(1), 1 if x.bitwidth == 64 else 0)
+
+    return types.boolean(x), codegen
+
+
+_TINY32 = float(np.finfo(np.float32).tiny)
+_LOG2E = 1.4426950408889634
+_LN2 = 0.6931471805599453
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def pow01(x, y, F):
+    """``x ** y`` for ``x`` in [0, 1] and ``y >= 0`` of type ``F``, branch-free so loops vectorise.
+
+    For numba-compiled code (inlined where it is called); ``F`` is ``np.float32`` or
+    ``np.float64``, the type of ``x`` and ``y``. ``log2`` from the exponent bits and
+    ``2 atanh((m-1)/(m+1))``, ``exp2`` from ``2^round(z)`` and a Taylor polynomial.
+    ``0 ** 0 = 1``, ``x ** 0 = 1`` and ``1 ** y = 1`` exactly; ``x`` above 1 (rounding)
+    counts as 1; results below ``2^-126`` are 0. Relative error below 1e-13 in
+    float64 (``y <= 1000``), absolute error below 2e-7 in float32.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> round(float(pow01(0.25, 0.5, np.float64)), 12), pow01(0.0, 0.0, np.float64)
+    (0.5, 1.0)
+    """
+    one = F(1.0)
+    xc = min(x, one)
+    sub = xc < F(_TINY32)                         # below float32's normals: scale up by 2^24
+    e, m = _frexp(xc * F(16777216.0) if sub else xc)
+    e = e - F(24.0) if sub else e
+    # ln m = 2 atanh(t) = 2t (1 + t²/3 + t⁴/5 + ...), |t| <= 0.1716
+    t = (m - one) / (m + one)
+    u = t * t
+    u2 = u * u
+    if _is_float64(x):                            # to t^17: truncation below 4e-16
+        u4 = u2 * u2
+        p = ((one + u * F(1 / 3)) + u2 * (F(1 / 5) + u * F(1 / 7))) + u4 * (
+            (F(1 / 9) + u * F(1 / 11)) + u2 * (F(1 / 13) + u * F(1 / 15)) + u4 * F(1 / 17))
+    else:                                         # to t^9: below 3e-8
+        p = (one + u * F(1 / 3)) + u2 * ((F(1 / 5) + u * F(1 / 7)) + u2 * F(1 / 9))
+    z = y * (e + F(2.0 * _LOG2E) * (t * p))       # y log2 x, <= 0
+    # 2^z = 2^k e^g, k = round(z), |g| <= ln2 / 2
+    z = max(z, F(-126.0))
+    k = np.floor(z + F(0.5))
+    g = (z - k) * F(_LN2)
+    g2 = g * g
+    g4 = g2 * g2
+    q = ((one + g) + g2 * (F(1 / 2) + g * F(1 / 6))) \
+        + g4 * ((F(1 / 24) + g * F(1 / 120)) + g2 * (F(1 / 720) + g * F(1 / 5040)))
+    if _is_float64(x):                            # Taylor to g^12: below 2e-16
+        g8 = g4 * g4
+        q = q + g8 * ((F(1 / 40320) + g * F(1 / 362880))
+                      + g2 * (F(1 / 3628800) + g * F(1 / 39916800)) + g4 * F(1 / 479001600))
+    else:                                         # to g^8: below 6e-9
+        q = q + (g4 * g4) * F(1 / 40320)
+    r = q * _exp2i(k)
+    r = F(0.0) if z <= F(-126.0) else r
+    if x == F(0.0):
+        r = one if y == F(0.0) else F(0.0)
+    return r
+
+
+# --------------------------------------------------------------------------------------
+# the kernel
+# --------------------------------------------------------------------------------------
+# Scratch rows of a block (offsets into flat arrays, rows _STRIDE long).
+# g, float64: position, max|p|, normal (zero where |n|² < 0.25)
+_PX, _PY, _PZ, _PS, _NX, _NY, _NZ = (k * _STRIDE for k in range(7))
+_G_ROWS = 7
+# sc, colour type F: viewer vector, viewer gate, n·v, normal; light sums; per-light temporaries
+(_VX, _VY, _VZ, _VG, _NDV, _FX, _FY, _FZ,
+ _AR, _AG, _AB, _SR, _SG, _SB,
+ _TW, _TC, _TN, _TL, _TLX, _TLY, _TLZ) = (k * _STRIDE for k in range(21))
+_SC_ROWS = 21
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _prepass_loop(pos, nrm, s0, m, g, sc, F, vpos, vdir, LOCAL):
+    vscale = max(abs(vpos[0]), max(abs(vpos[1]), abs(vpos[2])))
+    zero = F(0.0)
+    one = F(1.0)
+    for t in range(m):
+        i = 3 * (s0 + t)
+        px = pos[i]
+        py = pos[i + 1]
+        pz = pos[i + 2]
+        nx = nrm[i]
+        ny = nrm[i + 1]
+        nz = nrm[i + 2]
+        n_ok = nx * nx + ny * ny + nz * nz >= ZERO_NORMAL_SQ
+        nx = nx if n_ok else 0.0
+        ny = ny if n_ok else 0.0
+        nz = nz if n_ok else 0.0
+        ps = max(abs(px), max(abs(py), abs(pz)))
+        g[_PX + t] = px
+        g[_PY + t] = py
+        g[_PZ + t] = pz
+        g[_PS + t] = ps
+        g[_NX + t] = nx
+        g[_NY + t] = ny
+        g[_NZ + t] = nz
+        if LOCAL:
+            dx = vpos[0] - px
+            dy = vpos[1] - py
+            dz = vpos[2] - pz
+            dd = math.sqrt(dx * dx + dy * dy + dz * dz)
+            v_ok = dd > _AT_TOL * max(ps, vscale)
+            inv = 1.0 / dd if v_ok else 0.0
+            vx = F(dx * inv)
+            vy = F(dy * inv)
+            vz = F(dz * inv)
+            gate = one if v_ok else zero
+        else:
+            vx = F(vdir[0])
+            vy = F(vdir[1])
+            vz = F(vdir[2])
+            gate = one
+        fx = F(nx)
+        fy = F(ny)
+        fz = F(nz)
+        sc[_VX + t] = vx
+        sc[_VY + t] = vy
+        sc[_VZ + t] = vz
+        sc[_VG + t] = gate
+        sc[_NDV + t] = fx * vx + fy * vy + fz * vz
+        sc[_FX + t] = fx
+        sc[_FY + t] = fy
+        sc[_FZ + t] = fz
+        sc[_AR + t] = zero
+        sc[_AG + t] = zero
+        sc[_AB + t] = zero
+        sc[_SR + t] = zero
+        sc[_SG + t] = zero
+        sc[_SB + t] = zero
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _prepass(pos, nrm, s0, m, g, sc, F, local_viewer, vpos, vdir):
+    """Copy a block's geometry into rows; the viewer vector, its gate, ``n·v``; zero the sums.
+
+    pos, nrm : (3k,) float64, the chunk's (k, 3) arrays flattened.
+    """
+    if local_viewer:
+        _prepass_loop(pos, nrm, s0, m, g, sc, F, vpos, vdir, True)
+    else:
+        _prepass_loop(pos, nrm, s0, m, g, sc, F, vpos, vdir, False)
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _spec_term(sc, t, lfx, lfy, lfz, ndl, gate, sigma, htol2, F, SPEC):
+    """``gate · spec`` (F) for Blinn-Phong (SPEC 1) or Phong (SPEC 2) at vertex t of a block."""
+    zero = F(0.0)
+    vx = sc[_VX + t]
+    vy = sc[_VY + t]
+    vz = sc[_VZ + t]
+    if SPEC == 1:
+        hx = lfx + vx
+        hy = lfy + vy
+        hz = lfz + vz
+        hh = hx * hx + hy * hy + hz * hz
+        hok = hh > htol2
+        nh = (sc[_FX + t] * hx + sc[_FY + t] * hy + sc[_FZ + t] * hz) / math.sqrt(hh)
+        base = max(nh, zero) if hok else zero
+        gate = gate if hok else zero
+    else:
+        rv = F(2.0) * ndl * sc[_NDV + t] - (lfx * vx + lfy * vy + lfz * vz)
+        base = max(rv, zero)
+    return gate * pow01(base, sigma, F)
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPEC, H_CONST):
+    """A directional light over a block. ``SPEC`` (0 none, 1 Blinn-Phong, 2 Phong) and
+    ``H_CONST`` are constants at each call site, so each call is its own branch-free loop."""
+    l0 = lw[0]
+    l1 = lw[1]
+    l2 = lw[2]
+    zero = F(0.0)
+    one = F(1.0)
+    # float64: the decision n·l > 0
+    for t in range(m):
+        nd = g[_NX + t] * l0 + g[_NY + t] * l1 + g[_NZ + t] * l2
+        lit = nd > 0.0
+        sc[_TN + t] = F(nd) if lit else zero
+        sc[_TL + t] = one if lit else zero
+    # colour type only
+    lfx = F(l0)
+    lfy = F(l1)
+    lfz = F(l2)
+    hfx = F(lw[3])
+    hfy = F(lw[4])
+    hfz = F(lw[5])
+    hgate = F(lw[6])
+    dr = lc[0]
+    dg = lc[1]
+    db = lc[2]
+    sr = lc[3]
+    sg = lc[4]
+    sb = lc[5]
+    for t in range(m):
+        ndl = sc[_TN + t]
+        vv = vis[vj, voff + t]
+        wd = ndl * vv
+        sc[_AR + t] += wd * dr
+        sc[_AG + t] += wd * dg
+        sc[_AB + t] += wd * db
+        if SPEC != 0:
+            gate = sc[_TL + t] * vv * sc[_VG + t]
+            if SPEC == 1 and H_CONST:
+                nh = sc[_FX + t] * hfx + sc[_FY + t] * hfy + sc[_FZ + t] * hfz
+                ws = (gate * hgate) * pow01(max(nh, zero), sigma, F)
+            else:
+                ws = _spec_term(sc, t, lfx, lfy, lfz, ndl, gate, sigma, htol2, F, SPEC)
+            sc[_SR + t] += ws * sr
+            sc[_SG + t] += ws * sg
+            sc[_SB + t] += ws * sb
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _directional(g, sc, vis, vj, voff, m, F, lw, lc, spec_mode, h_const, sigma, htol2):
+    """One directional light over a block.
+
+    lw (float64): 0-2 l, 3-5 constant half vector (infinite viewer), 6 its gate.
+    lc (F): 0-2 Ld·d, 3-5 Ls·s.  spec_mode: 0 none, 1 Blinn-Phong, 2 Phong.
+    """
+    if spec_mode == 0:
+        _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, 0, False)
+    elif spec_mode == 1 and h_const:
+        _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, 1, True)
+    elif spec_mode == 1:
+        _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, 1, False)
+    else:
+        _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, 2, False)
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPOT, SPOT_POW, SPEC):
+    """A point or spot light over a block; ``SPOT``, ``SPOT_POW`` and ``SPEC`` are
+    constants at each call site."""
+    qx = lw[0]
+    qy = lw[1]
+    qz = lw[2]
+    qs = lw[3]
+    kc = lw[4]
+    kl = lw[5]
+    kq = lw[6]
+    ax = lw[7]
+    ay = lw[8]
+    az = lw[9]
+    cosc = lw[10]
+    zero = F(0.0)
+    one = F(1.0)
+    # float32 cannot hold the attenuation right next to a light with kc = 0: cap it where
+    # it saturates any colour anyway (float64: no cap)
+    att_cap = 1.7976931348623157e308 if _is_float64(zero) else 1e30
+    # float64: l, distance, attenuation and the decisions (at the light, cone, n·l > 0)
+    for t in range(m):
+        dx = qx - g[_PX + t]
+        dy = qy - g[_PY + t]
+        dz = qz - g[_PZ + t]
+        dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+        ok = dist > _AT_TOL * max(g[_PS + t], qs)
+        inv = 1.0 / dist if ok else 0.0
+        lx = dx * inv
+        ly = dy * inv
+        lz = dz * inv
+        att = 1.0 / (kc + kl * dist + kq * dist * dist)
+        w = F(min(att, att_cap)) if att < math.inf else zero
+        if SPOT:
+            # at the light l is undefined: no cone test, spot = 1 (attenuated ambient only)
+            c = -(lx * ax + ly * ay + lz * az) if ok else 1.0
+            w = w if c >= cosc else zero
+            if SPOT_POW:
+                sc[_TC + t] = F(max(c, 0.0))
+        nd = g[_NX + t] * lx + g[_NY + t] * ly + g[_NZ + t] * lz
+        lit = nd > 0.0
+        sc[_TW + t] = w
+        sc[_TN + t] = F(nd) if lit else zero
+        if SPEC != 0:
+            sc[_TL + t] = one if lit else zero
+            sc[_TLX + t] = F(lx)
+            sc[_TLY + t] = F(ly)
+            sc[_TLZ + t] = F(lz)
+    # colour type only
+    xf = F(lw[11])
+    ar = lc[0]
+    ag = lc[1]
+    ab = lc[2]
+    dr = lc[3]
+    dg = lc[4]
+    db = lc[5]
+    sr = lc[6]
+    sg = lc[7]
+    sb = lc[8]
+    for t in range(m):
+        w = sc[_TW + t]
+        if SPOT_POW:
+            w = w * pow01(sc[_TC + t], xf, F)
+        ndl = sc[_TN + t]
+        wv = w * vis[vj, voff + t]
+        wd = wv * ndl
+        sc[_AR + t] += w * ar + wd * dr
+        sc[_AG + t] += w * ag + wd * dg
+        sc[_AB + t] += w * ab + wd * db
+        if SPEC != 0:
+            gate = wv * sc[_TL + t] * sc[_VG + t]
+            ws = _spec_term(sc, t, sc[_TLX + t], sc[_TLY + t], sc[_TLZ + t], ndl, gate,
+                            sigma, htol2, F, SPEC)
+            sc[_SR + t] += ws * sr
+            sc[_SG + t] += ws * sg
+            sc[_SB + t] += ws * sb
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _local(g, sc, vis, vj, voff, m, F, lw, lc, is_spot, spot_pow, spec_mode, sigma, htol2):
+    """One point or spot light over a block.
+
+    lw (float64): 0-2 position, 3 max|position|, 4-6 kc kl kq, 7-9 spot axis,
+    10 cos cutoff, 11 exponent.  lc (F): 0-2 La·a, 3-5 Ld·d, 6-8 Ls·s.
+    """
+    if not is_spot:
+        if spec_mode == 0:
+            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, False, False, 0)
+        elif spec_mode == 1:
+            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, False, False, 1)
+        else:
+            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, False, False, 2)
+    elif not spot_pow:
+        if spec_mode == 0:
+            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, False, 0)
+        elif spec_mode == 1:
+            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, False, 1)
+        else:
+            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, False, 2)
+    else:
+        if spec_mode == 0:
+            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, True, 0)
+        elif spec_mode == 1:
+            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, True, 1)
+        else:
+            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, True, 2)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, clamp):
+    """Material, vertex colours, textures and clamps; write RGBA.
+
+    base (F): 0-2 emission, 3-5 the constant lit part (Ag + Σ directional La)·a, 6 alpha.
+    """
+    zero = F(0.0)
+    one = F(1.0)
+    er = base[0]
+    eg = base[1]
+    eb = base[2]
+    kr = base[3]
+    kg = base[4]
+    kb = base[5]
+    tex = has_td or has_ts
+    for t in range(m):
+        i = s0 + t
+        lr = kr + sc[_AR + t]
+        lg = kg + sc[_AG + t]
+        lb = kb + sc[_AB + t]
+        alpha = base[6]
+        if vc_mode != 0:
+            lr *= vc[i, 0]
+            lg *= vc[i, 1]
+            lb *= vc[i, 2]
+            if vc_mode == 4:
+                alpha *= vc[i, 3]
+        pr = er + lr
+        pg = eg + lg
+        pb = eb + lb
+        qr = sc[_SR + t]
+        qg = sc[_SG + t]
+        qb = sc[_SB + t]
+        if tex:
+            if clamp:
+                pr = min(max(pr, zero), one)
+                pg = min(max(pg, zero), one)
+                pb = min(max(pb, zero), one)
+                qr = min(max(qr, zero), one)
+                qg = min(max(qg, zero), one)
+                qb = min(max(qb, zero), one)
+            if has_td:
+                pr *= td[i, 0]
+                pg *= td[i, 1]
+                pb *= td[i, 2]
+            if has_ts:
+                qr *= ts[i, 0]
+                qg *= ts[i, 1]
+                qb *= ts[i, 2]
+        cr = pr + qr
+        cg = pg + qg
+        cb = pb + qb
+        if clamp:
+            cr = min(max(cr, zero), one)
+            cg = min(max(cg, zero), one)
+            cb = min(max(cb, zero), one)
+            alpha = min(max(alpha, zero), one)
+        out[i, 0] = cr
+        out[i, 1] = cg
+        out[i, 2] = cb
+        out[i, 3] = alpha
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _shade_kernel(pos, nrm, out, F, kind, lw, lc, lmode, base, sigma, htol2, h_const,
+                  vc, vc_mode, td, has_td, ts, has_ts, vis, has_vis,
+                  local_viewer, vpos, vdir, clamp, n_run):
+    """Shade one chunk: ``out[i] = RGBA`` for the vertices ``pos[3i:3i+3], nrm[3i:3i+3]``.
+
+    pos, nrm : (3k,) float64 (flattened (k, 3)); out : (k, 4) F.
+    kind : (L,) int64; lw : (L, 12) float64 geometry; lc : (L, 9) F colours;
+    lmode : (L, 3) int64: spec mode (0 none, 1 Blinn, 2 Phong), is_spot, spot_pow.
+    vis : (L, k) F (transposed), or (1, BLOCK) ones when not has_vis.
+    n_run : how many runs of blocks to hand out to the threads.
+    """
+    n = out.shape[0]
+    n_light = kind.shape[0]
+    n_block = (n + BLOCK - 1) // BLOCK
+    # contiguous runs of blocks, one scratch allocation per run (how the blocks are split
+    # between threads does not change any result)
+    n_run = max(1, min(n_block, n_run))
+    for r in nb.prange(n_run):
+        g = np.empty(_G_ROWS * _STRIDE)
+        sc = np.empty(_SC_ROWS * _STRIDE, F)
+        for b in range(r * n_block // n_run, (r + 1) * n_block // n_run):
+            s0 = b * BLOCK
+            m = min(BLOCK, n - s0)
+            _prepass(pos, nrm, s0, m, g, sc, F, local_viewer, vpos, vdir)
+            for j in range(n_light):
+                vj = j if has_vis else 0
+                voff = s0 if has_vis else 0
+                if kind[j] == LIGHT_DIRECTIONAL:
+                    _directional(g, sc, vis, vj, voff, m, F, lw[j], lc[j], lmode[j, 0],
+                                 h_const, sigma, htol2)
+                else:
+                    _local(g, sc, vis, vj, voff, m, F, lw[j], lc[j], lmode[j, 1] != 0,
+                           lmode[j, 2] != 0, lmode[j, 0], sigma, htol2)
+            _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, clamp)
+
+
+@nb.njit(cache=True)
+def _first_nonfinite_row(a):
+    """Index of the first row of the 2-D float array ``a`` holding a NaN or infinity, or -1.
+
+    Serial: a memory-bound scan, which a parallel launch per chunk only slowed down.
+    """
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            if not np.isfinite(a[i, j]):
+                return i
+    return -1
+
+
+# --------------------------------------------------------------------------------------
+# validation and packing
+# --------------------------------------------------------------------------------------
+def _check_rows(name, a, n, widths, chunk_size, float_only=False):
+    """Check an (n, w) real array (w in ``widths``) is finite, without a full-size temporary."""
+    arr = np.asarray(a)
+    if arr.ndim != 2 or arr.shape[0] != n or arr.shape[1] not in widths:
+        want = " or ".join(f"({n}, {w})" for w in widths)
+        raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
+    if arr.dtype == np.bool_ or not (np.issubdtype(arr.dtype, np.floating)
+                                     or np.issubdtype(arr.dtype, np.integer)):
+        raise ValueError(f"{name} must be a real (float) array, got dtype {arr.dtype}")
+    if float_only and not np.issubdtype(arr.dtype, np.floating):
+        raise ValueError(f"{name} must be a float array (linear values, 1 = full), got dtype "
+                         f"{arr.dtype}; decode integer colours first (bake.colour.from_unorm)")
+    if np.issubdtype(arr.dtype, np.floating) and n and arr.shape[1]:
+        if arr.dtype in (np.float32, np.float64):
+            bad = _first_nonfinite_row(arr)
+            if bad >= 0:
+                raise ValueError(f"{name}[{bad}] is not finite: {arr[bad].tolist()}")
+        else:
+            for s in range(0, n, chunk_size):
+                bad = _first_nonfinite_row(arr[s:s + chunk_size].astype(np.float64))
+                if bad >= 0:
+                    raise ValueError(f"{name}[{s + bad}] is not finite: {arr[s + bad].tolist()}")
+    return arr
+
+
+def _finite_vec(v, n, name):
+    a = np.asarray(v, dtype=np.float64).reshape(-1)
+    if a.shape != (n,):
+        raise ValueError(f"{name} must have {n} components, got {a.shape[0]}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite, got {a.tolist()}")
+    return a
+
+
+def _validate(positions, normals, material, lights, ambient, viewer, specular_model,
+              vertex_colors, diffuse_tex, specular_tex, visibility, chunk_size):
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) \
+            or chunk_size < 1:
+        raise ValueError(f"chunk_size must be a whole number >= 1, got {chunk_size!r}")
+    chunk_size = int(chunk_size)
+    pos = np.asarray(positions)
+    if pos.ndim != 2 or pos.shape[1] != 3:
+        raise ValueError(f"positions must have shape (n, 3), got {pos.shape}")
+    n = pos.shape[0]
+    pos = _check_rows("positions", pos, n, (3,), chunk_size)
+    nrm = _check_rows("normals", normals, n, (3,), chunk_size)
+    if not isinstance(material, Material):
+        raise ValueError(f"material must be a bake.material.Material, "
+                         f"got {type(material).__name__}")
+    if isinstance(lights, (DirectionalLight, PointLight)):
+        raise ValueError("lights must be a sequence of lights, not one light")
+    lights = list(lights)
+    for i, li in enumerate(lights):
+        if not isinstance(li, (DirectionalLight, PointLight)):
+            raise ValueError(f"lights[{i}] must be a DirectionalLight, PointLight or SpotLight, "
+                             f"got {type(li).__name__}")
+    ag = _finite_vec(ambient, 3, "ambient")
+    if viewer is None:
+        viewer = Viewer()
+    if not isinstance(viewer, Viewer):
+        raise ValueError(f"viewer must be a bake.lights.Viewer or None, "
+                         f"got {type(viewer).__name__}")
+    if specular_model not in SPECULAR_MODELS:
+        raise ValueError(f"specular_model must be one of {SPECULAR_MODELS}, "
+                         f"got {specular_model!r}")
+    vc = None if vertex_colors is None else _check_rows(
+        "vertex_colors", vertex_colors, n, (3, 4), chunk_size, True)
+    td = None if diffuse_tex is None else _check_rows(
+        "diffuse_tex", diffuse_tex, n, (3,), chunk_size, True)
+    ts = None if specular_tex is None else _check_rows(
+        "specular_tex", specular_tex, n, (3,), chunk_size, True)
+    vis = None
+    if visibility is not None:
+        vis = _check_rows("visibility", visibility, n, (len(lights),), chunk_size, True)
+        if n and len(lights):
+            lo = min(float(vis[s:s + chunk_size].min()) for s in range(0, n, chunk_size))
+            hi = max(float(vis[s:s + chunk_size].max()) for s in range(0, n, chunk_size))
+            if lo < 0.0 or hi > 1.0:
+                raise ValueError(f"visibility must be in [0, 1], got values in [{lo}, {hi}]")
+    return pos, nrm, lights, ag, viewer, vc, td, ts, vis, chunk_size
+
+
+def _unit_or_none(v):
+    n = math.sqrt(float(np.dot(v, v)))
+    return (v / n, True) if n > HALFWAY_FACTOR * _EPS else (np.zeros(3), False)
+
+
+def _light_tables(lights, material, ag, viewer, F, specular_model):
+    """Per-light tables for the kernel, and the vertex-independent part of P."""
+    packed = pack_lights(lights)
+    L = len(lights)
+    a = np.asarray(material.ambient)
+    d = np.asarray(material.diffuse[:3])
+    s = np.asarray(material.specular)
+    spec_any = bool(np.any(s != 0.0))
+    spec_code = 2 if specular_model == "phong" else 1
+    h_const = not viewer.is_local
+    vdir = np.asarray(viewer.direction, np.float64)
+    kind = packed["kind"].astype(np.int64)
+    lw = np.zeros((L, 12))
+    lc = np.zeros((L, 9))
+    lmode = np.zeros((L, 3), np.int64)
+    const_lit = ag * a
+    for j in range(L):
+        has_spec = spec_any and bool(np.any(packed["specular"][j] != 0.0))
+        if kind[j] == LIGHT_DIRECTIONAL:
+            l = packed["vec"][j]
+            lw[j, 0:3] = l
+            if h_const:
+                h, hok = _unit_or_none(l + vdir)
+                lw[j, 3:6] = h
+                lw[j, 6] = 1.0 if hok else 0.0
+                # no half vector anywhere: no specular from this light (Blinn-Phong)
+                if not hok and spec_code == 1:
+                    has_spec = False
+            lc[j, 0:3] = packed["diffuse"][j] * d
+            lc[j, 3:6] = packed["specular"][j] * s
+            const_lit = const_lit + packed["ambient"][j] * a
+        else:
+            lw[j, 0:3] = packed["vec"][j]
+            lw[j, 3] = np.abs(packed["vec"][j]).max()
+            lw[j, 4:7] = packed["att"][j]
+            lw[j, 7:10] = packed["axis"][j]
+            lw[j, 10] = packed["cos_cutoff"][j]
+            lw[j, 11] = packed["exponent"][j]
+            lmode[j, 1] = 1 if kind[j] == LIGHT_SPOT else 0
+            lmode[j, 2] = 1 if (kind[j] == LIGHT_SPOT and packed["exponent"][j] != 0.0) else 0
+            lc[j, 0:3] = packed["ambient"][j] * a
+            lc[j, 3:6] = packed["diffuse"][j] * d
+            lc[j, 6:9] = packed["specular"][j] * s
+        lmode[j, 0] = spec_code if has_spec else 0
+    base = np.concatenate([material.emission, const_lit, material.diffuse[3:4]])
+    return kind, lw, np.ascontiguousarray(lc.astype(F)), lmode, base.astype(F), h_const
+
+
+def _chunk(a, s, e, dtype):
+    return np.ascontiguousarray(a[s:e], dtype=dtype)
+
+
+# --------------------------------------------------------------------------------------
+# the public function
+# --------------------------------------------------------------------------------------
+def shade(positions, normals, material: Material, lights: Sequence, *,
+          ambient=(0.2, 0.2, 0.2), viewer: Viewer | None = None,
+          specular_model: str = "blinn-phong", clamp: bool = True,
+          vertex_colors=None, diffuse_tex=None, specular_tex=None, visibility=None,
+          precision: str = "float32", chunk_size: int = 65536) -> np.ndarray:
+    """Bake OpenGL fixed-function vertex lighting into per-vertex RGBA colours.
+
+    Evaluates ``lighting.md``'s equation at every vertex::
+
+        P = e + Ag·a + Σi att·spot·( La·a + vis·ndl·Ld·d )
+        S = Σi att·spot·vis·f·spec·Ls·s
+        C = clamp( clamp(P)·Td + clamp(S)·Ts )     (no textures: C = clamp(P + S))
+
+    Parameters
+    ----------
+    positions : (n, 3) float64
+        World-space vertex positions.
+    normals : (n, 3) float64
+        World-space unit normals, or exactly zero where the normal has no answer
+        (judged as ``|n|² < 0.25``): such a vertex gets ambient and emission only.
+    material : bake.material.Material
+        Colours ``a, d, s, e`` and shininess ``σ``; its diffuse alpha is the output alpha.
+        (Its ``Texture`` objects are not sampled here: pass ``diffuse_tex``/``specular_tex``.)
+    lights : sequence of DirectionalLight, PointLight, SpotLight
+        Any number (none: emission plus global ambient).
+    ambient : (3,) float
+        Global ambient ``Ag``.
+    viewer : bake.lights.Viewer or None
+        ``None``: OpenGL's infinite viewer, ``v = (0, 0, 1)``.
+    specular_model : {"blinn-phong", "phong"}
+        ``spec = max(n·h, 0)^σ`` with ``h = normalize(l + v)``, or
+        ``spec = max(r·v, 0)^σ`` with ``r = 2(n·l)n − l``.
+    clamp : bool
+        Clamp to [0, 1] as the equation says; False drops every clamp (HDR).
+    vertex_colors : (n, 3) or (n, 4) float, optional
+        Linear colours (working colour space) multiplying the material's ambient and
+        diffuse colours (and, RGBA, its alpha).
+    diffuse_tex, specular_tex : (n, 3) float, optional
+        ``Td`` and ``Ts`` at each vertex, already sampled and decoded (1 when absent).
+    visibility : (n, L) float, optional
+        Fraction in [0, 1] of light ``i`` reaching each vertex (column ``i``); it scales
+        that light's diffuse and specular terms, never its ambient.
+    precision : {"float32", "float64"}
+        Type of the colour arithmetic and of the result. Geometry is float64 either
+        way; float32 stays within a quarter of an 8-bit sRGB step of float64.
+    chunk_size : int
+        Vertices per kernel call; bounds the temporary memory. The result does not
+        depend on it.
+
+    Returns
+    -------
+    (n, 4) float32 or float64
+        RGBA; in [0, 1] when ``clamp``.
+
+    Raises
+    ------
+    ValueError
+        Wrong shapes or types, NaN or infinite values, visibility outside [0, 1], an
+        unknown ``specular_model`` or ``precision``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from bake.lights import DirectionalLight
+    >>> from bake.material import Material
+    >>> rgba = shade(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), Material(),
+    ...              [DirectionalLight(direction=(0, 0, -1))], precision="float64")
+    >>> rgba.tolist()  # 0.2·0.2 (global ambient) + 1·1·0.8 (diffuse)
+    [[0.8400000000000001, 0.8400000000000001, 0.8400000000000001, 1.0]]
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {tuple(PRECISIONS)}, got {precision!r}")
+    F = PRECISIONS[precision]
+    pos, nrm, lights, ag, viewer, vc, td, ts, vis, chunk_size = _validate(
+        positions, normals, material, lights, ambient, viewer, specular_model,
+        vertex_colors, diffuse_tex, specular_tex, visibility, chunk_size)
+    n = pos.shape[0]
+    out = np.empty((n, 4), dtype=F)
+    if n == 0:
+        return out
+
+    kind, lw, lc, lmode, base, h_const = _light_tables(lights, material, ag, viewer, F,
+                                                       specular_model)
+    sigma = F(material.shininess)
+    htol2 = _H_TOL2_32 if F is np.float32 else F(_H_TOL2_64)
+    vpos = np.zeros(3) if viewer.position is None else np.asarray(viewer.position, np.float64)
+    vdir = np.asarray(viewer.direction, np.float64)
+    vc_mode = 0 if vc is None else vc.shape[1]
+    dummy = np.zeros((1, 4), F)
+    has_vis = vis is not None and len(lights) > 0
+    no_shadow = np.ones((1, BLOCK), F)
+
+    for s in range(0, n, chunk_size):
+        e = min(n, s + chunk_size)
+        vis_t = np.ascontiguousarray(vis[s:e].T, dtype=F) if has_vis else no_shadow
+        _shade_kernel(
+            _chunk(pos, s, e, np.float64).reshape(-1), _chunk(nrm, s, e, np.float64).reshape(-1),
+            out[s:e], F,
+            kind, lw, lc, lmode, base, sigma, htol2, h_const,
+            dummy if vc is None else _chunk(vc, s, e, F), vc_mode,
+            dummy if td is None else _chunk(td, s, e, F), td is not None,
+            dummy if ts is None else _chunk(ts, s, e, F), ts is not None,
+            vis_t, has_vis, viewer.is_local, vpos, vdir, bool(clamp),
+            _RUNS_PER_THREAD * nb.get_num_threads())
+    return out
