@@ -1,4 +1,4 @@
-"""Shadow visibility with Embree (embreex): ``vis`` per vertex and light.
+"""Shadow visibility with Embree 4: ``vis`` per vertex and light.
 
 One :class:`ShadowScene` holds the world-space triangles of every object in one
 Embree scene, built once per bake and shared by every light with
@@ -31,7 +31,7 @@ Rays
 
 Robustness
 ----------
-embreex fixes ``tnear = 0`` and reports the hit on the ray's own triangle (a ray
+The rays have ``tnear = 0`` (embreex fixes it so; the direct binding keeps it) and Embree reports the hit on the ray's own triangle (a ray
 from the vertex itself is occluded 99.9% of the time), so the origin must leave
 the surface. The geometry and the lights are recentred and rescaled together,
 in float64, so the triangles fill [-1, 1]; only then are they cast to float32.
@@ -64,11 +64,39 @@ Speed
 The vertices are first put in trace order: kept as they are when consecutive
 vertices mostly lie in the same cell of a 16^3 grid, otherwise sorted by cell
 (Morton order, a counting sort) - on a mesh with an incoherent vertex order
-(trimesh's icosphere) that makes Embree's own tracing about 1.15 times faster. Ray
-set-up is a compiled (numba, ``nogil``) kernel per chunk of vertices; the chunks
-run on a thread pool, each setting up its rays, tracing them with Embree's
-``OCCLUDED`` query (``EmbreeScene.run`` releases the GIL) and reducing them to
-``vis``. See ``benchmarks/bench_shadows.py``.
+(trimesh's icosphere) that makes Embree's own tracing about 1.15 times faster.
+With the Embree 4 backend the sort uses a finer grid (up to 64^3, at least two
+vertices a cell on average), only vertices that face the
+light enter it (a mask made in vertex order with the set-up's own tests), and it
+runs in vertex ranges on the thread pool (any number of ranges gives the same
+array).
+
+Backends (``ShadowScene(backend=...)``, default ``$VBAKE_SHADOW_BACKEND`` or
+``"auto"``):
+
+- ``"embree4"``: the Embree 4 library bundled with embreex
+  (``embreex.libs/libembree4*.so*``), loaded with ctypes and called directly:
+  a robust (``RTC_SCENE_FLAG_ROBUST``), ``RTC_BUILD_QUALITY_HIGH`` scene over
+  shared float32 vertices (padded by a row) and uint32 indices, no copies. One
+  compiled kernel per chunk (numba, ``nogil``, cached on disk: Embree's entry
+  points are called through intrinsics that take their address as an argument)
+  sets up a few hundred rays at a time with ``_setup_py`` (unchanged: the same
+  origins and directions, bit for bit), traces them with ``rtcOccluded16`` /
+  ``rtcOccluded8`` on packets of consecutive rays and reduces them to ``vis``: no
+  ray arrays, no GIL. Consecutive rays start close together (the vertex order
+  kept, or sorted by the cells of a 64^3 grid; a sphere light's rays share an
+  origin), so packets of 16 (with AVX-512, else 8) with Embree's
+  ``RTC_RAY_QUERY_FLAG_COHERENT`` - measured the fastest: 15-40% faster than
+  single rays. ``trace=`` or ``$VBAKE_SHADOW_TRACE`` forces ``single``,
+  ``packet4``, ``packet8`` or ``packet16``; ``$VBAKE_SHADOW_COHERENT`` = ``0``
+  drops the flag.
+- ``"embreex"``: embreex's ``EmbreeScene``; per chunk the rays are set up into
+  arrays and traced with ``EmbreeScene.run(..., query="OCCLUDED")``.
+- ``"auto"``: ``embree4``, or ``embreex`` if the library does not load (the
+  choice is logged at INFO on ``bake.shadows``).
+
+Every backend and trace mode gives the same ``vis``, byte for byte. See
+``benchmarks/bench_shadows.py``.
 
 Examples
 --------
@@ -387,6 +415,469 @@ def _kernels():
     return _K
 
 
+# --------------------------------------------------------------------------- Embree 4, direct
+# The pass calls Embree 4 itself (the library embreex bundles, loaded with ctypes)
+# from one compiled kernel per chunk: set-up (``_setup_py``, unchanged, into small
+# L1-sized buffers), ``rtcOccluded1`` (or ``rtcOccluded8`` on packets) and the
+# reduction to ``vis``, with the GIL released throughout. The Embree entry points
+# are called through numba intrinsics that take the function's address as an
+# integer argument, so the kernel holds no run-time constant and numba caches it
+# on disk like the others.
+
+_RTC_SCENE_FLAG_ROBUST = 1 << 2           # rtcore_scene.h (Embree 4)
+_RTC_BUILD_QUALITY_HIGH = 2               # rtcore_common.h
+_RTC_GEOMETRY_TYPE_TRIANGLE = 0           # rtcore_geometry.h
+_RTC_BUFFER_TYPE_INDEX, _RTC_BUFFER_TYPE_VERTEX = 0, 1   # rtcore_buffer.h
+_RTC_FORMAT_UINT3, _RTC_FORMAT_FLOAT3 = 0x5003, 0x9003   # rtcore_common.h
+_PACKET = 16                              # the widest packet (rtcOccluded16)
+_TRACE_MODES = {"single": 1, "packet4": 4, "packet8": 8, "packet16": 16}
+_SORT_BITS = 6                            # direct path: a sort by cells of up to a 64^3 grid
+_SUB_RAYS = 512                           # rays set up at a time inside a chunk (stay in L1/L2)
+_BACKEND_ENV = "VBAKE_SHADOW_BACKEND"     # "embree4" | "embreex" | "auto" (default)
+_TRACE_ENV = "VBAKE_SHADOW_TRACE"         # a _TRACE_MODES key (default: _DEFAULT_TRACE)
+_DEFAULT_TRACE = None                     # None: by the CPU (see _auto_trace)
+_AUTO_TRACE = None
+
+
+def _auto_trace(coherent: bool = True) -> str:
+    """The default trace mode (measured with benchmarks/bench_shadows.py; every mode
+    gives the same answers): packets, 5-25% faster than single rays; of 16 rays
+    (AVX-512) where consecutive rays are coherent, else of 8 (a few % faster there)."""
+    global _AUTO_TRACE
+    if _AUTO_TRACE is None:
+        flags = set()
+        try:
+            with open("/proc/cpuinfo") as f:
+                for line in f:
+                    if line.startswith("flags"):
+                        flags = set(line.split(":", 1)[1].split())
+                        break
+        except OSError:  # pragma: no cover - not Linux
+            pass
+        _AUTO_TRACE = ("packet16" if "avx512f" in flags else
+                       "packet8" if "avx2" in flags else "packet4")
+    if not coherent and _AUTO_TRACE == "packet16":
+        return "packet8"
+    return _AUTO_TRACE
+
+_rtc_occ1 = None                          # numba intrinsics, made by _kernels()
+_rtc_occw = None
+_setup_k = _setup_py                      # the compiled set-up, by this global name
+
+
+def _pass_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
+             centre, scale, seed, out_o, out_d, out_v, occ, fn1, fnw, scn, tfar, width,
+             ray, rayu, valid, qargs, vis):
+    """Set up, trace (Embree 4 direct) and reduce vertices ``order[a:b]`` into ``vis``.
+
+    out_o, out_d : (sub * samples, 3) float32, out_v : (sub,) int64, occ : (sub * samples,) int32
+    scratch. width : 1 (``fn1`` = rtcOccluded1 per ray) or 4, 8, 16 (``fnw`` =
+    rtcOccluded<width> on packets of consecutive rays). ray / rayu : one RTCRay
+    (RTCRay<width>, SoA) as float32 / uint32 views of the same aligned memory;
+    valid : (width,) int32, aligned. Returns (vertices, rays).
+    """
+    sub = out_v.shape[0]
+    W = width
+    if out_o.shape[0] < sub * samples or out_d.shape[0] < sub * samples or \
+            occ.shape[0] < sub * samples or ray.shape[0] < 12 * W or \
+            rayu.shape[0] < ray.shape[0] or valid.shape[0] < W:
+        return -1, -1                  # scratch too small (never, from visibility)
+    # the fields an occlusion query leaves alone, once: tnear, time = 0, mask = all
+    # ones, id, flags = 0; a dummy ray (0 -> +z) in every lane until a real one comes
+    for q in range(W):
+        ray[q] = 0.0
+        ray[W + q] = 0.0
+        ray[2 * W + q] = 0.0
+        ray[3 * W + q] = 0.0
+        ray[4 * W + q] = 0.0
+        ray[5 * W + q] = 0.0
+        ray[6 * W + q] = 1.0
+        ray[7 * W + q] = 0.0
+        rayu[9 * W + q] = np.uint32(0xFFFFFFFF)
+        rayu[10 * W + q] = np.uint32(0)
+        rayu[11 * W + q] = np.uint32(0)
+    tot_v = 0
+    tot_r = 0
+    j0 = a
+    while j0 < b:
+        j1 = min(b, j0 + sub)
+        kv, kr = _setup_k(P, Nrm, order, j0, j1, kind, lw, tn, axis, cos_cut, radius, samples,
+                          centre, scale, seed, out_o, out_d, out_v)
+        if W == 1:
+            for r in range(kr):
+                ray[0] = out_o[r, 0]
+                ray[1] = out_o[r, 1]
+                ray[2] = out_o[r, 2]
+                ray[4] = out_d[r, 0]
+                ray[5] = out_d[r, 1]
+                ray[6] = out_d[r, 2]
+                ray[8] = tfar
+                _rtc_occ1(fn1, scn, ray, qargs)
+                occ[r] = 1 if ray[8] < 0.0 else 0     # occluded: tfar = -inf
+        else:
+            for r0 in range(0, kr, W):
+                w = min(W, kr - r0)
+                for q in range(W):
+                    if q < w:
+                        r = r0 + q
+                        valid[q] = -1
+                        ray[q] = out_o[r, 0]
+                        ray[W + q] = out_o[r, 1]
+                        ray[2 * W + q] = out_o[r, 2]
+                        ray[4 * W + q] = out_d[r, 0]
+                        ray[5 * W + q] = out_d[r, 1]
+                        ray[6 * W + q] = out_d[r, 2]
+                        ray[8 * W + q] = tfar
+                    else:
+                        valid[q] = 0                  # lane off (keeps its last, finite ray)
+                _rtc_occw(fnw, valid, scn, ray, qargs)
+                for q in range(w):
+                    occ[r0 + q] = 1 if ray[8 * W + q] < 0.0 else 0
+        # reduce (as _reduce_py: the fraction of a vertex's rays that arrive)
+        for j in range(kv):
+            c = 0
+            for k in range(samples):
+                if occ[j * samples + k] == 0:
+                    c += 1
+            vis[out_v[j]] = np.float32(c / samples)
+        tot_v += kv
+        tot_r += kr
+        j0 = j1
+    return tot_v, tot_r
+
+
+def _lit_py(P, Nrm, need, use_need, kind, lw, lit):
+    """lit[i]: vertex i is considered (in ``need``) and passes ``_setup_py``'s first
+    tests (a valid normal facing the light; the same expressions, so the same answers).
+    Returns the number of vertices considered."""
+    n = P.shape[0]
+    lx, ly, lz = lw[0], lw[1], lw[2]
+    m = 0
+    for i in range(n):
+        lit[i] = False
+        if use_need and not need[i]:
+            continue
+        m += 1
+        nx = Nrm[i, 0]
+        ny = Nrm[i, 1]
+        nz = Nrm[i, 2]
+        nn = nx * nx + ny * ny + nz * nz
+        if not (nn > 0.25 and nn < 4.0):
+            continue
+        if kind == 0:
+            if not (nx * lx + ny * ly + nz * lz > 0.0):
+                continue
+        else:
+            dx = lx - P[i, 0]
+            dy = ly - P[i, 1]
+            dz = lz - P[i, 2]
+            if not (nx * dx + ny * dy + nz * dz > 0.0):
+                continue
+        lit[i] = True
+    return m
+
+
+def _codes_py(P, Nrm, need, use_need, kind, lw, centre, scale, bits, spread, a, b,
+              code, count, chk):
+    """Trace order (sorted), phase 1 of 2, for vertices a..b: code[i] = the Morton cell
+    of vertex i if it is lit (``_lit_py``), else -1; count[c] += 1 per lit vertex in
+    cell c; chk[0] += the number of vertices considered."""
+    side = 1 << bits
+    half = 0.5 * side
+    cx, cy, cz = centre[0], centre[1], centre[2]
+    lx, ly, lz = lw[0], lw[1], lw[2]
+    m = 0
+    for i in range(a, b):
+        code[i] = -1
+        if use_need and not need[i]:
+            continue
+        m += 1
+        nx = Nrm[i, 0]
+        ny = Nrm[i, 1]
+        nz = Nrm[i, 2]
+        nn = nx * nx + ny * ny + nz * nz
+        if not (nn > 0.25 and nn < 4.0):
+            continue
+        if kind == 0:
+            if not (nx * lx + ny * ly + nz * lz > 0.0):
+                continue
+        else:
+            dx = lx - P[i, 0]
+            dy = ly - P[i, 1]
+            dz = lz - P[i, 2]
+            if not (nx * dx + ny * dy + nz * dz > 0.0):
+                continue
+        c = _cell_code(P, i, cx, cy, cz, scale, half, side, spread)
+        code[i] = c
+        count[c] += 1
+    chk[0] += m
+    return 0
+
+
+def _offsets_py(count, start):
+    """start[r, c] = where range r's first vertex of cell c goes (cells in order, and
+    within a cell range by range: stable). Returns the total."""
+    acc = 0
+    for c in range(count.shape[1]):
+        for r in range(count.shape[0]):
+            start[r, c] = acc
+            acc += count[r, c]
+    return acc
+
+
+def _sort_bits(n: int) -> int:
+    """Grid cells a side (log2) for the sort of n vertices: up to 2**_SORT_BITS, with
+    at least two vertices a cell on average (4 = 16^3, as _order_py, for small meshes)."""
+    b = _ORDER_BITS
+    while b < _SORT_BITS and (8 << (3 * b)) * 2 <= n:
+        b += 1
+    return b
+
+
+def _coherent_py(P, centre, scale, bits, spread):
+    """``_order_py``'s test: do consecutive vertices mostly share a grid cell?"""
+    n = P.shape[0]
+    side = 1 << bits
+    half = 0.5 * side
+    cx, cy, cz = centre[0], centre[1], centre[2]
+    pairs = 0
+    changes = 0
+    for i in range(0, n - 1, 8):
+        pairs += 1
+        if _cell_code(P, i, cx, cy, cz, scale, half, side, spread) != \
+                _cell_code(P, i + 1, cx, cy, cz, scale, half, side, spread):
+            changes += 1
+    return changes * 16 <= pairs
+
+
+def _scatter_py(code, a, b, start, order):
+    """Trace order (sorted), phase 2 of 2, for vertices a..b: each lit vertex to
+    start[cell] (a stable counting sort; ``start`` is this range's own row of
+    offsets, advanced here)."""
+    for i in range(a, b):
+        c = code[i]
+        if c >= 0:
+            order[start[c]] = i
+            start[c] += 1
+    return 0
+
+
+def _occluded_raw_py(fn1, scn, o, d, tfar, ray, rayu, qargs, out):
+    """Raw rtcOccluded1 over (k, 3) float32 rays: out[i] = 1 if occluded."""
+    for r in range(o.shape[0]):
+        ray[0] = o[r, 0]
+        ray[1] = o[r, 1]
+        ray[2] = o[r, 2]
+        ray[3] = 0.0
+        ray[4] = d[r, 0]
+        ray[5] = d[r, 1]
+        ray[6] = d[r, 2]
+        ray[7] = 0.0
+        ray[8] = tfar
+        rayu[9] = np.uint32(0xFFFFFFFF)
+        rayu[10] = np.uint32(0)
+        rayu[11] = np.uint32(0)
+        _rtc_occ1(fn1, scn, ray, qargs)
+        out[r] = 1 if ray[8] < 0.0 else 0
+    return 0
+
+
+def _make_intrinsics():
+    """numba intrinsics calling an Embree entry point given as an integer address."""
+    from llvmlite import ir
+    from numba.core import types
+    from numba.extending import intrinsic
+
+    i8p = ir.IntType(8).as_pointer()
+
+    def _ptr(context, builder, ty, val):
+        return builder.bitcast(context.make_array(ty)(context, builder, val).data, i8p)
+
+    @intrinsic
+    def occ1(typingctx, fn, scn, ray, qargs):
+        """rtcOccluded1(scene, &ray, &args)"""
+        sig = types.void(fn, scn, ray, qargs)
+
+        def codegen(context, builder, signature, args):
+            fnty = ir.FunctionType(ir.VoidType(), [i8p, i8p, i8p])
+            f = builder.inttoptr(args[0], fnty.as_pointer())
+            builder.call(f, [builder.inttoptr(args[1], i8p),
+                             _ptr(context, builder, signature.args[2], args[2]),
+                             _ptr(context, builder, signature.args[3], args[3])])
+            return context.get_dummy_value()
+        return sig, codegen
+
+    @intrinsic
+    def occw(typingctx, fn, valid, scn, ray, qargs):
+        """rtcOccluded4/8/16(valid, scene, &rayN, &args) (the same signature)"""
+        sig = types.void(fn, valid, scn, ray, qargs)
+
+        def codegen(context, builder, signature, args):
+            fnty = ir.FunctionType(ir.VoidType(), [i8p, i8p, i8p, i8p])
+            f = builder.inttoptr(args[0], fnty.as_pointer())
+            builder.call(f, [_ptr(context, builder, signature.args[1], args[1]),
+                             builder.inttoptr(args[2], i8p),
+                             _ptr(context, builder, signature.args[3], args[3]),
+                             _ptr(context, builder, signature.args[4], args[4])])
+            return context.get_dummy_value()
+        return sig, codegen
+
+    return occ1, occw
+
+
+_COHERENT_ENV = "VBAKE_SHADOW_COHERENT"  # "auto" (default) | "1" | "0": Embree's COHERENT query flag
+_QARGS: dict = {}
+
+
+def _query_args(coherent: bool) -> np.ndarray:
+    """An RTCOccludedArguments (read-only for Embree: shared by every thread):
+    flags (INCOHERENT, or COHERENT = 1 << 16), feature_mask = ALL, no context,
+    filter or callback - what rtcInitOccludedArguments sets, and what NULL means."""
+    a = _QARGS.get(coherent)
+    if a is None:
+        a = _aligned(16, np.uint32)                   # 32 bytes used (RTC_MIN_WIDTH 0)
+        a[0] = (1 << 16) if coherent else 0
+        a[1] = 0xFFFFFFFF
+        a.flags.writeable = False
+        _QARGS[coherent] = a
+    return a
+
+
+def _aligned(n: int, dtype, align: int = 64) -> np.ndarray:
+    """An (n,) array of ``dtype`` whose data is ``align``-byte aligned."""
+    dt = np.dtype(dtype)
+    raw = np.zeros(n * dt.itemsize + align, np.uint8)
+    off = (-raw.ctypes.data) % align
+    return raw[off:off + n * dt.itemsize].view(dt)
+
+
+class _Embree4:
+    """The Embree 4 library embreex bundles, loaded with ctypes (once per process)."""
+
+    _lib = None
+    _err = None
+
+    def __init__(self, path: str):
+        import ctypes
+
+        lib = ctypes.CDLL(path)
+        vp, u32, sz = ctypes.c_void_p, ctypes.c_uint, ctypes.c_size_t
+        for name, res, args in [
+            ("rtcNewDevice", vp, [ctypes.c_char_p]),
+            ("rtcGetDeviceError", ctypes.c_int, [vp]),
+            ("rtcNewScene", vp, [vp]),
+            ("rtcSetSceneFlags", None, [vp, ctypes.c_int]),
+            ("rtcSetSceneBuildQuality", None, [vp, ctypes.c_int]),
+            ("rtcNewGeometry", vp, [vp, ctypes.c_int]),
+            ("rtcSetSharedGeometryBuffer", None, [vp, ctypes.c_int, u32, ctypes.c_int, vp, sz, sz, sz]),
+            ("rtcSetGeometryBuildQuality", None, [vp, ctypes.c_int]),
+            ("rtcCommitGeometry", None, [vp]),
+            ("rtcAttachGeometry", u32, [vp, vp]),
+            ("rtcReleaseGeometry", None, [vp]),
+            ("rtcCommitScene", None, [vp]),
+            ("rtcReleaseScene", None, [vp]),
+        ]:
+            f = getattr(lib, name)
+            f.restype, f.argtypes = res, args
+        self.lib = lib
+        self.path = path
+        self.fn_occ1 = ctypes.cast(lib.rtcOccluded1, vp).value
+        self.fn_occw = {w: ctypes.cast(getattr(lib, f"rtcOccluded{w}"), vp).value for w in (4, 8, 16)}
+        self.device = lib.rtcNewDevice(None)
+        if not self.device:
+            raise OSError(f"rtcNewDevice failed ({path})")
+
+    @classmethod
+    def get(cls):
+        """The loaded library, or raise OSError (the reason is kept for later calls)."""
+        if cls._lib is None and cls._err is None:
+            try:
+                import glob
+                import importlib.util
+
+                spec = importlib.util.find_spec("embreex")   # locates, does not import
+                if spec is None or not spec.submodule_search_locations:
+                    raise OSError("embreex is not installed")
+                site = os.path.dirname(list(spec.submodule_search_locations)[0])
+                found = sorted(glob.glob(os.path.join(site, "embreex.libs", "libembree4*.so*")))
+                if not found:
+                    raise OSError(f"no libembree4*.so* in {site}/embreex.libs")
+                cls._lib = cls(found[0])
+            except Exception as e:  # noqa: BLE001 - any failure means: use embreex
+                cls._err = OSError(f"{type(e).__name__}: {e}")
+        if cls._lib is None:
+            raise cls._err
+        return cls._lib
+
+
+class _RTCScene:
+    """An Embree 4 scene over shared float32 vertices / uint32 indices (kept alive here)."""
+
+    def __init__(self, Vn: np.ndarray, F: np.ndarray, robust: bool):
+        e = _Embree4.get()
+        lib, dev = e.lib, e.device
+        n = len(Vn)
+        # padded by one row: Embree reads the last vertex with a 16-byte load
+        self.V = np.zeros((n + 1, 3), np.float32)
+        self.V[:n] = Vn
+        self.F = np.ascontiguousarray(F, dtype=np.uint32)
+        self._lib = lib
+        self.scene = None
+        sc = lib.rtcNewScene(dev)
+        if not sc:
+            raise OSError(f"rtcNewScene failed (error {lib.rtcGetDeviceError(dev)})")
+        self.scene = sc
+        if robust:
+            lib.rtcSetSceneFlags(sc, _RTC_SCENE_FLAG_ROBUST)
+        lib.rtcSetSceneBuildQuality(sc, _RTC_BUILD_QUALITY_HIGH)
+        g = lib.rtcNewGeometry(dev, _RTC_GEOMETRY_TYPE_TRIANGLE)
+        if not g:
+            raise OSError(f"rtcNewGeometry failed (error {lib.rtcGetDeviceError(dev)})")
+        lib.rtcSetGeometryBuildQuality(g, _RTC_BUILD_QUALITY_HIGH)
+        lib.rtcSetSharedGeometryBuffer(g, _RTC_BUFFER_TYPE_VERTEX, 0, _RTC_FORMAT_FLOAT3,
+                                       self.V.ctypes.data, 0, 12, n)
+        lib.rtcSetSharedGeometryBuffer(g, _RTC_BUFFER_TYPE_INDEX, 0, _RTC_FORMAT_UINT3,
+                                       self.F.ctypes.data, 0, 12, len(self.F))
+        lib.rtcCommitGeometry(g)
+        lib.rtcAttachGeometry(sc, g)
+        lib.rtcReleaseGeometry(g)
+        lib.rtcCommitScene(sc)
+        err = lib.rtcGetDeviceError(dev)
+        if err:
+            raise OSError(f"Embree error {err} building the scene")
+        self.fn_occ1, self.fn_occw = e.fn_occ1, e.fn_occw
+
+    def __del__(self):
+        try:
+            if self.scene:
+                self._lib.rtcReleaseScene(self.scene)
+                self.scene = None
+        except Exception:  # pragma: no cover - interpreter shutdown
+            pass
+
+
+_KD = None
+
+
+def _kernels_direct():
+    """The Embree-4-direct kernels (compiled, or loaded from numba's cache), once."""
+    global _KD, _setup_k, _rtc_occ1, _rtc_occw
+    if _KD is None:
+        import numba as nb
+
+        setup, _, _ = _kernels()
+        _setup_k = setup
+        _rtc_occ1, _rtc_occw = _make_intrinsics()
+        _KD = (nb.njit(cache=True, nogil=True)(_pass_py),
+               nb.njit(cache=True, nogil=True)(_occluded_raw_py),
+               nb.njit(cache=True, nogil=True)(_lit_py),
+               nb.njit(cache=True, nogil=True)(_codes_py),
+               nb.njit(cache=True, nogil=True)(_scatter_py),
+               nb.njit(cache=True, nogil=True)(_coherent_py),
+               nb.njit(cache=True, nogil=True)(_offsets_py))
+    return _KD
+
+
 # --------------------------------------------------------------------------- scene
 
 class ShadowScene:
@@ -399,17 +890,22 @@ class ShadowScene:
     robust : bool
         Embree's robust (watertight) mode; default True. Without it a ray through
         an occluder's shared edge or vertex may slip through.
+    backend : {"auto", "embree4", "embreex"}, optional
+        See the module docstring (default ``$VBAKE_SHADOW_BACKEND`` or ``"auto"``).
+        ``"embree4"`` raises OSError if the library does not load.
 
     Attributes
     ----------
     build_seconds : float
         Wall time to normalise, copy and commit the geometry (the BVH build).
+    backend : str or None
+        ``"embree4"`` or ``"embreex"`` (None for a scene without triangles).
     centre : (3,) float64, scale : float
         The normalisation ``q = (p - centre) * scale`` that puts the triangles in [-1, 1].
     n_triangles : int
     """
 
-    def __init__(self, meshes: Sequence, *, robust: bool = True):
+    def __init__(self, meshes: Sequence, *, robust: bool = True, backend: str | None = None):
         t0 = time.perf_counter()
         verts, faces, off = [], [], 0
         for k, m in enumerate(meshes):
@@ -447,7 +943,25 @@ class ShadowScene:
         self.robust = bool(robust)
         self._embree = None
         self._mesh = None
-        if len(F):
+        self._rtc = None
+        backend = (backend or os.environ.get(_BACKEND_ENV) or "auto").lower()
+        if backend not in ("auto", "embree4", "embreex"):
+            raise ValueError(f"backend must be 'auto', 'embree4' or 'embreex', got {backend!r}")
+        self.backend = None
+        if len(F) and backend in ("auto", "embree4"):
+            import logging
+
+            log = logging.getLogger(__name__)
+            Vn = np.ascontiguousarray((V - centre) * self.scale, dtype=np.float32)
+            try:
+                self._rtc = _RTCScene(Vn, F, self.robust)
+                self.backend = "embree4"
+                log.info("shadows: Embree 4 called directly (%s)", _Embree4.get().path)
+            except OSError as e:
+                if backend == "embree4":
+                    raise
+                log.info("shadows: Embree 4 direct binding unavailable (%s); using embreex", e)
+        if len(F) and self._rtc is None:
             from embreex import mesh_construction, rtcore_scene
 
             # plain C-contiguous arrays (embreex copies element by element)
@@ -459,6 +973,7 @@ class ShadowScene:
             sc.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32),
                    query="OCCLUDED")
             self._embree = sc
+            self.backend = "embreex"
         self.build_seconds = time.perf_counter() - t0
 
     def normalise_points(self, p: np.ndarray) -> np.ndarray:
@@ -472,8 +987,18 @@ class ShadowScene:
         (unbounded) or a float (in units of the direction's length).
         """
         k = len(origins)
-        if self._embree is None or k == 0:
+        if (self._embree is None and self._rtc is None) or k == 0:
             return np.zeros(k, bool)
+        if self._rtc is not None:
+            raw = _kernels_direct()[1]
+            o = np.ascontiguousarray(origins, np.float32)
+            d = np.ascontiguousarray(directions, np.float32)
+            ray = _aligned(12, np.float32)
+            out = np.zeros(k, np.int32)
+            tf = np.float32(np.inf if tfar is None else tfar)
+            raw(self._rtc.fn_occ1, self._rtc.scene, o, d, tf, ray, ray.view(np.uint32),
+                _query_args(False), out)
+            return out != 0
         dists = None if tfar is None or not np.isfinite(tfar) else np.full(k, tfar, np.float32)
         return self._embree.run(origins, directions, dists=dists, query="OCCLUDED") != -1
 
@@ -540,12 +1065,16 @@ def shadow_rays(scene: ShadowScene, points, normals, light, *, need=None,
     """The occlusion rays :func:`visibility` traces, all at once (for tests and benchmarks).
 
     ``order="vertex"``: in vertex order; ``"trace"``: in the order visibility traces them
-    (vertices sorted by grid cell, see ``_order_py``).
+    (vertices sorted by grid cell: ``_trace_order`` with the Embree 4 backend,
+    ``_order_py`` with embreex).
     """
     P, N, nd, use = _check_inputs(points, normals, need)
     setup, _, order_k = _kernels()
     kind, lw, tn, axis, cos_cut, radius, S = _light_params(scene, light)
-    if order == "trace":
+    if order == "trace" and scene._rtc is not None:
+        kind0, lw0 = _light_params(scene, light)[:2]
+        idx = _trace_order(P, N, nd, use, kind0, lw0, scene.centre, scene.scale, 1)[0]
+    elif order == "trace":
         idx = order_k(P, nd, use, scene.centre, scene.scale, _ORDER_BITS, _SPREAD)
     elif order == "vertex":
         idx = np.flatnonzero(nd) if use else np.arange(len(P))
@@ -607,9 +1136,73 @@ def _buffers(rays: int, verts: int):
     return b
 
 
+def _trace_order(P, N, nd, use, kind, lw, centre, scale, nranges: int):
+    """The vertices to trace, in trace order, the number considered, and whether
+    the vertex order was kept (coherent).
+
+    If ``_order_py``'s test finds the vertex order coherent, the vertices considered,
+    in vertex order (``_setup_py`` skips those that do not face the light), as
+    ``_order_py``. Otherwise only the lit ones (``_lit_py``: a valid normal facing
+    the light), sorted by the cells of a finer grid, ``2**_sort_bits(n)`` a side (a
+    stable counting sort: ``_order_py(P, lit, True, ..., _sort_bits(n), ...)``), made in
+    ``nranges`` vertex ranges on the thread pool (any number of ranges gives the
+    same array). The finer cells make runs of consecutive rays coherent enough for
+    packets (measured on trimesh's icosphere: 10% faster tracing than 16^3 cells).
+    """
+    _, _, _, codes_k, scatter_k, coherent_k, offsets_k = _kernels_direct()
+    n = len(P)
+    if coherent_k(P, centre, scale, _ORDER_BITS, _SPREAD):
+        order = np.flatnonzero(nd) if use else np.arange(n, dtype=np.int64)
+        return order.astype(np.int64, copy=False), len(order), True
+    bits = _sort_bits(n)
+    spread = _spread_bits(bits)
+    ncell = 1 << (3 * bits)
+    R = max(1, min(int(nranges), n))
+    step = -(-n // R)
+    rng = [(a, min(n, a + step)) for a in range(0, n, step)]
+    R = len(rng)
+    code = np.empty(n, np.int32)
+    count = np.zeros((R, ncell), np.int64)
+    chk = np.zeros((R, 1), np.int64)
+
+    def phase1(r):
+        a, b = rng[r]
+        codes_k(P, N, nd, use, kind, lw, centre, scale, bits, spread, a, b,
+                code, count[r], chk[r])
+
+    def phase2(r):
+        a, b = rng[r]
+        scatter_k(code, a, b, start[r], order)
+
+    runner = (lambda f: [f(r) for r in range(R)]) if R == 1 else \
+        (lambda f: list(_pool(R).map(f, range(R))))
+    runner(phase1)
+    m_all = int(chk.sum())
+    start = np.empty_like(count)
+    order = np.empty(offsets_k(count, start), np.int64)
+    runner(phase2)
+    return order, m_all, False
+
+
+def _direct_buffers(rays: int, verts: int):
+    """Per-thread scratch for the direct kernel (set-up buffers, one aligned RTCRay8)."""
+    global _TLS
+    import threading
+
+    if _TLS is None:
+        _TLS = threading.local()
+    b = getattr(_TLS, "d", None)
+    if b is None or len(b[0]) < rays or len(b[2]) < verts:
+        b = _TLS.d = (np.empty((rays, 3), np.float32), np.empty((rays, 3), np.float32),
+                      np.empty(verts, np.int64), np.empty(rays, np.int32),
+                      _aligned(12 * _PACKET, np.float32), _aligned(_PACKET, np.int32))
+    return b
+
+
 def visibility(scene: ShadowScene, points, normals, light, *, need=None,
                progress: Callable[[int, int], None] | None = None,
-               threads: int | None = None, stats: dict | None = None) -> np.ndarray:
+               threads: int | None = None, stats: dict | None = None,
+               trace: str | None = None) -> np.ndarray:
     """Fraction of ``light`` that reaches each vertex.
 
     Parameters
@@ -633,6 +1226,11 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
     stats : dict, optional
         Filled with ``rays``, ``vertices`` (traced), ``samples``, ``chunks``,
         ``seconds`` for this call.
+    trace : {"single", "packet4", "packet8", "packet16"}, optional
+        With the Embree 4 backend: ``rtcOccluded1`` per ray or ``rtcOccluded<N>``
+        on packets of N consecutive rays in trace order (default
+        ``$VBAKE_SHADOW_TRACE``, else the widest packet the CPU runs natively:
+        16 with AVX-512, 8 with AVX2). The result does not depend on it.
 
     Returns
     -------
@@ -645,7 +1243,7 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
     vis = np.ones(n, np.float32)
     kind, lw, tn, axis, cos_cut, radius, S = _light_params(scene, light)
     info = {"rays": 0, "vertices": 0, "samples": S, "chunks": 0, "seconds": 0.0}
-    if scene._embree is None or n == 0:
+    if (scene._embree is None and scene._rtc is None) or n == 0:
         if progress is not None:
             m = int(np.count_nonzero(nd)) if use else n
             progress(m, m)
@@ -655,16 +1253,50 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         return vis
     setup, reduce, order_k = _kernels()
     nthreads = _default_threads() if threads is None else max(1, int(threads))
-    order = order_k(P, nd, use, scene.centre, scene.scale, _ORDER_BITS, _SPREAD)
-    m_all = len(order)
+    rtc = scene._rtc
+    if rtc is not None:
+        # only the vertices that face the light go into the trace order (a mask made in
+        # vertex order, with the set-up's own test): the same subsequence of it
+        passk = _kernels_direct()[0]
+        order, m_all, kept = _trace_order(P, N, nd, use, kind, lw, scene.centre, scene.scale,
+                                          nthreads if n >= _MIN_RAYS_THREADED else 1)
+    else:
+        order = order_k(P, nd, use, scene.centre, scene.scale, _ORDER_BITS, _SPREAD)
+        m_all = len(order)
+    m_tr = len(order)                  # vertices in the trace order (<= m_all)
     lo = max(64, _MIN_RAYS_PER_CHUNK // S)
     hi = max(lo, _RAYS_PER_CHUNK // S)
-    per = min(max(-(-m_all // _MIN_CHUNKS), lo), hi)   # vertices per chunk
-    bounds = [(a, min(m_all, a + per)) for a in range(0, m_all, per)]
+    per = max(1, min(max(-(-m_tr // _MIN_CHUNKS), lo), hi))   # vertices per chunk
+    bounds = [(a, min(m_tr, a + per)) for a in range(0, m_tr, per)]
     emb = scene._embree
     tfar1 = np.full(per * S, TFAR, np.float32) if kind != _KIND_DIRECTIONAL else None
     centre = np.ascontiguousarray(scene.centre, np.float64)
     sc = scene.scale
+    if rtc is not None:
+        # consecutive rays are close together: the vertex order was kept (a coherent
+        # mesh) or sorted by small cells, and a sphere light's rays share an origin
+        coherent = True
+        mode = trace or os.environ.get(_TRACE_ENV) or _DEFAULT_TRACE or _auto_trace(coherent)
+        if mode not in _TRACE_MODES:
+            raise ValueError(f"trace must be one of {sorted(_TRACE_MODES)}, got {mode!r}")
+        width = _TRACE_MODES[mode]
+        fnw = rtc.fn_occw.get(width, 0)
+        cflag = os.environ.get(_COHERENT_ENV, "auto")
+        qargs = _query_args(width > 1 and (cflag == "1" or (cflag == "auto" and coherent)))
+        tf = np.float32(np.inf if kind == _KIND_DIRECTIONAL else TFAR)
+        sub = max(1, _SUB_RAYS // S)
+
+        def work_direct(ab):
+            a, b = ab
+            o, d, vi, occ, ray, valid = _direct_buffers(sub * S, sub)
+            # exact sizes: the kernel sets up len(vi) vertices (len(vi) * S rays) at a time
+            o, d, vi, occ = o[:sub * S], d[:sub * S], vi[:sub], occ[:sub * S]
+            kv, kr = passk(P, N, order, a, b, kind, lw, tn, axis, cos_cut, radius, S,
+                           centre, sc, _SEED, o, d, vi, occ, rtc.fn_occ1, fnw,
+                           rtc.scene, tf, width, ray, ray.view(np.uint32), valid, qargs, vis)
+            if kv < 0:
+                raise RuntimeError("shadows: scratch buffers too small")
+            return b - a, kv, kr
 
     def work(ab):
         a, b = ab
@@ -678,17 +1310,22 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
             reduce(res, vi, kv, S, vis)
         return m, kv, kr
 
+    if rtc is not None:
+        work = work_direct   # noqa: F811
+    def report(done):                  # progress in vertices considered (m_all in all)
+        if progress is not None:
+            progress(done if m_tr == m_all else done * m_all // m_tr, m_all)
+
     done = 0
     if progress is not None:
         progress(0, m_all)
-    if nthreads == 1 or len(bounds) == 1 or m_all * S < _MIN_RAYS_THREADED:
+    if nthreads == 1 or len(bounds) == 1 or m_tr * S < _MIN_RAYS_THREADED:
         results = []
         for ab in bounds:
             r = work(ab)
             results.append(r)
             done += r[0]
-            if progress is not None:
-                progress(done, m_all)
+            report(done)
     else:
         from concurrent.futures import as_completed
 
@@ -698,8 +1335,9 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
             r = f.result()
             results.append(r)
             done += r[0]
-            if progress is not None:
-                progress(done, m_all)
+            report(done)
+    if m_tr == 0 and m_all > 0 and progress is not None:
+        progress(m_all, m_all)
     info["vertices"] = int(sum(r[1] for r in results))
     info["rays"] = int(sum(r[2] for r in results))
     info["chunks"] = len(bounds)

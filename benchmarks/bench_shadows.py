@@ -9,11 +9,18 @@ Cases (each lit by one shadowed point light):
 For each case the same rays (``bake.shadows.shadow_rays``: vbake's origins,
 directions and tfar, in the normalised scene) are traced by
 
-- ``vbake``: ``bake.shadows.visibility`` -- the whole pass: ray set-up (which
-  vertices face the light, origin offsets, directions), tracing on vbake's
-  thread pool and the reduction to ``vis``;
+- ``vbake``: ``bake.shadows.visibility`` -- the whole pass as a caller runs it
+  (default backend, Embree 4 called directly, and default trace mode): trace
+  order, ray set-up (which vertices face the light, origin offsets,
+  directions), tracing on vbake's thread pool and the reduction to ``vis``;
+- ``vbake_single`` / ``vbake_packet4`` / ``vbake_packet8`` / ``vbake_packet16``:
+  the same pass with ``trace=`` forced (rtcOccluded1 per ray, or packets);
+- ``vbake_embreex_backend``: the same pass on a ``ShadowScene(backend="embreex")``
+  (the previous code path: rays set up into arrays, ``EmbreeScene.run``);
+- ``embree4_direct_1t``: ``ShadowScene.occluded`` on the prepared rays in trace
+  order: rtcOccluded1 per ray from one compiled loop (one thread, no set-up);
 - ``embreex_1t``: one ``EmbreeScene.run(..., query='OCCLUDED')`` call on the
-  prepared rays in vbake's trace order (one thread, no set-up);
+  prepared rays in vbake's trace order (one thread, no set-up; the embreex scene);
 - ``embreex_1t_vertex_order``: the same, the rays in vertex order;
 - ``embreex_mt``: the trace-order rays in 64 chunks on a 2-thread pool (no set-up);
 - ``open3d_vertex_order``: ``RaycastingScene.test_occlusions(rays, tfar=...,
@@ -22,8 +29,12 @@ directions and tfar, in the normalised scene) are traced by
   (vertices sorted by grid cell); both over the same float32 triangles (skipped,
   and said so, if Open3D does not import).
 
-Times are medians of interleaved runs after a warm-up; rays/s = rays / time.
-BVH builds are timed separately. Speed is only measured here, never in tests.
+Times are medians of interleaved runs after a warm-up; rays/s = rays / wall time.
+Also reported: the median CPU time of this process per run (all its threads), which
+other jobs on a shared machine disturb less than the wall time, and the load average.
+BVH builds are timed separately (vbake's Embree 4 scene is built with
+``RTC_BUILD_QUALITY_HIGH``; embreex's with its default and its element-by-element
+copy; Open3D's on its first query). Speed is only measured here, never in tests.
 
 Usage::
 
@@ -93,14 +104,39 @@ def _open3d():
         return None, f"{type(e).__name__}: {e}"
 
 
-def _median_runs(fns: dict, reps: int) -> dict:
+def _median_runs(fns: dict, reps: int):
+    """Interleaved runs: (median wall seconds, median process CPU seconds) per function.
+
+    CPU seconds (all threads of this process) are the work a pass costs, which other
+    jobs on a shared machine disturb less than the wall time.
+    """
     times = {k: [] for k in fns}
+    cpu = {k: [] for k in fns}
     for _ in range(reps):
         for k, f in fns.items():       # interleaved: one of each per round
+            c = time.process_time()
             t = time.perf_counter()
             f()
             times[k].append(time.perf_counter() - t)
-    return {k: statistics.median(v) for k, v in times.items()}
+            cpu[k].append(time.process_time() - c)
+    return ({k: statistics.median(v) for k, v in times.items()},
+            {k: statistics.median(v) for k, v in cpu.items()})
+
+
+def _loadavg() -> float:
+    try:
+        return float(Path("/proc/loadavg").read_text().split()[0])
+    except OSError:  # pragma: no cover - not Linux
+        return float("nan")
+
+
+def _ncpu() -> int:
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover
+        return os.cpu_count() or 1
 
 
 def run(quick: bool = False, reps: int | None = None, verbose: bool = True) -> dict:
@@ -118,12 +154,13 @@ def run(quick: bool = False, reps: int | None = None, verbose: bool = True) -> d
         P = np.concatenate([V for V, _ in meshes])
         N = _normals(meshes)
         ntri = sum(len(F) for _, F in meshes)
-        scene = ShadowScene(meshes)
+        scene = ShadowScene(meshes)                        # the pass's backend (Embree 4 direct)
+        scene_x = scene if scene.backend == "embreex" else ShadowScene(meshes, backend="embreex")
         rays = shadow_rays(scene, P, N, light, order="trace")      # as visibility traces them
         rays_v = shadow_rays(scene, P, N, light, order="vertex")   # the same rays, vertex order
         o, d, tfar = rays.origins, rays.directions, rays.tfar
         k = len(o)
-        emb = scene._embree
+        emb = scene_x._embree
         dists = None if not np.isfinite(tfar) else np.full(k, tfar, np.float32)
         step = max(1, -(-k // 64))
         chunks = [slice(a, min(k, a + step)) for a in range(0, k, step)]
@@ -131,6 +168,24 @@ def run(quick: bool = False, reps: int | None = None, verbose: bool = True) -> d
 
         def f_vbake():
             return visibility(scene, P, N, light)
+
+        def f_vbake_packet8():
+            return visibility(scene, P, N, light, trace="packet8")
+
+        def f_vbake_packet4():
+            return visibility(scene, P, N, light, trace="packet4")
+
+        def f_vbake_packet16():
+            return visibility(scene, P, N, light, trace="packet16")
+
+        def f_vbake_single():
+            return visibility(scene, P, N, light, trace="single")
+
+        def f_vbake_embreex():
+            return visibility(scene_x, P, N, light)
+
+        def f_e4_1t():
+            return scene.occluded(o, d, tfar)
 
         def f_emb1():
             return emb.run(o, d, dists=dists, query="OCCLUDED")
@@ -144,11 +199,23 @@ def run(quick: bool = False, reps: int | None = None, verbose: bool = True) -> d
             return list(pool.map(lambda s: emb.run(o[s], d[s], dists=None if dists is None
                                                    else dists[s], query="OCCLUDED"), chunks))
 
-        fns = {"vbake": f_vbake, "embreex_1t": f_emb1, "embreex_1t_vertex_order": f_emb1_vertex,
-               "embreex_mt": f_embmt}
-        res = {"triangles": ntri, "vertices": len(P), "rays": k,
-               "bvh_build_s": {"vbake_embreex": scene.build_seconds}}
+        fns = {"vbake": f_vbake}
+        if scene.backend == "embree4":
+            fns.update({"vbake_single": f_vbake_single, "vbake_packet4": f_vbake_packet4,
+                        "vbake_packet8": f_vbake_packet8, "vbake_packet16": f_vbake_packet16,
+                        "vbake_embreex_backend": f_vbake_embreex, "embree4_direct_1t": f_e4_1t})
+        fns.update({"embreex_1t": f_emb1, "embreex_1t_vertex_order": f_emb1_vertex,
+                    "embreex_mt": f_embmt})
+        from bake.shadows import _auto_trace  # noqa: PLC0415
+
+        res = {"triangles": ntri, "vertices": len(P), "rays": k, "backend": scene.backend,
+               "default_trace": _auto_trace(),
+               "bvh_build_s": {f"vbake_{scene.backend}": scene.build_seconds}}
+        if scene_x is not scene:
+            res["bvh_build_s"]["embreex"] = scene_x.build_seconds
         vis = f_vbake()  # warm-up (numba compile / cache load)
+        res["vis_identical_across_backends"] = bool(vis.tobytes() == f_vbake_embreex().tobytes()
+                                                    == f_vbake_packet8().tobytes())
         occ_emb = f_emb1() != -1
         if o3d is not None:
             t = time.perf_counter()
@@ -174,29 +241,43 @@ def run(quick: bool = False, reps: int | None = None, verbose: bool = True) -> d
             res["open3d_disagree"] = int(np.count_nonzero(occ_o3d != occ_emb))
         for f in fns.values():
             f()  # warm-up
-        med = _median_runs(fns, reps)
+        load0 = _loadavg()
+        med, cpu = _median_runs(fns, reps)
+        res["loadavg_before_after"] = [load0, _loadavg()]
         pool.shutdown()
         res["seconds"] = med
+        res["cpu_seconds"] = cpu
         res["rays_per_s"] = {k2: k / t for k2, t in med.items()}
         res["shadowed_vertices"] = int(np.count_nonzero(vis < 1))
         for o3k in ("open3d_vertex_order", "open3d_trace_order"):
             if o3k in med:
                 res[f"ratio_vbake_over_{o3k}"] = med[o3k] / med["vbake"]
+        for o3k in ("open3d_vertex_order", "open3d_trace_order"):
+            if o3k in cpu:
+                res[f"cpu_ratio_vbake_over_{o3k}"] = cpu[o3k] / cpu["vbake"]
         res["ratio_vbake_over_embreex_1t"] = med["embreex_1t"] / med["vbake"]
         res["ratio_vbake_over_embreex_mt"] = med["embreex_mt"] / med["vbake"]
         out["cases"][name] = res
         if verbose:
-            print(f"{name}: {ntri} triangles, {len(P)} vertices, {k} rays; BVH build "
+            print(f"{name}: {ntri} triangles, {len(P)} vertices, {k} rays; vbake backend "
+                  f"{scene.backend}, default trace {res['default_trace']}; BVH build "
                   + ", ".join(f"{a} {b:.2f} s" for a, b in res["bvh_build_s"].items()))
+            print(f"  load average (1 min) before / after: {load0:.2f} / {_loadavg():.2f}"
+                  f" on {_ncpu()} CPUs")
+            print(f"  {'':24s} {'wall':>8s}     {'rays/s':>6s}      {'CPU':>8s}")
             for k2, t in med.items():
-                print(f"  {k2:24s} {t * 1e3:8.1f} ms  {k / t / 1e6:6.2f} M rays/s")
+                print(f"  {k2:24s} {t * 1e3:8.1f} ms  {k / t / 1e6:6.2f} M/s  {cpu[k2] * 1e3:8.1f} ms")
             if "open3d_vertex_order" in med:
+                print(f"  vbake / open3d CPU-time ratio (Open3D vertex order): "
+                      f"{res['cpu_ratio_vbake_over_open3d_vertex_order']:.2f}")
                 print(f"  vbake / open3d speed ratio: {res['ratio_vbake_over_open3d_vertex_order']:.2f}"
                       f" (Open3D given the rays in vertex order), "
                       f"{res['ratio_vbake_over_open3d_trace_order']:.2f} (in vbake's trace order);"
                       f" rays on which Open3D and Embree disagree: {res['open3d_disagree']}")
             else:
                 print("  open3d: skipped")
+            print(f"  vis byte-identical (embree4 single / packet8 / embreex backend): "
+                  f"{res['vis_identical_across_backends']}")
             print(f"  vbake / raw embreex 1 thread: {res['ratio_vbake_over_embreex_1t']:.2f}, "
                   f"/ raw embreex threaded: {res['ratio_vbake_over_embreex_mt']:.2f}")
     return out

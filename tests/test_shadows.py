@@ -612,3 +612,157 @@ def test_normalisation_fills_unit_cube():
     scene = ShadowScene([m])
     q = scene.normalise_points(m[0])
     assert np.isclose(np.abs(q).max(), 1.0) and np.all(np.abs(q) <= 1.0)
+
+
+# --------------------------------------------------------------------------- backends
+
+BACKEND_LIGHTS = [
+    PointLight(position=(0.4, 0.2, 5.0), shadows=True),
+    PointLight(position=(0.4, 0.2, 5.0), radius=0.6, samples=24, shadows=True),
+    DirectionalLight(direction=(0.5, 0.3, -1.0), shadows=True),
+    SpotLight(position=(0.3, 0.2, 6.0), direction=(0.0, 0.0, -1.0), cutoff=40.0, shadows=True),
+]
+
+
+def test_import_loads_no_embree_library():
+    code = ("import sys, bake.shadows as S; "
+            "print(int(any('embree' in l for l in open('/proc/self/maps'))), "
+            "int(S._Embree4._lib is not None), int('llvmlite' in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["0", "0", "0"]
+
+
+def test_default_backend_is_embree4_direct(monkeypatch):
+    monkeypatch.delenv("VBAKE_SHADOW_BACKEND", raising=False)
+    _, _, _, scene = _soft_scene()
+    assert scene.backend == "embree4" and scene._rtc is not None and scene._embree is None
+
+
+@pytest.mark.parametrize("li", BACKEND_LIGHTS, ids=["point", "sphere", "directional", "spot"])
+def test_backends_and_trace_modes_give_the_same_bytes(li):
+    world, P, N, scene = _soft_scene()
+    sx = ShadowScene(world, backend="embreex")
+    assert sx.backend == "embreex"
+    want = visibility(sx, P, N, li)
+    for kw in [dict(), dict(trace="single"), dict(trace="packet8"), dict(trace="packet4"),
+               dict(trace="packet16"), dict(threads=1),
+               dict(threads=1, trace="packet8"), dict(threads=3)]:
+        assert visibility(scene, P, N, li, **kw).tobytes() == want.tobytes(), kw
+    need = np.zeros(len(P), bool)
+    need[5::7] = True
+    got = visibility(scene, P, N, li, need=need, trace="packet8")
+    assert got[need].tobytes() == want[need].tobytes() and np.all(got[~need] == 1)
+
+
+@pytest.mark.parametrize("flag", ["0", "1"])
+def test_coherent_query_flag_gives_the_same_bytes(monkeypatch, flag):
+    world, P, N, scene = _soft_scene()
+    sx = ShadowScene(world, backend="embreex")
+    monkeypatch.setenv("VBAKE_SHADOW_COHERENT", flag)
+    for li in BACKEND_LIGHTS:
+        want = visibility(sx, P, N, li)
+        for tr in ("single", "packet8", "packet16"):
+            assert visibility(scene, P, N, li, trace=tr).tobytes() == want.tobytes(), (li, tr)
+
+
+def test_raw_occluded_agrees_between_backends():
+    world, P, N, scene = _soft_scene()
+    sx = ShadowScene(world, backend="embreex")
+    L = PointLight(position=(0.4, 0.2, 5.0), shadows=True)
+    r = shadow_rays(scene, P, N, L)
+    a = scene.occluded(r.origins, r.directions, r.tfar)
+    assert a.any() and not a.all()
+    assert np.array_equal(a, sx.occluded(r.origins, r.directions, r.tfar))
+    assert np.array_equal(scene.occluded(r.origins, r.directions, None),
+                          sx.occluded(r.origins, r.directions, None))
+
+
+def test_direct_binding_sets_robust_mode():
+    # the shadow-terminator sheet: without RTC_SCENE_FLAG_ROBUST rays slip through its
+    # shared edges (measured: 6 and 39 of 2401 vertices); with it, none
+    plane = rect(-1, 1, -1, 1, 0.0, 101, 101)
+    sheet = rect(-0.5, 0.5, -0.5, 0.5, 2e-4, 51, 51, up=False)
+    world, P, N, _ = build(Frame(1, 0), [plane, sheet])
+    npl = len(plane[0])
+    X = plane[0]
+    leaks = {True: 0, False: 0}
+    for li in [PointLight(position=(0.2, 0.1, 0.5), shadows=True),
+               PointLight(position=(0.05, -0.02, 0.01), shadows=True)]:
+        l = np.asarray(li.position) - X
+        hit = X + l * (2e-4 / l[:, 2])[:, None]
+        inside = facing(P, N, li)[:npl] & (np.max(np.abs(hit[:, :2]), axis=1) < 0.5 * (1 - 1e-3))
+        assert inside.sum() > 2000
+        for robust in (True, False):
+            sc = ShadowScene(world, backend="embree4", robust=robust)
+            # (without robust mode which rays slip through depends on the traversal:
+            # single rays here; with it, none do in any trace mode)
+            for tr in (("single", "packet8", "packet16") if robust else ("single",)):
+                v = visibility(sc, P, N, li, trace=tr)
+                leaks[robust] += int(np.count_nonzero(v[:npl][inside] > 0))
+    assert leaks[True] == 0 and leaks[False] > 0
+
+
+def test_falls_back_to_embreex_when_the_library_does_not_load(monkeypatch, caplog):
+    import logging
+
+    import bake.shadows as S
+
+    monkeypatch.delenv("VBAKE_SHADOW_BACKEND", raising=False)
+    monkeypatch.setattr(S._Embree4, "_lib", None)
+    monkeypatch.setattr(S._Embree4, "_err", OSError("simulated: no libembree4"))
+    world, P, N, _ = _soft_scene()
+    with caplog.at_level(logging.INFO, logger="bake.shadows"):
+        sc = ShadowScene(world)
+    assert sc.backend == "embreex" and "using embreex" in caplog.text
+    with pytest.raises(OSError):
+        ShadowScene(world, backend="embree4")
+    L = PointLight(position=(0.4, 0.2, 5.0), shadows=True)
+    monkeypatch.undo()
+    assert visibility(sc, P, N, L).tobytes() == visibility(ShadowScene(world), P, N, L).tobytes()
+
+
+def test_backend_choice_and_env(monkeypatch):
+    m = rect(-1, 1, -1, 1, 0, 3, 3)
+    with pytest.raises(ValueError):
+        ShadowScene([m], backend="optix")
+    monkeypatch.setenv("VBAKE_SHADOW_BACKEND", "embreex")
+    assert ShadowScene([m]).backend == "embreex"
+    assert ShadowScene([m], backend="embree4").backend == "embree4"
+    assert ShadowScene([]).backend is None
+
+
+@pytest.mark.parametrize("coherent", [True, False])
+def test_parallel_trace_order_is_the_serial_one(coherent):
+    import bake.shadows as S
+
+    if coherent:
+        world = [rect(-4, 4, -4, 4, 0.0, 401, 401), box((-1, -1, 0.5), (1, 1, 1.5))]
+    else:
+        V, F = icosphere(7)            # 164k vertices: sorted by cells of a 32^3 grid
+        perm = np.random.default_rng(3).permutation(len(V))   # an incoherent vertex order
+        inv = np.argsort(perm)
+        world = [(V[perm], inv[F])]
+    _, P, N, scene = build(Frame(1, 0), world)
+    setup, _, order_k = S._kernels()
+    lit_k = S._kernels_direct()[2]
+    for li in [PointLight(position=(0.4, 0.2, 5.0), shadows=True),
+               DirectionalLight(direction=(0.5, 0.3, -1.0), shadows=True)]:
+        for need in [None, np.arange(len(P)) % 3 == 1]:
+            nd, use = (np.zeros(1, bool), False) if need is None else (need, True)
+            kind, lw = S._light_params(scene, li)[:2]
+            lit = np.empty(len(P), bool)
+            m = lit_k(P, N, nd, use, kind, lw, lit)
+            assert m == (len(P) if need is None else need.sum())
+            assert S._kernels_direct()[5](P, scene.centre, scene.scale, S._ORDER_BITS,
+                                          S._SPREAD) == coherent
+            if coherent:   # as _order_py: the considered vertices in vertex order
+                want = order_k(P, nd, use, scene.centre, scene.scale, S._ORDER_BITS, S._SPREAD)
+                assert np.array_equal(want, np.flatnonzero(need) if use else np.arange(len(P)))
+            else:          # only the lit ones, in _order_py's sorted order
+                bits = S._sort_bits(len(P))
+                want = order_k(P, lit, True, scene.centre, scene.scale, bits,
+                               S._spread_bits(bits))
+                assert 0 < len(want) < m and bits == 5
+            for R in (1, 2, 3, 7):
+                got, m2, kept = S._trace_order(P, N, nd, use, kind, lw, scene.centre, scene.scale, R)
+                assert m2 == m and kept == coherent and np.array_equal(got, want), (R, li)
