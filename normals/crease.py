@@ -7,7 +7,8 @@ import numpy as np
 
 from . import _kernels as K
 from .topology import edge_pairs
-from .vertex import CANCEL_FACTOR, DEFAULT_WEIGHTING, DEFAULT_WELD_TOLERANCE, check_mesh, weld_groups
+from .vertex import (CANCEL_FACTOR, DEFAULT_WEIGHTING, DEFAULT_WELD_TOLERANCE, check_mesh,
+                     kernel_scale, weld_groups)
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,7 +81,7 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     n, m = len(v), len(f)
     if m == 0:
         return SplitMesh(v.copy(), f, np.zeros((n, 3)), np.zeros(n, bool), np.arange(n), 0)
-    w, fn = K.corner_weights_kernel(v, f, K.WEIGHTINGS[weighting])
+    w, fn = K.corner_weights_kernel(kernel_scale(v)[0], f, K.WEIGHTINGS[weighting])
     ids = weld_groups(v, weld_tolerance)[0] if (weld and n > 1) else np.arange(n)
     p = edge_pairs(ids[f], n)
     nf, ng = fn[p.f], fn[p.g]
@@ -160,7 +161,7 @@ def flat_normals(vertices, faces) -> SplitMesh:
     ([[0, 1, 2]], [0.0, 0.0, 1.0])
     """
     v, f = check_mesh(vertices, faces)
-    fn, dbl_area = K.face_normals_kernel(v, f)
+    fn, dbl_area = K.face_normals_kernel(kernel_scale(v)[0], f)
     vmap = f.reshape(-1).copy()
     nrm = np.repeat(fn, 3, axis=0)
     valid = np.repeat(dbl_area > 0, 3)

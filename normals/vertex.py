@@ -72,6 +72,41 @@ def check_mesh(vertices, faces):
     return v, f
 
 
+def kernel_scale(v: np.ndarray) -> tuple[np.ndarray, int]:
+    """``v · 2**-k`` for the kernels, with ``k`` bringing the bounding box's size near 1.
+
+    The kernels multiply four coordinates (``|e1 × e2|²``, ``|e1|² |e2|²``), which overflow
+    for a mesh larger than about 1e76 and underflow below about 1e-70, so every face would
+    be "degenerate". A power of two scales exactly, and unit normals do not depend on the
+    scale, so the normals are the same bits as at the scaled size. Meshes between 2**-64 and
+    2**64 across are passed as they are (``k = 0``), as is a mesh the scaling would push out
+    of range (a point far from the others, beyond float64 after scaling).
+
+    Parameters
+    ----------
+    v : (n, 3) float64
+
+    Returns
+    -------
+    scaled : (n, 3) float64
+    k : int
+    """
+    if len(v) == 0:
+        return v, 0
+    with np.errstate(over="ignore", invalid="ignore"):
+        size = float(np.max(v.max(axis=0) - v.min(axis=0)))
+    if not (size > 0.0 and np.isfinite(size)):
+        return v, 0
+    k = int(np.frexp(size)[1])
+    if -64 <= k <= 64:
+        return v, 0
+    with np.errstate(over="ignore", under="ignore"):
+        scaled = np.ldexp(v, -k)
+    if not np.all(np.isfinite(scaled)):
+        return v, 0
+    return scaled, k
+
+
 def _as_arrays(vertices, faces):
     """float64 vertices and int32/int64 faces, C-contiguous, copied only when needed."""
     v = np.ascontiguousarray(vertices, dtype=np.float64)
@@ -114,7 +149,11 @@ def weld_groups(vertices, tolerance: float = DEFAULT_WELD_TOLERANCE, *, scale_fr
     if len(v) == 0:
         return np.zeros(0, np.int64), 0
     ref = v if scale_from is None else np.asarray(scale_from, dtype=np.float64)
-    diag = float(np.linalg.norm(ref.max(axis=0) - ref.min(axis=0)))
+    with np.errstate(over="ignore", invalid="ignore"):
+        ext = ref.max(axis=0) - ref.min(axis=0)
+        big = float(np.max(ext))
+        # scaled by the largest side first, so that a huge box does not overflow the norm
+        diag = big * float(np.linalg.norm(ext / big)) if big > 0 and np.isfinite(big) else big
     if not diag > 0.0:
         return np.zeros(len(v), np.int64), len(v) - 1
     return K.weld_groups(v, tolerance * diag)
@@ -195,7 +234,8 @@ def vertex_normals(vertices, faces, *, weighting: str = DEFAULT_WEIGHTING, weld:
     if weighting not in K.WEIGHTINGS:
         raise ValueError(f"weighting must be one of {sorted(K.WEIGHTINGS)}, got {weighting!r}")
     v, f = _as_arrays(vertices, faces)
-    acc, n_degen, bad_face = K.accumulate(v, f, K.WEIGHTINGS[weighting])
+    vs, _ = kernel_scale(v)  # exact: the same normals at any size
+    acc, n_degen, bad_face = K.accumulate(vs, f, K.WEIGHTINGS[weighting])
     if bad_face >= 0:
         check_mesh(v, f)  # raises with the details
     nrm, valid, boundary, n_nonfinite = K.normalise(acc, v, CANCEL_FACTOR)
@@ -237,4 +277,9 @@ def face_normals(vertices, faces):
     ([[0.0, 0.0, 1.0]], [4.0])
     """
     v, f = check_mesh(vertices, faces)
-    return K.face_normals_kernel(v, f)
+    vs, k = kernel_scale(v)
+    fn, dbl_area = K.face_normals_kernel(vs, f)
+    if k:
+        with np.errstate(over="ignore"):
+            dbl_area = np.ldexp(dbl_area, 2 * k)
+    return fn, dbl_area

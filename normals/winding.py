@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .topology import edge_pairs
-from .vertex import check_mesh, weld_groups
+from .vertex import check_mesh, kernel_scale, weld_groups
 
 
 @dataclass(frozen=True)
@@ -92,7 +92,9 @@ def winding_report(vertices, faces) -> WindingReport:
     first = np.full(n_patches, m, np.int64)
     np.minimum.at(first, patch, np.arange(m))
     keep_true = np.where(2 * n_side == n_all, side[first], 2 * n_side > n_all)
-    # closed patches: the colour with positive volume about the patch centroid
+    # closed patches: the colour with positive volume about the patch centroid (a
+    # product of three coordinates: measured at a size near 1, exactly rescaled)
+    v = kernel_scale(v)[0]
     centroid = np.stack([np.bincount(patch, weights=v[f[:, 0], c], minlength=n_patches) / n_all
                          for c in range(3)], axis=1)
     c = centroid[patch]
