@@ -766,6 +766,11 @@ def _light_tables(lights, material, ag, viewer, F, specular_model):
             lc[j, 6:9] = packed["specular"][j] * s
         lmode[j, 0] = spec_code if has_spec else 0
     base = np.concatenate([material.emission, const_lit, material.diffuse[3:4]])
+    # saturate before the cast: a valid but huge colour product (1e39 in float32) must not
+    # become inf, or 0 * inf = NaN on the vertices that light does not reach
+    big = float(np.finfo(F).max)
+    lc = np.clip(lc, -big, big)
+    base = np.clip(base, -big, big)
     return kind, lw, np.ascontiguousarray(lc.astype(F)), lmode, base.astype(F), h_const
 
 
