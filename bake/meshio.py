@@ -79,7 +79,7 @@ import numpy as np
 from .errors import InputError, warn
 from .material import Material, Texture
 
-__all__ = ["MeshData", "load_mesh", "SUPPORTED_EXTENSIONS"]
+__all__ = ["MeshData", "load_mesh", "mesh_counts", "SUPPORTED_EXTENSIONS"]
 
 SUPPORTED_EXTENSIONS = (".obj", ".ply", ".stl", ".off", ".gltf", ".glb")
 
@@ -172,6 +172,117 @@ def load_mesh(path) -> MeshData:
     return _finish(p, raw)
 
 
+def mesh_counts(path) -> tuple[int, int] | None:
+    """How many vertices and triangles a mesh file holds, without loading it.
+
+    From the header where the format has one (PLY, OFF, binary STL, glTF/GLB accessor
+    counts), by counting ``v`` and ``f`` lines for OBJ (a streaming scan; indented lines
+    are not counted) and ``endfacet`` records for ASCII STL. Polygons count as one triangle each in PLY, OFF and OBJ,
+    and glTF node instancing is not followed, so the triangle count can be low. For a
+    memory estimate before a bake: any problem with the file gives None (the loader
+    reports it).
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    (n_vertices, n_triangles) or None
+    """
+    p = Path(path)
+    ext = p.suffix.lower()
+    try:
+        size = p.stat().st_size
+        with open(p, "rb") as fh:
+            if ext == ".ply":
+                return _ply_counts(fh.read(65536))
+            if ext == ".stl":
+                head = fh.read(84)
+                if len(head) == 84 and 84 + 50 * struct.unpack_from("<I", head, 80)[0] == size:
+                    nf = struct.unpack_from("<I", head, 80)[0]
+                    return 3 * nf, nf
+                fh.seek(0)
+                nf = _count_lines(fh, (), anywhere=b"endfacet")[-1]
+                return 3 * nf, nf
+            if ext == ".off":
+                return _off_counts(fh.read(65536))
+            if ext == ".obj":
+                nv, nf = _count_lines(fh, (b"v", b"f"))
+                return nv, nf
+            if ext in (".glb", ".gltf"):
+                return _gltf_counts(fh, ext)
+    except (OSError, ValueError, KeyError, TypeError, IndexError, struct.error,
+            UnicodeDecodeError, AttributeError):
+        return None
+    return None
+
+
+def _count_lines(fh, tags: tuple[bytes, ...], *, anywhere: bytes | None = None,
+                 block: int = 1 << 24) -> list[int]:
+    """Lines that start with each of ``tags`` and a blank, reading in blocks; last, with
+    ``anywhere``, how often that word occurs (it cannot span lines)."""
+    counts = [0] * (len(tags) + (anywhere is not None))
+    tail = b"\n"
+    while True:
+        chunk = fh.read(block)
+        buf = tail + chunk
+        cut = buf.rfind(b"\n") if chunk else len(buf) - 1
+        body, tail = buf[:cut + 1], buf[cut:]
+        for i, t in enumerate(tags):
+            counts[i] += body.count(b"\n" + t + b" ") + body.count(b"\n" + t + b"\t")
+        if anywhere is not None:
+            counts[-1] += body.count(anywhere)
+        if not chunk:
+            break
+    return counts
+
+
+def _ply_counts(head: bytes) -> tuple[int, int] | None:
+    end = head.find(b"end_header")
+    if not head.startswith(b"ply") or end < 0:
+        return None
+    counts = {}
+    for line in head[:end].decode("ascii", errors="replace").splitlines():
+        w = line.split()
+        if len(w) == 3 and w[0] == "element":
+            counts[w[1]] = int(w[2])
+    if "vertex" not in counts:
+        return None
+    return counts["vertex"], counts.get("face", 0)
+
+
+def _off_counts(head: bytes) -> tuple[int, int] | None:
+    words = []
+    for line in head.decode("utf-8", errors="replace").splitlines():
+        words += line.split("#", 1)[0].split()
+        if len(words) >= 3:
+            break
+    if not words or not words[0].upper().endswith("OFF"):
+        return None
+    return int(words[1]), int(words[2])
+
+
+def _gltf_counts(fh, ext: str) -> tuple[int, int] | None:
+    if ext == ".glb":
+        head = fh.read(20)
+        if len(head) < 20 or head[:4] != _GLB_MAGIC:
+            return None
+        clen = struct.unpack_from("<I", head, 12)[0]
+        tree = json.loads(fh.read(clen).decode("utf-8").rstrip(" \x00"))
+    else:
+        tree = json.loads(fh.read().decode("utf-8-sig"))
+    accs = tree.get("accessors", [])
+    nv = nf = 0
+    for mesh in tree.get("meshes", []):
+        for prim in mesh.get("primitives", []):
+            k = accs[prim["attributes"]["POSITION"]]["count"]
+            nv += int(k)
+            idx = prim.get("indices")
+            nf += int(accs[idx]["count"] if idx is not None else k) // 3
+    return nv, nf
+
+
 # --------------------------------------------------------------------------- common
 
 
@@ -186,10 +297,10 @@ def _finish(p: Path, raw: dict) -> MeshData:
     bad = ~np.isfinite(v)
     if bad.any():
         i = int(np.flatnonzero(bad.any(axis=1))[0])
-        what = "NaN" if np.isnan(v[i]).any() else "infinite"
+        what = "a NaN" if np.isnan(v[i]).any() else "an infinite"
         count = int(bad.any(axis=1).sum())
         more = f" (and {count - 1} more)" if count > 1 else ""
-        raise InputError(f"vertex {i} (counting from 0) has a {what} coordinate{more}",
+        raise InputError(f"vertex {i} (counting from 0) has {what} coordinate{more}",
                          file=p, key=raw.get("vertex_key", lambda i: None)(i))
     if len(f) == 0:
         raise InputError("the mesh has no faces (a point cloud?)", file=p)
@@ -697,7 +808,11 @@ def _mtl_to_material(entry: dict, mp: Path, name: str) -> Material:
             tp = mp.parent / fname.replace("\\", "/")
             if not tp.is_file():
                 raise InputError(f"texture '{fname}' not found", file=mp, key=f"line {line_no}")
-            textures[k] = load_texture(tp)
+            try:
+                textures[k] = load_texture(tp)
+            except InputError as e:  # name the MTL line that references the image
+                raise InputError(f"texture '{fname}': {e.message}", file=mp,
+                                 key=f"line {line_no}") from None
     kw = dict(ambient=get("Ka", (0.2, 0.2, 0.2)), diffuse=tuple(kd) + (alpha,),
               specular=specular, emission=get("Ke", (0.0, 0.0, 0.0)), shininess=shininess,
               diffuse_texture=textures.get("map_Kd"), specular_texture=textures.get("map_Ks"),

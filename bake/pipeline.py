@@ -144,6 +144,188 @@ def _material_for(obj, mesh) -> Material:
     return DEFAULT_MATERIAL
 
 
+#: Largest coordinate magnitude the output files hold (their positions are 32-bit floats).
+MAX_COORDINATE = float(np.finfo(np.float32).max)
+#: Smallest extent of a mesh that 32-bit float positions keep the shape of (2**-100, about
+#: 8e-31; below float32's normal range, positions lose their precision).
+MIN_EXTENT = 2.0 ** -100
+
+
+def _check_extent(points, *, world: bool = False, file, key=None) -> None:
+    """Refuse positions that the float32 output files cannot hold (InputError)."""
+    if not len(points):
+        return
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    big = float(max(np.abs(lo).max(), np.abs(hi).max()))
+    if not big <= MAX_COORDINATE:
+        raise InputError(f"{'world ' if world else ''}coordinates up to {big:.3g}: beyond the "
+                         f"+-3.4e38 that the output files' 32-bit floats hold", file=file, key=key)
+    with np.errstate(over="ignore"):
+        extent = float(np.max(hi - lo))
+    if 0.0 < extent < MIN_EXTENT:
+        raise InputError(f"the mesh is only {extent:.3g} across{' in world space' if world else ''}"
+                         f": too small for the output files' 32-bit floats (at least "
+                         f"{MIN_EXTENT:.2g})", file=file, key=key)
+
+
+def _check_uv(scene, i: int, obj, mesh) -> None:
+    """A textured material needs UVs: refuse before any heavy work (InputError)."""
+    material = _material_for(obj, mesh)
+    if mesh.uv is not None:
+        return
+    for attr in ("diffuse_texture", "specular_texture"):
+        if getattr(material, attr) is None:
+            continue
+        what = attr.replace("_", " ")
+        if obj.material is not None:
+            raise InputError(f"material '{material.name}' has a {what} but the mesh "
+                             f"{obj.mesh.name} has no UVs (texture coordinates)",
+                             file=scene.path, key=f"objects[{i}].material")
+        raise InputError(f"its material '{material.name}' has a {what} but the mesh has no "
+                         f"UVs (texture coordinates)", file=obj.mesh)
+
+
+def _check_colours(colors, scene, k: int, precision: str) -> None:
+    """Every output colour is finite; a bake that overflowed is refused (InputError)."""
+    ok = np.isfinite(colors).all(axis=1)
+    if ok.all():
+        return
+    bad = int(np.count_nonzero(~ok))
+    hint = "; precision float64 may hold it" if precision == "float32" else ""
+    raise InputError(f"the lighting of {bad} of {len(ok)} vertices is not finite in {precision} "
+                     f"(a light colour, an emission or 1/attenuation too large?){hint}",
+                     file=scene.path, key=f"objects[{k}]")
+
+
+# --------------------------------------------------------------------------- memory
+# Bytes per vertex and per triangle, fitted to the peak RSS (VmHWM) of
+# ``vbake bake scene.toml -o out.glb -o out.ply`` on binary PLY grids (2 triangles per
+# vertex) of 40 thousand to 10 million vertices and triangle soups (1 triangle per 3
+# vertices) of up to 7 million, with two lights, with and without shadows (the model is
+# within 3 % of the measured peaks, over by up to 8 %), and of reading OBJ, OFF, STL and
+# GLB files of 640 thousand and 2.6 million vertices alone.
+
+#: The bake without shadows (normals, world-space copies, colours, the writers).
+BYTES_PER_VERTEX, BYTES_PER_FACE = 280, 48
+#: The shadow stage, where it is the peak (Embree's BVH and the ray set-up).
+SHADOW_BYTES_PER_VERTEX, SHADOW_BYTES_PER_FACE = 240, 170
+#: Reading a mesh file: text formats (OBJ, OFF) per line, binary ones per vertex/triangle.
+TEXT_LOAD_BYTES_PER_LINE = 800
+BINARY_LOAD_BYTES_PER_VERTEX, BINARY_LOAD_BYTES_PER_FACE = 120, 80
+#: Extra bytes per vertex for each texture (the sampled colours).
+TEXTURE_BYTES_PER_VERTEX = 24
+#: The estimate times this must fit in the memory available.
+MEMORY_MARGIN = 1.2
+
+
+def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats=None,
+                    textures=None, flat=None) -> int:
+    """Bytes a bake of meshes with these counts needs, beyond what the process already uses.
+
+    The peak of three stages: reading the largest file (while the meshes read before it
+    are kept), the shadow stage (with ``shadows``) and the rest of the bake.
+
+    Parameters
+    ----------
+    counts : sequence of (n_vertices, n_triangles)
+        Per object.
+    n_lights : int
+        All the scene's lights (with shadows, visibility is kept per vertex and light).
+    shadows : bool
+        Whether any light casts shadows.
+    formats : sequence of str, optional
+        Each mesh file's extension (``".obj"``...); default binary.
+    textures : sequence of int, optional
+        Textures per object.
+    flat : sequence of bool, optional
+        Objects with flat normals (three vertices per triangle after the split).
+
+    Returns
+    -------
+    int
+
+    Examples
+    --------
+    >>> estimate_memory([(1_000_000, 2_000_000)]) / 1e6
+    376.0
+    """
+    bake_b = shadow_b = kept = 0
+    load = []
+    for j, (nv, nf) in enumerate(counts):
+        fmt = formats[j] if formats is not None else ""
+        if fmt in (".obj", ".off"):
+            load.append(TEXT_LOAD_BYTES_PER_LINE * (nv + nf) - 48 * (nv + nf))
+        else:
+            load.append(BINARY_LOAD_BYTES_PER_VERTEX * nv + BINARY_LOAD_BYTES_PER_FACE * nf
+                        - 48 * (nv + nf))
+        kept += 24 * nv + 24 * nf  # the mesh as read, kept to the end
+        if flat is not None and flat[j]:
+            nv = max(nv, 3 * nf)
+        extra = TEXTURE_BYTES_PER_VERTEX * (textures[j] if textures is not None else 0) * nv
+        vis = 4 * n_lights * nv if shadows else 0  # float32 per vertex and light, to the end
+        bake_b += BYTES_PER_VERTEX * nv + BYTES_PER_FACE * nf + extra + vis
+        shadow_b += SHADOW_BYTES_PER_VERTEX * nv + SHADOW_BYTES_PER_FACE * nf + vis
+    peak = max(bake_b, shadow_b if shadows else 0, kept + max(load, default=0))
+    return int(peak)
+
+
+def available_memory() -> int | None:
+    """Bytes this process may still allocate: ``MemAvailable``, within a cgroup's limit.
+
+    None when the system does not say (then no check is made).
+    """
+    avail = None
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    avail = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        return None
+    try:  # cgroup v2: a container's own limit
+        with open("/sys/fs/cgroup/memory.max") as fh:
+            limit = fh.read().strip()
+        if limit != "max":
+            with open("/sys/fs/cgroup/memory.current") as fh:
+                room = int(limit) - int(fh.read().strip())
+            avail = room if avail is None else min(avail, room)
+    except (OSError, ValueError):
+        pass
+    return avail
+
+
+def check_memory(scene, counts) -> None:
+    """Refuse, before it starts, a bake that would not fit in memory (InputError).
+
+    Parameters
+    ----------
+    scene : Scene
+    counts : sequence of (n_vertices, n_triangles) or None
+        Per object; None where unknown (counted as nothing).
+    """
+    if not counts:
+        return
+    known = [(0, 0) if c is None else c for c in counts]
+    textures = []
+    for obj in scene.objects:
+        m = obj.material
+        textures.append(0 if m is None else
+                        int(m.diffuse_texture is not None) + int(m.specular_texture is not None))
+    need = estimate_memory(known, n_lights=len(scene.lights),
+                           shadows=any(li.shadows for li in scene.lights),
+                           formats=[o.mesh.suffix.lower() for o in scene.objects],
+                           textures=textures, flat=[o.normals == "flat" for o in scene.objects])
+    need = need * MEMORY_MARGIN
+    avail = available_memory()
+    if avail is None or need <= avail:
+        return
+    nv, nf = sum(c[0] for c in known), sum(c[1] for c in known)
+    raise InputError(f"this scene ({nv:,} vertices, {nf:,} triangles) needs about "
+                     f"{need / 1e9:.1f} GB of memory, {max(avail, 0) / 1e9:.1f} GB is available",
+                     file=scene.path)
+
+
 def bake(scene, *, precision: str = "float32", progress=None) -> BakeResult:
     """Bake a scene: every object's vertex colours under every light.
 
@@ -170,7 +352,7 @@ def bake(scene, *, precision: str = "float32", progress=None) -> BakeResult:
     >>> result.objects[0].colors.shape  # doctest: +SKIP
     (2562, 4)
     """
-    from .meshio import load_mesh
+    from .meshio import load_mesh, mesh_counts
     from .shading import shade
 
     timings: dict[str, float] = {}
@@ -178,11 +360,26 @@ def bake(scene, *, precision: str = "float32", progress=None) -> BakeResult:
     def tick(stage, t0):
         timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t0
 
-    prepared = []
+    lights = tuple(scene.lights)
+    # before anything is read: the counts in the mesh files' headers
+    header_counts = {}
+    for o in scene.objects:  # a mesh file several objects share is read once here
+        if o.mesh not in header_counts:
+            header_counts[o.mesh] = mesh_counts(o.mesh)
+    check_memory(scene, [header_counts[o.mesh] for o in scene.objects])
+    meshes = []
     for i, obj in enumerate(scene.objects):
         t0 = time.perf_counter()
         mesh = load_mesh(obj.mesh)
         tick("load", t0)
+        _check_extent(mesh.vertices, file=obj.mesh)
+        _check_uv(scene, i, obj, mesh)
+        meshes.append(mesh)
+    # the exact counts (polygons triangulated), before the heavy stages
+    check_memory(scene, [(len(m.vertices), len(m.faces)) for m in meshes])
+
+    prepared = []
+    for i, (obj, mesh) in enumerate(zip(scene.objects, meshes)):
         t0 = time.perf_counter()
         geo = object_normals(mesh.vertices, mesh.faces, mode=obj.normals,
                              file_normals=mesh.normals, weighting=obj.weighting,
@@ -195,6 +392,7 @@ def bake(scene, *, precision: str = "float32", progress=None) -> BakeResult:
             log.warning(f"{obj.mesh}: {n_bad} vertices have no normal (degenerate or cancelling "
                         f"faces, or unused); they get ambient and emission only")
         world_p = nrm.transform_points(geo.vertices, obj.transform)
+        _check_extent(world_p, world=True, file=scene.path, key=f"objects[{i}].transform")
         world_n = nrm.transform_normals(geo.normals, obj.transform)
         world_f = nrm.transform_mesh(np.zeros((0, 3)), geo.faces, obj.transform)[1]
         tick("normals", t0)
@@ -202,7 +400,6 @@ def bake(scene, *, precision: str = "float32", progress=None) -> BakeResult:
         if progress:
             progress("normals", i + 1, len(scene.objects))
 
-    lights = tuple(scene.lights)
     vis_all = [None] * len(prepared)
     shadowed = [i for i, li in enumerate(lights) if li.shadows]
     if shadowed:
@@ -237,18 +434,17 @@ def bake(scene, *, precision: str = "float32", progress=None) -> BakeResult:
             tex = getattr(material, attr)
             if tex is None:
                 continue
-            if uv is None:
-                raise InputError(f"material {material.name!r} has a {attr.replace('_', ' ')} but "
-                                 f"the mesh has no UVs", file=obj.mesh)
             sampled = sample_texture(tex, uv, decode_srgb=decode and tex.is_8bit)
             if attr == "diffuse_texture":
                 td = sampled
             else:
                 ts = sampled
-        colors = shade(wp, wn, material, lights, ambient=scene.ambient, viewer=scene.viewer,
-                       specular_model=scene.specular_model, clamp=scene.clamp,
-                       vertex_colors=vc, diffuse_tex=td, specular_tex=ts,
-                       visibility=vis_all[k], precision=precision)
+        with np.errstate(over="ignore", invalid="ignore"):  # judged just below
+            colors = shade(wp, wn, material, lights, ambient=scene.ambient,
+                           viewer=scene.viewer, specular_model=scene.specular_model,
+                           clamp=scene.clamp, vertex_colors=vc, diffuse_tex=td,
+                           specular_tex=ts, visibility=vis_all[k], precision=precision)
+        _check_colours(colors, scene, k, precision)
         objects.append(BakedObject(
             name=obj.name, positions=geo.vertices, normals=geo.normals, faces=geo.faces,
             colors=colors, transform=np.asarray(obj.transform, dtype=np.float64), uv=uv,
@@ -295,6 +491,8 @@ def normals_file(mesh_path, out_path, *, weighting: str | None = None, crease_an
         raise InputError("must be between 0 and 180 degrees", key="--crease-angle")
     check_output_path(out_path, (".ply", ".obj", ".glb"), inputs=(mesh_path,))
     mesh = load_mesh(mesh_path)
+    if str(out_path).lower().endswith((".ply", ".glb", ".gltf")):  # 32-bit float positions
+        _check_extent(mesh.vertices, file=mesh_path)
     v, f = nrm.check_mesh(mesh.vertices, mesh.faces)
     report = nrm.winding_report(v, f)
     if report.n_flipped and not fix_winding:

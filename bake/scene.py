@@ -5,9 +5,10 @@ key (``lights[2].cutoff``, ``materials.porcelain.shininess``, ``objects[0].trans
 for a syntax error, the line. Missing keys take OpenGL's defaults (``lighting.md``).
 
 Beyond ``scene.md``, each light may have ``name`` (optional), ``shadows`` (bool),
-and point and spot lights ``radius`` (>= 0, default 0) and ``samples`` (whole number >= 1,
-default 1) for soft shadows; each object may have ``name`` (default: the mesh file's stem,
-made unique with ``_2``, ``_3``...; explicit duplicates are an error).
+and point and spot lights ``radius`` (>= 0, default 0) and ``samples`` (whole number from
+1 to :data:`MAX_SAMPLES`, default 1) for soft shadows; each object may have ``name``
+(default: the mesh file's stem, made unique with ``_2``, ``_3``...; explicit duplicates
+are an error).
 
 Decisions the contract leaves open:
 
@@ -49,6 +50,8 @@ from .material import Material
 __all__ = ["Scene", "SceneObject", "load_scene"]
 
 _EPS = float(np.finfo(np.float64).eps)
+MAX_SAMPLES = 65536
+"""The most shadow rays per vertex a soft light may ask for (``samples``)."""
 
 NORMALS_MODES = ("auto", "file", "smooth", "flat")
 WEIGHTINGS = ("uniform", "area", "angle", "max")
@@ -394,6 +397,9 @@ def _light(r: _Reader, value, key: str):
         kw["radius"] = r.number(t["radius"], k("radius"), minimum=0.0)
     if "samples" in t:
         kw["samples"] = r.whole(t["samples"], k("samples"), minimum=1)
+        if kw["samples"] > MAX_SAMPLES:
+            raise r.err(k("samples"), f"must be <= {MAX_SAMPLES} (shadow rays per vertex), "
+                                      f"not {t['samples']}")
     if (kw.get("radius", 0.0) > 0 or kw.get("samples", 1) > 1) and not kw.get("shadows"):
         warn(f"{r.path}: {key}: radius and samples only matter with shadows = true")
 
@@ -460,9 +466,13 @@ def _transform(r: _Reader, value, key: str) -> np.ndarray:
             raise r.err(key, "must be affine: the last row must be [0, 0, 0, 1]")
         m[3] = (0.0, 0.0, 0.0, 1.0)
     a = m[:3, :3]
-    cols = np.linalg.norm(a, axis=0)
-    det = float(np.linalg.det(a))
-    if not abs(det) > 1e3 * _EPS * float(np.prod(cols)):
+    # judged on the columns scaled to unit length (Hadamard's bound), so that a huge or
+    # tiny but invertible scale is neither overflowed nor underflowed into "singular"
+    cols = np.sqrt(np.sum((a / scale) ** 2, axis=0)) if scale > 0 else np.zeros(3)
+    if not cols.min() > 0.0:
+        raise r.err(key, "is singular (not invertible): its 3x3 part squashes space flat")
+    det = float(np.linalg.det(a / scale / cols))
+    if not abs(det) > 1e3 * _EPS:
         raise r.err(key, "is singular (not invertible): its 3x3 part squashes space flat")
     return _readonly(m)
 

@@ -1,6 +1,7 @@
 """One function per subcommand: call the library, report what it did."""
 from __future__ import annotations
 
+import os
 import sys
 import time
 
@@ -18,12 +19,16 @@ def cmd_bake(args) -> int:
 
     t0 = time.perf_counter()
     outs = list(args.output)
+    seen: dict[str, str] = {}
     for out in outs:
         check_output_path(out, (".ply", ".glb", ".gltf"), inputs=(args.scene,))
-    if len({str(o) for o in outs}) != len(outs):
-        from bake.errors import InputError
+        real = os.path.realpath(out)  # "o.glb" and "./o.glb" are one file
+        if real in seen:
+            from bake.errors import InputError
 
-        raise InputError("the same output path is given twice", key="-o")
+            same = "" if seen[real] == str(out) else f" (as {seen[real]})"
+            raise InputError(f"the same output path is given twice{same}", file=out, key="-o")
+        seen[real] = str(out)
     scene = bake.load_scene(args.scene)
     for out in outs:
         check_output_path(out, (".ply", ".glb", ".gltf"),
