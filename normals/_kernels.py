@@ -301,3 +301,19 @@ def corner_weights_kernel(vertices, faces, mode):
             nrm[f, 0] = nx; nrm[f, 1] = ny; nrm[f, 2] = nz  # noqa: E702
             w[f, 0] = w0; w[f, 1] = w1; w[f, 2] = w2  # noqa: E702
     return w, nrm
+
+
+@nb.njit(cache=True)
+def extent(vertices):
+    """Largest side of the bounding box of the finite vertices (0 for none), one pass."""
+    lo0 = lo1 = lo2 = math.inf
+    hi0 = hi1 = hi2 = -math.inf
+    for i in range(vertices.shape[0]):
+        x = vertices[i, 0]; y = vertices[i, 1]; z = vertices[i, 2]  # noqa: E702
+        if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
+            lo0 = min(lo0, x); hi0 = max(hi0, x)  # noqa: E702
+            lo1 = min(lo1, y); hi1 = max(hi1, y)  # noqa: E702
+            lo2 = min(lo2, z); hi2 = max(hi2, z)  # noqa: E702
+    if hi0 < lo0:
+        return 0.0
+    return max(hi0 - lo0, max(hi1 - lo1, hi2 - lo2))

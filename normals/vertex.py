@@ -94,7 +94,7 @@ def kernel_scale(v: np.ndarray) -> tuple[np.ndarray, int]:
     if len(v) == 0:
         return v, 0
     with np.errstate(over="ignore", invalid="ignore"):
-        size = float(np.max(v.max(axis=0) - v.min(axis=0)))
+        size = float(K.extent(v))
     if not (size > 0.0 and np.isfinite(size)):
         return v, 0
     k = int(np.frexp(size)[1])
