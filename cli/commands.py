@@ -68,7 +68,7 @@ def cmd_preview(args) -> int:
     from bake.preview import preview_file
 
     preview_file(args.file, screenshot=args.screenshot, size=args.size, compare=args.compare,
-                 show_normals=args.normals, wireframe=args.wireframe)
+                 show_normals=args.normals, wireframe=args.wireframe, view=args.view)
     if args.screenshot:
         _say(args, f"wrote {args.screenshot}")
     return 0

@@ -74,6 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compare", metavar="FILE2", help="show a second file beside it, cameras linked")
     p.add_argument("--normals", action="store_true", help="draw normal glyphs")
     p.add_argument("--wireframe", action="store_true", help="draw the edges")
+    p.add_argument("--view", choices=("iso", "front", "back", "left", "right", "top", "bottom"),
+                   default="iso", help="camera direction (default iso; front looks along -z)")
     _add_common(p)
 
     be = sub.add_parser("bench", help="speed against error, side by side with peer libraries",
