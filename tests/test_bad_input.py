@@ -781,28 +781,24 @@ def test_no_lights_gives_ambient_and_emission(d):
     assert r.returncode == 0 and "under 0 light(s)" in r.stderr, r.stderr
 
 
-def test_lighting_that_overflows_is_refused_not_nan(d):
-    """A light diffuse of 1e39 is finite in the scene but beyond float32: the float32 bake
-    refuses clearly (naming the object, suggesting float64) instead of writing NaN (on a
-    vertex facing away, inf * 0); float64 holds it. (bake/shading.py's float32 cast of
-    the colour products is where the NaN comes from.)"""
+def test_lighting_beyond_float32_saturates_instead_of_nan(d):
+    """A light diffuse of 1e39 is finite in the scene but beyond float32: the colour
+    products saturate before the cast, so the float32 bake is finite and equals float64
+    (on a vertex facing away the light adds nothing: inf * 0 must not give NaN). Beyond
+    float64 too (1e300 * 1e300) the products saturate: finite whatever the precision."""
     s = write_scene(d, '[[lights]]\ntype = "point"\nposition = [0, 0, -1]\n'
                        'diffuse = [1e39, 1, 1]\n' + OBJ)
-    before = snapshot(d)
-    refused(vbake("bake", s, "-o", d / "keep.glb"), "scene.toml", "objects[0]", "not finite",
-            "float64")
-    assert_untouched(d, before)
-    r = vbake_inproc("bake", s, "-o", d / "f64.glb", "--precision", "float64")
-    assert r.returncode == 0, r.stderr
-    res = bake.bake(bake.load_scene(s), precision="float64")
-    np.testing.assert_allclose(res.objects[0].colors[:, :3], 0.04, rtol=1e-12)
-    # beyond float64 too: refused whatever the precision
+    for precision in ("float32", "float64"):
+        r = vbake_inproc("bake", s, "-o", d / f"{precision}.glb", "--precision", precision)
+        assert r.returncode == 0, r.stderr
+        res = bake.bake(bake.load_scene(s), precision=precision)
+        assert np.isfinite(res.objects[0].colors).all()
+        np.testing.assert_allclose(res.objects[0].colors[:, :3], 0.04, rtol=1e-6)
     s = write_scene(d, '[[lights]]\ntype = "point"\nposition = [0, 0, -1]\n'
                        'diffuse = [1e300, 1, 1]\n[materials.m]\ndiffuse = [1e300, 1, 1]\n'
                        + OBJ + 'material = "m"\n')
-    refused(vbake_inproc("bake", s, "-o", d / "keep.glb", "--precision", "float64"),
-            "objects[0]", "not finite")
-    assert (d / "keep.glb").read_bytes() == PRECIOUS
+    res = bake.bake(bake.load_scene(s), precision="float64")
+    assert np.isfinite(res.objects[0].colors).all()
 
 
 # =========================================================================== output
