@@ -507,40 +507,36 @@ def bench_profile(quick=False, rounds=None):
     """Section 4: vbake's stages timed separately (private API: skipped if it changed)."""
     try:
         from normals import _kernels as K
-        from normals.vertex import CANCEL_FACTOR, _n_parts, check_mesh, weld_groups
+        from normals.vertex import CANCEL_FACTOR, check_mesh, kernel_scale, weld_groups
     except Exception as exc:  # pragma: no cover
         return {"error": f"{type(exc).__name__}: {exc}"}
     v, f = _speed_mesh(quick)
     rounds = rounds or (7 if quick else 9)
     mode = K.WEIGHTINGS[normals.DEFAULT_WEIGHTING]
-    parts = _n_parts() if len(f) > 50_000 else 1
     stages = {}
     try:
-        acc, link, _ = K.accumulate(v, f, mode, parts)
-        tot, boundary = K.reduce_parts(acc, link)
+        acc, _, _ = K.accumulate(v, f, mode)
+        _, _, boundary, _ = K.normalise(acc, v, CANCEL_FACTOR)
         members = np.flatnonzero(boundary)
 
         def weld():
-            mem = np.flatnonzero(boundary)
-            if len(mem) > 1:
-                g, k = weld_groups(v[mem], normals.vertex.DEFAULT_WELD_TOLERANCE, scale_from=v)
+            if len(members) > 1:
+                g, k = weld_groups(v[members], normals.vertex.DEFAULT_WELD_TOLERANCE, scale_from=v)
                 if k:
-                    K.pool_groups(tot.copy(), mem, g)
+                    K.pool_groups(acc.copy(), members, g)
         stages = {
-            "check_mesh": (lambda: None, lambda _: check_mesh(v, f)),
-            f"K.accumulate (n_parts={parts})": (lambda: None, lambda _: K.accumulate(v, f, mode, parts)),
-            "K.accumulate (n_parts=1)": (lambda: None, lambda _: K.accumulate(v, f, mode, 1)),
-            "K.reduce_parts": (lambda: None, lambda _: K.reduce_parts(acc, link)),
+            "check_mesh (only on bad input)": (lambda: None, lambda _: check_mesh(v, f)),
+            "kernel_scale (bounding box)": (lambda: None, lambda _: kernel_scale(v)),
+            "K.accumulate": (lambda: None, lambda _: K.accumulate(v, f, mode)),
             "weld (boundary vertices only)": (lambda: None, lambda _: weld()),
-            "K.normalise": (lambda: None, lambda _: K.normalise(tot, CANCEL_FACTOR)),
+            "K.normalise": (lambda: None, lambda _: K.normalise(acc, v, CANCEL_FACTOR)),
             "vertex_normals (total)": (lambda: None, lambda _: normals.vertex_normals(v, f)),
             "vertex_normals (weld=False)": (lambda: None, lambda _: normals.vertex_normals(v, f, weld=False)),
         }
         med, _ = _interleaved(stages, rounds)
     except Exception as exc:  # pragma: no cover
         return {"error": f"{type(exc).__name__}: {exc}"}
-    return {"n_parts": parts, "n_boundary": int(len(members)),
-            "accumulator_mb": (acc.nbytes + link.nbytes) / 1e6,
+    return {"n_boundary": int(len(members)), "accumulator_mb": acc.nbytes / 1e6,
             "rows": [{"stage": k, "median_ms": 1e3 * t} for k, t in med.items()]}
 
 
@@ -692,7 +688,7 @@ def markdown(res: dict) -> str:
     if "error" in pr:
         L.append(f"Profile skipped: {pr['error']}\n")
     else:
-        L.append(f"n_parts {pr['n_parts']}, boundary (weld-candidate) vertices {pr['n_boundary']}, "
+        L.append(f"boundary (weld-candidate) vertices {pr['n_boundary']}, "
                  f"accumulators {pr['accumulator_mb']:.0f} MB.\n")
         L.append("| stage | median (ms) |")
         L.append("|---|---:|")

@@ -169,7 +169,7 @@ def _normalise_row(acc, i, out, valid, tol):
         valid[i] = False
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True)
 def normalise(acc, vertices, cancel_factor):
     """Normalise the sums, flag those with no answer, find boundary vertices.
 
@@ -192,6 +192,9 @@ def normalise(acc, vertices, cancel_factor):
         Vertices whose faces do not close into a fan.
     n_nonfinite : int
         Vertices with a non-finite coordinate.
+
+    Serial: a streaming pass of a few milliseconds per million vertices, where a
+    parallel launch cost more than the work on small meshes and a busy machine.
     """
     n = acc.shape[0]
     out = np.empty((n, 3))
@@ -199,7 +202,7 @@ def normalise(acc, vertices, cancel_factor):
     boundary = np.empty(n, np.bool_)
     tol = cancel_factor * EPS
     bad = 0
-    for i in nb.prange(n):
+    for i in range(n):
         if not (math.isfinite(vertices[i, 0]) and math.isfinite(vertices[i, 1])
                 and math.isfinite(vertices[i, 2])):
             bad += 1
