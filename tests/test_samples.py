@@ -331,6 +331,7 @@ def room():
     full, _ = _bake_quietly(scene)
     return {
         "scene": scene,
+        "full_result": full,
         "lights": lights,
         "full": _by_name(full),
         "lamp_only": variant(["lamp"]),
@@ -502,3 +503,68 @@ def test_textured(baked):
     inner = (np.abs((t.uv * 8) % 1 - 0.5) < 0.3).all(axis=1)       # away from tile edges
     lum = _luma(t.colors)
     assert lum[cream & inner].mean() > 1.5 * lum[~cream & inner].mean()
+
+
+def _mask_render(result, classes, size):
+    """Render the room with every vertex black but the table top's classes in pure colours.
+
+    ``classes`` maps an RGB triple to the table-top vertex indices given it. Returns
+    (h, w) int labels: the index in ``classes`` of a pixel that shows that colour
+    purely (interpolation blurs the edges between classes; those pixels get -1).
+    """
+    from bake.preview import render
+
+    objs = []
+    for o in result.objects:
+        c = np.zeros((len(o.positions), 4), np.float32)
+        c[:, 3] = 1.0
+        if o.name == "table_top":
+            for rgb, idx in classes.items():
+                c[idx, :3] = rgb
+        objs.append(dataclasses.replace(o, colors=c))
+    img = render(dataclasses.replace(result, objects=tuple(objs)), view="front", size=size)
+    img = img.astype(int)
+    labels = np.full(img.shape[:2], -1)
+    for k, rgb in enumerate(classes):
+        want = np.array(rgb) * 255
+        labels[np.all(np.abs(img - want) <= 2, axis=2)] = k
+    return labels
+
+
+def test_room_screenshot_shows_the_lamp_light_and_the_teapot_shadow(room):
+    """The preview's off-screen picture of the room (what the README shows) is a real
+    picture: not blank, the lamp's pool of light on the table brighter than the table's
+    far end, the teapot's sun shadow darker than the table around it, in pixels."""
+    from scipy.spatial import cKDTree
+
+    from bake.preview import render
+
+    size = (1600, 1200)
+    result = room["full_result"]
+    img = render(result, view="front", size=size)
+    assert img.shape == (1200, 1600, 3)
+    lum = img.astype(float) @ np.array([0.2126, 0.7152, 0.0722])
+    assert lum.std() > 10 and len(np.unique(img.reshape(-1, 3), axis=0)) > 1000
+    p, _, idx = _table_top(room["full"])
+    lamp = room["lights"]["lamp"]
+    r = np.hypot(p[:, 0] - lamp.position[0], p[:, 2] - lamp.position[2])
+    labels = _mask_render(result, {(1.0, 0.0, 0.0): idx[(r > 0.12) & (r < 0.30)],
+                                   (0.0, 1.0, 0.0): idx[r > 0.95]}, size)
+    # the lamp's light in pixels: the picture without the lamp, subtracted
+    scene = room["scene"]
+    no_lamp, _ = _bake_quietly(dataclasses.replace(
+        scene, lights=tuple(li for li in scene.lights if li.name != "lamp")))
+    gain = lum - render(no_lamp, view="front", size=size).astype(float) @ np.array(
+        [0.2126, 0.7152, 0.0722])
+    near, far = gain[labels == 0], gain[labels == 1]
+    assert len(near) > 200 and len(far) > 200, (len(near), len(far))
+    assert near.mean() > 15 and far.mean() < 0.2 * near.mean(), (near.mean(), far.mean())
+    towards_sun = -np.asarray(room["lights"]["sun"].unit_direction)
+    hit = _blocked_by(room["full"]["teapot"], p, towards_sun)
+    shadow = hit & _off_footprint(p)
+    d, _ = cKDTree(p[shadow][:, [0, 2]]).query(p[:, [0, 2]])
+    ring = ~hit & _off_footprint(p) & (d < 0.08)
+    labels = _mask_render(result, {(0.0, 0.0, 1.0): idx[shadow], (1.0, 1.0, 0.0): idx[ring]}, size)
+    dark, around = lum[labels == 0], lum[labels == 1]
+    assert len(dark) > 30 and len(around) > 30, (len(dark), len(around))
+    assert dark.mean() < around.mean() - 8, (dark.mean(), around.mean())
