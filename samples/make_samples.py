@@ -31,6 +31,8 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+import normals
+
 HERE = Path(__file__).resolve().parent
 
 # --------------------------------------------------------------------------- writing
@@ -57,6 +59,8 @@ def write_ply(mesh, path: Path, uv=None) -> None:
     f = np.asarray(f, dtype=np.int64)
     assert v.ndim == 2 and v.shape[1] == 3 and f.ndim == 2 and f.shape[1] == 3
     assert np.isfinite(v).all() and f.min() >= 0 and f.max() < len(v)
+    # every patch wound one way, closed ones outward (the lathe's caps came out inward)
+    f, _ = normals.fix_winding(v, f)
     fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
     if uv is not None:
         uv = np.asarray(uv, dtype=np.float64)

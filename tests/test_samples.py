@@ -568,3 +568,12 @@ def test_room_screenshot_shows_the_lamp_light_and_the_teapot_shadow(room):
     dark, around = lum[labels == 0], lum[labels == 1]
     assert len(dark) > 30 and len(around) > 30, (len(dark), len(around))
     assert dark.mean() < around.mean() - 8, (dark.mean(), around.mean())
+
+
+@pytest.mark.parametrize("path", sorted(SAMPLES.glob("*/*.ply")), ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_sample_meshes_wind_consistently(path):
+    """No face winds against its neighbours (a flipped face darkens its vertices' normals)."""
+    import normals
+
+    m = load_mesh(path)
+    assert normals.winding_report(m.vertices, m.faces).n_flipped == 0
