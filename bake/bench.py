@@ -1,0 +1,828 @@
+"""``vbake bench``: speed against error, section by section, with the machine it ran on.
+
+:func:`run_bench` runs the five sections of issue #6 and prints one Markdown document;
+with ``out`` it also writes ``bench.md``, ``bench.json`` and the plots (PNG) there.
+
+=====  ===========================================  =================================
+ #     section                                      measured by
+=====  ===========================================  =================================
+ 1     normals: weightings and peers vs analytic    ``benchmarks/bench_normals.py``
+ 2     precision: float32 vs float64 shading        ``benchmarks/bench_precision.py``
+ 3     Gouraud error against mesh density           ``benchmarks/bench_gouraud.py``
+ 4     shadows: rays/s vs embreex and Open3D;       ``benchmarks/bench_shadows.py``;
+       false shadows and leaks at scale; soft-      :func:`shadow_quality` (here)
+       shadow noise against samples
+ 5     the room end to end: time, peak memory       ``benchmarks/bench_room.py``
+=====  ===========================================  =================================
+
+Every timing is the median of several runs after a warm-up, interleaved with the peer
+it is compared with, and quoted with the ratio to it. Colour errors are in 8-bit steps
+of the sRGB output, normal errors in degrees. ``quick`` runs every section on small
+inputs (under a minute on two cores); the full run takes several minutes and about
+5 GB of memory at its largest (the 10M-vertex room).
+
+This module is imported lazily by the command line; it imports the ``benchmarks``
+package (installed with vbake, or found beside this package in a clone).
+
+Examples
+--------
+>>> from bake.bench import run_bench              # doctest: +SKIP
+>>> res = run_bench(quick=True, out="bench_out")  # doctest: +SKIP
+"""
+from __future__ import annotations
+
+import datetime
+import json
+import logging
+import os
+import platform
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger("vbake.bench")
+
+SECTIONS = ("normals", "precision", "gouraud", "shadows", "room")
+QUICK_BUDGET_S = 60.0
+_ROOT = Path(__file__).resolve().parents[1]
+
+VERSIONED = ("vbake", "numpy", "scipy", "numba", "llvmlite", "embreex", "trimesh", "open3d",
+             "libigl", "vtk", "pymeshlab", "pyvista", "matplotlib")
+
+
+def _benchmarks():
+    """Import the ``benchmarks`` package (from the install, else from the clone)."""
+    try:
+        import benchmarks  # noqa: F401
+    except ImportError:
+        if (_ROOT / "benchmarks" / "__init__.py").exists():
+            sys.path.insert(0, str(_ROOT))
+            import benchmarks  # noqa: F401
+        else:  # pragma: no cover - a broken install
+            raise
+    return sys.modules["benchmarks"]
+
+
+# --------------------------------------------------------------------------- the machine
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _mem_total_gb():
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemTotal"):
+                    return int(line.split()[1]) / 1024 ** 2
+    except OSError:
+        pass
+    return None
+
+
+def loadavg():
+    try:
+        return [float(x) for x in open("/proc/loadavg").read().split()[:3]]
+    except OSError:  # pragma: no cover - not Linux
+        return None
+
+
+def versions() -> dict:
+    """Installed versions (package metadata, nothing imported); None where not installed."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for name in VERSIONED:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def machine_info() -> dict:
+    """Cores, CPU model, memory, OS, Python, package versions, numba threads, load."""
+    try:
+        affinity = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover
+        affinity = os.cpu_count()
+    return {"cpu_model": _cpu_model(), "cpu_count": os.cpu_count(), "cpus_usable": affinity,
+            "memory_gb": _mem_total_gb(), "platform": platform.platform(),
+            "python": platform.python_version(), "versions": versions(),
+            "loadavg_start": loadavg(),
+            "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds")}
+
+
+def _numba_info() -> dict:
+    import numba
+
+    try:
+        layer = numba.threading_layer()
+    except ValueError:   # no parallel function has run yet
+        layer = None
+    return {"numba_threads": int(numba.get_num_threads()), "threading_layer": layer}
+
+
+def machine_line(m: dict) -> str:
+    la = m.get("loadavg_start")
+    la2 = m.get("loadavg_end")
+    load = ""
+    if la:
+        load = f"; load average {la[0]:.2f} at the start"
+        if la2:
+            load += f", {la2[0]:.2f} at the end (1-minute)"
+    mem = f", {m['memory_gb']:.1f} GB" if m.get("memory_gb") else ""
+    return (f"{m['cpu_model']}, {m['cpu_count']} logical CPUs ({m['cpus_usable']} usable){mem}; "
+            f"{m['platform']}; Python {m['python']}; numba {m.get('numba_threads', '?')} threads, "
+            f"threading layer `{m.get('threading_layer')}`{load}.")
+
+
+# --------------------------------------------------------------------------- section 1
+def _normals_md(res: dict) -> str:
+    from benchmarks import fmt, md_table
+
+    w, sp, pe = res["weightings"], res["speed"], res["peers"]
+    cases = list(dict.fromkeys((r["family"], r["level"]) for r in w["rows"]))
+    nv = {(r["family"], r["level"]): r["n_vertices"] for r in w["rows"]}
+    speed = {r["contestant"]: r for r in sp["rows"]}
+    L = ["## 1. Normals: angular error against the analytic normals, and time\n",
+         "Irregular (jittered, `benchmarks/surfaces.py`) ellipsoid (1, 0.5, 0.25) and torus "
+         "(R = 1, r = 0.3) at three resolutions; mean / max degrees against the exact normals "
+         f"(seed 0). Time: on the speed mesh, an icosphere of {sp['n_vertices']:,} vertices / "
+         f"{sp['n_faces']:,} faces; every contestant in one process, a warm-up call each, then "
+         f"{sp['rounds']} interleaved rounds (rotating order); median, and the ratio to Open3D "
+         "(< 1: faster than Open3D).\n"]
+    hdr = ["weighting"] + [f"{a} {b} ({nv[(a, b)]:,} v)" for a, b in cases] + ["time (ms)", "/ Open3D"]
+    rows = []
+    for name in ("uniform", "area", "angle", "max"):
+        cells = []
+        for c in cases:
+            r = next(x for x in w["rows"] if x["weighting"] == name and (x["family"], x["level"]) == c)
+            cells.append(f"{r['mean']:.3f} / {r['max']:.2f}")
+        s = next((x for x in sp["rows"] if x["contestant"] in (f"vbake ({name})",
+                                                                 f"vbake default ({name})")), None)
+        tag = " (default)" if name == res.get("default_weighting") else ""
+        rows.append([f"vbake {name}{tag}"] + cells
+                    + (["–", "–"] if s is None else
+                       [f"{s['median_ms']:.1f}", fmt(s.get("ratio_to_open3d"), 2)]))
+    L.append(md_table(hdr, rows))
+    L.append("\nThe peers on the same meshes (each where it imports; vbake with its default "
+             "weighting):\n")
+    if pe.get("skipped"):
+        L.append("Skipped (did not import): " + "; ".join(f"{k} ({v})" for k, v in pe["skipped"].items())
+                 + "\n")
+    names = list(dict.fromkeys(r["peer"] for r in pe["accuracy"]))
+    rows = []
+    for name in names:
+        cells = []
+        for c in cases:
+            r = next((x for x in pe["accuracy"] if x["peer"] == name and (x["family"], x["level"]) == c),
+                     None)
+            if r is None:
+                cells.append("–")
+            elif r.get("error"):
+                cells.append(f"error: {r['error']}")
+            else:
+                cells.append(f"{r['mean']:.3f} / {r['max']:.2f}")
+        s = speed.get(name)
+        rows.append([name] + cells + ["–" if s is None else f"{s['median_ms']:.1f}",
+                                      "–" if s is None or s["ratio_to_open3d"] is None
+                                      else f"{s['ratio_to_open3d']:.2f}"])
+    L.append(md_table(["contestant"] + hdr[1:], rows))
+    r = sp.get("default_ratio_to_open3d")
+    if r is not None:
+        L.append(f"\nvbake's default takes **{r:.2f}×** Open3D's time on the speed mesh "
+                 f"({1 / r:.2f}× Open3D's speed).")
+    L.append("\nWhat each contestant's time covers: " + "; ".join(
+        f"{x['contestant']}: {x['timed']}" for x in sp["rows"] if not x["contestant"].startswith("vbake ")
+    ) + ". vbake: `normals.vertex_normals(v, f)` on float64/int64 arrays, validation and "
+        "welding included. Full details (seams, flipped faces, hard cases, vbake's profile): "
+        "`python benchmarks/bench_normals.py`.")
+    return "\n".join(L) + "\n"
+
+
+def _normals_plot(res: dict, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import matplotlib.ticker  # noqa: F401
+
+    w, sp, pe = res["weightings"], res["speed"], res["peers"]
+    speed = {r["contestant"]: r["median_ms"] for r in sp["rows"]}
+    cases = list(dict.fromkeys((r["family"], r["level"]) for r in w["rows"]))
+    finest = [c for i, c in enumerate(cases) if i + 1 == len(cases) or cases[i + 1][0] != c[0]]
+    fig, axes = plt.subplots(1, len(finest), figsize=(5.5 * len(finest), 4.3), squeeze=False)
+    for ax, c in zip(axes[0], finest):
+        pts = []
+        for name in ("uniform", "area", "angle", "max"):
+            r = next(x for x in w["rows"] if x["weighting"] == name and (x["family"], x["level"]) == c)
+            t = w.get("time_ms", {}).get(name)
+            if t:
+                pts.append((f"vbake {name}", t, r["mean"], "tab:blue"))
+        for r in pe["accuracy"]:
+            if (r["family"], r["level"]) == c and r.get("mean") is not None and r["peer"] in speed \
+                    and not r["peer"].startswith("vbake"):
+                pts.append((r["peer"], speed[r["peer"]], r["mean"], "tab:red"))
+        markers = "os^vD<>PX*hp"
+        for i, (name, t, e, col) in enumerate(pts):
+            ax.plot(t, e, markers[i % len(markers)], color=col, ms=6, alpha=0.8, label=name)
+        ax.legend(fontsize=6, loc="best")
+        ax.set_xscale("log")
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.set_xlabel(f"time on the {sp['n_vertices']:,}-vertex icosphere (ms, median)")
+        ax.set_ylabel("mean angular error (degrees)")
+        ax.set_title(f"normals: {c[0]} {c[1]}")
+        ax.grid(True, which="both", lw=0.3, alpha=0.5)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def section_normals(quick: bool) -> dict:
+    _benchmarks()
+    from benchmarks import bench_normals
+
+    res = bench_normals.run(quick=quick)
+    try:
+        md = _normals_md(res)
+    except Exception as e:  # the section's dict changed shape: its own report instead
+        log.warning(f"bench: normals summary failed ({type(e).__name__}: {e}); using its own report")
+        md = "## 1. Normals\n\n" + bench_normals.markdown(res)
+    return {"result": res, "markdown": md, "plots": {"normals.png": lambda p: _normals_plot(res, p)}}
+
+
+# --------------------------------------------------------------------------- section 2, 3
+def _shading_md(r: dict) -> str:
+    """bench_shading.run()'s result as a table (its keys, read defensively)."""
+    from benchmarks import md_table
+
+    rows = []
+    names = (("float32", "vbake float32"), ("float64", "vbake float64"),
+             ("reference", "numpy reference (readable, float64)"), ("numpy", "tuned numpy (float64)"))
+    t64 = r["float64"]["median_s"]
+    for key, label in names:
+        d = r.get(key)
+        if not d:
+            continue
+        x_ref = d["evals_per_s"] / r["reference"]["evals_per_s"] if "reference" in r else None
+        x_np = d["evals_per_s"] / r["numpy"]["evals_per_s"] if "numpy" in r else None
+        per64 = (d["median_s"] / d["vertices"]) / (t64 / r["float64"]["vertices"])
+        rows.append([label, f"{d['vertices']:,}", f"{1e3 * d['median_s']:.1f}",
+                     f"{1e3 * d.get('cpu_s', float('nan')):.1f}", f"{d['evals_per_s'] / 1e6:.1f}",
+                     "–" if x_ref is None else f"{x_ref:.1f}×", "–" if x_np is None else f"{x_np:.1f}×",
+                     f"{per64:.2f}"])
+    L = [f"Throughput (`benchmarks/bench_shading.py`): `shade` on {r['n_vertices']:,} random sphere "
+         f"points × {r['n_lights']} lights (directional, point and spot, all with specular; "
+         f"Blinn-Phong, local viewer), {r.get('threads', '?')} numba threads "
+         f"(`{r.get('threading_layer')}`); warm-up, then {r['repeats']} rounds, each running every "
+         "contestant once; median. The numpy peers run on a prefix of the vertices (rates are per "
+         "vertex·light, so they scale). `time / float64` is per vertex.\n",
+         md_table(["contestant", "vertices", "median ms", "CPU ms", "M vertex·lights/s",
+                   "× reference", "× tuned numpy", "time / float64"], rows),
+         f"\nfloat32 is **{t64 / r['float32']['median_s']:.2f}×** as fast as float64 here; its "
+         f"worst error on this scene {r['float32_vs_float64_srgb_steps']:.4f} steps (all vertices); "
+         f"float64 against the reference: max |Δ| {r['float64_vs_reference_abs']:.1e}.\n"]
+    return "\n".join(L)
+
+
+def section_precision(quick: bool) -> dict:
+    _benchmarks()
+    from benchmarks import bench_precision
+
+    t0 = time.perf_counter()
+    errors = bench_precision.bench_errors(quick)
+    res = {"quick": bool(quick), "errors": errors}
+    parts = ["## 2. Precision: float32 against float64 shading\n", bench_precision.markdown_errors(errors)]
+    try:
+        from benchmarks import bench_shading
+
+        kw = dict(n_vertices=50_000, repeats=3, peer_vertices=10_000) if quick else {}
+        res["throughput"] = bench_shading.run(**kw)
+        parts.append(_shading_md(res["throughput"]))
+        ref = False                       # bench_shading has the numpy peers
+    except Exception as e:
+        log.warning(f"bench: benchmarks/bench_shading.py unusable ({type(e).__name__}: {e}); "
+                    f"timing with bench_precision only")
+        res["throughput_error"] = f"{type(e).__name__}: {e}"
+        ref = True
+    res["speed"] = bench_precision.bench_speed(quick, reference=ref)
+    parts.append(bench_precision.markdown_speed(res["speed"]))
+    res["seconds"] = time.perf_counter() - t0
+    return {"result": res, "markdown": "\n".join(parts), "plots": {}}
+
+
+def section_gouraud(quick: bool) -> dict:
+    _benchmarks()
+    from benchmarks import bench_gouraud
+
+    res = bench_gouraud.run(quick=quick)
+    return {"result": res, "markdown": bench_gouraud.markdown(res),
+            "plots": {"gouraud.png": lambda p: bench_gouraud.plot(res, p)}}
+
+
+# --------------------------------------------------------------------------- section 4
+# (speed: benchmarks/bench_shadows.py; robustness and noise are measured here)
+FRAMES = (("unit", 1.0, 0.0), ("×1e-3", 1e-3, 0.0), ("×1e3", 1e3, 0.0), ("+1e5", 1.0, 1e5),
+          ("×1e3 +1e7", 1e3, 1e7))
+_T_DIR = np.array([1.0, -0.6, 0.8])
+
+
+def _frame_light(li, s, t):
+    from bake.lights import DirectionalLight, PointLight, SpotLight
+
+    if isinstance(li, DirectionalLight):
+        return li
+    p = tuple(s * np.asarray(li.position) + t * _T_DIR)
+    kw = dict(position=p, radius=li.radius * s, samples=li.samples, shadows=True)
+    if isinstance(li, SpotLight):
+        return SpotLight(direction=li.direction, cutoff=li.cutoff, **kw)
+    return PointLight(**kw)
+
+
+def _grid(x0, x1, n, z, up=True):
+    x = np.linspace(x0, x1, n)
+    X, Y = np.meshgrid(x, x, indexing="ij")
+    V = np.stack([X.ravel(), Y.ravel(), np.full(X.size, float(z))], axis=1)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    F = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    return V, (F if up else F[:, ::-1])
+
+
+def _ico(sub, radius=1.0, centre=(0.0, 0.0, 0.0)):
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=sub, radius=radius)
+    return np.array(m.vertices, np.float64) + np.asarray(centre), np.array(m.faces, np.int64)
+
+
+def _facing(P, N, light):
+    l, _, ok = light.to_light(P)
+    return ok & (np.einsum("ij,ij->i", N, l) > 0) & (light.spot(l) > 0)
+
+
+def _seg_sphere(x, target, centre, directional):
+    d = target[None, :] if directional else target[None, :] - x
+    w = centre[None, :] - x
+    t = np.einsum("ij,ij->i", w, d) / np.einsum("ij,ij->i", d, d)
+    t = np.maximum(t, 0.0) if directional else np.clip(t, 0.0, 1.0)
+    return np.linalg.norm(x + t[:, None] * d - centre[None, :], axis=1)
+
+
+def shadow_quality(quick: bool = False, frames=FRAMES) -> dict:
+    """False shadows and leaks on scenes whose answer is known, at several scales and offsets.
+
+    Cases: ``convex sphere`` (an icosphere lit from outside by 2 point, 2 directional and
+    a spot light: every vertex facing a light must be lit); ``sphere over plane`` (the
+    plane's vertices clearly inside the analytic shadow cone must be dark, those clearly
+    outside lit; band 2% of the radius); ``sheet over plane`` (a one-layer tessellated
+    sheet 1e-4 of the scene's size above a plane: no light through it, none blocked
+    beside it). ``false`` counts lit-by-construction vertices that got ``vis < 1``;
+    ``leaks`` dark-by-construction vertices that got ``vis > 0``.
+    """
+    import normals
+    from bake.lights import DirectionalLight, PointLight, SpotLight
+    from bake.shadows import ShadowScene, visibility
+
+    sub = 4 if quick else 5
+    ng = 81 if quick else 161
+    sphere_lights = [PointLight(position=(1.6, 0.4, 0.3), shadows=True),
+                     PointLight(position=(40.0, -70.0, 20.0), shadows=True),
+                     DirectionalLight(direction=(-0.3, -1.0, 0.2), shadows=True),
+                     DirectionalLight(direction=(0.0, 0.0, -1.0), shadows=True),
+                     SpotLight(position=(0.0, 3.0, 0.0), direction=(0.0, -1.0, 0.0), cutoff=25.0,
+                               shadows=True)]
+    sop_lights = [PointLight(position=(0.0, 0.0, 5.0), shadows=True),
+                  PointLight(position=(1.5, -0.7, 4.0), shadows=True),
+                  DirectionalLight(direction=(0.5, 0.3, -1.0), shadows=True),
+                  SpotLight(position=(0.3, 0.2, 6.0), direction=(0.0, 0.0, -1.0), cutoff=40.0,
+                            shadows=True)]
+    sheet_lights = [DirectionalLight(direction=(0.0, 0.0, -1.0), shadows=True),
+                    DirectionalLight(direction=(0.3, 0.1, -1.0), shadows=True),
+                    PointLight(position=(0.2, 0.1, 0.5), shadows=True),
+                    PointLight(position=(0.05, -0.02, 0.01), shadows=True)]
+    rows = []
+    for fname, s, t in frames:
+        def world(m):
+            return s * m[0] + t * _T_DIR, m[1]
+
+        # convex sphere
+        V, F = world(_ico(sub))
+        N = normals.vertex_normals(V, F)[0]
+        sc = ShadowScene([(V, F)])
+        lit = false = 0
+        for li in sphere_lights:
+            L = _frame_light(li, s, t)
+            vis = visibility(sc, V, N, L)
+            f = _facing(V, N, L)
+            lit += int(f.sum())
+            false += int(np.count_nonzero(vis[f] < 1))
+        rows.append({"frame": fname, "case": "convex sphere", "vertices": int(len(V)), "lit": lit,
+                     "dark": 0, "false": false, "leaks": 0})
+        # sphere over plane
+        C, R = np.array([0.0, 0.0, 1.5]), 1.0
+        plane, sph = _grid(-4, 4, ng, 0.0), _ico(sub - 1 if quick else 4, R, C)
+        meshes = [world(plane), world(sph)]
+        P = np.concatenate([m[0] for m in meshes])
+        N = np.concatenate([normals.vertex_normals(*m)[0] for m in meshes])
+        sc = ShadowScene(meshes)
+        npl = len(plane[0])
+        lit = dark = false = leaks = 0
+        for li in sop_lights:
+            L = _frame_light(li, s, t)
+            vis = visibility(sc, P, N, L)
+            directional = isinstance(li, DirectionalLight)
+            tgt = -li.unit_direction if directional else np.asarray(li.position)
+            dist = _seg_sphere(plane[0], tgt, C, directional)
+            f = _facing(P, N, L)
+            inside = f[:npl] & (dist < R * 0.98)
+            outside = f[:npl] & (dist > R * 1.02)
+            dark += int(inside.sum())
+            lit += int(outside.sum()) + int(f[npl:].sum())
+            leaks += int(np.count_nonzero(vis[:npl][inside] > 0))
+            false += int(np.count_nonzero(vis[:npl][outside] < 1)) + int(np.count_nonzero(vis[npl:][f[npl:]] < 1))
+        rows.append({"frame": fname, "case": "sphere over plane", "vertices": int(len(P)), "lit": lit,
+                     "dark": dark, "false": false, "leaks": leaks})
+        # thin sheet over plane
+        gap = 2e-4
+        plane, sheet = _grid(-1, 1, 101 if not quick else 61, 0.0), _grid(-0.5, 0.5, 51 if not quick else 31, gap)
+        meshes = [world(plane), world(sheet)]
+        P = np.concatenate([m[0] for m in meshes])
+        N = np.concatenate([normals.vertex_normals(*m)[0] for m in meshes])
+        sc = ShadowScene(meshes)
+        npl = len(plane[0])
+        X = plane[0]
+        lit = dark = false = leaks = 0
+        for li in sheet_lights:
+            L = _frame_light(li, s, t)
+            vis = visibility(sc, P, N, L)[:npl]
+            if isinstance(li, DirectionalLight):
+                ld = np.broadcast_to(-li.unit_direction, X.shape)
+            else:
+                ld = np.asarray(li.position) - X
+            above = ld[:, 2] > 0
+            tt = np.where(above, gap / np.where(above, ld[:, 2], 1.0), np.inf)
+            if not isinstance(li, DirectionalLight):
+                above &= tt < 1.0
+            hit = X + ld * np.where(np.isfinite(tt), tt, 0.0)[:, None]
+            mm = np.max(np.abs(hit[:, :2]), axis=1)
+            f = _facing(P, N, L)[:npl]
+            inside = f & above & (mm < 0.5 * (1 - 1e-3))
+            outside = f & ((mm > 0.5 * (1 + 1e-3)) | ~above)
+            dark += int(inside.sum())
+            lit += int(outside.sum())
+            leaks += int(np.count_nonzero(vis[inside] > 0))
+            false += int(np.count_nonzero(vis[outside] < 1))
+        rows.append({"frame": fname, "case": "sheet over plane", "vertices": int(len(P)), "lit": lit,
+                     "dark": dark, "false": false, "leaks": leaks})
+    return {"rows": rows, "frames": [f[0] for f in frames]}
+
+
+def soft_noise(quick: bool = False, samples=None, seeds: int | None = None) -> dict:
+    """Soft-shadow noise: the standard deviation of ``vis`` across seeds, per sample count.
+
+    A plane (``[-2, 2]²``) under a sphere (radius 0.5 at height 1) lit by a sphere light
+    (radius 0.25 at height 3, above the sphere's centre). ``vis`` is computed with
+    ``seeds`` different seeds of the per-vertex sample rotation (``bake.shadows._SEED``,
+    private: set here and restored) for each ``samples``; over the penumbra vertices
+    (where the seed-averaged ``vis`` at the largest sample count is strictly between 0
+    and 1) the table gives the mean and max standard deviation across seeds, the mean
+    bias against that largest count's average, and the time of one pass (median over the
+    seeds, passes interleaved across sample counts).
+    """
+    import normals
+    import bake.shadows as sh
+    from bake.lights import PointLight
+    from bake.shadows import ShadowScene, visibility
+
+    samples = list(samples or ((4, 16, 64) if quick else (4, 16, 64, 256)))
+    ref_s = 256 if quick else 1024
+    seeds = seeds or (4 if quick else 8)
+    plane = _grid(-2, 2, 81 if quick else 161, 0.0)
+    sph = _ico(3 if quick else 4, 0.5, (0.0, 0.0, 1.0))
+    meshes = [plane, sph]
+    P = np.concatenate([m[0] for m in meshes])
+    N = np.concatenate([normals.vertex_normals(*m)[0] for m in meshes])
+    sc = ShadowScene(meshes)
+    npl = len(plane[0])
+    old = getattr(sh, "_SEED", None)
+    if old is None:  # pragma: no cover - the private seed changed
+        return {"skipped": "bake.shadows._SEED not found"}
+    vis = {S: [] for S in samples + [ref_s]}
+    secs = {S: [] for S in samples + [ref_s]}
+    rays = {}
+    try:
+        visibility(sc, P, N, PointLight(position=(0.0, 0.0, 3.0), radius=0.25, samples=4, shadows=True))
+        for k in range(seeds):
+            sh._SEED = (old + 0x9E3779B97F4A7C15 * (k + 1)) % 2 ** 63
+            order = samples + [ref_s]
+            order = order[k % len(order):] + order[:k % len(order)]
+            for S in order:
+                L = PointLight(position=(0.0, 0.0, 3.0), radius=0.25, samples=S, shadows=True)
+                st = {}
+                t0 = time.perf_counter()
+                v = visibility(sc, P, N, L, stats=st)
+                secs[S].append(time.perf_counter() - t0)
+                rays[S] = st.get("rays")
+                vis[S].append(v[:npl].astype(np.float64))
+    finally:
+        sh._SEED = old
+    ref = np.mean(vis[ref_s], axis=0)
+    pen = (ref > 0) & (ref < 1)
+    rows = []
+    for S in samples + [ref_s]:
+        a = np.array(vis[S])
+        sd = a.std(axis=0, ddof=1)[pen]
+        rows.append({"samples": S, "penumbra_vertices": int(pen.sum()),
+                     "std_mean": float(sd.mean()), "std_max": float(sd.max()),
+                     "bias_mean": float(np.abs(a.mean(axis=0) - ref)[pen].mean()) if S != ref_s else 0.0,
+                     "seconds": float(np.median(secs[S])), "rays": rays.get(S),
+                     "mrays_per_s": (rays.get(S) or 0) / float(np.median(secs[S])) / 1e6})
+    s0 = rows[0]
+    for r in rows:
+        r["std_ratio_to_4"] = r["std_mean"] / s0["std_mean"] if s0["std_mean"] else None
+    slope = None
+    if len(rows) >= 2 and rows[0]["std_mean"] > 0 and rows[-1]["std_mean"] > 0:
+        slope = float(np.polyfit(np.log([r["samples"] for r in rows]),
+                                 np.log([r["std_mean"] for r in rows]), 1)[0])
+    return {"rows": rows, "seeds": seeds, "reference_samples": ref_s, "slope": slope,
+            "plane_vertices": npl}
+
+
+def _shadows_md(speed: dict, quality: dict, noise: dict) -> str:
+    from benchmarks import fmt, md_table
+
+    L = ["## 4. Shadows\n"]
+    L.append("Rays per second on the same rays (`bake.shadows.shadow_rays`: vbake's origins, "
+             "directions and tfar in the normalised scene), one shadowed point light. `vbake` is the "
+             "whole pass (ray set-up, tracing on its thread pool, reduction to `vis`); the peers "
+             "trace the prepared rays only. Warm-up, then "
+             f"{speed['reps']} interleaved rounds, median. `vbake ×` = the peer's time / vbake's "
+             "(> 1: vbake faster).\n")
+    if speed.get("open3d_skipped"):
+        L.append(f"Open3D skipped: {speed['open3d_skipped']}\n")
+    for name, c in speed["cases"].items():
+        L.append(f"**{name}**: {c['triangles']:,} triangles, {c['vertices']:,} vertices, "
+                 f"{c['rays']:,} rays; BVH build " + ", ".join(f"{k} {v:.2f} s" for k, v in
+                                                            c["bvh_build_s"].items())
+                 + (f"; rays on which Open3D and Embree disagree: {c['open3d_disagree']}"
+                    if "open3d_disagree" in c else "") + ".\n")
+        rows = []
+        tv = c["seconds"]["vbake"]
+        for k, t in c["seconds"].items():
+            rows.append([k, f"{1e3 * t:.1f}", f"{c['rays'] / t / 1e6:.2f}",
+                         "–" if k == "vbake" else f"{t / tv:.2f}"])
+        L.append(md_table(["contestant", "median ms", "M rays/s", "vbake ×"], rows))
+        L.append("")
+    L.append("False shadows and leaks where the answer is known (`shadow_quality` in "
+             "`bake/bench.py`), the scene and lights moved by p' = s·p + t·(1, −0.6, 0.8). `lit` / "
+             "`dark` = vertices whose answer is certain (all lights summed); `false` = lit ones "
+             "given vis < 1, `leaks` = dark ones given vis > 0. Both must be 0.\n")
+    rows = [[r["frame"], r["case"], fmt(r["vertices"]), fmt(r["lit"]), fmt(r["dark"]),
+             r["false"], r["leaks"]] for r in quality["rows"]]
+    L.append(md_table(["frame", "case", "vertices", "lit", "dark", "false", "leaks"], rows, "llrrrrr"))
+    tot_f = sum(r["false"] for r in quality["rows"])
+    tot_l = sum(r["leaks"] for r in quality["rows"])
+    L.append(f"\nIn all: **{tot_f} false shadows, {tot_l} leaks**.\n")
+    if "skipped" in noise:
+        L.append(f"Soft-shadow noise skipped: {noise['skipped']}\n")
+        return "\n".join(L) + "\n"
+    L.append(f"Soft-shadow noise: a sphere light (radius 0.25) over a sphere over a plane; `vis` on the "
+             f"plane with {noise['seeds']} seeds of the per-vertex sample rotation. Standard deviation "
+             f"across seeds over the {noise['rows'][0]['penumbra_vertices']:,} penumbra vertices, "
+             f"and the bias against the {noise['reference_samples']}-sample average; time of one pass "
+             "(median).\n")
+    rows = [[r["samples"], f"{r['std_mean']:.4f}", f"{r['std_max']:.3f}",
+             "–" if r["std_ratio_to_4"] is None else f"{r['std_ratio_to_4']:.3f}",
+             f"{r['bias_mean']:.4f}", f"{1e3 * r['seconds']:.1f}", f"{r['mrays_per_s']:.2f}"]
+            for r in noise["rows"]]
+    L.append(md_table(["samples per light", "std (mean)", "std (max)", "std / std at 4",
+                       "bias (mean |Δ|)", "ms per pass", "M rays/s"], rows))
+    if noise.get("slope") is not None:
+        L.append(f"\nstd ∝ samples^{noise['slope']:.2f} (independent random samples would give −0.5).")
+    return "\n".join(L) + "\n"
+
+
+def _noise_plot(noise: dict, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = noise["rows"]
+    S = np.array([r["samples"] for r in rows], float)
+    fig, ax = plt.subplots(figsize=(5.2, 4.0))
+    ax.plot(S, [r["std_mean"] for r in rows], "-o", label="std of vis (mean over penumbra)")
+    ax.plot(S, [r["std_max"] for r in rows], "-s", label="std of vis (max)")
+    ax.plot(S, rows[0]["std_mean"] * (S / S[0]) ** -0.5, ":", color="k", lw=0.8, label="∝ S^-0.5")
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel("shadow rays per vertex (sphere light)")
+    ax.set_ylabel("standard deviation across seeds")
+    ax.set_title("soft-shadow noise")
+    ax.legend(fontsize=7)
+    ax.grid(True, which="both", lw=0.3, alpha=0.5)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def section_shadows(quick: bool) -> dict:
+    _benchmarks()
+    from benchmarks import bench_shadows
+
+    speed = bench_shadows.run(quick=quick, verbose=False)
+    quality = shadow_quality(quick)
+    noise = soft_noise(quick)
+    res = {"speed": speed, "quality": quality, "noise": noise}
+    plots = {} if "skipped" in noise else {"shadows_noise.png": lambda p: _noise_plot(noise, p)}
+    return {"result": res, "markdown": _shadows_md(speed, quality, noise), "plots": plots}
+
+
+# --------------------------------------------------------------------------- section 5
+def section_room(quick: bool) -> dict:
+    _benchmarks()
+    from benchmarks import bench_room
+
+    res = bench_room.run(quick=quick)
+    plots = {} if "skipped" in res else {"room.png": lambda p: bench_room.plot(res, p)}
+    return {"result": res, "markdown": bench_room.markdown(res), "plots": plots}
+
+
+_RUNNERS = {"normals": section_normals, "precision": section_precision, "gouraud": section_gouraud,
+            "shadows": section_shadows, "room": section_room}
+
+
+# --------------------------------------------------------------------------- the document
+def _header(quick: bool, m: dict, command: str) -> str:
+    from benchmarks import md_table
+
+    L = [f"# vbake bench{' (quick)' if quick else ''}\n",
+         f"Command: `{command}` — {m['date']}.\n",
+         f"Machine: {machine_line(m)}\n"]
+    v = m["versions"]
+    L.append(md_table(["package", "version"], [[k, v[k] or "not installed"] for k in v], "ll"))
+    L.append("\nTimings: medians of several runs after a warm-up, each interleaved with its peer "
+             "(rotating order), quoted with the ratio to it. Normal errors in degrees; colour errors "
+             "in 8-bit steps of the sRGB output (255 × |Δ sRGB|, the largest channel, before "
+             "rounding).\n")
+    return "\n".join(L) + "\n"
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.floating,)):
+        return float(x)
+    if isinstance(x, (np.bool_,)):
+        return bool(x)
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    if x is None or isinstance(x, (str, int, float, bool)):
+        return x
+    return str(x)
+
+
+def run_bench(quick: bool = False, out=None, sections=None, stream=None,
+              command: str | None = None) -> dict:
+    """Run the benchmark sections and print (and optionally write) the Markdown report.
+
+    Parameters
+    ----------
+    quick : bool
+        Small inputs: every section in under a minute.
+    out : str or Path, optional
+        Directory for ``bench.md``, ``bench.json`` and the PNG plots (created if needed).
+    sections : sequence of str, optional
+        A subset of :data:`SECTIONS` (default: all, in order).
+    stream : file, optional
+        Where the Markdown goes (default ``sys.stdout``); progress goes to the ``vbake``
+        logger.
+    command : str, optional
+        The command line to state in the report (default: ``vbake bench`` + flags).
+
+    Returns
+    -------
+    dict
+        ``machine``, ``sections`` (name -> result dict), ``markdown``, ``seconds``,
+        ``errors`` (name -> message, for sections that failed), ``files``.
+
+    Raises
+    ------
+    bake.errors.InputError
+        ``out`` exists and is not a directory.
+    RuntimeError
+        A section failed (after every other section ran and the files were written).
+    """
+    from .errors import InputError
+
+    t_start = time.perf_counter()
+    stream = stream or sys.stdout
+    sections = list(sections or SECTIONS)
+    unknown = [s for s in sections if s not in _RUNNERS]
+    if unknown:
+        raise ValueError(f"unknown section(s) {unknown}; known: {SECTIONS}")
+    out_dir = None
+    if out is not None:
+        out_dir = Path(out)
+        if out_dir.exists() and not out_dir.is_dir():
+            raise InputError("exists and is not a directory", file=str(out_dir), key="--out")
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise InputError(f"cannot create the directory: {e.strerror}", file=str(out_dir),
+                             key="--out") from None
+    command = command or ("vbake bench" + (" --quick" if quick else "")
+                          + (f" --out {out}" if out is not None else ""))
+    _benchmarks()
+    import warnings
+
+    warnings.filterwarnings("ignore", message=".*TBB.*")
+    # the bakes inside the sections would log their own progress ("split N vertices ...")
+    # on the vbake logger: keep the bench's own messages, quieten the library's
+    parent = logging.getLogger("vbake")
+    old_level = parent.level
+    log.setLevel(parent.getEffectiveLevel())
+    parent.setLevel(max(parent.getEffectiveLevel(), logging.WARNING))
+    try:
+        return _run_sections(quick, sections, out_dir, stream, command, t_start)
+    finally:
+        parent.setLevel(old_level)
+        log.setLevel(logging.NOTSET)
+
+
+def _run_sections(quick, sections, out_dir, stream, command, t_start) -> dict:
+    machine = machine_info()
+    results, parts, errors, plots, timing = {}, {}, {}, {}, {}
+    for name in sections:
+        log.info(f"bench: {name} ({'quick' if quick else 'full'}) ...")
+        t0 = time.perf_counter()
+        la = loadavg()
+        try:
+            sec = _RUNNERS[name](quick)
+            results[name] = sec["result"]
+            parts[name] = sec["markdown"]
+            for fn, f in sec["plots"].items():
+                plots[fn] = f
+        except Exception as e:
+            errors[name] = f"{type(e).__name__}: {e}"
+            parts[name] = (f"## {SECTIONS.index(name) + 1}. {name}\n\n**Failed**: `{errors[name]}`\n")
+            log.error(f"bench: {name} failed: {errors[name]}\n{traceback.format_exc()}")
+        timing[name] = {"seconds": time.perf_counter() - t0, "loadavg_start": la}
+        log.info(f"bench: {name} done in {timing[name]['seconds']:.1f} s")
+    machine.update(_numba_info())
+    machine["loadavg_end"] = loadavg()
+    total = time.perf_counter() - t_start
+    doc = [_header(quick, machine, command)]
+    doc += [parts[n] for n in sections]
+    lines = ["## Run\n", "| section | seconds | load average at its start |", "|---|---:|---:|"]
+    for n in sections:
+        la = timing[n]["loadavg_start"]
+        lines.append(f"| {n} | {timing[n]['seconds']:.1f} | {'–' if not la else f'{la[0]:.2f}'} |")
+    lines.append(f"\nTotal {total:.1f} s" + (f" (quick budget {QUICK_BUDGET_S:.0f} s: "
+                                              f"{'met' if total <= QUICK_BUDGET_S else 'EXCEEDED'})"
+                                              if quick else "") + ".")
+    doc.append("\n".join(lines) + "\n")
+    markdown = "\n".join(doc)
+    stream.write(markdown)
+    stream.flush()
+    files = []
+    res = {"quick": bool(quick), "command": command, "machine": machine, "sections": results,
+           "section_timing": timing, "errors": errors, "seconds": total, "markdown": markdown}
+    if out_dir is not None:
+        (out_dir / "bench.md").write_text(markdown, encoding="utf-8")
+        files.append(str(out_dir / "bench.md"))
+        for fn, f in plots.items():
+            try:
+                f(out_dir / fn)
+                files.append(str(out_dir / fn))
+            except Exception as e:
+                errors[f"plot {fn}"] = f"{type(e).__name__}: {e}"
+                log.error(f"bench: plot {fn} failed: {errors[f'plot {fn}']}")
+        (out_dir / "bench.json").write_text(json.dumps(_jsonable({k: v for k, v in res.items()
+                                                                    if k != "markdown"}), indent=1),
+                                            encoding="utf-8")
+        files.append(str(out_dir / "bench.json"))
+        log.info("bench: wrote " + ", ".join(files))
+    res["files"] = files
+    if quick and total > QUICK_BUDGET_S:
+        log.warning(f"bench: the quick run took {total:.0f} s (budget {QUICK_BUDGET_S:.0f} s)")
+    if errors:
+        raise RuntimeError("bench: " + "; ".join(f"{k}: {v}" for k, v in errors.items()))
+    return res
