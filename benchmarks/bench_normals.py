@@ -507,7 +507,7 @@ def bench_profile(quick=False, rounds=None):
     """Section 4: vbake's stages timed separately (private API: skipped if it changed)."""
     try:
         from normals import _kernels as K
-        from normals.vertex import CANCEL_FACTOR, check_mesh, kernel_scale, weld_groups
+        from normals.vertex import CANCEL_FACTOR, _accumulate, check_mesh, kernel_scale, weld_groups
     except Exception as exc:  # pragma: no cover
         return {"error": f"{type(exc).__name__}: {exc}"}
     v, f = _speed_mesh(quick)
@@ -515,7 +515,7 @@ def bench_profile(quick=False, rounds=None):
     mode = K.WEIGHTINGS[normals.DEFAULT_WEIGHTING]
     stages = {}
     try:
-        acc, _, _ = K.accumulate(v, f, mode)
+        acc, _, _ = _accumulate(v, f, mode)
         _, _, boundary, _ = K.normalise(acc, v, CANCEL_FACTOR)
         members = np.flatnonzero(boundary)
 
@@ -527,7 +527,7 @@ def bench_profile(quick=False, rounds=None):
         stages = {
             "check_mesh (only on bad input)": (lambda: None, lambda _: check_mesh(v, f)),
             "kernel_scale (bounding box)": (lambda: None, lambda _: kernel_scale(v)),
-            "K.accumulate": (lambda: None, lambda _: K.accumulate(v, f, mode)),
+            "accumulate (two halves above 200k faces)": (lambda: None, lambda _: _accumulate(v, f, mode)),
             "weld (boundary vertices only)": (lambda: None, lambda _: weld()),
             "K.normalise": (lambda: None, lambda _: K.normalise(acc, v, CANCEL_FACTOR)),
             "vertex_normals (total)": (lambda: None, lambda _: normals.vertex_normals(v, f)),

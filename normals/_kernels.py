@@ -68,8 +68,8 @@ def _link_hash(i):
     return np.float64(x >> np.uint64(33))
 
 
-@nb.njit(cache=True)
-def accumulate(vertices, faces, mode):
+@nb.njit(cache=True, nogil=True)
+def accumulate_range(vertices, faces, mode, start, stop, acc):
     """Sum every corner's contribution into its vertex.
 
     Besides the weighted normal and the weight, each corner adds
@@ -87,22 +87,23 @@ def accumulate(vertices, faces, mode):
         Indices are checked here: the first out-of-range one stops the loop.
     mode : int
         Weighting code.
+    start, stop : int
+        The faces to add, ``faces[start:stop]``, in order.
+    acc : (n, 5) float64
+        Added to in place: weighted normal sum (3), weight sum, link-hash sum.
 
     Returns
     -------
-    acc : (n, 5) float64
-        Weighted normal sum (3), weight sum, link-hash sum.
     n_degenerate : int
     bad_face : int
         Index of a face with an out-of-range index, or -1.
     """
     n = vertices.shape[0]
-    acc = np.zeros((n, 5))
     nd = 0
-    for f in range(faces.shape[0]):
+    for f in range(start, stop):
         i0 = faces[f, 0]; i1 = faces[f, 1]; i2 = faces[f, 2]  # noqa: E702
         if i0 < 0 or i1 < 0 or i2 < 0 or i0 >= n or i1 >= n or i2 >= n:
-            return acc, nd, f
+            return nd, f
         h0 = _link_hash(i0); h1 = _link_hash(i1); h2 = _link_hash(i2)  # noqa: E702
         acc[i0, 4] += h1 - h2; acc[i1, 4] += h2 - h0; acc[i2, 4] += h0 - h1  # noqa: E702
         ax = vertices[i0, 0]; ay = vertices[i0, 1]; az = vertices[i0, 2]  # noqa: E702
@@ -135,7 +136,17 @@ def accumulate(vertices, faces, mode):
         acc[i0, 0] += crx * q0; acc[i0, 1] += cry * q0; acc[i0, 2] += crz * q0; acc[i0, 3] += clen * q0  # noqa: E702,E501
         acc[i1, 0] += crx * q1; acc[i1, 1] += cry * q1; acc[i1, 2] += crz * q1; acc[i1, 3] += clen * q1  # noqa: E702,E501
         acc[i2, 0] += crx * q2; acc[i2, 1] += cry * q2; acc[i2, 2] += crz * q2; acc[i2, 3] += clen * q2  # noqa: E702,E501
-    return acc, nd, -1
+    return nd, -1
+
+
+@nb.njit(cache=True, nogil=True)
+def add_rows(acc, other, start, stop):
+    """``acc[start:stop] += other[start:stop]`` (rows of 5), without the GIL."""
+    for i in range(start, stop):
+        for c in range(5):
+            acc[i, c] += other[i, c]
+
+
 
 
 @nb.njit(cache=True)
@@ -169,6 +180,23 @@ def _normalise_row(acc, i, out, valid, tol):
         valid[i] = False
 
 
+@nb.njit(cache=True, nogil=True)
+def normalise_range(acc, vertices, cancel_factor, start, stop, out, valid, boundary):
+    """:func:`normalise` for rows ``start:stop``, into preallocated arrays, without the GIL.
+
+    Returns the number of those vertices with a non-finite coordinate.
+    """
+    tol = cancel_factor * EPS
+    bad = 0
+    for i in range(start, stop):
+        if not (math.isfinite(vertices[i, 0]) and math.isfinite(vertices[i, 1])
+                and math.isfinite(vertices[i, 2])):
+            bad += 1
+        boundary[i] = acc[i, 4] != 0.0
+        _normalise_row(acc, i, out, valid, tol)
+    return bad
+
+
 @nb.njit(cache=True)
 def normalise(acc, vertices, cancel_factor):
     """Normalise the sums, flag those with no answer, find boundary vertices.
@@ -200,14 +228,7 @@ def normalise(acc, vertices, cancel_factor):
     out = np.empty((n, 3))
     valid = np.empty(n, np.bool_)
     boundary = np.empty(n, np.bool_)
-    tol = cancel_factor * EPS
-    bad = 0
-    for i in range(n):
-        if not (math.isfinite(vertices[i, 0]) and math.isfinite(vertices[i, 1])
-                and math.isfinite(vertices[i, 2])):
-            bad += 1
-        boundary[i] = acc[i, 4] != 0.0
-        _normalise_row(acc, i, out, valid, tol)
+    bad = normalise_range(acc, vertices, cancel_factor, 0, n, out, valid, boundary)
     return out, valid, boundary, bad
 
 

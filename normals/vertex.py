@@ -107,6 +107,69 @@ def kernel_scale(v: np.ndarray) -> tuple[np.ndarray, int]:
     return scaled, k
 
 
+SPLIT_FACES = 200_000
+"""Meshes with at least this many faces are accumulated in two halves (see :func:`_accumulate`)."""
+
+_POOL = None
+
+
+def _helper_thread():
+    global _POOL
+    if _POOL is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _POOL = ThreadPoolExecutor(1, thread_name_prefix="vbake-normals")
+    return _POOL
+
+
+def _accumulate(v, f, mode):
+    """Corner sums of every face, (n, 5), with the degenerate count and a bad face or -1.
+
+    A big mesh is summed in two halves of its faces, the second into a buffer of its
+    own that is then added in (the kernels release the GIL, so the halves run on two
+    cores when there are two). The split depends only on the mesh, never on the
+    number of threads, so the bits are the same on any machine.
+    """
+    n, m = len(v), len(f)
+    acc = np.zeros((n, 5))
+    if m < SPLIT_FACES:
+        nd, bad = K.accumulate_range(v, f, mode, 0, m, acc)
+        return acc, nd, bad
+    import os
+
+    other = np.zeros((n, 5))
+    half = m // 2
+    threaded = (os.cpu_count() or 1) > 1
+    if threaded:
+        job = _helper_thread().submit(K.accumulate_range, v, f, mode, half, m, other)
+        nd0, bad0 = K.accumulate_range(v, f, mode, 0, half, acc)
+        nd1, bad1 = job.result()
+        job = _helper_thread().submit(K.add_rows, acc, other, n // 2, n)
+        K.add_rows(acc, other, 0, n // 2)
+        job.result()
+    else:
+        nd0, bad0 = K.accumulate_range(v, f, mode, 0, half, acc)
+        nd1, bad1 = K.accumulate_range(v, f, mode, half, m, other)
+        K.add_rows(acc, other, 0, n)
+    return acc, nd0 + nd1, (bad0 if bad0 >= 0 else bad1)
+
+
+def _normalise(acc, v):
+    """:func:`_kernels.normalise`, in two halves on two cores for a big mesh."""
+    import os
+
+    n = len(acc)
+    if n < SPLIT_FACES or (os.cpu_count() or 1) < 2:
+        return K.normalise(acc, v, CANCEL_FACTOR)
+    out = np.empty((n, 3))
+    valid = np.empty(n, np.bool_)
+    boundary = np.empty(n, np.bool_)
+    job = _helper_thread().submit(K.normalise_range, acc, v, CANCEL_FACTOR, n // 2, n,
+                                  out, valid, boundary)
+    bad = K.normalise_range(acc, v, CANCEL_FACTOR, 0, n // 2, out, valid, boundary)
+    return out, valid, boundary, bad + job.result()
+
+
 def _as_arrays(vertices, faces):
     """float64 vertices and int32/int64 faces, C-contiguous, copied only when needed."""
     v = np.ascontiguousarray(vertices, dtype=np.float64)
@@ -235,10 +298,10 @@ def vertex_normals(vertices, faces, *, weighting: str = DEFAULT_WEIGHTING, weld:
         raise ValueError(f"weighting must be one of {sorted(K.WEIGHTINGS)}, got {weighting!r}")
     v, f = _as_arrays(vertices, faces)
     vs, _ = kernel_scale(v)  # exact: the same normals at any size
-    acc, n_degen, bad_face = K.accumulate(vs, f, K.WEIGHTINGS[weighting])
+    acc, n_degen, bad_face = _accumulate(vs, f, K.WEIGHTINGS[weighting])
     if bad_face >= 0:
         check_mesh(v, f)  # raises with the details
-    nrm, valid, boundary, n_nonfinite = K.normalise(acc, v, CANCEL_FACTOR)
+    nrm, valid, boundary, n_nonfinite = _normalise(acc, v)
     if n_nonfinite:
         check_mesh(v, f)
     n_welded = 0

@@ -10,6 +10,8 @@ import functools
 import sys
 from pathlib import Path
 
+import os
+
 import numpy as np
 import pytest
 
@@ -844,3 +846,24 @@ def test_valid_edge_inputs():
 def test_split_creases_empty_mesh():
     s = normals.split_creases(np.zeros((0, 3)), np.zeros((0, 3), int), 30.0)
     assert s.vertices.shape == (0, 3) and s.faces.shape == (0, 3) and len(s.vertex_map) == 0
+
+
+def test_big_mesh_two_halves_same_bits_threaded_or_not(monkeypatch):
+    """Above SPLIT_FACES the faces are summed in two halves, on two cores when there are
+    two: the bits must not depend on that, and must match the one-pass sum to rounding."""
+    import trimesh
+
+    from normals import vertex as V
+
+    m = trimesh.creation.icosphere(subdivisions=7)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    assert len(f) >= V.SPLIT_FACES
+    n2, ok2 = normals.vertex_normals(v, f)
+    monkeypatch.setattr(os, "cpu_count", lambda: 1)
+    n1, ok1 = normals.vertex_normals(v, f)
+    assert np.array_equal(n1, n2) and np.array_equal(ok1, ok2) and ok1.all()
+    monkeypatch.setattr(V, "SPLIT_FACES", 10 ** 12)
+    n0, _ = normals.vertex_normals(v, f)
+    assert np.abs(n0 - n2).max() < 1e-14
+    exact = v / np.linalg.norm(v, axis=1)[:, None]
+    assert np.degrees(np.arccos(np.clip((n2 * exact).sum(1), -1, 1))).max() < 1e-5
