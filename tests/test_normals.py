@@ -7,10 +7,9 @@ The analytic surfaces live in ``benchmarks/surfaces.py`` (shared with
 from __future__ import annotations
 
 import functools
+import os
 import sys
 from pathlib import Path
-
-import os
 
 import numpy as np
 import pytest
