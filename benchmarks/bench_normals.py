@@ -272,7 +272,7 @@ def _hard_cases():
     cases.append(("1e-7 rad sliver", pl, np.array([[0, 1, 2], [0, 2, 3], [0, 1, 4]]),
                   np.tile(rot[:, 2], (5, 1))))
     # float32 coordinates translated by 1e7: exact integers, so the answer is the untranslated one
-    vi, fi = _integer_bumps()
+    vi, fi = S.integer_bumps()
     cases.append(("float32 +1e7", (vi + 1e7).astype(np.float32), fi, ("self", vi, fi)))
     tor = S.jitter(S.torus(24, 8), seed=4)
     cases.append(("scale 1e-12", tor.vertices * 1e-12, tor.faces, ("self", tor.vertices, tor.faces)))
@@ -292,20 +292,6 @@ def _rotation(ax, ay, az):
     ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
     rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
     return rz @ ry @ rx
-
-
-def _integer_bumps(nx=9, ny=7, seed=5):
-    """A height field with integer coordinates (spacing 4, heights 0..3): exact in float32 at 1e7."""
-    rng = np.random.default_rng(seed)
-    x, y = np.meshgrid(np.arange(nx) * 4.0, np.arange(ny) * 4.0, indexing="ij")
-    z = rng.integers(0, 4, size=x.shape).astype(float)
-    v = np.stack([x, y, z], axis=-1).reshape(-1, 3)
-    f = []
-    for i in range(nx - 1):
-        for j in range(ny - 1):
-            p, q, r, s = i * ny + j, (i + 1) * ny + j, (i + 1) * ny + j + 1, i * ny + j + 1
-            f += [(p, q, r), (p, r, s)]
-    return v, np.array(f, np.int64)
 
 
 # =========================================================================== timing

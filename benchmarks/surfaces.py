@@ -316,3 +316,23 @@ if __name__ == "__main__":  # pragma: no cover
         js = jitter(s)
         print(f"{s.name:24s} {s.n_vertices:6d} v {len(s.faces):6d} f; "
               f"jitter moves ≤ {np.linalg.norm(js.vertices - s.vertices, axis=1).max():.3g}")
+
+
+def integer_bumps(nx=9, ny=7, seed=5):
+    """A height field with integer coordinates (spacing 4, heights 0..3), exact in float32 at 1e7.
+
+    Returns
+    -------
+    vertices : (nx * ny, 3) float64
+    faces : (2 (nx - 1) (ny - 1), 3) int64
+    """
+    rng = np.random.default_rng(seed)
+    x, y = np.meshgrid(np.arange(nx) * 4.0, np.arange(ny) * 4.0, indexing="ij")
+    z = rng.integers(0, 4, size=x.shape).astype(float)
+    v = np.stack([x, y, z], axis=-1).reshape(-1, 3)
+    f = []
+    for i in range(nx - 1):
+        for j in range(ny - 1):
+            p, q, r, s = i * ny + j, (i + 1) * ny + j, (i + 1) * ny + j + 1, i * ny + j + 1
+            f += [(p, q, r), (p, r, s)]
+    return v, np.array(f, np.int64)

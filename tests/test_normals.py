@@ -219,22 +219,9 @@ def test_sliver_1e7_rad(weighting):
     assert err_deg(n, np.tile(rot[:, 2], (5, 1))).max() < 1e-6
 
 
-def _integer_bumps(nx=9, ny=7, seed=5):
-    rng = np.random.default_rng(seed)
-    x, y = np.meshgrid(np.arange(nx) * 4.0, np.arange(ny) * 4.0, indexing="ij")
-    z = rng.integers(0, 4, size=x.shape).astype(float)
-    v = np.stack([x, y, z], axis=-1).reshape(-1, 3)
-    f = []
-    for i in range(nx - 1):
-        for j in range(ny - 1):
-            p, q, r, s = i * ny + j, (i + 1) * ny + j, (i + 1) * ny + j + 1, i * ny + j + 1
-            f += [(p, q, r), (p, r, s)]
-    return v, np.array(f, np.int64)
-
-
 @pytest.mark.parametrize("weighting", WEIGHTINGS)
 def test_float32_translated_1e7_is_exact(weighting):
-    v, f = _integer_bumps()
+    v, f = S.integer_bumps()
     moved = (v + 1e7).astype(np.float32)
     assert np.array_equal(moved.astype(np.float64) - 1e7, v)  # exactly representable
     n0, ok0, i0 = vn(v, f, weighting=weighting, return_info=True)
