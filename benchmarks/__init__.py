@@ -22,15 +22,33 @@ import time
 
 import numpy as np
 
-__all__ = ["interleaved", "srgb_steps", "md_table", "fmt", "ratio"]
+__all__ = ["interleaved", "round_orders", "srgb_steps", "md_table", "fmt", "ratio"]
+
+
+def round_orders(names, rounds: int, seed: int = 0):
+    """The order of the contestants in each round: a fresh shuffle per round (seeded).
+
+    A rotating order keeps every contestant behind the same predecessor, whose
+    left-over state (a cache full of its own data, memory just freed) it then pays
+    for every round; a shuffle spreads that over all of them.
+
+    Examples
+    --------
+    >>> [sorted(o) for o in round_orders(["a", "b", "c"], 2)]
+    [['a', 'b', 'c'], ['a', 'b', 'c']]
+    """
+    rng = np.random.default_rng(seed)
+    names = list(names)
+    return [[names[i] for i in rng.permutation(len(names))] for _ in range(rounds)]
 
 
 def interleaved(fns: dict, rounds: int, warmup: int = 1) -> dict:
     """Time zero-argument callables against each other.
 
     Each callable is called ``warmup`` times first (compilation, caches); then in each of
-    ``rounds`` rounds every callable runs once, the order rotating from round to round,
-    so that a burst of load on the machine falls on all of them alike.
+    ``rounds`` rounds every callable runs once, in an order shuffled afresh each round
+    (:func:`round_orders`), so that a burst of load on the machine, or the state one
+    contestant leaves behind, falls on all of them alike.
 
     Parameters
     ----------
@@ -53,9 +71,8 @@ def interleaved(fns: dict, rounds: int, warmup: int = 1) -> dict:
         for _ in range(warmup):
             fns[name]()
     runs = {name: [] for name in names}
-    for r in range(rounds):
-        k = r % len(names) if names else 0
-        for name in names[k:] + names[:k]:
+    for order in round_orders(names, rounds):
+        for name in order:
             t0 = time.perf_counter()
             fns[name]()
             runs[name].append(time.perf_counter() - t0)

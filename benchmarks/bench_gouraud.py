@@ -11,7 +11,7 @@ For each shape and level of subdivision:
 
 1. Bake: vbake's smooth normals (``normals.vertex_normals``, default weighting) and
    ``bake.shading.shade`` (the fast path, float32 as a bake does) at the vertices.
-   ``bake_ms`` is the median of interleaved runs (all levels of a shape in rotating
+   ``bake_ms`` is the median of interleaved runs (all levels of a shape in shuffled
    order, after a warm-up) of normals + shading.
 2. Sample every triangle at the interior points of a barycentric lattice: the points
    ``(i, j, k) / 6`` with ``i, j, k >= 1`` (10 per triangle; ``--quick``: ``/ 4``, 3 per

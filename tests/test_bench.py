@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks import interleaved, md_table, srgb8_differ, srgb_steps  # noqa: E402
+from benchmarks import interleaved, md_table, round_orders, srgb8_differ, srgb_steps  # noqa: E402
 from benchmarks import bench_gouraud as G  # noqa: E402
 from benchmarks import bench_precision as BP  # noqa: E402
 from benchmarks import bench_room as BR  # noqa: E402
@@ -40,8 +40,18 @@ def test_interleaved_runs_each_once_per_round_after_warmup():
     fns = {k: (lambda k=k: calls.append(k)) for k in "abc"}
     r = interleaved(fns, rounds=4, warmup=2)
     assert calls[:6] == ["a", "a", "b", "b", "c", "c"]
-    assert calls[6:9] == ["a", "b", "c"] and calls[9:12] == ["b", "c", "a"]   # rotating
+    rounds = [calls[6 + 3 * k: 9 + 3 * k] for k in range(4)]
+    assert all(sorted(o) == ["a", "b", "c"] for o in rounds)  # each once per round
+    assert rounds == round_orders("abc", 4)  # in the seeded shuffled order
     assert all(len(v["runs"]) == 4 and v["min"] <= v["median"] <= v["max"] for v in r.values())
+
+
+def test_round_orders_give_each_contestant_different_predecessors():
+    """A rotating order keeps each contestant behind the same one; the shuffle does not."""
+    orders = round_orders(list("abcdef"), 30)
+    before = {(o[i - 1], o[i]) for o in orders for i in range(1, len(o))}
+    assert len({p for p, x in before if x == "c"}) >= 4
+    assert orders == round_orders(list("abcdef"), 30)  # deterministic
 
 
 def test_md_table():
