@@ -159,7 +159,7 @@ def _normals_md(res: dict) -> str:
          "(R = 1, r = 0.3) at three resolutions; mean / max degrees against the exact normals "
          f"(seed 0). Time: on the speed mesh, an icosphere of {sp['n_vertices']:,} vertices / "
          f"{sp['n_faces']:,} faces; every contestant in one process, a warm-up call each, then "
-         f"{sp['rounds']} interleaved rounds (rotating order); median, and the ratio to Open3D "
+         f"{sp['rounds']} interleaved rounds (order shuffled each round); median, and the ratio to Open3D "
          "(< 1: faster than Open3D).\n"]
     hdr = ["weighting"] + [f"{a} {b} ({nv[(a, b)]:,} v)" for a, b in cases] + ["time (ms)", "/ Open3D"]
     rows = []
@@ -200,8 +200,9 @@ def _normals_md(res: dict) -> str:
     L.append(md_table(["contestant"] + hdr[1:], rows))
     r = sp.get("default_ratio_to_open3d")
     if r is not None:
-        L.append(f"\nvbake's default takes **{r:.2f}×** Open3D's time on the speed mesh "
-                 f"({1 / r:.2f}× Open3D's speed).")
+        L.append(f"\nvbake's default takes **{r:.2f}×** Open3D's time on the speed mesh, "
+                 "the worse of two like-for-like pairs: " + "; ".join(
+                     f"{p['case']} {p['ratio']:.2f}×" for p in sp.get("pairs", [])) + ".")
     L.append("\nWhat each contestant's time covers: " + "; ".join(
         f"{x['contestant']}: {x['timed']}" for x in sp["rows"] if not x["contestant"].startswith("vbake ")
     ) + ". vbake: `normals.vertex_normals(v, f)` on float64/int64 arrays, validation and "
@@ -673,7 +674,7 @@ def _header(quick: bool, m: dict, command: str) -> str:
     v = m["versions"]
     L.append(md_table(["package", "version"], [[k, v[k] or "not installed"] for k in v], "ll"))
     L.append("\nTimings: medians of several runs after a warm-up, each interleaved with its peer "
-             "(rotating order), quoted with the ratio to it. Normal errors in degrees; colour errors "
+             "(order shuffled each round), quoted with the ratio to it. Normal errors in degrees; colour errors "
              "in 8-bit steps of the sRGB output (255 × |Δ sRGB|, the largest channel, before "
              "rounding).\n")
     return "\n".join(L) + "\n"

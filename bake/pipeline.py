@@ -399,6 +399,7 @@ def bake(scene, *, precision: str = "float32", progress=None) -> BakeResult:
         prepared.append((obj, mesh, geo, world_p, world_n, world_f))
         if progress:
             progress("normals", i + 1, len(scene.objects))
+    nrm.release_workspace()  # the normals' kept buffers are not needed by the lighting
 
     vis_all = [None] * len(prepared)
     shadowed = [i for i, li in enumerate(lights) if li.shadows]

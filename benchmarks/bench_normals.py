@@ -18,7 +18,7 @@ Sections
    icosphere, and NaN / non-unit counts on the hard cases.
 3. Speed on ``trimesh.creation.icosphere(subdivisions=8)`` (655,362 vertices,
    1,310,720 faces): every contestant in one process, a warm-up call each, then rounds
-   in which each contestant runs once in rotating order; medians and the ratio to
+   in which each contestant runs once, in an order shuffled each round; medians and the ratio to
    Open3D. Building a peer's own data structure is excluded where the peer allows it
    (see ``PEERS`` for exactly what is timed).
 4. Where vbake's time goes (its stages timed separately through ``normals._kernels``).
@@ -43,6 +43,7 @@ if str(_ROOT) not in sys.path:
     sys.path.insert(0, str(_ROOT))
 
 import normals  # noqa: E402
+from benchmarks import round_orders  # noqa: E402
 from benchmarks import surfaces as S  # noqa: E402
 
 WEIGHTINGS = ("uniform", "area", "angle", "max")
@@ -80,17 +81,24 @@ class Peer:
 
 
 class Vbake(Peer):
-    def __init__(self, weighting=None, fix=False, weld=True):
+    def __init__(self, weighting=None, fix=False, weld=True, cold=False):
         super().__init__()
         self.weighting = weighting or normals.DEFAULT_WEIGHTING
-        self.fix, self.weld = fix, weld
+        self.fix, self.weld, self.cold = fix, weld, cold
         extra = (", fix_winding" if fix else "") + ("" if weld else ", weld=False")
+        extra += ", workspace released first" if cold else ""
         self.name = f"vbake {'default ' if weighting is None else ''}({self.weighting}{extra})"
         self.timed = "normals.vertex_normals(v, f) on float64/int64 arrays (validation included)"
+        if cold:
+            self.timed += "; its kept buffers freed before each call, so it pays for fresh memory"
 
     def prepare(self, v, f):
         if self.fix:
             f = normals.fix_winding(v, f)[0]
+        if self.cold:
+            from normals import vertex as V
+
+            V._WORKSPACE.release()
         return (v, f)
 
     def compute(self, st):
@@ -112,13 +120,27 @@ class Trimesh(Peer):
 
 class Open3D(Peer):
     name, module = "Open3D", "open3d"
-    timed = "mesh.compute_vertex_normals() on a TriangleMesh built beforehand"
+    timed = "mesh.compute_vertex_normals() on a TriangleMesh built beforehand (a new one each call)"
+
+    def __init__(self, again=False):
+        super().__init__()
+        self.again = again
+        self._mesh = None
+        if again:
+            self.name = "Open3D (same TriangleMesh again)"
+            self.timed = ("mesh.compute_vertex_normals() on one TriangleMesh every call: its normals "
+                          "vectors are kept between calls, as vbake keeps its workspace")
 
     def prepare(self, v, f):
         import open3d as o3d
 
-        return o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(v, np.float64)),
+        if self.again and self._mesh is not None:
+            return self._mesh
+        mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(v, np.float64)),
                                          o3d.utility.Vector3iVector(np.asarray(f, np.int32)))
+        if self.again:
+            self._mesh = mesh
+        return mesh
 
     def compute(self, mesh):
         mesh.compute_vertex_normals()
@@ -303,9 +325,8 @@ def _interleaved(contestants, rounds, warmup=1):
             prep, comp = contestants[name]
             comp(prep())
     times = {name: [] for name in names}
-    for r in range(rounds):
-        k = r % len(names)
-        for name in names[k:] + names[:k]:
+    for order in round_orders(names, rounds):
+        for name in order:
             prep, comp = contestants[name]
             st = prep()
             t0 = time.perf_counter()
@@ -468,9 +489,9 @@ def bench_speed(quick=False, rounds=None):
     rounds = rounds or (7 if quick else 11)
     contestants = {}
     what = {}
-    vb = [Vbake()] + [Vbake(w) for w in WEIGHTINGS if w != normals.DEFAULT_WEIGHTING]
+    vb = [Vbake(), Vbake(cold=True)] + [Vbake(w) for w in WEIGHTINGS if w != normals.DEFAULT_WEIGHTING]
     skipped = {}
-    for p in vb + make_peers():
+    for p in vb + make_peers()[:1] + [Open3D(again=True)] + make_peers()[1:]:
         if not p.available:
             skipped[p.name] = p.reason
             continue
@@ -481,11 +502,17 @@ def bench_speed(quick=False, rounds=None):
     rows = [{"contestant": k, "median_ms": 1e3 * t, "min_ms": 1e3 * min(raw[k]), "max_ms": 1e3 * max(raw[k]),
              "ratio_to_open3d": (t / ref) if ref else None, "timed": what[k]} for k, t in med.items()]
     rows.sort(key=lambda r: r["median_ms"])
-    default = Vbake().name
+    # like for like: each side's repeat call keeps its buffers; each side's first call does not
+    pairs = []
+    for case, mine, theirs in (("repeat calls, buffers kept", Vbake().name, Open3D(again=True).name),
+                               ("fresh memory each call", Vbake(cold=True).name, "Open3D")):
+        if mine in med and theirs in med:
+            pairs.append({"case": case, "vbake": mine, "open3d": theirs, "ratio": med[mine] / med[theirs]})
+    worst = max((p["ratio"] for p in pairs), default=None)
     return {"n_vertices": len(v), "n_faces": len(f), "rounds": rounds, "rows": rows, "skipped": skipped,
             "numba_threads": int(numba.get_num_threads()), "cpu_count": os.cpu_count(),
-            "default_ratio_to_open3d": (med[default] / ref) if ref else None,
-            "default_meets_bar": (med[default] <= ref) if ref else None,
+            "pairs": pairs, "default_ratio_to_open3d": worst,
+            "default_meets_bar": (worst <= 1.0) if worst is not None else None,
             "raw_ms": {k: [1e3 * t for t in ts] for k, ts in raw.items()}}
 
 
@@ -493,7 +520,7 @@ def bench_profile(quick=False, rounds=None):
     """Section 4: vbake's stages timed separately (private API: skipped if it changed)."""
     try:
         from normals import _kernels as K
-        from normals.vertex import CANCEL_FACTOR, _accumulate, check_mesh, kernel_scale, weld_groups
+        from normals import vertex as V
     except Exception as exc:  # pragma: no cover
         return {"error": f"{type(exc).__name__}: {exc}"}
     v, f = _speed_mesh(quick)
@@ -501,28 +528,42 @@ def bench_profile(quick=False, rounds=None):
     mode = K.WEIGHTINGS[normals.DEFAULT_WEIGHTING]
     stages = {}
     try:
-        acc, _, _ = _accumulate(v, f, mode)
-        _, _, boundary, _ = K.normalise(acc, v, CANCEL_FACTOR)
+        two = len(f) >= V.SPLIT_FACES
+        n = len(v)
+        _, _, boundary, _, _, _, _ = V._sums(v, f, mode, np.zeros((n, 5)),
+                                             np.zeros((n if two else 0, 5)), False)
         members = np.flatnonzero(boundary)
+
+        def sums_fresh():
+            V._sums(v, f, mode, np.zeros((n, 5)), np.zeros((n if two else 0, 5)), False)
+
+        def sums_kept():
+            with V._WORKSPACE.borrow(n, two) as (acc, other, clear):
+                V._sums(v, f, mode, acc, other, clear)
+                acc[members] = 0.0
 
         def weld():
             if len(members) > 1:
-                g, k = weld_groups(v[members], normals.vertex.DEFAULT_WELD_TOLERANCE, scale_from=v)
+                g, k = V.weld_groups(v[members], V.DEFAULT_WELD_TOLERANCE, scale_from=v)
                 if k:
-                    K.pool_groups(acc.copy(), members, g)
+                    K.pool_groups(np.zeros((n, 5)), members, g)
+
+        def cold():
+            V._WORKSPACE.release()
+            normals.vertex_normals(v, f)
         stages = {
-            "check_mesh (only on bad input)": (lambda: None, lambda _: check_mesh(v, f)),
-            "kernel_scale (bounding box)": (lambda: None, lambda _: kernel_scale(v)),
-            "accumulate (two halves above 200k faces)": (lambda: None, lambda _: _accumulate(v, f, mode)),
+            "check_mesh (only on bad input)": (lambda: None, lambda _: V.check_mesh(v, f)),
+            "sum + normalise, fresh zeroed buffers": (lambda: None, lambda _: sums_fresh()),
+            "sum + normalise, kept workspace": (lambda: None, lambda _: sums_kept()),
             "weld (boundary vertices only)": (lambda: None, lambda _: weld()),
-            "K.normalise": (lambda: None, lambda _: K.normalise(acc, v, CANCEL_FACTOR)),
             "vertex_normals (total)": (lambda: None, lambda _: normals.vertex_normals(v, f)),
+            "vertex_normals (workspace released first)": (lambda: None, lambda _: cold()),
             "vertex_normals (weld=False)": (lambda: None, lambda _: normals.vertex_normals(v, f, weld=False)),
         }
         med, _ = _interleaved(stages, rounds)
     except Exception as exc:  # pragma: no cover
         return {"error": f"{type(exc).__name__}: {exc}"}
-    return {"n_boundary": int(len(members)), "accumulator_mb": acc.nbytes / 1e6,
+    return {"n_boundary": int(len(members)), "accumulator_mb": (2 if two else 1) * n * 5 * 8 / 1e6,
             "rows": [{"stage": k, "median_ms": 1e3 * t} for k, t in med.items()]}
 
 
@@ -658,7 +699,7 @@ def markdown(res: dict) -> str:
         f"{cs} {next(x['n_vertices'] for x in p['hard'] if x['case'] == cs)}" for cs in cases) + ".\n")
 
     L.append(f"## 3. Speed: icosphere, {sp['n_vertices']:,} vertices, {sp['n_faces']:,} faces\n")
-    L.append(f"Warm-up call each, then {sp['rounds']} interleaved rounds (rotating order); median, min, max.\n")
+    L.append(f"Warm-up call each, then {sp['rounds']} interleaved rounds (order shuffled each round); median, min, max.\n")
     if sp["skipped"]:
         L.append("Skipped: " + "; ".join(f"{k} ({v})" for k, v in sp["skipped"].items()) + "\n")
     L.append("| contestant | median (ms) | min | max | / Open3D | what is timed |")
@@ -667,8 +708,11 @@ def markdown(res: dict) -> str:
         L.append(f"| {r['contestant']} | {r['median_ms']:.1f} | {r['min_ms']:.1f} | {r['max_ms']:.1f} | "
                  f"{_f(r['ratio_to_open3d'], 2)} | {r['timed']} |")
     if sp["default_ratio_to_open3d"] is not None:
-        L.append(f"\nvbake default / Open3D = **{sp['default_ratio_to_open3d']:.2f}** "
-                 f"({'meets' if sp['default_meets_bar'] else 'misses'} the bar: no slower than Open3D).\n")
+        L.append("\nLike for like (the `/ Open3D` column is against a new TriangleMesh each call):\n")
+        for p in sp["pairs"]:
+            L.append(f"- {p['case']}: {p['vbake']} / {p['open3d']} = **{p['ratio']:.2f}**")
+        L.append(f"\nThe worse of the two, **{sp['default_ratio_to_open3d']:.2f}**, "
+                 f"{'meets' if sp['default_meets_bar'] else 'misses'} the bar (no slower than Open3D).\n")
     pr = res["profile"]
     L.append("## 4. Where vbake's time goes (default weighting, speed mesh)\n")
     if "error" in pr:

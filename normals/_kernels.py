@@ -69,7 +69,7 @@ def _link_hash(i):
 
 
 @nb.njit(cache=True, nogil=True)
-def accumulate_range(vertices, faces, mode, start, stop, acc):
+def accumulate_range(vertices, faces, mode, start, stop, acc, block, stride):
     """Sum every corner's contribution into its vertex.
 
     Besides the weighted normal and the weight, each corner adds
@@ -88,9 +88,13 @@ def accumulate_range(vertices, faces, mode, start, stop, acc):
     mode : int
         Weighting code.
     start, stop : int
-        The faces to add, ``faces[start:stop]``, in order.
+        The faces to add lie in ``faces[start:stop]``.
     acc : (n, 5) float64
         Added to in place: weighted normal sum (3), weight sum, link-hash sum.
+    block, stride : int
+        The blocks ``faces[b : b + block]`` for ``b = start, start + stride, ...``
+        (``block == stride`` for all of them, in order). Two threads given the
+        even and the odd blocks share the work evenly whatever the face order.
 
     Returns
     -------
@@ -100,53 +104,44 @@ def accumulate_range(vertices, faces, mode, start, stop, acc):
     """
     n = vertices.shape[0]
     nd = 0
-    for f in range(start, stop):
-        i0 = faces[f, 0]; i1 = faces[f, 1]; i2 = faces[f, 2]  # noqa: E702
-        if i0 < 0 or i1 < 0 or i2 < 0 or i0 >= n or i1 >= n or i2 >= n:
-            return nd, f
-        h0 = _link_hash(i0); h1 = _link_hash(i1); h2 = _link_hash(i2)  # noqa: E702
-        acc[i0, 4] += h1 - h2; acc[i1, 4] += h2 - h0; acc[i2, 4] += h0 - h1  # noqa: E702
-        ax = vertices[i0, 0]; ay = vertices[i0, 1]; az = vertices[i0, 2]  # noqa: E702
-        e01x = vertices[i1, 0] - ax; e01y = vertices[i1, 1] - ay; e01z = vertices[i1, 2] - az  # noqa: E702
-        e02x = vertices[i2, 0] - ax; e02y = vertices[i2, 1] - ay; e02z = vertices[i2, 2] - az  # noqa: E702
-        e12x = e02x - e01x; e12y = e02y - e01y; e12z = e02z - e01z  # noqa: E702
-        crx = e01y * e02z - e01z * e02y
-        cry = e01z * e02x - e01x * e02z
-        crz = e01x * e02y - e01y * e02x
-        c2 = crx * crx + cry * cry + crz * crz
-        l01 = e01x * e01x + e01y * e01y + e01z * e01z
-        l02 = e02x * e02x + e02y * e02y + e02z * e02z
-        l12 = e12x * e12x + e12y * e12y + e12z * e12z
-        p0 = l01 * l02; p1 = l01 * l12; p2 = l02 * l12  # noqa: E702
-        if not (c2 > TOL2 * p0 and c2 > TOL2 * p1 and c2 > TOL2 * p2):
-            nd += 1
-            continue
-        clen = math.sqrt(c2)
-        # contribution w_k * n_f with n_f = cr / clen, folded into one factor q_k
-        if mode == 3:  # Max 1999: w_k = clen / (|e|^2 |e'|^2)
-            q0 = 1.0 / p0; q1 = 1.0 / p1; q2 = 1.0 / p2  # noqa: E702
-        elif mode == 2:  # angle: atan2(|cross|, dot)
-            q0 = math.atan2(clen, e01x * e02x + e01y * e02y + e01z * e02z) / clen
-            q1 = math.atan2(clen, -(e01x * e12x + e01y * e12y + e01z * e12z)) / clen
-            q2 = math.atan2(clen, e02x * e12x + e02y * e12y + e02z * e12z) / clen
-        elif mode == 1:  # area: w_k = clen
-            q0 = 1.0; q1 = 1.0; q2 = 1.0  # noqa: E702
-        else:  # uniform: w_k = 1
-            q0 = 1.0 / clen; q1 = q0; q2 = q0  # noqa: E702
-        acc[i0, 0] += crx * q0; acc[i0, 1] += cry * q0; acc[i0, 2] += crz * q0; acc[i0, 3] += clen * q0  # noqa: E702,E501
-        acc[i1, 0] += crx * q1; acc[i1, 1] += cry * q1; acc[i1, 2] += crz * q1; acc[i1, 3] += clen * q1  # noqa: E702,E501
-        acc[i2, 0] += crx * q2; acc[i2, 1] += cry * q2; acc[i2, 2] += crz * q2; acc[i2, 3] += clen * q2  # noqa: E702,E501
+    for b in range(start, stop, stride):
+        for f in range(b, min(b + block, stop)):
+            i0 = faces[f, 0]; i1 = faces[f, 1]; i2 = faces[f, 2]  # noqa: E702
+            if i0 < 0 or i1 < 0 or i2 < 0 or i0 >= n or i1 >= n or i2 >= n:
+                return nd, f
+            h0 = _link_hash(i0); h1 = _link_hash(i1); h2 = _link_hash(i2)  # noqa: E702
+            acc[i0, 4] += h1 - h2; acc[i1, 4] += h2 - h0; acc[i2, 4] += h0 - h1  # noqa: E702
+            ax = vertices[i0, 0]; ay = vertices[i0, 1]; az = vertices[i0, 2]  # noqa: E702
+            e01x = vertices[i1, 0] - ax; e01y = vertices[i1, 1] - ay; e01z = vertices[i1, 2] - az  # noqa: E702
+            e02x = vertices[i2, 0] - ax; e02y = vertices[i2, 1] - ay; e02z = vertices[i2, 2] - az  # noqa: E702
+            e12x = e02x - e01x; e12y = e02y - e01y; e12z = e02z - e01z  # noqa: E702
+            crx = e01y * e02z - e01z * e02y
+            cry = e01z * e02x - e01x * e02z
+            crz = e01x * e02y - e01y * e02x
+            c2 = crx * crx + cry * cry + crz * crz
+            l01 = e01x * e01x + e01y * e01y + e01z * e01z
+            l02 = e02x * e02x + e02y * e02y + e02z * e02z
+            l12 = e12x * e12x + e12y * e12y + e12z * e12z
+            p0 = l01 * l02; p1 = l01 * l12; p2 = l02 * l12  # noqa: E702
+            if not (c2 > TOL2 * p0 and c2 > TOL2 * p1 and c2 > TOL2 * p2):
+                nd += 1
+                continue
+            clen = math.sqrt(c2)
+            # contribution w_k * n_f with n_f = cr / clen, folded into one factor q_k
+            if mode == 3:  # Max 1999: w_k = clen / (|e|^2 |e'|^2)
+                q0 = 1.0 / p0; q1 = 1.0 / p1; q2 = 1.0 / p2  # noqa: E702
+            elif mode == 2:  # angle: atan2(|cross|, dot)
+                q0 = math.atan2(clen, e01x * e02x + e01y * e02y + e01z * e02z) / clen
+                q1 = math.atan2(clen, -(e01x * e12x + e01y * e12y + e01z * e12z)) / clen
+                q2 = math.atan2(clen, e02x * e12x + e02y * e12y + e02z * e12z) / clen
+            elif mode == 1:  # area: w_k = clen
+                q0 = 1.0; q1 = 1.0; q2 = 1.0  # noqa: E702
+            else:  # uniform: w_k = 1
+                q0 = 1.0 / clen; q1 = q0; q2 = q0  # noqa: E702
+            acc[i0, 0] += crx * q0; acc[i0, 1] += cry * q0; acc[i0, 2] += crz * q0; acc[i0, 3] += clen * q0  # noqa: E702,E501
+            acc[i1, 0] += crx * q1; acc[i1, 1] += cry * q1; acc[i1, 2] += crz * q1; acc[i1, 3] += clen * q1  # noqa: E702,E501
+            acc[i2, 0] += crx * q2; acc[i2, 1] += cry * q2; acc[i2, 2] += crz * q2; acc[i2, 3] += clen * q2  # noqa: E702,E501
     return nd, -1
-
-
-@nb.njit(cache=True, nogil=True)
-def add_rows(acc, other, start, stop):
-    """``acc[start:stop] += other[start:stop]`` (rows of 5), without the GIL."""
-    for i in range(start, stop):
-        for c in range(5):
-            acc[i, c] += other[i, c]
-
-
 
 
 @nb.njit(cache=True)
@@ -168,8 +163,8 @@ def pool_groups(acc, members, group):
 
 
 @nb.njit(cache=True, inline="always")
-def _normalise_row(acc, i, out, valid, tol):
-    x = acc[i, 0]; y = acc[i, 1]; z = acc[i, 2]; w = acc[i, 3]  # noqa: E702
+def _normalise_into(x, y, z, w, i, out, valid, tol):
+    """Row ``i`` of the output from the sum ``(x, y, z)`` and the weight sum ``w``."""
     length = math.sqrt(x * x + y * y + z * z)
     if w > 0.0 and length > tol * w:
         # divide (not multiply by 1/length): an axis-aligned sum then gives exactly 1
@@ -181,20 +176,53 @@ def _normalise_row(acc, i, out, valid, tol):
 
 
 @nb.njit(cache=True, nogil=True)
-def normalise_range(acc, vertices, cancel_factor, start, stop, out, valid, boundary):
-    """:func:`normalise` for rows ``start:stop``, into preallocated arrays, without the GIL.
+def finish_range(acc, other, vertices, cancel_factor, start, stop, out, valid, boundary, clear):
+    """Normalise rows ``start:stop`` into preallocated arrays, without the GIL.
 
-    Returns the number of those vertices with a non-finite coordinate.
+    In the same pass ``other`` (a second set of sums, or an empty array) is added
+    in, boundary vertices are found, and the vertices are checked and measured.
+    With ``other``, the summed row is written back to ``acc`` at boundary vertices,
+    the only rows welding reads again. With ``clear``, every other row of ``acc``
+    and every row of ``other`` is set back to zero once read, so that the buffers
+    can be used again without being zeroed.
+
+    Returns
+    -------
+    n_nonfinite : int
+        Vertices among those rows with a non-finite coordinate.
+    lo0, lo1, lo2, hi0, hi1, hi2 : float
+        Bounding box of those rows' finite vertices (``inf``, ``-inf`` for none).
     """
     tol = cancel_factor * EPS
+    two = other.shape[0] > 0
     bad = 0
+    lo0 = lo1 = lo2 = math.inf
+    hi0 = hi1 = hi2 = -math.inf
     for i in range(start, stop):
-        if not (math.isfinite(vertices[i, 0]) and math.isfinite(vertices[i, 1])
-                and math.isfinite(vertices[i, 2])):
+        vx = vertices[i, 0]; vy = vertices[i, 1]; vz = vertices[i, 2]  # noqa: E702
+        if math.isfinite(vx) and math.isfinite(vy) and math.isfinite(vz):
+            lo0 = min(lo0, vx); hi0 = max(hi0, vx)  # noqa: E702
+            lo1 = min(lo1, vy); hi1 = max(hi1, vy)  # noqa: E702
+            lo2 = min(lo2, vz); hi2 = max(hi2, vz)  # noqa: E702
+        else:
             bad += 1
-        boundary[i] = acc[i, 4] != 0.0
-        _normalise_row(acc, i, out, valid, tol)
-    return bad
+        x = acc[i, 0]; y = acc[i, 1]; z = acc[i, 2]; w = acc[i, 3]; h = acc[i, 4]  # noqa: E702
+        if two:
+            x += other[i, 0]; y += other[i, 1]; z += other[i, 2]  # noqa: E702
+            w += other[i, 3]; h += other[i, 4]  # noqa: E702
+        edge = h != 0.0
+        boundary[i] = edge
+        if two:
+            if edge:
+                acc[i, 0] = x; acc[i, 1] = y; acc[i, 2] = z; acc[i, 3] = w; acc[i, 4] = h  # noqa: E702
+            if clear:
+                for c in range(5):
+                    other[i, c] = 0.0
+        if clear and not edge:
+            for c in range(5):
+                acc[i, c] = 0.0
+        _normalise_into(x, y, z, w, i, out, valid, tol)
+    return bad, lo0, lo1, lo2, hi0, hi1, hi2
 
 
 @nb.njit(cache=True)
@@ -204,7 +232,7 @@ def normalise(acc, vertices, cancel_factor):
     Parameters
     ----------
     acc : (n, 5) float64
-        From :func:`accumulate`.
+        From :func:`accumulate_range`.
     vertices : (n, 3) float64
         Checked for finiteness in the same pass.
     cancel_factor : float
@@ -220,16 +248,13 @@ def normalise(acc, vertices, cancel_factor):
         Vertices whose faces do not close into a fan.
     n_nonfinite : int
         Vertices with a non-finite coordinate.
-
-    Serial: a streaming pass of a few milliseconds per million vertices, where a
-    parallel launch cost more than the work on small meshes and a busy machine.
     """
     n = acc.shape[0]
     out = np.empty((n, 3))
     valid = np.empty(n, np.bool_)
     boundary = np.empty(n, np.bool_)
-    bad = normalise_range(acc, vertices, cancel_factor, 0, n, out, valid, boundary)
-    return out, valid, boundary, bad
+    r = finish_range(acc, acc[:0], vertices, cancel_factor, 0, n, out, valid, boundary, False)
+    return out, valid, boundary, r[0]
 
 
 @nb.njit(cache=True)
@@ -237,7 +262,8 @@ def normalise_rows(acc, rows, out, valid, cancel_factor):
     """Renormalise only ``rows`` (after pooling a weld) in place."""
     tol = cancel_factor * EPS
     for j in range(rows.shape[0]):
-        _normalise_row(acc, rows[j], out, valid, tol)
+        i = rows[j]
+        _normalise_into(acc[i, 0], acc[i, 1], acc[i, 2], acc[i, 3], i, out, valid, tol)
 
 
 @nb.njit(cache=True)

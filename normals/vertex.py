@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -108,7 +109,10 @@ def kernel_scale(v: np.ndarray) -> tuple[np.ndarray, int]:
 
 
 SPLIT_FACES = 200_000
-"""Meshes with at least this many faces are accumulated in two halves (see :func:`_accumulate`)."""
+"""Meshes with at least this many faces are summed in two parts (see :func:`_sums`)."""
+
+SPLIT_BLOCK = 8192
+"""Faces per block: one part takes the even blocks, the other the odd ones."""
 
 _POOL = None
 
@@ -122,52 +126,132 @@ def _helper_thread():
     return _POOL
 
 
-def _accumulate(v, f, mode):
-    """Corner sums of every face, (n, 5), with the degenerate count and a bad face or -1.
+class _Workspace:
+    """The two ``(n, 5)`` sum buffers of a big mesh, kept zeroed between calls.
 
-    A big mesh is summed in two halves of its faces, the second into a buffer of its
-    own that is then added in (the kernels release the GIL, so the halves run on two
-    cores when there are two). The split depends only on the mesh, never on the
-    number of threads, so the bits are the same on any machine.
+    Fresh zeroed memory costs a page fault per page on first touch, which on a
+    big mesh is about a third of the whole computation. The finishing pass sets
+    every row back to zero as it reads it, so a buffer comes back clean and the
+    next call needs no zeroing at all (the way Open3D keeps its normals vector
+    inside the mesh between calls). One set is kept, for up to :attr:`LIMIT`
+    bytes; a second caller at the same time, a bigger mesh, or a small one gets
+    fresh buffers, and an error while they are lent out drops them.
+    """
+
+    LIMIT = 512 * 2 ** 20
+
+    def __init__(self):
+        import threading
+
+        self._lock = threading.Lock()
+        self._bufs = None
+
+    @contextmanager
+    def borrow(self, n: int, two: bool):
+        """Yield ``(acc, other, clear)``; with ``clear`` the caller must leave them zero."""
+        if not two:
+            acc = np.zeros((n, 5))
+            yield acc, acc[:0], False
+            return
+        if 2 * n * 5 * 8 > self.LIMIT or not self._lock.acquire(blocking=False):
+            yield np.zeros((n, 5)), np.zeros((n, 5)), False
+            return
+        clean = False
+        try:
+            if self._bufs is None or self._bufs.shape[1] < n:
+                self._bufs = None
+                self._bufs = np.zeros((2, n, 5))
+            yield self._bufs[0, :n], self._bufs[1, :n], True
+            clean = True
+        finally:
+            if not clean:
+                self._bufs = None
+            self._lock.release()
+
+    def release(self):
+        """Free the kept buffers (they are made again when next needed)."""
+        with self._lock:
+            self._bufs = None
+
+
+_WORKSPACE = _Workspace()
+
+
+def release_workspace() -> None:
+    """Free the buffers :func:`vertex_normals` keeps between calls on big meshes.
+
+    Meshes of :data:`SPLIT_FACES` faces or more are summed in two ``(n, 5)``
+    float64 buffers (80 bytes per vertex) that are kept, zeroed, for the next
+    call, because fresh memory costs a page fault per page. A program done with
+    normals can give that memory back; the next call makes the buffers again.
+
+    Examples
+    --------
+    >>> import normals
+    >>> normals.release_workspace()
+    """
+    _WORKSPACE.release()
+
+
+def _sums(v, f, mode, acc, other, clear):
+    """Sum and normalise every vertex's corners: the two passes of :func:`vertex_normals`.
+
+    A big mesh is summed in two parts, the even and the odd blocks of
+    :data:`SPLIT_BLOCK` faces, the second into ``other``; the finishing pass adds
+    it in as it normalises. Both passes run in two halves on two cores when there
+    are two (the kernels release the GIL). The split depends only on the mesh,
+    never on the number of threads, so the bits are the same on any machine.
+
+    Parameters
+    ----------
+    v : (n, 3) float64
+    f : (m, 3) int32 or int64
+    mode : int
+    acc : (n, 5) float64, zero
+        Holds the complete sums at boundary vertices afterwards (welding reads them).
+    other : (n, 5) float64, zero; or (0, 5) to sum in one part
+    clear : bool
+        Set every row of ``acc`` but the boundary ones, and all of ``other``, back to zero.
+
+    Returns
+    -------
+    normals : (n, 3) float64
+    valid, boundary : (n,) bool
+    n_degenerate : int
+    bad_face : int
+        A face with an out-of-range index, or -1.
+    n_nonfinite : int
+    size : float
+        Largest side of the bounding box of the finite vertices (0 for none).
     """
     n, m = len(v), len(f)
-    acc = np.zeros((n, 5))
-    if m < SPLIT_FACES:
-        nd, bad = K.accumulate_range(v, f, mode, 0, m, acc)
-        return acc, nd, bad
-    import os
-
-    other = np.zeros((n, 5))
-    half = m // 2
-    threaded = (os.cpu_count() or 1) > 1
-    if threaded:
-        job = _helper_thread().submit(K.accumulate_range, v, f, mode, half, m, other)
-        nd0, bad0 = K.accumulate_range(v, f, mode, 0, half, acc)
-        nd1, bad1 = job.result()
-        job = _helper_thread().submit(K.add_rows, acc, other, n // 2, n)
-        K.add_rows(acc, other, 0, n // 2)
-        job.result()
-    else:
-        nd0, bad0 = K.accumulate_range(v, f, mode, 0, half, acc)
-        nd1, bad1 = K.accumulate_range(v, f, mode, half, m, other)
-        K.add_rows(acc, other, 0, n)
-    return acc, nd0 + nd1, (bad0 if bad0 >= 0 else bad1)
-
-
-def _normalise(acc, v):
-    """:func:`_kernels.normalise`, in two halves on two cores for a big mesh."""
-    import os
-
-    n = len(acc)
-    if n < SPLIT_FACES or (os.cpu_count() or 1) < 2:
-        return K.normalise(acc, v, CANCEL_FACTOR)
     out = np.empty((n, 3))
     valid = np.empty(n, np.bool_)
     boundary = np.empty(n, np.bool_)
-    job = _helper_thread().submit(K.normalise_range, acc, v, CANCEL_FACTOR, n // 2, n,
-                                  out, valid, boundary)
-    bad = K.normalise_range(acc, v, CANCEL_FACTOR, 0, n // 2, out, valid, boundary)
-    return out, valid, boundary, bad + job.result()
+    if len(other) == 0:
+        nd, bad = K.accumulate_range(v, f, mode, 0, m, acc, max(m, 1), max(m, 1))
+        boxes = [K.finish_range(acc, other, v, CANCEL_FACTOR, 0, n, out, valid, boundary, clear)]
+    else:
+        b = SPLIT_BLOCK
+        if (os.cpu_count() or 1) > 1:
+            job = _helper_thread().submit(K.accumulate_range, v, f, mode, b, m, other, b, 2 * b)
+            nd, bad = K.accumulate_range(v, f, mode, 0, m, acc, b, 2 * b)
+            nd1, bad1 = job.result()
+            job = _helper_thread().submit(K.finish_range, acc, other, v, CANCEL_FACTOR, n // 2, n,
+                                          out, valid, boundary, clear)
+            boxes = [K.finish_range(acc, other, v, CANCEL_FACTOR, 0, n // 2, out, valid, boundary,
+                                    clear), job.result()]
+        else:
+            nd, bad = K.accumulate_range(v, f, mode, 0, m, acc, b, 2 * b)
+            nd1, bad1 = K.accumulate_range(v, f, mode, b, m, other, b, 2 * b)
+            boxes = [K.finish_range(acc, other, v, CANCEL_FACTOR, 0, n, out, valid, boundary, clear)]
+        nd += nd1
+        bad = bad if bad >= 0 else bad1
+    box = np.array([r[1:] for r in boxes])
+    lo, hi = box[:, :3].min(axis=0), box[:, 3:].max(axis=0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        size = float(np.max(hi - lo)) if np.all(lo <= hi) else 0.0
+    return out, valid, boundary, nd, bad, sum(r[0] for r in boxes), size
 
 
 def _as_arrays(vertices, faces):
@@ -297,22 +381,30 @@ def vertex_normals(vertices, faces, *, weighting: str = DEFAULT_WEIGHTING, weld:
     if weighting not in K.WEIGHTINGS:
         raise ValueError(f"weighting must be one of {sorted(K.WEIGHTINGS)}, got {weighting!r}")
     v, f = _as_arrays(vertices, faces)
-    vs, _ = kernel_scale(v)  # exact: the same normals at any size
-    acc, n_degen, bad_face = _accumulate(vs, f, K.WEIGHTINGS[weighting])
-    if bad_face >= 0:
-        check_mesh(v, f)  # raises with the details
-    nrm, valid, boundary, n_nonfinite = _normalise(acc, v)
-    if n_nonfinite:
-        check_mesh(v, f)
-    n_welded = 0
-    if weld and len(v) > 1:
-        # only boundary vertices (whose faces do not close into a fan) can have a twin
+    mode = K.WEIGHTINGS[weighting]
+    with _WORKSPACE.borrow(len(v), len(f) >= SPLIT_FACES) as (acc, other, clear):
+        nrm, valid, boundary, n_degen, bad_face, n_nonfinite, size = _sums(v, f, mode, acc, other, clear)
+        if bad_face >= 0 or n_nonfinite:
+            check_mesh(v, f)  # raises with the details
         members = np.flatnonzero(boundary)
-        if len(members) > 1:
+        if size > 0.0 and np.isfinite(size) and not -64 <= int(np.frexp(size)[1]) <= 64:
+            vs, k = kernel_scale(v)  # exact: the same normals as at a size near 1
+            if k:
+                if clear:  # only the boundary rows still hold sums
+                    acc[members] = 0.0
+                else:
+                    acc[...] = 0.0
+                    other[...] = 0.0
+                nrm, valid, boundary, n_degen, _, _, _ = _sums(vs, f, mode, acc, other, clear)
+                members = np.flatnonzero(boundary)
+        n_welded = 0
+        # only boundary vertices (whose faces do not close into a fan) can have a twin
+        if weld and len(members) > 1:
             group, n_welded = weld_groups(v[members], weld_tolerance, scale_from=v)
             if n_welded:
                 K.pool_groups(acc, members, group)
                 K.normalise_rows(acc, members, nrm, valid, CANCEL_FACTOR)
+        acc[members] = 0.0  # the workspace goes back clean
     if return_info:
         return nrm, valid, NormalsInfo(int(n_degen), int(n_welded), int((~valid).sum()))
     return nrm, valid

@@ -853,3 +853,93 @@ def test_big_mesh_two_halves_same_bits_threaded_or_not(monkeypatch):
     assert np.abs(n0 - n2).max() < 1e-14
     exact = v / np.linalg.norm(v, axis=1)[:, None]
     assert np.degrees(np.arccos(np.clip((n2 * exact).sum(1), -1, 1))).max() < 1e-5
+
+
+# ---------------------------------------------------------------- the kept workspace (big meshes)
+def _big_seam_sphere():
+    s = S.jitter(S.uv_sphere(300, 400, seam=True), seed=4)
+    assert len(s.faces) >= __import__("normals.vertex").vertex.SPLIT_FACES
+    return s
+
+
+def test_workspace_comes_back_zero_and_gives_the_same_bits():
+    """The finishing pass zeroes the kept buffers as it reads them: after any call they
+    are all zero, and a second call (reusing them) gives the bits of the first."""
+    from normals import vertex as V
+
+    V._WORKSPACE.release()
+    s = _big_seam_sphere()
+    n1, ok1, info1 = normals.vertex_normals(s.vertices, s.faces, return_info=True)
+    assert info1.n_welded > 0  # the seam is welded through the kept buffers
+    assert V._WORKSPACE._bufs is not None and not V._WORKSPACE._bufs.any()
+    n2, ok2, info2 = normals.vertex_normals(s.vertices, s.faces, return_info=True)
+    assert np.array_equal(n1, n2) and np.array_equal(ok1, ok2) and info1 == info2
+    # the same with fresh buffers every time
+    V._WORKSPACE.release()
+    with V._WORKSPACE._lock:  # held: every call gets fresh buffers
+        n3, ok3 = normals.vertex_normals(s.vertices, s.faces)
+    assert np.array_equal(n1, n3) and np.array_equal(ok1, ok3)
+    # the seam is smooth: its copies share one normal
+    err = S.angular_error_deg(n1, s.normals)
+    assert err.max() < 2.0
+
+
+def test_workspace_smaller_mesh_after_bigger_and_concurrent_callers():
+    from concurrent.futures import ThreadPoolExecutor
+
+    import trimesh
+
+    from normals import vertex as V
+
+    big = _big_seam_sphere()
+    m = trimesh.creation.icosphere(subdivisions=7)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    V._WORKSPACE.release()
+    ref_big = normals.vertex_normals(big.vertices, big.faces)[0]
+    ref_ico = normals.vertex_normals(v, f)[0]  # rows 0..n of the bigger buffers
+    assert not V._WORKSPACE._bufs.any()
+    with ThreadPoolExecutor(4) as ex:
+        jobs = [ex.submit(normals.vertex_normals, *((big.vertices, big.faces) if i % 2 else (v, f)))
+                for i in range(8)]
+        res = [j.result()[0] for j in jobs]
+    for i, r in enumerate(res):
+        assert np.array_equal(r, ref_big if i % 2 else ref_ico)
+    assert not V._WORKSPACE._bufs.any()
+
+
+def test_workspace_dropped_after_an_error():
+    import trimesh
+
+    from normals import vertex as V
+
+    m = trimesh.creation.icosphere(subdivisions=7)
+    v, f = np.asarray(m.vertices), np.array(m.faces)
+    normals.vertex_normals(v, f)
+    assert V._WORKSPACE._bufs is not None
+    bad = f.copy()
+    bad[len(f) // 3, 1] = len(v) + 5
+    with pytest.raises(ValueError, match="only"):
+        normals.vertex_normals(v, bad)
+    assert V._WORKSPACE._bufs is None  # half-summed buffers are not kept
+    n, ok = normals.vertex_normals(v, f)
+    exact = v / np.linalg.norm(v, axis=1)[:, None]
+    assert ok.all() and np.abs(n - exact).max() < 1e-7
+
+
+def test_huge_and_tiny_big_meshes_rescaled_with_the_workspace():
+    """The bounding box is measured in the finishing pass; a big mesh outside 2**±64
+    is summed again at a power-of-two scale, through the same kept buffers."""
+    import trimesh
+
+    from normals import vertex as V
+
+    m = trimesh.creation.icosphere(subdivisions=7)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    ref, ok = normals.vertex_normals(v, f)
+    for s in (2.0 ** 300, 2.0 ** -300):
+        n, ok2 = normals.vertex_normals(v * s, f)
+        assert np.array_equal(n, ref) and ok2.all()
+        assert not V._WORKSPACE._bufs.any()
+        with V._WORKSPACE._lock:  # fresh buffers: summed again from zero
+            n, ok2 = normals.vertex_normals(v * s, f)
+        assert np.array_equal(n, ref) and ok2.all()
