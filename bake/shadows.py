@@ -69,7 +69,13 @@ With the Embree 4 backend the sort uses a finer grid (up to 64^3, at least two
 vertices a cell on average), only vertices that face the
 light enter it (a mask made in vertex order with the set-up's own tests), and it
 runs in vertex ranges on the thread pool (any number of ranges gives the same
-array).
+array). The coherence test looks at about 4096 pairs of consecutive vertices, and
+a kept vertex order is used as it is, never copied into an index array.
+
+The pass is cut into 64 chunks that the calling thread and ``threads - 1`` pool
+threads take one after another as each finishes one (``_share_out``): no thread
+waits to be woken while another works, and the caller, which also reports the
+progress, does not sit idle.
 
 Backends (``ShadowScene(backend=...)``, default ``$VBAKE_SHADOW_BACKEND`` or
 ``"auto"``):
@@ -138,6 +144,7 @@ _RAYS_PER_CHUNK = 65536           # at most this many rays set up per chunk
 _MIN_RAYS_PER_CHUNK = 8192        # at least (unless the pass is smaller)
 _MIN_RAYS_THREADED = 65536        # smaller passes run on the calling thread
 _ORDER_BITS = 4                   # trace order: cells of a 16^3 grid, in Morton order
+_COHERENT_PAIRS = 4096            # pairs of consecutive vertices the coherence test looks at
 _MIN_CHUNKS = 64                  # chunks per pass (load balance, progress)
 
 
@@ -150,7 +157,8 @@ def _setup_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
     """Rays for vertices ``order[a:b]``. Returns (vertices with rays, rays).
 
     P, Nrm : (n, 3) float64 world points and unit normals.
-    order : (m,) int64 vertex indices, in the order to trace them.
+    order : (m,) int64 vertex indices, in the order to trace them; empty for the
+        vertex order itself (vertices ``a:b``).
     lw : (3,) world light vector (``l`` for directional, position otherwise).
     tn : (3,) the light's position in the normalised scene.
     out_o, out_d : (cap * samples, 3) float32; out_v : (cap,) int64.
@@ -170,8 +178,9 @@ def _setup_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
     fs = np.float32(ORIGIN_FLOAT_SCALE)    # Wächter & Binder's float_scale
     small = np.float32(ORIGIN_THRESHOLD)   # their origin()
     ks = ORIGIN_INT_SCALE                  # their int_scale
+    ident = order.shape[0] == 0
     for j in range(a, b):
-        i = order[j]
+        i = j if ident else order[j]
         nx = Nrm[i, 0]
         ny = Nrm[i, 1]
         nz = Nrm[i, 2]
@@ -326,8 +335,8 @@ def _order_py(P, need, use_need, centre, scale, bits, spread):
     """The vertices to consider (all, or those in ``need``) in the order to trace them.
 
     Each vertex has the Morton code of its cell in a ``2**bits`` grid over the
-    normalised scene. If consecutive vertices mostly share a cell (judged on every
-    8th pair: the vertex order is already coherent) the order is kept; otherwise
+    normalised scene. If consecutive vertices mostly share a cell (``_coherent_py``:
+    the vertex order is already coherent) the order is kept; otherwise
     the vertices are sorted by cell with a stable counting sort (vertex order
     within a cell). Either way rays from nearby vertices run one after another and
     on the same thread, which keeps Embree's caches warm.
@@ -338,14 +347,7 @@ def _order_py(P, need, use_need, centre, scale, bits, spread):
     ncell = 1 << (3 * bits)
     half = 0.5 * side
     cx, cy, cz = centre[0], centre[1], centre[2]
-    pairs = 0
-    changes = 0
-    for i in range(0, n - 1, 8):
-        pairs += 1
-        if _cell_code(P, i, cx, cy, cz, scale, half, side, spread) != \
-                _cell_code(P, i + 1, cx, cy, cz, scale, half, side, spread):
-            changes += 1
-    if changes * 16 <= pairs:           # coherent already: keep the vertex order
+    if _coherent(P, centre, scale, bits, spread):   # coherent already: keep the vertex order
         m = 0
         for i in range(n):
             if not use_need or need[i]:
@@ -406,8 +408,9 @@ def _kernels():
     if _K is None:
         import numba as nb
 
-        global _cell_code  # compiled first: _order_py calls it by this global name
+        global _cell_code, _coherent  # compiled first: called by these global names
         _cell_code = nb.njit(cache=True, nogil=True)(_cell_code_py)
+        _coherent = nb.njit(cache=True, nogil=True)(_coherent_py)
         setup = nb.njit(cache=True, nogil=True)(_setup_py)
         reduce = nb.njit(cache=True, nogil=True)(_reduce_py)
         order = nb.njit(cache=True, nogil=True)(_order_py)
@@ -635,19 +638,29 @@ def _sort_bits(n: int) -> int:
 
 
 def _coherent_py(P, centre, scale, bits, spread):
-    """``_order_py``'s test: do consecutive vertices mostly share a grid cell?"""
+    """Do consecutive vertices mostly share a cell of the ``2**bits`` grid?
+
+    Judged on pairs ``(i, i + 1)`` spread evenly over the mesh: every 8th, or about
+    :data:`_COHERENT_PAIRS` of them on a big mesh (the fraction that changes cell is
+    what matters, and a few thousand pairs estimate it to a percent). Coherent: at
+    most one pair in 16 changes cell.
+    """
     n = P.shape[0]
     side = 1 << bits
     half = 0.5 * side
     cx, cy, cz = centre[0], centre[1], centre[2]
+    step = max(8, (n - 1) // _COHERENT_PAIRS)
     pairs = 0
     changes = 0
-    for i in range(0, n - 1, 8):
+    for i in range(0, n - 1, step):
         pairs += 1
         if _cell_code(P, i, cx, cy, cz, scale, half, side, spread) != \
                 _cell_code(P, i + 1, cx, cy, cz, scale, half, side, spread):
             changes += 1
     return changes * 16 <= pairs
+
+
+_coherent = _coherent_py
 
 
 def _scatter_py(code, a, b, start, order):
@@ -873,7 +886,7 @@ def _kernels_direct():
                nb.njit(cache=True, nogil=True)(_lit_py),
                nb.njit(cache=True, nogil=True)(_codes_py),
                nb.njit(cache=True, nogil=True)(_scatter_py),
-               nb.njit(cache=True, nogil=True)(_coherent_py),
+               _coherent,
                nb.njit(cache=True, nogil=True)(_offsets_py))
     return _KD
 
@@ -1072,8 +1085,8 @@ def shadow_rays(scene: ShadowScene, points, normals, light, *, need=None,
     setup, _, order_k = _kernels()
     kind, lw, tn, axis, cos_cut, radius, S = _light_params(scene, light)
     if order == "trace" and scene._rtc is not None:
-        kind0, lw0 = _light_params(scene, light)[:2]
-        idx = _trace_order(P, N, nd, use, kind0, lw0, scene.centre, scene.scale, 1)[0]
+        idx, m = _trace_order(P, N, nd, use, kind, lw, scene.centre, scene.scale, 1)[:2]
+        idx = idx if len(idx) == m else np.arange(m, dtype=np.int64)
     elif order == "trace":
         idx = order_k(P, nd, use, scene.centre, scene.scale, _ORDER_BITS, _SPREAD)
     elif order == "vertex":
@@ -1122,6 +1135,53 @@ def _pool(nthreads: int):
         return ex
 
 
+def _share_out(work, items, nthreads: int, report) -> list:
+    """``[work(x) for x in items]`` on ``nthreads`` threads: the calling one and
+    ``nthreads - 1`` of the pool, each taking the next item as it finishes one (no
+    thread waits to be woken while another works, and the caller does not idle).
+
+    ``report(done_results)`` is called from the calling thread after each item it
+    finishes, with the results finished so far. The first exception is raised
+    once every thread has stopped (they take no new item after it).
+    """
+    import threading
+
+    lock = threading.Lock()
+    state = {"next": 0, "stop": False}
+    out = [None] * len(items)
+
+    def take():
+        with lock:
+            k = state["next"]
+            if state["stop"] or k >= len(items):
+                return -1
+            state["next"] = k + 1
+            return k
+
+    def loop():
+        try:
+            while (k := take()) >= 0:
+                out[k] = work(items[k])
+        except BaseException:
+            state["stop"] = True
+            raise
+
+    helpers = [_pool(nthreads - 1).submit(loop) for _ in range(nthreads - 1)]
+    try:
+        while (k := take()) >= 0:
+            out[k] = work(items[k])
+            report([r for r in out if r is not None])
+    except BaseException:
+        state["stop"] = True
+        raise
+    finally:
+        for h in helpers:
+            h.exception()              # wait for each, whatever happened here
+    for h in helpers:
+        h.result()                     # raise a helper's exception, if any
+    return out
+
+
 def _buffers(rays: int, verts: int):
     """Per-thread ray buffers, reused from chunk to chunk (no fresh pages per chunk)."""
     global _TLS
@@ -1137,8 +1197,9 @@ def _buffers(rays: int, verts: int):
 
 
 def _trace_order(P, N, nd, use, kind, lw, centre, scale, nranges: int):
-    """The vertices to trace, in trace order, the number considered, and whether
-    the vertex order was kept (coherent).
+    """The vertices to trace, in trace order, how many, the number considered, and
+    whether the vertex order was kept (coherent). The order is empty when it is the
+    vertex order itself (all vertices, no ``need``).
 
     If ``_order_py``'s test finds the vertex order coherent, the vertices considered,
     in vertex order (``_setup_py`` skips those that do not face the light), as
@@ -1152,8 +1213,10 @@ def _trace_order(P, N, nd, use, kind, lw, centre, scale, nranges: int):
     _, _, _, codes_k, scatter_k, coherent_k, offsets_k = _kernels_direct()
     n = len(P)
     if coherent_k(P, centre, scale, _ORDER_BITS, _SPREAD):
-        order = np.flatnonzero(nd) if use else np.arange(n, dtype=np.int64)
-        return order.astype(np.int64, copy=False), len(order), True
+        if not use:
+            return np.zeros(0, np.int64), n, n, True
+        order = np.flatnonzero(nd).astype(np.int64, copy=False)
+        return order, len(order), len(order), True
     bits = _sort_bits(n)
     spread = _spread_bits(bits)
     ncell = 1 << (3 * bits)
@@ -1175,13 +1238,13 @@ def _trace_order(P, N, nd, use, kind, lw, centre, scale, nranges: int):
         scatter_k(code, a, b, start[r], order)
 
     runner = (lambda f: [f(r) for r in range(R)]) if R == 1 else \
-        (lambda f: list(_pool(R).map(f, range(R))))
+        (lambda f: _share_out(f, list(range(R)), R, lambda _: None))
     runner(phase1)
     m_all = int(chk.sum())
     start = np.empty_like(count)
     order = np.empty(offsets_k(count, start), np.int64)
     runner(phase2)
-    return order, m_all, False
+    return order, len(order), m_all, False
 
 
 def _direct_buffers(rays: int, verts: int):
@@ -1258,12 +1321,12 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         # only the vertices that face the light go into the trace order (a mask made in
         # vertex order, with the set-up's own test): the same subsequence of it
         passk = _kernels_direct()[0]
-        order, m_all, kept = _trace_order(P, N, nd, use, kind, lw, scene.centre, scene.scale,
-                                          nthreads if n >= _MIN_RAYS_THREADED else 1)
+        order, m_tr, m_all, kept = _trace_order(P, N, nd, use, kind, lw, scene.centre, scene.scale,
+                                                nthreads if n >= _MIN_RAYS_THREADED else 1)
     else:
         order = order_k(P, nd, use, scene.centre, scene.scale, _ORDER_BITS, _SPREAD)
-        m_all = len(order)
-    m_tr = len(order)                  # vertices in the trace order (<= m_all)
+        m_tr = m_all = len(order)
+    # m_tr: vertices in the trace order (<= m_all; ``order`` is empty for the vertex order)
     lo = max(64, _MIN_RAYS_PER_CHUNK // S)
     hi = max(lo, _RAYS_PER_CHUNK // S)
     per = max(1, min(max(-(-m_tr // _MIN_CHUNKS), lo), hi))   # vertices per chunk
@@ -1312,8 +1375,11 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
 
     if rtc is not None:
         work = work_direct   # noqa: F811
+    last = [-1]
+
     def report(done):                  # progress in vertices considered (m_all in all)
-        if progress is not None:
+        if progress is not None and done != last[0]:
+            last[0] = done
             progress(done if m_tr == m_all else done * m_all // m_tr, m_all)
 
     done = 0
@@ -1327,15 +1393,8 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
             done += r[0]
             report(done)
     else:
-        from concurrent.futures import as_completed
-
-        results = []
-        futs = [_pool(nthreads).submit(work, ab) for ab in bounds]
-        for f in as_completed(futs):
-            r = f.result()
-            results.append(r)
-            done += r[0]
-            report(done)
+        results = _share_out(work, bounds, nthreads, lambda rs: report(sum(r[0] for r in rs)))
+        report(m_tr)                   # the helpers' last items
     if m_tr == 0 and m_all > 0 and progress is not None:
         progress(m_all, m_all)
     info["vertices"] = int(sum(r[1] for r in results))

@@ -110,10 +110,13 @@ def _median_runs(fns: dict, reps: int):
     CPU seconds (all threads of this process) are the work a pass costs, which other
     jobs on a shared machine disturb less than the wall time.
     """
+    from benchmarks import round_orders
+
     times = {k: [] for k in fns}
     cpu = {k: [] for k in fns}
-    for _ in range(reps):
-        for k, f in fns.items():       # interleaved: one of each per round
+    for order in round_orders(fns, reps):
+        for k in order:                # interleaved: one of each per round, shuffled
+            f = fns[k]
             c = time.process_time()
             t = time.perf_counter()
             f()

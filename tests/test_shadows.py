@@ -764,5 +764,42 @@ def test_parallel_trace_order_is_the_serial_one(coherent):
                                S._spread_bits(bits))
                 assert 0 < len(want) < m and bits == 5
             for R in (1, 2, 3, 7):
-                got, m2, kept = S._trace_order(P, N, nd, use, kind, lw, scene.centre, scene.scale, R)
-                assert m2 == m and kept == coherent and np.array_equal(got, want), (R, li)
+                got, m_tr, m2, kept = S._trace_order(P, N, nd, use, kind, lw, scene.centre,
+                                                     scene.scale, R)
+                assert m2 == m and kept == coherent and m_tr == len(want), (R, li)
+                if coherent and not use:
+                    assert len(got) == 0   # the vertex order itself, not materialised
+                else:
+                    assert np.array_equal(got, want), (R, li)
+
+
+def test_share_out_runs_each_item_once_reports_in_order_and_raises():
+    import threading
+
+    import bake.shadows as S
+
+    seen = []
+    lock = threading.Lock()
+
+    def work(x):
+        import time
+
+        time.sleep(0.001)              # long enough for both threads to take items
+        with lock:
+            seen.append((x, threading.get_ident()))
+        return x * x
+
+    reports = []
+    out = S._share_out(work, list(range(50)), 2, lambda rs: reports.append(len(rs)))
+    assert out == [x * x for x in range(50)] and sorted(x for x, _ in seen) == list(range(50))
+    assert len({t for _, t in seen}) == 2          # the caller and one pool thread
+    assert threading.get_ident() in {t for _, t in seen}
+    assert reports == sorted(reports) and len(reports) >= 1 and reports[-1] <= 50
+
+    def bad(x):
+        if x == 7:
+            raise RuntimeError("item 7")
+        return x
+
+    with pytest.raises(RuntimeError, match="item 7"):
+        S._share_out(bad, list(range(40)), 3, lambda rs: None)
