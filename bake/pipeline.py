@@ -501,6 +501,7 @@ def normals_file(mesh_path, out_path, *, weighting: str | None = None, crease_an
                     f"(--fix-winding rewinds them)")
     geo = object_normals(v, f, mode="smooth", weighting=weighting, crease_angle=crease_angle,
                          weld=weld, fix_winding=fix_winding, source=str(mesh_path))
+    nrm.release_workspace()  # the kept sum buffers are not needed to write the file
     n_welded = 0
     if weld:
         n_welded = int(nrm.weld_groups(v)[1]) if len(v) > 1 else 0
