@@ -86,10 +86,15 @@ Backends (``ShadowScene(backend=...)``, default ``$VBAKE_SHADOW_BACKEND`` or
   shared float32 vertices (padded by a row) and uint32 indices, no copies. One
   compiled kernel per chunk (numba, ``nogil``, cached on disk: Embree's entry
   points are called through intrinsics that take their address as an argument)
-  sets up a few hundred rays at a time with ``_setup_py`` (unchanged: the same
-  origins and directions, bit for bit), traces them with ``rtcOccluded16`` /
-  ``rtcOccluded8`` on packets of consecutive rays and reduces them to ``vis``: no
-  ray arrays, no GIL. Consecutive rays start close together (the vertex order
+  makes each vertex's ray with ``_vertex_ray_py`` (the one function every path
+  and backend uses: the same origins and directions, bit for bit), traces them
+  with ``rtcOccluded16`` / ``rtcOccluded8`` on packets of consecutive rays and
+  reduces them to ``vis``: no ray arrays, no GIL. Hard shadows (one ray a
+  vertex, ``_pass1_py``) write each ray straight into the packet and ``vis`` as
+  each packet returns; sphere lights (``_pass_py``) set up a few hundred rays at
+  a time with ``_setup_py`` first. Writing straight into the packet made the
+  whole pass 1.4-1.5 times faster on the sphere over a plane, where the set-up
+  had been a third of the work. Consecutive rays start close together (the vertex order
   kept, or sorted by the cells of a 64^3 grid; a sphere light's rays share an
   origin), so packets of 16 (with AVX-512, else 8) with Embree's
   ``RTC_RAY_QUERY_FLAG_COHERENT`` - measured the fastest: 15-40% faster than
@@ -152,6 +157,74 @@ _MIN_CHUNKS = 64                  # chunks per pass (load balance, progress)
 # Plain Python here; compiled with numba on first use (numba is imported lazily
 # so that ``import bake.shadows`` stays cheap).
 
+def _vertex_ray_py(P, Nrm, i, kind, lx, ly, lz, tx, ty, tz, ax, ay, az, cos_cut, cc2,
+                   pm_light, cx, cy, cz, scale):
+    """The ray of vertex ``i`` to the light, or none: ``(ok, o0, o1, o2, w0, w1, w2)``.
+
+    ``ok`` is False (no ray: ``vis`` stays 1) for a zero or non-finite normal, a
+    vertex facing away from the light, at the light, or outside a spot's cone.
+    ``o`` is the float32 origin in the normalised scene; ``w`` (float64) the
+    direction: ``l`` for a directional light, else the light's normalised
+    position minus ``o``. Every pass and backend makes its rays with this.
+    """
+    nx = Nrm[i, 0]
+    ny = Nrm[i, 1]
+    nz = Nrm[i, 2]
+    nn = nx * nx + ny * ny + nz * nz
+    z32 = np.float32(0.0)
+    if not (nn > 0.25 and nn < 4.0):   # zero or non-finite normal (they are unit or 0)
+        return False, z32, z32, z32, 0.0, 0.0, 0.0
+    px = P[i, 0]
+    py = P[i, 1]
+    pz = P[i, 2]
+    # the tests bake.lights makes (facing: the sign of dot(n, l) is that of dot(n, d))
+    if kind == 0:
+        if not (nx * lx + ny * ly + nz * lz > 0.0):
+            return False, z32, z32, z32, 0.0, 0.0, 0.0      # facing away
+    else:
+        dx = lx - px
+        dy = ly - py
+        dz = lz - pz
+        if not (nx * dx + ny * dy + nz * dz > 0.0):
+            return False, z32, z32, z32, 0.0, 0.0, 0.0      # facing away
+        d2 = dx * dx + dy * dy + dz * dz
+        pm = max(max(abs(px), max(abs(py), abs(pz))), pm_light) * (8.0 * 2.220446049250313e-16)
+        if not (d2 > pm * pm):
+            return False, z32, z32, z32, 0.0, 0.0, 0.0      # at the light
+        if kind == 2:
+            # c = dot(-l, axis) >= cos_cut with l = d / |d|, without the division
+            c = -(dx * ax + dy * ay + dz * az)
+            if cos_cut >= 0.0:
+                if not (c >= 0.0 and c * c >= cc2 * d2):
+                    return False, z32, z32, z32, 0.0, 0.0, 0.0  # outside the cone
+            elif not (c >= 0.0 or c * c <= cc2 * d2):
+                return False, z32, z32, z32, 0.0, 0.0, 0.0
+    # origin: the float32 normalised vertex moved by integer ULPs along n
+    # (Wächter & Binder 2019: int_scale 256, float_scale 1/65536, origin 1/32)
+    o0 = _offset(np.float32((px - cx) * scale), nx)
+    o1 = _offset(np.float32((py - cy) * scale), ny)
+    o2 = _offset(np.float32((pz - cz) * scale), nz)
+    if kind == 0:
+        return True, o0, o1, o2, lx, ly, lz
+    # to the light (the ray's tfar, 1 - STOP, stops it just short)
+    return True, o0, o1, o2, tx - np.float64(o0), ty - np.float64(o1), tz - np.float64(o2)
+
+
+def _offset_py(o, n):
+    """Wächter & Binder's offset of one float32 coordinate ``o`` along the normal's ``n``:
+    ``n / 65536`` near zero (``|o| < 1/32``), else ``int(256 n)`` ULPs away from or
+    towards zero (the integer steps the float's bits take)."""
+    if abs(o) < np.float32(ORIGIN_THRESHOLD):
+        return o + np.float32(n) * np.float32(ORIGIN_FLOAT_SCALE)
+    b = o.view(np.int32)
+    of = np.int32(ORIGIN_INT_SCALE * n)
+    return np.int32(b - of if o < 0 else b + of).view(np.float32)
+
+
+_offset = _offset_py
+_vertex_ray = _vertex_ray_py
+
+
 def _setup_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
               centre, scale, seed, out_o, out_d, out_v):
     """Rays for vertices ``order[a:b]``. Returns (vertices with rays, rays).
@@ -170,87 +243,19 @@ def _setup_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
     ax, ay, az = axis[0], axis[1], axis[2]
     cx, cy, cz = centre[0], centre[1], centre[2]
     pm_light = max(abs(lx), max(abs(ly), abs(lz)))
-    at_light = 8.0 * 2.220446049250313e-16
     cc2 = cos_cut * cos_cut
     inv_s = 1.0 / samples
     golden = 0.6180339887498949
     two_pi = 2.0 * math.pi
-    fs = np.float32(ORIGIN_FLOAT_SCALE)    # Wächter & Binder's float_scale
-    small = np.float32(ORIGIN_THRESHOLD)   # their origin()
-    ks = ORIGIN_INT_SCALE                  # their int_scale
     ident = order.shape[0] == 0
     for j in range(a, b):
         i = j if ident else order[j]
-        nx = Nrm[i, 0]
-        ny = Nrm[i, 1]
-        nz = Nrm[i, 2]
-        nn = nx * nx + ny * ny + nz * nz
-        if not (nn > 0.25 and nn < 4.0):   # zero or non-finite normal (they are unit or 0)
+        ok, o0, o1, o2, wx, wy, wz = _vertex_ray(P, Nrm, i, kind, lx, ly, lz, tx, ty, tz,
+                                                 ax, ay, az, cos_cut, cc2, pm_light,
+                                                 cx, cy, cz, scale)
+        if not ok:
             continue
-        px = P[i, 0]
-        py = P[i, 1]
-        pz = P[i, 2]
-        # the tests bake.lights makes (facing: the sign of dot(n, l) is that of dot(n, d))
-        if kind == 0:
-            if not (nx * lx + ny * ly + nz * lz > 0.0):
-                continue                       # facing away
-        else:
-            dx = lx - px
-            dy = ly - py
-            dz = lz - pz
-            if not (nx * dx + ny * dy + nz * dz > 0.0):
-                continue                       # facing away
-            d2 = dx * dx + dy * dy + dz * dz
-            pm = max(max(abs(px), max(abs(py), abs(pz))), pm_light) * at_light
-            if not (d2 > pm * pm):
-                continue                       # at the light
-            if kind == 2:
-                # c = dot(-l, axis) >= cos_cut with l = d / |d|, without the division
-                c = -(dx * ax + dy * ay + dz * az)
-                if cos_cut >= 0.0:
-                    if not (c >= 0.0 and c * c >= cc2 * d2):
-                        continue               # outside the cone
-                elif not (c >= 0.0 or c * c <= cc2 * d2):
-                    continue
-        # origin: the float32 normalised vertex moved by integer ULPs along n
-        # (Wächter & Binder 2019: int_scale 256, float_scale 1/65536, origin 1/32)
-        o0 = np.float32((px - cx) * scale)
-        o1 = np.float32((py - cy) * scale)
-        o2 = np.float32((pz - cz) * scale)
-        if abs(o0) < small:
-            o0 = o0 + np.float32(nx) * fs
-        else:
-            b0 = o0.view(np.int32)
-            of = np.int32(ks * nx)
-            o0 = np.int32(b0 - of if o0 < 0 else b0 + of).view(np.float32)
-        if abs(o1) < small:
-            o1 = o1 + np.float32(ny) * fs
-        else:
-            b1 = o1.view(np.int32)
-            of = np.int32(ks * ny)
-            o1 = np.int32(b1 - of if o1 < 0 else b1 + of).view(np.float32)
-        if abs(o2) < small:
-            o2 = o2 + np.float32(nz) * fs
-        else:
-            b2 = o2.view(np.int32)
-            of = np.int32(ks * nz)
-            o2 = np.int32(b2 - of if o2 < 0 else b2 + of).view(np.float32)
-        if kind == 0:
-            out_o[kr, 0] = o0
-            out_o[kr, 1] = o1
-            out_o[kr, 2] = o2
-            out_d[kr, 0] = lx
-            out_d[kr, 1] = ly
-            out_d[kr, 2] = lz
-            out_v[kv] = i
-            kv += 1
-            kr += 1
-            continue
-        # to the light (the ray's tfar, 1 - STOP, stops it just short)
-        wx = tx - np.float64(o0)
-        wy = ty - np.float64(o1)
-        wz = tz - np.float64(o2)
-        if samples == 1:
+        if kind == 0 or samples == 1:
             out_o[kr, 0] = o0
             out_o[kr, 1] = o1
             out_o[kr, 2] = o2
@@ -408,9 +413,11 @@ def _kernels():
     if _K is None:
         import numba as nb
 
-        global _cell_code, _coherent  # compiled first: called by these global names
-        _cell_code = nb.njit(cache=True, nogil=True)(_cell_code_py)
+        global _cell_code, _coherent, _offset, _vertex_ray  # compiled first: called by
+        _cell_code = nb.njit(cache=True, nogil=True)(_cell_code_py)      # these global names
         _coherent = nb.njit(cache=True, nogil=True)(_coherent_py)
+        _offset = nb.njit(cache=True, nogil=True, inline="always")(_offset_py)
+        _vertex_ray = nb.njit(cache=True, nogil=True, inline="always")(_vertex_ray_py)
         setup = nb.njit(cache=True, nogil=True)(_setup_py)
         reduce = nb.njit(cache=True, nogil=True)(_reduce_py)
         order = nb.njit(cache=True, nogil=True)(_order_py)
@@ -420,9 +427,10 @@ def _kernels():
 
 # --------------------------------------------------------------------------- Embree 4, direct
 # The pass calls Embree 4 itself (the library embreex bundles, loaded with ctypes)
-# from one compiled kernel per chunk: set-up (``_setup_py``, unchanged, into small
-# L1-sized buffers), ``rtcOccluded1`` (or ``rtcOccluded8`` on packets) and the
-# reduction to ``vis``, with the GIL released throughout. The Embree entry points
+# from one compiled kernel per chunk: set-up (``_vertex_ray_py``, straight into the
+# packet for hard shadows, or ``_setup_py`` into small L1-sized buffers for sphere
+# lights), ``rtcOccluded1`` (or ``rtcOccluded<N>`` on packets) and the reduction to
+# ``vis``, with the GIL released throughout. The Embree entry points
 # are called through numba intrinsics that take the function's address as an
 # integer argument, so the kernel holds no run-time constant and numba caches it
 # on disk like the others.
@@ -547,6 +555,81 @@ def _pass_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
         tot_r += kr
         j0 = j1
     return tot_v, tot_r
+
+
+def _pass1_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, centre, scale,
+              fn1, fnw, scn, tfar, width, ray, rayu, valid, lanev, qargs, vis):
+    """Hard shadows (one ray a vertex): ``_pass_py`` with the set-up writing each ray
+    straight into the packet (``_vertex_ray``: the same rays, bit for bit) and
+    ``vis`` written as each packet returns; no set-up buffers, no copy.
+
+    lanev : (width,) int64 scratch, the vertex of each lane. Returns (vertices, rays).
+    """
+    W = width
+    if ray.shape[0] < 12 * W or rayu.shape[0] < ray.shape[0] or valid.shape[0] < W or \
+            lanev.shape[0] < W:
+        return -1, -1                  # scratch too small (never, from visibility)
+    for q in range(W):                 # as _pass_py: the fields a query leaves alone
+        ray[q] = 0.0
+        ray[W + q] = 0.0
+        ray[2 * W + q] = 0.0
+        ray[3 * W + q] = 0.0
+        ray[4 * W + q] = 0.0
+        ray[5 * W + q] = 0.0
+        ray[6 * W + q] = 1.0
+        ray[7 * W + q] = 0.0
+        ray[8 * W + q] = tfar
+        rayu[9 * W + q] = np.uint32(0xFFFFFFFF)
+        rayu[10 * W + q] = np.uint32(0)
+        rayu[11 * W + q] = np.uint32(0)
+        valid[q] = -1
+    lx, ly, lz = lw[0], lw[1], lw[2]
+    tx, ty, tz = tn[0], tn[1], tn[2]
+    ax, ay, az = axis[0], axis[1], axis[2]
+    cx, cy, cz = centre[0], centre[1], centre[2]
+    pm_light = max(abs(lx), max(abs(ly), abs(lz)))
+    cc2 = cos_cut * cos_cut
+    ident = order.shape[0] == 0
+    tot = 0
+    q = 0
+    j = a
+    while True:
+        full = False
+        if j < b:
+            i = j if ident else order[j]
+            j += 1
+            ok, o0, o1, o2, wx, wy, wz = _vertex_ray(P, Nrm, i, kind, lx, ly, lz, tx, ty, tz,
+                                                     ax, ay, az, cos_cut, cc2, pm_light,
+                                                     cx, cy, cz, scale)
+            if not ok:
+                continue
+            ray[q] = o0
+            ray[W + q] = o1
+            ray[2 * W + q] = o2
+            ray[4 * W + q] = wx
+            ray[5 * W + q] = wy
+            ray[6 * W + q] = wz
+            ray[8 * W + q] = tfar
+            lanev[q] = i
+            q += 1
+            full = q == W
+        elif q == 0:
+            break
+        else:                          # the last, partial packet: the rest of the lanes off
+            for r in range(q, W):
+                valid[r] = 0
+            full = True
+        if not full:
+            continue
+        if W == 1:
+            _rtc_occ1(fn1, scn, ray, qargs)
+        else:
+            _rtc_occw(fnw, valid, scn, ray, qargs)
+        for r in range(q):
+            vis[lanev[r]] = np.float32(0.0) if ray[8 * W + r] < 0.0 else np.float32(1.0)
+        tot += q
+        q = 0
+    return tot, tot
 
 
 def _lit_py(P, Nrm, need, use_need, kind, lw, lit):
@@ -887,7 +970,8 @@ def _kernels_direct():
                nb.njit(cache=True, nogil=True)(_codes_py),
                nb.njit(cache=True, nogil=True)(_scatter_py),
                _coherent,
-               nb.njit(cache=True, nogil=True)(_offsets_py))
+               nb.njit(cache=True, nogil=True)(_offsets_py),
+               nb.njit(cache=True, nogil=True)(_pass1_py))
     return _KD
 
 
@@ -1210,7 +1294,7 @@ def _trace_order(P, N, nd, use, kind, lw, centre, scale, nranges: int):
     same array). The finer cells make runs of consecutive rays coherent enough for
     packets (measured on trimesh's icosphere: 10% faster tracing than 16^3 cells).
     """
-    _, _, _, codes_k, scatter_k, coherent_k, offsets_k = _kernels_direct()
+    codes_k, scatter_k, coherent_k, offsets_k = _kernels_direct()[3:7]
     n = len(P)
     if coherent_k(P, centre, scale, _ORDER_BITS, _SPREAD):
         if not use:
@@ -1349,9 +1433,18 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         tf = np.float32(np.inf if kind == _KIND_DIRECTIONAL else TFAR)
         sub = max(1, _SUB_RAYS // S)
 
+        pass1 = _kernels_direct()[7]
+
         def work_direct(ab):
             a, b = ab
             o, d, vi, occ, ray, valid = _direct_buffers(sub * S, sub)
+            if S == 1:                 # hard shadows: set up straight into the packet
+                kv, kr = pass1(P, N, order, a, b, kind, lw, tn, axis, cos_cut, centre, sc,
+                               rtc.fn_occ1, fnw, rtc.scene, tf, width, ray, ray.view(np.uint32),
+                               valid, vi, qargs, vis)
+                if kv < 0:
+                    raise RuntimeError("shadows: scratch buffers too small")
+                return b - a, kv, kr
             # exact sizes: the kernel sets up len(vi) vertices (len(vi) * S rays) at a time
             o, d, vi, occ = o[:sub * S], d[:sub * S], vi[:sub], occ[:sub * S]
             kv, kr = passk(P, N, order, a, b, kind, lw, tn, axis, cos_cut, radius, S,
