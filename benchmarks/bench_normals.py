@@ -530,23 +530,27 @@ def bench_profile(quick=False, rounds=None):
     try:
         two = len(f) >= V.SPLIT_FACES
         n = len(v)
-        _, _, boundary, _, _, _, _ = V._sums(v, f, mode, np.zeros((n, 5)),
-                                             np.zeros((n if two else 0, 5)), False)
+        def fresh():
+            mine, theirs = V._Sums.zeros(n, 2)
+            return mine, (theirs if two else theirs.none()), False
+
+        _, _, boundary, _, _, _, _ = V._sums(v, f, mode, *fresh())
         members = np.flatnonzero(boundary)
 
         def sums_fresh():
-            V._sums(v, f, mode, np.zeros((n, 5)), np.zeros((n if two else 0, 5)), False)
+            V._sums(v, f, mode, *fresh())
 
         def sums_kept():
-            with V._WORKSPACE.borrow(n, two) as (acc, other, clear):
-                V._sums(v, f, mode, acc, other, clear)
-                acc[members] = 0.0
+            with V._WORKSPACE.borrow(n, two) as (mine, theirs, clear):
+                V._sums(v, f, mode, mine, theirs, clear)
+                mine.acc[members] = 0.0
+                mine.hs[members] = 0
 
         def weld():
             if len(members) > 1:
                 g, k = V.weld_groups(v[members], V.DEFAULT_WELD_TOLERANCE, scale_from=v)
                 if k:
-                    K.pool_groups(np.zeros((n, 5)), members, g)
+                    K.pool_groups(np.zeros((n, 4)), members, g)
 
         def cold():
             V._WORKSPACE.release()
@@ -563,7 +567,7 @@ def bench_profile(quick=False, rounds=None):
         med, _ = _interleaved(stages, rounds)
     except Exception as exc:  # pragma: no cover
         return {"error": f"{type(exc).__name__}: {exc}"}
-    return {"n_boundary": int(len(members)), "accumulator_mb": (2 if two else 1) * n * 5 * 8 / 1e6,
+    return {"n_boundary": int(len(members)), "accumulator_mb": (2 if two else 1) * n * 36 / 1e6,
             "rows": [{"stage": k, "median_ms": 1e3 * t} for k, t in med.items()]}
 
 

@@ -63,13 +63,13 @@ def _corner_weights(ax, ay, az, bx, by, bz, cx, cy, cz, mode):
 
 @nb.njit(cache=True, inline="always")
 def _link_hash(i):
-    """A 31-bit hash of a vertex index, exact in float64 (so sums of +-h are exact)."""
+    """A 32-bit hash of a vertex index; sums of +-h are kept modulo 2**32 (uint32)."""
     x = np.uint64(i) * np.uint64(0x9E3779B97F4A7C15)
-    return np.float64(x >> np.uint64(33))
+    return x >> np.uint64(32)
 
 
 @nb.njit(cache=True, nogil=True)
-def accumulate_range(vertices, faces, mode, start, stop, acc, block, stride):
+def accumulate_range(vertices, faces, mode, start, stop, acc, hs, block, stride):
     """Sum every corner's contribution into its vertex.
 
     Besides the weighted normal and the weight, each corner adds
@@ -77,8 +77,8 @@ def accumulate_range(vertices, faces, mode, start, stop, acc, block, stride):
     vertex whose faces close into a fan every neighbour comes once as "next" and
     once as "prev", so the sum is exactly zero; at a boundary (an unwelded seam, a
     hole) it is not. Only such boundary vertices can have a twin at the same
-    position, so welding looks only at them. The sums are exact integers, so the
-    test needs no tolerance and works at any scale.
+    position, so welding looks only at them. The sums are exact integers (modulo
+    2**32), so the test needs no tolerance and works at any scale.
 
     Parameters
     ----------
@@ -89,8 +89,11 @@ def accumulate_range(vertices, faces, mode, start, stop, acc, block, stride):
         Weighting code.
     start, stop : int
         The faces to add lie in ``faces[start:stop]``.
-    acc : (n, 5) float64
-        Added to in place: weighted normal sum (3), weight sum, link-hash sum.
+    acc : (n, 4) float64
+        Added to in place: weighted normal sum (3), weight sum. 32-byte rows: with
+        the buffer 64-byte aligned each corner's update touches one cache line.
+    hs : (n,) uint32
+        Added to in place: the link-hash sum, modulo 2**32.
     block, stride : int
         The blocks ``faces[b : b + block]`` for ``b = start, start + stride, ...``
         (``block == stride`` for all of them, in order). Two threads given the
@@ -110,7 +113,7 @@ def accumulate_range(vertices, faces, mode, start, stop, acc, block, stride):
             if i0 < 0 or i1 < 0 or i2 < 0 or i0 >= n or i1 >= n or i2 >= n:
                 return nd, f
             h0 = _link_hash(i0); h1 = _link_hash(i1); h2 = _link_hash(i2)  # noqa: E702
-            acc[i0, 4] += h1 - h2; acc[i1, 4] += h2 - h0; acc[i2, 4] += h0 - h1  # noqa: E702
+            hs[i0] += h1 - h2; hs[i1] += h2 - h0; hs[i2] += h0 - h1  # noqa: E702 (wraps)
             ax = vertices[i0, 0]; ay = vertices[i0, 1]; az = vertices[i0, 2]  # noqa: E702
             e01x = vertices[i1, 0] - ax; e01y = vertices[i1, 1] - ay; e01z = vertices[i1, 2] - az  # noqa: E702
             e02x = vertices[i2, 0] - ax; e02y = vertices[i2, 1] - ay; e02z = vertices[i2, 2] - az  # noqa: E702
@@ -176,15 +179,17 @@ def _normalise_into(x, y, z, w, i, out, valid, tol):
 
 
 @nb.njit(cache=True, nogil=True)
-def finish_range(acc, other, vertices, cancel_factor, start, stop, out, valid, boundary, clear):
+def finish_range(acc, hs, other, hso, vertices, cancel_factor, start, stop, out, valid,
+                 boundary, clear):
     """Normalise rows ``start:stop`` into preallocated arrays, without the GIL.
 
-    In the same pass ``other`` (a second set of sums, or an empty array) is added
-    in, boundary vertices are found, and the vertices are checked and measured.
-    With ``other``, the summed row is written back to ``acc`` at boundary vertices,
-    the only rows welding reads again. With ``clear``, every other row of ``acc``
-    and every row of ``other`` is set back to zero once read, so that the buffers
-    can be used again without being zeroed.
+    In the same pass ``other``, ``hso`` (a second set of sums, or empty arrays) are
+    added in, boundary vertices are found, and the vertices are checked and
+    measured. With ``other``, the summed row is written back to ``acc`` and ``hs``
+    at boundary vertices, the only rows welding reads again. With ``clear``, every
+    other row of ``acc`` and ``hs`` and every row of ``other`` and ``hso`` is set
+    back to zero once read, so that the buffers can be used again without being
+    zeroed.
 
     Returns
     -------
@@ -206,33 +211,37 @@ def finish_range(acc, other, vertices, cancel_factor, start, stop, out, valid, b
             lo2 = min(lo2, vz); hi2 = max(hi2, vz)  # noqa: E702
         else:
             bad += 1
-        x = acc[i, 0]; y = acc[i, 1]; z = acc[i, 2]; w = acc[i, 3]; h = acc[i, 4]  # noqa: E702
+        x = acc[i, 0]; y = acc[i, 1]; z = acc[i, 2]; w = acc[i, 3]; h = np.uint64(hs[i])  # noqa: E702
         if two:
-            x += other[i, 0]; y += other[i, 1]; z += other[i, 2]  # noqa: E702
-            w += other[i, 3]; h += other[i, 4]  # noqa: E702
-        edge = h != 0.0
+            x += other[i, 0]; y += other[i, 1]; z += other[i, 2]; w += other[i, 3]  # noqa: E702
+            h = (h + np.uint64(hso[i])) & np.uint64(0xFFFFFFFF)
+        edge = h != 0
         boundary[i] = edge
         if two:
             if edge:
-                acc[i, 0] = x; acc[i, 1] = y; acc[i, 2] = z; acc[i, 3] = w; acc[i, 4] = h  # noqa: E702
+                acc[i, 0] = x; acc[i, 1] = y; acc[i, 2] = z; acc[i, 3] = w; hs[i] = h  # noqa: E702
             if clear:
-                for c in range(5):
+                for c in range(4):
                     other[i, c] = 0.0
+                hso[i] = 0
         if clear and not edge:
-            for c in range(5):
+            for c in range(4):
                 acc[i, c] = 0.0
+            hs[i] = 0
         _normalise_into(x, y, z, w, i, out, valid, tol)
     return bad, lo0, lo1, lo2, hi0, hi1, hi2
 
 
 @nb.njit(cache=True)
-def normalise(acc, vertices, cancel_factor):
+def normalise(acc, hs, vertices, cancel_factor):
     """Normalise the sums, flag those with no answer, find boundary vertices.
 
     Parameters
     ----------
-    acc : (n, 5) float64
+    acc : (n, 4) float64
         From :func:`accumulate_range`.
+    hs : (n,) uint32
+        The link-hash sums.
     vertices : (n, 3) float64
         Checked for finiteness in the same pass.
     cancel_factor : float
@@ -253,7 +262,8 @@ def normalise(acc, vertices, cancel_factor):
     out = np.empty((n, 3))
     valid = np.empty(n, np.bool_)
     boundary = np.empty(n, np.bool_)
-    r = finish_range(acc, acc[:0], vertices, cancel_factor, 0, n, out, valid, boundary, False)
+    r = finish_range(acc, hs, acc[:0], hs[:0], vertices, cancel_factor, 0, n, out, valid,
+                     boundary, False)
     return out, valid, boundary, r[0]
 
 

@@ -133,10 +133,10 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     for c in range(3):
         comp_tot[:, c] = np.bincount(comp, weights=contrib[:, c], minlength=len(comp_tot))
     comp_tot[:, 3] = np.bincount(comp, weights=w.reshape(-1), minlength=len(comp_tot))
-    tot = np.zeros((k, 5))
-    tot[corner_new, :4] = comp_tot[comp]
+    tot = np.zeros((k, 4))
+    tot[corner_new] = comp_tot[comp]
     new_vertices = v[vertex_map]
-    nrm, valid, _, _ = K.normalise(tot, new_vertices, CANCEL_FACTOR)
+    nrm, valid, _, _ = K.normalise(tot, np.zeros(k, np.uint32), new_vertices, CANCEL_FACTOR)
     return SplitMesh(new_vertices, corner_new.reshape(m, 3), nrm, valid, vertex_map, n_hard)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 import os
 from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -126,8 +127,37 @@ def _helper_thread():
     return _POOL
 
 
+class _Sums(NamedTuple):
+    """One set of corner sums: ``acc`` (n, 4) float64 (weighted normal, weight) and
+    ``hs`` (n,) uint32 (link hash, modulo 2**32). See :func:`_kernels.accumulate_range`."""
+
+    acc: np.ndarray
+    hs: np.ndarray
+
+    @classmethod
+    def zeros(cls, n: int, k: int = 1):
+        """``k`` zeroed sets for ``n`` vertices, each ``acc`` 64-byte aligned.
+
+        A 64-byte aligned ``acc`` keeps every 32-byte row inside one cache line;
+        numpy's large arrays start 16 bytes into a page, which put half the rows
+        across two lines and cost about 15% of the summing on icosphere(8).
+        """
+        raw = np.zeros(k * n * 32 + 64, np.uint8)
+        off = (-raw.ctypes.data) % 64
+        acc = raw[off:off + k * n * 32].view(np.float64).reshape(k, n, 4)
+        hs = np.zeros((k, n), np.uint32)
+        return [cls(acc[j], hs[j]) for j in range(k)]
+
+    def none(self):
+        """An empty set (no second part)."""
+        return _Sums(self.acc[:0], self.hs[:0])
+
+    def rows(self, n: int):
+        return _Sums(self.acc[:n], self.hs[:n])
+
+
 class _Workspace:
-    """The two ``(n, 5)`` sum buffers of a big mesh, kept zeroed between calls.
+    """The two sets of sums of a big mesh, kept zeroed between calls.
 
     Fresh zeroed memory costs a page fault per page on first touch, which on a
     big mesh is about a third of the whole computation. The finishing pass sets
@@ -139,6 +169,7 @@ class _Workspace:
     """
 
     LIMIT = 512 * 2 ** 20
+    BYTES_PER_VERTEX = 2 * (32 + 4)
 
     def __init__(self):
         import threading
@@ -148,25 +179,31 @@ class _Workspace:
 
     @contextmanager
     def borrow(self, n: int, two: bool):
-        """Yield ``(acc, other, clear)``; with ``clear`` the caller must leave them zero."""
+        """Yield ``(mine, theirs, clear)``, two :class:`_Sums` (``theirs`` empty
+        unless ``two``); with ``clear`` the caller must leave them zero."""
         if not two:
-            acc = np.zeros((n, 5))
-            yield acc, acc[:0], False
+            (mine,) = _Sums.zeros(n)
+            yield mine, mine.none(), False
             return
-        if 2 * n * 5 * 8 > self.LIMIT or not self._lock.acquire(blocking=False):
-            yield np.zeros((n, 5)), np.zeros((n, 5)), False
+        if n * self.BYTES_PER_VERTEX > self.LIMIT or not self._lock.acquire(blocking=False):
+            mine, theirs = _Sums.zeros(n, 2)
+            yield mine, theirs, False
             return
         clean = False
         try:
-            if self._bufs is None or self._bufs.shape[1] < n:
+            if self._bufs is None or len(self._bufs[0].acc) < n:
                 self._bufs = None
-                self._bufs = np.zeros((2, n, 5))
-            yield self._bufs[0, :n], self._bufs[1, :n], True
+                self._bufs = _Sums.zeros(n, 2)
+            yield self._bufs[0].rows(n), self._bufs[1].rows(n), True
             clean = True
         finally:
             if not clean:
                 self._bufs = None
             self._lock.release()
+
+    def is_clean(self) -> bool:
+        """True when no buffers are kept, or the kept ones are all zero (for tests)."""
+        return self._bufs is None or not any(s.acc.any() or s.hs.any() for s in self._bufs)
 
     def release(self):
         """Free the kept buffers (they are made again when next needed)."""
@@ -180,8 +217,8 @@ _WORKSPACE = _Workspace()
 def release_workspace() -> None:
     """Free the buffers :func:`vertex_normals` keeps between calls on big meshes.
 
-    Meshes of :data:`SPLIT_FACES` faces or more are summed in two ``(n, 5)``
-    float64 buffers (80 bytes per vertex) that are kept, zeroed, for the next
+    Meshes of :data:`SPLIT_FACES` faces or more are summed in two sets of
+    buffers (72 bytes per vertex) that are kept, zeroed, for the next
     call, because fresh memory costs a page fault per page. A program done with
     normals can give that memory back; the next call makes the buffers again.
 
@@ -193,11 +230,11 @@ def release_workspace() -> None:
     _WORKSPACE.release()
 
 
-def _sums(v, f, mode, acc, other, clear):
+def _sums(v, f, mode, mine, theirs, clear):
     """Sum and normalise every vertex's corners: the two passes of :func:`vertex_normals`.
 
     A big mesh is summed in two parts, the even and the odd blocks of
-    :data:`SPLIT_BLOCK` faces, the second into ``other``; the finishing pass adds
+    :data:`SPLIT_BLOCK` faces, the second into ``theirs``; the finishing pass adds
     it in as it normalises. Both passes run in two halves on two cores when there
     are two (the kernels release the GIL). The split depends only on the mesh,
     never on the number of threads, so the bits are the same on any machine.
@@ -207,11 +244,11 @@ def _sums(v, f, mode, acc, other, clear):
     v : (n, 3) float64
     f : (m, 3) int32 or int64
     mode : int
-    acc : (n, 5) float64, zero
+    mine : _Sums for n vertices, zero
         Holds the complete sums at boundary vertices afterwards (welding reads them).
-    other : (n, 5) float64, zero; or (0, 5) to sum in one part
+    theirs : _Sums for n vertices, zero; or empty to sum in one part
     clear : bool
-        Set every row of ``acc`` but the boundary ones, and all of ``other``, back to zero.
+        Set every row of ``mine`` but the boundary ones, and all of ``theirs``, back to zero.
 
     Returns
     -------
@@ -228,23 +265,26 @@ def _sums(v, f, mode, acc, other, clear):
     out = np.empty((n, 3))
     valid = np.empty(n, np.bool_)
     boundary = np.empty(n, np.bool_)
-    if len(other) == 0:
-        nd, bad = K.accumulate_range(v, f, mode, 0, m, acc, max(m, 1), max(m, 1))
-        boxes = [K.finish_range(acc, other, v, CANCEL_FACTOR, 0, n, out, valid, boundary, clear)]
+    (a, ha), (o, ho) = mine, theirs
+
+    def finish(start, stop):
+        return K.finish_range(a, ha, o, ho, v, CANCEL_FACTOR, start, stop, out, valid, boundary,
+                              clear)
+    if len(o) == 0:
+        nd, bad = K.accumulate_range(v, f, mode, 0, m, a, ha, max(m, 1), max(m, 1))
+        boxes = [finish(0, n)]
     else:
         b = SPLIT_BLOCK
         if (os.cpu_count() or 1) > 1:
-            job = _helper_thread().submit(K.accumulate_range, v, f, mode, b, m, other, b, 2 * b)
-            nd, bad = K.accumulate_range(v, f, mode, 0, m, acc, b, 2 * b)
+            job = _helper_thread().submit(K.accumulate_range, v, f, mode, b, m, o, ho, b, 2 * b)
+            nd, bad = K.accumulate_range(v, f, mode, 0, m, a, ha, b, 2 * b)
             nd1, bad1 = job.result()
-            job = _helper_thread().submit(K.finish_range, acc, other, v, CANCEL_FACTOR, n // 2, n,
-                                          out, valid, boundary, clear)
-            boxes = [K.finish_range(acc, other, v, CANCEL_FACTOR, 0, n // 2, out, valid, boundary,
-                                    clear), job.result()]
+            job = _helper_thread().submit(finish, n // 2, n)
+            boxes = [finish(0, n // 2), job.result()]
         else:
-            nd, bad = K.accumulate_range(v, f, mode, 0, m, acc, b, 2 * b)
-            nd1, bad1 = K.accumulate_range(v, f, mode, b, m, other, b, 2 * b)
-            boxes = [K.finish_range(acc, other, v, CANCEL_FACTOR, 0, n, out, valid, boundary, clear)]
+            nd, bad = K.accumulate_range(v, f, mode, 0, m, a, ha, b, 2 * b)
+            nd1, bad1 = K.accumulate_range(v, f, mode, b, m, o, ho, b, 2 * b)
+            boxes = [finish(0, n)]
         nd += nd1
         bad = bad if bad >= 0 else bad1
     box = np.array([r[1:] for r in boxes])
@@ -382,29 +422,30 @@ def vertex_normals(vertices, faces, *, weighting: str = DEFAULT_WEIGHTING, weld:
         raise ValueError(f"weighting must be one of {sorted(K.WEIGHTINGS)}, got {weighting!r}")
     v, f = _as_arrays(vertices, faces)
     mode = K.WEIGHTINGS[weighting]
-    with _WORKSPACE.borrow(len(v), len(f) >= SPLIT_FACES) as (acc, other, clear):
-        nrm, valid, boundary, n_degen, bad_face, n_nonfinite, size = _sums(v, f, mode, acc, other, clear)
+    with _WORKSPACE.borrow(len(v), len(f) >= SPLIT_FACES) as (mine, theirs, clear):
+        nrm, valid, boundary, n_degen, bad_face, n_nonfinite, size = _sums(v, f, mode, mine,
+                                                                           theirs, clear)
         if bad_face >= 0 or n_nonfinite:
             check_mesh(v, f)  # raises with the details
         members = np.flatnonzero(boundary)
         if size > 0.0 and np.isfinite(size) and not -64 <= int(np.frexp(size)[1]) <= 64:
             vs, k = kernel_scale(v)  # exact: the same normals as at a size near 1
             if k:
-                if clear:  # only the boundary rows still hold sums
-                    acc[members] = 0.0
-                else:
-                    acc[...] = 0.0
-                    other[...] = 0.0
-                nrm, valid, boundary, n_degen, _, _, _ = _sums(vs, f, mode, acc, other, clear)
+                for part in ((mine,) if clear else (mine, theirs)):  # clear: boundary rows only
+                    rows = members if clear else slice(None)
+                    part.acc[rows] = 0.0
+                    part.hs[rows] = 0
+                nrm, valid, boundary, n_degen, _, _, _ = _sums(vs, f, mode, mine, theirs, clear)
                 members = np.flatnonzero(boundary)
         n_welded = 0
         # only boundary vertices (whose faces do not close into a fan) can have a twin
         if weld and len(members) > 1:
             group, n_welded = weld_groups(v[members], weld_tolerance, scale_from=v)
             if n_welded:
-                K.pool_groups(acc, members, group)
-                K.normalise_rows(acc, members, nrm, valid, CANCEL_FACTOR)
-        acc[members] = 0.0  # the workspace goes back clean
+                K.pool_groups(mine.acc, members, group)
+                K.normalise_rows(mine.acc, members, nrm, valid, CANCEL_FACTOR)
+        mine.acc[members] = 0.0  # the workspace goes back clean
+        mine.hs[members] = 0
     if return_info:
         return nrm, valid, NormalsInfo(int(n_degen), int(n_welded), int((~valid).sum()))
     return nrm, valid

@@ -871,7 +871,7 @@ def test_workspace_comes_back_zero_and_gives_the_same_bits():
     s = _big_seam_sphere()
     n1, ok1, info1 = normals.vertex_normals(s.vertices, s.faces, return_info=True)
     assert info1.n_welded > 0  # the seam is welded through the kept buffers
-    assert V._WORKSPACE._bufs is not None and not V._WORKSPACE._bufs.any()
+    assert V._WORKSPACE._bufs is not None and V._WORKSPACE.is_clean()
     n2, ok2, info2 = normals.vertex_normals(s.vertices, s.faces, return_info=True)
     assert np.array_equal(n1, n2) and np.array_equal(ok1, ok2) and info1 == info2
     # the same with fresh buffers every time
@@ -897,14 +897,14 @@ def test_workspace_smaller_mesh_after_bigger_and_concurrent_callers():
     V._WORKSPACE.release()
     ref_big = normals.vertex_normals(big.vertices, big.faces)[0]
     ref_ico = normals.vertex_normals(v, f)[0]  # rows 0..n of the bigger buffers
-    assert not V._WORKSPACE._bufs.any()
+    assert V._WORKSPACE._bufs is not None and V._WORKSPACE.is_clean()
     with ThreadPoolExecutor(4) as ex:
         jobs = [ex.submit(normals.vertex_normals, *((big.vertices, big.faces) if i % 2 else (v, f)))
                 for i in range(8)]
         res = [j.result()[0] for j in jobs]
     for i, r in enumerate(res):
         assert np.array_equal(r, ref_big if i % 2 else ref_ico)
-    assert not V._WORKSPACE._bufs.any()
+    assert V._WORKSPACE._bufs is not None and V._WORKSPACE.is_clean()
 
 
 def test_workspace_dropped_after_an_error():
@@ -939,7 +939,7 @@ def test_huge_and_tiny_big_meshes_rescaled_with_the_workspace():
     for s in (2.0 ** 300, 2.0 ** -300):
         n, ok2 = normals.vertex_normals(v * s, f)
         assert np.array_equal(n, ref) and ok2.all()
-        assert not V._WORKSPACE._bufs.any()
+        assert V._WORKSPACE._bufs is not None and V._WORKSPACE.is_clean()
         with V._WORKSPACE._lock:  # fresh buffers: summed again from zero
             n, ok2 = normals.vertex_normals(v * s, f)
         assert np.array_equal(n, ref) and ok2.all()
