@@ -65,11 +65,10 @@ The vertices are first put in trace order: kept as they are when consecutive
 vertices mostly lie in the same cell of a 16^3 grid, otherwise sorted by cell
 (Morton order, a counting sort) - on a mesh with an incoherent vertex order
 (trimesh's icosphere) that makes Embree's own tracing about 1.15 times faster.
-With the Embree 4 backend the sort uses a finer grid (up to 64^3, at least two
-vertices a cell on average), only vertices that face the
-light enter it (a mask made in vertex order with the set-up's own tests), and it
-runs in vertex ranges on the thread pool (any number of ranges gives the same
-array). The coherence test looks at about 4096 pairs of consecutive vertices, and
+With the Embree 4 backend only vertices that face the light enter the sort (the
+set-up's own test, ``_faces_light_py``), sorted by the 24-bit Morton code of a
+256^3 grid: keys made in vertex ranges on the thread pool, then a stable
+three-pass radix sort (any number of ranges gives the same array). The coherence test looks at about 4096 pairs of consecutive vertices, and
 a kept vertex order is used as it is, never copied into an index array.
 
 The pass is cut into 64 chunks that the calling thread and ``threads - 1`` pool
@@ -95,7 +94,7 @@ Backends (``ShadowScene(backend=...)``, default ``$VBAKE_SHADOW_BACKEND`` or
   a time with ``_setup_py`` first. Writing straight into the packet made the
   whole pass 1.4-1.5 times faster on the sphere over a plane, where the set-up
   had been a third of the work. Consecutive rays start close together (the vertex order
-  kept, or sorted by the cells of a 64^3 grid; a sphere light's rays share an
+  kept, or sorted by Morton code; a sphere light's rays share an
   origin), so packets of 16 (with AVX-512, else 8) with Embree's
   ``RTC_RAY_QUERY_FLAG_COHERENT`` - measured the fastest: 15-40% faster than
   single rays. ``trace=`` or ``$VBAKE_SHADOW_TRACE`` forces ``single``,
@@ -167,26 +166,19 @@ def _vertex_ray_py(P, Nrm, i, kind, lx, ly, lz, tx, ty, tz, ax, ay, az, cos_cut,
     direction: ``l`` for a directional light, else the light's normalised
     position minus ``o``. Every pass and backend makes its rays with this.
     """
+    z32 = np.float32(0.0)
+    if not _faces_light(P, Nrm, i, kind, lx, ly, lz):
+        return False, z32, z32, z32, 0.0, 0.0, 0.0      # no valid normal, or facing away
     nx = Nrm[i, 0]
     ny = Nrm[i, 1]
     nz = Nrm[i, 2]
-    nn = nx * nx + ny * ny + nz * nz
-    z32 = np.float32(0.0)
-    if not (nn > 0.25 and nn < 4.0):   # zero or non-finite normal (they are unit or 0)
-        return False, z32, z32, z32, 0.0, 0.0, 0.0
     px = P[i, 0]
     py = P[i, 1]
     pz = P[i, 2]
-    # the tests bake.lights makes (facing: the sign of dot(n, l) is that of dot(n, d))
-    if kind == 0:
-        if not (nx * lx + ny * ly + nz * lz > 0.0):
-            return False, z32, z32, z32, 0.0, 0.0, 0.0      # facing away
-    else:
+    if kind != 0:
         dx = lx - px
         dy = ly - py
         dz = lz - pz
-        if not (nx * dx + ny * dy + nz * dz > 0.0):
-            return False, z32, z32, z32, 0.0, 0.0, 0.0      # facing away
         d2 = dx * dx + dy * dy + dz * dz
         pm = max(max(abs(px), max(abs(py), abs(pz))), pm_light) * (8.0 * 2.220446049250313e-16)
         if not (d2 > pm * pm):
@@ -413,11 +405,16 @@ def _kernels():
     if _K is None:
         import numba as nb
 
-        global _cell_code, _coherent, _offset, _vertex_ray  # compiled first: called by
-        _cell_code = nb.njit(cache=True, nogil=True)(_cell_code_py)      # these global names
+        global _cell_code, _coherent, _offset, _vertex_ray, _faces_light, _spread8, _morton24
+        # compiled first: the kernels call these by their global names
+        jit_inline = nb.njit(cache=True, nogil=True, inline="always")
+        _cell_code = nb.njit(cache=True, nogil=True)(_cell_code_py)
         _coherent = nb.njit(cache=True, nogil=True)(_coherent_py)
-        _offset = nb.njit(cache=True, nogil=True, inline="always")(_offset_py)
-        _vertex_ray = nb.njit(cache=True, nogil=True, inline="always")(_vertex_ray_py)
+        _offset = jit_inline(_offset_py)
+        _faces_light = jit_inline(_faces_light_py)
+        _vertex_ray = jit_inline(_vertex_ray_py)
+        _spread8 = jit_inline(_spread8_py)
+        _morton24 = jit_inline(_morton24_py)
         setup = nb.njit(cache=True, nogil=True)(_setup_py)
         reduce = nb.njit(cache=True, nogil=True)(_reduce_py)
         order = nb.njit(cache=True, nogil=True)(_order_py)
@@ -442,7 +439,6 @@ _RTC_BUFFER_TYPE_INDEX, _RTC_BUFFER_TYPE_VERTEX = 0, 1   # rtcore_buffer.h
 _RTC_FORMAT_UINT3, _RTC_FORMAT_FLOAT3 = 0x5003, 0x9003   # rtcore_common.h
 _PACKET = 16                              # the widest packet (rtcOccluded16)
 _TRACE_MODES = {"single": 1, "packet4": 4, "packet8": 8, "packet16": 16}
-_SORT_BITS = 6                            # direct path: a sort by cells of up to a 64^3 grid
 _SUB_RAYS = 512                           # rays set up at a time inside a chunk (stay in L1/L2)
 _BACKEND_ENV = "VBAKE_SHADOW_BACKEND"     # "embree4" | "embreex" | "auto" (default)
 _TRACE_ENV = "VBAKE_SHADOW_TRACE"         # a _TRACE_MODES key (default: _DEFAULT_TRACE)
@@ -633,9 +629,8 @@ def _pass1_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, centre, scale,
 
 
 def _lit_py(P, Nrm, need, use_need, kind, lw, lit):
-    """lit[i]: vertex i is considered (in ``need``) and passes ``_setup_py``'s first
-    tests (a valid normal facing the light; the same expressions, so the same answers).
-    Returns the number of vertices considered."""
+    """lit[i]: vertex i is considered (in ``need``) and faces the light
+    (``_faces_light_py``). Returns the number of vertices considered."""
     n = P.shape[0]
     lx, ly, lz = lw[0], lw[1], lw[2]
     m = 0
@@ -644,80 +639,108 @@ def _lit_py(P, Nrm, need, use_need, kind, lw, lit):
         if use_need and not need[i]:
             continue
         m += 1
-        nx = Nrm[i, 0]
-        ny = Nrm[i, 1]
-        nz = Nrm[i, 2]
-        nn = nx * nx + ny * ny + nz * nz
-        if not (nn > 0.25 and nn < 4.0):
-            continue
-        if kind == 0:
-            if not (nx * lx + ny * ly + nz * lz > 0.0):
-                continue
-        else:
-            dx = lx - P[i, 0]
-            dy = ly - P[i, 1]
-            dz = lz - P[i, 2]
-            if not (nx * dx + ny * dy + nz * dz > 0.0):
-                continue
-        lit[i] = True
+        lit[i] = _faces_light(P, Nrm, i, kind, lx, ly, lz)
     return m
 
 
-def _codes_py(P, Nrm, need, use_need, kind, lw, centre, scale, bits, spread, a, b,
-              code, count, chk):
-    """Trace order (sorted), phase 1 of 2, for vertices a..b: code[i] = the Morton cell
-    of vertex i if it is lit (``_lit_py``), else -1; count[c] += 1 per lit vertex in
-    cell c; chk[0] += the number of vertices considered."""
-    side = 1 << bits
-    half = 0.5 * side
+def _keys_py(P, Nrm, need, use_need, kind, lw, centre, scale, a, b, key, chk):
+    """Trace order (sorted), step 1 of 3, for vertices a..b: key[i] = the 24-bit Morton
+    code (``_morton24_py``) of vertex i if it faces the light (``_faces_light_py``),
+    else -1; chk[0] += the number of vertices considered. Returns how many face it."""
     cx, cy, cz = centre[0], centre[1], centre[2]
     lx, ly, lz = lw[0], lw[1], lw[2]
     m = 0
+    lit = 0
     for i in range(a, b):
-        code[i] = -1
+        key[i] = -1
         if use_need and not need[i]:
             continue
         m += 1
-        nx = Nrm[i, 0]
-        ny = Nrm[i, 1]
-        nz = Nrm[i, 2]
-        nn = nx * nx + ny * ny + nz * nz
-        if not (nn > 0.25 and nn < 4.0):
-            continue
-        if kind == 0:
-            if not (nx * lx + ny * ly + nz * lz > 0.0):
-                continue
-        else:
-            dx = lx - P[i, 0]
-            dy = ly - P[i, 1]
-            dz = lz - P[i, 2]
-            if not (nx * dx + ny * dy + nz * dz > 0.0):
-                continue
-        c = _cell_code(P, i, cx, cy, cz, scale, half, side, spread)
-        code[i] = c
-        count[c] += 1
+        if _faces_light(P, Nrm, i, kind, lx, ly, lz):
+            key[i] = _morton24(P, i, cx, cy, cz, scale)
+            lit += 1
     chk[0] += m
+    return lit
+
+
+def _compact_py(key, a, b, start, packed):
+    """Step 2 of 3: the keyed vertices of a..b, in vertex order, from ``start`` on, each
+    as one int64: its 24-bit key above bit 40, its index below (one array to sort)."""
+    p = start
+    for i in range(a, b):
+        k = key[i]
+        if k >= 0:
+            packed[p] = (k << 40) | i
+            p += 1
+    return p
+
+
+def _radix_py(packed, scratch):
+    """Step 3 of 3: a stable LSD radix sort of ``packed`` by its top 24 bits (the keys),
+    in three passes of 8 bits (256 counts and write streams, which stay in L1). The
+    sorted values end in ``scratch``, reduced to their low 40 bits (the indices)."""
+    m = packed.shape[0]
+    count = np.empty(256, np.int64)
+    src, dst = packed, scratch
+    for p in range(3):
+        shift = 40 + 8 * p
+        count[:] = 0
+        for j in range(m):
+            count[(src[j] >> shift) & 255] += 1
+        acc = 0
+        for c in range(256):
+            t = count[c]
+            count[c] = acc
+            acc += t
+        for j in range(m):
+            x = src[j]
+            c = (x >> shift) & 255
+            q = count[c]
+            dst[q] = x
+            count[c] = q + 1
+        src, dst = dst, src
+    low = (1 << 40) - 1
+    for j in range(m):
+        scratch[j] = scratch[j] & low
     return 0
 
 
-def _offsets_py(count, start):
-    """start[r, c] = where range r's first vertex of cell c goes (cells in order, and
-    within a cell range by range: stable). Returns the total."""
-    acc = 0
-    for c in range(count.shape[1]):
-        for r in range(count.shape[0]):
-            start[r, c] = acc
-            acc += count[r, c]
-    return acc
+def _spread8_py(x):
+    """The 8 bits of x spread to every third bit (for a Morton code)."""
+    x = (x | (x << 8)) & 0xF00F
+    x = (x | (x << 4)) & 0xC30C3
+    x = (x | (x << 2)) & 0x249249
+    return x
 
 
-def _sort_bits(n: int) -> int:
-    """Grid cells a side (log2) for the sort of n vertices: up to 2**_SORT_BITS, with
-    at least two vertices a cell on average (4 = 16^3, as _order_py, for small meshes)."""
-    b = _ORDER_BITS
-    while b < _SORT_BITS and (8 << (3 * b)) * 2 <= n:
-        b += 1
-    return b
+def _morton24_py(P, i, cx, cy, cz, scale):
+    """24-bit Morton code of vertex i's cell in a 256^3 grid over the normalised scene."""
+    gx = np.int64(min(max(((P[i, 0] - cx) * scale + 1.0) * 128.0, 0.0), 255.0))
+    gy = np.int64(min(max(((P[i, 1] - cy) * scale + 1.0) * 128.0, 0.0), 255.0))
+    gz = np.int64(min(max(((P[i, 2] - cz) * scale + 1.0) * 128.0, 0.0), 255.0))
+    return _spread8(gx) | (_spread8(gy) << 1) | (_spread8(gz) << 2)
+
+
+def _faces_light_py(P, Nrm, i, kind, lx, ly, lz):
+    """Vertex i has a valid normal that faces the light: the first tests of
+    ``_vertex_ray_py`` (the same expressions), which the trace order uses too."""
+    nx = Nrm[i, 0]
+    ny = Nrm[i, 1]
+    nz = Nrm[i, 2]
+    nn = nx * nx + ny * ny + nz * nz
+    if not (nn > 0.25 and nn < 4.0):   # zero or non-finite normal (they are unit or 0)
+        return False
+    if kind == 0:
+        return nx * lx + ny * ly + nz * lz > 0.0
+    dx = lx - P[i, 0]
+    dy = ly - P[i, 1]
+    dz = lz - P[i, 2]
+    return nx * dx + ny * dy + nz * dz > 0.0
+
+
+_spread8 = _spread8_py
+_morton24 = _morton24_py
+_faces_light = _faces_light_py
 
 
 def _coherent_py(P, centre, scale, bits, spread):
@@ -744,18 +767,6 @@ def _coherent_py(P, centre, scale, bits, spread):
 
 
 _coherent = _coherent_py
-
-
-def _scatter_py(code, a, b, start, order):
-    """Trace order (sorted), phase 2 of 2, for vertices a..b: each lit vertex to
-    start[cell] (a stable counting sort; ``start`` is this range's own row of
-    offsets, advanced here)."""
-    for i in range(a, b):
-        c = code[i]
-        if c >= 0:
-            order[start[c]] = i
-            start[c] += 1
-    return 0
 
 
 def _occluded_raw_py(fn1, scn, o, d, tfar, ray, rayu, qargs, out):
@@ -967,10 +978,10 @@ def _kernels_direct():
         _KD = (nb.njit(cache=True, nogil=True)(_pass_py),
                nb.njit(cache=True, nogil=True)(_occluded_raw_py),
                nb.njit(cache=True, nogil=True)(_lit_py),
-               nb.njit(cache=True, nogil=True)(_codes_py),
-               nb.njit(cache=True, nogil=True)(_scatter_py),
                _coherent,
-               nb.njit(cache=True, nogil=True)(_offsets_py),
+               nb.njit(cache=True, nogil=True)(_keys_py),
+               nb.njit(cache=True, nogil=True)(_compact_py),
+               nb.njit(cache=True, nogil=True)(_radix_py),
                nb.njit(cache=True, nogil=True)(_pass1_py))
     return _KD
 
@@ -1286,49 +1297,50 @@ def _trace_order(P, N, nd, use, kind, lw, centre, scale, nranges: int):
     vertex order itself (all vertices, no ``need``).
 
     If ``_order_py``'s test finds the vertex order coherent, the vertices considered,
-    in vertex order (``_setup_py`` skips those that do not face the light), as
-    ``_order_py``. Otherwise only the lit ones (``_lit_py``: a valid normal facing
-    the light), sorted by the cells of a finer grid, ``2**_sort_bits(n)`` a side (a
-    stable counting sort: ``_order_py(P, lit, True, ..., _sort_bits(n), ...)``), made in
-    ``nranges`` vertex ranges on the thread pool (any number of ranges gives the
-    same array). The finer cells make runs of consecutive rays coherent enough for
-    packets (measured on trimesh's icosphere: 10% faster tracing than 16^3 cells).
+    in vertex order (the pass skips those that do not face the light), as
+    ``_order_py``. Otherwise only the lit ones (``_faces_light_py``: a valid normal
+    facing the light), sorted by their 24-bit Morton codes (``_morton24_py``, a
+    256^3 grid), stable: in vertex order within a cell. The keys are made and
+    compacted in ``nranges`` vertex ranges on the thread pool, then sorted by a
+    three-pass radix sort (``_radix_py``); any number of ranges gives the same
+    array. Measured on trimesh's icosphere (1.31M triangles): the fine order makes
+    Embree's packets 10% faster than cells of a 64^3 grid did, and the sort, with
+    its counts in L1, costs a fraction of that grid's counting sort.
     """
-    codes_k, scatter_k, coherent_k, offsets_k = _kernels_direct()[3:7]
+    lit_k, coherent_k, keys_k, compact_k, radix_k = _kernels_direct()[2:7]
     n = len(P)
     if coherent_k(P, centre, scale, _ORDER_BITS, _SPREAD):
         if not use:
             return np.zeros(0, np.int64), n, n, True
         order = np.flatnonzero(nd).astype(np.int64, copy=False)
         return order, len(order), len(order), True
-    bits = _sort_bits(n)
-    spread = _spread_bits(bits)
-    ncell = 1 << (3 * bits)
     R = max(1, min(int(nranges), n))
     step = -(-n // R)
     rng = [(a, min(n, a + step)) for a in range(0, n, step)]
     R = len(rng)
-    code = np.empty(n, np.int32)
-    count = np.zeros((R, ncell), np.int64)
+    key = np.empty(n, np.int64)
     chk = np.zeros((R, 1), np.int64)
+    lit = np.zeros(R, np.int64)
 
-    def phase1(r):
+    def step1(r):
         a, b = rng[r]
-        codes_k(P, N, nd, use, kind, lw, centre, scale, bits, spread, a, b,
-                code, count[r], chk[r])
+        lit[r] = keys_k(P, N, nd, use, kind, lw, centre, scale, a, b, key, chk[r])
 
-    def phase2(r):
+    def step2(r):
         a, b = rng[r]
-        scatter_k(code, a, b, start[r], order)
+        compact_k(key, a, b, start[r], packed)
 
     runner = (lambda f: [f(r) for r in range(R)]) if R == 1 else \
         (lambda f: _share_out(f, list(range(R)), R, lambda _: None))
-    runner(phase1)
+    runner(step1)
     m_all = int(chk.sum())
-    start = np.empty_like(count)
-    order = np.empty(offsets_k(count, start), np.int64)
-    runner(phase2)
-    return order, len(order), m_all, False
+    start = np.concatenate([[0], np.cumsum(lit)[:-1]])
+    m = int(lit.sum())
+    packed = np.empty(m, np.int64)
+    runner(step2)
+    order = key[:m]                    # key's storage is free again: sorted into it
+    radix_k(packed, order)
+    return order, m, m_all, False
 
 
 def _direct_buffers(rays: int, verts: int):

@@ -731,6 +731,34 @@ def test_backend_choice_and_env(monkeypatch):
     assert ShadowScene([]).backend is None
 
 
+def _morton24_reference(scene, p):
+    """Morton codes of a 256^3 grid over the normalised scene, bit by bit."""
+    g = np.clip(np.floor((scene.normalise_points(p) + 1.0) * 128.0), 0, 255).astype(np.int64)
+    code = np.zeros(len(p), np.int64)
+    for bit in range(8):
+        for axis in range(3):
+            code |= ((g[:, axis] >> bit) & 1) << (3 * bit + axis)
+    return code
+
+
+def test_morton_codes_and_radix_sort_match_a_reference():
+    import bake.shadows as S
+
+    rng = np.random.default_rng(5)
+    V, F = icosphere(4)
+    _, P, N, scene = build(Frame(1, 0), [(V * rng.uniform(0.5, 2, 3), F)])
+    S._kernels_direct()
+    got = np.array([S._morton24(P, i, *scene.centre, scene.scale) for i in range(len(P))])
+    assert np.array_equal(got, _morton24_reference(scene, P))
+    keys = rng.integers(0, 2 ** 24, 5000)
+    keys[::7] = keys[0]                           # ties keep their order
+    keys[3] = 2 ** 24 - 1                         # the top bit of the int64 set
+    packed = (keys << 40) | np.arange(len(keys))
+    out = np.empty_like(packed)
+    S._kernels_direct()[6](packed, out)
+    assert np.array_equal(out, np.argsort(keys, kind="stable"))
+
+
 @pytest.mark.parametrize("coherent", [True, False])
 def test_parallel_trace_order_is_the_serial_one(coherent):
     import bake.shadows as S
@@ -753,16 +781,15 @@ def test_parallel_trace_order_is_the_serial_one(coherent):
             lit = np.empty(len(P), bool)
             m = lit_k(P, N, nd, use, kind, lw, lit)
             assert m == (len(P) if need is None else need.sum())
-            assert S._kernels_direct()[5](P, scene.centre, scene.scale, S._ORDER_BITS,
+            assert S._kernels_direct()[3](P, scene.centre, scene.scale, S._ORDER_BITS,
                                           S._SPREAD) == coherent
             if coherent:   # as _order_py: the considered vertices in vertex order
                 want = order_k(P, nd, use, scene.centre, scene.scale, S._ORDER_BITS, S._SPREAD)
                 assert np.array_equal(want, np.flatnonzero(need) if use else np.arange(len(P)))
-            else:          # only the lit ones, in _order_py's sorted order
-                bits = S._sort_bits(len(P))
-                want = order_k(P, lit, True, scene.centre, scene.scale, bits,
-                               S._spread_bits(bits))
-                assert 0 < len(want) < m and bits == 5
+            else:          # only the lit ones, by 24-bit Morton code, stable
+                want = np.flatnonzero(lit)
+                want = want[np.argsort(_morton24_reference(scene, P[want]), kind="stable")]
+                assert 0 < len(want) < m
             for R in (1, 2, 3, 7):
                 got, m_tr, m2, kept = S._trace_order(P, N, nd, use, kind, lw, scene.centre,
                                                      scene.scale, R)
