@@ -1304,8 +1304,9 @@ def _trace_order(P, N, nd, use, kind, lw, centre, scale, nranges: int):
     compacted in ``nranges`` vertex ranges on the thread pool, then sorted by a
     three-pass radix sort (``_radix_py``); any number of ranges gives the same
     array. Measured on trimesh's icosphere (1.31M triangles): the fine order makes
-    Embree's packets 10% faster than cells of a 64^3 grid did, and the sort, with
-    its counts in L1, costs a fraction of that grid's counting sort.
+    Embree's packets about 10% faster than cells of a 64^3 grid did, and the sort,
+    its counts in L1, costs what that grid's counting sort did (8 ms on 2 threads),
+    most of it the keys.
     """
     lit_k, coherent_k, keys_k, compact_k, radix_k = _kernels_direct()[2:7]
     n = len(P)
