@@ -628,21 +628,6 @@ def _pass1_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, centre, scale,
     return tot, tot
 
 
-def _lit_py(P, Nrm, need, use_need, kind, lw, lit):
-    """lit[i]: vertex i is considered (in ``need``) and faces the light
-    (``_faces_light_py``). Returns the number of vertices considered."""
-    n = P.shape[0]
-    lx, ly, lz = lw[0], lw[1], lw[2]
-    m = 0
-    for i in range(n):
-        lit[i] = False
-        if use_need and not need[i]:
-            continue
-        m += 1
-        lit[i] = _faces_light(P, Nrm, i, kind, lx, ly, lz)
-    return m
-
-
 def _keys_py(P, Nrm, need, use_need, kind, lw, centre, scale, a, b, key, chk):
     """Trace order (sorted), step 1 of 3, for vertices a..b: key[i] = the 24-bit Morton
     code (``_morton24_py``) of vertex i if it faces the light (``_faces_light_py``),
@@ -977,7 +962,6 @@ def _kernels_direct():
         _rtc_occ1, _rtc_occw = _make_intrinsics()
         _KD = (nb.njit(cache=True, nogil=True)(_pass_py),
                nb.njit(cache=True, nogil=True)(_occluded_raw_py),
-               nb.njit(cache=True, nogil=True)(_lit_py),
                _coherent,
                nb.njit(cache=True, nogil=True)(_keys_py),
                nb.njit(cache=True, nogil=True)(_compact_py),
@@ -1308,7 +1292,7 @@ def _trace_order(P, N, nd, use, kind, lw, centre, scale, nranges: int):
     its counts in L1, costs what that grid's counting sort did (8 ms on 2 threads),
     most of it the keys.
     """
-    lit_k, coherent_k, keys_k, compact_k, radix_k = _kernels_direct()[2:7]
+    coherent_k, keys_k, compact_k, radix_k = _kernels_direct()[2:6]
     n = len(P)
     if coherent_k(P, centre, scale, _ORDER_BITS, _SPREAD):
         if not use:
@@ -1446,7 +1430,7 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         tf = np.float32(np.inf if kind == _KIND_DIRECTIONAL else TFAR)
         sub = max(1, _SUB_RAYS // S)
 
-        pass1 = _kernels_direct()[7]
+        pass1 = _kernels_direct()[6]
 
         def work_direct(ab):
             a, b = ab

@@ -755,7 +755,7 @@ def test_morton_codes_and_radix_sort_match_a_reference():
     keys[3] = 2 ** 24 - 1                         # the top bit of the int64 set
     packed = (keys << 40) | np.arange(len(keys))
     out = np.empty_like(packed)
-    S._kernels_direct()[6](packed, out)
+    S._kernels_direct()[5](packed, out)
     assert np.array_equal(out, np.argsort(keys, kind="stable"))
 
 
@@ -772,16 +772,19 @@ def test_parallel_trace_order_is_the_serial_one(coherent):
         world = [(V[perm], inv[F])]
     _, P, N, scene = build(Frame(1, 0), world)
     setup, _, order_k = S._kernels()
-    lit_k = S._kernels_direct()[2]
     for li in [PointLight(position=(0.4, 0.2, 5.0), shadows=True),
                DirectionalLight(direction=(0.5, 0.3, -1.0), shadows=True)]:
         for need in [None, np.arange(len(P)) % 3 == 1]:
             nd, use = (np.zeros(1, bool), False) if need is None else (need, True)
             kind, lw = S._light_params(scene, li)[:2]
-            lit = np.empty(len(P), bool)
-            m = lit_k(P, N, nd, use, kind, lw, lit)
-            assert m == (len(P) if need is None else need.sum())
-            assert S._kernels_direct()[3](P, scene.centre, scene.scale, S._ORDER_BITS,
+            # the vertices considered that have a valid normal facing the light
+            nn = (N * N).sum(axis=1)
+            towards = lw if kind == 0 else lw - P
+            lit = (nn > 0.25) & (nn < 4.0) & ((N * towards).sum(axis=1) > 0.0)
+            if use:
+                lit &= need
+            m = len(P) if need is None else int(need.sum())
+            assert S._kernels_direct()[2](P, scene.centre, scene.scale, S._ORDER_BITS,
                                           S._SPREAD) == coherent
             if coherent:   # as _order_py: the considered vertices in vertex order
                 want = order_k(P, nd, use, scene.centre, scene.scale, S._ORDER_BITS, S._SPREAD)
