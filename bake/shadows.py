@@ -1261,18 +1261,26 @@ def _share_out(work, items, nthreads: int, report) -> list:
     return out
 
 
-def _buffers(rays: int, verts: int):
-    """Per-thread ray buffers, reused from chunk to chunk (no fresh pages per chunk)."""
+def _thread_scratch(name: str, rays: int, verts: int, make):
+    """Per-thread scratch, reused from chunk to chunk (no fresh pages per chunk):
+    ``make(rays, verts)`` when this thread has none under ``name`` or it is too small
+    (``[0]`` has a row per ray, ``[2]`` an entry per vertex)."""
     global _TLS
     import threading
 
     if _TLS is None:
         _TLS = threading.local()
-    b = getattr(_TLS, "b", None)
+    b = getattr(_TLS, name, None)
     if b is None or len(b[0]) < rays or len(b[2]) < verts:
-        b = _TLS.b = (np.empty((rays, 3), np.float32), np.empty((rays, 3), np.float32),
-                      np.empty(verts, np.int64))
+        b = make(rays, verts)
+        setattr(_TLS, name, b)
     return b
+
+
+def _buffers(rays: int, verts: int):
+    """Ray buffers for the embreex path: origins, directions, vertex of each."""
+    return _thread_scratch("b", rays, verts, lambda r, v: (
+        np.empty((r, 3), np.float32), np.empty((r, 3), np.float32), np.empty(v, np.int64)))
 
 
 def _trace_order(P, N, nd, use, kind, lw, centre, scale, nranges: int):
@@ -1329,18 +1337,11 @@ def _trace_order(P, N, nd, use, kind, lw, centre, scale, nranges: int):
 
 
 def _direct_buffers(rays: int, verts: int):
-    """Per-thread scratch for the direct kernel (set-up buffers, one aligned RTCRay8)."""
-    global _TLS
-    import threading
-
-    if _TLS is None:
-        _TLS = threading.local()
-    b = getattr(_TLS, "d", None)
-    if b is None or len(b[0]) < rays or len(b[2]) < verts:
-        b = _TLS.d = (np.empty((rays, 3), np.float32), np.empty((rays, 3), np.float32),
-                      np.empty(verts, np.int64), np.empty(rays, np.int32),
-                      _aligned(12 * _PACKET, np.float32), _aligned(_PACKET, np.int32))
-    return b
+    """Scratch for the direct kernels: set-up buffers, hit flags, one aligned RTCRay16
+    and its valid mask."""
+    return _thread_scratch("d", rays, verts, lambda r, v: (
+        np.empty((r, 3), np.float32), np.empty((r, 3), np.float32), np.empty(v, np.int64),
+        np.empty(r, np.int32), _aligned(12 * _PACKET, np.float32), _aligned(_PACKET, np.int32)))
 
 
 def visibility(scene: ShadowScene, points, normals, light, *, need=None,
