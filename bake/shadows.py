@@ -472,6 +472,29 @@ _rtc_occw = None
 _setup_k = _setup_py                      # the compiled set-up, by this global name
 
 
+def _init_packet_py(ray, rayu, W, tfar):
+    """Set up an RTCRay<W> (SoA; ``rayu`` the uint32 view of ``ray``) once per kernel
+    call: the fields an occlusion query leaves alone (tnear, time = 0, mask = all ones,
+    id, flags = 0), and a dummy ray (0 -> +z, ``tfar``) in every lane until a real one
+    comes, so that a lane switched off still holds finite values."""
+    for q in range(W):
+        ray[q] = 0.0
+        ray[W + q] = 0.0
+        ray[2 * W + q] = 0.0
+        ray[3 * W + q] = 0.0
+        ray[4 * W + q] = 0.0
+        ray[5 * W + q] = 0.0
+        ray[6 * W + q] = 1.0
+        ray[7 * W + q] = 0.0
+        ray[8 * W + q] = tfar
+        rayu[9 * W + q] = np.uint32(0xFFFFFFFF)
+        rayu[10 * W + q] = np.uint32(0)
+        rayu[11 * W + q] = np.uint32(0)
+
+
+_init_packet = _init_packet_py
+
+
 def _pass_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
              centre, scale, seed, out_o, out_d, out_v, occ, fn1, fnw, scn, tfar, width,
              ray, rayu, valid, qargs, vis):
@@ -489,20 +512,7 @@ def _pass_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
             occ.shape[0] < sub * samples or ray.shape[0] < 12 * W or \
             rayu.shape[0] < ray.shape[0] or valid.shape[0] < W:
         return -1, -1                  # scratch too small (never, from visibility)
-    # the fields an occlusion query leaves alone, once: tnear, time = 0, mask = all
-    # ones, id, flags = 0; a dummy ray (0 -> +z) in every lane until a real one comes
-    for q in range(W):
-        ray[q] = 0.0
-        ray[W + q] = 0.0
-        ray[2 * W + q] = 0.0
-        ray[3 * W + q] = 0.0
-        ray[4 * W + q] = 0.0
-        ray[5 * W + q] = 0.0
-        ray[6 * W + q] = 1.0
-        ray[7 * W + q] = 0.0
-        rayu[9 * W + q] = np.uint32(0xFFFFFFFF)
-        rayu[10 * W + q] = np.uint32(0)
-        rayu[11 * W + q] = np.uint32(0)
+    _init_packet(ray, rayu, W, tfar)
     tot_v = 0
     tot_r = 0
     j0 = a
@@ -565,19 +575,8 @@ def _pass1_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, centre, scale,
     if ray.shape[0] < 12 * W or rayu.shape[0] < ray.shape[0] or valid.shape[0] < W or \
             lanev.shape[0] < W:
         return -1, -1                  # scratch too small (never, from visibility)
-    for q in range(W):                 # as _pass_py: the fields a query leaves alone
-        ray[q] = 0.0
-        ray[W + q] = 0.0
-        ray[2 * W + q] = 0.0
-        ray[3 * W + q] = 0.0
-        ray[4 * W + q] = 0.0
-        ray[5 * W + q] = 0.0
-        ray[6 * W + q] = 1.0
-        ray[7 * W + q] = 0.0
-        ray[8 * W + q] = tfar
-        rayu[9 * W + q] = np.uint32(0xFFFFFFFF)
-        rayu[10 * W + q] = np.uint32(0)
-        rayu[11 * W + q] = np.uint32(0)
+    _init_packet(ray, rayu, W, tfar)
+    for q in range(W):
         valid[q] = -1
     lx, ly, lz = lw[0], lw[1], lw[2]
     tx, ty, tz = tn[0], tn[1], tn[2]
@@ -953,9 +952,11 @@ _KD = None
 
 def _kernels_direct():
     """The Embree-4-direct kernels (compiled, or loaded from numba's cache), once."""
-    global _KD, _setup_k, _rtc_occ1, _rtc_occw
+    global _KD, _setup_k, _rtc_occ1, _rtc_occw, _init_packet
     if _KD is None:
         import numba as nb
+
+        _init_packet = nb.njit(cache=True, nogil=True, inline="always")(_init_packet_py)
 
         setup, _, _ = _kernels()
         _setup_k = setup
