@@ -106,7 +106,7 @@ Backends (``ShadowScene(backend=...)``, default ``$VBAKE_SHADOW_BACKEND`` or
   choice is logged at INFO on ``bake.shadows``).
 
 Every backend and trace mode gives the same ``vis``, byte for byte. See
-``benchmarks/bench_shadows.py``.
+``bake/bench/shadows.py``.
 
 Examples
 --------
@@ -447,7 +447,7 @@ _AUTO_TRACE = None
 
 
 def _auto_trace(coherent: bool = True) -> str:
-    """The default trace mode (measured with benchmarks/bench_shadows.py; every mode
+    """The default trace mode (measured with bake/bench/shadows.py; every mode
     gives the same answers): packets, 5-25% faster than single rays; of 16 rays
     (AVX-512) where consecutive rays are coherent, else of 8 (a few % faster there)."""
     global _AUTO_TRACE

@@ -11,7 +11,7 @@ import numpy as np
 from . import _kernels as K
 
 DEFAULT_WEIGHTING = "max"
-"""The default weighting, chosen by ``benchmarks/bench_normals.py`` (see BENCHMARKS.md):
+"""The default weighting, chosen by ``bake/bench/normals.py`` (see BENCHMARKS.md):
 on irregularly triangulated (jittered) surfaces Max's weights rank first overall
 (geometric mean of error relative to the best weighting: max 1.07, angle 1.34,
 uniform 1.92, area 2.91). Max wins on the torus at every resolution, with about
@@ -376,7 +376,7 @@ def vertex_normals(vertices, faces, *, weighting: str = DEFAULT_WEIGHTING, weld:
     - ``"area"``: the triangle's area (``|e1 × e2|``);
     - ``"angle"``: the corner's angle, ``atan2(|e1 × e2|, e1 · e2)``;
     - ``"max"`` (default): ``|e1 × e2| / (|e1|² |e2|²)`` (Max 1999), exact on any
-      sphere and the most accurate on irregular meshes in ``benchmarks/bench_normals.py``.
+      sphere and the most accurate on irregular meshes in ``bake/bench/normals.py``.
 
     Degenerate triangles (``|e1 × e2| <= 64 eps |e1| |e2|``) contribute nothing.
     With ``weld`` (default), vertices at the same position share one normal (the sum

@@ -1,4 +1,4 @@
-"""Tests for ``vbake bench`` (bake/bench.py and benchmarks/): the bench's own code.
+"""Tests for ``vbake bench`` (``bake/bench/``): the bench's own code.
 
 The pieces run on tiny inputs (the tables have the columns they promise; errors are
 zero where they must be); then ``vbake bench --quick --out DIR`` runs once, as CI does,
@@ -17,10 +17,10 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks import interleaved, md_table, round_orders, srgb8_differ, srgb_steps  # noqa: E402
-from benchmarks import bench_gouraud as G  # noqa: E402
-from benchmarks import bench_precision as BP  # noqa: E402
-from benchmarks import bench_room as BR  # noqa: E402
+from bake.bench.common import interleaved, md_table, round_orders, srgb8_differ, srgb_steps  # noqa: E402
+from bake.bench import gouraud as G  # noqa: E402
+from bake.bench import precision as BP  # noqa: E402
+from bake.bench import room as BR  # noqa: E402
 
 
 # --------------------------------------------------------------------------- helpers
@@ -84,7 +84,7 @@ def test_precision_speed_and_markdown_columns():
 
 # --------------------------------------------------------------------------- section 3
 def _mesh_surface(k=1):
-    from benchmarks import surfaces as S
+    from bake.bench import surfaces as S
 
     return S.icosphere(k)
 
@@ -203,7 +203,7 @@ def test_gouraud_run_tiny_has_the_promised_columns(tmp_path):
 
 # --------------------------------------------------------------------------- section 4
 def test_shadow_quality_counts_nothing_wrong_and_has_its_columns():
-    from bake.bench import shadow_quality
+    from bake.bench.shadow_quality import shadow_quality
 
     q = shadow_quality(quick=True, frames=(("unit", 1.0, 0.0), ("×1e3 +1e7", 1e3, 1e7)))
     assert [r["case"] for r in q["rows"][:3]] == ["convex sphere", "sphere over plane", "sheet over plane"]
@@ -215,7 +215,7 @@ def test_shadow_quality_counts_nothing_wrong_and_has_its_columns():
 
 def test_soft_noise_falls_with_samples_and_restores_the_seed():
     import bake.shadows as sh
-    from bake.bench import soft_noise
+    from bake.bench.shadow_quality import soft_noise
 
     seed = sh._SEED
     n = soft_noise(quick=True, samples=(4, 16), seeds=2)

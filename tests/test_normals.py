@@ -1,8 +1,8 @@
 """Tests of the normals package: accuracy on analytic surfaces, hard cases, properties,
 creases, winding, transforms and input validation.
 
-The analytic surfaces live in ``benchmarks/surfaces.py`` (shared with
-``benchmarks/bench_normals.py``). No test here is timed.
+The analytic surfaces live in ``bake/bench/surfaces.py`` (shared with
+``bake/bench/normals.py``). No test here is timed.
 """
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ if str(_ROOT) not in sys.path:  # `pytest` as well as `python -m pytest` from th
     sys.path.insert(0, str(_ROOT))
 
 import normals  # noqa: E402
-from benchmarks import surfaces as S  # noqa: E402
+from bake.bench import surfaces as S  # noqa: E402
 
 pytest.importorskip("hypothesis")
 from hypothesis import given, settings  # noqa: E402

@@ -1,7 +1,7 @@
 """The lighting equation: hand-computed values, the cases with no answer, and the fast
 path (bake.shading) against the independent float64 reference (bake.reference).
 
-No test here is timed (the machine is shared); speed lives in benchmarks/bench_shading.py.
+No test here is timed (the machine is shared); speed lives in bake/bench/shading.py.
 """
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 
 Every geometric test runs on the scene as built, scaled by 1e-3 and 1e3, and
 translated by 1e5, and must give exact counts: zero false shadows ("acne") and
-zero leaks. No test is timed (speed: benchmarks/bench_shadows.py).
+zero leaks. No test is timed (speed: bake/bench/shadows.py).
 """
 from __future__ import annotations
 

@@ -25,18 +25,22 @@ sys.path.insert(0, str(ROOT))
 TOL = 1e-6
 
 
+_NEW_NAMES = {"bench_bake": "end_to_end", "bench_room": "room", "bench_precision": "precision",
+              "bench_gouraud": "gouraud"}
+
+
 def _bench(name):
     """A benchmark module, wherever this version of vbake keeps it."""
-    for pkg in ("bake.bench", "benchmarks"):
+    for mod in (f"bake.bench.{_NEW_NAMES[name]}", f"benchmarks.{name}"):
         try:
-            return importlib.import_module(f"{pkg}.{name}")
+            return importlib.import_module(mod)
         except ImportError:
             continue
     raise ImportError(name)
 
 
 def _shadow_cases():
-    for mod in ("bake.bench.cases", "bake.bench"):
+    for mod in ("bake.bench.shadow_quality", "bake.bench"):
         try:
             m = importlib.import_module(mod)
             if hasattr(m, "shadow_quality"):

@@ -20,7 +20,7 @@ subprocess per size; the times are medians over the rounds.
 
 Usage::
 
-    python benchmarks/bench_room.py [--quick] [--json out.json]
+    python -m bake.bench.room [--quick] [--json out.json]
 """
 from __future__ import annotations
 
@@ -38,11 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
-_ROOT = Path(__file__).resolve().parents[1]
-if str(_ROOT) not in sys.path:
-    sys.path.insert(0, str(_ROOT))
+_ROOT = Path(__file__).resolve().parents[2]  # the clone
 
-from benchmarks import fmt, md_table  # noqa: E402
+from .common import fmt, md_table  # noqa: E402
 
 ROOM = _ROOT / "samples" / "room" / "scene.toml"
 STAGES = ("load", "normals", "bvh", "shadows", "shading", "write")
@@ -335,7 +333,7 @@ def _spawn(scene, warmup, runs, out_dir, timeout=3600) -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(_ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     res_path = Path(out_dir) / "worker.json"
-    cmd = [sys.executable, "-m", "benchmarks.bench_room", "--worker", str(scene), "--warmup",
+    cmd = [sys.executable, "-m", "bake.bench.room", "--worker", str(scene), "--warmup",
            str(warmup or ""), "--runs", str(runs), "--out", str(out_dir), "--json", str(res_path)]
     p = subprocess.run(cmd, env=env, cwd=str(_ROOT), capture_output=True, text=True, timeout=timeout)
     if p.returncode != 0:

@@ -32,7 +32,7 @@ For each shape and level of subdivision:
      (The bundled teapot, its winding made consistent (:func:`load_teapot`), is level
      0; its creases are not kept: Loop rounds them, and every level is baked with
      smooth normals without a crease angle.)
-4. Error: ``benchmarks.srgb_steps`` — 8-bit steps of the sRGB output, the largest over
+4. Error: ``bake.bench.common.srgb_steps`` — 8-bit steps of the sRGB output, the largest over
    R, G, B — mean, 99th percentile and max over all sample points.
 
 Light sets (placed relative to each shape's bounding box: centre ``c``, size ``s``;
@@ -46,7 +46,7 @@ infinite viewer towards ``(0.2, 0.3, 1)``; global ambient 0.1):
 
 Usage::
 
-    python benchmarks/bench_gouraud.py [--quick] [--json out.json] [--plot gouraud.png]
+    python -m bake.bench.gouraud [--quick] [--json out.json] [--plot gouraud.png]
 """
 from __future__ import annotations
 
@@ -58,11 +58,9 @@ from pathlib import Path
 
 import numpy as np
 
-_ROOT = Path(__file__).resolve().parents[1]
-if str(_ROOT) not in sys.path:
-    sys.path.insert(0, str(_ROOT))
+_ROOT = Path(__file__).resolve().parents[2]  # the clone
 
-from benchmarks import fmt, interleaved, md_table, srgb_steps  # noqa: E402
+from .common import fmt, interleaved, md_table, srgb_steps  # noqa: E402
 
 TEAPOT = _ROOT / "samples" / "room" / "teapot.ply"
 LIGHT_SETS = ("diffuse", "specular σ=96", "spot 8°", "all")
@@ -195,13 +193,13 @@ def lattice(n: int) -> np.ndarray:
 
 
 def _torus_mesh(k):
-    from benchmarks import surfaces as S
+    from . import surfaces as S
 
     return S.torus(12 * 2 ** k, 4 * 2 ** k)
 
 
 def _sphere_mesh(k):
-    from benchmarks import surfaces as S
+    from . import surfaces as S
 
     return S.icosphere(k)
 
@@ -345,7 +343,7 @@ def run(quick: bool = False, levels: dict | None = None, lattice_n: int | None =
            "samples_per_triangle": int(len(W)), "precision": precision, "rounds": rounds,
            "shininess": SHININESS, "spot_cutoff_deg": SPOT_CUTOFF, "light_sets": list(LIGHT_SETS),
            "rows": [], "skipped": {}}
-    from benchmarks import surfaces as S
+    from . import surfaces as S
 
     for shape in shapes:
         lv = levels.get(shape, [])

@@ -1,20 +1,5 @@
-"""vbake's benchmarks: one module per section of ``vbake bench`` (run by :mod:`bake.bench`).
-
-=================  ==========================================================================
-module             section
-=================  ==========================================================================
-bench_normals      1. normals: each weighting and the peer libraries against analytic normals
-bench_precision    2. precision: float32 against float64 shading (time, worst 8-bit error)
-bench_gouraud      3. Gouraud error against mesh density (vertex lighting vs per-point lighting)
-bench_shadows      4. shadows: rays per second against raw embreex and Open3D
-bench_room         5. the room, end to end: time and peak memory per stage at three sizes
-surfaces           analytic test surfaces with exact normals (also used by the tests)
-=================  ==========================================================================
-
-Each module has ``run(quick=False) -> dict`` (JSON-serialisable) and can be run alone
-(``python benchmarks/bench_X.py [--quick]``). This file holds the few helpers the
-sections share: interleaved median timing, the colour-error unit (8-bit steps of the
-sRGB output) and Markdown tables. It imports numpy only.
+"""The helpers the benchmark sections share: interleaved median timing, the colour-error unit
+(8-bit steps of the sRGB output) and Markdown tables. numpy only.
 """
 from __future__ import annotations
 

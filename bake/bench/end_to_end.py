@@ -8,7 +8,7 @@ timings of the library's own ``result.timings``.
 
 Usage::
 
-    python benchmarks/bench_bake.py [--vertices 1000000] [--repeats 5]
+    python -m bake.bench.end_to_end [--vertices 1000000] [--repeats 5]
 """
 from __future__ import annotations
 

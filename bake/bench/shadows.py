@@ -38,8 +38,8 @@ copy; Open3D's on its first query). Speed is only measured here, never in tests.
 
 Usage::
 
-    /work/venv/bin/python benchmarks/bench_shadows.py           # full size
-    /work/venv/bin/python benchmarks/bench_shadows.py --quick   # small meshes
+    python -m bake.bench.shadows           # full size
+    python -m bake.bench.shadows --quick   # small meshes
 """
 from __future__ import annotations
 
@@ -53,7 +53,6 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bake.lights import PointLight  # noqa: E402
 from bake.shadows import ShadowScene, shadow_rays, visibility  # noqa: E402
@@ -110,7 +109,7 @@ def _median_runs(fns: dict, reps: int):
     CPU seconds (all threads of this process) are the work a pass costs, which other
     jobs on a shared machine disturb less than the wall time.
     """
-    from benchmarks import round_orders
+    from .common import round_orders
 
     times = {k: [] for k in fns}
     cpu = {k: [] for k in fns}

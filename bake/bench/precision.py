@@ -4,7 +4,7 @@
 (geometry and every decision of the equation stay float64); this measures what that
 costs in accuracy and what it buys in speed.
 
-Error, in 8-bit steps of the sRGB output (``benchmarks.srgb_steps``: ``255 |enc(c32) -
+Error, in 8-bit steps of the sRGB output (``bake.bench.common.srgb_steps``: ``255 |enc(c32) -
 enc(c64)|``, the largest over R, G, B, before rounding), on
 
 - ``room``: the bundled room scene (``samples/room/scene.toml``) baked whole both ways
@@ -26,7 +26,7 @@ first), medians; ratios to float64.
 
 Usage::
 
-    python benchmarks/bench_precision.py [--quick] [--json out.json]
+    python -m bake.bench.precision [--quick] [--json out.json]
 """
 from __future__ import annotations
 
@@ -38,11 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
-_ROOT = Path(__file__).resolve().parents[1]
-if str(_ROOT) not in sys.path:
-    sys.path.insert(0, str(_ROOT))
+_ROOT = Path(__file__).resolve().parents[2]  # the clone
 
-from benchmarks import fmt, interleaved, md_table, ratio, srgb8_differ, srgb_steps  # noqa: E402
+from .common import fmt, interleaved, md_table, ratio, srgb8_differ, srgb_steps  # noqa: E402
 
 ROOM_SCENE = _ROOT / "samples" / "room" / "scene.toml"
 

@@ -17,10 +17,10 @@ second (vertices × lights / seconds).
 
 Run::
 
-    /work/venv/bin/python benchmarks/bench_shading.py            # 1M vertices x 8 lights
-    /work/venv/bin/python benchmarks/bench_shading.py --vertices 200000 --repeats 3
+    python -m bake.bench.shading            # 1M vertices x 8 lights
+    python -m bake.bench.shading --vertices 200000 --repeats 3
 
-or ``from benchmarks.bench_shading import run; run()``.
+or ``from bake.bench.shading import run; run()``.
 """
 from __future__ import annotations
 
@@ -31,19 +31,11 @@ import time
 
 import numpy as np
 
-try:
-    from bake.colour import linear_to_srgb
-    from bake.lights import DirectionalLight, PointLight, SpotLight, Viewer
-    from bake.material import Material
-    from bake.reference import shade_reference
-    from bake.shading import shade
-except ImportError:  # run from a checkout without the package installed
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-    from bake.colour import linear_to_srgb
-    from bake.lights import DirectionalLight, PointLight, SpotLight, Viewer
-    from bake.material import Material
-    from bake.reference import shade_reference
-    from bake.shading import shade
+from bake.colour import linear_to_srgb
+from bake.lights import DirectionalLight, PointLight, SpotLight, Viewer
+from bake.material import Material
+from bake.reference import shade_reference
+from bake.shading import shade
 
 
 def make_scene(n_vertices: int, n_lights: int, seed: int = 0):

@@ -2,16 +2,16 @@
 
 Run from the repository root::
 
-    python benchmarks/bench_normals.py            # full (a few minutes)
-    python benchmarks/bench_normals.py --quick    # small meshes, seconds
-    python benchmarks/bench_normals.py --json out.json
+    python -m bake.bench.normals            # full (a few minutes)
+    python -m bake.bench.normals --quick    # small meshes, seconds
+    python -m bake.bench.normals --json out.json
 
 or import it and call :func:`run` (``run(quick=False) -> dict``).
 
 Sections
 --------
 1. Accuracy of the four weightings against the analytic normals of the irregularly
-   triangulated (jittered, see ``benchmarks/surfaces.py``) ellipsoid (1, 0.5, 0.25) and
+   triangulated (jittered, see ``bake/bench/surfaces.py``) ellipsoid (1, 0.5, 0.25) and
    torus (R=1, r=0.3) at three resolutions, ranked; each weighting's time on the speed
    mesh. This is what chooses ``normals.DEFAULT_WEIGHTING``.
 2. The peers on the same meshes, on an unwelded-seam UV sphere, on a half-flipped
@@ -38,13 +38,11 @@ from pathlib import Path
 
 import numpy as np
 
-_ROOT = Path(__file__).resolve().parents[1]
-if str(_ROOT) not in sys.path:
-    sys.path.insert(0, str(_ROOT))
+_ROOT = Path(__file__).resolve().parents[2]  # the clone
 
 import normals  # noqa: E402
-from benchmarks import round_orders  # noqa: E402
-from benchmarks import surfaces as S  # noqa: E402
+from .common import round_orders  # noqa: E402
+from . import surfaces as S  # noqa: E402
 
 WEIGHTINGS = ("uniform", "area", "angle", "max")
 

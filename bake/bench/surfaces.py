@@ -7,8 +7,8 @@ triangulation irregular while keeping that property: each vertex moves tangentia
 by a random fraction of its shortest incident edge, then is projected back onto the
 surface, and its normal is re-evaluated there.
 
-Used by ``tests/test_normals.py`` (as ``benchmarks.surfaces``) and by
-``benchmarks/bench_normals.py``; depends on numpy and trimesh only.
+Used by ``tests/test_normals.py`` (as ``bake.bench.surfaces``) and by
+``bake/bench/normals.py``; depends on numpy and trimesh only.
 
 Examples
 --------

@@ -10,7 +10,7 @@ and case, and on how many of the 18 cases it beats the angle weighting.
 
 Plain numpy (an independent implementation), a minute or so::
 
-    python benchmarks/weight_sweep.py
+    python -m bake.bench.weight_sweep
 """
 from __future__ import annotations
 
@@ -19,12 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-_ROOT = Path(__file__).resolve().parents[1]
-if str(_ROOT) not in sys.path:
-    sys.path.insert(0, str(_ROOT))
+_ROOT = Path(__file__).resolve().parents[2]  # the clone
 
-from benchmarks import surfaces as S  # noqa: E402
-from benchmarks.bench_normals import accuracy_cases  # noqa: E402
+from . import surfaces as S  # noqa: E402
+from .normals import accuracy_cases  # noqa: E402
 
 WEIGHTS = {
     "angle": lambda cl, la, lb, th: th,
