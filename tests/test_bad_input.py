@@ -35,6 +35,8 @@ from PIL import Image
 
 import bake
 from bake.reference import shade_reference
+from conftest import grid, one_line_error
+from conftest import vbake as _vbake
 
 ROOT = Path(__file__).resolve().parents[1]
 TRI = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"
@@ -45,12 +47,8 @@ PRECIOUS = b"precious bytes of an earlier bake"
 
 
 def vbake(*args, cwd=None, env=None):
-    """``python -m cli ARGS`` in a subprocess (one numba thread: these bakes are tiny, and
-    on a busy machine a second thread only adds waiting; the bytes are the same)."""
-    e = dict(os.environ, NUMBA_NUM_THREADS="1")
-    e.update(env or {})
-    return subprocess.run([sys.executable, "-m", "cli", *map(str, args)], capture_output=True,
-                          text=True, cwd=cwd or ROOT, env=e)
+    """``python -m cli ARGS`` in a subprocess, one numba thread (the bakes here are tiny)."""
+    return _vbake(*args, cwd=cwd, env=env, one_thread=True)
 
 
 class Run:
@@ -76,23 +74,11 @@ def vbake_inproc(*args) -> Run:
     return Run(rc, err.getvalue() + stray)
 
 
-def error_line(r) -> str:
-    """Check a refusal (exit 2, one ``vbake: error:`` line, nothing else but vbake
-    lines) and return its error line."""
-    assert r.returncode == 2, (r.returncode, r.stderr)
-    assert "Traceback" not in r.stderr, r.stderr
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    errors = [ln for ln in lines if ln.startswith("vbake: error: ")]
-    assert len(errors) == 1, r.stderr
-    assert all(ln.startswith("vbake: ") for ln in lines), r.stderr
-    return errors[0]
+error_line = one_line_error
 
 
 def refused(r, *needles) -> str:
-    line = error_line(r)
-    for n in needles:
-        assert str(n) in line, (n, line)
-    return line
+    return one_line_error(r, *needles)
 
 
 def snapshot(d: Path) -> dict:
@@ -123,16 +109,7 @@ def obj_scene(d: Path, mesh_text: str | bytes, name="m.obj", extra="") -> Path:
     return write_scene(d, f'{extra}[[objects]]\nmesh = "{name}"\n')
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_numba_thread():
-    """In-process bakes here are tiny: one numba thread (same bytes, no waiting for a
-    second thread on a busy machine)."""
-    import numba
-
-    before = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_numba_thread")  # tiny in-process bakes
 
 
 @pytest.fixture
@@ -640,11 +617,7 @@ def test_duplicate_names_json_and_toml_keys(d):
 
 
 def _grid(n: int, size: float, z: float = 0.0) -> trimesh.Trimesh:
-    x, y = np.meshgrid(np.linspace(-size, size, n), np.linspace(-size, size, n))
-    v = np.column_stack([x.ravel(), y.ravel(), np.full(n * n, z)])
-    i = np.arange(n * n).reshape(n, n)
-    a, b, c, e = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, 1:].ravel(), i[1:, :-1].ravel()
-    f = np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, e])])
+    v, f = grid(n, lo=-size, hi=size, z=z)
     return trimesh.Trimesh(v, f, process=False)
 
 

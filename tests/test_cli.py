@@ -10,25 +10,13 @@ import numpy as np
 import pytest
 import trimesh
 
+from conftest import one_line_error, vbake
+
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "samples" / "three_lights" / "scene.toml"
 
 
-def vbake(*args, cwd=None, env=None):
-    e = dict(os.environ)
-    e.update(env or {})
-    return subprocess.run([sys.executable, "-m", "cli", *map(str, args)], capture_output=True,
-                          text=True, cwd=cwd or ROOT, env=e)
-
-
-def assert_one_line_error(r, *needles):
-    assert r.returncode == 2, (r.returncode, r.stderr)
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    errors = [ln for ln in lines if ln.startswith("vbake: error: ")]
-    assert len(errors) == 1, r.stderr
-    assert "Traceback" not in r.stderr
-    for n in needles:
-        assert n in errors[0], (n, errors[0])
+assert_one_line_error = one_line_error
 
 
 def test_help_lists_every_command_and_imports_nothing_heavy():

@@ -50,6 +50,7 @@ from bake.material import Material
 from bake.meshio import load_mesh
 from bake.scene import Scene, SceneObject
 from bake.textures import load_texture
+from conftest import grid
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -57,17 +58,9 @@ EXAMPLES = {"range": 400, "similarity": 300, "linear": 200, "sum": 80, "occluder
             "moved": 300}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_numba_thread():
-    """The properties bake thousands of tiny scenes: on a busy machine each parallel region
-    of two threads waits milliseconds for the other thread. One thread gives the same bytes
-    (``test_same_bytes_with_one_or_two_threads``) in a fraction of the time."""
-    import numba
-
-    before = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(before)
+# The properties bake thousands of tiny scenes: one numba thread gives the same bytes
+# (test_same_bytes_with_one_or_two_threads) without waiting for a second thread.
+pytestmark = pytest.mark.usefixtures("one_numba_thread")
 
 
 def prop(name):
@@ -80,13 +73,10 @@ def prop(name):
 
 
 def _grid(n, size, z=0.0, bump=0.0, rng=None):
-    x, y = np.meshgrid(np.linspace(-size, size, n), np.linspace(-size, size, n))
-    zz = np.full(x.shape, z) + (bump * rng.normal(size=x.shape) if bump else 0.0)
-    v = np.column_stack([x.ravel(), y.ravel(), zz.ravel()])
-    i = np.arange(n * n).reshape(n, n)
-    a, b, c, e = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, 1:].ravel(), i[1:, :-1].ravel()
-    f = np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, e])])
-    uv = np.column_stack([(x.ravel() + size) / (2 * size), (y.ravel() + size) / (2 * size)])
+    v, f = grid(n, lo=-size, hi=size, z=z)
+    if bump:
+        v[:, 2] += bump * rng.normal(size=len(v))
+    uv = (v[:, :2] + size) / (2 * size)
     return v, f, uv
 
 

@@ -25,6 +25,7 @@ from bake.colour import linear_to_srgb, srgb_to_linear
 from bake.errors import InputError
 from bake.output import FALLBACK_NORMAL, WriteReport, write, write_arrays, write_normals_mesh
 from bake.result import BakedObject, BakeResult
+from conftest import grid
 
 REPO = Path(__file__).resolve().parent.parent
 SCRIPT = Path(__file__).resolve().parent / "gltf_validate.js"
@@ -41,13 +42,8 @@ def _sphere(subdiv=2):
 
 
 def _grid(nx, ny):
-    """A flat nx-by-ny vertex grid in z = 0 (two triangles per cell)."""
-    x, y = np.meshgrid(np.linspace(0, 1, nx), np.linspace(0, 1, ny), indexing="xy")
-    v = np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)])
-    i = np.arange(nx * ny).reshape(ny, nx)
-    a, b, c, d = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, 1:].ravel(), i[1:, :-1].ravel()
-    f = np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
-    return v, f
+    """A flat nx-by-ny vertex grid over [0, 1]² in z = 0."""
+    return grid(nx, ny, lo=0.0, hi=1.0)
 
 
 def _obj(name="obj", transform=None, uv=True, invalid=0, seed=0, mesh=None, alpha=1.0):
