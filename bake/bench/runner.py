@@ -25,8 +25,11 @@ The command line imports this module lazily; the sections import their peers laz
 
 Examples
 --------
->>> from bake.bench import run_bench              # doctest: +SKIP
->>> res = run_bench(quick=True, out="bench_out")  # doctest: +SKIP
+>>> from bake.bench import SECTIONS, run_bench
+>>> SECTIONS
+('normals', 'precision', 'gouraud', 'shadows', 'room')
+
+``run_bench(quick=True, out="bench_out")`` runs them all (``vbake bench --quick``).
 """
 from __future__ import annotations
 
