@@ -25,12 +25,20 @@ class WindingReport:
         Edge-connected patches.
     n_nonorientable : int
         Patches that cannot be wound consistently (a Möbius strip); left as they are.
+    n_against : int
+        Faces that wind against their neighbours: in each patch, the faces on the side
+        fewer faces take (on a tie, the side the patch's first face is not on).
+    n_inside_out : int
+        Closed patches whose faces (those that agree with each other) wind inward,
+        enclosing a negative volume: the whole patch is turned outward.
     """
 
     flip: np.ndarray
     n_flipped: int
     n_patches: int
     n_nonorientable: int
+    n_against: int = 0
+    n_inside_out: int = 0
 
 
 def winding_report(vertices, faces) -> WindingReport:
@@ -57,8 +65,16 @@ def winding_report(vertices, faces) -> WindingReport:
     >>> winding_report(v, [[0, 1, 2], [2, 1, 3], [1, 2, 3]][:2]).n_flipped
     0
     >>> r = winding_report(v, [[0, 1, 2], [1, 2, 3]])
-    >>> r.n_flipped, r.n_patches
-    (1, 1)
+    >>> r.n_flipped, r.n_patches, r.n_against
+    (1, 1, 1)
+
+    A closed mesh wound inside out: every face is flipped, none disagrees.
+
+    >>> import trimesh
+    >>> box = trimesh.creation.box()
+    >>> r = winding_report(box.vertices, box.faces[:, ::-1])
+    >>> r.n_flipped, r.n_against, r.n_inside_out
+    (12, 0, 1)
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
@@ -91,7 +107,8 @@ def winding_report(vertices, faces) -> WindingReport:
     # majority; on a tie, the patch's first face keeps its winding
     first = np.full(n_patches, m, np.int64)
     np.minimum.at(first, patch, np.arange(m))
-    keep_true = np.where(2 * n_side == n_all, side[first], 2 * n_side > n_all)
+    majority = np.where(2 * n_side == n_all, side[first], 2 * n_side > n_all)
+    keep_true = majority.copy()
     # closed patches: the colour with positive volume about the patch centroid (a
     # product of three coordinates: measured at a size near 1, exactly rescaled)
     v = kernel_scale(v)[0]
@@ -106,7 +123,11 @@ def winding_report(vertices, faces) -> WindingReport:
     flip = side != keep_true[patch]
     bad_patch = np.bincount(patch, weights=nonorientable, minlength=n_patches) > 0
     flip &= ~bad_patch[patch]
-    return WindingReport(flip, int(flip.sum()), n_patches, int(bad_patch.sum()))
+    good = ~bad_patch
+    n_against = int(np.sum(np.where(majority, n_all - n_side, n_side)[good]))
+    n_inside_out = int(np.count_nonzero(closed & good & (keep_true != majority)))
+    return WindingReport(flip, int(flip.sum()), n_patches, int(bad_patch.sum()), n_against,
+                         n_inside_out)
 
 
 def fix_winding(vertices, faces):

@@ -450,6 +450,8 @@ def test_fully_inverted_closed_mesh_is_turned_outward():
     s = mesh("torus", "coarse", True)
     rep = normals.winding_report(s.vertices, s.faces[:, ::-1])
     assert rep.n_flipped == len(s.faces)
+    # every face agrees with its neighbours: the mesh is inside out, not mis-wound
+    assert rep.n_against == 0 and rep.n_inside_out == 1
     fixed, _ = normals.fix_winding(s.vertices, s.faces[:, ::-1])
     assert np.array_equal(fixed, s.faces)
 
@@ -461,6 +463,12 @@ def test_torus_with_a_few_inverted_faces():
     f2[bad] = f2[bad, ::-1]
     rep = normals.winding_report(s.vertices, f2)
     assert rep.n_flipped == len(bad) and np.flatnonzero(rep.flip).tolist() == bad.tolist()
+    assert rep.n_against == len(bad) and rep.n_inside_out == 0
+    # the same torus inside out with those faces outward: they are the ones against
+    # their neighbours, and the whole patch is turned
+    rep2 = normals.winding_report(s.vertices, f2[:, ::-1])
+    assert rep2.n_against == len(bad) and rep2.n_inside_out == 1
+    assert rep2.n_flipped == len(s.faces) - len(bad)
     fixed, k = normals.fix_winding(s.vertices, f2)
     assert k == len(bad) and np.array_equal(fixed, s.faces)
     assert np.array_equal(vn(s.vertices, fixed)[0], vn(s.vertices, s.faces)[0])
@@ -480,6 +488,7 @@ def test_open_patch_majority_and_two_patches():
     rep = normals.winding_report(v, f)
     assert rep.n_patches == 2 and rep.n_flipped == len(a.faces)
     assert rep.flip[: len(a.faces)].all() and not rep.flip[len(a.faces):].any()
+    assert rep.n_against == 0 and rep.n_inside_out == 1
 
 
 def test_moebius_is_nonorientable():
