@@ -12,7 +12,9 @@ import sys
 
 WEIGHTINGS = ("uniform", "area", "angle", "max")
 
-EPILOG = "Docs: README.md. Scene format: the scene file contract (spec/scene.md)."
+EPILOG = ("See docs/scene-format.md (every key of the scene file, the output files) and "
+          "docs/lighting.md (the lighting equation, colour spaces) in the vbake "
+          "repository; README.md lists every option of every command.")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -70,7 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Show baked vertex colours as they are (lighting off).")
     p.add_argument("file", metavar="FILE", help="a .ply, .glb or .gltf file")
     p.add_argument("--screenshot", metavar="PNG", help="save a PNG instead of opening a window")
-    p.add_argument("--size", metavar=("W", "H"), nargs=2, type=int, default=None, help="window size")
+    p.add_argument("--size", metavar=("W", "H"), nargs=2, type=int, default=None,
+                   help="window or picture size in pixels (default 1024 768; 1536 768 with "
+                        "--compare)")
     p.add_argument("--compare", metavar="FILE2", help="show a second file beside it, cameras linked")
     p.add_argument("--normals", action="store_true", help="draw normal glyphs")
     p.add_argument("--wireframe", action="store_true", help="draw the edges")
