@@ -3,7 +3,14 @@
 Each light knows, at a batch of points, the unit vector towards it (``l``), its
 distance, its attenuation and its spot factor; the lighting equation itself
 lives in :mod:`bake.shading` (fast path) and :mod:`bake.reference` (the float64
-check), both following ``lighting.md``.
+check), both following ``docs/lighting.md``.
+
+Each light class is the one owner of its type: its scene ``type`` name and keys
+(``type_name``, ``scene_keys``, ``from_scene``; :data:`LIGHT_TYPES` is the registry the
+scene reader uses), its kind number (``kind_id``, shared by the shading kernel and the
+ray code), its row of the kernels' packed tables (``packed``), its shadow-ray
+parameters (``ray_params``, ``ray_to``) and how it moves with the scene
+(``transformed``). Adding a light type is one class here plus its kernel branches.
 
 Conventions (OpenGL 2.1, section 2.14.1):
 
@@ -24,13 +31,19 @@ Examples
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 Vec3 = tuple[float, float, float]
 
 _EPS = np.finfo(np.float64).eps
+
+#: The kind numbers of the compiled kernels (shading and rays): one numbering.
+LIGHT_DIRECTIONAL, LIGHT_POINT, LIGHT_SPOT = 0, 1, 2
+
+MAX_SAMPLES = 65536
+"""The most shadow rays per vertex a soft light may ask for (``samples``)."""
 
 
 def _vec3(v, name: str) -> Vec3:
@@ -62,6 +75,29 @@ class _LightBase:
         for f in ("ambient", "diffuse", "specular"):
             object.__setattr__(self, f, _vec3(getattr(self, f), f))
 
+    def packed(self) -> dict:
+        """This light's row of :func:`pack_lights`' tables (the colours excepted)."""
+        raise NotImplementedError
+
+    def ray_params(self, centre, scale: float) -> tuple:
+        """The ray kernels' parameters in a scene normalised by ``q = (p - centre) * scale``:
+        ``(kind, lw, tn, axis, cos_cut, radius, samples)`` -- ``lw`` (3,) the world light
+        vector (``l`` for a light at infinity, else the position), ``tn`` (3,) the position
+        in the normalised scene, ``axis`` (3,) and ``cos_cut`` a spot's cone (``-2``: none),
+        ``radius`` (normalised) and ``samples`` of a sphere light (0 and 1: a point)."""
+        raise NotImplementedError
+
+    def ray_to(self, points: np.ndarray):
+        """The world-space segments towards the light: ``p + t d`` for ``0 <= t <= tmax``.
+
+        Returns ``d`` (k, 3) float64 and ``tmax`` (1.0 to the light's position, inf for a
+        light at infinity)."""
+        raise NotImplementedError
+
+    def transformed(self, scale: float, offset) -> "_LightBase":
+        """The same light in a scene moved by ``p' = scale p + offset`` (radius scaled too)."""
+        raise NotImplementedError
+
 
 @dataclass(frozen=True)
 class DirectionalLight(_LightBase):
@@ -79,12 +115,36 @@ class DirectionalLight(_LightBase):
 
     direction: Vec3 = (0.0, 0.0, -1.0)
 
-    kind = "directional"
+    type_name = "directional"
+    kind_id = LIGHT_DIRECTIONAL
+    scene_keys = ("direction",)
 
     def __post_init__(self):
         self._check_colours()
         object.__setattr__(self, "direction", _vec3(self.direction, "direction"))
         _unit(self.direction, "direction")
+
+    @classmethod
+    def from_scene(cls, r, t: dict, key: str, kw: dict):
+        """The light of scene table ``t`` (at ``key``), read with the scene reader ``r``;
+        ``kw`` holds the keys every light has, already read."""
+        if "direction" not in t:
+            raise r.err(f"{key}.direction", "missing (required for a directional light)")
+        kw["direction"] = r.direction(t["direction"], f"{key}.direction")
+        return cls(**kw)
+
+    def packed(self) -> dict:
+        return {"kind": self.kind_id, "vec": -self.unit_direction, "att": (1.0, 0.0, 0.0)}
+
+    def ray_params(self, centre, scale: float) -> tuple:
+        return (self.kind_id, -self.unit_direction, np.zeros(3), np.zeros(3), -2.0, 0.0, 1)
+
+    def ray_to(self, points: np.ndarray):
+        d = np.broadcast_to(-self.unit_direction, np.shape(points))
+        return d, np.inf
+
+    def transformed(self, scale: float, offset) -> "DirectionalLight":
+        return self
 
     @property
     def unit_direction(self) -> np.ndarray:
@@ -140,7 +200,9 @@ class PointLight(_LightBase):
     radius: float = 0.0
     samples: int = 1
 
-    kind = "point"
+    type_name = "point"
+    kind_id = LIGHT_POINT
+    scene_keys = ("position", "attenuation", "radius", "samples")
 
     def __post_init__(self):
         self._check_colours()
@@ -155,6 +217,56 @@ class PointLight(_LightBase):
             raise ValueError("radius must be finite and >= 0")
         if int(self.samples) != self.samples or self.samples < 1:
             raise ValueError("samples must be a whole number >= 1")
+
+    @classmethod
+    def _read_point(cls, r, t: dict, key: str, kw: dict) -> dict:
+        """The keys of a point light (a spot light's too) from scene table ``t`` into ``kw``."""
+        from .errors import warn
+
+        k = lambda name: f"{key}.{name}"  # noqa: E731
+        if "position" not in t:
+            raise r.err(k("position"), f"missing (required for a {cls.type_name} light)")
+        kw["position"] = r.vector(t["position"], k("position"))
+        if "attenuation" in t:
+            att = r.vector(t["attenuation"], k("attenuation"))
+            for i, a in enumerate(att):
+                if a < 0:
+                    raise r.err(f"{k('attenuation')}[{i}]", f"must be >= 0, not {a:g}")
+            if not max(att) > 0:
+                raise r.err(k("attenuation"), "must not be all zero (kc, kl, kq)")
+            kw["attenuation_factors"] = att
+        if "radius" in t:
+            kw["radius"] = r.number(t["radius"], k("radius"), minimum=0.0)
+        if "samples" in t:
+            kw["samples"] = r.whole(t["samples"], k("samples"), minimum=1)
+            if kw["samples"] > MAX_SAMPLES:
+                raise r.err(k("samples"), f"must be <= {MAX_SAMPLES} (shadow rays per vertex), "
+                                          f"not {t['samples']}")
+        if (kw.get("radius", 0.0) > 0 or kw.get("samples", 1) > 1) and not kw.get("shadows"):
+            warn(f"{r.path}: {key}: radius and samples only matter with shadows = true")
+        return kw
+
+    @classmethod
+    def from_scene(cls, r, t: dict, key: str, kw: dict):
+        """As :meth:`DirectionalLight.from_scene`."""
+        return PointLight(**cls._read_point(r, t, key, kw))
+
+    def packed(self) -> dict:
+        return {"kind": self.kind_id, "vec": self.position, "att": self.attenuation_factors}
+
+    def ray_params(self, centre, scale: float) -> tuple:
+        lw = np.asarray(self.position, dtype=np.float64)
+        tn = (lw - centre) * scale
+        samples = int(self.samples) if (self.radius > 0 and self.samples > 1) else 1
+        radius = float(self.radius) * scale if samples > 1 else 0.0
+        return self.kind_id, lw, tn, np.zeros(3), -2.0, radius, samples
+
+    def ray_to(self, points: np.ndarray):
+        return np.asarray(self.position) - points, 1.0
+
+    def transformed(self, scale: float, offset) -> "PointLight":
+        p = tuple(scale * np.asarray(self.position) + offset)
+        return replace(self, position=p, radius=self.radius * scale)
 
     def to_light(self, points: np.ndarray):
         """Unit vector towards the light, distance and validity at ``points``.
@@ -211,7 +323,9 @@ class SpotLight(PointLight):
     cutoff: float = 45.0
     exponent: float = 0.0
 
-    kind = "spot"
+    type_name = "spot"
+    kind_id = LIGHT_SPOT
+    scene_keys = PointLight.scene_keys + ("direction", "cutoff", "exponent")
 
     def __post_init__(self):
         super().__post_init__()
@@ -221,6 +335,41 @@ class SpotLight(PointLight):
             raise ValueError("cutoff must be between 0 and 90 degrees")
         if not (np.isfinite(self.exponent) and self.exponent >= 0.0):
             raise ValueError("exponent must be finite and >= 0")
+
+    @classmethod
+    def from_scene(cls, r, t: dict, key: str, kw: dict):
+        """As :meth:`DirectionalLight.from_scene`; without a cutoff, or with 180 (OpenGL's
+        default: no cone), a :class:`PointLight`."""
+        from .errors import warn
+
+        k = lambda name: f"{key}.{name}"  # noqa: E731
+        kw = cls._read_point(r, t, key, kw)
+        if "direction" not in t:
+            raise r.err(k("direction"), "missing (required for a spot light: the cone's axis)")
+        direction = r.direction(t["direction"], k("direction"))
+        cutoff = 180.0
+        if "cutoff" in t:
+            cutoff = r.number(t["cutoff"], k("cutoff"))
+            if cutoff != 180.0 and not 0.0 <= cutoff <= 90.0:
+                raise r.err(k("cutoff"), f"must be between 0 and 90 degrees (or 180: no cone), "
+                                         f"not {t['cutoff']}")
+        else:
+            warn(f"{r.path}: {key}: a spot light without cutoff takes OpenGL's default, 180, "
+                 f"which makes it a point light")
+        exponent = 0.0
+        if "exponent" in t:
+            exponent = r.number(t["exponent"], k("exponent"), minimum=0.0)
+        if cutoff != 180.0:
+            return cls(direction=direction, cutoff=cutoff, exponent=exponent, **kw)
+        return PointLight(**kw)
+
+    def packed(self) -> dict:
+        return dict(super().packed(), axis=self.unit_direction, cos_cutoff=self.cos_cutoff,
+                    exponent=self.exponent)
+
+    def ray_params(self, centre, scale: float) -> tuple:
+        kind, lw, tn, _, _, radius, samples = super().ray_params(centre, scale)
+        return kind, lw, tn, self.unit_direction, self.cos_cutoff, radius, samples
 
     @property
     def unit_direction(self) -> np.ndarray:
@@ -237,7 +386,7 @@ class SpotLight(PointLight):
 
         ``0 ** 0 = 1``. Where ``l`` is zero (a point at the light, where ``l`` is
         undefined) the spot factor is 1: the light adds its attenuated ambient only
-        (``lighting.md``), as a point light does.
+        (``docs/lighting.md``), as a point light does.
         """
         la = np.asarray(l, dtype=np.float64)
         at_light = ~np.any(la != 0.0, axis=1)
@@ -250,6 +399,9 @@ class SpotLight(PointLight):
 
 
 Light = DirectionalLight | PointLight | SpotLight
+
+#: The light classes by scene ``type`` name, in the order the scene format lists them.
+LIGHT_TYPES: dict[str, type] = {cls.type_name: cls for cls in (DirectionalLight, PointLight, SpotLight)}
 
 
 @dataclass(frozen=True)
@@ -300,15 +452,14 @@ class Viewer:
         return v, ok
 
 
-LIGHT_DIRECTIONAL, LIGHT_POINT, LIGHT_SPOT = 0, 1, 2
-
-
 def pack_lights(lights) -> dict[str, np.ndarray]:
     """Pack lights into flat float64 arrays for compiled kernels.
 
     Parameters
     ----------
     lights : sequence of Light
+        Each fills its row through its ``packed()``; the columns it leaves alone
+        keep the defaults below (axis 0, ``cos_cutoff`` -1, exponent 0).
 
     Returns
     -------
@@ -339,16 +490,6 @@ def pack_lights(lights) -> dict[str, np.ndarray]:
         out["ambient"][i] = li.ambient
         out["diffuse"][i] = li.diffuse
         out["specular"][i] = li.specular
-        if isinstance(li, DirectionalLight):
-            out["kind"][i] = LIGHT_DIRECTIONAL
-            out["vec"][i] = -li.unit_direction
-            out["att"][i] = (1.0, 0.0, 0.0)
-        else:
-            out["kind"][i] = LIGHT_SPOT if isinstance(li, SpotLight) else LIGHT_POINT
-            out["vec"][i] = li.position
-            out["att"][i] = li.attenuation_factors
-            if isinstance(li, SpotLight):
-                out["axis"][i] = li.unit_direction
-                out["cos_cutoff"][i] = li.cos_cutoff
-                out["exponent"][i] = li.exponent
+        for name, value in li.packed().items():
+            out[name][i] = value
     return out

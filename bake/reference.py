@@ -1,23 +1,12 @@
 """The lighting equation, slowly and plainly: an independent float64 check.
 
-:func:`shade_reference` computes exactly what ``/work/shared/spec/lighting.md``
+:func:`shade_reference` computes exactly what ``docs/lighting.md``
 writes down, one light at a time, with plain numpy in float64, using the lights'
 own methods (:meth:`~bake.lights.PointLight.to_light`,
 :meth:`~bake.lights.PointLight.attenuation`, :meth:`~bake.lights.SpotLight.spot`)
 and :meth:`bake.lights.Viewer.to_viewer`. It deliberately shares no code with the
 fast path (:mod:`bake.shading`); tests and the benchmark compare the two. A bake
 never uses it. Readable over fast.
-
-Where the equation has no answer (``lighting.md``), this is the definition:
-
-- a normal with ``|n|² < 0.25`` is the zero normal: no diffuse, no specular;
-- a vertex at a point or spot light (``ok`` False in ``to_light``): ``l = 0``, so
-  ``n·l = 0``: no diffuse, no specular, the light's attenuated ambient only (for a
-  spot light ``spot(l = 0) = 0``: nothing);
-- an attenuation that is not finite (``kc = 0`` at the light): the light adds nothing;
-- a local viewer at the vertex (``ok`` False in ``to_viewer``): no specular;
-- Blinn-Phong where ``|l + v| <= 64 eps`` (no half vector): no specular from that light;
-- ``0 ** 0 = 1`` (numpy's ``power``).
 """
 from __future__ import annotations
 
@@ -53,7 +42,7 @@ def shade_reference(positions, normals, material: Material, lights, *,
                     specular_model: str = "blinn-phong", clamp: bool = True,
                     vertex_colors=None, diffuse_tex=None, specular_tex=None,
                     visibility=None) -> np.ndarray:
-    """The lighting equation of ``lighting.md``, in plain float64 numpy.
+    """The lighting equation of ``docs/lighting.md``, in plain float64 numpy.
 
     Same arguments and result as :func:`bake.shading.shade` (without ``precision``
     and ``chunk_size``)::
@@ -84,6 +73,19 @@ def shade_reference(positions, normals, material: Material, lights, *,
     Returns
     -------
     (n, 4) float64 RGBA
+
+    Notes
+    -----
+    Where the equation has no answer (``docs/lighting.md``), this is the definition:
+
+    - a normal with ``|n|² < 0.25`` is the zero normal: no diffuse, no specular;
+    - a vertex at a point or spot light (``ok`` False in ``to_light``): ``l = 0``, so
+      ``n·l = 0``: no diffuse, no specular, the light's attenuated ambient only (for a
+      spot light ``spot(l = 0) = 0``: nothing);
+    - an attenuation that is not finite (``kc = 0`` at the light): the light adds nothing;
+    - a local viewer at the vertex (``ok`` False in ``to_viewer``): no specular;
+    - Blinn-Phong where ``|l + v| <= 64 eps`` (no half vector): no specular from that light;
+    - ``0 ** 0 = 1`` (numpy's ``power``).
 
     Examples
     --------

@@ -44,31 +44,25 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError, warn
-from .lights import DirectionalLight, PointLight, SpotLight, Viewer
+from .lights import LIGHT_TYPES as _LIGHT_CLASSES
+from .lights import MAX_SAMPLES, Viewer  # noqa: F401 - MAX_SAMPLES: part of the scene format
 from .material import Material
 
 __all__ = ["Scene", "SceneObject", "load_scene"]
 
 _EPS = float(np.finfo(np.float64).eps)
-MAX_SAMPLES = 65536
-"""The most shadow rays per vertex a soft light may ask for (``samples``)."""
 
 NORMALS_MODES = ("auto", "file", "smooth", "flat")
 WEIGHTINGS = ("uniform", "area", "angle", "max")
 SPECULAR_MODELS = ("blinn-phong", "phong")
 COLORSPACES = ("linear", "display")
-LIGHT_TYPES = ("directional", "point", "spot")
+LIGHT_TYPES = tuple(_LIGHT_CLASSES)   # the scene ``type`` names, from bake.lights
 
 _TOP_KEYS = ("ambient", "specular_model", "clamp", "colorspace", "viewer", "lights",
              "materials", "objects")
 _VIEWER_KEYS = ("position", "direction")
 _LIGHT_COMMON = ("type", "name", "ambient", "diffuse", "specular", "shadows")
-_LIGHT_KEYS = {
-    "directional": _LIGHT_COMMON + ("direction",),
-    "point": _LIGHT_COMMON + ("position", "attenuation", "radius", "samples"),
-    "spot": _LIGHT_COMMON + ("position", "attenuation", "radius", "samples", "direction",
-                             "cutoff", "exponent"),
-}
+_LIGHT_KEYS = {name: _LIGHT_COMMON + cls.scene_keys for name, cls in _LIGHT_CLASSES.items()}
 _ALL_LIGHT_KEYS = tuple(dict.fromkeys(k for ks in _LIGHT_KEYS.values() for k in ks))
 _MATERIAL_KEYS = ("ambient", "diffuse", "specular", "emission", "shininess",
                   "diffuse_texture", "specular_texture")
@@ -361,7 +355,7 @@ def _light(r: _Reader, value, key: str):
     if "type" not in value:
         # report unknown keys first: a misspelt 'type' is the likely cause
         r.table(value, key, _ALL_LIGHT_KEYS)
-        raise r.err(f"{key}.type", "missing (one of 'directional', 'point', 'spot')")
+        raise r.err(f"{key}.type", f"missing (one of {', '.join(repr(n) for n in LIGHT_TYPES)})")
     kind = r.choice(value["type"], f"{key}.type", LIGHT_TYPES)
     allowed = _LIGHT_KEYS[kind]
     other = {k: f"'{k}' does not apply to a {kind} light"
@@ -376,52 +370,7 @@ def _light(r: _Reader, value, key: str):
             kw[c] = r.vector(t[c], k(c))
     if "shadows" in t:
         kw["shadows"] = r.boolean(t["shadows"], k("shadows"))
-    if kind == "directional":
-        if "direction" not in t:
-            raise r.err(k("direction"), "missing (required for a directional light)")
-        kw["direction"] = r.direction(t["direction"], k("direction"))
-        return DirectionalLight(**kw)
-
-    if "position" not in t:
-        raise r.err(k("position"), f"missing (required for a {kind} light)")
-    kw["position"] = r.vector(t["position"], k("position"))
-    if "attenuation" in t:
-        att = r.vector(t["attenuation"], k("attenuation"))
-        for i, a in enumerate(att):
-            if a < 0:
-                raise r.err(f"{k('attenuation')}[{i}]", f"must be >= 0, not {a:g}")
-        if not max(att) > 0:
-            raise r.err(k("attenuation"), "must not be all zero (kc, kl, kq)")
-        kw["attenuation_factors"] = att
-    if "radius" in t:
-        kw["radius"] = r.number(t["radius"], k("radius"), minimum=0.0)
-    if "samples" in t:
-        kw["samples"] = r.whole(t["samples"], k("samples"), minimum=1)
-        if kw["samples"] > MAX_SAMPLES:
-            raise r.err(k("samples"), f"must be <= {MAX_SAMPLES} (shadow rays per vertex), "
-                                      f"not {t['samples']}")
-    if (kw.get("radius", 0.0) > 0 or kw.get("samples", 1) > 1) and not kw.get("shadows"):
-        warn(f"{r.path}: {key}: radius and samples only matter with shadows = true")
-
-    if kind == "spot":
-        if "direction" not in t:
-            raise r.err(k("direction"), "missing (required for a spot light: the cone's axis)")
-        direction = r.direction(t["direction"], k("direction"))
-        cutoff = 180.0
-        if "cutoff" in t:
-            cutoff = r.number(t["cutoff"], k("cutoff"))
-            if cutoff != 180.0 and not 0.0 <= cutoff <= 90.0:
-                raise r.err(k("cutoff"), f"must be between 0 and 90 degrees (or 180: no cone), "
-                                         f"not {t['cutoff']}")
-        else:
-            warn(f"{r.path}: {key}: a spot light without cutoff takes OpenGL's default, 180, "
-                 f"which makes it a point light")
-        exponent = 0.0
-        if "exponent" in t:
-            exponent = r.number(t["exponent"], k("exponent"), minimum=0.0)
-        if cutoff != 180.0:
-            return SpotLight(direction=direction, cutoff=cutoff, exponent=exponent, **kw)
-    return PointLight(**kw)
+    return _LIGHT_CLASSES[kind].from_scene(r, t, key, kw)
 
 
 def _material(r: _Reader, value, name: str, key: str) -> Material:
@@ -486,7 +435,7 @@ def _object(r: _Reader, value, key: str, materials: dict) -> dict:
     if not rel.strip():
         raise r.err(k("mesh"), "must not be empty")
     mesh = (r.path.parent / rel).resolve()
-    from .meshio import SUPPORTED_EXTENSIONS
+    from .io import MESH_EXTENSIONS as SUPPORTED_EXTENSIONS
 
     if not mesh.exists():
         raise r.err(k("mesh"), f"mesh file not found: {rel}")

@@ -1,67 +1,17 @@
 """The lighting equation, fast: one fused, chunked, compiled (numba) kernel.
 
 This module is *the* implementation a bake uses of the OpenGL 2.1 fixed-function
-vertex lighting equation as ``/work/shared/spec/lighting.md`` states it::
+vertex lighting equation as ``docs/lighting.md`` states it::
 
     P = e + Ag·a + Σi att·spot·( La·a + vis·ndl·Ld·d )
     S = Σi att·spot·vis·f·spec·Ls·s
     C = clamp( clamp(P)·Td + clamp(S)·Ts )        (without textures: clamp(P + S))
 
-:mod:`bake.reference` is an independent, plain-numpy float64 implementation of
-the same equation; the tests hold the two together.
-
-How the kernel is organised
----------------------------
-- :func:`shade` walks the vertices in chunks of ``chunk_size`` (inputs that are not
-  C-contiguous float64 are converted one chunk at a time, so memory besides the
-  inputs and the output is bounded by the chunk). The kernel cuts a chunk into
-  blocks of ``BLOCK`` vertices and hands contiguous runs of blocks to the threads
-  (``prange``); each run allocates its scratch rows once.
-- A block copies its positions and normals into structure-of-arrays scratch rows
-  (cache resident), then, per light, runs two tight loops over its vertices that
-  LLVM vectorises (branch-free, unit stride, no calls): the first in float64 (the
-  geometry and every decision), the second in the colour type only (``pow``, the
-  sums), so that float32 gets twice the SIMD lanes there. A last loop applies the
-  material, vertex colours, textures and clamps and writes RGBA.
-- ``pow`` (spot exponent and shininess) is :func:`pow01`, a branch-free
-  ``exp2(y·log2(x))`` for ``x`` in [0, 1] written out with polynomials so that it
-  vectorises (libm's ``pow`` does not): relative error below 1e-13 in float64,
-  absolute error below 2e-7 in float32; ``0^0 = 1``, ``1^y = 1`` and ``x^0 = 1``
-  exactly.
-- Geometry is float64 whatever ``precision`` is: ``position − p`` (so a scene far
-  from the origin keeps its accuracy), distances, ``l``, the attenuation, the
-  spot cone test and ``n·l``. Every *decision* of the equation (the cone test
-  ``c ≥ cos γ``, ``f = n·l > 0``, "at the light", "viewer at the vertex", "zero
-  normal") is therefore taken in float64, as the float64 reference takes it, and
-  float32 does not move a vertex across a discontinuity. ``precision`` chooses the
-  type of the colour arithmetic (the viewer and half vectors, ``n·h``, the two
-  ``pow`` terms, the sums, the clamps) and of the output.
-- Work the scene does not need is not done: no specular loop unless the
-  material's and that light's specular colours are non-zero (and, for Blinn-Phong
-  with a directional light and an infinite viewer, a half vector exists), no spot
-  ``pow`` for an exponent of 0, no vertex colours, textures or visibility unless
-  given. The half vector of a directional light seen by an infinite viewer, and
-  the ambient of the directional lights plus the global ambient, are constants.
-- Each output vertex depends only on its own inputs, through the same IEEE
-  operations in the same order (``fastmath=False``: no reassociation, no fused
-  multiply-add contraction, so vectorised and scalar code round alike): the
-  result is bit-for-bit the same for any ``chunk_size`` and any number of threads.
-
-The cases where the equation has no answer (``lighting.md``) give:
-
-- zero normal (``|n|² < 0.25``): ambient and emission only;
-- a vertex at a point or spot light (``|position − p| <= 8 eps max(|p|, |position|)``,
-  :meth:`bake.lights.PointLight.to_light`): ``l = 0``, so that light adds its
-  attenuated ambient only; for a spot light ``c = dot(−l, ŝ) = 0``, outside any
-  cone (``cos γ > 0`` for every cutoff up to 90°), so a spot light adds nothing
-  there (:meth:`bake.lights.SpotLight.spot`);
-- an attenuation that is not finite (only ``kc = 0`` at the light, or a
-  denominator that underflows): that light adds nothing at that vertex; in float32
-  an attenuation above 1e30 (``kc = 0`` within 1e-30 of the light) counts as 1e30;
-- a local viewer at the vertex (same distance test as the lights): no specular;
-- Blinn-Phong with ``|l + v| <= 64 eps`` of the colour type (no half vector):
-  no specular from that light;
-- ``0^0 = 1``: shininess 0 gives full specular wherever ``n·l > 0``.
+Call :func:`shade` with world-space positions and normals, a material and the lights;
+it returns RGBA per vertex, bit for bit the same for any ``chunk_size`` and thread
+count. :mod:`bake.reference` is an independent, plain-numpy float64 implementation of
+the same equation; the tests hold the two together. Where the equation has no answer
+(``docs/lighting.md``), see the notes of :func:`shade`.
 """
 from __future__ import annotations
 
@@ -74,14 +24,7 @@ from llvmlite import ir
 from numba.core import types
 from numba.extending import intrinsic
 
-from .lights import (
-    LIGHT_DIRECTIONAL,
-    LIGHT_SPOT,
-    DirectionalLight,
-    PointLight,
-    Viewer,
-    pack_lights,
-)
+from .lights import LIGHT_DIRECTIONAL, LIGHT_SPOT, LIGHT_TYPES, Viewer, pack_lights
 from .material import Material
 
 __all__ = ["shade", "pow01", "SPECULAR_MODELS", "PRECISIONS", "BLOCK"]
@@ -581,6 +524,44 @@ def _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, clamp)
         out[i, 3] = alpha
 
 
+# How the kernel is organised
+# ---------------------------
+# - :func:`shade` walks the vertices in chunks of ``chunk_size`` (inputs that are not
+#   C-contiguous float64 are converted one chunk at a time, so memory besides the
+#   inputs and the output is bounded by the chunk). The kernel cuts a chunk into
+#   blocks of ``BLOCK`` vertices and hands contiguous runs of blocks to the threads
+#   (``prange``); each run allocates its scratch rows once.
+# - A block copies its positions and normals into structure-of-arrays scratch rows
+#   (cache resident), then, per light, runs two tight loops over its vertices that
+#   LLVM vectorises (branch-free, unit stride, no calls): the first in float64 (the
+#   geometry and every decision), the second in the colour type only (``pow``, the
+#   sums), so that float32 gets twice the SIMD lanes there. A last loop applies the
+#   material, vertex colours, textures and clamps and writes RGBA.
+# - ``pow`` (spot exponent and shininess) is :func:`pow01`, a branch-free
+#   ``exp2(y·log2(x))`` for ``x`` in [0, 1] written out with polynomials so that it
+#   vectorises (libm's ``pow`` does not): relative error below 1e-13 in float64,
+#   absolute error below 2e-7 in float32; ``0^0 = 1``, ``1^y = 1`` and ``x^0 = 1``
+#   exactly.
+# - Geometry is float64 whatever ``precision`` is: ``position − p`` (so a scene far
+#   from the origin keeps its accuracy), distances, ``l``, the attenuation, the
+#   spot cone test and ``n·l``. Every *decision* of the equation (the cone test
+#   ``c ≥ cos γ``, ``f = n·l > 0``, "at the light", "viewer at the vertex", "zero
+#   normal") is therefore taken in float64, as the float64 reference takes it, and
+#   float32 does not move a vertex across a discontinuity. ``precision`` chooses the
+#   type of the colour arithmetic (the viewer and half vectors, ``n·h``, the two
+#   ``pow`` terms, the sums, the clamps) and of the output.
+# - Work the scene does not need is not done: no specular loop unless the
+#   material's and that light's specular colours are non-zero (and, for Blinn-Phong
+#   with a directional light and an infinite viewer, a half vector exists), no spot
+#   ``pow`` for an exponent of 0, no vertex colours, textures or visibility unless
+#   given. The half vector of a directional light seen by an infinite viewer, and
+#   the ambient of the directional lights plus the global ambient, are constants.
+# - Each output vertex depends only on its own inputs, through the same IEEE
+#   operations in the same order (``fastmath=False``: no reassociation, no fused
+#   multiply-add contraction, so vectorised and scalar code round alike): the
+#   result is bit-for-bit the same for any ``chunk_size`` and any number of threads.
+
+
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _shade_kernel(pos, nrm, out, F, kind, lw, lc, lmode, base, sigma, htol2, h_const,
                   vc, vc_mode, td, has_td, ts, has_ts, vis, has_vis,
@@ -683,11 +664,12 @@ def _validate(positions, normals, material, lights, ambient, viewer, specular_mo
     if not isinstance(material, Material):
         raise ValueError(f"material must be a bake.material.Material, "
                          f"got {type(material).__name__}")
-    if isinstance(lights, (DirectionalLight, PointLight)):
+    light_classes = tuple(LIGHT_TYPES.values())
+    if isinstance(lights, light_classes):
         raise ValueError("lights must be a sequence of lights, not one light")
     lights = list(lights)
     for i, li in enumerate(lights):
-        if not isinstance(li, (DirectionalLight, PointLight)):
+        if not isinstance(li, light_classes):
             raise ValueError(f"lights[{i}] must be a DirectionalLight, PointLight or SpotLight, "
                              f"got {type(li).__name__}")
     ag = _finite_vec(ambient, 3, "ambient")
@@ -788,7 +770,7 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
           precision: str = "float32", chunk_size: int = 65536) -> np.ndarray:
     """Bake OpenGL fixed-function vertex lighting into per-vertex RGBA colours.
 
-    Evaluates ``lighting.md``'s equation at every vertex::
+    Evaluates ``docs/lighting.md``'s equation at every vertex::
 
         P = e + Ag·a + Σi att·spot·( La·a + vis·ndl·Ld·d )
         S = Σi att·spot·vis·f·spec·Ls·s
@@ -840,6 +822,24 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
     ValueError
         Wrong shapes or types, NaN or infinite values, visibility outside [0, 1], an
         unknown ``specular_model`` or ``precision``.
+
+    Notes
+    -----
+    Where the equation has no answer (``docs/lighting.md``) :func:`shade` gives:
+
+    - zero normal (``|n|² < 0.25``): ambient and emission only;
+    - a vertex at a point or spot light (``|position − p| <= 8 eps max(|p|, |position|)``,
+      :meth:`bake.lights.PointLight.to_light`): ``l = 0``, so that light adds its
+      attenuated ambient only; for a spot light ``c = dot(−l, ŝ) = 0``, outside any
+      cone (``cos γ > 0`` for every cutoff up to 90°), so a spot light adds nothing
+      there (:meth:`bake.lights.SpotLight.spot`);
+    - an attenuation that is not finite (only ``kc = 0`` at the light, or a
+      denominator that underflows): that light adds nothing at that vertex; in float32
+      an attenuation above 1e30 (``kc = 0`` within 1e-30 of the light) counts as 1e30;
+    - a local viewer at the vertex (same distance test as the lights): no specular;
+    - Blinn-Phong with ``|l + v| <= 64 eps`` of the colour type (no half vector):
+      no specular from that light;
+    - ``0^0 = 1``: shininess 0 gives full specular wherever ``n·l > 0``.
 
     Examples
     --------
