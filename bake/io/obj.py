@@ -1,0 +1,326 @@
+"""OBJ: the reader (with its MTL, :mod:`bake.io.mtl`) and the normals-only writer.
+
+Read here, not by trimesh: trimesh's OBJ loader either splits UV seams *and* sorts and
+drops vertices (default), or with ``maintain_order=True`` keeps the order but gives each
+vertex one (median) UV index so seams are smeared; it also splits the mesh by material
+in reverse order, resolves negative indices against the end of the file, and turns MTL
+into a PBR material that loses ``Ke``/``Ns``.
+
+Reading keeps the file's vertices in order; a position used with several ``vt``/``vn``
+is split (copies appended, :func:`bake.io.mesh.split_corners`). Vertex colours ``v x y z
+r g b`` are floats in [0, 1] (values above 1 are taken as 0-255). Faces of several
+materials: the first material is used, with a warning.
+
+Writing (:func:`save`, a normals-only format in :data:`bake.io.WRITERS`): ``v``, ``vn``
+and ``f a//a b//b c//c`` lines, 1-based, vertex order kept; positions ``%.15g``,
+normals ``%.9g``.
+"""
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError, warn
+from .mesh import count_lines, info, parse_floats, split_corners
+from .mtl import obj_material
+from .writer import atomic_write
+
+__all__ = ["read", "counts", "save"]
+
+
+def _rows(rests, lines, what, p, min_cols):
+    """Parse lines of numbers; fast when every line has the same count. List of rows."""
+    rows = [r.split() for r in rests]
+    lens = {len(r) for r in rows}
+    if len(lens) == 1 and min(lens) >= min_cols:
+        k = lens.pop()
+        try:
+            flat = np.array(list(map(float, itertools.chain.from_iterable(rows))),
+                            dtype=np.float64)
+            return flat.reshape(-1, k)
+        except ValueError:
+            pass  # find the bad line below
+    out = []
+    for toks, no in zip(rows, lines):
+        vals = parse_floats(toks, no, what, p)
+        if len(vals) < min_cols:
+            raise InputError(f"a {what} needs {min_cols} values", file=p, key=f"line {no}")
+        out.append(vals)
+    return out
+
+
+def _faces_fast(recs):
+    """Vectorised faces when every face has the same corner count and index format.
+
+    Returns (corners_v, corners_t, corners_n, face_line, face_mtl) or None.
+    """
+    rows = [r[1].split() for r in recs]
+    k = len(rows[0])
+    if k < 3 or any(len(r) != k for r in rows):
+        return None
+    flat = list(itertools.chain.from_iterable(rows))
+    big = " ".join(flat)
+    first = flat[0]
+    per = first.count("/")
+    dbl = "//" in first
+    if per > 2 or big.count("/") != per * len(flat) or \
+            big.count("//") != (len(flat) if dbl else 0) or first.endswith("/"):
+        return None
+    ncols = per + 1 - int(dbl)
+    try:
+        vals = np.array(list(map(int, big.replace("/", " ").split())), dtype=np.int64)
+    except ValueError:
+        return None
+    if len(vals) != len(flat) * ncols:
+        return None
+    arr = vals.reshape(len(rows), k, ncols)
+    counts = np.array([r[2:5] for r in recs], dtype=np.int64)  # nv, nt, nn at each face
+    cols = {"v": 0}
+    if per >= 1 and not dbl:
+        cols["t"] = 1
+    if per == 2:
+        cols["n"] = ncols - 1
+    res = {}
+    for name, c in cols.items():
+        a = arr[:, :, c]
+        cnt = counts[:, "vtn".index(name)][:, None]
+        out = np.where(a < 0, a + cnt, a - 1)
+        if (a == 0).any() or ((a < 0) & (out < 0)).any():
+            return None  # the slow path reports the line
+        res[name] = out
+    tri = np.array([(0, i, i + 1) for i in range(1, k - 1)]).reshape(-1)
+    nf = len(rows) * (k - 2)
+
+    def corners(name):
+        if name not in res:
+            return np.full(nf * 3, -1, np.int64)
+        return res[name][:, tri].reshape(-1)
+
+    line = np.repeat(np.array([r[0] for r in recs]), k - 2)
+    mtl = np.repeat(np.array([r[5] for r in recs]), k - 2)
+    return corners("v"), corners("t"), corners("n"), line, mtl
+
+
+def _faces_slow(recs, p):
+    cv, ct, cn, face_line, face_mtl = [], [], [], [], []
+    for line_no, rest, nv, nt, nn, mtl in recs:
+        refs = rest.split()
+        if len(refs) < 3:
+            raise InputError("a face needs at least 3 vertices", file=p, key=f"line {line_no}")
+        pv, pt, pn = [], [], []
+        for r in refs:
+            bits = r.split("/")
+            try:
+                iv = int(bits[0])
+                it = int(bits[1]) if len(bits) > 1 and bits[1] else 0
+                i_n = int(bits[2]) if len(bits) > 2 and bits[2] else 0
+            except ValueError:
+                raise InputError(f"bad face index '{r}'", file=p,
+                                 key=f"line {line_no}") from None
+            pv.append(_obj_index(iv, nv, "vertex", p, line_no, r))
+            pt.append(_obj_index(it, nt, "texture coordinate", p, line_no, r) if it else -1)
+            pn.append(_obj_index(i_n, nn, "normal", p, line_no, r) if i_n else -1)
+        for i in range(1, len(refs) - 1):
+            for j in (0, i, i + 1):
+                cv.append(pv[j])
+                ct.append(pt[j])
+                cn.append(pn[j])
+            face_mtl.append(mtl)
+            face_line.append(line_no)
+    return (np.asarray(cv, np.int64), np.asarray(ct, np.int64), np.asarray(cn, np.int64),
+            np.asarray(face_line, np.int64), np.asarray(face_mtl, np.int64))
+
+
+def read(p: Path, data: bytes) -> dict:
+    """Parse an OBJ file's bytes into the raw arrays :func:`bake.io.mesh.finish` takes.
+
+    Parameters
+    ----------
+    p : Path
+        The file (for messages, and to find its MTL).
+    data : bytes
+        Its content.
+
+    Returns
+    -------
+    dict
+        ``vertices`` (n, 3), ``faces`` (m, 3) int64, and where the file has them
+        ``uv`` (n, 2), ``normals`` (n, 3), ``colors`` (n, 4), ``material``.
+    """
+    if b"\x00" in data[:65536]:
+        raise InputError("binary data, not a text OBJ file", file=p)
+    text = data.decode("utf-8", errors="replace").replace("\\\r\n", " ").replace("\\\n", " ")
+    v_rest, v_lines, vt_rest, vt_lines, vn_rest, vn_lines = [], [], [], [], [], []
+    f_recs = []  # (line, refs text, vertices so far, vts so far, vns so far, material)
+    mtllibs: list[tuple[str, int]] = []
+    mtl_names: list[str | None] = []
+    cur_mtl = -1
+    mtl_index: dict[str | None, int] = {}
+
+    for line_no, line in enumerate(text.splitlines(), start=1):
+        parts = line.split(None, 1)
+        if not parts:
+            continue
+        tag = parts[0]
+        rest = parts[1] if len(parts) > 1 else ""
+        if tag == "v":
+            v_rest.append(rest)
+            v_lines.append(line_no)
+        elif tag == "vt":
+            vt_rest.append(rest)
+            vt_lines.append(line_no)
+        elif tag == "vn":
+            vn_rest.append(rest)
+            vn_lines.append(line_no)
+        elif tag == "f" or tag == "fo":
+            f_recs.append((line_no, rest, len(v_rest), len(vt_rest), len(vn_rest), cur_mtl))
+        elif tag == "usemtl":
+            name = rest.strip() or None
+            if name not in mtl_index:
+                mtl_index[name] = len(mtl_names)
+                mtl_names.append(name)
+            cur_mtl = mtl_index[name]
+        elif tag == "mtllib":
+            mtllibs.append((rest.strip(), line_no))
+        # comments, o, g, s, l, p, vp, curves and the rest: nothing to bake
+
+    vrows = _rows(v_rest, v_lines, "vertex", p, 3)
+    vs = [r[:3] for r in vrows] if isinstance(vrows, list) else vrows[:, :3]
+    vcols = []
+    if isinstance(vrows, np.ndarray):
+        if vrows.shape[1] >= 6:
+            vcols = list(enumerate(vrows[:, 3:7].tolist()))
+    else:
+        vcols = [(i, r[3:7]) for i, r in enumerate(vrows) if len(r) >= 6]
+    trows = _rows(vt_rest, vt_lines, "texture coordinate", p, 1)
+    vts = [(r[0], r[1] if len(r) > 1 else 0.0) for r in trows] \
+        if isinstance(trows, list) else \
+        (trows[:, :2] if trows.shape[1] >= 2 else np.column_stack([trows[:, 0], 0 * trows[:, 0]]))
+    nrows = _rows(vn_rest, vn_lines, "normal", p, 3)
+    vns = [r[:3] for r in nrows] if isinstance(nrows, list) else nrows[:, :3]
+
+    fast = _faces_fast(f_recs) if f_recs else None
+    if fast is None:
+        fast = _faces_slow(f_recs, p)
+    cv, ct, cn, face_line, face_mtl = fast
+    face_mtl = face_mtl.tolist()
+
+    n = len(vs)
+    verts = np.asarray(vs, dtype=np.float64).reshape(-1, 3)
+
+    # forward references (an index past the vertices read so far) were allowed above;
+    # check them against the final counts now
+    for arr, count, what in ((cv, n, "vertex"), (ct, len(vts), "texture coordinate"),
+                             (cn, len(vns), "normal")):
+        if len(arr) and arr.max() >= count:
+            c = int(np.argmax(arr >= count))
+            raise InputError(f"face refers to {what} {int(arr[c]) + 1}, but the file has "
+                             f"{count}", file=p, key=f"line {face_line[c // 3]}")
+
+    has_t = bool(len(ct)) and bool((ct >= 0).any())
+    has_n = bool(len(cn)) and bool((cn >= 0).any())
+    if has_t and (ct < 0).any():
+        warn(f"{p}: some faces have no texture coordinates; they get UV (0, 0)")
+    if has_n and (cn < 0).any():
+        warn(f"{p}: only some faces have normals; ignoring the file's normals")
+        has_n = False
+    keys = np.column_stack([ct if has_t else np.full(len(cv), -1),
+                            cn if has_n else np.full(len(cv), -1)]).astype(np.int64)
+    corner_out, src, vkeys = split_corners(n, cv, keys)
+    out = {"vertices": verts[src] if n else verts,
+           "faces": corner_out.reshape(-1, 3),
+           "vertex_key": lambda i: f"line {v_lines[src[i]]}" if i < len(src) else None}
+    if len(src) > n:
+        info(f"{p}: {len(src) - n} vertices duplicated where a position has several "
+              f"UVs or normals (appended after the file's {n})")
+    if has_t:
+        vt = np.asarray(vts, dtype=np.float64).reshape(-1, 2)
+        uv = np.zeros((len(src), 2))
+        ok = vkeys[:, 0] >= 0
+        uv[ok] = vt[vkeys[ok, 0]]
+        out["uv"] = uv
+    if has_n:
+        vn = np.asarray(vns, dtype=np.float64).reshape(-1, 3)
+        nr = np.zeros((len(src), 3))
+        ok = vkeys[:, 1] >= 0
+        nr[ok] = vn[vkeys[ok, 1]]
+        out["normals"] = nr
+    if vcols:
+        if len(vcols) != n:
+            warn(f"{p}: only {len(vcols)} of {n} vertices have colours; the rest are white")
+        col = np.ones((n, 4))
+        idx = np.asarray([i for i, _ in vcols])
+        width = max(len(c) for _, c in vcols)
+        vals = np.asarray([list(c) + [1.0] * (width - len(c)) for _, c in vcols])
+        col[idx, :width] = vals
+        if col.max() > 1.0:  # 0-255 integers written as numbers
+            col[:, :3] = col[:, :3] / 255.0
+            if width == 4:
+                col[:, 3] = col[:, 3] / 255.0
+            out["colors_8bit"] = True
+        out["colors"] = col[src]
+
+    # the material
+    used = list(dict.fromkeys(face_mtl))
+    named = [mtl_names[m] for m in used if m >= 0 and mtl_names[m] is not None]
+    if len(used) > 1:
+        shown = ", ".join(repr(mtl_names[m]) if m >= 0 else "none" for m in used[:4])
+        warn(f"{p}: faces use {len(used)} materials ({shown}); vbake uses one material per "
+             f"object: the first, {named[0]!r}" if named else
+             f"{p}: faces use {len(used)} materials")
+    if named:
+        out["material"] = obj_material(p, mtllibs, named[0])
+    elif mtllibs:
+        obj_material(p, mtllibs, None)  # still check that the MTL and its textures exist
+    return out
+
+
+def _obj_index(i: int, count: int, what: str, p: Path, line_no: int, ref: str) -> int:
+    if i > 0:
+        return i - 1           # checked against the final count later
+    if i < 0 and -i <= count:  # relative: -1 is the last one read so far
+        return count + i
+    raise InputError(f"bad {what} index in '{ref}' (only {count} so far)" if i < 0 else
+                     f"{what} index 0 in '{ref}' (OBJ counts from 1)", file=p,
+                     key=f"line {line_no}")
+
+
+def _serialise_obj(f, o, chunk: int = 100_000) -> None:
+    """Write an OBJ with ``v``, ``vn`` and ``f v//vn`` lines (1-based, order kept)."""
+    f.write(b"# generated by vbake\n")
+    for arr, fmt in ((o.positions, "v %.15g %.15g %.15g\n"),
+                     (o.normals, "vn %.9g %.9g %.9g\n")):
+        for i in range(0, len(arr), chunk):
+            part = arr[i:i + chunk]
+            f.write(((fmt * len(part)) % tuple(part.reshape(-1).tolist())).encode("ascii"))
+    faces = o.faces + 1
+    for i in range(0, len(faces), chunk):
+        part = np.repeat(faces[i:i + chunk], 2, axis=1)
+        f.write((("f %d//%d %d//%d %d//%d\n" * len(part))
+                 % tuple(part.reshape(-1).tolist())).encode("ascii"))
+
+
+def counts(fh, size: int) -> tuple[int, int]:
+    """(vertices, polygons): ``v`` and ``f`` lines, counted in a streaming scan."""
+    nv, nf = count_lines(fh, (b"v", b"f"))
+    return nv, nf
+
+
+def save(target: Path, objs: list, space: str, *, colours: bool) -> None:
+    """Write one object's vertices, normals and faces as OBJ (atomically).
+
+    Parameters
+    ----------
+    target : Path
+    objs : list of bake.io.writer.Prepared
+        Exactly one object (a normals mesh); its normals (n, 3) float64, zero for none.
+    space : str
+        Unused (no colours).
+    colours : bool
+        Must be False: OBJ is a normals-only format here.
+    """
+    if colours or len(objs) != 1:
+        raise ValueError("the OBJ writer writes one mesh without colours")
+    atomic_write(target, lambda fh: _serialise_obj(fh, objs[0]))
