@@ -214,7 +214,7 @@ def test_shadow_quality_counts_nothing_wrong_and_has_its_columns():
 
 
 def test_soft_noise_falls_with_samples_and_restores_the_seed():
-    import bake.shadows as sh
+    import bake.rays.shadows as sh
     from bake.bench.shadow_quality import soft_noise
 
     seed = sh._SEED

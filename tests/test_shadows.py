@@ -1,4 +1,4 @@
-"""Tests for bake/shadows.py: the Embree shadow pass (issue #4).
+"""Tests for bake/rays/: the Embree shadow pass (issue #4).
 
 Every geometric test runs on the scene as built, scaled by 1e-3 and 1e3, and
 translated by 1e5, and must give exact counts: zero false shadows ("acne") and
@@ -14,8 +14,7 @@ import pytest
 
 import normals
 from bake.lights import DirectionalLight, PointLight, SpotLight
-from bake.shadows import (ShadowScene, StderrProgress, shadow_rays, visibility,
-                          visibility_all)
+from bake.rays import ShadowScene, shadow_rays, visibility, visibility_all
 
 # (scale, translation): p' = scale * p + translation
 FRAMES = [
@@ -105,7 +104,7 @@ def seg_sphere_distance(x, target, centre, directional):
 # --------------------------------------------------------------------------- import
 
 def test_import_is_cheap():
-    code = ("import sys, bake.shadows; "
+    code = ("import sys, bake.rays; "
             "print(int('embreex' in sys.modules), int('numba' in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["0", "0"]
@@ -535,7 +534,7 @@ import hashlib, numpy as np, sys
 sys.path.insert(0, %r)
 import test_shadows as T
 from bake.lights import PointLight
-from bake.shadows import visibility
+from bake.rays import visibility
 _, P, N, scene = T._soft_scene()
 L = PointLight(position=(0.4, 0.2, 5.0), radius=0.6, samples=24, shadows=True)
 print(hashlib.sha256(visibility(scene, P, N, L, threads=%d).tobytes()).hexdigest())
@@ -572,21 +571,13 @@ def test_visibility_all_and_unshadowed_lights():
     assert done == sorted(done) and calls[-1] == (2 * len(P), 2 * len(P))
 
 
-def test_progress_callback_and_display():
-    import io
-
+def test_progress_callback():
     _, P, N, scene = _soft_scene()
     L = PointLight(position=(0.0, 0.0, 5.0), shadows=True)
     calls = []
     visibility(scene, P, N, L, progress=lambda d, t: calls.append((d, t)))
     assert calls[0] == (0, len(P)) and calls[-1] == (len(P), len(P))
     assert [d for d, _ in calls] == sorted(d for d, _ in calls) and len(calls) > 2
-    quiet = io.StringIO()
-    visibility(scene, P, N, L, progress=StderrProgress(delay=1e9, stream=quiet))
-    assert quiet.getvalue() == ""                 # a pass under the delay shows nothing
-    loud = io.StringIO()
-    visibility(scene, P, N, L, progress=StderrProgress(delay=0.0, stream=loud))
-    assert "100.0%" in loud.getvalue() and loud.getvalue().endswith("\n")
 
 
 def test_empty_scene_and_inputs():
@@ -625,9 +616,9 @@ BACKEND_LIGHTS = [
 
 
 def test_import_loads_no_embree_library():
-    code = ("import sys, bake.shadows as S; "
+    code = ("import sys, bake.rays, bake.rays.embree as E; "
             "print(int(any('embree' in l for l in open('/proc/self/maps'))), "
-            "int(S._Embree4._lib is not None), int('llvmlite' in sys.modules))")
+            "int(E.Embree4._lib is not None), int('llvmlite' in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["0", "0", "0"]
 
@@ -678,40 +669,49 @@ def test_raw_occluded_agrees_between_backends():
 
 
 def test_direct_binding_sets_robust_mode():
-    # the shadow-terminator sheet: without RTC_SCENE_FLAG_ROBUST rays slip through its
-    # shared edges (measured: 6 and 39 of 2401 vertices); with it, none
+    # vbake builds its Embree 4 scene with RTC_SCENE_FLAG_ROBUST (watertight triangle
+    # tests), by default, as Embree itself reports the scene's flags; and its rays through
+    # the shared edges and vertices of the shadow-terminator sheet never leak, in any
+    # trace mode and on either backend. (Whether a scene *without* the flag leaks depends
+    # on the CPU's traversal code, so no test asserts it.)
+    import bake.rays.embree as E
+
     plane = rect(-1, 1, -1, 1, 0.0, 101, 101)
     sheet = rect(-0.5, 0.5, -0.5, 0.5, 2e-4, 51, 51, up=False)
-    world, P, N, _ = build(Frame(1, 0), [plane, sheet])
+    world, P, N, default = build(Frame(1, 0), [plane, sheet])
+    assert default.robust and default.backend == "embree4"
+    assert default._rtc.flags & E.RTC_SCENE_FLAG_ROBUST
+    assert default._rtc.scene_flags() & E.RTC_SCENE_FLAG_ROBUST
+    assert not ShadowScene(world, backend="embree4", robust=False)._rtc.scene_flags() & \
+        E.RTC_SCENE_FLAG_ROBUST
     npl = len(plane[0])
     X = plane[0]
-    leaks = {True: 0, False: 0}
+    sx = ShadowScene(world, backend="embreex")
+    leaks = 0
     for li in [PointLight(position=(0.2, 0.1, 0.5), shadows=True),
-               PointLight(position=(0.05, -0.02, 0.01), shadows=True)]:
-        l = np.asarray(li.position) - X
-        hit = X + l * (2e-4 / l[:, 2])[:, None]
+               PointLight(position=(0.05, -0.02, 0.01), shadows=True),
+               DirectionalLight(direction=(0.0, 0.0, -1.0), shadows=True)]:
+        d, tmax = li.ray_to(X)
+        hit = X + d * (2e-4 / d[:, 2])[:, None]
         inside = facing(P, N, li)[:npl] & (np.max(np.abs(hit[:, :2]), axis=1) < 0.5 * (1 - 1e-3))
         assert inside.sum() > 2000
-        for robust in (True, False):
-            sc = ShadowScene(world, backend="embree4", robust=robust)
-            # (without robust mode which rays slip through depends on the traversal:
-            # single rays here; with it, none do in any trace mode)
-            for tr in (("single", "packet8", "packet16") if robust else ("single",)):
+        for sc, modes in ((default, ("single", "packet4", "packet8", "packet16")), (sx, (None,))):
+            for tr in modes:
                 v = visibility(sc, P, N, li, trace=tr)
-                leaks[robust] += int(np.count_nonzero(v[:npl][inside] > 0))
-    assert leaks[True] == 0 and leaks[False] > 0
+                leaks += int(np.count_nonzero(v[:npl][inside] > 0))
+    assert leaks == 0
 
 
 def test_falls_back_to_embreex_when_the_library_does_not_load(monkeypatch, caplog):
     import logging
 
-    import bake.shadows as S
+    import bake.rays.embree as E
 
     monkeypatch.delenv("VBAKE_SHADOW_BACKEND", raising=False)
-    monkeypatch.setattr(S._Embree4, "_lib", None)
-    monkeypatch.setattr(S._Embree4, "_err", OSError("simulated: no libembree4"))
+    monkeypatch.setattr(E.Embree4, "_lib", None)
+    monkeypatch.setattr(E.Embree4, "_err", OSError("simulated: no libembree4"))
     world, P, N, _ = _soft_scene()
-    with caplog.at_level(logging.INFO, logger="bake.shadows"):
+    with caplog.at_level(logging.INFO, logger="bake.rays.embree"):
         sc = ShadowScene(world)
     assert sc.backend == "embreex" and "using embreex" in caplog.text
     with pytest.raises(OSError):
@@ -742,7 +742,7 @@ def _morton24_reference(scene, p):
 
 
 def test_morton_codes_and_radix_sort_match_a_reference():
-    import bake.shadows as S
+    import bake.rays.shadows as S
 
     rng = np.random.default_rng(5)
     V, F = icosphere(4)
@@ -761,7 +761,7 @@ def test_morton_codes_and_radix_sort_match_a_reference():
 
 @pytest.mark.parametrize("coherent", [True, False])
 def test_parallel_trace_order_is_the_serial_one(coherent):
-    import bake.shadows as S
+    import bake.rays.shadows as S
 
     if coherent:
         world = [rect(-4, 4, -4, 4, 0.0, 401, 401), box((-1, -1, 0.5), (1, 1, 1.5))]
@@ -806,21 +806,28 @@ def test_parallel_trace_order_is_the_serial_one(coherent):
 def test_share_out_runs_each_item_once_reports_in_order_and_raises():
     import threading
 
-    import bake.shadows as S
+    from bake.rays.pool import share_out
 
     seen = []
     lock = threading.Lock()
+    # each thread's first item waits (up to 60 s) for the other thread's first item, so
+    # that both take items however slowly the machine starts the pool thread
+    both = threading.Barrier(2, timeout=60)
+    first = set()
 
     def work(x):
-        import time
-
-        time.sleep(0.001)              # long enough for both threads to take items
+        tid = threading.get_ident()
         with lock:
-            seen.append((x, threading.get_ident()))
+            new = tid not in first
+            first.add(tid)
+        if new:
+            both.wait()
+        with lock:
+            seen.append((x, tid))
         return x * x
 
     reports = []
-    out = S._share_out(work, list(range(50)), 2, lambda rs: reports.append(len(rs)))
+    out = share_out(work, list(range(50)), 2, lambda rs: reports.append(len(rs)))
     assert out == [x * x for x in range(50)] and sorted(x for x, _ in seen) == list(range(50))
     assert len({t for _, t in seen}) == 2          # the caller and one pool thread
     assert threading.get_ident() in {t for _, t in seen}
@@ -832,4 +839,4 @@ def test_share_out_runs_each_item_once_reports_in_order_and_raises():
         return x
 
     with pytest.raises(RuntimeError, match="item 7"):
-        S._share_out(bad, list(range(40)), 3, lambda rs: None)
+        share_out(bad, list(range(40)), 3, lambda rs: None)

@@ -32,7 +32,8 @@ import time
 import numpy as np
 
 from bake.colour import linear_to_srgb
-from bake.lights import DirectionalLight, PointLight, SpotLight, Viewer
+from bake.lights import LIGHT_DIRECTIONAL, LIGHT_SPOT, DirectionalLight, PointLight, SpotLight, Viewer
+from bake.lights import pack_lights
 from bake.material import Material
 from bake.reference import shade_reference
 from bake.shading import shade
@@ -80,6 +81,7 @@ def numpy_peer(positions, normals, material, lights, *, viewer, ambient=(0.2, 0.
     base = np.asarray(material.emission) + np.asarray(ambient) * a
     sigma = material.shininess
     eye = np.asarray(viewer.position)
+    pk = pack_lights(lights)           # each light's row, as the kernels see it
     for s0 in range(0, k_all, chunk):
         p = positions[s0:s0 + chunk]
         n = normals[s0:s0 + chunk]
@@ -87,20 +89,20 @@ def numpy_peer(positions, normals, material, lights, *, viewer, ambient=(0.2, 0.
         v /= np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]
         P = np.broadcast_to(base, p.shape).copy()
         S = np.zeros_like(p)
-        for light in lights:
-            if isinstance(light, DirectionalLight):
-                l = np.broadcast_to(-light.unit_direction, p.shape)
+        for j, light in enumerate(lights):
+            if pk["kind"][j] == LIGHT_DIRECTIONAL:
+                l = np.broadcast_to(pk["vec"][j], p.shape)
                 att = np.ones(len(p))
             else:
-                l = np.asarray(light.position) - p
+                l = pk["vec"][j] - p
                 dist = np.sqrt(np.einsum("ij,ij->i", l, l))
                 l /= dist[:, None]
-                kc, kl, kq = light.attenuation_factors
+                kc, kl, kq = pk["att"][j]
                 att = 1.0 / (kc + dist * (kl + kq * dist))
-                if isinstance(light, SpotLight):
-                    c = -(l @ light.unit_direction)
-                    att *= np.where(c >= light.cos_cutoff,
-                                    np.power(np.maximum(c, 0.0), light.exponent), 0.0)
+                if pk["kind"][j] == LIGHT_SPOT:
+                    c = -(l @ pk["axis"][j])
+                    att *= np.where(c >= pk["cos_cutoff"][j],
+                                    np.power(np.maximum(c, 0.0), pk["exponent"][j]), 0.0)
             ndl = np.einsum("ij,ij->i", n, l)
             lit = ndl > 0.0
             h = l + v

@@ -6,6 +6,8 @@ the section is :mod:`bake.bench.shadows`.
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 # (speed: bake/bench/shadows.py; robustness and noise are measured here)
 FRAMES = (("unit", 1.0, 0.0), ("×1e-3", 1e-3, 0.0), ("×1e3", 1e3, 0.0), ("+1e5", 1.0, 1e5),
@@ -14,15 +16,7 @@ _T_DIR = np.array([1.0, -0.6, 0.8])
 
 
 def _frame_light(li, s, t):
-    from bake.lights import DirectionalLight, PointLight, SpotLight
-
-    if isinstance(li, DirectionalLight):
-        return li
-    p = tuple(s * np.asarray(li.position) + t * _T_DIR)
-    kw = dict(position=p, radius=li.radius * s, samples=li.samples, shadows=True)
-    if isinstance(li, SpotLight):
-        return SpotLight(direction=li.direction, cutoff=li.cutoff, **kw)
-    return PointLight(**kw)
+    return li.transformed(s, t * _T_DIR)
 
 
 def _grid(x0, x1, n, z, up=True):
@@ -47,11 +41,12 @@ def _facing(P, N, light):
     return ok & (np.einsum("ij,ij->i", N, l) > 0) & (light.spot(l) > 0)
 
 
-def _seg_sphere(x, target, centre, directional):
-    d = target[None, :] if directional else target[None, :] - x
+def _seg_sphere(x, light, centre):
+    """Distance from ``centre`` to each shadow segment from ``x`` towards ``light``."""
+    d, tmax = light.ray_to(x)
     w = centre[None, :] - x
     t = np.einsum("ij,ij->i", w, d) / np.einsum("ij,ij->i", d, d)
-    t = np.maximum(t, 0.0) if directional else np.clip(t, 0.0, 1.0)
+    t = np.clip(t, 0.0, tmax)
     return np.linalg.norm(x + t[:, None] * d - centre[None, :], axis=1)
 
 
@@ -68,7 +63,7 @@ def shadow_quality(quick: bool = False, frames=FRAMES) -> dict:
     """
     import normals
     from bake.lights import DirectionalLight, PointLight, SpotLight
-    from bake.shadows import ShadowScene, visibility
+    from bake.rays import ShadowScene, visibility
 
     sub = 4 if quick else 5
     ng = 81 if quick else 161
@@ -117,9 +112,7 @@ def shadow_quality(quick: bool = False, frames=FRAMES) -> dict:
         for li in sop_lights:
             L = _frame_light(li, s, t)
             vis = visibility(sc, P, N, L)
-            directional = isinstance(li, DirectionalLight)
-            tgt = -li.unit_direction if directional else np.asarray(li.position)
-            dist = _seg_sphere(plane[0], tgt, C, directional)
+            dist = _seg_sphere(plane[0], li, C)
             f = _facing(P, N, L)
             inside = f[:npl] & (dist < R * 0.98)
             outside = f[:npl] & (dist > R * 1.02)
@@ -142,14 +135,10 @@ def shadow_quality(quick: bool = False, frames=FRAMES) -> dict:
         for li in sheet_lights:
             L = _frame_light(li, s, t)
             vis = visibility(sc, P, N, L)[:npl]
-            if isinstance(li, DirectionalLight):
-                ld = np.broadcast_to(-li.unit_direction, X.shape)
-            else:
-                ld = np.asarray(li.position) - X
+            ld, tmax = li.ray_to(X)
             above = ld[:, 2] > 0
             tt = np.where(above, gap / np.where(above, ld[:, 2], 1.0), np.inf)
-            if not isinstance(li, DirectionalLight):
-                above &= tt < 1.0
+            above &= tt < tmax              # the sheet is crossed before the light
             hit = X + ld * np.where(np.isfinite(tt), tt, 0.0)[:, None]
             mm = np.max(np.abs(hit[:, :2]), axis=1)
             f = _facing(P, N, L)[:npl]
@@ -169,7 +158,7 @@ def soft_noise(quick: bool = False, samples=None, seeds: int | None = None) -> d
 
     A plane (``[-2, 2]²``) under a sphere (radius 0.5 at height 1) lit by a sphere light
     (radius 0.25 at height 3, above the sphere's centre). ``vis`` is computed with
-    ``seeds`` different seeds of the per-vertex sample rotation (``bake.shadows._SEED``,
+    ``seeds`` different seeds of the per-vertex sample rotation (``bake.rays.shadows._SEED``,
     private: set here and restored) for each ``samples``; over the penumbra vertices
     (where the seed-averaged ``vis`` at the largest sample count is strictly between 0
     and 1) the table gives the mean and max standard deviation across seeds, the mean
@@ -177,9 +166,9 @@ def soft_noise(quick: bool = False, samples=None, seeds: int | None = None) -> d
     seeds, passes interleaved across sample counts).
     """
     import normals
-    import bake.shadows as sh
+    import bake.rays.shadows as sh
     from bake.lights import PointLight
-    from bake.shadows import ShadowScene, visibility
+    from bake.rays import ShadowScene, visibility
 
     samples = list(samples or ((4, 16, 64) if quick else (4, 16, 64, 256)))
     ref_s = 256 if quick else 1024
@@ -193,7 +182,7 @@ def soft_noise(quick: bool = False, samples=None, seeds: int | None = None) -> d
     npl = len(plane[0])
     old = getattr(sh, "_SEED", None)
     if old is None:  # pragma: no cover - the private seed changed
-        return {"skipped": "bake.shadows._SEED not found"}
+        return {"skipped": "bake.rays.shadows._SEED not found"}
     vis = {S: [] for S in samples + [ref_s]}
     secs = {S: [] for S in samples + [ref_s]}
     rays = {}
@@ -239,7 +228,7 @@ def _shadows_md(speed: dict, quality: dict, noise: dict) -> str:
     from .common import fmt, md_table
 
     L = ["## 4. Shadows\n"]
-    L.append("Rays per second on the same rays (`bake.shadows.shadow_rays`: vbake's origins, "
+    L.append("Rays per second on the same rays (`bake.rays.shadow_rays`: vbake's origins, "
              "directions and tfar in the normalised scene), one shadowed point light. `vbake` is the "
              "whole pass (ray set-up, tracing on its thread pool, reduction to `vis`); the peers "
              "trace the prepared rays only. Warm-up, then "

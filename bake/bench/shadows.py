@@ -1,4 +1,4 @@
-"""Benchmark of the shadow pass (bake/shadows.py) against raw embreex and Open3D.
+"""Benchmark of the shadow pass (bake/rays/shadows.py) against raw embreex and Open3D.
 
 Cases (each lit by one shadowed point light):
 
@@ -6,10 +6,10 @@ Cases (each lit by one shadowed point light):
 - ``sphere_over_plane``: an icosphere (subdivisions 6) over a 801 x 801 grid
   (1.36M triangles in all); half the plane is in the sphere's shadow.
 
-For each case the same rays (``bake.shadows.shadow_rays``: vbake's origins,
+For each case the same rays (``bake.rays.shadow_rays``: vbake's origins,
 directions and tfar, in the normalised scene) are traced by
 
-- ``vbake``: ``bake.shadows.visibility`` -- the whole pass as a caller runs it
+- ``vbake``: ``bake.rays.visibility`` -- the whole pass as a caller runs it
   (default backend, Embree 4 called directly, and default trace mode): trace
   order, ray set-up (which vertices face the light, origin offsets,
   directions), tracing on vbake's thread pool and the reduction to ``vis``;
@@ -55,7 +55,7 @@ import numpy as np
 
 
 from bake.lights import PointLight  # noqa: E402
-from bake.shadows import ShadowScene, shadow_rays, visibility  # noqa: E402
+from bake.rays import ShadowScene, shadow_rays, visibility  # noqa: E402
 
 
 def _grid(nx: int, z: float, half: float):
@@ -208,7 +208,7 @@ def run(quick: bool = False, reps: int | None = None, verbose: bool = True) -> d
                         "vbake_embreex_backend": f_vbake_embreex, "embree4_direct_1t": f_e4_1t})
         fns.update({"embreex_1t": f_emb1, "embreex_1t_vertex_order": f_emb1_vertex,
                     "embreex_mt": f_embmt})
-        from bake.shadows import _auto_trace  # noqa: PLC0415
+        from bake.rays.embree import auto_trace as _auto_trace  # noqa: PLC0415
 
         res = {"triangles": ntri, "vertices": len(P), "rays": k, "backend": scene.backend,
                "default_trace": _auto_trace(),

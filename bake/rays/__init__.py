@@ -1,0 +1,15 @@
+"""Rays against the scene's triangles, with Embree: shadow visibility today.
+
+- :mod:`bake.rays.shadows`: :class:`ShadowScene` (one Embree scene over every object,
+  built once per bake), :func:`visibility` / :func:`visibility_all` (``vis`` per vertex
+  and light) and :func:`shadow_rays` (the rays themselves);
+- :mod:`bake.rays.embree`: the binding (Embree 4 through ctypes and numba, embreex as
+  the fallback);
+- :mod:`bake.rays.order`: trace order (Morton keys, radix sort, the coherence test);
+- :mod:`bake.rays.pool`: the thread pool the passes share their chunks out on.
+
+Importing this package loads neither numba nor Embree; the first pass does.
+"""
+from .shadows import ShadowRays, ShadowScene, shadow_rays, visibility, visibility_all
+
+__all__ = ["ShadowScene", "ShadowRays", "visibility", "visibility_all", "shadow_rays"]

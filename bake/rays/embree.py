@@ -1,0 +1,364 @@
+"""The Embree binding: the Embree 4 library embreex bundles, called directly, and embreex.
+
+:func:`build` makes a scene over float32 triangles (already in the caller's normalised
+space) with one of two backends: ``"embree4"`` -- the ``libembree4*.so*`` in
+``embreex.libs``, loaded with ctypes (:class:`Embree4`, :class:`RTCScene`: robust,
+``RTC_BUILD_QUALITY_HIGH``, shared vertex and index buffers, no copies), whose entry
+points compiled kernels call through numba intrinsics that take the function's address
+as an argument (:func:`kernels`; so the kernels hold no run-time constant and numba
+caches them on disk) -- or ``"embreex"``, embreex's own ``EmbreeScene``, the fallback
+when the library does not load. :func:`occluded` is the raw occlusion query on either.
+The choice is logged at INFO on this module's logger (``bake.rays.embree``).
+
+Packets: :data:`TRACE_MODES` names ``rtcOccluded1`` and ``rtcOccluded4/8/16``;
+:func:`auto_trace` picks the default (the widest packet the CPU runs natively), which
+``$VBAKE_SHADOW_TRACE`` overrides; :func:`query_args` is the read-only
+``RTCOccludedArguments`` (Embree's ``COHERENT`` flag or not). Nothing here is imported
+or loaded before it is used.
+"""
+from __future__ import annotations
+
+import os
+from types import SimpleNamespace
+
+import numpy as np
+
+__all__ = ["build", "occluded", "kernels", "auto_trace", "query_args", "aligned",
+           "Embree4", "RTCScene", "TRACE_MODES", "PACKET", "RTC_SCENE_FLAG_ROBUST"]
+
+RTC_SCENE_FLAG_ROBUST = 1 << 2           # rtcore_scene.h (Embree 4)
+_RTC_BUILD_QUALITY_HIGH = 2               # rtcore_common.h
+_RTC_GEOMETRY_TYPE_TRIANGLE = 0           # rtcore_geometry.h
+_RTC_BUFFER_TYPE_INDEX, _RTC_BUFFER_TYPE_VERTEX = 0, 1   # rtcore_buffer.h
+_RTC_FORMAT_UINT3, _RTC_FORMAT_FLOAT3 = 0x5003, 0x9003   # rtcore_common.h
+PACKET = 16                               # the widest packet (rtcOccluded16)
+TRACE_MODES = {"single": 1, "packet4": 4, "packet8": 8, "packet16": 16}
+BACKEND_ENV = "VBAKE_SHADOW_BACKEND"      # "embree4" | "embreex" | "auto" (default)
+TRACE_ENV = "VBAKE_SHADOW_TRACE"          # a TRACE_MODES key (default: DEFAULT_TRACE)
+COHERENT_ENV = "VBAKE_SHADOW_COHERENT"    # "auto" (default) | "1" | "0": Embree's COHERENT query flag
+DEFAULT_TRACE = None                      # None: by the CPU (see auto_trace)
+_AUTO_TRACE = None
+_QARGS: dict = {}
+
+
+def auto_trace(coherent: bool = True) -> str:
+    """The default trace mode (measured with bake/bench/shadows.py; every mode
+    gives the same answers): packets, 5-25% faster than single rays; of 16 rays
+    (AVX-512) where consecutive rays are coherent, else of 8 (a few % faster there)."""
+    global _AUTO_TRACE
+    if _AUTO_TRACE is None:
+        flags = set()
+        try:
+            with open("/proc/cpuinfo") as f:
+                for line in f:
+                    if line.startswith("flags"):
+                        flags = set(line.split(":", 1)[1].split())
+                        break
+        except OSError:  # pragma: no cover - not Linux
+            pass
+        _AUTO_TRACE = ("packet16" if "avx512f" in flags else
+                       "packet8" if "avx2" in flags else "packet4")
+    if not coherent and _AUTO_TRACE == "packet16":
+        return "packet8"
+    return _AUTO_TRACE
+
+
+_rtc_occ1 = None                          # numba intrinsics, made by kernels()
+_rtc_occw = None
+
+
+def _init_packet_py(ray, rayu, W, tfar):
+    """Set up an RTCRay<W> (SoA; ``rayu`` the uint32 view of ``ray``) once per kernel
+    call: the fields an occlusion query leaves alone (tnear, time = 0, mask = all ones,
+    id, flags = 0), and a dummy ray (0 -> +z, ``tfar``) in every lane until a real one
+    comes, so that a lane switched off still holds finite values."""
+    for q in range(W):
+        ray[q] = 0.0
+        ray[W + q] = 0.0
+        ray[2 * W + q] = 0.0
+        ray[3 * W + q] = 0.0
+        ray[4 * W + q] = 0.0
+        ray[5 * W + q] = 0.0
+        ray[6 * W + q] = 1.0
+        ray[7 * W + q] = 0.0
+        ray[8 * W + q] = tfar
+        rayu[9 * W + q] = np.uint32(0xFFFFFFFF)
+        rayu[10 * W + q] = np.uint32(0)
+        rayu[11 * W + q] = np.uint32(0)
+
+
+_init_packet = _init_packet_py
+
+
+def _occluded_raw_py(fn1, scn, o, d, tfar, ray, rayu, qargs, out):
+    """Raw rtcOccluded1 over (k, 3) float32 rays: out[i] = 1 if occluded."""
+    for r in range(o.shape[0]):
+        ray[0] = o[r, 0]
+        ray[1] = o[r, 1]
+        ray[2] = o[r, 2]
+        ray[3] = 0.0
+        ray[4] = d[r, 0]
+        ray[5] = d[r, 1]
+        ray[6] = d[r, 2]
+        ray[7] = 0.0
+        ray[8] = tfar
+        rayu[9] = np.uint32(0xFFFFFFFF)
+        rayu[10] = np.uint32(0)
+        rayu[11] = np.uint32(0)
+        _rtc_occ1(fn1, scn, ray, qargs)
+        out[r] = 1 if ray[8] < 0.0 else 0
+    return 0
+
+
+def _make_intrinsics():
+    """numba intrinsics calling an Embree entry point given as an integer address."""
+    from llvmlite import ir
+    from numba.core import types
+    from numba.extending import intrinsic
+
+    i8p = ir.IntType(8).as_pointer()
+
+    def _ptr(context, builder, ty, val):
+        return builder.bitcast(context.make_array(ty)(context, builder, val).data, i8p)
+
+    @intrinsic
+    def occ1(typingctx, fn, scn, ray, qargs):
+        """rtcOccluded1(scene, &ray, &args)"""
+        sig = types.void(fn, scn, ray, qargs)
+
+        def codegen(context, builder, signature, args):
+            fnty = ir.FunctionType(ir.VoidType(), [i8p, i8p, i8p])
+            f = builder.inttoptr(args[0], fnty.as_pointer())
+            builder.call(f, [builder.inttoptr(args[1], i8p),
+                             _ptr(context, builder, signature.args[2], args[2]),
+                             _ptr(context, builder, signature.args[3], args[3])])
+            return context.get_dummy_value()
+        return sig, codegen
+
+    @intrinsic
+    def occw(typingctx, fn, valid, scn, ray, qargs):
+        """rtcOccluded4/8/16(valid, scene, &rayN, &args) (the same signature)"""
+        sig = types.void(fn, valid, scn, ray, qargs)
+
+        def codegen(context, builder, signature, args):
+            fnty = ir.FunctionType(ir.VoidType(), [i8p, i8p, i8p, i8p])
+            f = builder.inttoptr(args[0], fnty.as_pointer())
+            builder.call(f, [_ptr(context, builder, signature.args[1], args[1]),
+                             builder.inttoptr(args[2], i8p),
+                             _ptr(context, builder, signature.args[3], args[3]),
+                             _ptr(context, builder, signature.args[4], args[4])])
+            return context.get_dummy_value()
+        return sig, codegen
+
+    return occ1, occw
+
+
+def query_args(coherent: bool) -> np.ndarray:
+    """An RTCOccludedArguments (read-only for Embree: shared by every thread):
+    flags (INCOHERENT, or COHERENT = 1 << 16), feature_mask = ALL, no context,
+    filter or callback - what rtcInitOccludedArguments sets, and what NULL means."""
+    a = _QARGS.get(coherent)
+    if a is None:
+        a = aligned(16, np.uint32)                   # 32 bytes used (RTC_MIN_WIDTH 0)
+        a[0] = (1 << 16) if coherent else 0
+        a[1] = 0xFFFFFFFF
+        a.flags.writeable = False
+        _QARGS[coherent] = a
+    return a
+
+
+def aligned(n: int, dtype, align: int = 64) -> np.ndarray:
+    """An (n,) array of ``dtype`` whose data is ``align``-byte aligned."""
+    dt = np.dtype(dtype)
+    raw = np.zeros(n * dt.itemsize + align, np.uint8)
+    off = (-raw.ctypes.data) % align
+    return raw[off:off + n * dt.itemsize].view(dt)
+
+
+class Embree4:
+    """The Embree 4 library embreex bundles, loaded with ctypes (once per process)."""
+
+    _lib = None
+    _err = None
+
+    def __init__(self, path: str):
+        import ctypes
+
+        lib = ctypes.CDLL(path)
+        vp, u32, sz = ctypes.c_void_p, ctypes.c_uint, ctypes.c_size_t
+        for name, res, args in [
+            ("rtcNewDevice", vp, [ctypes.c_char_p]),
+            ("rtcGetDeviceError", ctypes.c_int, [vp]),
+            ("rtcNewScene", vp, [vp]),
+            ("rtcSetSceneFlags", None, [vp, ctypes.c_int]),
+            ("rtcGetSceneFlags", ctypes.c_int, [vp]),
+            ("rtcSetSceneBuildQuality", None, [vp, ctypes.c_int]),
+            ("rtcNewGeometry", vp, [vp, ctypes.c_int]),
+            ("rtcSetSharedGeometryBuffer", None, [vp, ctypes.c_int, u32, ctypes.c_int, vp, sz, sz, sz]),
+            ("rtcSetGeometryBuildQuality", None, [vp, ctypes.c_int]),
+            ("rtcCommitGeometry", None, [vp]),
+            ("rtcAttachGeometry", u32, [vp, vp]),
+            ("rtcReleaseGeometry", None, [vp]),
+            ("rtcCommitScene", None, [vp]),
+            ("rtcReleaseScene", None, [vp]),
+        ]:
+            f = getattr(lib, name)
+            f.restype, f.argtypes = res, args
+        self.lib = lib
+        self.path = path
+        self.fn_occ1 = ctypes.cast(lib.rtcOccluded1, vp).value
+        self.fn_occw = {w: ctypes.cast(getattr(lib, f"rtcOccluded{w}"), vp).value for w in (4, 8, 16)}
+        self.device = lib.rtcNewDevice(None)
+        if not self.device:
+            raise OSError(f"rtcNewDevice failed ({path})")
+
+    @classmethod
+    def get(cls):
+        """The loaded library, or raise OSError (the reason is kept for later calls)."""
+        if cls._lib is None and cls._err is None:
+            try:
+                import glob
+                import importlib.util
+
+                spec = importlib.util.find_spec("embreex")   # locates, does not import
+                if spec is None or not spec.submodule_search_locations:
+                    raise OSError("embreex is not installed")
+                site = os.path.dirname(list(spec.submodule_search_locations)[0])
+                found = sorted(glob.glob(os.path.join(site, "embreex.libs", "libembree4*.so*")))
+                if not found:
+                    raise OSError(f"no libembree4*.so* in {site}/embreex.libs")
+                cls._lib = cls(found[0])
+            except Exception as e:  # noqa: BLE001 - any failure means: use embreex
+                cls._err = OSError(f"{type(e).__name__}: {e}")
+        if cls._lib is None:
+            raise cls._err
+        return cls._lib
+
+
+class RTCScene:
+    """An Embree 4 scene over shared float32 vertices / uint32 indices (kept alive here)."""
+
+    def __init__(self, Vn: np.ndarray, F: np.ndarray, robust: bool):
+        e = Embree4.get()
+        lib, dev = e.lib, e.device
+        n = len(Vn)
+        # padded by one row: Embree reads the last vertex with a 16-byte load
+        self.V = np.zeros((n + 1, 3), np.float32)
+        self.V[:n] = Vn
+        self.F = np.ascontiguousarray(F, dtype=np.uint32)
+        self._lib = lib
+        self.scene = None
+        sc = lib.rtcNewScene(dev)
+        if not sc:
+            raise OSError(f"rtcNewScene failed (error {lib.rtcGetDeviceError(dev)})")
+        self.scene = sc
+        self.flags = RTC_SCENE_FLAG_ROBUST if robust else 0   # what vbake asks for
+        if self.flags:
+            lib.rtcSetSceneFlags(sc, self.flags)
+        lib.rtcSetSceneBuildQuality(sc, _RTC_BUILD_QUALITY_HIGH)
+        g = lib.rtcNewGeometry(dev, _RTC_GEOMETRY_TYPE_TRIANGLE)
+        if not g:
+            raise OSError(f"rtcNewGeometry failed (error {lib.rtcGetDeviceError(dev)})")
+        lib.rtcSetGeometryBuildQuality(g, _RTC_BUILD_QUALITY_HIGH)
+        lib.rtcSetSharedGeometryBuffer(g, _RTC_BUFFER_TYPE_VERTEX, 0, _RTC_FORMAT_FLOAT3,
+                                       self.V.ctypes.data, 0, 12, n)
+        lib.rtcSetSharedGeometryBuffer(g, _RTC_BUFFER_TYPE_INDEX, 0, _RTC_FORMAT_UINT3,
+                                       self.F.ctypes.data, 0, 12, len(self.F))
+        lib.rtcCommitGeometry(g)
+        lib.rtcAttachGeometry(sc, g)
+        lib.rtcReleaseGeometry(g)
+        lib.rtcCommitScene(sc)
+        err = lib.rtcGetDeviceError(dev)
+        if err:
+            raise OSError(f"Embree error {err} building the scene")
+        self.fn_occ1, self.fn_occw = e.fn_occ1, e.fn_occw
+
+    def scene_flags(self) -> int:
+        """The scene's flags as Embree reports them (``rtcGetSceneFlags``)."""
+        return int(self._lib.rtcGetSceneFlags(self.scene))
+
+    def __del__(self):
+        try:
+            if self.scene:
+                self._lib.rtcReleaseScene(self.scene)
+                self.scene = None
+        except Exception:  # pragma: no cover - interpreter shutdown
+            pass
+
+
+_KE = None
+
+
+def kernels() -> SimpleNamespace:
+    """The compiled binding (or loaded from numba's disk cache), once: ``occ1`` and
+    ``occw`` (intrinsics calling ``rtcOccluded1`` / ``rtcOccluded<N>`` at an address),
+    ``init_packet`` (inline) and ``occluded_raw``."""
+    global _KE, _rtc_occ1, _rtc_occw, _init_packet
+    if _KE is None:
+        import numba as nb
+
+        _init_packet = nb.njit(cache=True, nogil=True, inline="always")(_init_packet_py)
+        _rtc_occ1, _rtc_occw = _make_intrinsics()
+        _KE = SimpleNamespace(occ1=_rtc_occ1, occw=_rtc_occw, init_packet=_init_packet,
+                              occluded_raw=nb.njit(cache=True, nogil=True)(_occluded_raw_py))
+    return _KE
+
+
+def build(Vn: np.ndarray, F: np.ndarray, *, robust: bool, backend: str | None, log_prefix: str = "rays"):
+    """An Embree scene over the triangles ``F`` of the float32 vertices ``Vn``.
+
+    ``backend`` ``"auto"`` (default ``$VBAKE_SHADOW_BACKEND`` or ``"auto"``),
+    ``"embree4"`` (raise OSError if the library does not load) or ``"embreex"``.
+    Returns ``(rtc, embreex_scene, embreex_mesh, name)``: an :class:`RTCScene` or None,
+    an embreex ``EmbreeScene`` (committed) and the mesh that owns its geometry, or
+    None, and ``"embree4"``, ``"embreex"`` or None (no triangles).
+    """
+    backend = (backend or os.environ.get(BACKEND_ENV) or "auto").lower()
+    if backend not in ("auto", "embree4", "embreex"):
+        raise ValueError(f"backend must be 'auto', 'embree4' or 'embreex', got {backend!r}")
+    if not len(F):
+        return None, None, None, None
+    if backend in ("auto", "embree4"):
+        import logging
+
+        log = logging.getLogger(__name__)
+        try:
+            rtc = RTCScene(Vn, F, robust)
+            log.info("%s: Embree 4 called directly (%s)", log_prefix, Embree4.get().path)
+            return rtc, None, None, "embree4"
+        except OSError as e:
+            if backend == "embree4":
+                raise
+            log.info("%s: Embree 4 direct binding unavailable (%s); using embreex", log_prefix, e)
+    from embreex import mesh_construction, rtcore_scene
+
+    # plain C-contiguous arrays (embreex copies element by element)
+    Vn = np.ascontiguousarray(Vn, dtype=np.float32)
+    Fi = np.ascontiguousarray(F, dtype=np.int32)
+    sc = rtcore_scene.EmbreeScene(robust=robust)
+    mesh = mesh_construction.TriangleMesh(sc, Vn, Fi)  # keep the geometry's owner
+    # commit now (run() commits on first use; not from several threads at once)
+    sc.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32), query="OCCLUDED")
+    return None, sc, mesh, "embreex"
+
+
+def occluded(rtc, emb, origins: np.ndarray, directions: np.ndarray, tfar=None) -> np.ndarray:
+    """Raw ``OCCLUDED`` query on a scene from :func:`build`: (k,) bool.
+
+    ``origins``, ``directions`` : (k, 3) float32 C-contiguous; ``tfar`` None
+    (unbounded) or a float (in units of the direction's length).
+    """
+    k = len(origins)
+    if (emb is None and rtc is None) or k == 0:
+        return np.zeros(k, bool)
+    if rtc is not None:
+        raw = kernels().occluded_raw
+        o = np.ascontiguousarray(origins, np.float32)
+        d = np.ascontiguousarray(directions, np.float32)
+        ray = aligned(12, np.float32)
+        out = np.zeros(k, np.int32)
+        tf = np.float32(np.inf if tfar is None else tfar)
+        raw(rtc.fn_occ1, rtc.scene, o, d, tf, ray, ray.view(np.uint32), query_args(False), out)
+        return out != 0
+    dists = None if tfar is None or not np.isfinite(tfar) else np.full(k, tfar, np.float32)
+    return emb.run(origins, directions, dists=dists, query="OCCLUDED") != -1

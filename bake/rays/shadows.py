@@ -1,0 +1,893 @@
+"""Shadow visibility: ``vis`` per vertex and light, with Embree.
+
+One :class:`ShadowScene` holds the world-space triangles of every object in one
+Embree scene (:mod:`bake.rays.embree`), built once per bake and shared by every light
+with ``shadows = true``; every object casts and receives. :func:`visibility` traces
+occlusion rays from the vertices to one light and returns ``vis`` in [0, 1], which the
+lighting equation (``docs/lighting.md``) uses to scale the light's diffuse and specular
+terms, never its ambient; :func:`visibility_all` does it for every light of a scene;
+:func:`shadow_rays` returns the rays themselves.
+
+Rays
+----
+- Point and spot lights: from the vertex to the light's position, stopping
+  ``STOP = 2**-16`` of the way short of it (``tfar = 1 - STOP`` with the
+  direction running to the light), so an occluder beyond the light casts no
+  shadow and a light sitting on a surface is not hidden by that surface.
+  A light inside a closed object is hidden from everything outside it.
+- Directional lights: a ray of unbounded length against the light's direction.
+- Sphere lights (``radius > 0`` and ``samples = N > 1``): ``N`` rays to points on
+  the sphere, stratified uniformly over the solid angle it subtends (a rank-1
+  Fibonacci lattice in the cone of directions, Cranley-Patterson rotated by a
+  hash of the vertex index); each ray stops (as above) at the near side of the sphere.
+  ``vis`` is the fraction that arrives. The sample points depend only on the
+  vertex index and the sample number, so the result is the same bytes on every
+  run, with any chunking and any number of threads. A vertex inside the sphere
+  samples the hemisphere around the direction to the centre.
+- No ray, and ``vis = 1``, where the light cannot contribute diffuse or
+  specular anyway: a zero (or non-finite) normal, a vertex facing away from the
+  light, outside a spot's cone, at the light (as :mod:`bake.lights` decides it),
+  or not in ``need``. "Facing" is the sign of ``dot(n, position - p)`` (or of
+  ``dot(n, -direction)``), which is that of ``dot(n, l)`` up to rounding.
+
+Each light gives its parameters through its ``ray_params`` (:mod:`bake.lights`); the
+kernels branch on its kind number.
+
+Robustness
+----------
+The rays have ``tnear = 0`` and Embree reports the hit on the ray's own triangle, so
+the origin must leave the surface. The geometry and the lights are recentred and
+rescaled together, in float64, so the triangles fill [-1, 1]; only then are they cast
+to float32. The ray origin is the float32 vertex moved by integer ULPs along its smooth
+normal (which faces the light wherever a ray is traced), as in Wächter & Binder, "A
+Fast and Robust Method for Avoiding Self-Intersection" (Ray Tracing Gems, 2019, ch. 6):
+``int(256 n)`` ULPs per coordinate, and ``n / 65536`` for coordinates below 1/32 in
+magnitude -- at most about 3e-5 of the half-size per coordinate: an occluder closer
+than that to the surface is missed. Because the offset is relative to the normalised
+scene, the answer does not change when the scene is scaled or moved. On a convex
+surface the ray clears the surface at the shadow terminator too (the smooth normal is
+a positive mix of the faces' normals); near a sharp concave or saddle vertex the
+result is what a point 3e-5 off the surface sees. The Embree scene uses its robust
+(watertight) mode, so rays through an occluder's shared edges and vertices do not slip
+through.
+
+How a pass runs
+---------------
+The vertices are put in trace order (:mod:`bake.rays.order`), cut into chunks that the
+calling thread and pool threads take one after another (:mod:`bake.rays.pool`); with
+the Embree 4 backend one compiled kernel per chunk makes each vertex's rays
+(``_vertex_ray_py``, the one function every path and backend uses: the same rays, bit
+for bit), traces them on packets of consecutive rays and reduces them to ``vis``, with
+the GIL released. ``ShadowScene(backend=...)`` (default ``$VBAKE_SHADOW_BACKEND`` or
+``"auto"``), ``trace=`` / ``$VBAKE_SHADOW_TRACE`` and ``$VBAKE_SHADOW_COHERENT`` are
+described in :mod:`bake.rays.embree`. Every backend and trace mode gives the same
+``vis``, byte for byte. Speed: ``bake/bench/shadows.py``.
+
+Examples
+--------
+>>> import numpy as np
+>>> from bake.lights import PointLight
+>>> plane = (np.array([[-1., -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]]), np.array([[0, 1, 2], [0, 2, 3]]))
+>>> roof = (np.array([[-.25, -.25, 1], [.25, -.25, 1], [.25, .25, 1], [-.25, .25, 1]]), np.array([[0, 1, 2], [0, 2, 3]]))
+>>> scene = ShadowScene([plane, roof])
+>>> pts = np.array([[0.0, 0.0, 0.0], [0.9, 0.9, 0.0]])
+>>> vis = visibility(scene, pts, np.array([[0., 0, 1], [0, 0, 1]]), PointLight(position=(0, 0, 2), shadows=True))
+>>> vis.tolist()
+[0.0, 1.0]
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+from typing import Callable, NamedTuple, Sequence
+
+import numpy as np
+
+from ..lights import LIGHT_DIRECTIONAL, LIGHT_SPOT
+from . import embree, order as _order
+from .embree import PACKET as _PACKET
+from .embree import TRACE_MODES as _TRACE_MODES
+from .embree import _init_packet_py
+from .order import ORDER_BITS as _ORDER_BITS
+from .order import SPREAD as _SPREAD
+from .order import _morton24_py
+from .pool import default_threads as _default_threads
+from .pool import share_out as _share_out
+from .pool import thread_scratch as _thread_scratch
+
+__all__ = [
+    "ShadowScene", "visibility", "visibility_all", "shadow_rays", "ShadowRays",
+    "STOP", "TFAR", "ORIGIN_INT_SCALE", "ORIGIN_FLOAT_SCALE", "ORIGIN_THRESHOLD",
+]
+
+# Wächter & Binder's constants, applied in the [-1, 1] normalised scene.
+ORIGIN_INT_SCALE = 256.0          # ULPs per unit of normal
+ORIGIN_FLOAT_SCALE = 1.0 / 65536  # fixed offset for coordinates near zero
+ORIGIN_THRESHOLD = 1.0 / 32       # "near zero"
+# Rays to a point/spot/sphere light end at ``tfar = 1 - STOP`` of the way there:
+# short of the light by far more than float32's rounding of their direction.
+STOP = 2.0 ** -16
+TFAR = 1.0 - STOP                 # exact in float32
+
+_RAYS_PER_CHUNK = 65536           # at most this many rays set up per chunk
+_MIN_RAYS_PER_CHUNK = 8192        # at least (unless the pass is smaller)
+_MIN_RAYS_THREADED = 65536        # smaller passes run on the calling thread
+_MIN_CHUNKS = 64                  # chunks per pass (load balance, progress)
+_SUB_RAYS = 512                   # rays set up at a time inside a chunk (stay in L1/L2)
+_SEED = 0x5DEECE66D               # the sphere lights' per-vertex sample rotation
+
+
+# --------------------------------------------------------------------------- kernels
+# Plain Python here; compiled with numba on first use (numba is imported lazily
+# so that ``import bake.rays`` stays cheap). The kernels branch on the light's kind
+# number (bake.lights: LIGHT_DIRECTIONAL, LIGHT_SPOT; numba folds them as constants).
+
+def _vertex_ray_py(P, Nrm, i, kind, lx, ly, lz, tx, ty, tz, ax, ay, az, cos_cut, cc2,
+                   pm_light, cx, cy, cz, scale):
+    """The ray of vertex ``i`` to the light, or none: ``(ok, o0, o1, o2, w0, w1, w2)``.
+
+    ``ok`` is False (no ray: ``vis`` stays 1) for a zero or non-finite normal, a
+    vertex facing away from the light, at the light, or outside a spot's cone.
+    ``o`` is the float32 origin in the normalised scene; ``w`` (float64) the
+    direction: ``l`` for a directional light, else the light's normalised
+    position minus ``o``. Every pass and backend makes its rays with this.
+    """
+    z32 = np.float32(0.0)
+    if not _faces_light(P, Nrm, i, kind, lx, ly, lz):
+        return False, z32, z32, z32, 0.0, 0.0, 0.0      # no valid normal, or facing away
+    nx = Nrm[i, 0]
+    ny = Nrm[i, 1]
+    nz = Nrm[i, 2]
+    px = P[i, 0]
+    py = P[i, 1]
+    pz = P[i, 2]
+    if kind != LIGHT_DIRECTIONAL:
+        dx = lx - px
+        dy = ly - py
+        dz = lz - pz
+        d2 = dx * dx + dy * dy + dz * dz
+        pm = max(max(abs(px), max(abs(py), abs(pz))), pm_light) * (8.0 * 2.220446049250313e-16)
+        if not (d2 > pm * pm):
+            return False, z32, z32, z32, 0.0, 0.0, 0.0      # at the light
+        if kind == LIGHT_SPOT:
+            # c = dot(-l, axis) >= cos_cut with l = d / |d|, without the division
+            c = -(dx * ax + dy * ay + dz * az)
+            if cos_cut >= 0.0:
+                if not (c >= 0.0 and c * c >= cc2 * d2):
+                    return False, z32, z32, z32, 0.0, 0.0, 0.0  # outside the cone
+            elif not (c >= 0.0 or c * c <= cc2 * d2):
+                return False, z32, z32, z32, 0.0, 0.0, 0.0
+    # origin: the float32 normalised vertex moved by integer ULPs along n
+    # (Wächter & Binder 2019: int_scale 256, float_scale 1/65536, origin 1/32)
+    o0 = _offset(np.float32((px - cx) * scale), nx)
+    o1 = _offset(np.float32((py - cy) * scale), ny)
+    o2 = _offset(np.float32((pz - cz) * scale), nz)
+    if kind == LIGHT_DIRECTIONAL:
+        return True, o0, o1, o2, lx, ly, lz
+    # to the light (the ray's tfar, 1 - STOP, stops it just short)
+    return True, o0, o1, o2, tx - np.float64(o0), ty - np.float64(o1), tz - np.float64(o2)
+
+
+def _offset_py(o, n):
+    """Wächter & Binder's offset of one float32 coordinate ``o`` along the normal's ``n``:
+    ``n / 65536`` near zero (``|o| < 1/32``), else ``int(256 n)`` ULPs away from or
+    towards zero (the integer steps the float's bits take)."""
+    if abs(o) < np.float32(ORIGIN_THRESHOLD):
+        return o + np.float32(n) * np.float32(ORIGIN_FLOAT_SCALE)
+    b = o.view(np.int32)
+    of = np.int32(ORIGIN_INT_SCALE * n)
+    return np.int32(b - of if o < 0 else b + of).view(np.float32)
+
+
+_offset = _offset_py
+
+
+_vertex_ray = _vertex_ray_py
+
+
+def _faces_light_py(P, Nrm, i, kind, lx, ly, lz):
+    """Vertex i has a valid normal that faces the light: the first tests of
+    ``_vertex_ray_py`` (the same expressions), which the trace order uses too."""
+    nx = Nrm[i, 0]
+    ny = Nrm[i, 1]
+    nz = Nrm[i, 2]
+    nn = nx * nx + ny * ny + nz * nz
+    if not (nn > 0.25 and nn < 4.0):   # zero or non-finite normal (they are unit or 0)
+        return False
+    if kind == LIGHT_DIRECTIONAL:
+        return nx * lx + ny * ly + nz * lz > 0.0
+    dx = lx - P[i, 0]
+    dy = ly - P[i, 1]
+    dz = lz - P[i, 2]
+    return nx * dx + ny * dy + nz * dz > 0.0
+
+
+_faces_light = _faces_light_py
+
+
+def _setup_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
+              centre, scale, seed, out_o, out_d, out_v):
+    """Rays for vertices ``order[a:b]``. Returns (vertices with rays, rays).
+
+    P, Nrm : (n, 3) float64 world points and unit normals.
+    order : (m,) int64 vertex indices, in the order to trace them; empty for the
+        vertex order itself (vertices ``a:b``).
+    lw : (3,) world light vector (``l`` for directional, position otherwise).
+    tn : (3,) the light's position in the normalised scene.
+    out_o, out_d : (cap * samples, 3) float32; out_v : (cap,) int64.
+    """
+    kv = 0
+    kr = 0
+    lx, ly, lz = lw[0], lw[1], lw[2]
+    tx, ty, tz = tn[0], tn[1], tn[2]
+    ax, ay, az = axis[0], axis[1], axis[2]
+    cx, cy, cz = centre[0], centre[1], centre[2]
+    pm_light = max(abs(lx), max(abs(ly), abs(lz)))
+    cc2 = cos_cut * cos_cut
+    inv_s = 1.0 / samples
+    golden = 0.6180339887498949
+    two_pi = 2.0 * math.pi
+    ident = order.shape[0] == 0
+    for j in range(a, b):
+        i = j if ident else order[j]
+        ok, o0, o1, o2, wx, wy, wz = _vertex_ray(P, Nrm, i, kind, lx, ly, lz, tx, ty, tz,
+                                                 ax, ay, az, cos_cut, cc2, pm_light,
+                                                 cx, cy, cz, scale)
+        if not ok:
+            continue
+        if kind == LIGHT_DIRECTIONAL or samples == 1:
+            out_o[kr, 0] = o0
+            out_o[kr, 1] = o1
+            out_o[kr, 2] = o2
+            out_d[kr, 0] = wx
+            out_d[kr, 1] = wy
+            out_d[kr, 2] = wz
+            out_v[kv] = i
+            kv += 1
+            kr += 1
+            continue
+        D = math.sqrt(wx * wx + wy * wy + wz * wz)
+        if not (D > 0.0):
+            continue
+        wx /= D
+        wy /= D
+        wz /= D
+        # orthonormal basis around w (Duff et al. 2017)
+        sg = 1.0 if wz >= 0.0 else -1.0
+        aa = -1.0 / (sg + wz)
+        bb = wx * wy * aa
+        e1x = 1.0 + sg * wx * wx * aa
+        e1y = sg * bb
+        e1z = -sg * wx
+        e2x = bb
+        e2y = sg + wy * wy * aa
+        e2z = -wy
+        # the cone of directions the sphere subtends (the hemisphere if inside it)
+        inside = not (D > radius)
+        if inside:
+            cmin = 0.0
+        else:
+            sa = radius / D
+            cmin = math.sqrt(max(0.0, 1.0 - sa * sa))
+        # per-vertex Cranley-Patterson rotation from a hash of (vertex index, seed): splitmix64
+        z = np.uint64(i) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(seed)
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z = z ^ (z >> np.uint64(31))
+        r1 = np.float64(z >> np.uint64(40)) * (1.0 / 16777216.0)
+        r2 = np.float64((z >> np.uint64(8)) & np.uint64(0xFFFFFF)) * (1.0 / 16777216.0)
+        for k in range(samples):
+            # a rank-1 (Fibonacci) lattice in [0, 1)^2, rotated
+            u = (k + 0.5) * inv_s + r1
+            u -= math.floor(u)
+            v = k * golden + r2
+            v -= math.floor(v)
+            ct = 1.0 - u * (1.0 - cmin)        # uniform in solid angle over the cone
+            st = math.sqrt(max(0.0, 1.0 - ct * ct))
+            ph = two_pi * v
+            cp = st * math.cos(ph)
+            sp = st * math.sin(ph)
+            dx = cp * e1x + sp * e2x + ct * wx
+            dy = cp * e1y + sp * e2y + ct * wy
+            dz = cp * e1z + sp * e2z + ct * wz
+            # distance along it to the sphere: the near side, or the way out if inside
+            sq = math.sqrt(max(0.0, radius * radius - D * D * st * st))
+            t = D * ct + sq if inside else D * ct - sq
+            out_o[kr, 0] = o0
+            out_o[kr, 1] = o1
+            out_o[kr, 2] = o2
+            out_d[kr, 0] = dx * t
+            out_d[kr, 1] = dy * t
+            out_d[kr, 2] = dz * t
+            kr += 1
+        out_v[kv] = i
+        kv += 1
+    return kv, kr
+
+
+def _reduce_py(res, vidx, kv, samples, vis):
+    """vis[vidx[j]] = fraction of rays j*samples .. (j+1)*samples-1 not occluded."""
+    for j in range(kv):
+        c = 0
+        for k in range(samples):
+            if res[j * samples + k] == -1:
+                c += 1
+        vis[vidx[j]] = np.float32(c / samples)
+    return 0
+
+
+_morton24 = _morton24_py          # the compiled Morton code, by this global name (order.kernels)
+_init_packet = _init_packet_py    # and the compiled packet initialiser (embree.kernels)
+_rtc_occ1 = None                  # numba intrinsics (embree.kernels)
+_rtc_occw = None
+_setup_k = _setup_py              # the compiled set-up, by this global name
+
+
+def _pass_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
+             centre, scale, seed, out_o, out_d, out_v, occ, fn1, fnw, scn, tfar, width,
+             ray, rayu, valid, qargs, vis):
+    """Set up, trace (Embree 4 direct) and reduce vertices ``order[a:b]`` into ``vis``.
+
+    out_o, out_d : (sub * samples, 3) float32, out_v : (sub,) int64, occ : (sub * samples,) int32
+    scratch. width : 1 (``fn1`` = rtcOccluded1 per ray) or 4, 8, 16 (``fnw`` =
+    rtcOccluded<width> on packets of consecutive rays). ray / rayu : one RTCRay
+    (RTCRay<width>, SoA) as float32 / uint32 views of the same aligned memory;
+    valid : (width,) int32, aligned. Returns (vertices, rays).
+    """
+    sub = out_v.shape[0]
+    W = width
+    if out_o.shape[0] < sub * samples or out_d.shape[0] < sub * samples or \
+            occ.shape[0] < sub * samples or ray.shape[0] < 12 * W or \
+            rayu.shape[0] < ray.shape[0] or valid.shape[0] < W:
+        return -1, -1                  # scratch too small (never, from visibility)
+    _init_packet(ray, rayu, W, tfar)
+    tot_v = 0
+    tot_r = 0
+    j0 = a
+    while j0 < b:
+        j1 = min(b, j0 + sub)
+        kv, kr = _setup_k(P, Nrm, order, j0, j1, kind, lw, tn, axis, cos_cut, radius, samples,
+                          centre, scale, seed, out_o, out_d, out_v)
+        if W == 1:
+            for r in range(kr):
+                ray[0] = out_o[r, 0]
+                ray[1] = out_o[r, 1]
+                ray[2] = out_o[r, 2]
+                ray[4] = out_d[r, 0]
+                ray[5] = out_d[r, 1]
+                ray[6] = out_d[r, 2]
+                ray[8] = tfar
+                _rtc_occ1(fn1, scn, ray, qargs)
+                occ[r] = 1 if ray[8] < 0.0 else 0     # occluded: tfar = -inf
+        else:
+            for r0 in range(0, kr, W):
+                w = min(W, kr - r0)
+                for q in range(W):
+                    if q < w:
+                        r = r0 + q
+                        valid[q] = -1
+                        ray[q] = out_o[r, 0]
+                        ray[W + q] = out_o[r, 1]
+                        ray[2 * W + q] = out_o[r, 2]
+                        ray[4 * W + q] = out_d[r, 0]
+                        ray[5 * W + q] = out_d[r, 1]
+                        ray[6 * W + q] = out_d[r, 2]
+                        ray[8 * W + q] = tfar
+                    else:
+                        valid[q] = 0                  # lane off (keeps its last, finite ray)
+                _rtc_occw(fnw, valid, scn, ray, qargs)
+                for q in range(w):
+                    occ[r0 + q] = 1 if ray[8 * W + q] < 0.0 else 0
+        # reduce (as _reduce_py: the fraction of a vertex's rays that arrive)
+        for j in range(kv):
+            c = 0
+            for k in range(samples):
+                if occ[j * samples + k] == 0:
+                    c += 1
+            vis[out_v[j]] = np.float32(c / samples)
+        tot_v += kv
+        tot_r += kr
+        j0 = j1
+    return tot_v, tot_r
+
+
+def _pass1_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, centre, scale,
+              fn1, fnw, scn, tfar, width, ray, rayu, valid, lanev, qargs, vis):
+    """Hard shadows (one ray a vertex): ``_pass_py`` with the set-up writing each ray
+    straight into the packet (``_vertex_ray``: the same rays, bit for bit) and
+    ``vis`` written as each packet returns; no set-up buffers, no copy.
+
+    lanev : (width,) int64 scratch, the vertex of each lane. Returns (vertices, rays).
+    """
+    W = width
+    if ray.shape[0] < 12 * W or rayu.shape[0] < ray.shape[0] or valid.shape[0] < W or \
+            lanev.shape[0] < W:
+        return -1, -1                  # scratch too small (never, from visibility)
+    _init_packet(ray, rayu, W, tfar)
+    for q in range(W):
+        valid[q] = -1
+    lx, ly, lz = lw[0], lw[1], lw[2]
+    tx, ty, tz = tn[0], tn[1], tn[2]
+    ax, ay, az = axis[0], axis[1], axis[2]
+    cx, cy, cz = centre[0], centre[1], centre[2]
+    pm_light = max(abs(lx), max(abs(ly), abs(lz)))
+    cc2 = cos_cut * cos_cut
+    ident = order.shape[0] == 0
+    tot = 0
+    q = 0
+    j = a
+    while True:
+        full = False
+        if j < b:
+            i = j if ident else order[j]
+            j += 1
+            ok, o0, o1, o2, wx, wy, wz = _vertex_ray(P, Nrm, i, kind, lx, ly, lz, tx, ty, tz,
+                                                     ax, ay, az, cos_cut, cc2, pm_light,
+                                                     cx, cy, cz, scale)
+            if not ok:
+                continue
+            ray[q] = o0
+            ray[W + q] = o1
+            ray[2 * W + q] = o2
+            ray[4 * W + q] = wx
+            ray[5 * W + q] = wy
+            ray[6 * W + q] = wz
+            ray[8 * W + q] = tfar
+            lanev[q] = i
+            q += 1
+            full = q == W
+        elif q == 0:
+            break
+        else:                          # the last, partial packet: the rest of the lanes off
+            for r in range(q, W):
+                valid[r] = 0
+            full = True
+        if not full:
+            continue
+        if W == 1:
+            _rtc_occ1(fn1, scn, ray, qargs)
+        else:
+            _rtc_occw(fnw, valid, scn, ray, qargs)
+        for r in range(q):
+            vis[lanev[r]] = np.float32(0.0) if ray[8 * W + r] < 0.0 else np.float32(1.0)
+        tot += q
+        q = 0
+    return tot, tot
+
+
+def _keys_py(P, Nrm, need, use_need, kind, lw, centre, scale, a, b, key, chk):
+    """Trace order (sorted), step 1 of 3, for vertices a..b: key[i] = the 24-bit Morton
+    code (``_morton24_py``) of vertex i if it faces the light (``_faces_light_py``),
+    else -1; chk[0] += the number of vertices considered. Returns how many face it."""
+    cx, cy, cz = centre[0], centre[1], centre[2]
+    lx, ly, lz = lw[0], lw[1], lw[2]
+    m = 0
+    lit = 0
+    for i in range(a, b):
+        key[i] = -1
+        if use_need and not need[i]:
+            continue
+        m += 1
+        if _faces_light(P, Nrm, i, kind, lx, ly, lz):
+            key[i] = _morton24(P, i, cx, cy, cz, scale)
+            lit += 1
+    chk[0] += m
+    return lit
+
+
+_K = None
+
+
+def _kernels():
+    """Compile (or load from numba's disk cache) the set-up kernels, once:
+    ``(setup, reduce, order)`` (``order``: :func:`bake.rays.order._order_py`)."""
+    global _K, _offset, _vertex_ray, _faces_light
+    if _K is None:
+        import numba as nb
+
+        # compiled first: the kernels call these by their global names
+        jit_inline = nb.njit(cache=True, nogil=True, inline="always")
+        _offset = jit_inline(_offset_py)
+        _faces_light = jit_inline(_faces_light_py)
+        _vertex_ray = jit_inline(_vertex_ray_py)
+        setup = nb.njit(cache=True, nogil=True)(_setup_py)
+        reduce = nb.njit(cache=True, nogil=True)(_reduce_py)
+        _K = (setup, reduce, _order.kernels().order)
+    return _K
+
+
+_KD = None
+
+
+def _kernels_direct():
+    """The Embree-4-direct kernels (compiled, or loaded from numba's cache), once:
+    ``(pass, occluded_raw, coherent, keys, compact, radix, pass1)``."""
+    global _KD, _setup_k, _rtc_occ1, _rtc_occw, _init_packet, _morton24
+    if _KD is None:
+        import numba as nb
+
+        ek = embree.kernels()
+        ok = _order.kernels()
+        _init_packet, _rtc_occ1, _rtc_occw, _morton24 = ek.init_packet, ek.occ1, ek.occw, ok.morton24
+        setup, _, _ = _kernels()
+        _setup_k = setup
+        _KD = (nb.njit(cache=True, nogil=True)(_pass_py),
+               ek.occluded_raw,
+               ok.coherent,
+               nb.njit(cache=True, nogil=True)(_keys_py),
+               ok.compact,
+               ok.radix,
+               nb.njit(cache=True, nogil=True)(_pass1_py))
+    return _KD
+
+
+# --------------------------------------------------------------------------- scene
+
+class ShadowScene:
+    """One Embree scene over the world-space triangles of every object, built once per bake.
+
+    Parameters
+    ----------
+    meshes : sequence of (vertices (n, 3) float64 world, faces (m, 3) int)
+        Every object's triangles; all of them cast (and receive) shadows.
+    robust : bool
+        Embree's robust (watertight) mode; default True. Without it a ray through
+        an occluder's shared edge or vertex may slip through.
+    backend : {"auto", "embree4", "embreex"}, optional
+        See :mod:`bake.rays.embree` (default ``$VBAKE_SHADOW_BACKEND`` or ``"auto"``).
+        ``"embree4"`` raises OSError if the library does not load.
+
+    Attributes
+    ----------
+    build_seconds : float
+        Wall time to normalise, copy and commit the geometry (the BVH build).
+    backend : str or None
+        ``"embree4"`` or ``"embreex"`` (None for a scene without triangles).
+    centre : (3,) float64, scale : float
+        The normalisation ``q = (p - centre) * scale`` that puts the triangles in [-1, 1].
+    n_triangles : int
+    """
+
+    def __init__(self, meshes: Sequence, *, robust: bool = True, backend: str | None = None):
+        t0 = time.perf_counter()
+        verts, faces, off = [], [], 0
+        for k, m in enumerate(meshes):
+            v, f = m
+            v = np.asarray(v, dtype=np.float64)
+            f = np.asarray(f)
+            if v.ndim != 2 or v.shape[1] != 3:
+                raise ValueError(f"mesh {k}: vertices must be (n, 3), got {v.shape}")
+            if f.size == 0:
+                f = np.zeros((0, 3), np.int64)
+            if f.ndim != 2 or f.shape[1] != 3 or not np.issubdtype(f.dtype, np.integer):
+                raise ValueError(f"mesh {k}: faces must be (m, 3) integers, got {f.shape} {f.dtype}")
+            if not np.all(np.isfinite(v)):
+                raise ValueError(f"mesh {k}: vertices must be finite")
+            if len(f) and (f.min() < 0 or f.max() >= len(v)):
+                raise ValueError(f"mesh {k}: face index out of range")
+            verts.append(v)
+            faces.append(f.astype(np.int64) + off)
+            off += len(v)
+        V = np.concatenate(verts) if verts else np.zeros((0, 3))
+        F = np.concatenate(faces) if faces else np.zeros((0, 3), np.int64)
+        if len(V) >= 2**31:
+            raise ValueError("too many vertices for Embree (2**31)")
+        if len(V):
+            lo, hi = V.min(axis=0), V.max(axis=0)
+            centre = 0.5 * (lo + hi)
+            half = float(0.5 * np.max(hi - lo))
+        else:
+            centre, half = np.zeros(3), 0.0
+        if not (half > 0.0 and np.isfinite(half)):
+            half = 1.0
+        self.centre = centre
+        self.scale = 1.0 / half
+        self.n_triangles = int(len(F))
+        self.robust = bool(robust)
+        Vn = np.ascontiguousarray((V - centre) * self.scale, dtype=np.float32) if len(F) else None
+        self._rtc, self._embree, self._mesh, self.backend = embree.build(
+            Vn, F, robust=self.robust, backend=backend, log_prefix="shadows")
+        self.build_seconds = time.perf_counter() - t0
+
+    def normalise_points(self, p: np.ndarray) -> np.ndarray:
+        """(k, 3) float64 world -> the normalised scene (float64)."""
+        return (np.asarray(p, dtype=np.float64) - self.centre) * self.scale
+
+    def occluded(self, origins: np.ndarray, directions: np.ndarray, tfar=None) -> np.ndarray:
+        """Raw Embree ``OCCLUDED`` query in the normalised scene: (k,) bool.
+
+        ``origins``, ``directions`` : (k, 3) float32 C-contiguous; ``tfar`` None
+        (unbounded) or a float (in units of the direction's length).
+        """
+        return embree.occluded(self._rtc, self._embree, origins, directions, tfar)
+
+
+# --------------------------------------------------------------------------- light parameters
+
+def _light_params(scene: ShadowScene, light):
+    """The light's ray parameters (its ``ray_params``) in ``scene``'s normalised space."""
+    kind, lw, tn, axis, cos_cut, radius, samples = light.ray_params(scene.centre, scene.scale)
+    return (int(kind), np.ascontiguousarray(lw, np.float64), np.ascontiguousarray(tn, np.float64),
+            np.ascontiguousarray(axis, np.float64), float(cos_cut), float(radius), int(samples))
+
+
+def _check_inputs(points, normals, need):
+    P = np.ascontiguousarray(points, dtype=np.float64)
+    N = np.ascontiguousarray(normals, dtype=np.float64)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise ValueError(f"points must be (n, 3), got {P.shape}")
+    if N.shape != P.shape:
+        raise ValueError(f"normals must be {P.shape}, got {N.shape}")
+    if need is None:
+        nd, use = np.zeros(1, bool), False
+    else:
+        nd = np.ascontiguousarray(need, dtype=bool)
+        if nd.shape != (len(P),):
+            raise ValueError(f"need must be ({len(P)},), got {nd.shape}")
+        use = True
+    return P, N, nd, use
+
+
+class ShadowRays(NamedTuple):
+    """The rays one pass traces, in the scene's normalised space.
+
+    origins, directions : (k, 3) float32; a ray is ``o + t d`` for ``0 <= t <= tfar``.
+    tfar : float (``TFAR = 1 - 2**-16`` for point/spot/sphere lights, inf for directional).
+    vertex : (k // samples,) int64, the vertex of each group of ``samples`` rays.
+    samples : int
+    """
+    origins: np.ndarray
+    directions: np.ndarray
+    tfar: float
+    vertex: np.ndarray
+    samples: int
+
+
+def shadow_rays(scene: ShadowScene, points, normals, light, *, need=None,
+                order: str = "vertex") -> ShadowRays:
+    """The occlusion rays :func:`visibility` traces, all at once (for tests and benchmarks).
+
+    ``order="vertex"``: in vertex order; ``"trace"``: in the order visibility traces them
+    (vertices sorted by grid cell: ``_trace_order`` with the Embree 4 backend,
+    :func:`bake.rays.order.cell_order` with embreex).
+    """
+    P, N, nd, use = _check_inputs(points, normals, need)
+    setup, _, order_k = _kernels()
+    kind, lw, tn, axis, cos_cut, radius, S = _light_params(scene, light)
+    if order == "trace" and scene._rtc is not None:
+        idx, m = _trace_order(P, N, nd, use, kind, lw, scene.centre, scene.scale, 1)[:2]
+        idx = idx if len(idx) == m else np.arange(m, dtype=np.int64)
+    elif order == "trace":
+        idx = order_k(P, nd, use, scene.centre, scene.scale, _ORDER_BITS, _SPREAD)
+    elif order == "vertex":
+        idx = np.flatnonzero(nd) if use else np.arange(len(P))
+    else:
+        raise ValueError(f"order must be 'vertex' or 'trace', got {order!r}")
+    m = len(idx)
+    o = np.empty((m * S, 3), np.float32)
+    d = np.empty((m * S, 3), np.float32)
+    v = np.empty(m, np.int64)
+    kv, kr = setup(P, N, idx, 0, m, kind, lw, tn, axis, cos_cut, radius, S,
+                   scene.centre, scene.scale, _SEED, o, d, v)
+    return ShadowRays(o[:kr].copy(), d[:kr].copy(), math.inf if kind == LIGHT_DIRECTIONAL else TFAR,
+                      v[:kv].copy(), S)
+
+
+def _buffers(rays: int, verts: int):
+    """Ray buffers for the embreex path: origins, directions, vertex of each."""
+    return _thread_scratch("b", rays, verts, lambda r, v: (
+        np.empty((r, 3), np.float32), np.empty((r, 3), np.float32), np.empty(v, np.int64)))
+
+
+def _trace_order(P, N, nd, use, kind, lw, centre, scale, nranges: int):
+    """The vertices to trace, in trace order, how many, the number considered, and
+    whether the vertex order was kept (coherent). The order is empty when it is the
+    vertex order itself (all vertices, no ``need``).
+
+    If the vertex order is coherent (:func:`bake.rays.order.is_coherent`), the vertices
+    considered, in vertex order (the pass skips those that do not face the light).
+    Otherwise only the lit ones (``_faces_light_py``: a valid normal facing the light),
+    sorted by their 24-bit Morton codes (:func:`bake.rays.order.morton_order`, keys made
+    by ``_keys_py`` in ``nranges`` vertex ranges on the thread pool).
+    """
+    coherent_k, keys_k = _kernels_direct()[2:4]
+    n = len(P)
+    if coherent_k(P, centre, scale, _ORDER_BITS, _SPREAD):
+        if not use:
+            return np.zeros(0, np.int64), n, n, True
+        order = np.flatnonzero(nd).astype(np.int64, copy=False)
+        return order, len(order), len(order), True
+
+    def keys(a, b, key, chk):
+        return keys_k(P, N, nd, use, kind, lw, centre, scale, a, b, key, chk)
+
+    order, m, m_all = _order.morton_order(n, keys, nranges)
+    return order, m, m_all, False
+
+
+def _direct_buffers(rays: int, verts: int):
+    """Scratch for the direct kernels: set-up buffers, hit flags, one aligned RTCRay16
+    and its valid mask."""
+    return _thread_scratch("d", rays, verts, lambda r, v: (
+        np.empty((r, 3), np.float32), np.empty((r, 3), np.float32), np.empty(v, np.int64),
+        np.empty(r, np.int32), embree.aligned(12 * _PACKET, np.float32), embree.aligned(_PACKET, np.int32)))
+
+
+def visibility(scene: ShadowScene, points, normals, light, *, need=None,
+               progress: Callable[[int, int], None] | None = None,
+               threads: int | None = None, stats: dict | None = None,
+               trace: str | None = None) -> np.ndarray:
+    """Fraction of ``light`` that reaches each vertex.
+
+    Parameters
+    ----------
+    scene : ShadowScene
+    points : (n, 3) float64
+        World vertex positions.
+    normals : (n, 3) float64
+        World unit smooth normals (zero = invalid).
+    light : DirectionalLight | PointLight | SpotLight
+        Traced whatever its ``shadows`` flag says (the caller decides).
+    need : (n,) bool, optional
+        The vertices the caller wants (default all); the others get 1.
+    progress : callable(done, total), optional
+        Called from the calling thread as chunks of vertices finish (``done``
+        and ``total`` count vertices), last with ``done == total``.
+    threads : int, optional
+        Worker threads (default: the CPUs this process may use). The result
+        does not depend on it.
+    stats : dict, optional
+        Filled with ``rays``, ``vertices`` (traced), ``samples``, ``chunks``,
+        ``seconds`` for this call.
+    trace : {"single", "packet4", "packet8", "packet16"}, optional
+        With the Embree 4 backend: ``rtcOccluded1`` per ray or ``rtcOccluded<N>``
+        on packets of N consecutive rays in trace order (default
+        ``$VBAKE_SHADOW_TRACE``, else the widest packet the CPU runs natively:
+        16 with AVX-512, 8 with AVX2). The result does not depend on it.
+
+    Returns
+    -------
+    vis : (n,) float32 in [0, 1]
+        1 where no ray was traced (see the module docstring).
+    """
+    t0 = time.perf_counter()
+    P, N, nd, use = _check_inputs(points, normals, need)
+    n = len(P)
+    vis = np.ones(n, np.float32)
+    kind, lw, tn, axis, cos_cut, radius, S = _light_params(scene, light)
+    info = {"rays": 0, "vertices": 0, "samples": S, "chunks": 0, "seconds": 0.0}
+    if (scene._embree is None and scene._rtc is None) or n == 0:
+        if progress is not None:
+            m = int(np.count_nonzero(nd)) if use else n
+            progress(m, m)
+        if stats is not None:
+            info["seconds"] = time.perf_counter() - t0
+            stats.update(info)
+        return vis
+    setup, reduce, order_k = _kernels()
+    nthreads = _default_threads() if threads is None else max(1, int(threads))
+    rtc = scene._rtc
+    if rtc is not None:
+        # only the vertices that face the light go into the trace order (a mask made in
+        # vertex order, with the set-up's own test): the same subsequence of it
+        passk = _kernels_direct()[0]
+        order, m_tr, m_all, kept = _trace_order(P, N, nd, use, kind, lw, scene.centre, scene.scale,
+                                                nthreads if n >= _MIN_RAYS_THREADED else 1)
+    else:
+        order = order_k(P, nd, use, scene.centre, scene.scale, _ORDER_BITS, _SPREAD)
+        m_tr = m_all = len(order)
+    # m_tr: vertices in the trace order (<= m_all; ``order`` is empty for the vertex order)
+    lo = max(64, _MIN_RAYS_PER_CHUNK // S)
+    hi = max(lo, _RAYS_PER_CHUNK // S)
+    per = max(1, min(max(-(-m_tr // _MIN_CHUNKS), lo), hi))   # vertices per chunk
+    bounds = [(a, min(m_tr, a + per)) for a in range(0, m_tr, per)]
+    emb = scene._embree
+    tfar1 = np.full(per * S, TFAR, np.float32) if kind != LIGHT_DIRECTIONAL else None
+    centre = np.ascontiguousarray(scene.centre, np.float64)
+    sc = scene.scale
+    if rtc is not None:
+        # consecutive rays are close together: the vertex order was kept (a coherent
+        # mesh) or sorted by small cells, and a sphere light's rays share an origin
+        coherent = True
+        mode = trace or os.environ.get(embree.TRACE_ENV) or embree.DEFAULT_TRACE or embree.auto_trace(coherent)
+        if mode not in _TRACE_MODES:
+            raise ValueError(f"trace must be one of {sorted(_TRACE_MODES)}, got {mode!r}")
+        width = _TRACE_MODES[mode]
+        fnw = rtc.fn_occw.get(width, 0)
+        cflag = os.environ.get(embree.COHERENT_ENV, "auto")
+        qargs = embree.query_args(width > 1 and (cflag == "1" or (cflag == "auto" and coherent)))
+        tf = np.float32(np.inf if kind == LIGHT_DIRECTIONAL else TFAR)
+        sub = max(1, _SUB_RAYS // S)
+
+        pass1 = _kernels_direct()[6]
+
+        def work_direct(ab):
+            a, b = ab
+            o, d, vi, occ, ray, valid = _direct_buffers(sub * S, sub)
+            if S == 1:                 # hard shadows: set up straight into the packet
+                kv, kr = pass1(P, N, order, a, b, kind, lw, tn, axis, cos_cut, centre, sc,
+                               rtc.fn_occ1, fnw, rtc.scene, tf, width, ray, ray.view(np.uint32),
+                               valid, vi, qargs, vis)
+                if kv < 0:
+                    raise RuntimeError("shadows: scratch buffers too small")
+                return b - a, kv, kr
+            # exact sizes: the kernel sets up len(vi) vertices (len(vi) * S rays) at a time
+            o, d, vi, occ = o[:sub * S], d[:sub * S], vi[:sub], occ[:sub * S]
+            kv, kr = passk(P, N, order, a, b, kind, lw, tn, axis, cos_cut, radius, S,
+                           centre, sc, _SEED, o, d, vi, occ, rtc.fn_occ1, fnw,
+                           rtc.scene, tf, width, ray, ray.view(np.uint32), valid, qargs, vis)
+            if kv < 0:
+                raise RuntimeError("shadows: scratch buffers too small")
+            return b - a, kv, kr
+
+    def work(ab):
+        a, b = ab
+        m = b - a
+        o, d, vi = _buffers(per * S, per)
+        kv, kr = setup(P, N, order, a, b, kind, lw, tn, axis, cos_cut, radius, S,
+                       centre, sc, _SEED, o, d, vi)
+        if kr:
+            res = emb.run(o[:kr], d[:kr], dists=None if tfar1 is None else tfar1[:kr],
+                          query="OCCLUDED")
+            reduce(res, vi, kv, S, vis)
+        return m, kv, kr
+
+    if rtc is not None:
+        work = work_direct   # noqa: F811
+    last = [-1]
+
+    def report(done):                  # progress in vertices considered (m_all in all)
+        if progress is not None and done != last[0]:
+            last[0] = done
+            progress(done if m_tr == m_all else done * m_all // m_tr, m_all)
+
+    done = 0
+    if progress is not None:
+        progress(0, m_all)
+    if nthreads == 1 or len(bounds) == 1 or m_tr * S < _MIN_RAYS_THREADED:
+        results = []
+        for ab in bounds:
+            r = work(ab)
+            results.append(r)
+            done += r[0]
+            report(done)
+    else:
+        results = _share_out(work, bounds, nthreads, lambda rs: report(sum(r[0] for r in rs)))
+        report(m_tr)                   # the helpers' last items
+    if m_tr == 0 and m_all > 0 and progress is not None:
+        progress(m_all, m_all)
+    info["vertices"] = int(sum(r[1] for r in results))
+    info["rays"] = int(sum(r[2] for r in results))
+    info["chunks"] = len(bounds)
+    info["seconds"] = time.perf_counter() - t0
+    if stats is not None:
+        stats.update(info)
+    return vis
+
+
+def visibility_all(scene: ShadowScene, points, normals, lights, *, need=None,
+                   progress: Callable[[int, int], None] | None = None,
+                   threads: int | None = None, stats: list | None = None) -> np.ndarray:
+    """``vis`` for several lights: (n, L) float32; a column of ones where ``shadows`` is off.
+
+    ``progress(done, total)`` counts vertices over all shadowed lights;
+    ``stats``, if given, is a list that receives one dict per light (empty for
+    lights without shadows).
+    """
+    P = np.asarray(points, dtype=np.float64)
+    n = len(P)
+    out = np.ones((n, len(lights)), np.float32)
+    m = n if need is None else int(np.count_nonzero(need))
+    total = m * sum(1 for li in lights if getattr(li, "shadows", False))
+    base = 0
+    for i, li in enumerate(lights):
+        st = {}
+        if getattr(li, "shadows", False):
+            cb = None if progress is None else (lambda d, t, b=base: progress(b + d, total))
+            out[:, i] = visibility(scene, P, normals, li, need=need, progress=cb,
+                                   threads=threads, stats=st)
+            base += m
+        if stats is not None:
+            stats.append(st)
+    return out
