@@ -413,7 +413,7 @@ def run_bench(quick: bool = False, out=None, sections=None, stream=None,
     RuntimeError
         A section failed (after every other section ran and the files were written).
     """
-    from .errors import InputError
+    from ..errors import InputError
 
     t_start = time.perf_counter()
     stream = stream or sys.stdout
