@@ -19,7 +19,7 @@ def __getattr__(name):
 
         return bake
     if name == "write":
-        from .output import write
+        from .io import write
 
         return write
     if name == "preview":

@@ -352,7 +352,7 @@ def bake(scene, *, precision: str = "float32", progress=None) -> BakeResult:
     >>> result.objects[0].colors.shape  # doctest: +SKIP
     (2562, 4)
     """
-    from .meshio import load_mesh, mesh_counts
+    from .io import load_mesh, mesh_counts
     from .shading import shade
 
     timings: dict[str, float] = {}
@@ -404,15 +404,18 @@ def bake(scene, *, precision: str = "float32", progress=None) -> BakeResult:
     vis_all = [None] * len(prepared)
     shadowed = [i for i, li in enumerate(lights) if li.shadows]
     if shadowed:
-        from .rays import ShadowScene, visibility_all
+        from .shadows import ShadowScene, visibility
 
         t0 = time.perf_counter()
         sscene = ShadowScene([(p[3], p[5]) for p in prepared])
         tick("bvh", t0)
         t0 = time.perf_counter()
-        cb = (lambda d, t: progress("shadows", d, t)) if progress else None
         for k, (obj, mesh, geo, wp, wn, wf) in enumerate(prepared):
-            vis_all[k] = visibility_all(sscene, wp, wn, lights, progress=cb)
+            vis = np.ones((len(wp), len(lights)), np.float32)
+            for j in shadowed:
+                cb = (lambda d, t, j=j: progress("shadows", d, t)) if progress else None
+                vis[:, j] = visibility(sscene, wp, wn, lights[j], progress=cb)
+            vis_all[k] = vis
         tick("shadows", t0)
 
     t0 = time.perf_counter()
@@ -482,14 +485,13 @@ def normals_file(mesh_path, out_path, *, weighting: str | None = None, crease_an
     -------
     NormalsJob
     """
-    from .meshio import load_mesh
-    from .output import check_output_path, write_normals_mesh
+    from .io import NORMALS_EXTENSIONS, WRITERS, check_output_path, load_mesh, write_normals_mesh
 
     if not (np.isfinite(crease_angle) and 0.0 <= crease_angle <= 180.0):
         raise InputError("must be between 0 and 180 degrees", key="--crease-angle")
-    check_output_path(out_path, (".ply", ".obj", ".glb"), inputs=(mesh_path,))
+    out_ext = check_output_path(out_path, NORMALS_EXTENSIONS, inputs=(mesh_path,)).suffix.lower()
     mesh = load_mesh(mesh_path)
-    if str(out_path).lower().endswith((".ply", ".glb", ".gltf")):  # 32-bit float positions
+    if WRITERS[out_ext].float32:  # 32-bit float positions
         _check_extent(mesh.vertices, file=mesh_path)
     v, f = nrm.check_mesh(mesh.vertices, mesh.faces)
     report = nrm.winding_report(v, f)

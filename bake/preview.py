@@ -9,7 +9,7 @@ exactly those bytes:
   sRGB bytes): a ``uchar`` colour is drawn as the same byte; 16-bit and float colours are
   rounded to 8 bits.
 - glTF/GLB: ``COLOR_0`` is linear (FLOAT or normalized ``UNSIGNED_BYTE``/``UNSIGNED_SHORT``,
-  decoded by :mod:`bake.gltf_read`), so it is sRGB-encoded for the screen; nodes' world
+  decoded by :mod:`bake.io.gltf`), so it is sRGB-encoded for the screen; nodes' world
   matrices are applied.
 - a :class:`~bake.result.BakeResult` is shown as its PLY would be: colours of the
   ``linear`` colour space are sRGB-encoded, ``display`` colours are shown as they are;
@@ -83,6 +83,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import io as _io
 from .colour import linear_to_srgb, to_unorm8
 from .errors import InputError, warn
 
@@ -107,8 +108,10 @@ NORMAL_LENGTH = 0.04
 #: At most this many normal glyphs per view (more would hide the colours: every k-th
 #: vertex is drawn).
 MAX_GLYPHS = 3_000
-#: Files the preview reads (by lower-case extension).
-FILE_EXTENSIONS = (".ply", ".glb", ".gltf", ".obj", ".stl", ".off")
+#: Files the preview reads (by lower-case extension): the formats a bake is written to
+#: first, then the other mesh formats vbake reads (from :mod:`bake.io`'s tables).
+FILE_EXTENSIONS = _io.BAKE_EXTENSIONS + tuple(e for e in _io.MESH_EXTENSIONS
+                                              if e not in _io.BAKE_EXTENSIONS)
 _MAX_SIZE = 16384
 # VTK render windows that draw off screen only: a window "opened" as one of these means
 # that the display could not be used.
@@ -331,15 +334,19 @@ def _check_input(p: Path) -> None:
     if ext not in FILE_EXTENSIONS:
         hint = (" (a scene file: bake it first, 'vbake bake SCENE -o OUT.glb')"
                 if ext in (".toml", ".json") else "")
-        raise InputError(f"cannot preview '{p.suffix or '(no extension)'}' files: use .ply, "
-                         f".glb or .gltf (or .obj, .stl, .off){hint}", file=p)
+        main, other = _io.BAKE_EXTENSIONS, FILE_EXTENSIONS[len(_io.BAKE_EXTENSIONS):]
+        use = ", ".join(main[:-1]) + " or " + main[-1] if len(main) > 1 else main[0]
+        if other:
+            use += f" (or {', '.join(other)})"
+        raise InputError(f"cannot preview '{p.suffix or '(no extension)'}' files: use "
+                         f"{use}{hint}", file=p)
 
 
 def _load_file(p: Path) -> DisplayMesh:
     _check_input(p)
     if p.suffix.lower() in (".glb", ".gltf"):
         return _load_gltf(p)
-    from .meshio import load_mesh
+    from .io import load_mesh
 
     m = load_mesh(p)  # trimesh's raw PLY/STL/OFF parsers, never a processed Trimesh
     if m.colors is None:
@@ -353,7 +360,7 @@ def _load_file(p: Path) -> DisplayMesh:
 
 
 def _load_gltf(p: Path) -> DisplayMesh:
-    from .gltf_read import read_gltf
+    from .io.gltf import read_gltf
 
     prims = read_gltf(p).primitives()
     if not prims:

@@ -15,13 +15,13 @@ def _say(args, line: str) -> None:
 
 def cmd_bake(args) -> int:
     import bake
-    from bake.output import check_output_path
+    from bake.io import BAKE_EXTENSIONS, check_output_path
 
     t0 = time.perf_counter()
     outs = list(args.output)
     seen: dict[str, str] = {}
     for out in outs:
-        check_output_path(out, (".ply", ".glb", ".gltf"), inputs=(args.scene,))
+        check_output_path(out, BAKE_EXTENSIONS, inputs=(args.scene,))
         real = os.path.realpath(out)  # "o.glb" and "./o.glb" are one file
         if real in seen:
             from bake.errors import InputError
@@ -31,7 +31,7 @@ def cmd_bake(args) -> int:
         seen[real] = str(out)
     scene = bake.load_scene(args.scene)
     for out in outs:
-        check_output_path(out, (".ply", ".glb", ".gltf"),
+        check_output_path(out, BAKE_EXTENSIONS,
                           inputs=[args.scene] + [o.mesh for o in scene.objects])
     progress = Progress(args.quiet)
     try:

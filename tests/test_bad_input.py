@@ -930,7 +930,7 @@ def test_memory_estimate_grows_with_what_the_bake_keeps():
 
 
 def test_mesh_counts_from_headers_match_the_loaded_meshes(d):
-    from bake.meshio import load_mesh, mesh_counts
+    from bake.io import load_mesh, mesh_counts
 
     m = trimesh.creation.icosphere(subdivisions=2)
     for ext in (".ply", ".stl", ".off", ".glb", ".gltf", ".obj"):

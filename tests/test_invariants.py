@@ -47,7 +47,7 @@ import bake
 import normals as nrm
 from bake.lights import DirectionalLight, PointLight, SpotLight, Viewer
 from bake.material import Material
-from bake.meshio import load_mesh
+from bake.io import load_mesh
 from bake.scene import Scene, SceneObject
 from bake.textures import load_texture
 from conftest import grid

@@ -1,4 +1,4 @@
-"""bake.meshio: mesh files in, vertex order kept, the file's own material, bad files out."""
+"""bake.io's readers: mesh files in, vertex order kept, the file's own material, bad files out."""
 from __future__ import annotations
 
 import base64
@@ -13,7 +13,8 @@ import pytest
 from PIL import Image
 
 from bake.errors import InputError
-from bake.meshio import SUPPORTED_EXTENSIONS, MeshData, load_mesh
+from bake.io import MESH_EXTENSIONS as SUPPORTED_EXTENSIONS
+from bake.io import MeshData, load_mesh
 
 RNG = np.random.default_rng(7)
 

@@ -1,4 +1,4 @@
-"""bake.output: glTF/GLB and PLY writers, atomic writing, colour encoding.
+"""bake.io's writers: glTF/GLB and PLY writers, atomic writing, colour encoding.
 
 The glTF files are checked by the Khronos glTF validator (``tests/gltf_validate.js``,
 npm package ``gltf-validator``), found through ``$VBAKE_GLTF_VALIDATOR_DIR`` (a directory
@@ -20,10 +20,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bake import output
+from bake.io import gltf as io_gltf
+from bake.io import writer as io_writer
 from bake.colour import linear_to_srgb, srgb_to_linear
 from bake.errors import InputError
-from bake.output import FALLBACK_NORMAL, WriteReport, write, write_arrays, write_normals_mesh
+from bake.io import FALLBACK_NORMAL, WriteReport, write, write_arrays, write_normals_mesh
 from bake.result import BakedObject, BakeResult
 from conftest import grid
 
@@ -275,7 +276,7 @@ def test_extreme_scale_goes_into_vertices(tmp_path):
     """A perfect TRS that the validator's float32 test would reject is applied to vertices."""
     _need_validator()
     m = _rot([1, 2, 3], 0.7) @ np.diag([1e-4, 1e4, 1.0, 1.0])
-    assert output._validator_trs_error(m) >= 5e-5
+    assert io_gltf._validator_trs_error(m) >= 5e-5
     path = tmp_path / "x.glb"
     write(BakeResult(objects=(_obj("far", m, uv=False),)), path)
     assert_valid(path)
@@ -646,15 +647,15 @@ def _partial_then_fail(*args, **kwargs):
     raise RuntimeError("boom")
 
 
-@pytest.mark.parametrize("ext,serialiser", [(".ply", "_serialise_ply"),
-                                            (".glb", "_serialise_gltf"),
-                                            (".gltf", "_serialise_gltf")])
+@pytest.mark.parametrize("ext,serialiser", [(".ply", "bake.io.ply._serialise_ply"),
+                                            (".glb", "bake.io.gltf._serialise_gltf"),
+                                            (".gltf", "bake.io.gltf._serialise_gltf")])
 def test_failure_mid_write_keeps_existing_file(tmp_path, monkeypatch, ext, serialiser):
     target = tmp_path / f"scene{ext}"
     target.write_bytes(b"precious old content")
     os.chmod(target, 0o640)
     before = sorted(tmp_path.iterdir())
-    monkeypatch.setattr(output, serialiser, _partial_then_fail)
+    monkeypatch.setattr(serialiser, _partial_then_fail)
     with pytest.raises(RuntimeError, match="boom"):
         write(_multi(), target)
     assert target.read_bytes() == b"precious old content"
@@ -663,7 +664,7 @@ def test_failure_mid_write_keeps_existing_file(tmp_path, monkeypatch, ext, seria
 
 
 def test_failure_mid_write_new_file(tmp_path, monkeypatch):
-    monkeypatch.setattr(output, "_serialise_ply", _partial_then_fail)
+    monkeypatch.setattr("bake.io.ply._serialise_ply", _partial_then_fail)
     with pytest.raises(RuntimeError):
         write(_multi(), tmp_path / "new.ply")
     assert list(tmp_path.iterdir()) == []
@@ -678,7 +679,7 @@ def test_os_error_mid_write_is_input_error(tmp_path, monkeypatch):
 
     target = tmp_path / "s.glb"
     target.write_bytes(b"old")
-    monkeypatch.setattr(output, "_serialise_gltf", disk_full)
+    monkeypatch.setattr("bake.io.gltf._serialise_gltf", disk_full)
     with pytest.raises(InputError, match="No space left") as ei:
         write(_multi(), target)
     assert str(target) in str(ei.value)
@@ -689,7 +690,7 @@ def test_os_error_mid_write_is_input_error(tmp_path, monkeypatch):
 def test_replace_existing_and_permissions(tmp_path):
     target = tmp_path / "s.ply"
     write(_multi(), target)
-    umask = output._umask()
+    umask = io_writer._umask()
     assert stat.S_IMODE(target.stat().st_mode) == 0o666 & ~umask
     os.chmod(target, 0o600)
     first = target.read_bytes()
@@ -837,7 +838,7 @@ def test_ply_object_comments(tmp_path):
 
 
 def test_check_output_path(tmp_path):
-    from bake.output import check_output_path
+    from bake.io import check_output_path
 
     mesh = tmp_path / "floor.ply"
     mesh.write_bytes(b"ply")

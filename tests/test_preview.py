@@ -1,4 +1,4 @@
-"""The PyVista preview (bake/preview.py) and the glTF reader it uses (bake/gltf_read.py).
+"""The PyVista preview (bake/preview.py) and the glTF reader it uses (bake/io/gltf.py).
 
 Rendering tests draw off screen (EGL or OSMesa without a display) and read pixels back:
 a flat patch of one colour facing the camera must come out as that colour, byte for byte.
@@ -17,7 +17,7 @@ import pytest
 from bake import preview as pv_
 from bake.colour import linear_to_srgb, srgb_to_linear
 from bake.errors import InputError
-from bake.gltf_read import glb_bytes, read_gltf
+from bake.io.gltf import glb_bytes, read_gltf
 from bake.result import BakedObject, BakeResult
 
 SIZE = (160, 120)  # small renders: fast, and the centre pixel is well inside the patch
@@ -414,7 +414,7 @@ def test_unreadable_files_name_the_file(tmp_path):
 
 
 def test_round_trip_through_the_writers(tmp_path):
-    output = pytest.importorskip("bake.output")
+    output = pytest.importorskip("bake.io")
     p, f = _grid(4)
     t = np.eye(4)
     t[:3, 3] = [0.0, 0.0, -2.0]
@@ -487,7 +487,9 @@ def test_gltf_read_interleaved_sparse_strip_data_uri(tmp_path):
     path = tmp_path / "s.gltf"
     path.write_text(json.dumps(doc))
     prim, = read_gltf(path).primitives()
-    assert prim.faces.tolist() == [[0, 1, 2], [2, 1, 3]]
+    # the bake's strip order, glTF's p_i = (v_i, v_{i+1+i%2}, v_{i+2-i%2}): the second
+    # triangle is (1, 3, 2), the same triangle and winding as OpenGL's (2, 1, 3)
+    assert prim.faces.tolist() == [[0, 1, 2], [1, 3, 2]]
     assert prim.colors.tolist() == [[1, 0, 0, 1], [1, 0, 0, 1], [0, 0, 1, 1], [1, 0, 0, 1]]
     # rotation by 90 degrees about z, then the parent's translation
     assert np.allclose(prim.world_positions[1], [0, 1, 1])

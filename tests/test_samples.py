@@ -31,7 +31,7 @@ import pytest
 import trimesh
 
 import bake
-from bake.meshio import load_mesh
+from bake.io import load_mesh
 from bake.scene import Scene
 
 REPO = Path(__file__).resolve().parent.parent

@@ -212,7 +212,7 @@ def load_teapot(path=TEAPOT):
     Returns (vertices, faces, number of faces rewound).
     """
     import normals
-    from bake.meshio import load_mesh
+    from bake.io import load_mesh
 
     m = load_mesh(path)
     v, f = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)

@@ -142,7 +142,7 @@ def expected_vertices(scene_path, k: int) -> int:
 
 def _meshes(scene_path):
     import bake
-    from bake.meshio import load_mesh
+    from bake.io import load_mesh
 
     sc = bake.load_scene(scene_path)
     for o in sc.objects:
@@ -190,7 +190,7 @@ def make_room(k: int, dst, scene_path=ROOM) -> dict:
     """Write the room with every triangle split into ``k²`` to ``dst`` (scene file copied
     as is, meshes replaced, textures copied). Returns {"scene": path, "vertices": n, ...}."""
     import bake
-    from bake.meshio import load_mesh
+    from bake.io import load_mesh
 
     src = Path(scene_path).resolve().parent
     dst = Path(dst)
@@ -275,9 +275,9 @@ class _StageWatch:
         elif stage == "shadows":
             if self.stage == "bvh":
                 self._close("shadows")
-            if done == total:          # one object's shadow pass (all its lights) ends
+            if done == total:
                 self.done_vis += 1
-                if self.done_vis == self.n_obj:
+                if self.done_vis == self.n_obj * self.n_sh:
                     self._close("shading")
         elif stage == "shading" and done == total and self.stage == "shading":
             self._close("write")
