@@ -404,18 +404,15 @@ def bake(scene, *, precision: str = "float32", progress=None) -> BakeResult:
     vis_all = [None] * len(prepared)
     shadowed = [i for i, li in enumerate(lights) if li.shadows]
     if shadowed:
-        from .shadows import ShadowScene, visibility
+        from .rays import ShadowScene, visibility_all
 
         t0 = time.perf_counter()
         sscene = ShadowScene([(p[3], p[5]) for p in prepared])
         tick("bvh", t0)
         t0 = time.perf_counter()
+        cb = (lambda d, t: progress("shadows", d, t)) if progress else None
         for k, (obj, mesh, geo, wp, wn, wf) in enumerate(prepared):
-            vis = np.ones((len(wp), len(lights)), np.float32)
-            for j in shadowed:
-                cb = (lambda d, t, j=j: progress("shadows", d, t)) if progress else None
-                vis[:, j] = visibility(sscene, wp, wn, lights[j], progress=cb)
-            vis_all[k] = vis
+            vis_all[k] = visibility_all(sscene, wp, wn, lights, progress=cb)
         tick("shadows", t0)
 
     t0 = time.perf_counter()

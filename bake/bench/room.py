@@ -275,9 +275,9 @@ class _StageWatch:
         elif stage == "shadows":
             if self.stage == "bvh":
                 self._close("shadows")
-            if done == total:
+            if done == total:          # one object's shadow pass (all its lights) ends
                 self.done_vis += 1
-                if self.done_vis == self.n_obj * self.n_sh:
+                if self.done_vis == self.n_obj:
                     self._close("shading")
         elif stage == "shading" and done == total and self.stage == "shading":
             self._close("write")
