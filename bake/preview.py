@@ -335,7 +335,7 @@ def _check_input(p: Path) -> None:
         hint = (" (a scene file: bake it first, 'vbake bake SCENE -o OUT.glb')"
                 if ext in (".toml", ".json") else "")
         main, other = _io.BAKE_EXTENSIONS, FILE_EXTENSIONS[len(_io.BAKE_EXTENSIONS):]
-        use = ", ".join(main[:-1]) + " or " + main[-1] if len(main) > 1 else main[0]
+        use = _io.one_of(main)
         if other:
             use += f" (or {', '.join(other)})"
         raise InputError(f"cannot preview '{p.suffix or '(no extension)'}' files: use "

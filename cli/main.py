@@ -10,6 +10,8 @@ import argparse
 import logging
 import sys
 
+from bake.io import BAKE_EXTENSIONS, MESH_EXTENSIONS, NORMALS_EXTENSIONS, one_of
+
 WEIGHTINGS = ("uniform", "area", "angle", "max")
 
 EPILOG = ("See docs/scene-format.md (every key of the scene file, the output files) and "
@@ -39,23 +41,23 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bake", help="bake a scene file into vertex-coloured PLY/glTF",
                        description="Evaluate the lighting equation at every vertex of a scene and "
-                                   "write the colours. OUT may be .ply, .glb or .gltf; give -o "
+                                   f"write the colours. OUT may be {one_of(BAKE_EXTENSIONS)}; give -o "
                                    "several times to write several files from one bake.")
     b.add_argument("scene", metavar="SCENE", help="scene file (.toml or .json)")
     b.add_argument("-o", "--output", metavar="OUT", action="append", required=True,
-                   help="output file: .ply (sRGB uchar colours, world space), .glb or .gltf "
-                        "(linear COLOR_0, one node per object)")
+                   help=f"output file, {one_of(BAKE_EXTENSIONS)} (.ply: sRGB uchar colours, world "
+                        "space; glTF: linear COLOR_0, one node per object)")
     b.add_argument("--precision", choices=("float32", "float64"), default="float32",
                    help="shading precision (default float32: within a quarter of an 8-bit step "
                         "of float64)")
     _add_common(b)
 
     n = sub.add_parser("normals", help="compute smooth vertex normals of a mesh",
-                       description="Read a mesh (OBJ, PLY, STL, OFF, glTF/GLB) and write it with "
+                       description=f"Read a mesh ({one_of(MESH_EXTENSIONS)}) and write it with "
                                    "smooth vertex normals, in the input's vertex order unless "
                                    "creases split vertices.")
     n.add_argument("mesh", metavar="MESH", help="input mesh file")
-    n.add_argument("-o", "--output", metavar="OUT", required=True, help="output: .ply, .obj or .glb")
+    n.add_argument("-o", "--output", metavar="OUT", required=True, help=f"output: {one_of(NORMALS_EXTENSIONS)}")
     n.add_argument("--weighting", choices=WEIGHTINGS, default=None,
                    help="corner weights of face normals (default: max, the most accurate in the "
                         "benchmark)")
@@ -70,7 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("preview", help="show a baked file in PyVista (or save a PNG)",
                        description="Show baked vertex colours as they are (lighting off).")
-    p.add_argument("file", metavar="FILE", help="a .ply, .glb or .gltf file")
+    p.add_argument("file", metavar="FILE", help=f"a baked {one_of(BAKE_EXTENSIONS)} file (or any "
+                                                 "mesh file vbake reads)")
     p.add_argument("--screenshot", metavar="PNG", help="save a PNG instead of opening a window")
     p.add_argument("--size", metavar=("W", "H"), nargs=2, type=int, default=None,
                    help="window or picture size in pixels (default 1024 768; 1536 768 with "

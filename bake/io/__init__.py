@@ -13,12 +13,14 @@ A format module (:mod:`~bake.io.obj`, :mod:`~bake.io.ply`, :mod:`~bake.io.stl`,
 format's reader ``read(path, data) -> dict`` of raw arrays (checked and packed into a
 :class:`MeshData` by :func:`bake.io.mesh.finish`), ``counts(fh, size)`` and writer
 ``save(target, objects, colour_space, *, colours)``. Adding a format is one module and
-one entry here.
+one entry here. This module imports no format module until one is used, so the command
+line can list the extensions without loading numpy.
 
 Examples
 --------
 >>> import os, tempfile
 >>> import numpy as np
+>>> from bake.io import NORMALS_EXTENSIONS, WRITERS, load_mesh, write_normals_mesh
 >>> d = tempfile.mkdtemp()
 >>> tri = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
 >>> up = np.tile([0.0, 0.0, 1.0], (3, 1))
@@ -33,47 +35,60 @@ Examples
 """
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
-from typing import Callable
-
-from . import gltf, obj, off, ply, stl
-from .gltf import FALLBACK_NORMAL, glb_bytes, read_gltf
-from .mesh import MeshData, load_mesh, mesh_counts
-from .writer import WriteReport, check_output_path, write, write_arrays, write_normals_mesh
 
 __all__ = ["READERS", "WRITERS", "Reader", "Writer", "MESH_EXTENSIONS", "BAKE_EXTENSIONS",
            "NORMALS_EXTENSIONS", "MeshData", "load_mesh", "mesh_counts", "WriteReport",
            "write", "write_arrays", "write_normals_mesh", "check_output_path", "read_gltf",
-           "glb_bytes", "FALLBACK_NORMAL"]
+           "glb_bytes", "FALLBACK_NORMAL", "one_of"]
+
+
+def _function(module: str, name: str | None):
+    if name is None:
+        return None
+    return getattr(importlib.import_module(f"{__name__}.{module}"), name)
 
 
 @dataclass(frozen=True)
 class Reader:
-    """How to read one mesh format.
+    """How to read one mesh format: functions of the module ``bake.io.<module>``.
 
     Parameters
     ----------
-    read : callable
-        ``read(path: Path, data: bytes) -> dict``: the raw arrays (``vertices``,
-        ``faces``, optional ``normals``, ``uv``, ``colors``, ``colors_8bit``,
-        ``material``, ``vertex_key``) for :func:`bake.io.mesh.finish`; InputError for a
-        bad file.
-    counts : callable or None
+    module : str
+        The format's module in this package.
+    read_name : str
+        Its reader, ``read(path: Path, data: bytes) -> dict``: the raw arrays
+        (``vertices``, ``faces``, optional ``normals``, ``uv``, ``colors``,
+        ``colors_8bit``, ``material``, ``vertex_key``) for
+        :func:`bake.io.mesh.finish`; InputError for a bad file.
+    counts_name : str or None
         ``counts(fh, size: int) -> (n_vertices, n_triangles) or None`` from an open
         binary file, cheaply (a memory estimate before loading).
     """
 
-    read: Callable
-    counts: Callable | None = None
+    module: str
+    read_name: str = "read"
+    counts_name: str | None = "counts"
+
+    @property
+    def read(self):
+        return _function(self.module, self.read_name)
+
+    @property
+    def counts(self):
+        return _function(self.module, self.counts_name)
 
 
 @dataclass(frozen=True)
 class Writer:
-    """How to write one output format.
+    """How to write one output format: a function of the module ``bake.io.<module>``.
 
     Parameters
     ----------
-    save : callable
+    module : str
+    save_name : str
         ``save(target: Path, objs: list[Prepared], space: str, *, colours: bool)``:
         write the checked objects (:func:`bake.io.writer.prepare`) to ``target``,
         atomically (:func:`bake.io.writer.atomic_write`); with vertex colours in colour
@@ -85,27 +100,32 @@ class Writer:
         Positions are stored as 32-bit floats (a mesh too large for them is refused).
     """
 
-    save: Callable
+    module: str
+    save_name: str
     colours: bool
     float32: bool
+
+    @property
+    def save(self):
+        return _function(self.module, self.save_name)
 
 
 #: Mesh readers by lower-case extension, in the order error messages list them.
 READERS: dict[str, Reader] = {
-    ".obj": Reader(obj.read, obj.counts),
-    ".ply": Reader(ply.read, ply.counts),
-    ".stl": Reader(stl.read, stl.counts),
-    ".off": Reader(off.read, off.counts),
-    ".gltf": Reader(gltf.read, gltf.counts_gltf),
-    ".glb": Reader(gltf.read, gltf.counts_glb),
+    ".obj": Reader("obj"),
+    ".ply": Reader("ply"),
+    ".stl": Reader("stl"),
+    ".off": Reader("off"),
+    ".gltf": Reader("gltf", counts_name="counts_gltf"),
+    ".glb": Reader("gltf", counts_name="counts_glb"),
 }
 
 #: Writers by lower-case extension, in the order error messages list them.
 WRITERS: dict[str, Writer] = {
-    ".ply": Writer(ply.save, colours=True, float32=True),
-    ".obj": Writer(obj.save, colours=False, float32=False),
-    ".glb": Writer(gltf.save_glb, colours=True, float32=True),
-    ".gltf": Writer(gltf.save_gltf, colours=True, float32=True),
+    ".ply": Writer("ply", "save", colours=True, float32=True),
+    ".obj": Writer("obj", "save", colours=False, float32=False),
+    ".glb": Writer("gltf", "save_glb", colours=True, float32=True),
+    ".gltf": Writer("gltf", "save_gltf", colours=True, float32=True),
 }
 
 #: Extensions :func:`load_mesh` reads.
@@ -114,3 +134,26 @@ MESH_EXTENSIONS = tuple(READERS)
 BAKE_EXTENSIONS = tuple(e for e, w in WRITERS.items() if w.colours)
 #: Extensions a mesh with normals can be written to (:func:`write_normals_mesh`).
 NORMALS_EXTENSIONS = tuple(WRITERS)
+
+
+
+def one_of(extensions) -> str:
+    """``".ply, .glb or .gltf"``: extensions as a message lists them.
+
+    >>> one_of(BAKE_EXTENSIONS)
+    '.ply, .glb or .gltf'
+    """
+    exts = list(extensions)
+    return ", ".join(exts[:-1]) + " or " + exts[-1] if len(exts) > 1 else exts[0]
+
+
+_LAZY = {"MeshData": "mesh", "load_mesh": "mesh", "mesh_counts": "mesh", "WriteReport": "writer",
+         "write": "writer", "write_arrays": "writer", "write_normals_mesh": "writer",
+         "check_output_path": "writer", "read_gltf": "gltf", "glb_bytes": "gltf",
+         "FALLBACK_NORMAL": "gltf"}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return _function(_LAZY[name], name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

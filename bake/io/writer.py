@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from . import one_of
 from ..result import BakedObject, BakeResult
 
 __all__ = ["WriteReport", "write", "write_arrays", "write_normals_mesh", "check_output_path",
@@ -278,7 +279,7 @@ def _check_target(target: Path, extensions) -> str:
     ext = target.suffix.lower()
     if ext not in exts:
         what = f"unknown output format {ext!r}" if ext else "no file extension"
-        hint = "use " + (", ".join(exts[:-1]) + " or " + exts[-1] if len(exts) > 1 else exts[0])
+        hint = "use " + one_of(exts)
         raise InputError(f"{what}: {hint}", file=target)
     real = Path(os.path.realpath(target))  # write through a symlink, keep the link
     if real.is_dir():
