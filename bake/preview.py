@@ -1,66 +1,10 @@
 """Show baked vertex colours as they are, in a PyVista window or a PNG.
 
-What the screen shows
----------------------
-Each vertex gets the 8-bit sRGB colour a file viewer would show, and PyVista/VTK draws
-exactly those bytes:
-
-- PLY (and OBJ, STL, OFF): the file's colours are display-referred already (PLY holds
-  sRGB bytes): a ``uchar`` colour is drawn as the same byte; 16-bit and float colours are
-  rounded to 8 bits.
-- glTF/GLB: ``COLOR_0`` is linear (FLOAT or normalized ``UNSIGNED_BYTE``/``UNSIGNED_SHORT``,
-  decoded by :mod:`bake.io.gltf`), so it is sRGB-encoded for the screen; nodes' world
-  matrices are applied.
-- a :class:`~bake.result.BakeResult` is shown as its PLY would be: colours of the
-  ``linear`` colour space are sRGB-encoded, ``display`` colours are shown as they are;
-  values outside [0, 1] (``clamp = false``) show as 0 or 255.
-- arrays (``positions (n, 3)``, ``faces (m, 3)``, ``colors (n, 3 | 4)``): float colours
-  are in ``colorspace``, by default ``"linear"`` (vbake's default); integer colours are
-  taken as display bytes (like PLY's) unless ``colorspace="linear"`` is given (then
-  ``uint8 / 255`` or ``uint16 / 65535`` are linear values).
-
-A mesh without vertex colours is shown grey (:data:`NO_COLOUR`) with a warning. Alpha is
-not shown (the surface is drawn opaque).
-
-The rendering is set up so that a pixel is a vertex colour, or an interpolation of
-vertex colours, and nothing else: lighting off (PyVista's default lights would turn a
-baked ``(200, 100, 50)`` into ``(157, 77, 37)``), no lights at all, the colours passed
-as ``uint8`` RGB scalars drawn directly (no colour map, no scalar bar; PyVista wraps float
-colours above 1 modulo 256, so floats never reach it), ambient 0 / diffuse 1 / specular
-0, no anti-aliasing (no MSAA, FXAA or SSAA), no depth peeling, no sRGB framebuffer, a
-flat neutral-grey background (:data:`BACKGROUND`). Colours are interpolated linearly
-across each triangle (Gouraud) in the displayed sRGB values, as MeshLab and other PLY
-viewers do. A flat patch of one colour is that colour, byte for byte.
-
-Window or PNG
--------------
-A window opens where there is a display. With ``screenshot`` (``--screenshot PNG``) the
-scene is rendered off screen to that PNG instead (written whole or not at all). Where
-there is no display (Linux without ``DISPLAY`` and ``WAYLAND_DISPLAY``, or
-``PYVISTA_OFF_SCREEN=true``, or a ``DISPLAY`` that VTK cannot open: a warning says so)
-and no screenshot is asked for, the preview of a *file* is written beside it as
-``<stem>.preview.png`` and the path is logged (``vbake`` logger, INFO): the command does
-what the user asked as far as it can (over ssh, the picture is there to copy), and says
-where it went; the name is one a user's own files are unlikely to have (a ``<stem>.png``
-may be a texture), and a previous preview of that name is replaced. A directory that
-cannot be written is an InputError asking for ``--screenshot``. A preview of arrays or a
-BakeResult has no file to name the PNG after and raises :class:`~bake.errors.InputError`
-asking for ``screenshot=``. Off screen without a display, VTK is pointed at its EGL
-render window (``VTK_DEFAULT_OPENGL_WINDOW``, for that window only; VTK still falls back
-to OSMesa); on Debian/Ubuntu that needs the packages ``libegl1`` and ``libgl1-mesa-dri``.
-A system with neither EGL nor OSMesa gets an InputError saying so instead of VTK's crash.
-
-View
-----
-The camera looks at the centre of the scene's bounding box from the ``view`` direction
-(default ``"iso"``: 30 degrees to the right of +z and 25 degrees above, +y up) and is
-as close as it can be with the whole box in the picture (perspective, 30 degree vertical
-view angle).
-``--compare`` shows two files side by side, each labelled with its name, one camera for
-both (fitted to both scenes, linked: moving one moves the other). ``--normals`` draws
-each vertex normal as a line of :data:`NORMAL_LENGTH` times the bounding-box diagonal, in
-:data:`NORMAL_COLOUR` (at most :data:`MAX_GLYPHS` of them, evenly spaced through the
-vertices); ``--wireframe`` draws the triangles' edges in black over the colours.
+:func:`preview` opens a window (or writes ``screenshot``), :func:`render` returns the
+picture as an array, :func:`preview_file` is ``vbake preview``. A pixel is a vertex colour
+or an interpolation of vertex colours, nothing else: lighting off, no colour map, no
+anti-aliasing. ``docs/preview.md`` says what the screen shows for each file format and
+colour space, when a PNG is written instead of a window, and how the camera is placed.
 
 Examples
 --------
