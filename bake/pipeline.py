@@ -1,17 +1,14 @@
 """The bake, stage by stage: files → scene → world-space arrays → normals → lighting → colours.
 
-Examples
---------
->>> import bake
->>> scene = bake.load_scene("samples/three_lights/scene.toml")   # doctest: +SKIP
->>> result = bake.bake(scene)                                      # doctest: +SKIP
->>> bake.write(result, "out.glb")                                  # doctest: +SKIP
+:func:`bake` runs :data:`STAGES` (load, normals, shadows, shading) in order over one
+:class:`ObjectState` per scene object; a new stage (occlusion, refinement) is one function
+of ``(run, states)`` added to that tuple. :func:`normals_file` is ``vbake normals``.
 """
 from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -19,6 +16,7 @@ import normals as nrm
 
 from .errors import InputError
 from .material import DEFAULT_MATERIAL, Material
+from .memory import check_memory
 from .result import BakedObject, BakeResult
 
 log = logging.getLogger("vbake")
@@ -197,137 +195,169 @@ def _check_colours(colors, scene, k: int, precision: str) -> None:
                      file=scene.path, key=f"objects[{k}]")
 
 
-# --------------------------------------------------------------------------- memory
-# Bytes per vertex and per triangle, fitted to the peak RSS (VmHWM) of
-# ``vbake bake scene.toml -o out.glb -o out.ply`` on binary PLY grids (2 triangles per
-# vertex) of 40 thousand to 10 million vertices and triangle soups (1 triangle per 3
-# vertices) of up to 7 million, with two lights, with and without shadows (the model is
-# within 3 % of the measured peaks, over by up to 8 %), and of reading OBJ, OFF, STL and
-# GLB files of 640 thousand and 2.6 million vertices alone.
+@dataclass(eq=False)
+class ObjectState:
+    """One scene object on its way through the stages; each stage fills in its fields.
 
-#: The bake without shadows (normals, world-space copies, colours, the writers).
-BYTES_PER_VERTEX, BYTES_PER_FACE = 280, 48
-#: The shadow stage, where it is the peak (Embree's BVH and the ray set-up).
-SHADOW_BYTES_PER_VERTEX, SHADOW_BYTES_PER_FACE = 240, 170
-#: Reading a mesh file: text formats (OBJ, OFF) per line, binary ones per vertex/triangle.
-TEXT_LOAD_BYTES_PER_LINE = 800
-BINARY_LOAD_BYTES_PER_VERTEX, BINARY_LOAD_BYTES_PER_FACE = 120, 80
-#: Extra bytes per vertex for each texture (the sampled colours).
-TEXTURE_BYTES_PER_VERTEX = 24
-#: The estimate times this must fit in the memory available.
-MEMORY_MARGIN = 1.2
-
-
-def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats=None,
-                    textures=None, flat=None) -> int:
-    """Bytes a bake of meshes with these counts needs, beyond what the process already uses.
-
-    The peak of three stages: reading the largest file (while the meshes read before it
-    are kept), the shadow stage (with ``shadows``) and the rest of the bake.
-
-    Parameters
+    Attributes
     ----------
-    counts : sequence of (n_vertices, n_triangles)
-        Per object.
-    n_lights : int
-        All the scene's lights (with shadows, visibility is kept per vertex and light).
-    shadows : bool
-        Whether any light casts shadows.
-    formats : sequence of str, optional
-        Each mesh file's extension (``".obj"``...); default binary.
-    textures : sequence of int, optional
-        Textures per object.
-    flat : sequence of bool, optional
-        Objects with flat normals (three vertices per triangle after the split).
-
-    Returns
-    -------
-    int
-
-    Examples
-    --------
-    >>> estimate_memory([(1_000_000, 2_000_000)]) / 1e6
-    376.0
+    index : int
+        Its place in ``scene.objects`` (messages name it ``objects[index]``).
+    obj : SceneObject
+    mesh : MeshData or None
+        The mesh file as read (stage ``load``).
+    geo : ObjectGeometry or None
+        Object-space vertices, faces and normals (stage ``normals``).
+    world_positions, world_normals : (n, 3) float64 or None
+    world_faces : (m, 3) int64 or None
+        The same in world space (stage ``normals``).
+    visibility : (n, L) float32 or None
+        Shadow visibility per vertex and light (stage ``shadows``); None without a
+        shadowed light.
+    baked : BakedObject or None
+        What the bake returns for it (stage ``shading``).
     """
-    bake_b = shadow_b = kept = 0
-    load = []
-    for j, (nv, nf) in enumerate(counts):
-        fmt = formats[j] if formats is not None else ""
-        if fmt in (".obj", ".off"):
-            load.append(TEXT_LOAD_BYTES_PER_LINE * (nv + nf) - 48 * (nv + nf))
-        else:
-            load.append(BINARY_LOAD_BYTES_PER_VERTEX * nv + BINARY_LOAD_BYTES_PER_FACE * nf
-                        - 48 * (nv + nf))
-        kept += 24 * nv + 24 * nf  # the mesh as read, kept to the end
-        if flat is not None and flat[j]:
-            nv = max(nv, 3 * nf)
-        extra = TEXTURE_BYTES_PER_VERTEX * (textures[j] if textures is not None else 0) * nv
-        vis = 4 * n_lights * nv if shadows else 0  # float32 per vertex and light, to the end
-        bake_b += BYTES_PER_VERTEX * nv + BYTES_PER_FACE * nf + extra + vis
-        shadow_b += SHADOW_BYTES_PER_VERTEX * nv + SHADOW_BYTES_PER_FACE * nf + vis
-    peak = max(bake_b, shadow_b if shadows else 0, kept + max(load, default=0))
-    return int(peak)
+
+    index: int
+    obj: object
+    mesh: object = None
+    geo: ObjectGeometry | None = None
+    world_positions: np.ndarray | None = None
+    world_normals: np.ndarray | None = None
+    world_faces: np.ndarray | None = None
+    visibility: np.ndarray | None = None
+    baked: BakedObject | None = None
 
 
-def available_memory() -> int | None:
-    """Bytes this process may still allocate: ``MemAvailable``, within a cgroup's limit.
+@dataclass(eq=False)
+class BakeRun:
+    """What the stages of one bake share: the scene, the options, the timings."""
 
-    None when the system does not say (then no check is made).
-    """
-    avail = None
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    avail = int(line.split()[1]) * 1024
-                    break
-    except (OSError, ValueError, IndexError):
-        return None
-    try:  # cgroup v2: a container's own limit
-        with open("/sys/fs/cgroup/memory.max") as fh:
-            limit = fh.read().strip()
-        if limit != "max":
-            with open("/sys/fs/cgroup/memory.current") as fh:
-                room = int(limit) - int(fh.read().strip())
-            avail = room if avail is None else min(avail, room)
-    except (OSError, ValueError):
-        pass
-    return avail
+    scene: object
+    precision: str = "float32"
+    progress: object = None
+    timings: dict = field(default_factory=dict)
+
+    def tick(self, stage: str, t0: float) -> None:
+        """Add the time since ``t0`` to ``timings[stage]``."""
+        self.timings[stage] = self.timings.get(stage, 0.0) + time.perf_counter() - t0
+
+    def report(self, stage: str, done: int, total: int) -> None:
+        if self.progress:
+            self.progress(stage, done, total)
 
 
-def check_memory(scene, counts) -> None:
-    """Refuse, before it starts, a bake that would not fit in memory (InputError).
+def stage_load(run: BakeRun, states: list[ObjectState]) -> None:
+    """Read every mesh file, after checking from the files' headers that the bake fits in
+    memory, and check each mesh's extent and UVs before any heavy work."""
+    from .io import load_mesh, mesh_counts
 
-    Parameters
-    ----------
-    scene : Scene
-    counts : sequence of (n_vertices, n_triangles) or None
-        Per object; None where unknown (counted as nothing).
-    """
-    if not counts:
+    scene = run.scene
+    header_counts = {}
+    for o in scene.objects:  # a mesh file several objects share is read once here
+        if o.mesh not in header_counts:
+            header_counts[o.mesh] = mesh_counts(o.mesh)
+    check_memory(scene, [header_counts[o.mesh] for o in scene.objects])
+    for st in states:
+        t0 = time.perf_counter()
+        st.mesh = load_mesh(st.obj.mesh)
+        run.tick("load", t0)
+        _check_extent(st.mesh.vertices, file=st.obj.mesh)
+        _check_uv(scene, st.index, st.obj, st.mesh)
+    # the exact counts (polygons triangulated), before the heavy stages
+    check_memory(scene, [(len(st.mesh.vertices), len(st.mesh.faces)) for st in states])
+
+
+def stage_normals(run: BakeRun, states: list[ObjectState]) -> None:
+    """Normals in object space (file, smooth, creased or flat), then world-space copies."""
+    for st in states:
+        obj, mesh = st.obj, st.mesh
+        t0 = time.perf_counter()
+        geo = object_normals(mesh.vertices, mesh.faces, mode=obj.normals,
+                             file_normals=mesh.normals, weighting=obj.weighting,
+                             crease_angle=obj.crease_angle, source=str(obj.mesh))
+        if geo.vertex_map is not None:
+            log.info(f"{obj.name}: split {len(mesh.vertices)} vertices into {len(geo.vertices)} "
+                     f"(creases or flat normals); the output has the vertex map")
+        n_bad = int((~geo.valid).sum())
+        if n_bad:
+            log.warning(f"{obj.mesh}: {n_bad} vertices have no normal (degenerate or cancelling "
+                        f"faces, or unused); they get ambient and emission only")
+        st.geo = geo
+        st.world_positions = nrm.transform_points(geo.vertices, obj.transform)
+        _check_extent(st.world_positions, world=True, file=run.scene.path,
+                      key=f"objects[{st.index}].transform")
+        st.world_normals = nrm.transform_normals(geo.normals, obj.transform)
+        st.world_faces = nrm.transform_mesh(np.zeros((0, 3)), geo.faces, obj.transform)[1]
+        run.tick("normals", t0)
+        run.report("normals", st.index + 1, len(states))
+    nrm.release_workspace()  # the normals' kept buffers are not needed by the lighting
+
+
+def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
+    """Visibility of every shadowed light at every vertex (no rays without one)."""
+    lights = tuple(run.scene.lights)
+    if not any(li.shadows for li in lights):
         return
-    known = [(0, 0) if c is None else c for c in counts]
-    textures = []
-    for obj in scene.objects:
-        m = obj.material
-        textures.append(0 if m is None else
-                        int(m.diffuse_texture is not None) + int(m.specular_texture is not None))
-    need = estimate_memory(known, n_lights=len(scene.lights),
-                           shadows=any(li.shadows for li in scene.lights),
-                           formats=[o.mesh.suffix.lower() for o in scene.objects],
-                           textures=textures, flat=[o.normals == "flat" for o in scene.objects])
-    need = need * MEMORY_MARGIN
-    avail = available_memory()
-    if avail is None or need <= avail:
-        return
-    nv, nf = sum(c[0] for c in known), sum(c[1] for c in known)
-    raise InputError(f"this scene ({nv:,} vertices, {nf:,} triangles) needs about "
-                     f"{need / 1e9:.1f} GB of memory, {max(avail, 0) / 1e9:.1f} GB is available",
-                     file=scene.path)
+    from .rays import ShadowScene, visibility_all
+
+    t0 = time.perf_counter()
+    sscene = ShadowScene([(st.world_positions, st.world_faces) for st in states])
+    run.tick("bvh", t0)
+    t0 = time.perf_counter()
+    cb = (lambda d, t: run.report("shadows", d, t)) if run.progress else None
+    for st in states:
+        st.visibility = visibility_all(sscene, st.world_positions, st.world_normals, lights,
+                                       progress=cb)
+    run.tick("shadows", t0)
+
+
+def stage_shading(run: BakeRun, states: list[ObjectState]) -> None:
+    """The lighting equation at every vertex: material, textures and vertex colours sampled
+    at the (possibly split) vertices, visibility applied; every colour finite."""
+    from .shading import shade
+    from .textures import sample_texture
+
+    scene = run.scene
+    t0 = time.perf_counter()
+    decode = scene.colorspace == "linear"
+    for st in states:
+        obj, mesh, geo = st.obj, st.mesh, st.geo
+        material = _material_for(obj, mesh)
+        vmap = geo.vertex_map
+        uv = _take(mesh.uv, vmap)
+        vc = None
+        if obj.vertex_colors and mesh.colors is not None:
+            vc = _take(_vertex_colours(mesh, scene.colorspace), vmap)
+        sampled = {}
+        for attr in ("diffuse_texture", "specular_texture"):
+            tex = getattr(material, attr)
+            if tex is not None:
+                sampled[attr] = sample_texture(tex, uv, decode_srgb=decode and tex.is_8bit)
+        with np.errstate(over="ignore", invalid="ignore"):  # judged just below
+            colors = shade(st.world_positions, st.world_normals, material, scene.lights,
+                           ambient=scene.ambient, viewer=scene.viewer,
+                           specular_model=scene.specular_model, clamp=scene.clamp,
+                           vertex_colors=vc, diffuse_tex=sampled.get("diffuse_texture"),
+                           specular_tex=sampled.get("specular_texture"),
+                           visibility=st.visibility, precision=run.precision)
+        _check_colours(colors, scene, st.index, run.precision)
+        st.baked = BakedObject(
+            name=obj.name, positions=geo.vertices, normals=geo.normals, faces=geo.faces,
+            colors=colors, transform=np.asarray(obj.transform, dtype=np.float64), uv=uv,
+            vertex_map=vmap, normal_valid=geo.valid)
+        run.report("shading", st.index + 1, len(states))
+    run.tick("shading", t0)
+
+
+#: The bake's stages in order; each takes (run, states) and fills in the states' fields.
+STAGES = (stage_load, stage_normals, stage_shadows, stage_shading)
 
 
 def bake(scene, *, precision: str = "float32", progress=None) -> BakeResult:
     """Bake a scene: every object's vertex colours under every light.
+
+    Runs :data:`STAGES` in order over one :class:`ObjectState` per object.
 
     Parameters
     ----------
@@ -348,110 +378,18 @@ def bake(scene, *, precision: str = "float32", progress=None) -> BakeResult:
     Examples
     --------
     >>> import bake
-    >>> result = bake.bake(bake.load_scene("samples/three_lights/scene.toml"))  # doctest: +SKIP
-    >>> result.objects[0].colors.shape  # doctest: +SKIP
-    (2562, 4)
+    >>> result = bake.bake(bake.load_scene("samples/three_lights/scene.toml"))
+    >>> [(o.name, o.colors.shape) for o in result.objects][:2]
+    [('floor', (9409, 4)), ('sphere_sun', (2562, 4))]
+    >>> sorted(result.timings)
+    ['bvh', 'load', 'normals', 'shading', 'shadows']
     """
-    from .io import load_mesh, mesh_counts
-    from .shading import shade
-
-    timings: dict[str, float] = {}
-
-    def tick(stage, t0):
-        timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t0
-
-    lights = tuple(scene.lights)
-    # before anything is read: the counts in the mesh files' headers
-    header_counts = {}
-    for o in scene.objects:  # a mesh file several objects share is read once here
-        if o.mesh not in header_counts:
-            header_counts[o.mesh] = mesh_counts(o.mesh)
-    check_memory(scene, [header_counts[o.mesh] for o in scene.objects])
-    meshes = []
-    for i, obj in enumerate(scene.objects):
-        t0 = time.perf_counter()
-        mesh = load_mesh(obj.mesh)
-        tick("load", t0)
-        _check_extent(mesh.vertices, file=obj.mesh)
-        _check_uv(scene, i, obj, mesh)
-        meshes.append(mesh)
-    # the exact counts (polygons triangulated), before the heavy stages
-    check_memory(scene, [(len(m.vertices), len(m.faces)) for m in meshes])
-
-    prepared = []
-    for i, (obj, mesh) in enumerate(zip(scene.objects, meshes)):
-        t0 = time.perf_counter()
-        geo = object_normals(mesh.vertices, mesh.faces, mode=obj.normals,
-                             file_normals=mesh.normals, weighting=obj.weighting,
-                             crease_angle=obj.crease_angle, source=str(obj.mesh))
-        if geo.vertex_map is not None:
-            log.info(f"{obj.name}: split {len(mesh.vertices)} vertices into {len(geo.vertices)} "
-                     f"(creases or flat normals); the output has the vertex map")
-        n_bad = int((~geo.valid).sum())
-        if n_bad:
-            log.warning(f"{obj.mesh}: {n_bad} vertices have no normal (degenerate or cancelling "
-                        f"faces, or unused); they get ambient and emission only")
-        world_p = nrm.transform_points(geo.vertices, obj.transform)
-        _check_extent(world_p, world=True, file=scene.path, key=f"objects[{i}].transform")
-        world_n = nrm.transform_normals(geo.normals, obj.transform)
-        world_f = nrm.transform_mesh(np.zeros((0, 3)), geo.faces, obj.transform)[1]
-        tick("normals", t0)
-        prepared.append((obj, mesh, geo, world_p, world_n, world_f))
-        if progress:
-            progress("normals", i + 1, len(scene.objects))
-    nrm.release_workspace()  # the normals' kept buffers are not needed by the lighting
-
-    vis_all = [None] * len(prepared)
-    shadowed = [i for i, li in enumerate(lights) if li.shadows]
-    if shadowed:
-        from .rays import ShadowScene, visibility_all
-
-        t0 = time.perf_counter()
-        sscene = ShadowScene([(p[3], p[5]) for p in prepared])
-        tick("bvh", t0)
-        t0 = time.perf_counter()
-        cb = (lambda d, t: progress("shadows", d, t)) if progress else None
-        for k, (obj, mesh, geo, wp, wn, wf) in enumerate(prepared):
-            vis_all[k] = visibility_all(sscene, wp, wn, lights, progress=cb)
-        tick("shadows", t0)
-
-    t0 = time.perf_counter()
-    from .textures import sample_texture
-
-    objects = []
-    for k, (obj, mesh, geo, wp, wn, wf) in enumerate(prepared):
-        material = _material_for(obj, mesh)
-        vmap = geo.vertex_map
-        uv = _take(mesh.uv, vmap)
-        vc = None
-        if obj.vertex_colors and mesh.colors is not None:
-            vc = _take(_vertex_colours(mesh, scene.colorspace), vmap)
-        td = ts = None
-        decode = scene.colorspace == "linear"
-        for attr in ("diffuse_texture", "specular_texture"):
-            tex = getattr(material, attr)
-            if tex is None:
-                continue
-            sampled = sample_texture(tex, uv, decode_srgb=decode and tex.is_8bit)
-            if attr == "diffuse_texture":
-                td = sampled
-            else:
-                ts = sampled
-        with np.errstate(over="ignore", invalid="ignore"):  # judged just below
-            colors = shade(wp, wn, material, lights, ambient=scene.ambient,
-                           viewer=scene.viewer, specular_model=scene.specular_model,
-                           clamp=scene.clamp, vertex_colors=vc, diffuse_tex=td,
-                           specular_tex=ts, visibility=vis_all[k], precision=precision)
-        _check_colours(colors, scene, k, precision)
-        objects.append(BakedObject(
-            name=obj.name, positions=geo.vertices, normals=geo.normals, faces=geo.faces,
-            colors=colors, transform=np.asarray(obj.transform, dtype=np.float64), uv=uv,
-            vertex_map=vmap, normal_valid=geo.valid))
-        if progress:
-            progress("shading", k + 1, len(prepared))
-    tick("shading", t0)
-    return BakeResult(tuple(objects), colorspace=scene.colorspace, clamp=scene.clamp,
-                      timings=timings)
+    run = BakeRun(scene, precision, progress)
+    states = [ObjectState(i, obj) for i, obj in enumerate(scene.objects)]
+    for stage in STAGES:
+        stage(run, states)
+    return BakeResult(tuple(st.baked for st in states), colorspace=scene.colorspace,
+                      clamp=scene.clamp, timings=run.timings)
 
 
 @dataclass(frozen=True)

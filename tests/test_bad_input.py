@@ -903,7 +903,7 @@ def test_a_bake_that_would_not_fit_says_so_before_reading(d):
 
 
 def test_memory_check_on_real_counts(d, monkeypatch):
-    import bake.pipeline as pl
+    import bake.memory as pl
 
     _grid(30, 1.0).export(d / "floor.ply")
     s = write_scene(d, '[[objects]]\nmesh = "floor.ply"\n')
@@ -917,7 +917,7 @@ def test_memory_check_on_real_counts(d, monkeypatch):
 
 
 def test_memory_estimate_grows_with_what_the_bake_keeps():
-    from bake.pipeline import estimate_memory
+    from bake.memory import estimate_memory
 
     base = estimate_memory([(10 ** 6, 2 * 10 ** 6)])
     assert 300e6 < base < 400e6

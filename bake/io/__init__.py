@@ -66,11 +66,15 @@ class Reader:
     counts_name : str or None
         ``counts(fh, size: int) -> (n_vertices, n_triangles) or None`` from an open
         binary file, cheaply (a memory estimate before loading).
+    text : bool
+        Parsed as text, line by line (reading it is a bake's memory peak:
+        :func:`bake.memory.estimate_memory`).
     """
 
     module: str
     read_name: str = "read"
     counts_name: str | None = "counts"
+    text: bool = False
 
     @property
     def read(self):
@@ -112,10 +116,10 @@ class Writer:
 
 #: Mesh readers by lower-case extension, in the order error messages list them.
 READERS: dict[str, Reader] = {
-    ".obj": Reader("obj"),
+    ".obj": Reader("obj", text=True),
     ".ply": Reader("ply"),
     ".stl": Reader("stl"),
-    ".off": Reader("off"),
+    ".off": Reader("off", text=True),
     ".gltf": Reader("gltf", counts_name="counts_gltf"),
     ".glb": Reader("gltf", counts_name="counts_glb"),
 }

@@ -1,0 +1,137 @@
+"""Memory pre-flight: refuse, before it starts, a bake that would not fit in memory.
+
+:func:`estimate_memory` models a bake's peak from vertex and triangle counts (read from
+the files' headers before any mesh is loaded, then exact); :func:`check_memory` compares
+it with :func:`available_memory` and raises InputError naming the scene.
+"""
+from __future__ import annotations
+
+from .errors import InputError
+from .io import READERS
+
+# Bytes per vertex and per triangle, fitted to the peak RSS (VmHWM) of
+# ``vbake bake scene.toml -o out.glb -o out.ply`` on binary PLY grids (2 triangles per
+# vertex) of 40 thousand to 10 million vertices and triangle soups (1 triangle per 3
+# vertices) of up to 7 million, with two lights, with and without shadows (the model is
+# within 3 % of the measured peaks, over by up to 8 %), and of reading OBJ, OFF, STL and
+# GLB files of 640 thousand and 2.6 million vertices alone.
+
+#: The bake without shadows (normals, world-space copies, colours, the writers).
+BYTES_PER_VERTEX, BYTES_PER_FACE = 280, 48
+#: The shadow stage, where it is the peak (Embree's BVH and the ray set-up).
+SHADOW_BYTES_PER_VERTEX, SHADOW_BYTES_PER_FACE = 240, 170
+#: Reading a mesh file: text formats (OBJ, OFF) per line, binary ones per vertex/triangle.
+TEXT_LOAD_BYTES_PER_LINE = 800
+BINARY_LOAD_BYTES_PER_VERTEX, BINARY_LOAD_BYTES_PER_FACE = 120, 80
+#: Extra bytes per vertex for each texture (the sampled colours).
+TEXTURE_BYTES_PER_VERTEX = 24
+#: The estimate times this must fit in the memory available.
+MEMORY_MARGIN = 1.2
+
+
+def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats=None,
+                    textures=None, flat=None) -> int:
+    """Bytes a bake of meshes with these counts needs, beyond what the process already uses.
+
+    The peak of three stages: reading the largest file (while the meshes read before it
+    are kept), the shadow stage (with ``shadows``) and the rest of the bake.
+
+    Parameters
+    ----------
+    counts : sequence of (n_vertices, n_triangles)
+        Per object.
+    n_lights : int
+        All the scene's lights (with shadows, visibility is kept per vertex and light).
+    shadows : bool
+        Whether any light casts shadows.
+    formats : sequence of str, optional
+        Each mesh file's extension (``".obj"``...); default binary.
+    textures : sequence of int, optional
+        Textures per object.
+    flat : sequence of bool, optional
+        Objects with flat normals (three vertices per triangle after the split).
+
+    Returns
+    -------
+    int
+
+    Examples
+    --------
+    >>> estimate_memory([(1_000_000, 2_000_000)]) / 1e6
+    376.0
+    """
+    bake_b = shadow_b = kept = 0
+    load = []
+    for j, (nv, nf) in enumerate(counts):
+        fmt = formats[j] if formats is not None else ""
+        if fmt in READERS and READERS[fmt].text:
+            load.append(TEXT_LOAD_BYTES_PER_LINE * (nv + nf) - 48 * (nv + nf))
+        else:
+            load.append(BINARY_LOAD_BYTES_PER_VERTEX * nv + BINARY_LOAD_BYTES_PER_FACE * nf
+                        - 48 * (nv + nf))
+        kept += 24 * nv + 24 * nf  # the mesh as read, kept to the end
+        if flat is not None and flat[j]:
+            nv = max(nv, 3 * nf)
+        extra = TEXTURE_BYTES_PER_VERTEX * (textures[j] if textures is not None else 0) * nv
+        vis = 4 * n_lights * nv if shadows else 0  # float32 per vertex and light, to the end
+        bake_b += BYTES_PER_VERTEX * nv + BYTES_PER_FACE * nf + extra + vis
+        shadow_b += SHADOW_BYTES_PER_VERTEX * nv + SHADOW_BYTES_PER_FACE * nf + vis
+    peak = max(bake_b, shadow_b if shadows else 0, kept + max(load, default=0))
+    return int(peak)
+
+
+def available_memory() -> int | None:
+    """Bytes this process may still allocate: ``MemAvailable``, within a cgroup's limit.
+
+    None when the system does not say (then no check is made).
+    """
+    avail = None
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    avail = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        return None
+    try:  # cgroup v2: a container's own limit
+        with open("/sys/fs/cgroup/memory.max") as fh:
+            limit = fh.read().strip()
+        if limit != "max":
+            with open("/sys/fs/cgroup/memory.current") as fh:
+                room = int(limit) - int(fh.read().strip())
+            avail = room if avail is None else min(avail, room)
+    except (OSError, ValueError):
+        pass
+    return avail
+
+
+def check_memory(scene, counts) -> None:
+    """Refuse, before it starts, a bake that would not fit in memory (InputError).
+
+    Parameters
+    ----------
+    scene : Scene
+    counts : sequence of (n_vertices, n_triangles) or None
+        Per object; None where unknown (counted as nothing).
+    """
+    if not counts:
+        return
+    known = [(0, 0) if c is None else c for c in counts]
+    textures = []
+    for obj in scene.objects:
+        m = obj.material
+        textures.append(0 if m is None else
+                        int(m.diffuse_texture is not None) + int(m.specular_texture is not None))
+    need = estimate_memory(known, n_lights=len(scene.lights),
+                           shadows=any(li.shadows for li in scene.lights),
+                           formats=[o.mesh.suffix.lower() for o in scene.objects],
+                           textures=textures, flat=[o.normals == "flat" for o in scene.objects])
+    need = need * MEMORY_MARGIN
+    avail = available_memory()
+    if avail is None or need <= avail:
+        return
+    nv, nf = sum(c[0] for c in known), sum(c[1] for c in known)
+    raise InputError(f"this scene ({nv:,} vertices, {nf:,} triangles) needs about "
+                     f"{need / 1e9:.1f} GB of memory, {max(avail, 0) / 1e9:.1f} GB is available",
+                     file=scene.path)
