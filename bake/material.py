@@ -1,6 +1,6 @@
 """Materials and textures, as frozen dataclasses.
 
-Defaults are OpenGL's (``lighting.md``): ambient 0.2, diffuse 0.8 (alpha 1),
+Defaults are OpenGL's (``docs/lighting.md``): ambient 0.2, diffuse 0.8 (alpha 1),
 specular 0, emission 0, shininess 0.
 
 Examples

@@ -1,26 +1,11 @@
-"""Scene files (TOML or JSON, the keys of ``scene.md``) read into frozen dataclasses.
+"""Scene files (TOML or JSON) read into frozen dataclasses: :func:`load_scene`.
 
-Every problem is an :class:`~bake.errors.InputError` naming the scene file and the dotted
-key (``lights[2].cutoff``, ``materials.porcelain.shininess``, ``objects[0].transform``) or,
-for a syntax error, the line. Missing keys take OpenGL's defaults (``lighting.md``).
-
-Beyond ``scene.md``, each light may have ``name`` (optional), ``shadows`` (bool),
-and point and spot lights ``radius`` (>= 0, default 0) and ``samples`` (whole number from
-1 to :data:`MAX_SAMPLES`, default 1) for soft shadows; each object may have ``name``
-(default: the mesh file's stem, made unique with ``_2``, ``_3``...; explicit duplicates
-are an error).
-
-Decisions the contract leaves open:
-
-- A key that belongs to another light type (``cutoff`` on a point light, ``position`` on
-  a directional one) is an error, like any unknown key: it would be silently ignored.
-- A spot light takes OpenGL's default cutoff, 180, when it has none, which makes it a
-  point light (with a warning); a spot with cutoff exactly 180 is a :class:`PointLight`.
-- ``[viewer]`` takes ``position`` (local viewer) or ``direction`` (infinite), not both;
-  an empty or missing ``[viewer]`` is OpenGL's infinite viewer along ``+z``.
-- Numbers: integers and floats; booleans are not numbers. Whole-number keys (``samples``)
-  accept ``4`` and ``4.0``. Colours are not range-checked (OpenGL allows any value) but
-  must be finite.
+Every key, its default and range is in ``docs/scene-format.md``; missing keys take
+OpenGL's defaults (``docs/lighting.md``). Light types and their keys come from the light
+classes (:data:`bake.lights.LIGHT_TYPES`). Every problem is an
+:class:`~bake.errors.InputError` naming the scene file and the dotted key
+(``lights[2].cutoff``, ``materials.porcelain.shininess``, ``objects[0].transform``) or,
+for a syntax error, the line.
 
 Examples
 --------

@@ -2,8 +2,8 @@
 
 The glTF files are checked by the Khronos glTF validator (``tests/gltf_validate.js``,
 npm package ``gltf-validator``), found through ``$VBAKE_GLTF_VALIDATOR_DIR`` (a directory
-holding ``node_modules/gltf-validator``), else the repository's ``./node_modules``, else
-``/tmp/gv``. Without it these tests skip, except under CI (``CI=true``), where they fail.
+holding ``node_modules/gltf-validator``), else the repository's ``./node_modules``.
+Without it these tests skip, except under CI (``CI=true``), where they fail.
 """
 from __future__ import annotations
 
@@ -98,7 +98,7 @@ def _validator_dir():
     cands = []
     if os.environ.get("VBAKE_GLTF_VALIDATOR_DIR"):
         cands.append(Path(os.environ["VBAKE_GLTF_VALIDATOR_DIR"]).resolve())
-    cands += [REPO, Path("/tmp/gv")]
+    cands.append(REPO)
     for d in cands:
         if (d / "node_modules" / "gltf-validator" / "package.json").is_file():
             return d
