@@ -358,7 +358,9 @@ def test_obj_mtl_defaults_tr_and_illum(tmp_path):
     p = tmp_path / "m.obj"
     p.write_text("mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl a\nf 1 2 3\n")
     mat = load_mesh(p).material
-    assert mat.diffuse == (0.8, 0.8, 0.8, 0.75)  # default Kd, alpha = 1 - Tr
+    # default Kd; a Tr without d is ignored, as Blender's and trimesh's importers do
+    # (issue 12: exporters disagree on Tr; 'Tr 1' made meshes invisible)
+    assert mat.diffuse == (0.8, 0.8, 0.8, 1.0)
     assert mat.ambient == (0.2, 0.2, 0.2)        # OpenGL default Ka
     assert mat.specular == (0.0, 0.0, 0.0)       # illum 1: no highlights
     assert mat.emission == (0.0, 0.0, 0.0)

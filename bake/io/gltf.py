@@ -97,6 +97,17 @@ _COMPONENT = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16,
 _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 _SUPPORTED_REQUIRED = {"KHR_materials_emissive_strength", "KHR_mesh_quantization",
                        "KHR_materials_unlit"}
+# geometry compression vbake cannot decode: refused when required, and when only "used"
+# wherever a primitive's data has no uncompressed fallback
+_DRACO = "KHR_draco_mesh_compression"
+_MESHOPT = ("EXT_meshopt_compression", "KHR_meshopt_compression")
+# used (not required) extensions vbake does not support, with what it does instead
+_IGNORED_USED = {
+    "EXT_mesh_gpu_instancing": "each instanced mesh is baked once, at its node's own "
+                               "transform (the instances are not drawn)",
+    "KHR_materials_pbrSpecularGlossiness": "materials use their pbrMetallicRoughness "
+                                           "values instead",
+}
 # writer constants
 _FLOAT, _USHORT, _UINT = 5126, 5123, 5125
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
@@ -160,7 +171,8 @@ class Primitive:
     def world_positions(self) -> np.ndarray:
         """(n, 3) float64 positions through :attr:`matrix`."""
         m = self.matrix
-        return self.positions @ m[:3, :3].T + m[:3, 3]
+        with np.errstate(over="ignore", invalid="ignore"):  # overflow: the loader says so
+            return self.positions @ m[:3, :3].T + m[:3, 3]
 
     @property
     def world_normals(self) -> np.ndarray | None:
@@ -180,7 +192,7 @@ class Primitive:
     @property
     def world_faces(self) -> np.ndarray:
         """(m, 3) faces, winding reversed when :attr:`matrix` mirrors."""
-        if np.linalg.det(self.matrix[:3, :3]) < 0:
+        if np.linalg.slogdet(self.matrix[:3, :3])[0] < 0:  # the sign, without overflow
             return self.faces[:, ::-1].copy()
         return self.faces
 
@@ -221,12 +233,26 @@ class Gltf:
         if not ver.startswith("2"):
             raise InputError(f"glTF version {ver or '(missing)'} is not supported "
                              f"(only 2.0)", file=p)
-        for ext in self.tree.get("extensionsRequired", []):
+        required = self.tree.get("extensionsRequired", [])
+        for ext in required:
             if ext not in _SUPPORTED_REQUIRED:
-                raise InputError(f"requires the glTF extension {ext}, which vbake does not "
-                                 f"support", file=p)
+                raise _unsupported(p, ext)
+        self._warn_ignored_extensions(required)
         self._buffers: dict[int, bytes] = {}
         self._images: dict[int, Texture] = {}
+
+    def _warn_ignored_extensions(self, required) -> None:
+        """One warning line per used (not required) extension of :data:`_IGNORED_USED`
+        that the file lists in ``extensionsUsed`` or puts on a node or material."""
+        tree = self.tree
+        used = set(tree.get("extensionsUsed", []) or [])
+        for part in ("nodes", "materials"):
+            for item in tree.get(part, []) or []:
+                if isinstance(item, dict) and isinstance(item.get("extensions"), dict):
+                    used.update(item["extensions"])
+        for ext, instead in _IGNORED_USED.items():
+            if ext in used and ext not in required:
+                warn(f"{self.p}: the glTF extension {ext} is not supported: {instead}")
 
     def _read_glb(self, data: bytes):
         p = self.p
@@ -298,11 +324,24 @@ class Gltf:
         if not 0 <= i < len(views):
             raise self._bad(f"bufferView {i} does not exist")
         v = views[i]
+        for ext in _MESHOPT:
+            if ext in (v.get("extensions") or {}) and self._is_fallback(v.get("buffer", 0)):
+                raise _unsupported(self.p, ext, key=f"bufferViews[{i}]")
         buf = self.buffer(v.get("buffer", 0))
         off, length = v.get("byteOffset", 0), v.get("byteLength", 0)
         if off + length > len(buf):
             raise self._bad(f"bufferView {i} runs past the end of its buffer (truncated?)")
         return buf, off, length, v.get("byteStride")
+
+    def _is_fallback(self, i) -> bool:
+        """Whether ``buffers[i]`` is a meshopt fallback: marked so, or holding no data."""
+        bufs = self.tree.get("buffers", [])
+        if not isinstance(i, int) or not 0 <= i < len(bufs):
+            return False
+        b = bufs[i]
+        marked = any((b.get("extensions") or {}).get(ext, {}).get("fallback")
+                     for ext in _MESHOPT)
+        return bool(marked) or ("uri" not in b and not (self.bin is not None and i == 0))
 
     def accessor(self, i: int, *, decode: bool = True) -> np.ndarray:
         """The values of ``accessors[i]`` (sparse substitution applied).
@@ -535,7 +574,14 @@ class Gltf:
                 attr = prim.get("attributes", {})
                 if "POSITION" not in attr:
                     raise InputError(f"mesh {mi} has a primitive without POSITION", file=p)
+                self._check_compressed(prim, key)
                 pos = self._attribute(attr["POSITION"], f"{key}.attributes.POSITION")
+                bad = ~np.isfinite(pos[:, :3])
+                if bad.any():
+                    j = int(np.flatnonzero(bad.any(axis=1))[0])
+                    what = "a NaN" if np.isnan(pos[j, :3]).any() else "an infinite"
+                    raise InputError(f"vertex {j} (counting from 0) has {what} coordinate",
+                                     file=p, key=f"{key}.attributes.POSITION")
                 nv = len(pos)
                 if "indices" in prim:
                     self._check_accessor(prim["indices"], f"{key}.indices")
@@ -572,6 +618,20 @@ class Gltf:
             warn(f"{p}: {skipped} point or line primitives skipped")
         return out
 
+    def _check_compressed(self, prim: dict, key: str) -> None:
+        """Refuse a primitive whose geometry exists only in compressed form: it carries a
+        compression extension and one of its accessors (POSITION, indices or another
+        attribute) has neither a bufferView nor sparse values (it would read as zeros:
+        every vertex at the origin)."""
+        exts = [e for e in (prim.get("extensions") or {}) if e == _DRACO or e in _MESHOPT]
+        if not exts:
+            return
+        accs = self.tree.get("accessors", [])
+        for i in [*prim.get("attributes", {}).values(), prim.get("indices")]:
+            if isinstance(i, int) and 0 <= i < len(accs) and \
+                    "bufferView" not in accs[i] and not accs[i].get("sparse"):
+                raise _unsupported(self.p, exts[0], key=key)
+
     def _check_accessor(self, i, key: str) -> None:
         accs = self.tree.get("accessors", [])
         if not isinstance(i, int) or not 0 <= i < len(accs):
@@ -582,6 +642,12 @@ class Gltf:
         return self.accessor(i)
 
 
+def _unsupported(p: Path, ext: str, key: str | None = None) -> InputError:
+    """The refusal of a glTF extension vbake cannot do without (one line)."""
+    return InputError(f"requires the glTF extension {ext}, which vbake does not support",
+                      file=p, key=key)
+
+
 def node_matrix(node: dict) -> np.ndarray:
     """(4, 4) float64 local transform of a node: ``matrix`` (column-major) or T * R * S
     (the rotation quaternion used as stored). ValueError or TypeError when malformed."""
@@ -589,10 +655,15 @@ def node_matrix(node: dict) -> np.ndarray:
         m = np.asarray(node["matrix"], dtype=np.float64)
         if m.shape != (16,):
             raise ValueError("matrix must have 16 numbers")
+        if not np.all(np.isfinite(m)):
+            raise ValueError("matrix is not finite")
         return m.reshape(4, 4).T  # column-major
     t = np.asarray(node.get("translation", (0.0, 0.0, 0.0)), dtype=np.float64)
     x, y, z, w = np.asarray(node.get("rotation", (0.0, 0.0, 0.0, 1.0)), dtype=np.float64)
     s = np.asarray(node.get("scale", (1.0, 1.0, 1.0)), dtype=np.float64)
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite([x, y, z, w]))
+            and np.all(np.isfinite(s))):
+        raise ValueError("translation, rotation or scale is not finite")
     r = np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],

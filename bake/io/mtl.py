@@ -2,10 +2,16 @@
 
 Used by :mod:`bake.io.obj` (``mtllib`` / ``usemtl``); not a mesh format of its own, so it
 has no entry in :data:`bake.io.READERS`. Mapped faithfully (a key the MTL omits takes
-OpenGL's default): ``Ka`` → ambient, ``Kd`` + ``d`` (or ``1 - Tr``) → diffuse RGBA, ``Ks`` →
+OpenGL's default): ``Ka`` → ambient, ``Kd`` + ``d`` → diffuse RGBA, ``Ks`` →
 specular, ``Ke`` → emission, ``Ns`` → shininess, ``map_Kd`` → diffuse texture, ``map_Ks`` →
 specular texture; ``illum 0`` or ``1`` (no highlights) → specular 0. A missing library is
 a warning (the default material); a missing texture is an error naming the MTL line.
+
+Transparency: ``d`` (dissolve, 1 opaque) is the diffuse alpha. ``Tr`` is ignored, with a
+warning when it is not 0: exporters disagree on what it means (some write ``Tr 1`` for an
+opaque material, others ``1 - d``), and the common importers read such files as opaque:
+Blender's OBJ importer reads only ``d`` and trimesh neither. So with ``d`` present, ``d``
+wins; a ``Tr`` alone leaves the material opaque.
 """
 from __future__ import annotations
 
@@ -136,12 +142,12 @@ def _mtl_to_material(entry: dict, mp: Path, name: str) -> Material:
         return entry[k][0] if k in entry else default
 
     kd = get("Kd", (0.8, 0.8, 0.8))
-    if "d" in entry:
-        alpha = entry["d"][0]
-    elif "Tr" in entry:
-        alpha = 1.0 - entry["Tr"][0]
-    else:
-        alpha = 1.0
+    alpha = entry["d"][0] if "d" in entry else 1.0
+    if "Tr" in entry and "d" not in entry and entry["Tr"][0] != 0.0:
+        warn(f"{mp}: line {entry['Tr'][1]}: material {name!r}: 'Tr {entry['Tr'][0]:g}' is "
+             f"ignored (exporters disagree on whether Tr is transparency or opacity; "
+             f"Blender and trimesh read it as opaque too): the material is opaque; "
+             f"write 'd' for its alpha")
     illum = get("illum", 2)
     specular = get("Ks", (0.0, 0.0, 0.0))
     if illum in (0, 1) and max(specular) > 0:

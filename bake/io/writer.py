@@ -31,6 +31,7 @@ import logging
 import os
 import stat
 import tempfile
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -118,6 +119,7 @@ def write(result: BakeResult, path, *, force_colorspace: str | None = None) -> W
                          key="colorspace")
     objs = [prepare(o, i) for i, o in enumerate(result.objects)]
     n_clipped = _clip_colours(objs, quiet=result.clamp)
+    _warn_invisible(result, objs)
     n_vertices = sum(len(o.positions) for o in objs)
     n_faces = sum(len(o.faces) for o in objs)
     writer.save(target, objs, space, colours=True)
@@ -394,6 +396,24 @@ def prepare(obj: BakedObject, index: int, need_colours: bool = True) -> Prepared
     if not np.array_equal(m[3], [0.0, 0.0, 0.0, 1.0]):
         raise ValueError(f"{where}: transform must be affine (last row 0, 0, 0, 1)")
     return Prepared(name, p, f, nrm, valid, uv, rgba, m)
+
+
+_WARNED_INVISIBLE: "weakref.WeakSet" = weakref.WeakSet()
+
+
+def _warn_invisible(result: BakeResult, objs: list[Prepared]) -> None:
+    """Warn, once per bake however many files it is written to, about objects whose every
+    vertex has alpha 0 (below half a 16-bit step: 0 in every output format), which would
+    be written fully transparent without a word."""
+    names = [o.name for o in objs if o.rgba is not None and len(o.rgba)
+             and float(o.rgba[:, 3].max()) < 0.5 / 65535.0]
+    if not names or result in _WARNED_INVISIBLE:
+        return
+    _WARNED_INVISIBLE.add(result)
+    shown = ", ".join(repr(n) for n in names)
+    log.warning("%s %s: every vertex has alpha 0, so the output is fully transparent "
+                "(its material's alpha is 0, e.g. MTL 'd 0' or a glTF baseColorFactor "
+                "alpha of 0)", "object" if len(names) == 1 else "objects", shown)
 
 
 def _clip_colours(objs: list[Prepared], quiet: bool) -> int:

@@ -1,0 +1,277 @@
+"""Issue 12, "real files as they come", the mesh readers' part: MTL ``Tr``, compressed glTF,
+multi-solid STL, PLY tristrips, non-finite coordinates, unsupported glTF extensions and
+concave polygons.
+
+Each case is a small file made here; the real compressed glTF files of
+``../shared/assets/gltf/compressed/`` are used where present (they skip, saying why, in a
+clone without ``../shared``, and must run under CI).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import bake
+from bake.errors import InputError
+from bake.io import load_mesh
+from bake.io.gltf import glb_bytes
+from conftest import one_line_error, vbake
+
+pytestmark = pytest.mark.usefixtures("one_numba_thread")
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+COMPRESSED = SHARED / "assets" / "gltf" / "compressed"
+
+TRI_OBJ = "v 0 0 0\nv 1 0 0\nv 0 1 0\n"
+# light straight down onto the +z face: n.l = 1, so diffuse = Kd exactly
+DOWN = '[[lights]]\ntype = "directional"\ndirection = [0.0, 0.0, -1.0]\n'
+
+
+def _scene(d: Path, mesh: str) -> Path:
+    s = d / "scene.toml"
+    s.write_text(f"ambient = [0.0, 0.0, 0.0]\n{DOWN}\n[[objects]]\nmesh = \"{mesh}\"\n")
+    return s
+
+
+def _stderr_is_vbake_only(r):
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert all(ln.startswith("vbake: ") for ln in lines), r.stderr
+    assert "Warning" not in r.stderr, r.stderr
+    return lines
+
+
+# ----------------------------------------------------------------------------- MTL Tr
+
+
+def test_mtl_tr_alone_is_opaque_and_warned(tmp_path):
+    """'Tr 1.0' without 'd' (an exporter's "opaque") baked alpha 0 everywhere: now opaque,
+    as Blender and trimesh read it, with one warning naming the line."""
+    (tmp_path / "m.mtl").write_text("newmtl red\nKa 0 0 0\nKd 1 0 0\nTr 1.0\n")
+    (tmp_path / "m.obj").write_text("mtllib m.mtl\n" + TRI_OBJ + "usemtl red\nf 1 2 3\n")
+    s = _scene(tmp_path, "m.obj")
+    res = bake.bake(bake.load_scene(s))
+    np.testing.assert_allclose(res.objects[0].colors, [[1.0, 0.0, 0.0, 1.0]] * 3, atol=1e-6)
+    r = vbake("bake", s, "-o", tmp_path / "out.glb", one_thread=True)
+    assert r.returncode == 0, r.stderr
+    lines = _stderr_is_vbake_only(r)
+    tr = [ln for ln in lines if "'Tr 1'" in ln]
+    assert len(tr) == 1 and "line 4" in tr[0] and "opaque" in tr[0], r.stderr
+    doc = json.loads(_glb_json(tmp_path / "out.glb"))
+    assert all(m.get("alphaMode", "OPAQUE") == "OPAQUE" for m in doc["materials"])
+
+
+def test_mtl_d_wins_over_tr(tmp_path, caplog):
+    (tmp_path / "m.mtl").write_text("newmtl a\nKd 1 0 0\nd 0.25\nTr 1.0\n")
+    (tmp_path / "m.obj").write_text("mtllib m.mtl\n" + TRI_OBJ + "usemtl a\nf 1 2 3\n")
+    with caplog.at_level(logging.WARNING, logger="vbake"):
+        m = load_mesh(tmp_path / "m.obj")
+    assert m.material.diffuse == (1.0, 0.0, 0.0, 0.25)
+    assert not any("Tr" in r.getMessage() for r in caplog.records)
+
+
+def test_fully_transparent_output_warns_once(tmp_path):
+    """'d 0' is honoured (alpha 0), but never without a word: one warning for the bake,
+    however many files it is written to."""
+    (tmp_path / "m.mtl").write_text("newmtl ghost\nKd 1 0 0\nd 0\n")
+    (tmp_path / "ghost.obj").write_text("mtllib m.mtl\n" + TRI_OBJ + "usemtl ghost\nf 1 2 3\n")
+    s = _scene(tmp_path, "ghost.obj")
+    r = vbake("bake", s, "-o", tmp_path / "a.glb", "-o", tmp_path / "a.ply", one_thread=True)
+    assert r.returncode == 0, r.stderr
+    lines = _stderr_is_vbake_only(r)
+    warned = [ln for ln in lines if "fully transparent" in ln]
+    assert len(warned) == 1 and "'ghost'" in warned[0], r.stderr
+    out = load_mesh(tmp_path / "a.ply")
+    np.testing.assert_array_equal(out.colors[:, 3], 0.0)
+    np.testing.assert_allclose(out.colors[:, :3], [[1.0, 0.0, 0.0]] * 3)
+
+
+# ----------------------------------------------------------------------------- glTF
+
+
+def _glb_json(path: Path) -> str:
+    data = path.read_bytes()
+    n = struct.unpack_from("<I", data, 12)[0]
+    return data[20:20 + n].decode()
+
+
+TRI_POS = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+
+
+def _tri_gltf(path: Path, *, pos=TRI_POS, prim_ext=None, with_views=True, used=(),
+              required=(), node_ext=None, material=None, meshopt_fallback=False):
+    """A one-triangle GLB: POSITION and indices, optionally with a compression extension
+    on the primitive, the accessors' bufferViews left out, a node extension, a material."""
+    idx = np.array([0, 1, 2], np.uint16).tobytes() + b"\0\0"
+    binary = pos.astype(np.float32).tobytes() + idx
+    acc_p = {"componentType": 5126, "count": 3, "type": "VEC3",
+             "min": [0, 0, 0], "max": [1, 1, 0]}
+    acc_i = {"componentType": 5123, "count": 3, "type": "SCALAR"}
+    views = [{"buffer": 0, "byteOffset": 0, "byteLength": 36},
+             {"buffer": 0, "byteOffset": 36, "byteLength": 6}]
+    if with_views:
+        acc_p["bufferView"], acc_i["bufferView"] = 0, 1
+    prim = {"attributes": {"POSITION": 0}, "indices": 1}
+    if prim_ext:
+        prim["extensions"] = prim_ext
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+           "nodes": [{"mesh": 0}], "meshes": [{"primitives": [prim]}],
+           "accessors": [acc_p, acc_i], "bufferViews": views,
+           "buffers": [{"byteLength": len(binary)}]}
+    if meshopt_fallback:  # the views' data live compressed in buffer 0; buffer 1 is empty
+        doc["buffers"].append({"byteLength": len(binary),
+                               "extensions": {"EXT_meshopt_compression": {"fallback": True}}})
+        for v in views:
+            v["extensions"] = {"EXT_meshopt_compression": {
+                "buffer": 0, "byteOffset": v["byteOffset"], "byteLength": v["byteLength"],
+                "byteStride": 4, "count": 3, "mode": "ATTRIBUTES"}}
+            v["buffer"] = 1
+    if node_ext:
+        doc["nodes"][0]["extensions"] = node_ext
+    if material is not None:
+        doc["materials"] = [material]
+        prim["material"] = 0
+    if used:
+        doc["extensionsUsed"] = list(used)
+    if required:
+        doc["extensionsRequired"] = list(required)
+    path.write_bytes(glb_bytes(doc, binary))
+    return path
+
+
+DRACO_EXT = {"KHR_draco_mesh_compression": {"bufferView": 1, "attributes": {"POSITION": 0}}}
+
+
+def test_draco_used_not_required_without_fallback_is_refused(tmp_path):
+    """The accessors have no bufferView (the data is only in the Draco stream): they read
+    as zeros, and every vertex was baked at the origin with exit status 0."""
+    p = _tri_gltf(tmp_path / "draco.glb", prim_ext=DRACO_EXT, with_views=False,
+                  used=["KHR_draco_mesh_compression"])
+    msg = str(pytest.raises(InputError, load_mesh, p).value)
+    assert "KHR_draco_mesh_compression" in msg and "does not support" in msg, msg
+    s = _scene(tmp_path, "draco.glb")
+    out = tmp_path / "out.glb"
+    one_line_error(vbake("bake", s, "-o", out), "draco.glb", "KHR_draco_mesh_compression",
+                   "does not support")
+    assert not out.exists()
+
+
+def test_draco_used_with_an_uncompressed_fallback_reads_the_fallback(tmp_path):
+    p = _tri_gltf(tmp_path / "fallback.glb", prim_ext=DRACO_EXT,
+                  used=["KHR_draco_mesh_compression"])
+    m = load_mesh(p)
+    np.testing.assert_array_equal(m.vertices, TRI_POS)
+    np.testing.assert_array_equal(m.faces, [[0, 1, 2]])
+
+
+def test_meshopt_used_not_required_with_a_fallback_buffer_is_refused(tmp_path):
+    p = _tri_gltf(tmp_path / "mo.glb", used=["EXT_meshopt_compression"],
+                  meshopt_fallback=True)
+    msg = str(pytest.raises(InputError, load_mesh, p).value)
+    assert "EXT_meshopt_compression" in msg and "does not support" in msg, msg
+
+
+def test_zero_filled_accessor_without_compression_is_still_read(tmp_path):
+    """glTF allows an accessor without bufferView (all zeros); only with a compression
+    extension is it a sign of missing data."""
+    p = _tri_gltf(tmp_path / "z.glb", with_views=False)
+    m = load_mesh(p)
+    np.testing.assert_array_equal(m.vertices, np.zeros((3, 3)))
+
+
+def _need_shared():
+    if not COMPRESSED.is_dir():
+        why = f"{COMPRESSED} not found (the project's shared test assets)"
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"shared test assets required under CI: {why}")
+        pytest.skip(why)
+
+
+@pytest.mark.parametrize("name,ext", [
+    ("BoxDraco.gltf", "KHR_draco_mesh_compression"),        # used, not required
+    ("DracoSparseMesh.gltf", "KHR_draco_mesh_compression"),
+    ("BoxMeshopt.glb", "EXT_meshopt_compression"),
+    ("BoxMeshopt.gltf", "EXT_meshopt_compression"),
+])
+def test_real_compressed_gltf_files_are_refused(tmp_path, name, ext):
+    _need_shared()
+    p = COMPRESSED / name
+    msg = str(pytest.raises(InputError, load_mesh, p).value)
+    assert ext in msg and "does not support" in msg and "\n" not in msg, msg
+    one_line_error(vbake("normals", p, "-o", tmp_path / "n.ply"), name, ext)
+    assert not (tmp_path / "n.ply").exists()
+
+
+@pytest.mark.parametrize("ext,where", [
+    ("EXT_mesh_gpu_instancing", "node"),
+    ("KHR_materials_pbrSpecularGlossiness", "material"),
+])
+def test_unsupported_used_extensions_warn(tmp_path, ext, where):
+    kw = {"used": [ext]}
+    if where == "node":
+        kw["node_ext"] = {ext: {"attributes": {}}}
+    else:
+        kw["material"] = {"pbrMetallicRoughness": {"baseColorFactor": [1, 0, 0, 1],
+                                                   "metallicFactor": 0.0},
+                          "extensions": {ext: {"diffuseFactor": [0, 1, 0, 1]}}}
+    p = _tri_gltf(tmp_path / "e.glb", **kw)
+    r = vbake("normals", p, "-o", tmp_path / "n.ply")
+    assert r.returncode == 0, r.stderr
+    lines = _stderr_is_vbake_only(r)
+    hits = [ln for ln in lines if ext in ln]
+    assert len(hits) == 1 and "e.glb" in hits[0] and "not supported" in hits[0], r.stderr
+    np.testing.assert_array_equal(load_mesh(tmp_path / "n.ply").vertices, TRI_POS)
+    # required: refused like any unsupported required extension
+    p2 = _tri_gltf(tmp_path / "r.glb", required=[ext], **kw)
+    one_line_error(vbake("normals", p2, "-o", tmp_path / "n2.ply"), "r.glb", ext,
+                   "does not support")
+
+
+# ----------------------------------------------------------------------------- non-finite
+
+
+@pytest.mark.parametrize("value,word", [(np.inf, "infinite"), (-np.inf, "infinite"),
+                                        (np.nan, "NaN")])
+def test_gltf_infinite_coordinates_named_so_without_a_runtime_warning(tmp_path, value, word):
+    """An infinite POSITION went through the node matrix (inf * 0 = NaN, with numpy's
+    RuntimeWarning and a source line on the terminal) and was reported as NaN."""
+    pos = TRI_POS.copy()
+    pos[1, 0] = value
+    p = _tri_gltf(tmp_path / "inf.glb", pos=pos)
+    err = one_line_error(vbake("normals", p, "-o", tmp_path / "n.ply"), "inf.glb", word,
+                         "vertex 1")
+    assert ("NaN" in err) == (word == "NaN"), err
+    assert "RuntimeWarning" not in err
+
+
+def test_gltf_transform_overflow_is_reported_without_a_runtime_warning(tmp_path):
+    p = tmp_path / "big.glb"
+    _tri_gltf(p, pos=TRI_POS * np.float32(1e30))
+    doc = json.loads(_glb_json(p))
+    doc["nodes"][0]["scale"] = [1e300, 1e300, 1e300]
+    binary = (TRI_POS * np.float32(1e30)).astype(np.float32).tobytes() + \
+        np.array([0, 1, 2], np.uint16).tobytes() + b"\0\0"
+    p.write_bytes(glb_bytes(doc, binary))
+    one_line_error(vbake("normals", p, "-o", tmp_path / "n.ply"), "big.glb", "infinite")
+
+
+@pytest.mark.parametrize("ext", [".obj", ".off", ".stl", ".ply"])
+def test_infinite_coordinates_in_text_formats(tmp_path, ext):
+    body = {".obj": "v 0 0 0\nv inf 0 0\nv 0 1 0\nf 1 2 3\n",
+            ".off": "OFF\n3 1 0\n0 0 0\ninf 0 0\n0 1 0\n3 0 1 2\n",
+            ".stl": "solid a\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex inf 0 0\n"
+                    "vertex 0 1 0\nendloop\nendfacet\nendsolid a\n",
+            ".ply": "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n"
+                    "property float y\nproperty float z\nelement face 1\n"
+                    "property list uchar int vertex_indices\nend_header\n"
+                    "0 0 0\ninf 0 0\n0 1 0\n3 0 1 2\n"}[ext]
+    p = tmp_path / f"inf{ext}"
+    p.write_text(body)
+    err = one_line_error(vbake("normals", p, "-o", tmp_path / "n.ply"), p.name, "infinite",
+                         "vertex 1")
+    assert "NaN" not in err
