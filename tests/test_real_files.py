@@ -275,3 +275,75 @@ def test_infinite_coordinates_in_text_formats(tmp_path, ext):
     err = one_line_error(vbake("normals", p, "-o", tmp_path / "n.ply"), p.name, "infinite",
                          "vertex 1")
     assert "NaN" not in err
+
+
+# ----------------------------------------------------------------------------- STL, PLY
+
+
+def _stl_solid(name, tris):
+    s = f"solid {name}\n"
+    for tri in tris:
+        s += "  facet normal 0 0 1\n    outer loop\n"
+        s += "".join(f"      vertex {x!r} {y!r} {z!r}\n" for x, y, z in tri)
+        s += "    endloop\n  endfacet\n"
+    return s + f"endsolid {name}\n"
+
+
+def test_ascii_stl_with_several_solids_is_one_mesh(tmp_path):
+    """Refused as "not a readable STL" before; trimesh and Open3D read every solid."""
+    a = [[(0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0)]]
+    b = [[(5.0, 0.0, 0.0), (6.0, 0.0, 0.0), (5.0, 1.0, 0.0)],
+         [(6.0, 0.0, 0.0), (6.0, 1.0, 0.0), (5.0, 1.0, 0.0)]]
+    c = [[(0.0, 0.0, 2.0), (0.0, 1.0, 2.0), (1.0, 0.0, 2.0)]]  # a third, same name as a
+    p = tmp_path / "parts.stl"
+    p.write_text(_stl_solid("part", a) + _stl_solid("other", b) + _stl_solid("part", c))
+    m = load_mesh(p)
+    np.testing.assert_array_equal(m.vertices, np.array(a + b + c).reshape(-1, 3))
+    np.testing.assert_array_equal(m.faces, np.arange(12).reshape(4, 3))
+    # baked under a light straight down: the three +z triangles lit (Kd 0.8), the
+    # downward-facing one (wound clockwise seen from +z) unlit
+    s = _scene(tmp_path, "parts.stl")
+    col = bake.bake(bake.load_scene(s)).objects[0].colors
+    np.testing.assert_allclose(col[:9, :3], 0.8, atol=1e-6)
+    np.testing.assert_allclose(col[9:, :3], 0.0, atol=1e-6)
+
+
+def test_stl_solids_with_a_bad_loop_are_refused(tmp_path):
+    p = tmp_path / "bad.stl"
+    tri = [[(0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0)]]
+    p.write_text(_stl_solid("a", tri) + _stl_solid("b", tri).replace("vertex 0.0 1.0 0.0\n",
+                                                                      ""))
+    msg = str(pytest.raises(InputError, load_mesh, p).value)
+    assert "bad.stl" in msg and "3" in msg, msg
+
+
+PLY_STRIP_HEAD = ("ply\nformat {fmt} 1.0\nelement vertex 6\nproperty float x\n"
+                  "property float y\nproperty float z\n{faces}element tristrips 1\n"
+                  "property list int int vertex_indices\nend_header\n")
+# a 3 x 2 vertex grid:  3 4 5
+#                       0 1 2
+GRID6 = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1, 1, 0], [2, 1, 0]], float)
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian"])
+def test_ply_tristrips_are_read(tmp_path, fmt):
+    """A strip 0 3 1 4, a restart (-1), a strip 1 4 2 5 5 ending in a repeated index (the
+    degenerate triangle it makes is left out). Refused as "no faces" before."""
+    strip = [0, 3, 1, 4, -1, 1, 4, 2, 5, 5]
+    head = PLY_STRIP_HEAD.format(fmt=fmt, faces="").encode()
+    if fmt == "ascii":
+        body = "".join(f"{x:g} {y:g} {z:g}\n" for x, y, z in GRID6)
+        body += " ".join(map(str, [len(strip)] + strip)) + "\n"
+        data = head + body.encode()
+    else:
+        data = head + GRID6.astype("<f4").tobytes() + \
+            np.array([len(strip)] + strip, "<i4").tobytes()
+    p = tmp_path / "strips.ply"
+    p.write_bytes(data)
+    m = load_mesh(p)
+    # p_i = (v_i, v_{i+1+i%2}, v_{i+2-i%2}) per strip; (2 5 5) is degenerate
+    expected = [[0, 3, 1], [3, 4, 1], [1, 4, 2], [4, 5, 2]]
+    np.testing.assert_array_equal(m.faces, expected)
+    v = m.vertices
+    nz = np.cross(v[m.faces[:, 1]] - v[m.faces[:, 0]], v[m.faces[:, 2]] - v[m.faces[:, 0]])
+    assert np.all(np.sign(nz[:, 2]) == np.sign(nz[0, 2]))  # one winding throughout

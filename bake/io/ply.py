@@ -4,7 +4,11 @@ Reading uses ``trimesh.exchange.ply.load_ply``'s raw element arrays directly, ne
 processed ``trimesh.Trimesh`` (processing merges and deletes vertices). A PLY whose
 elements are shorter than its header says is rejected as truncated (trimesh alone returns
 the shorter arrays). Colours ``red green blue [alpha]`` (uchar or ushort: display-referred,
-``colors_8bit``; floats taken as [0, 1]); per-corner ``texcoord`` lists split vertices.
+``colors_8bit``; floats taken as [0, 1]); per-corner ``texcoord`` lists split vertices. An element ``tristrips`` (a list property
+``vertex_indices``, ``-1`` restarting a strip; common in Stanford scans) is read as
+triangles, every other one of a strip wound the other way (``p_i = (v_i, v_{i+1+i%2},
+v_{i+2-i%2})``, as glTF and OpenGL strips), degenerate ones (a repeated index) left out;
+they follow the ``face`` element's triangles, if any.
 
 Writing (:func:`save`, ``binary_little_endian``): the whole scene in world space, all
 objects concatenated in order, positions through the model matrix, normals through the
@@ -114,7 +118,13 @@ def read(p: Path, data: bytes) -> dict:
             uv_v = np.column_stack([vd[a], vd[b]]).astype(np.float64)
             break
 
+    strips = _tristrips(p, el)
     if "face" not in el or not el["face"].get("length"):
+        if strips is not None and len(strips):
+            out["faces"] = strips
+            if uv_v is not None:
+                out["uv"] = uv_v
+            return out
         raise InputError("the mesh has no faces (a point cloud?)", file=p)
     fd = el["face"]["data"]
     fcols = _columns(fd) if isinstance(fd, (dict, np.ndarray)) else {}
@@ -174,10 +184,34 @@ def read(p: Path, data: bytes) -> dict:
             out["faces"] = corner_out.reshape(-1, 3)
             out["uv"] = uv
             return out
-    out["faces"] = tri
+    out["faces"] = tri if strips is None else np.concatenate([tri, strips])
     if uv_v is not None:
         out["uv"] = uv_v
     return out
+
+
+def _tristrips(p: Path, el: dict) -> np.ndarray | None:
+    """(m, 3) int64 triangles of a ``tristrips`` element, or None without one."""
+    e = el.get("tristrips")
+    if not e or not e.get("length"):
+        return None
+    cols = _columns(e["data"]) if isinstance(e["data"], (dict, np.ndarray)) else {}
+    idx = cols.get("vertex_indices", cols.get("vertex_index"))
+    if idx is None:
+        raise InputError("tristrips element has no 'vertex_indices' property", file=p)
+    rows = [np.asarray(r, dtype=np.int64).reshape(-1) for r in _lists(idx)]
+    s = np.concatenate([np.append(r, -1) for r in rows])  # -1 ends every strip
+    n = len(s)
+    if n < 3:
+        return np.zeros((0, 3), np.int64)
+    pos = np.arange(n)
+    start = np.maximum.accumulate(np.where(s < 0, pos + 1, 0))  # first index of its strip
+    i = pos[:-2]
+    a, b, c = s[i], s[i + 1], s[i + 2]
+    odd = ((i - start[i]) % 2).astype(bool)
+    tri = np.column_stack([a, np.where(odd, c, b), np.where(odd, b, c)])
+    keep = (a >= 0) & (b >= 0) & (c >= 0) & (a != b) & (b != c) & (a != c)
+    return tri[keep]
 
 
 def _columns(d) -> dict[str, np.ndarray]:
