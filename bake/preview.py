@@ -33,7 +33,7 @@ from .errors import InputError, warn
 
 __all__ = ["DisplayMesh", "display_mesh", "has_display", "preview", "preview_file", "render",
            "default_screenshot_path", "RenderUnavailable", "DEFAULT_SIZE", "COMPARE_SIZE",
-           "FILE_EXTENSIONS", "VIEWS"]
+           "FILE_EXTENSIONS", "VIEWS", "VIEW_ANGLE"]
 
 log = logging.getLogger("vbake")
 
@@ -42,8 +42,15 @@ DEFAULT_SIZE = (1024, 768)
 COMPARE_SIZE = (1536, 768)
 #: Background, a neutral grey (sRGB bytes).
 BACKGROUND = (80, 80, 80)
-#: Colour of a mesh without vertex colours.
+#: Colour of a mesh without vertex colours (before it is shaded by its normals:
+#: ``NO_COLOUR * (HEADLIGHT_AMBIENT + (1 - HEADLIGHT_AMBIENT) * max(n . v, 0))``, ``v``
+#: towards the camera).
 NO_COLOUR = (191, 191, 191)
+HEADLIGHT_AMBIENT = 0.25
+#: The camera's vertical view angle in degrees (perspective).
+VIEW_ANGLE = 30.0
+#: At most this many object names in the message of a ``focus`` that is not found.
+_MAX_NAMES = 40
 #: Edges (``wireframe``) and normal glyphs (``show_normals``).
 EDGE_COLOUR = (0, 0, 0)
 NORMAL_COLOUR = (255, 0, 255)
@@ -67,10 +74,11 @@ def _dir(azimuth: float, elevation: float) -> tuple[float, float, float]:
     return (math.cos(e) * math.sin(a), math.sin(e), math.cos(e) * math.cos(a))
 
 
-#: Named view directions (from the scene's centre towards the camera), +y up.
+#: Named view directions (from the scene's centre towards the camera), +y up. ``front``
+#: is 15 degrees above the horizon (straight along -z a floor or table top is a line).
 VIEWS = {
     "iso": _dir(30.0, 25.0),
-    "front": (0.0, 0.0, 1.0),
+    "front": _dir(0.0, 15.0),
     "back": (0.0, 0.0, -1.0),
     "right": (1.0, 0.0, 0.0),
     "left": (-1.0, 0.0, 0.0),
@@ -98,6 +106,16 @@ class DisplayMesh:
         The sRGB bytes the screen shows at each vertex.
     normals : (n, 3) float64 or None
         World-space normals (unit, or zero for "none"), for ``show_normals``.
+    grey : (n,) bool or None
+        The vertices that have no colour (``rgb`` is :data:`NO_COLOUR` there); the
+        picture shades them by ``grey_normals`` (None: every vertex has a colour).
+    grey_normals : (n, 3) float64 or None
+        Unit normals (zero: none) the grey vertices are shaded by: the file's, or smooth
+        normals computed from the faces where it has none.
+    objects : tuple of (names, start, stop)
+        The objects a ``focus`` can name, in order (their index is the position here):
+        the names that find each one (a glTF node's name, its mesh's name; a baked
+        object's name) and its vertices ``start:stop``. Empty for one merged mesh (PLY).
     """
 
     label: str
@@ -105,6 +123,9 @@ class DisplayMesh:
     faces: np.ndarray
     rgb: np.ndarray
     normals: np.ndarray | None = None
+    grey: np.ndarray | None = None
+    grey_normals: np.ndarray | None = None
+    objects: tuple = ()
 
 
 # --------------------------------------------------------------------------- inputs
@@ -168,6 +189,37 @@ def _grey(n: int) -> np.ndarray:
     return np.tile(np.asarray(NO_COLOUR, np.uint8), (n, 1))
 
 
+def _unit_rows(n) -> np.ndarray:
+    """(n, 3) float64 rows scaled to length 1; rows that are zero or not finite become 0."""
+    n = np.asarray(n, np.float64)
+    n = np.where(np.isfinite(n).all(axis=1)[:, None], n, 0.0)
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, ln, out=np.zeros_like(n), where=ln > 1e-30)
+
+
+def _shading_normals(positions, faces, given) -> tuple[np.ndarray, bool]:
+    """(unit normals to shade grey vertices by, whether they were computed): ``given``,
+    or (None) smooth normals from the faces (:func:`normals.vertex_normals`)."""
+    if given is not None:
+        return _unit_rows(given), False
+    from normals import vertex_normals
+
+    n, valid = vertex_normals(positions, faces)
+    return np.where(np.asarray(valid, bool)[:, None], n, 0.0), True
+
+
+def _grey_note(computed: int, total: int, one: bool) -> str:
+    """How grey vertices are shown, for the warning: ``computed`` of ``total`` grey parts
+    had no normals of their own."""
+    its = "its" if one else "their"
+    if computed == 0:
+        return f"shaded by {its} normals"
+    if computed == total:
+        have = "it has" if one else "they have"
+        return f"shaded by smooth normals computed from {its} faces ({have} none)"
+    return f"shaded by {its} normals (computed from the faces where there are none)"
+
+
 def display_mesh(obj, faces=None, colors=None, *, normals=None,
                  colorspace: str | None = None) -> DisplayMesh:
     """What :func:`preview` shows for ``obj``.
@@ -220,53 +272,84 @@ def display_mesh(obj, faces=None, colors=None, *, normals=None,
         raise ValueError("preview() takes a file, a BakeResult, a BakedObject, or positions "
                          "with faces= and colors=")
     p, f = _check_geometry(obj, faces, "arrays")
-    if colors is None:
-        warn("arrays: no vertex colours; showing the mesh grey")
-        rgb = _grey(len(p))
-    else:
-        rgb = _screen_bytes(colors, colorspace, "arrays")
-        if len(rgb) != len(p):
-            raise ValueError(f"arrays: {len(rgb)} colours for {len(p)} positions")
     nrm = None
     if normals is not None:
         nrm = np.asarray(normals, dtype=np.float64)
         if nrm.shape != p.shape:
             raise ValueError(f"arrays: normals must be {p.shape}, got {nrm.shape}")
+    if colors is None:
+        gn, computed = _shading_normals(p, f, nrm)
+        warn(f"arrays: no vertex colours; showing the mesh grey, "
+             f"{_grey_note(int(computed), 1, True)}")
+        return DisplayMesh("arrays", p, f, _grey(len(p)), nrm, np.ones(len(p), bool), gn)
+    rgb = _screen_bytes(colors, colorspace, "arrays")
+    if len(rgb) != len(p):
+        raise ValueError(f"arrays: {len(rgb)} colours for {len(p)} positions")
     return DisplayMesh("arrays", p, f, rgb, nrm)
+
+
+def _assemble(label: str, parts) -> tuple[DisplayMesh, int, int]:
+    """One DisplayMesh of ``parts`` ``(names, positions, faces, rgb or None, normals or
+    None)``, each an object a focus can name; (mesh, grey parts, grey parts whose normals
+    were computed)."""
+    P, F, C, N, G, GN, objects = [], [], [], [], [], [], []
+    base, grey, computed, has_normals = 0, 0, 0, False
+    for names, p, f, rgb, nrm in parts:
+        n = len(p)
+        P.append(p)
+        F.append(f + base)
+        has_normals |= nrm is not None
+        N.append(np.zeros_like(p) if nrm is None else nrm)
+        if rgb is None:
+            gn, comp = _shading_normals(p, f, nrm)
+            grey += 1
+            computed += comp
+            C.append(_grey(n))
+            G.append(np.ones(n, bool))
+            GN.append(gn)
+        else:
+            C.append(rgb)
+            G.append(np.zeros(n, bool))
+            GN.append(np.zeros_like(p))
+        objects.append((tuple(names), base, base + n))
+        base += n
+    dm = DisplayMesh(label, np.concatenate(P), np.concatenate(F), np.concatenate(C),
+                     np.concatenate(N) if has_normals else None,
+                     np.concatenate(G) if grey else None,
+                     np.concatenate(GN) if grey else None, tuple(objects))
+    return dm, grey, computed
 
 
 def _from_objects(objects, colorspace: str, label: str) -> DisplayMesh:
     if not objects:
         raise ValueError(f"{label}: there are no objects to show")
-    P, F, C, N = [], [], [], []
-    base = 0
-    grey = []
+    parts, grey = [], []
     for o in objects:
         name = f"{label} object {o.name!r}"
         p, f = _check_geometry(o.world_positions, o.world_faces, name)
         if o.colors is None:
             grey.append(str(o.name))
-            rgb = _grey(len(p))
+            rgb = None
         else:
             rgb = _screen_bytes(o.colors, colorspace, name)
             if len(rgb) != len(p):
                 raise ValueError(f"{name}: {len(rgb)} colours for {len(p)} positions")
-        n = np.zeros_like(p)
+        n = None
         if o.normals is not None and np.shape(o.normals) == p.shape:
             n = np.asarray(o.world_normals, dtype=np.float64)
             ok = np.isfinite(n).all(axis=1)
             if o.normal_valid is not None:
                 ok &= np.asarray(o.normal_valid, bool)
             n = np.where(ok[:, None], n, 0.0)
-        P.append(p)
-        F.append(f + base)
-        C.append(rgb)
-        N.append(n)
-        base += len(p)
+        parts.append(((str(o.name),) if o.name else (), p, f, rgb, n))
+    dm, n_grey, computed = _assemble(label, parts)
+    if dm.normals is None:  # show_normals draws none ("no vertex has a normal")
+        dm = DisplayMesh(dm.label, dm.positions, dm.faces, dm.rgb, np.zeros_like(dm.positions),
+                         dm.grey, dm.grey_normals, dm.objects)
     if grey:
-        warn(f"{label}: no vertex colours in {', '.join(grey)}; showing them grey")
-    return DisplayMesh(label, np.concatenate(P), np.concatenate(F), np.concatenate(C),
-                       np.concatenate(N))
+        warn(f"{label}: no vertex colours in {', '.join(grey)}; showing them grey, "
+             f"{_grey_note(computed, n_grey, False)}")
+    return dm
 
 
 def _check_input(p: Path) -> None:
@@ -293,42 +376,64 @@ def _load_file(p: Path) -> DisplayMesh:
     from .io import load_mesh
 
     m = load_mesh(p)  # trimesh's raw PLY/STL/OFF parsers, never a processed Trimesh
+    pos = np.asarray(m.vertices, np.float64)
+    faces = np.asarray(m.faces)
+    nrm = None if m.normals is None else np.asarray(m.normals, np.float64)
     if m.colors is None:
-        warn(f"{p}: no vertex colours; showing it grey")
-        rgb = _grey(len(m.vertices))
-    else:
-        # PLY bytes are sRGB already: uchar c / 255 comes back as c exactly.
-        rgb = to_unorm8(m.colors[:, :3])
-    return DisplayMesh(p.name, np.asarray(m.vertices, np.float64), np.asarray(m.faces),
-                       rgb, None if m.normals is None else np.asarray(m.normals, np.float64))
+        gn, computed = _shading_normals(pos, faces, nrm)
+        if computed:
+            warn(f"{p}: no vertex colours and no normals; showing it grey, shaded by smooth "
+                 f"normals computed from its faces")
+        else:
+            warn(f"{p}: no vertex colours; showing it grey, shaded by its normals")
+        return DisplayMesh(p.name, pos, faces, _grey(len(pos)), nrm, np.ones(len(pos), bool),
+                           gn)
+    # PLY bytes are sRGB already: uchar c / 255 comes back as c exactly.
+    return DisplayMesh(p.name, pos, faces, to_unorm8(m.colors[:, :3]), nrm)
 
 
 def _load_gltf(p: Path) -> DisplayMesh:
     from .io.gltf import read_gltf
 
-    prims = read_gltf(p).primitives()
+    g = read_gltf(p)
+    prims = g.primitives()
     if not prims:
         raise InputError("has no triangle meshes to show", file=p)
-    P, F, C, N = [], [], [], []
-    base, grey, has_normals = 0, 0, False
+    meshes = g.tree.get("meshes") or []
+    # one object per placed mesh (a node, or a mesh of a file without nodes): its
+    # primitives, which come one after another
+    groups: list[list] = []
     for pr in prims:
-        pos = pr.world_positions
-        P.append(pos)
-        F.append(pr.world_faces + base)
-        if pr.colors is None:
-            grey += 1
-            C.append(_grey(len(pos)))
+        if groups and (groups[-1][0].node, groups[-1][0].mesh) == (pr.node, pr.mesh):
+            groups[-1].append(pr)
         else:
-            C.append(to_unorm8(linear_to_srgb(pr.colors[:, :3])))  # glTF COLOR_0 is linear
-        wn = pr.world_normals
-        has_normals |= wn is not None
-        N.append(np.zeros_like(pos) if wn is None else wn)
-        base += len(pos)
+            groups.append([pr])
+    parts = []
+    for group in groups:
+        first = group[0]
+        names = [first.name]
+        mesh_name = meshes[first.mesh].get("name") if first.mesh < len(meshes) and \
+            isinstance(meshes[first.mesh], dict) else None
+        if isinstance(mesh_name, str) and mesh_name not in names:
+            names.append(mesh_name)
+        for pr in group:
+            rgb = None if pr.colors is None else \
+                to_unorm8(linear_to_srgb(pr.colors[:, :3]))  # glTF COLOR_0 is linear
+            parts.append((names, pr.world_positions, pr.world_faces, rgb, pr.world_normals))
+    dm, grey, computed = _assemble(p.name, parts)
+    # the objects: one per group (its primitives' vertex ranges are contiguous)
+    objects, k = [], 0
+    for group in groups:
+        first, last = dm.objects[k], dm.objects[k + len(group) - 1]
+        objects.append((first[0], first[1], last[2]))
+        k += len(group)
+    dm = DisplayMesh(dm.label, dm.positions, dm.faces, dm.rgb, dm.normals, dm.grey,
+                     dm.grey_normals, tuple(objects))
     if grey:
         warn(f"{p}: no vertex colours (COLOR_0) in {grey} of {len(prims)} primitive(s); "
-             f"showing {'them' if grey > 1 else 'it'} grey")
-    return DisplayMesh(p.name, np.concatenate(P), np.concatenate(F), np.concatenate(C),
-                       np.concatenate(N) if has_normals else None)
+             f"showing {'them' if grey > 1 else 'it'} grey, "
+             f"{_grey_note(computed, grey, grey == 1)}")
+    return dm
 
 
 # --------------------------------------------------------------------------- options
@@ -350,8 +455,14 @@ def _check_size(size, n_views: int) -> tuple[int, int]:
     return int(w), int(h)
 
 
-def _view_vectors(view) -> tuple[np.ndarray, np.ndarray]:
-    """(unit direction from the scene towards the camera, view-up)."""
+def _view_vectors(view, azimuth: float = 0.0, elevation: float = 0.0
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(unit direction from the scene towards the camera, unit view-up, at right angles).
+
+    The camera of ``view`` is turned ``azimuth`` degrees about +y (to its right: from
+    ``front``, 90 is ``right``), then raised ``elevation`` degrees towards its view-up
+    (over the top past 90).
+    """
     if isinstance(view, str):
         if view not in VIEWS:
             raise InputError(f"unknown view {view!r} (use one of {', '.join(VIEWS)} or a "
@@ -366,7 +477,82 @@ def _view_vectors(view) -> tuple[np.ndarray, np.ndarray]:
     up = np.array([0.0, 1.0, 0.0])
     if abs(d @ up) > 0.999:  # looking straight down (or up) the y axis
         up = np.array([0.0, 0.0, -1.0 if d[1] > 0 else 1.0])
-    return d, up
+    right = np.cross(up, d)
+    right /= np.linalg.norm(right)
+    up = np.cross(d, right)
+    a, e = math.radians(azimuth), math.radians(elevation)
+    ca, sa = math.cos(a), math.sin(a)
+    turn = np.array([[ca, 0.0, sa], [0.0, 1.0, 0.0], [-sa, 0.0, ca]])  # about +y
+    d, up = turn @ d, turn @ up
+    d, up = math.cos(e) * d + math.sin(e) * up, math.cos(e) * up - math.sin(e) * d
+    return d / np.linalg.norm(d), up / np.linalg.norm(up)
+
+
+def _number(value, key: str, *, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(float(value)) or (positive and not float(value) > 0):
+        what = "a number > 0 (2: twice as close)" if positive else "a finite number"
+        raise InputError(f"must be {what}, got {value!r}", key=key)
+    return float(value)
+
+
+@dataclass(frozen=True)
+class _Camera:
+    """Checked camera options: direction towards the camera, view-up, focus, zoom."""
+
+    direction: np.ndarray
+    up: np.ndarray
+    focus: object = None
+    zoom: float = 1.0
+
+
+def _camera_options(view, focus, zoom, azimuth, elevation) -> _Camera:
+    zoom = _number(zoom, "--zoom", positive=True)
+    d, up = _view_vectors(view, _number(azimuth, "--azimuth"), _number(elevation, "--elevation"))
+    if focus is not None and (isinstance(focus, bool) or
+                              not isinstance(focus, (str, int, np.integer)) or focus == ""):
+        raise InputError(f"must be an object's name or index, got {focus!r}", key="--focus")
+    return _Camera(d, up, focus, zoom)
+
+
+_NO_OBJECTS = ("{what} is one mesh with no objects to focus on; preview the .glb or .gltf "
+               "bake (one node per object)")
+
+
+def _check_focus_source(obj, focus) -> None:
+    """Refuse ``focus`` on a file that holds one merged mesh before it is read."""
+    if focus is not None and isinstance(obj, (str, os.PathLike)):
+        p = Path(os.fspath(obj))
+        if p.suffix.lower() in FILE_EXTENSIONS and p.suffix.lower() not in (".glb", ".gltf"):
+            raise InputError(_NO_OBJECTS.format(what=f"a {p.suffix.lower()} file"), file=p,
+                             key="--focus")
+
+
+def _object_label(names, i: int) -> str:
+    if not names:
+        return f"#{i}"
+    return names[0] + (f" (mesh {names[1]})" if len(names) > 1 else "")
+
+
+def _focus_vertices(dm: DisplayMesh, focus, source) -> np.ndarray:
+    """The positions of the object(s) ``focus`` names in ``dm`` (by name, else index)."""
+    objs = dm.objects
+    if not objs:
+        raise InputError(_NO_OBJECTS.format(what=dm.label), file=source, key="--focus")
+    hits = [o for o in objs if str(focus) in o[0]] if isinstance(focus, str) else []
+    if not hits:
+        text = str(focus).strip()
+        index = int(focus) if isinstance(focus, (int, np.integer)) else \
+            int(text) if text.isdigit() else None
+        if index is not None and 0 <= index < len(objs):
+            hits = [objs[index]]
+    if not hits:
+        names = [_object_label(o[0], i) for i, o in enumerate(objs)]
+        more = len(names) - _MAX_NAMES
+        listed = ", ".join(names[:_MAX_NAMES]) + (f", ... ({more} more)" if more > 0 else "")
+        raise InputError(f"no object {focus!r}; the objects are: {listed} (or an index from "
+                         f"0 to {len(objs) - 1})", file=source, key="--focus")
+    return np.concatenate([dm.positions[a:b] for _, a, b in hits])
 
 
 def default_screenshot_path(path) -> Path:
@@ -504,11 +690,11 @@ def _plotter(size, n_views: int, off_screen: bool, title: str):
     return pl
 
 
-def _add_mesh(pl, dm: DisplayMesh, *, wireframe: bool, show_normals: bool) -> None:
+def _add_mesh(pl, dm: DisplayMesh, rgb, *, wireframe: bool, show_normals: bool) -> None:
     import pyvista as pv
 
     mesh = pv.PolyData.from_regular_faces(dm.positions, dm.faces)
-    mesh.point_data["vbake_rgb"] = np.ascontiguousarray(dm.rgb, dtype=np.uint8)
+    mesh.point_data["vbake_rgb"] = np.ascontiguousarray(rgb, dtype=np.uint8)
     pl.add_mesh(mesh, scalars="vbake_rgb", rgb=True, lighting=False, show_scalar_bar=False,
                 smooth_shading=False, interpolation="gouraud", ambient=0.0, diffuse=1.0,
                 specular=0.0, show_edges=wireframe, edge_color=EDGE_COLOUR, line_width=1.0,
@@ -549,50 +735,85 @@ def _normal_lines(dm: DisplayMesh):
     return pv.PolyData(np.vstack([p0, p1]), lines=cells)
 
 
-def _fit_camera(pl, meshes, view, aspect: float) -> None:
-    """Point renderer 0's camera at the centre of all meshes' bounding box from ``view``,
-    as close as it can be with the box's eight corners inside the picture (with a margin).
+def _camera_pose(meshes, cam: _Camera, aspect: float, source=None):
+    """(position, focal point, view-up, (near, far)) of the camera.
 
-    ``aspect`` is one view's width / height.
+    It looks at the centre of the bounding box of all meshes (or of the object
+    ``cam.focus`` names in the first) from ``cam.direction``, as close as it can be with
+    the box's eight corners inside the picture (with a margin), then ``cam.zoom`` times
+    closer. ``aspect`` is one view's width / height.
     """
     lo = np.min([m.positions.min(axis=0) for m in meshes], axis=0)
     hi = np.max([m.positions.max(axis=0) for m in meshes], axis=0)
-    centre = (lo + hi) / 2.0
-    radius = 0.5 * float(np.linalg.norm(hi - lo))
+    flo, fhi = lo, hi
+    if cam.focus is not None:
+        pts = _focus_vertices(meshes[0], cam.focus, source)
+        flo, fhi = pts.min(axis=0), pts.max(axis=0)
+    centre = (flo + fhi) / 2.0
+    radius = 0.5 * float(np.linalg.norm(fhi - flo))
     if not radius > 0:  # a single point: any sensible scale
         radius = max(1.0, float(np.abs(centre).max()) * 1e-3)
-        lo, hi = centre - radius, centre + radius
-    d, up = _view_vectors(view)
+        flo, fhi = centre - radius, centre + radius
+    d, up = cam.direction, cam.up
     right = np.cross(up, d)
-    right /= np.linalg.norm(right)
-    up = np.cross(d, right)
-    pl.subplot(0, 0)
-    cam = pl.renderer.camera
-    tan_v = math.tan(math.radians(cam.GetViewAngle()) / 2.0)
+    tan_v = math.tan(math.radians(VIEW_ANGLE) / 2.0)
     tan_h = tan_v * aspect
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
-                        for z in (lo[2], hi[2])]) - centre
+
+    def corners(a, b):
+        return np.array([[x, y, z] for x in (a[0], b[0]) for y in (a[1], b[1])
+                         for z in (a[2], b[2])])
+
+    fc = corners(flo, fhi) - centre
     margin = 1.08
-    dist = max(float(np.max(corners @ d + margin * np.abs(corners @ right) / tan_h)),
-               float(np.max(corners @ d + margin * np.abs(corners @ up) / tan_v)),
-               1.05 * float(np.max(corners @ d)) + 1e-6 * radius)
-    cam.SetFocalPoint(*centre)
-    cam.SetPosition(*(centre + d * dist))
-    cam.SetViewUp(*up)
-    pl.renderer.ResetCameraClippingRange(lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
-    pl.renderer.camera_set = True  # else PyVista puts its own default view in on first render
+    dist = max(float(np.max(fc @ d + margin * np.abs(fc @ right) / tan_h)),
+               float(np.max(fc @ d + margin * np.abs(fc @ up) / tan_v)),
+               1.05 * float(np.max(fc @ d)) + 1e-6 * radius)
+    dist /= cam.zoom
+    eye = centre + d * dist
+    # depth of everything drawn, and of the framed object (which must not be clipped)
+    depth = (eye - corners(np.minimum(lo, flo), np.maximum(hi, fhi))) @ d
+    fdepth = (eye - (fc + centre)) @ d
+    far = 1.02 * float(depth.max())
+    near = 0.98 * float(depth.min()) if depth.min() > 0 else 1e-3 * far
+    if fdepth.min() > 0:
+        near = min(near, 0.98 * float(fdepth.min()))
+    near = max(near, 1e-6 * far)
+    return eye, centre, up, (near, far)
 
 
-def _scene(meshes, size, *, off_screen: bool, show_normals: bool, wireframe: bool, view,
-           title: str):
+def _lit_rgb(dm: DisplayMesh, eye) -> np.ndarray:
+    """``dm.rgb``, the grey vertices shaded by their normals under a light at ``eye``:
+    ``rgb * (HEADLIGHT_AMBIENT + (1 - HEADLIGHT_AMBIENT) * max(n . v, 0))``."""
+    if dm.grey is None or dm.grey_normals is None or not dm.grey.any():
+        return dm.rgb
+    idx = np.flatnonzero(dm.grey)
+    v = _unit_rows(np.asarray(eye, np.float64) - dm.positions[idx])
+    ndv = np.einsum("ij,ij->i", dm.grey_normals[idx], v)
+    k = HEADLIGHT_AMBIENT + (1.0 - HEADLIGHT_AMBIENT) * np.clip(ndv, 0.0, 1.0)
+    rgb = dm.rgb.copy()
+    rgb[idx] = np.rint(dm.rgb[idx] * k[:, None]).astype(np.uint8)
+    return rgb
+
+
+def _scene(meshes, size, *, off_screen: bool, show_normals: bool, wireframe: bool,
+           camera: _Camera, title: str, source=None):
+    eye, centre, up, clip = _camera_pose(meshes, camera, size[0] / len(meshes) / size[1],
+                                         source)
     pl = _plotter(size, len(meshes), off_screen, title)
     try:
         for i, dm in enumerate(meshes):
             pl.subplot(0, i)
-            _add_mesh(pl, dm, wireframe=wireframe, show_normals=show_normals)
+            _add_mesh(pl, dm, _lit_rgb(dm, eye), wireframe=wireframe, show_normals=show_normals)
             if len(meshes) > 1:
                 pl.add_text(dm.label, position="upper_left", font_size=10, color="white")
-        _fit_camera(pl, meshes, view, size[0] / len(meshes) / size[1])
+        pl.subplot(0, 0)
+        cam = pl.renderer.camera
+        cam.SetViewAngle(VIEW_ANGLE)
+        cam.SetFocalPoint(*centre)
+        cam.SetPosition(*eye)
+        cam.SetViewUp(*up)
+        cam.SetClippingRange(*clip)
+        pl.renderer.camera_set = True  # else PyVista puts its own default view in on first render
         if len(meshes) > 1:
             pl.link_views()
     except BaseException:
@@ -608,9 +829,15 @@ def _displays(obj, faces, colors, normals, colorspace, compare) -> list[DisplayM
     return meshes
 
 
+def _source(obj):
+    """The file ``obj`` names (for messages), or None."""
+    return os.fspath(obj) if isinstance(obj, (str, os.PathLike)) else None
+
+
 def render(obj, faces=None, colors=None, *, normals=None, colorspace: str | None = None,
            size=None, compare=None, show_normals: bool = False, wireframe: bool = False,
-           view="iso") -> np.ndarray:
+           view="iso", focus=None, zoom: float = 1.0, azimuth: float = 0.0,
+           elevation: float = 0.0) -> np.ndarray:
     """Render off screen and return the picture, without writing a file.
 
     Parameters are those of :func:`preview`.
@@ -620,9 +847,12 @@ def render(obj, faces=None, colors=None, *, normals=None, colorspace: str | None
     (h, w, 3) uint8
         The sRGB pixels, row 0 at the top.
     """
+    camera = _camera_options(view, focus, zoom, azimuth, elevation)
+    _check_focus_source(obj, focus)
     meshes = _displays(obj, faces, colors, normals, colorspace, compare)
     w, h = _check_size(size, len(meshes))
-    return _render(meshes, (w, h), show_normals=show_normals, wireframe=wireframe, view=view)
+    return _render(meshes, (w, h), show_normals=show_normals, wireframe=wireframe,
+                   camera=camera, source=_source(obj))
 
 
 def _render(meshes, size, **kw) -> np.ndarray:
@@ -640,7 +870,8 @@ def _render(meshes, size, **kw) -> np.ndarray:
 
 def preview(obj, faces=None, colors=None, *, normals=None, colorspace: str | None = None,
             screenshot=None, size=None, compare=None, show_normals: bool = False,
-            wireframe: bool = False, view="iso") -> Path | None:
+            wireframe: bool = False, view="iso", focus=None, zoom: float = 1.0,
+            azimuth: float = 0.0, elevation: float = 0.0) -> Path | None:
     """Show baked colours as they are: a window, or a PNG.
 
     Parameters
@@ -664,7 +895,22 @@ def preview(obj, faces=None, colors=None, *, normals=None, colorspace: str | Non
         Draw the triangles' edges.
     view : str or (3,) float
         Direction from the scene towards the camera: one of :data:`VIEWS` (default
-        ``"iso"``) or a vector; +y is up.
+        ``"iso"``; ``"front"`` is 15 degrees above the horizon, on the +z side) or a
+        vector; +y is up.
+    focus : str or int, optional
+        Frame this object instead of the whole scene (which is still drawn): a glTF
+        node's or mesh's name, or a baked object's name, else its index (in file order,
+        from 0). Not for a PLY (one merged mesh) or arrays. With ``compare`` it is an
+        object of ``obj``; the linked camera shows the same place in both.
+    zoom : float
+        > 0: the camera is ``zoom`` times closer to what it frames than the fit (default
+        1; 2 is twice as close: the middle of the picture looks twice as large).
+    azimuth : float
+        Degrees to turn the camera about +y from the ``view`` direction, to its right (from
+        ``"front"``, 90 looks at the scene's +x side) (default 0).
+    elevation : float
+        Degrees to raise the camera above the ``view`` direction, towards its view-up
+        (negative: lower) (default 0; ``"front"`` with elevation -15 looks along -z).
 
     Returns
     -------
@@ -675,9 +921,12 @@ def preview(obj, faces=None, colors=None, *, normals=None, colorspace: str | Non
     Raises
     ------
     InputError
-        A missing, unknown or unreadable file; a bad ``size`` or screenshot path; no display
+        A missing, unknown or unreadable file; a bad ``size``, ``zoom``, ``azimuth``,
+        ``elevation`` or screenshot path; a ``focus`` that names no object; no display
         and nothing to name a PNG after; no way to render at all.
     """
+    camera = _camera_options(view, focus, zoom, azimuth, elevation)
+    _check_focus_source(obj, focus)
     paths = [os.fspath(x) for x in (obj, compare) if isinstance(x, (str, os.PathLike))]
     meshes = None
     if screenshot is None and has_display():
@@ -685,7 +934,7 @@ def preview(obj, faces=None, colors=None, *, normals=None, colorspace: str | Non
         size = _check_size(size, len(meshes))
         title = "vbake preview: " + "  |  ".join(m.label for m in meshes)
         pl = _scene(meshes, size, off_screen=False, show_normals=show_normals,
-                    wireframe=wireframe, view=view, title=title)
+                    wireframe=wireframe, camera=camera, title=title, source=_source(obj))
         if pl.render_window.GetClassName() not in _OFF_SCREEN_WINDOWS:
             try:
                 pl.show(title=title)
@@ -717,7 +966,8 @@ def preview(obj, faces=None, colors=None, *, normals=None, colorspace: str | Non
     if meshes is None:
         meshes = _displays(obj, faces, colors, normals, colorspace, compare)
         size = _check_size(size, len(meshes))
-    img = _render(meshes, size, show_normals=show_normals, wireframe=wireframe, view=view)
+    img = _render(meshes, size, show_normals=show_normals, wireframe=wireframe,
+                  camera=camera, source=_source(obj))
     _write_png(img, target, real)
     if automatic:
         log.info(f"no display: wrote the preview to {target} "
@@ -726,14 +976,15 @@ def preview(obj, faces=None, colors=None, *, normals=None, colorspace: str | Non
 
 
 def preview_file(path, *, screenshot=None, size=None, compare=None, show_normals: bool = False,
-                 wireframe: bool = False, view="iso") -> Path | None:
+                 wireframe: bool = False, view="iso", focus=None, zoom: float = 1.0,
+                 azimuth: float = 0.0, elevation: float = 0.0) -> Path | None:
     """:func:`preview` of a file (what ``vbake preview FILE`` runs).
 
     Parameters
     ----------
     path : str or Path
         A ``.ply``, ``.glb`` or ``.gltf`` file (``.obj``, ``.stl``, ``.off`` are read too).
-    screenshot, size, compare, show_normals, wireframe, view
+    screenshot, size, compare, show_normals, wireframe, view, focus, zoom, azimuth, elevation
         As for :func:`preview`; ``compare`` is a second file.
 
     Returns
@@ -747,4 +998,5 @@ def preview_file(path, *, screenshot=None, size=None, compare=None, show_normals
         _check_input(Path(os.fspath(compare)))
     return preview(p, screenshot=screenshot, size=size,
                    compare=None if compare is None else Path(os.fspath(compare)),
-                   show_normals=show_normals, wireframe=wireframe, view=view)
+                   show_normals=show_normals, wireframe=wireframe, view=view, focus=focus,
+                   zoom=zoom, azimuth=azimuth, elevation=elevation)

@@ -68,7 +68,9 @@ def cmd_preview(args) -> int:
     from bake.preview import preview_file
 
     preview_file(args.file, screenshot=args.screenshot, size=args.size, compare=args.compare,
-                 show_normals=args.normals, wireframe=args.wireframe, view=args.view)
+                 show_normals=args.normals, wireframe=args.wireframe, view=args.view,
+                 focus=args.focus, zoom=args.zoom, azimuth=args.azimuth,
+                 elevation=args.elevation)
     if args.screenshot:
         _say(args, f"wrote {args.screenshot}")
     return 0

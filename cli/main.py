@@ -26,8 +26,11 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress display, no summary line")
-    p.add_argument("--debug", action="store_true", help="show the traceback of an internal error")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no progress display, no summary line, no information lines (default: "
+                        "all shown on stderr; warnings and errors always are)")
+    p.add_argument("--debug", action="store_true",
+                   help="show the traceback of an internal error (default: one line)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -46,7 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("scene", metavar="SCENE", help="scene file (.toml or .json)")
     b.add_argument("-o", "--output", metavar="OUT", action="append", required=True,
                    help=f"output file, {one_of(BAKE_EXTENSIONS)} (.ply: sRGB uchar colours, world "
-                        "space; glTF: linear COLOR_0, one node per object)")
+                        "space; glTF: linear COLOR_0, one node per object); required, no "
+                        "default")
     b.add_argument("--precision", choices=("float32", "float64"), default="float32",
                    help="shading precision (default float32: within a quarter of an 8-bit step "
                         "of float64)")
@@ -57,7 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "smooth vertex normals, in the input's vertex order unless "
                                    "creases split vertices.")
     n.add_argument("mesh", metavar="MESH", help="input mesh file")
-    n.add_argument("-o", "--output", metavar="OUT", required=True, help=f"output: {one_of(NORMALS_EXTENSIONS)}")
+    n.add_argument("-o", "--output", metavar="OUT", required=True,
+                   help=f"output: {one_of(NORMALS_EXTENSIONS)}; required, no default")
     n.add_argument("--weighting", choices=WEIGHTINGS, default=None,
                    help="corner weights of face normals (default: max, the most accurate in the "
                         "benchmark)")
@@ -65,30 +70,54 @@ def build_parser() -> argparse.ArgumentParser:
                    help="edges whose faces meet at more than DEG degrees stay hard (default 180: "
                         "no creases)")
     n.add_argument("--no-weld", action="store_true",
-                   help="do not share normals between vertices at the same position")
+                   help="do not share normals between vertices at the same position (default: "
+                        "they share one)")
     n.add_argument("--fix-winding", action="store_true",
-                   help="rewind faces that disagree with their neighbours before computing normals")
+                   help="rewind faces that disagree with their neighbours and turn closed, "
+                        "inside-out meshes outward before computing normals (default: the "
+                        "winding is kept, and only the cheap inside-out check runs)")
     _add_common(n)
 
     p = sub.add_parser("preview", help="show a baked file in PyVista (or save a PNG)",
                        description="Show baked vertex colours as they are (lighting off).")
     p.add_argument("file", metavar="FILE", help=f"a baked {one_of(BAKE_EXTENSIONS)} file (or any "
                                                  "mesh file vbake reads)")
-    p.add_argument("--screenshot", metavar="PNG", help="save a PNG instead of opening a window")
+    p.add_argument("--screenshot", metavar="PNG",
+                   help="save a PNG instead of opening a window (default: a window; without a "
+                        "display, FILE's <stem>.preview.png beside it)")
     p.add_argument("--size", metavar=("W", "H"), nargs=2, type=int, default=None,
                    help="window or picture size in pixels (default 1024 768; 1536 768 with "
                         "--compare)")
-    p.add_argument("--compare", metavar="FILE2", help="show a second file beside it, cameras linked")
-    p.add_argument("--normals", action="store_true", help="draw normal glyphs")
-    p.add_argument("--wireframe", action="store_true", help="draw the edges")
+    p.add_argument("--compare", metavar="FILE2",
+                   help="show a second file beside it, cameras linked (default: none)")
+    p.add_argument("--normals", action="store_true",
+                   help="draw the vertex normals as short lines (default: not drawn)")
+    p.add_argument("--wireframe", action="store_true",
+                   help="draw the triangles' edges (default: not drawn)")
     p.add_argument("--view", choices=("iso", "front", "back", "left", "right", "top", "bottom"),
-                   default="iso", help="camera direction (default iso; front looks along -z)")
+                   default="iso",
+                   help="camera direction (default iso: 30 degrees right of front, 25 above; "
+                        "front: from +z, 15 degrees above the horizon)")
+    p.add_argument("--focus", metavar="OBJECT", default=None,
+                   help="frame one object of a glTF/GLB bake: its node or mesh name, or its "
+                        "index from 0 (default: the whole scene)")
+    p.add_argument("--zoom", metavar="FACTOR", type=float, default=1.0,
+                   help="bring the camera FACTOR times closer, > 0 (default 1; 2: twice as "
+                        "close)")
+    p.add_argument("--azimuth", metavar="DEG", type=float, default=0.0,
+                   help="turn the camera DEG degrees about the up axis +y from --view, to its "
+                        "right (default 0; from front, 90 shows the right side)")
+    p.add_argument("--elevation", metavar="DEG", type=float, default=0.0,
+                   help="raise the camera DEG degrees above --view's direction, negative "
+                        "lowers it (default 0; front -15 looks along -z)")
     _add_common(p)
 
     be = sub.add_parser("bench", help="speed against error, side by side with peer libraries",
                         description="Run the benchmarks and print Markdown tables.")
-    be.add_argument("--quick", action="store_true", help="small inputs: every section in under a minute")
-    be.add_argument("--out", metavar="DIR", default=None, help="write tables and plots to DIR")
+    be.add_argument("--quick", action="store_true",
+                    help="small inputs: every section in under a minute (default: full sizes)")
+    be.add_argument("--out", metavar="DIR", default=None,
+                    help="also write the tables and plots to DIR (default: none, print only)")
     _add_common(be)
     return parser
 

@@ -6,6 +6,7 @@ a flat patch of one colour facing the camera must come out as that colour, byte 
 from __future__ import annotations
 
 import base64
+import dataclasses
 import json
 import logging
 import struct
@@ -576,3 +577,337 @@ def test_window_under_xvfb(tmp_path):
     assert cls == "vtkXOpenGLRenderWindow" and (w, h) == ("200", "150")
     assert [int(c) for c in rgb] == [200, 100, 50]
     assert not (tmp_path / "w.preview.png").exists()
+
+
+# --------------------------------------------------------------------------- camera
+
+
+#: The cube's faces: outward normal -> display colour (exact bytes on screen).
+CUBE_FACES = {(1, 0, 0): (0, 0, 255), (-1, 0, 0): (255, 255, 0), (0, 1, 0): (255, 0, 0),
+              (0, -1, 0): (0, 255, 255), (0, 0, 1): (0, 255, 0), (0, 0, -1): (255, 128, 0)}
+
+
+def _cube():
+    """(positions, faces, uint8 colours) of the cube [-1, 1]^3, each face its own colour
+    (4 vertices of its own), wound outward."""
+    P, F, C = [], [], []
+    for n, rgb in CUBE_FACES.items():
+        n = np.array(n, float)
+        a = np.roll(n, 1)          # two axes in the face's plane, a x b = n
+        b = np.cross(n, a)
+        k = len(P)
+        P += [n + s * a + t * b for s, t in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+        F += [[k, k + 1, k + 2], [k, k + 2, k + 3]]
+        C += [rgb] * 4
+    return np.array(P), np.array(F), np.array(C, np.uint8)
+
+
+def _count(img, rgb) -> int:
+    return int((img == np.asarray(rgb, np.uint8)).all(axis=2).sum())
+
+
+def _seen(img) -> set:
+    """The cube faces (by normal) that fill more than 1% of the picture."""
+    return {n for n, rgb in CUBE_FACES.items() if _count(img, rgb) > 0.01 * img[..., 0].size}
+
+
+def test_cube_faces_wind_outward():
+    p, f, _ = _cube()
+    e1, e2 = p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]]
+    centres = p[f].mean(axis=1)
+    assert (np.einsum("ij,ij->i", np.cross(e1, e2), centres) > 0).all()
+
+
+def test_front_view_is_a_little_above_the_horizon():
+    """'front' looks from +z, 15 degrees above the horizon: the front face and, above it,
+    a strip of the top; elevation -15 brings it back to looking straight along -z."""
+    assert np.allclose(pv_.VIEWS["front"], [0.0, np.sin(np.radians(15)), np.cos(np.radians(15))])
+    p, f, c = _cube()
+    img = pv_.render(p, f, c, size=SIZE, view="front")
+    assert _seen(img) == {(0, 0, 1), (0, 1, 0)}
+    top, front = _count(img, CUBE_FACES[0, 1, 0]), _count(img, CUBE_FACES[0, 0, 1])
+    assert 0.03 * front < top < 0.5 * front  # a strip (the cube is close: perspective)
+    rows = lambda rgb: np.nonzero((img == rgb).all(axis=2))[0]  # noqa: E731
+    assert rows(CUBE_FACES[0, 1, 0]).max() <= rows(CUBE_FACES[0, 0, 1]).min() + 1  # top above
+    level = pv_.render(p, f, c, size=SIZE, view="front", elevation=-15)
+    assert _seen(level) == {(0, 0, 1)} and _count(level, CUBE_FACES[0, 1, 0]) == 0
+
+
+@pytest.mark.parametrize("view, azimuth, face", [
+    ("front", 90, (1, 0, 0)), ("front", -90, (-1, 0, 0)), ("front", 180, (0, 0, -1)),
+    ("right", 90, (0, 0, -1)), ("right", 0, (1, 0, 0)), ("back", -90, (1, 0, 0))])
+def test_azimuth_turns_which_face_is_seen(view, azimuth, face):
+    """Level (front's 15 degrees taken off), a quarter turn shows the next side only."""
+    p, f, c = _cube()
+    img = pv_.render(p, f, c, size=SIZE, view=view, azimuth=azimuth,
+                     elevation=-15 if view == "front" else 0)
+    assert _seen(img) == {face}, (view, azimuth)
+    raised = pv_.render(p, f, c, size=SIZE, view=view, azimuth=azimuth, elevation=20)
+    assert _seen(raised) == {face, (0, 1, 0)}, (view, azimuth)
+    assert _close(_centre(img), CUBE_FACES[face], tol=0)
+
+
+def test_azimuth_turns_to_the_cameras_right():
+    """From the front, azimuth 30 shows the +x (right) side beside the front face."""
+    p, f, c = _cube()
+    img = pv_.render(p, f, c, size=SIZE, view="front", azimuth=30, elevation=-15)
+    assert _seen(img) == {(0, 0, 1), (1, 0, 0)}
+    cols = lambda rgb: np.nonzero((img == rgb).all(axis=2))[1]  # noqa: E731
+    assert cols(CUBE_FACES[1, 0, 0]).mean() > cols(CUBE_FACES[0, 0, 1]).mean()
+
+
+def test_elevation_moves_the_horizon():
+    """Raising the camera shows more of the top and less of the front, and the edge
+    between them (the cube's horizon) moves down the picture."""
+    p, f, c = _cube()
+    red, green = CUBE_FACES[0, 1, 0], CUBE_FACES[0, 0, 1]
+    edges, tops, fronts = [], [], []
+    for e in (0, 15, 30, 60):
+        img = pv_.render(p, f, c, size=SIZE, view="front", elevation=e - 15)
+        col = img[:, SIZE[0] // 2]
+        g = np.nonzero((col == green).all(axis=1))[0]
+        edges.append(int(g.min()))
+        tops.append(_count(img, red))
+        fronts.append(_count(img, green))
+    assert tops[0] == 0 and tops == sorted(tops) and len(set(tops)) == 4
+    assert fronts == sorted(fronts, reverse=True) and len(set(fronts)) == 4
+    assert edges == sorted(edges) and len(set(edges)) == 4
+    assert edges[0] < SIZE[1] // 2 < edges[-1]  # above the middle when level, below at 60
+    below = pv_.render(p, f, c, size=SIZE, view="front", elevation=-45)
+    assert _seen(below) == {(0, 0, 1), (0, -1, 0)}  # from below: the bottom, not the top
+
+
+def _middle_patch(n=9, inner=0.25):
+    """A grid over [-1, 1]^2 in z = 0, grey (90) with the squares inside |x|, |y| <= inner
+    white (display bytes)."""
+    p, f = _grid(n)
+    c = np.where((np.abs(p[:, :2]) <= inner + 1e-9).all(axis=1)[:, None], 255, 90)
+    return p, f, np.repeat(c, 3, axis=1).astype(np.uint8)
+
+
+def _extent(img, rgb) -> tuple[int, int]:
+    """(width, height) in pixels of the pixels of exactly ``rgb``."""
+    ys, xs = np.nonzero((img == np.asarray(rgb, np.uint8)).all(axis=2))
+    return int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)
+
+
+def test_zoom_two_doubles_the_size_on_screen():
+    p, f, c = _middle_patch()
+    size = (320, 240)
+    one = pv_.render(p, f, c, size=size, view="front")
+    two = pv_.render(p, f, c, size=size, view="front", zoom=2)
+    half = pv_.render(p, f, c, size=size, view="front", zoom=0.5)
+    (w1, h1), (w2, h2), (wh, hh) = (_extent(i, [255] * 3) for i in (one, two, half))
+    assert w1 > 30 and 1.9 < w2 / w1 < 2.1 and 1.9 < h2 / h1 < 2.1, (w1, w2, h1, h2)
+    assert 1.8 < w1 / wh < 2.2, (w1, wh)
+    assert _centre(two) == [255] * 3
+    assert _count(two, [90] * 3) < _count(one, [90] * 3)  # the grey border is cut off
+
+
+def _two_objects(tmp_path):
+    """A baked glTF of two squares 100 apart: 'red' at x = -50, 'blue' at x = +50."""
+    from bake.io import write
+
+    objs = []
+    for name, x, rgb in (("red", -50.0, (1.0, 0.0, 0.0, 1.0)), ("blue", 50.0, (0.0, 0.0, 1.0, 1.0))):
+        t = np.eye(4)
+        t[0, 3] = x
+        objs.append(_obj(rgb, transform=t, name=name))
+    res = BakeResult(objects=tuple(objs), colorspace="linear")
+    out = tmp_path / "two.glb"
+    write(res, out)
+    return out, res
+
+
+def test_focus_frames_one_object(tmp_path):
+    glb, res = _two_objects(tmp_path)
+    red, blue = [255, 0, 0], [0, 0, 255]
+    whole = pv_.render(glb, size=SIZE, view="front")
+    assert 0 < _count(whole, red) < 0.01 * SIZE[0] * SIZE[1]  # both tiny, far apart
+    assert 0 < _count(whole, blue) < 0.01 * SIZE[0] * SIZE[1]
+    for focus, want, other in (("blue", blue, red), ("red", red, blue), (0, red, blue),
+                               ("1", blue, red)):
+        img = pv_.render(glb, size=SIZE, view="front", focus=focus)
+        assert _centre(img) == want, focus
+        assert _count(img, want) > 0.35 * SIZE[0] * SIZE[1], focus
+        assert _count(img, other) == 0, focus
+    # the same for a BakeResult, and through the command line
+    assert _count(pv_.render(res, size=SIZE, view="front", focus="blue"), blue) > \
+        0.35 * SIZE[0] * SIZE[1]
+    from cli.main import main
+
+    out = tmp_path / "focus.png"
+    assert main(["preview", str(glb), "--focus", "blue", "--view", "front", "--screenshot",
+                 str(out), "--size", *map(str, SIZE)]) == 0
+    assert _count(_png(out), blue) > 0.35 * SIZE[0] * SIZE[1]
+
+
+def test_focus_with_zoom_and_turns(tmp_path):
+    glb, _ = _two_objects(tmp_path)
+    a = pv_.render(glb, size=SIZE, view="front", focus="red")
+    b = pv_.render(glb, size=SIZE, view="front", focus="red", zoom=3, azimuth=20, elevation=5)
+    assert _centre(b) == [255, 0, 0] and _count(b, [255, 0, 0]) > _count(a, [255, 0, 0])
+    assert _count(b, list(pv_.BACKGROUND)) < _count(a, list(pv_.BACKGROUND))
+
+
+def test_focus_not_found_lists_the_objects(tmp_path, capsys):
+    from cli.main import main
+
+    glb, res = _two_objects(tmp_path)
+    with pytest.raises(InputError) as e:
+        pv_.render(glb, size=SIZE, focus="green")
+    msg = str(e.value)
+    assert "two.glb" in msg and "--focus" in msg and "'green'" in msg
+    assert "red, blue" in msg and "0 to 1" in msg
+    with pytest.raises(InputError, match="green"):
+        pv_.render(res, size=SIZE, focus="green")
+    with pytest.raises(InputError, match="0 to 1"):
+        pv_.render(glb, size=SIZE, focus=2)
+    out = tmp_path / "x.png"
+    assert main(["preview", str(glb), "--focus", "green", "--screenshot", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("vbake: error: ")
+    assert "two.glb" in err and "--focus" in err and "red, blue" in err
+    assert not out.exists()
+
+
+def test_focus_needs_objects(tmp_path):
+    p, f = _quad()
+    ply = _write_ply(tmp_path / "one.ply", p, f, rgba=(1, 2, 3, 255))
+    with pytest.raises(InputError, match=r"one\.ply: --focus: .*glb") as e:
+        pv_.preview_file(ply, screenshot=tmp_path / "x.png", focus="quad")
+    assert "\n" not in str(e.value)
+    assert not (tmp_path / "x.png").exists()
+    with pytest.raises(InputError, match="--focus"):
+        pv_.render(p, f, np.zeros((4, 3)), focus=0)
+
+
+@pytest.mark.parametrize("option, value", [("--zoom", "0"), ("--zoom", "-2"), ("--zoom", "nan"),
+                                           ("--zoom", "inf"), ("--azimuth", "nan"),
+                                           ("--elevation", "inf"), ("--zoom", "two")])
+def test_bad_camera_options_are_one_line(tmp_path, capsys, option, value):
+    from cli.main import main
+
+    p, f = _quad()
+    ply = _write_ply(tmp_path / "q.ply", p, f, rgba=(1, 2, 3, 255))
+    out = tmp_path / "x.png"
+    try:
+        code = main(["preview", str(ply), option, value, "--screenshot", str(out)])
+    except SystemExit as e:  # argparse's own refusal ('two' is not a number)
+        code = e.code
+    assert code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("vbake: error: ") and option in err, err
+    assert not out.exists()
+
+
+def test_bad_camera_options_in_the_library():
+    p, f = _quad()
+    for kw in ({"zoom": 0}, {"zoom": -1.0}, {"zoom": True}, {"zoom": "2"},
+               {"azimuth": float("nan")}, {"elevation": None}, {"focus": 1.5}):
+        with pytest.raises(InputError, match="--" + next(iter(kw))):
+            pv_.render(p, f, np.zeros((4, 3)), size=SIZE, **kw)
+
+
+# --------------------------------------------------------------------------- no colours
+
+
+def _sphere(n_lat=24, n_lon=48):
+    """A UV sphere of radius 1: positions (= its exact normals) and outward faces."""
+    th = np.linspace(0, np.pi, n_lat + 1)
+    ph = np.linspace(0, 2 * np.pi, n_lon, endpoint=False)
+    t, q = np.meshgrid(th, ph, indexing="ij")
+    p = np.column_stack([np.sin(t).ravel() * np.sin(q).ravel(), np.cos(t).ravel(),
+                         np.sin(t).ravel() * np.cos(q).ravel()])
+    f = []
+    for i in range(n_lat):
+        for j in range(n_lon):
+            a, b = i * n_lon + j, i * n_lon + (j + 1) % n_lon
+            c, d = a + n_lon, b + n_lon
+            f += [[a, c, d], [a, d, b]]
+    f = np.array(f)
+    e1, e2 = p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]]
+    ok = np.linalg.norm(np.cross(e1, e2), axis=1) > 1e-12  # drop the poles' slivers
+    return p, f[ok]
+
+
+def _sphere_pixels(img):
+    mask = (img != pv_.BACKGROUND).any(axis=2)
+    return img[mask].astype(int), mask
+
+
+def test_grey_file_with_normals_is_shaded_by_them(tmp_path, caplog):
+    p, f = _sphere()
+    ply = _write_ply(tmp_path / "ball.ply", p, f, normals=p)
+    with caplog.at_level(logging.WARNING, logger="vbake"):
+        img = pv_.render(ply, size=SIZE, view="front")
+    msg = " ".join(r.getMessage() for r in caplog.records)
+    assert "ball.ply" in msg and "no vertex colours" in msg and "shaded by its normals" in msg
+    px, mask = _sphere_pixels(img)
+    assert mask.sum() > 0.2 * mask.size
+    assert (px[:, 0] == px[:, 1]).all() and (px[:, 1] == px[:, 2]).all()  # grey
+    assert _centre(img)[0] >= 180  # facing the camera: close to the full grey 191
+    assert px[:, 0].max() <= pv_.NO_COLOUR[0]
+    assert len(np.unique(px[:, 0])) > 30  # varies with the normal
+    # darker towards the outline, where the normals turn away from the camera
+    ys, xs = np.nonzero(mask)
+    cy, cx = ys.mean(), xs.mean()
+    r = np.hypot(ys - cy, xs - cx)
+    lum = img[ys, xs, 0].astype(int)
+    assert lum[r > 0.85 * r.max()].mean() < lum[r < 0.3 * r.max()].mean() - 40
+    # inverted normals: the side facing the camera gets the ambient quarter only
+    inv = _write_ply(tmp_path / "inv.ply", p, f, normals=-p)
+    assert _centre(pv_.render(inv, size=SIZE, view="front"))[0] == round(0.25 * 191)
+    # the colours stay as they are: a coloured file is not shaded
+    col = _write_ply(tmp_path / "col.ply", p, f, rgba=(191, 191, 191, 255), normals=p)
+    cpx, _ = _sphere_pixels(pv_.render(col, size=SIZE, view="front"))
+    assert (cpx == 191).all()
+
+
+def test_grey_file_without_normals_gets_smooth_normals(tmp_path, caplog):
+    p, f = _sphere()
+    with_n = pv_.render(_write_ply(tmp_path / "n.ply", p, f, normals=p), size=SIZE)
+    with caplog.at_level(logging.WARNING, logger="vbake"):
+        dm = pv_.display_mesh(_write_ply(tmp_path / "bare.ply", p, f))
+        img = pv_.render(dm, size=SIZE)
+    msg = " ".join(r.getMessage() for r in caplog.records)
+    assert "bare.ply" in msg and "no normals" in msg and "computed from its faces" in msg
+    assert dm.normals is None  # --normals still says the file has none
+    assert (dm.rgb == pv_.NO_COLOUR).all() and dm.grey.all()
+    assert np.abs(np.einsum("ij,ij->i", dm.grey_normals, p) - 1).max() < 0.02
+    px, _ = _sphere_pixels(img)
+    assert len(np.unique(px[:, 0])) > 30
+    assert np.abs(img.astype(int) - with_n).mean() < 1.0
+
+
+def test_grey_gltf_and_arrays_are_shaded(tmp_path, caplog):
+    p, f = _sphere()
+    glb = _write_glb(tmp_path / "g.glb", p, f, normals=p)
+    with caplog.at_level(logging.WARNING, logger="vbake"):
+        img = pv_.render(glb, size=SIZE)
+        arr = pv_.render(p, f, size=SIZE)
+        res = BakeResult(objects=(dataclasses.replace(_obj([1, 1, 1, 1], p, f), colors=None,
+                                                      normals=p),))
+        obj = pv_.render(res, size=SIZE)
+    msgs = [r.getMessage() for r in caplog.records]
+    assert any("g.glb" in m and "COLOR_0" in m and "shaded by its normals" in m for m in msgs)
+    assert any(m.startswith("arrays:") and "computed from its faces" in m for m in msgs)
+    assert any(m.startswith("BakeResult:") and "shaded by their normals" in m for m in msgs)
+    for im in (img, arr, obj):
+        px, _ = _sphere_pixels(im)
+        assert len(np.unique(px[:, 0])) > 30 and _centre(im)[0] >= 180
+
+
+def test_help_states_every_default():
+    """Every option of every subcommand says its default (or that it is required)."""
+    import argparse
+
+    from cli.main import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    for name, p in sub.choices.items():
+        for a in p._actions:
+            if not a.option_strings or isinstance(a, argparse._HelpAction):
+                continue
+            assert "default" in (a.help or ""), (name, a.option_strings)
