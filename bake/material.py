@@ -63,6 +63,17 @@ class Material:
         ``>= 0``. ``0 ** 0 = 1``, so 0 gives full specular wherever ``n·l > 0``.
     diffuse_texture, specular_texture : Texture or None
     name : str
+    emission_texture : Texture or None
+        ``Te``: multiplies ``emission`` per vertex (glTF's ``emissiveTexture``).
+    occlusion_texture : Texture or None
+        Its R channel ``o`` gives the ambient-occlusion factor ``1 + occlusion_strength·(o −
+        1)``, which multiplies the ambient terms (glTF's ``occlusionTexture``; linear data,
+        never sRGB-decoded).
+    occlusion_strength : float
+        In [0, 1]; glTF's ``occlusionTexture.strength``.
+    metallic_roughness : MetallicRoughness or None
+        glTF's ``metallicRoughnessTexture`` with the factors it scales: the diffuse,
+        specular and shininess then vary per vertex (:meth:`MetallicRoughness.terms`).
     """
 
     ambient: Vec3 = (0.2, 0.2, 0.2)
@@ -73,6 +84,10 @@ class Material:
     diffuse_texture: Texture | None = None
     specular_texture: Texture | None = None
     name: str = ""
+    emission_texture: Texture | None = None
+    occlusion_texture: Texture | None = None
+    occlusion_strength: float = 1.0
+    metallic_roughness: "MetallicRoughness | None" = None
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -83,6 +98,9 @@ class Material:
         if not (np.isfinite(self.shininess) and self.shininess >= 0.0):
             raise ValueError("shininess must be finite and >= 0")
         set_("shininess", float(self.shininess))
+        if not (np.isfinite(self.occlusion_strength) and 0.0 <= self.occlusion_strength <= 1.0):
+            raise ValueError("occlusion_strength must be in [0, 1]")
+        set_("occlusion_strength", float(self.occlusion_strength))
 
     @property
     def has_specular(self) -> bool:
@@ -92,6 +110,98 @@ class Material:
     @property
     def has_textures(self) -> bool:
         return self.diffuse_texture is not None or self.specular_texture is not None
+
+    @property
+    def textures(self) -> dict:
+        """Every texture the material holds, by attribute name (``diffuse_texture``,
+        ``specular_texture``, ``emission_texture``, ``occlusion_texture``,
+        ``metallic_roughness``); only those that are set."""
+        out = {k: getattr(self, k) for k in ("diffuse_texture", "specular_texture",
+                                              "emission_texture", "occlusion_texture")
+               if getattr(self, k) is not None}
+        if self.metallic_roughness is not None:
+            out["metallic_roughness"] = self.metallic_roughness.texture
+        return out
+
+
+def shininess_from_roughness(roughness):
+    """The Blinn-Phong exponent for glTF roughness ``r`` (``docs/lighting.md``).
+
+    ``clamp(2/α² − 2, 1, 10000)`` with ``α = max(r², 0.01)``: the exponent whose lobe
+    matches a Beckmann distribution of that roughness.
+
+    Parameters
+    ----------
+    roughness : float or (n,) float
+        In [0, 1].
+
+    Returns
+    -------
+    float or (n,) float64
+
+    Examples
+    --------
+    >>> shininess_from_roughness(0.5), shininess_from_roughness(1.0)
+    (30.0, 1.0)
+    """
+    r = np.asarray(roughness, dtype=np.float64)
+    alpha2 = np.maximum(r * r, 1e-2) ** 2
+    s = np.minimum(np.maximum(2.0 / alpha2 - 2.0, 1.0), 1e4)
+    return float(s) if s.ndim == 0 else s
+
+
+@dataclass(frozen=True, eq=False)
+class MetallicRoughness:
+    """glTF's ``metallicRoughnessTexture`` and the factors it scales.
+
+    Parameters
+    ----------
+    texture : Texture
+        Linear data: B is metalness, G roughness (never sRGB-decoded).
+    base_color : (3,) float
+        ``baseColorFactor.rgb``.
+    metallic, roughness : float
+        ``metallicFactor``, ``roughnessFactor`` in [0, 1].
+    """
+
+    texture: Texture
+    base_color: Vec3 = (1.0, 1.0, 1.0)
+    metallic: float = 1.0
+    roughness: float = 1.0
+
+    def terms(self, samples):
+        """Per-vertex diffuse scale, specular colour and shininess from texture samples.
+
+        With ``M = metallic·B`` and ``R = roughness·G``: diffuse ``b·(1 − M)``, specular
+        ``0.04 + (b − 0.04)·M`` (glTF's ``F0``), shininess
+        :func:`shininess_from_roughness` ``(R)``.
+
+        Parameters
+        ----------
+        samples : (n, 3) float
+            The texture's RGB at the vertices, in [0, 1].
+
+        Returns
+        -------
+        diffuse_scale : (n,) float64
+            ``1 − M``, multiplying the diffuse colour ``b``.
+        specular : (n, 3) float64
+        shininess : (n,) float64
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> mr = MetallicRoughness(Texture(np.zeros((1, 1, 3), np.uint8)), (1.0, 0.5, 0.0))
+        >>> k, s, sh = mr.terms(np.array([[0.0, 1.0, 1.0], [0.0, 0.5, 0.0]]))
+        >>> k.tolist(), s.tolist(), sh.tolist()
+        ([0.0, 1.0], [[1.0, 0.5, 0.0], [0.04, 0.04, 0.04]], [1.0, 30.0])
+        """
+        t = np.clip(np.asarray(samples, dtype=np.float64), 0.0, 1.0)
+        m = self.metallic * t[:, 2]
+        r = self.roughness * t[:, 1]
+        b = np.asarray(self.base_color, dtype=np.float64)
+        spec = 0.04 + (b[None, :] - 0.04) * m[:, None]
+        return 1.0 - m, spec, np.atleast_1d(shininess_from_roughness(r))
 
 
 DEFAULT_MATERIAL = Material(name="default")

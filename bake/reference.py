@@ -41,15 +41,18 @@ def shade_reference(positions, normals, material: Material, lights, *,
                     ambient=(0.2, 0.2, 0.2), viewer: Viewer | None = None,
                     specular_model: str = "blinn-phong", clamp: bool = True,
                     vertex_colors=None, diffuse_tex=None, specular_tex=None,
-                    visibility=None) -> np.ndarray:
+                    visibility=None, emission_tex=None, occlusion=None, diffuse_scale=None,
+                    specular_scale=None, shininess_map=None) -> np.ndarray:
     """The lighting equation of ``docs/lighting.md``, in plain float64 numpy.
 
     Same arguments and result as :func:`bake.shading.shade` (without ``precision``
     and ``chunk_size``)::
 
-        P = e + Ag·a + Σi att·spot·( La·a + vis·ndl·Ld·d )
+        P = e·Te + o·Ag·a + Σi att·spot·( o·La·a + vis·ndl·Ld·d )
         S = Σi att·spot·vis·f·spec·Ls·s
         C = clamp( clamp(P)·Td + clamp(S)·Ts )     (no textures: clamp(P + S))
+
+    where ``Te``, ``o`` (1 when not given), ``d``, ``s`` and ``σ`` may vary per vertex.
 
     Parameters
     ----------
@@ -69,6 +72,16 @@ def shade_reference(positions, normals, material: Material, lights, *,
         ``Td``, ``Ts``.
     visibility : (n, L) float, optional
         Column ``i`` scales light ``i``'s diffuse and specular.
+    emission_tex : (n, 3) float, optional
+        ``Te``, multiplying the emission.
+    occlusion : (n,) float, optional
+        ``o``, multiplying the global ambient and every light's ambient term.
+    diffuse_scale : (n,) float, optional
+        Multiplies ``d`` per vertex.
+    specular_scale : (n, 3) float, optional
+        Multiplies ``s`` per vertex.
+    shininess_map : (n,) float, optional
+        ``σ`` per vertex, in place of the material's.
 
     Returns
     -------
@@ -121,12 +134,22 @@ def shade_reference(positions, normals, material: Material, lights, *,
     s = np.asarray(material.specular)
     e = np.asarray(material.emission)
     shininess = material.shininess
+    if emission_tex is not None:
+        e = e * _rows("emission_tex", emission_tex, k, (3,))
+    o = np.ones(k) if occlusion is None else _rows(
+        "occlusion", np.reshape(occlusion, (-1, 1)), k, (1,))[:, 0]
+    if diffuse_scale is not None:
+        d = d * _rows("diffuse_scale", np.reshape(diffuse_scale, (-1, 1)), k, (1,))
+    if specular_scale is not None:
+        s = s * _rows("specular_scale", specular_scale, k, (3,))
+    if shininess_map is not None:
+        shininess = _rows("shininess_map", np.reshape(shininess_map, (-1, 1)), k, (1,))[:, 0]
     vis_all = None if visibility is None else _rows("visibility", visibility, k, (len(lights),))
 
     has_normal = _dot(n, n) >= 0.25          # the zero normal has no answer
     v, viewer_ok = viewer.to_viewer(p)
 
-    P = e + Ag * a
+    P = e + Ag * (a * o[:, None])
     S = np.zeros((k, 3))
     for i, light in enumerate(lights):
         l, dist, _ok = light.to_light(p)      # l = 0 where the vertex is at the light
@@ -154,7 +177,7 @@ def shade_reference(positions, normals, material: Material, lights, *,
         La = np.asarray(light.ambient)
         Ld = np.asarray(light.diffuse)
         Ls = np.asarray(light.specular)
-        P = P + (att * spot)[:, None] * (La * a + (vis * ndl)[:, None] * Ld * d)
+        P = P + (att * spot)[:, None] * (La * (a * o[:, None]) + (vis * ndl)[:, None] * Ld * d)
         S = S + (att * spot * vis * f * spec)[:, None] * Ls * s
 
     if diffuse_tex is not None or specular_tex is not None:

@@ -187,15 +187,21 @@ def pow01(x, y, F):
 # g, float64: position, max|p|, normal (zero where |n|² < 0.25)
 _PX, _PY, _PZ, _PS, _NX, _NY, _NZ = (k * _STRIDE for k in range(7))
 _G_ROWS = 7
-# sc, colour type F: viewer vector, viewer gate, n·v, normal; light sums; per-light temporaries
+# sc, colour type F: viewer vector, viewer gate, n·v, normal; light sums; per-light
+# temporaries; the per-vertex material factors (occlusion, diffuse scale, specular scale,
+# shininess: 1, 1, 1 and the material's shininess when not given, and multiplying by
+# exactly 1 changes no bit)
 (_VX, _VY, _VZ, _VG, _NDV, _FX, _FY, _FZ,
  _AR, _AG, _AB, _SR, _SG, _SB,
- _TW, _TC, _TN, _TL, _TLX, _TLY, _TLZ) = (k * _STRIDE for k in range(21))
-_SC_ROWS = 21
+ _TW, _TC, _TN, _TL, _TLX, _TLY, _TLZ,
+ _OC, _KD, _KSR, _KSG, _KSB, _SIG) = (k * _STRIDE for k in range(27))
+_SC_ROWS = 27
+#: Columns of the per-vertex material array ``mv`` (k, 6) the kernel takes.
+MV_OCCLUSION, MV_DIFFUSE, MV_SPECULAR, MV_SHININESS = 0, 1, 2, 5
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
-def _prepass_loop(pos, nrm, s0, m, g, sc, F, vpos, vdir, LOCAL):
+def _prepass_loop(pos, nrm, s0, m, g, sc, F, vpos, vdir, LOCAL, mv, has_mv, sigma):
     vscale = max(abs(vpos[0]), max(abs(vpos[1]), abs(vpos[2])))
     zero = F(0.0)
     one = F(1.0)
@@ -252,18 +258,36 @@ def _prepass_loop(pos, nrm, s0, m, g, sc, F, vpos, vdir, LOCAL):
         sc[_SR + t] = zero
         sc[_SG + t] = zero
         sc[_SB + t] = zero
+    if has_mv:
+        for t in range(m):
+            i = s0 + t
+            sc[_OC + t] = mv[i, 0]
+            sc[_KD + t] = mv[i, 1]
+            sc[_KSR + t] = mv[i, 2]
+            sc[_KSG + t] = mv[i, 3]
+            sc[_KSB + t] = mv[i, 4]
+            sc[_SIG + t] = mv[i, 5]
+    else:
+        for t in range(m):
+            sc[_OC + t] = one
+            sc[_KD + t] = one
+            sc[_KSR + t] = one
+            sc[_KSG + t] = one
+            sc[_KSB + t] = one
+            sc[_SIG + t] = sigma
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _prepass(pos, nrm, s0, m, g, sc, F, local_viewer, vpos, vdir):
-    """Copy a block's geometry into rows; the viewer vector, its gate, ``n·v``; zero the sums.
+def _prepass(pos, nrm, s0, m, g, sc, F, local_viewer, vpos, vdir, mv, has_mv, sigma):
+    """Copy a block's geometry into rows; the viewer vector, its gate, ``n·v``; zero the sums;
+    the per-vertex material factors (``mv`` (k, 6) F, or 1, 1, 1 and ``sigma``).
 
     pos, nrm : (3k,) float64, the chunk's (k, 3) arrays flattened.
     """
     if local_viewer:
-        _prepass_loop(pos, nrm, s0, m, g, sc, F, vpos, vdir, True)
+        _prepass_loop(pos, nrm, s0, m, g, sc, F, vpos, vdir, True, mv, has_mv, sigma)
     else:
-        _prepass_loop(pos, nrm, s0, m, g, sc, F, vpos, vdir, False)
+        _prepass_loop(pos, nrm, s0, m, g, sc, F, vpos, vdir, False, mv, has_mv, sigma)
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
@@ -285,7 +309,7 @@ def _spec_term(sc, t, lfx, lfy, lfz, ndl, gate, sigma, htol2, F, SPEC):
     else:
         rv = F(2.0) * ndl * sc[_NDV + t] - (lfx * vx + lfy * vy + lfz * vz)
         base = max(rv, zero)
-    return gate * pow01(base, sigma, F)
+    return gate * pow01(base, sc[_SIG + t], F)
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
@@ -320,7 +344,7 @@ def _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPEC, H
     for t in range(m):
         ndl = sc[_TN + t]
         vv = vis[vj, voff + t]
-        wd = ndl * vv
+        wd = ndl * vv * sc[_KD + t]
         sc[_AR + t] += wd * dr
         sc[_AG + t] += wd * dg
         sc[_AB + t] += wd * db
@@ -328,12 +352,12 @@ def _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPEC, H
             gate = sc[_TL + t] * vv * sc[_VG + t]
             if SPEC == 1 and H_CONST:
                 nh = sc[_FX + t] * hfx + sc[_FY + t] * hfy + sc[_FZ + t] * hfz
-                ws = (gate * hgate) * pow01(max(nh, zero), sigma, F)
+                ws = (gate * hgate) * pow01(max(nh, zero), sc[_SIG + t], F)
             else:
                 ws = _spec_term(sc, t, lfx, lfy, lfz, ndl, gate, sigma, htol2, F, SPEC)
-            sc[_SR + t] += ws * sr
-            sc[_SG + t] += ws * sg
-            sc[_SB + t] += ws * sb
+            sc[_SR + t] += ws * sr * sc[_KSR + t]
+            sc[_SG + t] += ws * sg * sc[_KSG + t]
+            sc[_SB + t] += ws * sb * sc[_KSB + t]
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -418,17 +442,18 @@ def _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPOT, SPOT_PO
             w = w * pow01(sc[_TC + t], xf, F)
         ndl = sc[_TN + t]
         wv = w * vis[vj, voff + t]
-        wd = wv * ndl
-        sc[_AR + t] += w * ar + wd * dr
-        sc[_AG + t] += w * ag + wd * dg
-        sc[_AB + t] += w * ab + wd * db
+        wd = wv * ndl * sc[_KD + t]
+        wa = w * sc[_OC + t]
+        sc[_AR + t] += wa * ar + wd * dr
+        sc[_AG + t] += wa * ag + wd * dg
+        sc[_AB + t] += wa * ab + wd * db
         if SPEC != 0:
             gate = wv * sc[_TL + t] * sc[_VG + t]
             ws = _spec_term(sc, t, sc[_TLX + t], sc[_TLY + t], sc[_TLZ + t], ndl, gate,
                             sigma, htol2, F, SPEC)
-            sc[_SR + t] += ws * sr
-            sc[_SG + t] += ws * sg
-            sc[_SB + t] += ws * sb
+            sc[_SR + t] += ws * sr * sc[_KSR + t]
+            sc[_SG + t] += ws * sg * sc[_KSG + t]
+            sc[_SB + t] += ws * sb * sc[_KSB + t]
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -462,10 +487,11 @@ def _local(g, sc, vis, vj, voff, m, F, lw, lc, is_spot, spot_pow, spec_mode, sig
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, clamp):
+def _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, te, has_te, clamp):
     """Material, vertex colours, textures and clamps; write RGBA.
 
     base (F): 0-2 emission, 3-5 the constant lit part (Ag + Σ directional La)·a, 6 alpha.
+    te (k, 3) F: the emission texture ``Te`` (multiplies the emission) when has_te.
     """
     zero = F(0.0)
     one = F(1.0)
@@ -478,9 +504,10 @@ def _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, clamp)
     tex = has_td or has_ts
     for t in range(m):
         i = s0 + t
-        lr = kr + sc[_AR + t]
-        lg = kg + sc[_AG + t]
-        lb = kb + sc[_AB + t]
+        oc = sc[_OC + t]
+        lr = kr * oc + sc[_AR + t]
+        lg = kg * oc + sc[_AG + t]
+        lb = kb * oc + sc[_AB + t]
         alpha = base[6]
         if vc_mode != 0:
             lr *= vc[i, 0]
@@ -488,9 +515,14 @@ def _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, clamp)
             lb *= vc[i, 2]
             if vc_mode == 4:
                 alpha *= vc[i, 3]
-        pr = er + lr
-        pg = eg + lg
-        pb = eb + lb
+        if has_te:
+            pr = er * te[i, 0] + lr
+            pg = eg * te[i, 1] + lg
+            pb = eb * te[i, 2] + lb
+        else:
+            pr = er + lr
+            pg = eg + lg
+            pb = eb + lb
         qr = sc[_SR + t]
         qg = sc[_SG + t]
         qb = sc[_SB + t]
@@ -564,13 +596,15 @@ def _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, clamp)
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _shade_kernel(pos, nrm, out, F, kind, lw, lc, lmode, base, sigma, htol2, h_const,
-                  vc, vc_mode, td, has_td, ts, has_ts, vis, has_vis,
+                  vc, vc_mode, td, has_td, ts, has_ts, te, has_te, mv, has_mv, vis, has_vis,
                   local_viewer, vpos, vdir, clamp, n_run):
     """Shade one chunk: ``out[i] = RGBA`` for the vertices ``pos[3i:3i+3], nrm[3i:3i+3]``.
 
     pos, nrm : (3k,) float64 (flattened (k, 3)); out : (k, 4) F.
     kind : (L,) int64; lw : (L, 12) float64 geometry; lc : (L, 9) F colours;
     lmode : (L, 3) int64: spec mode (0 none, 1 Blinn, 2 Phong), is_spot, spot_pow.
+    te : (k, 3) F emission texture when has_te; mv : (k, 6) F per-vertex material
+    (occlusion, diffuse scale, specular scale RGB, shininess) when has_mv.
     vis : (L, k) F (transposed), or (1, BLOCK) ones when not has_vis.
     n_run : how many runs of blocks to hand out to the threads.
     """
@@ -586,7 +620,7 @@ def _shade_kernel(pos, nrm, out, F, kind, lw, lc, lmode, base, sigma, htol2, h_c
         for b in range(r * n_block // n_run, (r + 1) * n_block // n_run):
             s0 = b * BLOCK
             m = min(BLOCK, n - s0)
-            _prepass(pos, nrm, s0, m, g, sc, F, local_viewer, vpos, vdir)
+            _prepass(pos, nrm, s0, m, g, sc, F, local_viewer, vpos, vdir, mv, has_mv, sigma)
             for j in range(n_light):
                 vj = j if has_vis else 0
                 voff = s0 if has_vis else 0
@@ -596,7 +630,8 @@ def _shade_kernel(pos, nrm, out, F, kind, lw, lc, lmode, base, sigma, htol2, h_c
                 else:
                     _local(g, sc, vis, vj, voff, m, F, lw[j], lc[j], lmode[j, 1] != 0,
                            lmode[j, 2] != 0, lmode[j, 0], sigma, htol2)
-            _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, clamp)
+            _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, te, has_te,
+                    clamp)
 
 
 @nb.njit(cache=True)
@@ -698,6 +733,40 @@ def _validate(positions, normals, material, lights, ambient, viewer, specular_mo
     return pos, nrm, lights, ag, viewer, vc, td, ts, vis, chunk_size
 
 
+def _validate_per_vertex(n, chunk_size, emission_tex, occlusion, diffuse_scale,
+                         specular_scale, shininess_map):
+    """The emission texture (n, 3) or None, and a dict of the per-vertex material arrays given."""
+    te = None if emission_tex is None else _check_rows(
+        "emission_tex", emission_tex, n, (3,), chunk_size, True)
+    per_vertex = {}
+    for name, a, w in (("occlusion", occlusion, 1), ("diffuse_scale", diffuse_scale, 1),
+                       ("specular_scale", specular_scale, 3),
+                       ("shininess_map", shininess_map, 1)):
+        if a is None:
+            continue
+        arr = np.asarray(a)
+        if w == 1 and arr.ndim == 1:
+            arr = arr.reshape(-1, 1)
+        per_vertex[name] = _check_rows(name, arr, n, (w,), chunk_size, True)
+    sh = per_vertex.get("shininess_map")
+    if sh is not None and n and float(sh.min()) < 0.0:
+        raise ValueError(f"shininess_map must be >= 0, got {float(sh.min())}")
+    return te, per_vertex
+
+
+def _mv_chunk(per_vertex, s, e, F, material):
+    """(e - s, 6) F: occlusion, diffuse scale, specular scale RGB, shininess of a chunk."""
+    mv = np.empty((e - s, 6), F)
+    mv[:, :5] = 1.0
+    mv[:, 5] = material.shininess
+    for name, c in (("occlusion", MV_OCCLUSION), ("diffuse_scale", MV_DIFFUSE),
+                    ("specular_scale", MV_SPECULAR), ("shininess_map", MV_SHININESS)):
+        a = per_vertex.get(name)
+        if a is not None:
+            mv[:, c:c + a.shape[1]] = a[s:e]
+    return mv
+
+
 def _unit_or_none(v):
     n = math.sqrt(float(np.dot(v, v)))
     return (v / n, True) if n > HALFWAY_FACTOR * _EPS else (np.zeros(3), False)
@@ -767,7 +836,9 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
           ambient=(0.2, 0.2, 0.2), viewer: Viewer | None = None,
           specular_model: str = "blinn-phong", clamp: bool = True,
           vertex_colors=None, diffuse_tex=None, specular_tex=None, visibility=None,
-          precision: str = "float32", chunk_size: int = 65536) -> np.ndarray:
+          precision: str = "float32", chunk_size: int = 65536, emission_tex=None,
+          occlusion=None, diffuse_scale=None, specular_scale=None,
+          shininess_map=None) -> np.ndarray:
     """Bake OpenGL fixed-function vertex lighting into per-vertex RGBA colours.
 
     Evaluates ``docs/lighting.md``'s equation at every vertex::
@@ -805,6 +876,19 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
     visibility : (n, L) float, optional
         Fraction in [0, 1] of light ``i`` reaching each vertex (column ``i``); it scales
         that light's diffuse and specular terms, never its ambient.
+    emission_tex : (n, 3) float, optional
+        ``Te``: multiplies the material's emission per vertex.
+    occlusion : (n,) float, optional
+        Ambient occlusion ``o``: multiplies the ambient terms (global ambient and every
+        light's ambient), nothing else.
+    diffuse_scale : (n,) float, optional
+        Multiplies the material's diffuse colour ``d`` (not its alpha) per vertex.
+    specular_scale : (n, 3) float, optional
+        Multiplies the material's specular colour ``s`` per vertex (give the material
+        ``specular = (1, 1, 1)`` to set the colour per vertex).
+    shininess_map : (n,) float, optional
+        ``σ`` per vertex, ``>= 0``, in place of the material's shininess.
+        With none of these five the result is bit for bit what it is without them.
     precision : {"float32", "float64"}
         Type of the colour arithmetic and of the result. Geometry is float64 either
         way; float32 stays within a quarter of an 8-bit sRGB step of float64.
@@ -858,6 +942,8 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
         positions, normals, material, lights, ambient, viewer, specular_model,
         vertex_colors, diffuse_tex, specular_tex, visibility, chunk_size)
     n = pos.shape[0]
+    te, per_vertex = _validate_per_vertex(n, chunk_size, emission_tex, occlusion,
+                                          diffuse_scale, specular_scale, shininess_map)
     out = np.empty((n, 4), dtype=F)
     if n == 0:
         return out
@@ -870,6 +956,7 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
     vdir = np.asarray(viewer.direction, np.float64)
     vc_mode = 0 if vc is None else vc.shape[1]
     dummy = np.zeros((1, 4), F)
+    dummy_mv = np.zeros((1, 6), F)
     has_vis = vis is not None and len(lights) > 0
     no_shadow = np.ones((1, BLOCK), F)
 
@@ -883,6 +970,9 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
             dummy if vc is None else _chunk(vc, s, e, F), vc_mode,
             dummy if td is None else _chunk(td, s, e, F), td is not None,
             dummy if ts is None else _chunk(ts, s, e, F), ts is not None,
+            dummy if te is None else _chunk(te, s, e, F), te is not None,
+            dummy_mv if not per_vertex else _mv_chunk(per_vertex, s, e, F, material),
+            bool(per_vertex),
             vis_t, has_vis, viewer.is_local, vpos, vdir, bool(clamp),
             _RUNS_PER_THREAD * nb.get_num_threads())
     return out
