@@ -7,6 +7,7 @@ error (exit status 1).
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -37,8 +38,37 @@ class InputError(ValueError):
         super().__init__(": ".join(parts))
 
 
+_HELD: list[list[str]] = []
+
+
 def warn(message: str) -> None:
-    """Send a warning to the ``vbake`` logger (stderr on the command line)."""
+    """Send a warning to the ``vbake`` logger (stderr on the command line), or, inside
+    :func:`hold_warnings`, keep it for the caller."""
+    if _HELD:
+        _HELD[-1].append(message)
+        return
     import logging
 
     logging.getLogger("vbake").warning(message)
+
+
+@contextmanager
+def hold_warnings():
+    """Keep the :func:`warn` messages of a block instead of printing them.
+
+    The readers hold back what they say about a file's material, so that a bake warns
+    only about the materials the scene does not replace.
+
+    Examples
+    --------
+    >>> with hold_warnings() as held:
+    ...     warn("about a material")
+    >>> held
+    ['about a material']
+    """
+    held: list[str] = []
+    _HELD.append(held)
+    try:
+        yield held
+    finally:
+        _HELD.pop()

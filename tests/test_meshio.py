@@ -368,7 +368,9 @@ def test_obj_mtl_defaults_tr_and_illum(tmp_path):
     assert load_mesh(p).material.diffuse == (0.5, 0.5, 0.5, 1.0)
 
 
-def test_obj_several_materials_keep_first_and_warn(tmp_path, caplog):
+def test_obj_several_materials_kept_per_face(tmp_path, caplog):
+    # issue 12: each usemtl group keeps its own material (it used to be the first one for
+    # the whole file, with a warning saying so)
     (tmp_path / "m.mtl").write_text("newmtl a\nKd 1 0 0\nnewmtl b\nKd 0 1 0\n")
     p = tmp_path / "m.obj"
     p.write_text("mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\n"
@@ -377,7 +379,10 @@ def test_obj_several_materials_keep_first_and_warn(tmp_path, caplog):
         m = load_mesh(p)
     assert m.material.name == "a"
     assert len(m.faces) == 2
-    assert any("2 materials" in r.getMessage() for r in caplog.records)
+    assert [x.name for x in m.materials] == ["a", "b"] and m.material_names == ("a", "b")
+    assert m.materials[1].diffuse == (0.0, 1.0, 0.0, 1.0)
+    assert m.face_material.tolist() == [0, 1]
+    assert not any("materials" in r.getMessage() for r in caplog.records)
 
 
 def test_obj_missing_mtl_warns_and_uses_default(tmp_path, caplog):
@@ -618,7 +623,12 @@ def test_gltf_two_nodes_concatenated_with_transforms(tmp_path, glb, caplog):
     np.testing.assert_allclose(mat.shininess, 2 / 0.25 ** 2 - 2)  # α = r² = 0.25
     np.testing.assert_array_equal(mat.diffuse_texture.pixels, [[[1, 2, 3]]])
     msgs = " ".join(r.getMessage() for r in caplog.records)
-    assert "2 materials" in msgs and "normals" in msgs
+    assert "normals" in msgs
+    # issue 12: each primitive keeps its own material (it used to be the first one, with a
+    # warning about "2 materials")
+    assert [x.name for x in m.materials] == ["red", "metal"]
+    assert m.face_material.tolist() == [0, 0, 1]
+    np.testing.assert_allclose(m.materials[1].specular, (1, 1, 1))
 
 
 def test_gltf_metallic_mapping_and_mirror_winding(tmp_path):

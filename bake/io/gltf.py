@@ -8,7 +8,7 @@ numpy; trimesh is not used because it quantises ``baseColorFactor`` to 8 bits an
 from the default scene as a :class:`Primitive` placed by its node's world matrix, in
 scene-graph order; the preview draws those, and :func:`read` (the bake's entry in
 :data:`bake.io.READERS`) concatenates them into one mesh (winding reversed under a
-mirror) with the first primitive's material:
+mirror) whose faces keep their primitive's material (``materials``, ``face_material``):
 
 glTF ``pbrMetallicRoughness`` with base colour ``b`` (``baseColorFactor``), metallic ``m``
 and roughness ``r`` (glTF defaults 1, 1, 1):
@@ -22,8 +22,14 @@ and roughness ``r`` (glTF defaults 1, 1, 1):
   hard step (``0^0 = 1``); the upper one keeps a mirror (``r = 0``) finite;
 - emission = ``emissiveFactor`` (times ``KHR_materials_emissive_strength``);
 - ``KHR_materials_unlit``: lit as a plain diffuse material (``m = 0``, no specular), with
-  a warning; other textures (metallic-roughness, normal, occlusion, emissive) are ignored
-  with a warning.
+  a warning;
+- ``emissiveTexture`` → emission texture (multiplies the emission), ``occlusionTexture``
+  (R, with its ``strength``) → occlusion texture (multiplies the ambient terms),
+  ``metallicRoughnessTexture`` (B metalness, G roughness) →
+  :class:`bake.material.MetallicRoughness`: diffuse, specular and shininess per vertex.
+  A texture that cannot be used (another ``texCoord`` than 0, no ``TEXCOORD_0``, a
+  missing or unreadable image) is left out *with its factor* (no emission; metallic 0
+  and roughness 1), with a warning; ``normalTexture`` is ignored with a warning.
 
 ``COLOR_0`` becomes :attr:`bake.io.MeshData.colors` (glTF defines it as linear, so
 ``colors_8bit`` is False whatever its storage). Node rotations are used as stored (not
@@ -77,7 +83,7 @@ import numpy as np
 
 from ..colour import srgb_to_linear, to_unorm16
 from ..errors import InputError, warn
-from ..material import Material, Texture
+from ..material import Material, MetallicRoughness, Texture
 from .mesh import read_file
 from .writer import atomic_write, world
 
@@ -440,8 +446,41 @@ class Gltf:
                                  file=self.p) from None
         return self._images[i]
 
-    def material(self, i: int) -> Material:
-        """``materials[i]`` mapped to a :class:`bake.material.Material` (module docstring)."""
+    def _texture(self, name: str, info: dict, what: str, has_uv: bool) -> Texture | None:
+        """The image of the textureInfo ``info``, or None with a warning where it cannot be
+        used (another TEXCOORD set, no TEXCOORD_0, no texture or image, an unreadable image):
+        the caller then leaves the texture's factor out."""
+        lost = "vbake leaves its factor out"
+        if "KHR_texture_transform" in info.get("extensions", {}):
+            warn(f"{self.p}: material {name!r}: KHR_texture_transform is ignored")
+        tc = info.get("texCoord", 0)
+        if tc != 0:
+            warn(f"{self.p}: material {name!r}: {what} uses TEXCOORD_{tc}, which vbake does "
+                 f"not read (only TEXCOORD_0); {lost}")
+            return None
+        if not has_uv:
+            warn(f"{self.p}: material {name!r}: {what} needs TEXCOORD_0, which the mesh does "
+                 f"not have; {lost}")
+            return None
+        texs = self.tree.get("textures", [])
+        ti = info.get("index")
+        src = texs[ti].get("source") if isinstance(ti, int) and 0 <= ti < len(texs) else None
+        if src is None:
+            warn(f"{self.p}: material {name!r}: {what}: texture {ti} has no supported image; "
+                 f"{lost}")
+            return None
+        try:
+            return self.image(src)
+        except InputError as e:
+            warn(f"{self.p}: material {name!r}: {what}: {e.message}; {lost}")
+            return None
+
+    def material(self, i: int, *, has_uv: bool = True) -> Material:
+        """``materials[i]`` mapped to a :class:`bake.material.Material` (module docstring).
+
+        ``has_uv``: whether the primitives that use it have ``TEXCOORD_0``; without, its
+        emissive, occlusion and metallic-roughness textures cannot be used (their factors
+        are left out, with a warning)."""
         mats = self.tree.get("materials", [])
         if not 0 <= i < len(mats):
             raise self._bad(f"material {i} does not exist")
@@ -487,12 +526,30 @@ class Gltf:
                      f"ignored")
             else:
                 tex = self.image(src)
-        ignored = [k for k in ("metallicRoughnessTexture",) if k in pbr]
-        ignored += [k for k in ("normalTexture", "occlusionTexture", "emissiveTexture")
-                    if k in m]
-        if ignored:
-            warn(f"{self.p}: material {name!r}: {', '.join(ignored)} ignored "
-                 f"(vertex lighting)")
+        # the emissive, occlusion and metallic-roughness textures, sampled at the vertices;
+        # one that cannot be used takes its factor with it (a factor without the texture
+        # that masks it is wrong everywhere the texture is dark)
+        emissive = occlusion = mr = None
+        strength_o = 1.0
+        if "emissiveTexture" in m:
+            emissive = self._texture(name, m["emissiveTexture"], "emissiveTexture", has_uv)
+            if emissive is None:
+                e = [0.0, 0.0, 0.0]
+        if "occlusionTexture" in m:
+            occlusion = self._texture(name, m["occlusionTexture"], "occlusionTexture", has_uv)
+            so = m["occlusionTexture"].get("strength", 1.0)
+            strength_o = min(max(float(so), 0.0), 1.0) if isinstance(so, (int, float)) \
+                and math.isfinite(so) else 1.0
+        if "metallicRoughnessTexture" in pbr and not unlit:
+            t_mr = self._texture(name, pbr["metallicRoughnessTexture"],
+                                 "metallicRoughnessTexture", has_uv)
+            if t_mr is None:  # metallicFactor and roughnessFactor left out
+                metal, rough = 0.0, 1.0
+                shininess = 1.0
+            else:
+                mr = MetallicRoughness(t_mr, tuple(rgb), metal, rough)
+        if "normalTexture" in m:
+            warn(f"{self.p}: material {name!r}: normalTexture ignored (vertex lighting)")
         try:
             return Material(
                 ambient=tuple(rgb),
@@ -503,6 +560,10 @@ class Gltf:
                 shininess=shininess,
                 diffuse_texture=tex,
                 name=name,
+                emission_texture=emissive,
+                occlusion_texture=occlusion,
+                occlusion_strength=strength_o,
+                metallic_roughness=mr,
             )
         except ValueError as err:
             raise self._bad(f"material {name!r}: {err}") from None
@@ -759,16 +820,28 @@ def read(p: Path, data: bytes) -> dict:
         out["uv"] = np.concatenate([q.get("uv", np.zeros((len(q["v"]), 2))) for q in parts])
     if any("c" in q for q in parts):
         out["colors"] = np.concatenate([q.get("c", np.ones((len(q["v"]), 4))) for q in parts])
-    mats = []
+    # one material per glTF material index, in the order the primitives first use them;
+    # each face keeps its primitive's (what the reader says about each is held back)
+    mats: list = []
     for q in parts:
         if q["mat"] not in mats:
             mats.append(q["mat"])
-    if mats[0] is not None:
-        out["material"] = g.material(mats[0])
-    if len(mats) > 1:
-        first = out.get("material")
-        warn(f"{p}: primitives use {len(mats)} materials; vbake uses one material per "
-             f"object: the first ({first.name if first else 'none'!r})")
+    if mats != [None]:
+        from ..errors import hold_warnings
+
+        materials, names, notes = [], [], []
+        for mi in mats:
+            with hold_warnings() as held:
+                has_uv = all("uv" in q for q in parts if q["mat"] == mi)
+                mat = None if mi is None else g.material(mi, has_uv=has_uv)
+            materials.append(mat)
+            names.append(None if mat is None else mat.name)
+            notes.append(held)
+        out["materials"] = materials
+        out["material_names"] = names
+        out["material_warnings"] = notes
+        out["face_material"] = np.concatenate([np.full(len(q["f"]), mats.index(q["mat"]),
+                                                       np.int64) for q in parts])
     return out
 
 

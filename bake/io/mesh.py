@@ -65,9 +65,23 @@ class MeshData:
         The colours were stored as display-referred integers (sRGB-decoded by the
         pipeline in the ``linear`` colour space).
     material : Material or None
-        The file's own material (OBJ's MTL, glTF's), or None.
+        The file's own material (OBJ's MTL, glTF's), or None: that of the first faces
+        (``materials[0]``).
     name : str
         The file's stem.
+    materials : tuple of (Material or None)
+        The file's materials in the order the faces first use them; None for faces
+        without one (no ``usemtl``, no glTF ``material``, an undefined name). Empty when
+        the file names no material.
+    material_names : tuple of (str or None)
+        The name the file gives each (OBJ ``usemtl``, glTF ``name`` else ``material<i>``);
+        the scene's ``[objects.materials]`` refers to them.
+    face_material : (m,) int64 or None
+        Index into ``materials`` of each face; None when every face uses
+        ``materials[0]`` (or there is none).
+    material_warnings : tuple of tuple of str
+        What the reader had to say about each material (held back: the bake prints
+        them only for materials the scene does not replace).
     """
 
     vertices: np.ndarray
@@ -78,9 +92,13 @@ class MeshData:
     colors_8bit: bool = False
     material: Material | None = None
     name: str = ""
+    materials: tuple = ()
+    material_names: tuple = ()
+    face_material: np.ndarray | None = None
+    material_warnings: tuple = ()
 
 
-def load_mesh(path) -> MeshData:
+def load_mesh(path, *, hold_material_warnings: bool = False) -> MeshData:
     """Read a mesh file.
 
     Parameters
@@ -88,6 +106,10 @@ def load_mesh(path) -> MeshData:
     path : str or Path
         A file with an extension of :data:`bake.io.READERS` (``.obj``, ``.ply``, ``.stl``,
         ``.off``, ``.gltf``, ``.glb``; case-insensitive).
+    hold_material_warnings : bool
+        True: what the reader says about the file's materials is only kept in
+        :attr:`MeshData.material_warnings` (the bake prints it for the materials the
+        scene does not replace); False: it is also printed.
 
     Returns
     -------
@@ -109,7 +131,12 @@ def load_mesh(path) -> MeshData:
             f"unsupported mesh format '{p.suffix or '(none)'}' "
             f"(supported: {', '.join(READERS)})", file=p)
     data = read_file(p)
-    return finish(p, READERS[ext].read(p, data))
+    mesh = finish(p, READERS[ext].read(p, data))
+    if not hold_material_warnings:
+        for notes in mesh.material_warnings:
+            for w in notes:
+                warn(w)
+    return mesh
 
 
 def read_file(p: Path) -> bytes:
@@ -251,6 +278,20 @@ def finish(p: Path, raw: dict) -> MeshData:
         a.flags.writeable = False
         return a
 
+    materials = tuple(raw.get("materials") or ())
+    names = tuple(raw.get("material_names") or (m.name if m is not None else None
+                                                 for m in materials))
+    notes = tuple(tuple(w) for w in (raw.get("material_warnings") or ((),) * len(materials)))
+    fm = raw.get("face_material")
+    if fm is not None:
+        fm = np.asarray(fm, dtype=np.int64).reshape(-1)
+        if len(fm) != len(f) or (len(fm) and (fm.min() < 0 or fm.max() >= len(materials))):
+            raise ValueError("face_material does not match the faces and materials")
+        if not len(fm) or not fm.any():
+            fm = None  # every face uses materials[0]
+    material = raw.get("material")
+    if materials and material is None:
+        material = materials[0]
     return MeshData(
         vertices=_ro(v, np.float64),
         faces=_ro(f, np.int64),
@@ -258,8 +299,12 @@ def finish(p: Path, raw: dict) -> MeshData:
         uv=_ro(uv, np.float64),
         colors=_ro(colors, np.float64),
         colors_8bit=bool(raw.get("colors_8bit", False)) and colors is not None,
-        material=raw.get("material"),
+        material=material,
         name=raw.get("name") or p.stem,
+        materials=materials,
+        material_names=names,
+        face_material=_ro(fm, np.int64),
+        material_warnings=notes,
     )
 
 

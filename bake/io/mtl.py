@@ -21,7 +21,7 @@ from ..errors import InputError, warn
 from ..material import Material
 from .mesh import parse_floats
 
-__all__ = ["obj_material"]
+__all__ = ["obj_material", "obj_materials"]
 
 
 def _find_mtl(p: Path, spec: str) -> list[Path]:
@@ -63,6 +63,55 @@ def obj_material(p: Path, mtllibs, wanted: str | None) -> Material | None:
         return None
     entry, mp = libs[wanted]
     return _mtl_to_material(entry, mp, wanted)
+
+
+def obj_materials(p: Path, mtllibs, wanted) -> tuple[list, list]:
+    """The materials ``wanted`` (several ``usemtl`` names), the libraries read once.
+
+    Parameters
+    ----------
+    p : Path
+        The OBJ file.
+    mtllibs : list of (str, int)
+        Each ``mtllib`` line's text and line number.
+    wanted : list of (str or None)
+        ``usemtl`` names in first-use order; None for faces before any ``usemtl``.
+
+    Returns
+    -------
+    materials : list of (Material or None)
+        None where the name is None or not defined.
+    warnings : list of list of str
+        What the conversion of each had to say, held back (:func:`bake.errors.hold_warnings`)
+        for the bake to print unless the scene replaces that material.
+    """
+    from ..errors import hold_warnings
+
+    libs: dict[str, tuple[dict, Path]] = {}
+    for spec, line_no in mtllibs:
+        for mp in _find_mtl(p, spec):
+            if not mp.is_file():
+                warn(f"{p}: line {line_no}: material library '{mp.name}' not found; "
+                     f"using the default material")
+                continue
+            for name, entry in _parse_mtl(mp).items():
+                libs.setdefault(name, (entry, mp))
+    mats, notes = [], []
+    for name in wanted:
+        with hold_warnings() as held:
+            if name is None:
+                m = None
+            elif name not in libs:
+                if libs or not mtllibs:
+                    warn(f"{p}: material {name!r} is not defined in its MTL; using the "
+                         f"default")
+                m = None
+            else:
+                entry, mp = libs[name]
+                m = _mtl_to_material(entry, mp, name)
+        mats.append(m)
+        notes.append(held)
+    return mats, notes
 
 
 _MAP_OPTS = {"-blendu": 1, "-blendv": 1, "-bm": 1, "-boost": 1, "-cc": 1, "-clamp": 1,

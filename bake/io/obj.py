@@ -8,8 +8,8 @@ into a PBR material that loses ``Ke``/``Ns``.
 
 Reading keeps the file's vertices in order; a position used with several ``vt``/``vn``
 is split (copies appended, :func:`bake.io.mesh.split_corners`). Vertex colours ``v x y z
-r g b`` are floats in [0, 1] (values above 1 are taken as 0-255). Faces of several
-materials: the first material is used, with a warning.
+r g b`` are floats in [0, 1] (values above 1 are taken as 0-255). Each ``usemtl`` group
+of faces keeps its own material (``materials``, ``face_material``).
 
 Writing (:func:`save`, a normals-only format in :data:`bake.io.WRITERS`): ``v``, ``vn``
 and ``f a//a b//b c//c`` lines, 1-based, vertex order kept; positions ``%.15g``,
@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import InputError, warn
 from .mesh import count_lines, info, parse_floats, split_corners
-from .mtl import obj_material
+from .mtl import obj_materials
 from .writer import atomic_write
 
 __all__ = ["read", "counts", "save"]
@@ -262,18 +262,22 @@ def read(p: Path, data: bytes) -> dict:
             out["colors_8bit"] = True
         out["colors"] = col[src]
 
-    # the material
-    used = list(dict.fromkeys(face_mtl))
-    named = [mtl_names[m] for m in used if m >= 0 and mtl_names[m] is not None]
-    if len(used) > 1:
-        shown = ", ".join(repr(mtl_names[m]) if m >= 0 else "none" for m in used[:4])
-        warn(f"{p}: faces use {len(used)} materials ({shown}); vbake uses one material per "
-             f"object: the first, {named[0]!r}" if named else
-             f"{p}: faces use {len(used)} materials")
-    if named:
-        out["material"] = obj_material(p, mtllibs, named[0])
-    elif mtllibs:
-        obj_material(p, mtllibs, None)  # still check that the MTL and its textures exist
+    # the materials: one per usemtl name, in the order the faces first use them
+    fm = np.asarray(face_mtl, dtype=np.int64)
+    used, group = np.unique(fm, return_inverse=True)
+    first = np.full(len(used), len(fm))
+    np.minimum.at(first, group, np.arange(len(fm)))
+    order = np.argsort(first, kind="stable")      # groups by first use
+    rank = np.empty(len(used), np.int64)
+    rank[order] = np.arange(len(used))
+    names = [mtl_names[int(m)] if m >= 0 else None for m in used[order]]
+    if any(nm is not None for nm in names) or mtllibs:
+        mats, notes = obj_materials(p, mtllibs, names)
+        if any(nm is not None for nm in names) or len(mats) > 1:
+            out["materials"] = mats
+            out["material_names"] = names
+            out["material_warnings"] = notes
+            out["face_material"] = rank[group.reshape(-1)]
     return out
 
 
