@@ -21,6 +21,8 @@ from .result import BakedObject, BakeResult
 
 log = logging.getLogger("vbake")
 
+_EPS = float(np.finfo(np.float64).eps)
+
 
 @dataclass(frozen=True, eq=False)
 class ObjectGeometry:
@@ -45,17 +47,63 @@ class ObjectGeometry:
 
 
 def _file_normals(normals, path) -> tuple[np.ndarray, np.ndarray]:
-    """The file's own normals, renormalised; those far from unit length are flagged."""
+    """The file's own normals made unit length; zero or non-finite ones are flagged.
+
+    No format requires unit normals (scans store area-weighted sums, MeshLab writes
+    lengths of about 6), so every finite normal is normalised. One is zero when its largest
+    component is within the rounding noise of the file's largest normal
+    (``<= 8 eps max|n|``); rows are scaled by their largest component first, so neither
+    huge nor tiny lengths overflow.
+
+    Parameters
+    ----------
+    normals : (n, 3) float
+    path : str
+        The mesh file, for messages.
+
+    Returns
+    -------
+    unit : (n, 3) float64
+        Zero where ``valid`` is False.
+    valid : (n,) bool
+
+    Examples
+    --------
+    >>> n, ok = _file_normals([[0.0, 0, 6], [0.05, 0, 0], [0, 0, 0], [np.nan, 0, 1]], "m.obj")
+    >>> n.tolist(), ok.tolist()
+    ([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]], [True, True, False, False])
+    """
     n = np.asarray(normals, dtype=np.float64)
-    length = np.linalg.norm(n, axis=1)
-    valid = np.isfinite(length) & (length > 0.5) & (length < 2.0)
+    finite = np.isfinite(n).all(axis=1)
+    big = np.where(finite, np.abs(n).max(axis=1), 0.0)
+    top = float(big.max(initial=0.0))
+    valid = finite & (big > 8.0 * _EPS * top) & (big > 0.0)
     out = np.zeros_like(n)
-    out[valid] = n[valid] / length[valid, None]
-    bad = int((~valid).sum())
-    if bad:
-        log.warning(f"{path}: {bad} of the file's normals are not unit length; "
-                    f"those vertices get ambient and emission only")
+    u = n[valid] / big[valid, None]
+    out[valid] = u / np.linalg.norm(u, axis=1)[:, None]
     return out, valid
+
+
+def _rewind(v, f, source: str):
+    """Faces rewound by :func:`normals.winding_report`, with a line saying what was done.
+
+    Returns
+    -------
+    faces : (m, 3) int64
+    report : normals.WindingReport
+    """
+    rep = nrm.winding_report(v, f)
+    if not rep.n_flipped:
+        return f, rep
+    f = np.array(f, dtype=np.int64, copy=True)
+    f[rep.flip] = f[rep.flip, ::-1]
+    what = []
+    if rep.n_against:
+        what.append(f"{rep.n_against:,} faces that wound against their neighbours")
+    if rep.n_inside_out:
+        what.append(f"{rep.n_inside_out} closed part(s) wound inside out, turned outward")
+    log.info(f"{source}: rewound {rep.n_flipped:,} faces (" + "; ".join(what) + ")")
+    return f, rep
 
 
 def object_normals(vertices, faces, *, mode: str = "auto", file_normals=None,
@@ -94,15 +142,20 @@ def object_normals(vertices, faces, *, mode: str = "auto", file_normals=None,
     weighting = weighting or nrm.DEFAULT_WEIGHTING
     v, f = nrm.check_mesh(vertices, faces)
     if fix_winding:
-        f, flipped = nrm.fix_winding(v, f)
-        if flipped:
-            log.info(f"{source}: rewound {flipped} faces that disagreed with their neighbours")
+        f = _rewind(v, f, source)[0]
     if mode == "auto":
         mode = "file" if file_normals is not None else "smooth"
     if mode == "file":
         if file_normals is None:
             raise InputError("normals = \"file\" but the mesh file has no normals", file=source)
         n, valid = _file_normals(file_normals, source)
+        bad = int(np.count_nonzero(~valid))
+        if bad:  # those vertices get vbake's own smooth normal
+            own, own_valid = nrm.vertex_normals(v, f, weighting=weighting, weld=weld)
+            n[~valid] = own[~valid]
+            log.warning(f"{source}: {bad} of the file's normals are zero or not finite; "
+                        f"those vertices get vbake's smooth normals")
+            valid = valid | own_valid
         return ObjectGeometry(v, f, n, valid, None)
     if mode == "flat":
         s = nrm.flat_normals(v, f)
@@ -275,23 +328,60 @@ def stage_normals(run: BakeRun, states: list[ObjectState]) -> None:
         t0 = time.perf_counter()
         geo = object_normals(mesh.vertices, mesh.faces, mode=obj.normals,
                              file_normals=mesh.normals, weighting=obj.weighting,
-                             crease_angle=obj.crease_angle, source=str(obj.mesh))
+                             crease_angle=obj.crease_angle, fix_winding=obj.fix_winding,
+                             source=str(obj.mesh))
         if geo.vertex_map is not None:
             log.info(f"{obj.name}: split {len(mesh.vertices)} vertices into {len(geo.vertices)} "
                      f"(creases or flat normals); the output has the vertex map")
-        n_bad = int((~geo.valid).sum())
-        if n_bad:
-            log.warning(f"{obj.mesh}: {n_bad} vertices have no normal (degenerate or cancelling "
-                        f"faces, or unused); they get ambient and emission only")
+        _report_invalid(obj.mesh, geo)
         st.geo = geo
         st.world_positions = nrm.transform_points(geo.vertices, obj.transform)
         _check_extent(st.world_positions, world=True, file=run.scene.path,
                       key=f"objects[{st.index}].transform")
         st.world_normals = nrm.transform_normals(geo.normals, obj.transform)
         st.world_faces = nrm.transform_mesh(np.zeros((0, 3)), geo.faces, obj.transform)[1]
+        if not obj.fix_winding and mode_computes_normals(obj.normals, mesh.normals) \
+                and nrm.inside_out(st.world_positions, st.world_faces) \
+                and not _lit_from_inside(run.scene.lights, st):
+            log.warning(f"{obj.mesh}: the mesh is closed and wound inside out (its faces point "
+                        f"inward), so it bakes dark outside; fix_winding = true in its "
+                        f"[[objects]] entry turns it outward")
         run.tick("normals", t0)
         run.report("normals", st.index + 1, len(states))
     nrm.release_workspace()  # the normals' kept buffers are not needed by the lighting
+
+
+def mode_computes_normals(mode: str, file_normals) -> bool:
+    """Whether vbake computes the normals from the faces (their winding decides where
+    they point), rather than taking the file's."""
+    return mode in ("smooth", "flat") or (mode == "auto" and file_normals is None)
+
+
+def _lit_from_inside(lights, st: ObjectState) -> bool:
+    """Every light is a point or spot light inside the (inside-out, closed) mesh: a room
+    seen from within, whose inward faces are meant."""
+    pos = [li.position for li in lights if getattr(li, "position", None) is not None]
+    if not lights or len(pos) < len(lights):
+        return False
+    w = nrm.winding_number(st.world_positions, st.world_faces, pos)
+    return bool(np.all(w < -0.5))
+
+
+def _report_invalid(path, geo: ObjectGeometry) -> None:
+    """Warn about vertices without a normal, saying which are used by no face."""
+    bad = ~geo.valid
+    if not bad.any():
+        return
+    used = np.zeros(len(bad), bool)
+    used[geo.faces.ravel()] = True
+    unused = int(np.count_nonzero(bad & ~used))
+    degenerate = int(np.count_nonzero(bad & used))
+    if unused:
+        log.warning(f"{path}: {unused} vertices are used by no face; they get ambient and "
+                    f"emission only")
+    if degenerate:
+        log.warning(f"{path}: {degenerate} vertices have no normal (all their faces are "
+                    f"degenerate or cancel); they get ambient and emission only")
 
 
 def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
@@ -429,16 +519,19 @@ def normals_file(mesh_path, out_path, *, weighting: str | None = None, crease_an
     if WRITERS[out_ext].float32:  # 32-bit float positions
         _check_extent(mesh.vertices, file=mesh_path)
     v, f = nrm.check_mesh(mesh.vertices, mesh.faces)
-    report = nrm.winding_report(v, f)
-    if report.n_flipped and not fix_winding:
-        log.warning(f"{mesh_path}: {report.n_flipped} faces wind against their neighbours "
-                    f"(--fix-winding rewinds them)")
+    n_rewound = 0
+    if fix_winding:  # the full winding check only on request: it costs many normals passes
+        f, report = _rewind(v, f, str(mesh_path))
+        n_rewound = report.n_flipped
+    elif nrm.inside_out(v, f):
+        log.warning(f"{mesh_path}: the mesh is closed and wound inside out (its faces point "
+                    f"inward), so its normals point inward; --fix-winding turns it outward")
     geo = object_normals(v, f, mode="smooth", weighting=weighting, crease_angle=crease_angle,
-                         weld=weld, fix_winding=fix_winding, source=str(mesh_path))
+                         weld=weld, source=str(mesh_path))
     nrm.release_workspace()  # the kept sum buffers are not needed to write the file
     n_welded = 0
     if weld:
         n_welded = int(nrm.weld_groups(v)[1]) if len(v) > 1 else 0
     write_normals_mesh(out_path, geo.vertices, geo.faces, geo.normals)
     return NormalsJob(len(v), len(geo.vertices), len(f), int((~geo.valid).sum()),
-                      report.n_flipped, n_welded, geo.vertex_map is not None)
+                      n_rewound, n_welded, geo.vertex_map is not None)

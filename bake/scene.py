@@ -52,7 +52,7 @@ _ALL_LIGHT_KEYS = tuple(dict.fromkeys(k for ks in _LIGHT_KEYS.values() for k in 
 _MATERIAL_KEYS = ("ambient", "diffuse", "specular", "emission", "shininess",
                   "diffuse_texture", "specular_texture")
 _OBJECT_KEYS = ("mesh", "name", "material", "transform", "normals", "weighting",
-                "crease_angle", "vertex_colors")
+                "crease_angle", "vertex_colors", "fix_winding")
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,6 +78,9 @@ class SceneObject:
         Degrees in [0, 180]; 180: no creases.
     vertex_colors : bool
         Whether the mesh's own vertex colours multiply ambient and diffuse.
+    fix_winding : bool
+        Rewind faces that disagree with their neighbours, and turn closed patches
+        outward, before computing normals.
     """
 
     name: str
@@ -88,6 +91,7 @@ class SceneObject:
     weighting: str | None = None
     crease_angle: float = 180.0
     vertex_colors: bool = True
+    fix_winding: bool = False
 
     def __eq__(self, other):
         if not isinstance(other, SceneObject):
@@ -97,7 +101,8 @@ class SceneObject:
                 and np.array_equal(self.transform, other.transform)
                 and self.normals == other.normals and self.weighting == other.weighting
                 and self.crease_angle == other.crease_angle
-                and self.vertex_colors == other.vertex_colors)
+                and self.vertex_colors == other.vertex_colors
+                and self.fix_winding == other.fix_winding)
 
     __hash__ = None
 
@@ -452,6 +457,8 @@ def _object(r: _Reader, value, key: str, materials: dict) -> dict:
                                        maximum=180.0)
     if "vertex_colors" in t:
         out["vertex_colors"] = r.boolean(t["vertex_colors"], k("vertex_colors"))
+    if "fix_winding" in t:
+        out["fix_winding"] = r.boolean(t["fix_winding"], k("fix_winding"))
     return out
 
 

@@ -11,12 +11,12 @@ Examples
 from .vertex import (DEFAULT_WEIGHTING, NormalsInfo, check_mesh, face_normals, release_workspace,
                      vertex_normals, weld_groups)
 from .crease import SplitMesh, flat_normals, split_creases
-from .winding import WindingReport, fix_winding, winding_report
+from .winding import WindingReport, fix_winding, inside_out, winding_number, winding_report
 from .transform import is_singular, normal_matrix, transform_mesh, transform_normals, transform_points
 
 __all__ = [
     "DEFAULT_WEIGHTING", "NormalsInfo", "check_mesh", "face_normals", "release_workspace", "vertex_normals",
     "weld_groups", "is_singular", "normal_matrix", "transform_mesh", "transform_normals",
     "transform_points", "SplitMesh", "flat_normals", "split_creases", "WindingReport",
-    "fix_winding", "winding_report",
+    "fix_winding", "inside_out", "winding_number", "winding_report",
 ]

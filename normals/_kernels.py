@@ -377,3 +377,37 @@ def extent(vertices):
     if hi0 < lo0:
         return 0.0
     return max(hi0 - lo0, max(hi1 - lo1, hi2 - lo2))
+
+
+@nb.njit(cache=True)
+def closed_surface_sums(vertices, faces, cx, cy, cz):
+    """One pass over the faces, corners taken about (cx, cy, cz).
+
+    Returns ``(vol, vol_abs, ax, ay, az, area_abs)``: the sum of the triple products
+    ``a · (b × c)`` (six times the signed volume) and of their magnitudes, the vector area
+    sum of ``(b - a) × (c - a)`` and the sum of its magnitudes.
+    """
+    vol = 0.0
+    vol_abs = 0.0
+    sx = 0.0
+    sy = 0.0
+    sz = 0.0
+    area_abs = 0.0
+    for t in range(faces.shape[0]):
+        i, j, k = faces[t, 0], faces[t, 1], faces[t, 2]
+        ax = vertices[i, 0] - cx; ay = vertices[i, 1] - cy; az = vertices[i, 2] - cz  # noqa: E702
+        bx = vertices[j, 0] - cx; by = vertices[j, 1] - cy; bz = vertices[j, 2] - cz  # noqa: E702
+        qx = vertices[k, 0] - cx; qy = vertices[k, 1] - cy; qz = vertices[k, 2] - cz  # noqa: E702
+        d = ax * (by * qz - bz * qy) + ay * (bz * qx - bx * qz) + az * (bx * qy - by * qx)
+        vol += d
+        vol_abs += abs(d)
+        ux = bx - ax; uy = by - ay; uz = bz - az  # noqa: E702
+        wx = qx - ax; wy = qy - ay; wz = qz - az  # noqa: E702
+        nx = uy * wz - uz * wy
+        ny = uz * wx - ux * wz
+        nz = ux * wy - uy * wx
+        sx += nx
+        sy += ny
+        sz += nz
+        area_abs += math.sqrt(nx * nx + ny * ny + nz * nz)
+    return vol, vol_abs, sx, sy, sz, area_abs

@@ -1,12 +1,16 @@
 """Faces whose winding disagrees with their neighbours: find them, and repair them."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from . import _kernels as K
 from .topology import edge_pairs
 from .vertex import check_mesh, kernel_scale, weld_groups
+
+EPS = float(np.finfo(np.float64).eps)
 
 
 @dataclass(frozen=True)
@@ -29,8 +33,8 @@ class WindingReport:
         Faces that wind against their neighbours: in each patch, the faces on the side
         fewer faces take (on a tie, the side the patch's first face is not on).
     n_inside_out : int
-        Closed patches whose faces (those that agree with each other) wind inward,
-        enclosing a negative volume: the whole patch is turned outward.
+        Closed patches most of whose faces wind inward, enclosing a negative volume:
+        the patch is turned outward.
     """
 
     flip: np.ndarray
@@ -125,7 +129,9 @@ def winding_report(vertices, faces) -> WindingReport:
     flip &= ~bad_patch[patch]
     good = ~bad_patch
     n_against = int(np.sum(np.where(majority, n_all - n_side, n_side)[good]))
-    n_inside_out = int(np.count_nonzero(closed & good & (keep_true != majority)))
+    # inside out: most faces of a closed patch wind inward (not a tie)
+    n_inside_out = int(np.count_nonzero(closed & good & (2 * n_side != n_all)
+                                        & (keep_true != majority)))
     return WindingReport(flip, int(flip.sum()), n_patches, int(bad_patch.sum()), n_against,
                          n_inside_out)
 
@@ -154,3 +160,84 @@ def fix_winding(vertices, faces):
     out = np.array(faces, dtype=np.int64, copy=True).reshape(-1, 3)
     out[rep.flip] = out[rep.flip, ::-1]
     return out, rep.n_flipped
+
+
+def inside_out(vertices, faces) -> bool:
+    """Whether a mesh is closed, wound consistently, and wound inward (negative volume).
+
+    Such a mesh's faces, and so its smooth normals, point into it: seen from outside, it
+    bakes dark. Two O(m) tests come first, so that an ordinary mesh costs a few array
+    passes: the signed volume about the centroid must be negative beyond rounding, and the
+    vector area (zero for any closed surface) small. Only a mesh that passes both gets the
+    full :func:`winding_report`, which must find every patch closed, no face against its
+    neighbours and a patch inside out.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+
+    Returns
+    -------
+    bool
+
+    Examples
+    --------
+    >>> import trimesh
+    >>> box = trimesh.creation.box()
+    >>> inside_out(box.vertices, box.faces), inside_out(box.vertices, box.faces[:, ::-1])
+    (False, True)
+    >>> inside_out(box.vertices, box.faces[1:, ::-1])   # open: not a closed surface
+    False
+    """
+    v, f = check_mesh(vertices, faces)
+    if len(f) < 4:
+        return False
+    v = kernel_scale(v)[0]
+    c = v.mean(axis=0)
+    vol, vol_abs, ax, ay, az, area_abs = K.closed_surface_sums(v, f, c[0], c[1], c[2])
+    # negative beyond the rounding noise of the sum; a closed surface's vector area
+    # vanishes (a loose filter: the report below decides)
+    if not vol < -8.0 * EPS * len(f) * vol_abs:
+        return False
+    if not math.sqrt(ax * ax + ay * ay + az * az) <= 1e-3 * area_abs:
+        return False
+    rep = winding_report(v, f)
+    return rep.n_inside_out > 0 and rep.n_against == 0
+
+
+def winding_number(vertices, faces, points) -> np.ndarray:
+    """The generalised winding number of a triangle mesh at points (Jacobson et al. 2013).
+
+    The sum of the faces' signed solid angles over 4π: 1 inside a closed mesh wound
+    outward, -1 inside one wound inward, 0 outside; fractional near holes.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+    points : (k, 3) float
+
+    Returns
+    -------
+    (k,) float64
+
+    Examples
+    --------
+    >>> import trimesh
+    >>> box = trimesh.creation.box()
+    >>> w = winding_number(box.vertices, box.faces, [[0.1, 0, 0], [3.0, 0, 0]])
+    >>> (np.round(w, 6) + 0.0).tolist()
+    [1.0, 0.0]
+    """
+    v, f = check_mesh(vertices, faces)
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros(len(p))
+    for i, q in enumerate(p):
+        a, b, c = v[f[:, 0]] - q, v[f[:, 1]] - q, v[f[:, 2]] - q
+        la, lb, lc = (np.linalg.norm(x, axis=1) for x in (a, b, c))
+        num = np.einsum("ij,ij->i", a, np.cross(b, c))
+        den = (la * lb * lc + np.einsum("ij,ij->i", a, b) * lc
+               + np.einsum("ij,ij->i", b, c) * la + np.einsum("ij,ij->i", c, a) * lb)
+        out[i] = 2.0 * np.arctan2(num, den).sum() / (4.0 * np.pi)
+    return out

@@ -80,9 +80,31 @@ def test_normals_reports_flipped_faces(tmp_path):
     f[::2] = f[::2, ::-1]
     src = tmp_path / "half.ply"
     trimesh.Trimesh(m.vertices, f, process=False).export(src)
+    # the full winding check runs with --fix-winding (it costs many normals passes)
+    r = vbake("normals", src, "-o", tmp_path / "o.ply", "--fix-winding")
+    assert r.returncode == 0, r.stderr
+    assert f"rewound {len(f) // 2} faces ({len(f) // 2} faces that wound against their " \
+           f"neighbours)" in r.stderr, r.stderr
+    out = trimesh.load(tmp_path / "o.ply", process=False)
+    assert np.array_equal(out.faces[1::2], m.faces[1::2]) and np.array_equal(out.faces, m.faces)
+
+
+def test_normals_inside_out_mesh_is_reported_as_such(tmp_path):
+    """A closed mesh wound inward is not 'faces against their neighbours': it is inside
+    out. Without --fix-winding the cheap check says so; with it, the mesh is turned."""
+    m = trimesh.creation.icosphere(subdivisions=2)
+    src = tmp_path / "inv.ply"
+    trimesh.Trimesh(m.vertices, m.faces[:, ::-1], process=False).export(src)
     r = vbake("normals", src, "-o", tmp_path / "o.ply")
-    assert r.returncode == 0 and "faces wind against their neighbours" in r.stderr
-    assert f"{len(f) // 2} faces" in r.stderr
+    assert r.returncode == 0 and "wound inside out" in r.stderr, r.stderr
+    assert "against their neighbours" not in r.stderr
+    n = np.asarray(trimesh.load(tmp_path / "o.ply", process=False).vertex_normals)
+    assert np.all(np.einsum("ij,ij->i", n, m.vertices) < 0)  # inward, as the faces say
+    r = vbake("normals", src, "-o", tmp_path / "fixed.ply", "--fix-winding")
+    assert r.returncode == 0 and f"rewound {len(m.faces)} faces (1 closed part(s) wound " \
+        "inside out, turned outward)" in r.stderr, r.stderr
+    out = trimesh.load(tmp_path / "fixed.ply", process=False)
+    assert np.array_equal(out.faces, m.faces)
 
 
 @pytest.mark.parametrize("case", ["missing", "directory", "bad_ext", "crease"])

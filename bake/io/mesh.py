@@ -243,7 +243,7 @@ def finish(p: Path, raw: dict) -> MeshData:
         raise InputError(f"face {j} (counting from 0) references vertex {int(f[j].max())}, "
                          f"but there are only {len(v)} vertices", file=p)
 
-    def _attr(name, width):
+    def _attr(name, width, per_vertex_check=False):
         a = raw.get(name)
         if a is None:
             return None
@@ -251,13 +251,14 @@ def finish(p: Path, raw: dict) -> MeshData:
         if len(a) != len(v):
             warn(f"{p}: ignoring the file's {name}: {len(a)} for {len(v)} vertices")
             return None
-        if not np.all(np.isfinite(a)):
+        # normals are judged per vertex by the bake (a non-finite one gets vbake's own)
+        if not per_vertex_check and not np.all(np.isfinite(a)):
             k = int((~np.isfinite(a)).any(axis=1).sum())
             warn(f"{p}: ignoring the file's {name}: {k} hold NaN or infinity")
             return None
         return a
 
-    normals = _attr("normals", 3)
+    normals = _attr("normals", 3, per_vertex_check=True)
     uv = _attr("uv", 2)
     colors = raw.get("colors")
     if colors is not None:
