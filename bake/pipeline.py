@@ -1,6 +1,6 @@
 """The bake, stage by stage: files → scene → world-space arrays → normals → lighting → colours.
 
-:func:`bake` runs :data:`STAGES` (load, normals, shadows, shading) in order over one
+:func:`bake` runs :data:`STAGES` (load, normals, materials, shadows, shading) in order over one
 :class:`ObjectState` per scene object; a new stage (occlusion, refinement) is one function
 of ``(run, states)`` added to that tuple. :func:`normals_file` is ``vbake normals``.
 """
@@ -15,7 +15,7 @@ import numpy as np
 import normals as nrm
 
 from .errors import InputError
-from .material import DEFAULT_MATERIAL, Material
+from .groups import resolve as resolve_groups
 from .memory import check_memory
 from .result import BakedObject, BakeResult
 
@@ -187,14 +187,6 @@ def _vertex_colours(mesh, colorspace: str):
     return c
 
 
-def _material_for(obj, mesh) -> Material:
-    if obj.material is not None:
-        return obj.material
-    if getattr(mesh, "material", None) is not None:
-        return mesh.material
-    return DEFAULT_MATERIAL
-
-
 #: Largest coordinate magnitude the output files hold (their positions are 32-bit floats).
 MAX_COORDINATE = float(np.finfo(np.float32).max)
 #: Smallest extent of a mesh that 32-bit float positions keep the shape of (2**-100, about
@@ -217,23 +209,6 @@ def _check_extent(points, *, world: bool = False, file, key=None) -> None:
         raise InputError(f"the mesh is only {extent:.3g} across{' in world space' if world else ''}"
                          f": too small for the output files' 32-bit floats (at least "
                          f"{MIN_EXTENT:.2g})", file=file, key=key)
-
-
-def _check_uv(scene, i: int, obj, mesh) -> None:
-    """A textured material needs UVs: refuse before any heavy work (InputError)."""
-    material = _material_for(obj, mesh)
-    if mesh.uv is not None:
-        return
-    for attr in ("diffuse_texture", "specular_texture"):
-        if getattr(material, attr) is None:
-            continue
-        what = attr.replace("_", " ")
-        if obj.material is not None:
-            raise InputError(f"material '{material.name}' has a {what} but the mesh "
-                             f"{obj.mesh.name} has no UVs (texture coordinates)",
-                             file=scene.path, key=f"objects[{i}].material")
-        raise InputError(f"its material '{material.name}' has a {what} but the mesh has no "
-                         f"UVs (texture coordinates)", file=obj.mesh)
 
 
 def _check_colours(colors, scene, k: int, precision: str) -> None:
@@ -267,6 +242,11 @@ class ObjectState:
     visibility : (n, L) float32 or None
         Shadow visibility per vertex and light (stage ``shadows``); None without a
         shadowed light.
+    groups : bake.groups.MaterialGroups or None
+        The material of every face (stage ``load``).
+    vertex_group : (n,) int64 or None
+        The material group of every vertex once vertices are split along the boundaries
+        between materials (stage ``materials``); None with one material.
     baked : BakedObject or None
         What the bake returns for it (stage ``shading``).
     """
@@ -279,6 +259,8 @@ class ObjectState:
     world_normals: np.ndarray | None = None
     world_faces: np.ndarray | None = None
     visibility: np.ndarray | None = None
+    groups: object = None
+    vertex_group: np.ndarray | None = None
     baked: BakedObject | None = None
 
 
@@ -313,10 +295,10 @@ def stage_load(run: BakeRun, states: list[ObjectState]) -> None:
     check_memory(scene, [header_counts[o.mesh] for o in scene.objects])
     for st in states:
         t0 = time.perf_counter()
-        st.mesh = load_mesh(st.obj.mesh)
+        st.mesh = load_mesh(st.obj.mesh, hold_material_warnings=True)
         run.tick("load", t0)
         _check_extent(st.mesh.vertices, file=st.obj.mesh)
-        _check_uv(scene, st.index, st.obj, st.mesh)
+        st.groups = resolve_groups(scene.path, st.index, st.obj, st.mesh)
     # the exact counts (polygons triangulated), before the heavy stages
     check_memory(scene, [(len(st.mesh.vertices), len(st.mesh.faces)) for st in states])
 
@@ -384,6 +366,32 @@ def _report_invalid(path, geo: ObjectGeometry) -> None:
                     f"degenerate or cancel); they get ambient and emission only")
 
 
+def stage_materials(run: BakeRun, states: list[ObjectState]) -> None:
+    """Split the vertices shared by faces of different materials (one copy per material,
+    appended; the normals, computed before, are copied with them) and extend the vertex
+    map; nothing changes for an object with one material."""
+    from .groups import split_vertices
+
+    for st in states:
+        if st.groups is None or st.groups.face_group is None:
+            continue
+        t0 = time.perf_counter()
+        geo = st.geo
+        faces, src, st.vertex_group = split_vertices(geo.faces, len(geo.vertices),
+                                                     st.groups.face_group)
+        if len(src) > len(geo.vertices):
+            vmap = src if geo.vertex_map is None else geo.vertex_map[src]
+            log.info(f"{st.obj.name}: split {len(geo.vertices)} vertices into {len(src)} "
+                     f"along the boundaries between its materials; the output has the "
+                     f"vertex map")
+            st.geo = ObjectGeometry(geo.vertices[src], faces, geo.normals[src],
+                                    geo.valid[src], vmap)
+            st.world_positions = st.world_positions[src]
+            st.world_normals = st.world_normals[src]
+            st.world_faces = nrm.transform_mesh(np.zeros((0, 3)), faces, st.obj.transform)[1]
+        run.tick("normals", t0)
+
+
 def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
     """Visibility of every shadowed light at every vertex (no rays without one)."""
     lights = tuple(run.scene.lights)
@@ -405,32 +413,40 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
 def stage_shading(run: BakeRun, states: list[ObjectState]) -> None:
     """The lighting equation at every vertex: material, textures and vertex colours sampled
     at the (possibly split) vertices, visibility applied; every colour finite."""
-    from .shading import shade
-    from .textures import sample_texture
+    from .groups import shading_inputs
+    from .shading import PRECISIONS, shade
 
     scene = run.scene
     t0 = time.perf_counter()
     decode = scene.colorspace == "linear"
     for st in states:
         obj, mesh, geo = st.obj, st.mesh, st.geo
-        material = _material_for(obj, mesh)
         vmap = geo.vertex_map
         uv = _take(mesh.uv, vmap)
         vc = None
         if obj.vertex_colors and mesh.colors is not None:
             vc = _take(_vertex_colours(mesh, scene.colorspace), vmap)
-        sampled = {}
-        for attr in ("diffuse_texture", "specular_texture"):
-            tex = getattr(material, attr)
-            if tex is not None:
-                sampled[attr] = sample_texture(tex, uv, decode_srgb=decode and tex.is_8bit)
-        with np.errstate(over="ignore", invalid="ignore"):  # judged just below
-            colors = shade(st.world_positions, st.world_normals, material, scene.lights,
-                           ambient=scene.ambient, viewer=scene.viewer,
-                           specular_model=scene.specular_model, clamp=scene.clamp,
-                           vertex_colors=vc, diffuse_tex=sampled.get("diffuse_texture"),
-                           specular_tex=sampled.get("specular_texture"),
-                           visibility=st.visibility, precision=run.precision)
+
+        def lit(material, idx):
+            """Shade the vertices ``idx`` (None: all) with ``material``."""
+            pick = (lambda a: a) if idx is None else (lambda a: None if a is None else a[idx])
+            mat, kw = shading_inputs(material, pick(uv), decode_srgb=decode)
+            with np.errstate(over="ignore", invalid="ignore"):  # judged just below
+                return shade(pick(st.world_positions), pick(st.world_normals), mat,
+                             scene.lights, ambient=scene.ambient, viewer=scene.viewer,
+                             specular_model=scene.specular_model, clamp=scene.clamp,
+                             vertex_colors=pick(vc), visibility=pick(st.visibility),
+                             precision=run.precision, **kw)
+
+        materials = st.groups.materials
+        if st.vertex_group is None:
+            colors = lit(materials[0], None)
+        else:  # one shade call per material, over its vertices
+            colors = np.empty((len(geo.vertices), 4), PRECISIONS[run.precision])
+            for g, material in enumerate(materials):
+                idx = np.flatnonzero(st.vertex_group == g)
+                if len(idx):
+                    colors[idx] = lit(material, idx)
         _check_colours(colors, scene, st.index, run.precision)
         st.baked = BakedObject(
             name=obj.name, positions=geo.vertices, normals=geo.normals, faces=geo.faces,
@@ -441,7 +457,7 @@ def stage_shading(run: BakeRun, states: list[ObjectState]) -> None:
 
 
 #: The bake's stages in order; each takes (run, states) and fills in the states' fields.
-STAGES = (stage_load, stage_normals, stage_shadows, stage_shading)
+STAGES = (stage_load, stage_normals, stage_materials, stage_shadows, stage_shading)
 
 
 def bake(scene, *, precision: str = "float32", progress=None) -> BakeResult:

@@ -51,7 +51,7 @@ _LIGHT_KEYS = {name: _LIGHT_COMMON + cls.scene_keys for name, cls in _LIGHT_CLAS
 _ALL_LIGHT_KEYS = tuple(dict.fromkeys(k for ks in _LIGHT_KEYS.values() for k in ks))
 _MATERIAL_KEYS = ("ambient", "diffuse", "specular", "emission", "shininess",
                   "diffuse_texture", "specular_texture")
-_OBJECT_KEYS = ("mesh", "name", "material", "transform", "normals", "weighting",
+_OBJECT_KEYS = ("mesh", "name", "material", "materials", "transform", "normals", "weighting",
                 "crease_angle", "vertex_colors", "fix_winding")
 
 
@@ -67,6 +67,10 @@ class SceneObject:
         Absolute path of the mesh file (resolved relative to the scene file).
     material : Material or None
         None: the mesh file's own material, else the default.
+    materials : dict[str, Material]
+        ``[objects.materials]``: the mesh file's material names mapped to scene
+        materials; these faces take them, even over ``material`` (checked against the
+        file's names when the bake reads the mesh).
     transform : (4, 4) float64, read-only
         Model matrix (object to world), affine and invertible.
     normals : str
@@ -86,6 +90,7 @@ class SceneObject:
     name: str
     mesh: Path
     material: Material | None = None
+    materials: dict = field(default_factory=dict)
     transform: np.ndarray = field(default_factory=lambda: _readonly(np.eye(4)))
     normals: str = "auto"
     weighting: str | None = None
@@ -98,6 +103,7 @@ class SceneObject:
             return NotImplemented
         return (self.name == other.name and self.mesh == other.mesh
                 and self.material == other.material
+                and self.materials == other.materials
                 and np.array_equal(self.transform, other.transform)
                 and self.normals == other.normals and self.weighting == other.weighting
                 and self.crease_angle == other.crease_angle
@@ -437,15 +443,27 @@ def _object(r: _Reader, value, key: str, materials: dict) -> dict:
     out = {"mesh": mesh, "name": None}
     if "name" in t:
         out["name"] = r.name(t["name"], k("name"))
-    if "material" in t:
-        mname = r.string(t["material"], k("material"))
+    def scene_material(value, key):
+        mname = r.string(value, key)
         if mname not in materials:
             close = difflib.get_close_matches(mname, list(materials), n=1, cutoff=0.6)
             hint = f" (did you mean '{close[0]}'?)" if close else \
                 (f" (defined: {', '.join(materials)})" if materials else
                  " (there is no [materials] table)")
-            raise r.err(k("material"), f"no material named '{mname}'{hint}")
-        out["material"] = materials[mname]
+            raise r.err(key, f"no material named '{mname}'{hint}")
+        return materials[mname]
+
+    if "material" in t:
+        out["material"] = scene_material(t["material"], k("material"))
+    if "materials" in t:
+        mt = t["materials"]
+        if not isinstance(mt, dict):
+            raise r.err(k("materials"), f"must be a table mapping the mesh file's material "
+                                        f"names to scene materials, not {_kind(mt)}")
+        for d in getattr(mt, "dups", []):
+            raise r.err(f"{k('materials')}.{d}", "duplicate key")
+        out["materials"] = {fname: scene_material(v, f"{k('materials')}.{fname}")
+                            for fname, v in mt.items()}
     if "transform" in t:
         out["transform"] = _transform(r, t["transform"], k("transform"))
     if "normals" in t:
