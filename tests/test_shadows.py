@@ -840,3 +840,56 @@ def test_share_out_runs_each_item_once_reports_in_order_and_raises():
 
     with pytest.raises(RuntimeError, match="item 7"):
         share_out(bad, list(range(40)), 3, lambda rs: None)
+
+
+_ISA_SCRIPT = r"""
+import hashlib, sys
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+from test_shadows import Frame, build, facing, rect
+from bake.lights import DirectionalLight, PointLight
+from bake.rays import visibility
+plane = rect(-1, 1, -1, 1, 0.0, 101, 101)
+sheet = rect(-0.5, 0.5, -0.5, 0.5, 2e-4, 51, 51, up=False)
+world, P, N, sc = build(Frame(1, 0), [plane, sheet])
+npl, X = len(plane[0]), plane[0]
+h, leaks = hashlib.sha256(), 0
+for li in [PointLight(position=(0.2, 0.1, 0.5), shadows=True),
+           DirectionalLight(direction=(0.0, 0.0, -1.0), shadows=True),
+           PointLight(position=(0.3, 0.2, 2.0), radius=0.2, samples=16, shadows=True)]:
+    d, tmax = li.ray_to(X)
+    hit = X + d * (2e-4 / d[:, 2])[:, None]
+    inside = facing(P, N, li)[:npl] & (np.max(np.abs(hit[:, :2]), axis=1) < 0.5 * (1 - 1e-3))
+    for tr in ("single", "packet4", "packet8", "packet16"):
+        v = visibility(sc, P, N, li, trace=tr)
+        if getattr(li, "radius", 0.0) == 0.0:
+            leaks += int(np.count_nonzero(v[:npl][inside] > 0))
+        h.update(v.tobytes())
+print("LEAKS", leaks, "HASH", h.hexdigest())
+"""
+
+
+@pytest.mark.parametrize("isa", ["avx2", "sse4.2"])
+def test_same_shadows_with_the_kernels_of_an_avx2_or_sse_cpu(isa):
+    """Embree picks its traversal kernels by the CPU (AVX-512 here, AVX2 on an AMD EPYC):
+    vbake's visibility must not depend on which. Traced with Embree limited to AVX2 and to
+    SSE4.2 (``VBAKE_EMBREE_CONFIG=max_isa=...``), the shadow-terminator sheet leaks no
+    light and every visibility value is the same bytes as with the machine's own kernels."""
+    import os
+    from pathlib import Path
+
+    here = str(Path(__file__).resolve().parent)
+
+    def run(config):
+        env = dict(os.environ, NUMBA_NUM_THREADS="1")
+        env.pop("VBAKE_EMBREE_CONFIG", None)
+        if config:
+            env["VBAKE_EMBREE_CONFIG"] = config
+        out = subprocess.run([sys.executable, "-c", _ISA_SCRIPT, here], capture_output=True,
+                             text=True, env=env, check=True).stdout
+        return out.split("LEAKS", 1)[1].split()
+
+    native = run(None)
+    limited = run(f"max_isa={isa}")
+    assert native[0] == limited[0] == "0"
+    assert limited[2] == native[2]

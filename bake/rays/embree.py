@@ -36,6 +36,9 @@ TRACE_MODES = {"single": 1, "packet4": 4, "packet8": 8, "packet16": 16}
 BACKEND_ENV = "VBAKE_SHADOW_BACKEND"      # "embree4" | "embreex" | "auto" (default)
 TRACE_ENV = "VBAKE_SHADOW_TRACE"          # a TRACE_MODES key (default: DEFAULT_TRACE)
 COHERENT_ENV = "VBAKE_SHADOW_COHERENT"    # "auto" (default) | "1" | "0": Embree's COHERENT query flag
+#: Embree's own device configuration (``rtcNewDevice``), e.g. ``max_isa=avx2`` to trace
+#: with the kernels an AVX2-only CPU uses; for tests and diagnosis (default: none).
+DEVICE_CONFIG_ENV = "VBAKE_EMBREE_CONFIG"
 DEFAULT_TRACE = None                      # None: by the CPU (see auto_trace)
 _AUTO_TRACE = None
 _QARGS: dict = {}
@@ -208,7 +211,8 @@ class Embree4:
         self.path = path
         self.fn_occ1 = ctypes.cast(lib.rtcOccluded1, vp).value
         self.fn_occw = {w: ctypes.cast(getattr(lib, f"rtcOccluded{w}"), vp).value for w in (4, 8, 16)}
-        self.device = lib.rtcNewDevice(None)
+        config = os.environ.get(DEVICE_CONFIG_ENV) or None
+        self.device = lib.rtcNewDevice(config.encode("ascii") if config else None)
         if not self.device:
             raise OSError(f"rtcNewDevice failed ({path})")
 
