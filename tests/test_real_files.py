@@ -347,3 +347,101 @@ def test_ply_tristrips_are_read(tmp_path, fmt):
     v = m.vertices
     nz = np.cross(v[m.faces[:, 1]] - v[m.faces[:, 0]], v[m.faces[:, 2]] - v[m.faces[:, 0]])
     assert np.all(np.sign(nz[:, 2]) == np.sign(nz[0, 2]))  # one winding throughout
+
+
+# ----------------------------------------------------------------------------- polygons
+
+# an L-shaped hexagon whose first corner cannot see the whole polygon (a fan from it
+# flips a triangle), and an arrow-shaped quad with its reflex corner at 3
+L_HEX = np.array([(2, 0, 0), (2, 1, 0), (1, 1, 0), (1, 2, 0), (0, 2, 0), (0, 0, 0)], float)
+ARROW = np.array([(0, 0, 0), (2, 1, 0), (0, 2, 0), (0.5, 1, 0)], float)
+
+
+def _check_triangulation(v, faces, area, normal):
+    e1 = v[faces[:, 1]] - v[faces[:, 0]]
+    e2 = v[faces[:, 2]] - v[faces[:, 0]]
+    cr = np.cross(e1, e2)
+    assert np.all(cr @ np.asarray(normal, float) > 0), cr  # no flipped triangle
+    np.testing.assert_allclose(np.linalg.norm(cr, axis=1).sum() / 2, area, rtol=1e-12)
+
+
+def _rotate(v):
+    """Out of the xy plane, so that the projection onto the polygon's plane is needed."""
+    a, b = 0.7, -0.4
+    rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    ry = np.array([[np.cos(b), 0, np.sin(b)], [0, 1, 0], [-np.sin(b), 0, np.cos(b)]])
+    r = ry @ rx
+    return (v @ r.T + [3.0, -2.0, 5.0]).tolist(), r @ [0.0, 0.0, 1.0]
+
+
+@pytest.mark.parametrize("fmt", [".obj", ".off", ".ply"])
+@pytest.mark.parametrize("shape,area", [("L", 3.0), ("arrow", 1.5)])
+def test_concave_polygons_are_ear_clipped(tmp_path, fmt, shape, area):
+    poly, normal = _rotate(L_HEX if shape == "L" else ARROW)
+    arr = np.array(poly)
+    k = len(poly)
+    p = tmp_path / f"poly{fmt}"
+    if fmt == ".obj":
+        p.write_text("".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in poly) +
+                     "f " + " ".join(str(i + 1) for i in range(k)) + "\n")
+    elif fmt == ".off":
+        p.write_text(f"OFF\n{k} 1 0\n" + "".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in poly) +
+                     f"{k} " + " ".join(map(str, range(k))) + "\n")
+    else:
+        p.write_text("ply\nformat ascii 1.0\n"
+                     f"element vertex {k}\nproperty double x\nproperty double y\n"
+                     "property double z\nelement face 1\n"
+                     "property list uchar int vertex_indices\nend_header\n" +
+                     "".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in poly) +
+                     f"{k} " + " ".join(map(str, range(k))) + "\n")
+    m = load_mesh(p)
+    assert m.faces.shape == (k - 2, 3)
+    np.testing.assert_array_equal(m.vertices, arr)
+    _check_triangulation(m.vertices, m.faces, area, normal)
+    # baked under a light along the polygon's normal: every vertex gets the full diffuse
+    # 0.8 (a flipped triangle would tilt or cancel the smooth normals)
+    s = tmp_path / "scene.toml"
+    d = [float(-x) for x in normal]
+    s.write_text(f"ambient = [0.0, 0.0, 0.0]\n[[lights]]\ntype = \"directional\"\n"
+                 f"direction = {d}\n[[objects]]\nmesh = \"{p.name}\"\n")
+    col = bake.bake(bake.load_scene(s)).objects[0].colors
+    np.testing.assert_allclose(col[:, :3], 0.8, atol=1e-5)
+
+
+def test_convex_polygons_keep_their_fans_and_bad_ones_stay_finite():
+    from bake.io.polygons import triangulate
+
+    hexagon = np.column_stack([np.cos(np.arange(6) / 6 * 2 * np.pi),
+                               np.sin(np.arange(6) / 6 * 2 * np.pi), np.zeros(6)])
+    t = triangulate(hexagon, np.array([0, 6]), np.arange(6))
+    np.testing.assert_array_equal(t, [[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5]])
+    bowtie = np.array([[0.0, 0, 0], [1, 1, 0], [1, 0, 0], [0, 1, 0]])   # self-intersecting
+    line = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0], [4, 0, 0]])  # degenerate
+    star = np.array([[0.0, 0, 0], [2, 2, 0], [0, 2, 0], [2, 0, 0], [1, 3, 0]])  # crossing
+    for v in (bowtie, line, star, np.full((5, 3), np.nan)):
+        t = triangulate(v, np.array([0, len(v)]), np.arange(len(v)))
+        assert t.shape == (len(v) - 2, 3) and t.min() >= 0 and t.max() < len(v)
+
+
+def test_obj_fast_and_line_parsers_agree(tmp_path):
+    """The byte scanner gives what the line-by-line parser gives: negative and forward
+    indices, v/vt/vn corners, quads, polygons, materials, CRLF line ends."""
+    from bake.io.obj import _parse_fast, _parse_lines
+
+    (tmp_path / "m.mtl").write_text("newmtl a\nKd 1 0 0\nnewmtl b\nKd 0 1 0\n")
+    text = ("# comment\nmtllib m.mtl\no thing\n  v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
+            "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nvn 0 0 1\nusemtl a\n"
+            "f 1/1/1 2/2/1 3/3/1 4/4/1\nf -4/-4/-1 -2/-2/-1 -1/-1/-1\n"
+            "usemtl b\nf\t1//1 3//1 5//1\ng x\nfo 2 3 4 5\nv 0.5 0.5 1e-3\nusemtl a\n"
+            "f 1/1 2/2 3/3/ 4/4/1/7\n").replace("\n", "\r\n")
+    data = text.encode()
+    fast, slow = _parse_fast(data), _parse_lines(tmp_path / "m.obj", data)
+    assert fast is not None
+    for a, b in zip(fast, slow):
+        if isinstance(b, np.ndarray):
+            np.testing.assert_array_equal(a, b)
+        else:
+            assert list(a) == list(b), (a, b)
+    # and a file it hands over (a lone CR, a form feed) is read the same by the other
+    assert _parse_fast(b"v 0 0 0\rv 1 0 0\n") is None
+    assert _parse_fast(b"v 0 0 0\x0cv 1 0 0\n") is None

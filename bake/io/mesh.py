@@ -355,8 +355,7 @@ def split_corners(n: int, corner_v: np.ndarray, corner_keys: np.ndarray):
     if k == 0 or not (corner_keys >= 0).any():
         return corner_v.copy(), np.arange(n), np.full((n, a), -1, np.int64)
     stack = np.column_stack([corner_v, corner_keys])
-    uniq, first, inverse = np.unique(stack, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    uniq, first, inverse = _unique_rows(stack)
     # order the distinct pairs by first use; the first pair of each vertex keeps its slot
     order = np.argsort(first, kind="stable")
     uv_of = uniq[order]
@@ -375,6 +374,25 @@ def split_corners(n: int, corner_v: np.ndarray, corner_keys: np.ndarray):
     keys = np.full((len(src), a), -1, np.int64)
     keys[out_sorted] = uv_of[:, 1:]
     return out_index[inverse], src, keys
+
+
+def _unique_rows(stack: np.ndarray):
+    """``np.unique(stack, axis=0, return_index=True, return_inverse=True)`` for (k, c)
+    int64 rows of values >= -1, through one int64 key per row when they fit in one (the
+    same rows in the same lexicographic order; a 1-D sort is several times faster)."""
+    span = stack.max(axis=0).astype(object) + 2  # values + 1 in [0, span)
+    total = 1
+    for s_ in span.tolist():
+        total *= int(s_)
+    if total >= 2 ** 62 or stack.min() < -1:
+        uniq, first, inverse = np.unique(stack, axis=0, return_index=True,
+                                         return_inverse=True)
+        return uniq, first, inverse.reshape(-1)
+    key = np.zeros(len(stack), np.int64)
+    for j, s_ in enumerate(span.tolist()):
+        key = key * int(s_) + (stack[:, j] + 1)
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    return stack[first], first, inverse.reshape(-1)
 
 
 def parse_floats(tokens, line_no, what, p):

@@ -25,6 +25,7 @@ import numpy as np
 from ..errors import InputError, warn
 from .mesh import count_lines, info, parse_floats, split_corners
 from .mtl import obj_materials
+from .polygons import triangulate
 from .writer import atomic_write
 
 __all__ = ["read", "counts", "save"]
@@ -51,106 +52,70 @@ def _rows(rests, lines, what, p, min_cols):
     return out
 
 
-def _faces_fast(recs):
-    """Vectorised faces when every face has the same corner count and index format.
+# bytes that make the fast path hand a file to the line-by-line parser: line breaks and
+# whitespace that Python's str.splitlines / str.split see and the scanner does not, and
+# backslash line continuations
+# (the ASCII ones, and backslash continuations, are the scanner's own check)
+_UNUSUAL = (b"\xc2\x85", b"\xc2\xa0", b"\xe1\x9a\x80", b"\xe2\x80", b"\xe2\x81\x9f",
+            b"\xe3\x80\x80")
 
-    Returns (corners_v, corners_t, corners_n, face_line, face_mtl) or None.
-    """
-    rows = [r[1].split() for r in recs]
-    k = len(rows[0])
-    if k < 3 or any(len(r) != k for r in rows):
+
+def _parse_fast(data: bytes):
+    """The fast path (:mod:`bake.io._obj_scan`): the same result as :func:`_parse_lines`,
+    or None where that parser must read the file (unusual bytes, a line it would refuse,
+    ``v``/``vt``/``vn`` lines of differing lengths)."""
+    import warnings
+
+    from . import _obj_scan as sc
+
+    if not data.isascii() and any(u in data for u in _UNUSUAL):
         return None
-    flat = list(itertools.chain.from_iterable(rows))
-    big = " ".join(flat)
-    first = flat[0]
-    per = first.count("/")
-    dbl = "//" in first
-    if per > 2 or big.count("/") != per * len(flat) or \
-            big.count("//") != (len(flat) if dbl else 0) or first.endswith("/"):
+    buf = np.frombuffer(data, dtype=np.uint8)
+    status, kind, start, end, ntok, corners, poly_start, poly_line = \
+        sc.scan(buf, int(np.count_nonzero(buf == 10)) + 1)
+    if status:
         return None
-    ncols = per + 1 - int(dbl)
-    try:
-        vals = np.array(list(map(int, big.replace("/", " ").split())), dtype=np.int64)
-    except ValueError:
-        return None
-    if len(vals) != len(flat) * ncols:
-        return None
-    arr = vals.reshape(len(rows), k, ncols)
-    counts = np.array([r[2:5] for r in recs], dtype=np.int64)  # nv, nt, nn at each face
-    cols = {"v": 0}
-    if per >= 1 and not dbl:
-        cols["t"] = 1
-    if per == 2:
-        cols["n"] = ncols - 1
-    res = {}
-    for name, c in cols.items():
-        a = arr[:, :, c]
-        cnt = counts[:, "vtn".index(name)][:, None]
-        out = np.where(a < 0, a + cnt, a - 1)
-        if (a == 0).any() or ((a < 0) & (out < 0)).any():
-            return None  # the slow path reports the line
-        res[name] = out
-    tri = np.array([(0, i, i + 1) for i in range(1, k - 1)]).reshape(-1)
-    nf = len(rows) * (k - 2)
-
-    def corners(name):
-        if name not in res:
-            return np.full(nf * 3, -1, np.int64)
-        return res[name][:, tri].reshape(-1)
-
-    line = np.repeat(np.array([r[0] for r in recs]), k - 2)
-    mtl = np.repeat(np.array([r[5] for r in recs]), k - 2)
-    return corners("v"), corners("t"), corners("n"), line, mtl
-
-
-def _faces_slow(recs, p):
-    cv, ct, cn, face_line, face_mtl = [], [], [], [], []
-    for line_no, rest, nv, nt, nn, mtl in recs:
-        refs = rest.split()
-        if len(refs) < 3:
-            raise InputError("a face needs at least 3 vertices", file=p, key=f"line {line_no}")
-        pv, pt, pn = [], [], []
-        for r in refs:
-            bits = r.split("/")
-            try:
-                iv = int(bits[0])
-                it = int(bits[1]) if len(bits) > 1 and bits[1] else 0
-                i_n = int(bits[2]) if len(bits) > 2 and bits[2] else 0
-            except ValueError:
-                raise InputError(f"bad face index '{r}'", file=p,
-                                 key=f"line {line_no}") from None
-            pv.append(_obj_index(iv, nv, "vertex", p, line_no, r))
-            pt.append(_obj_index(it, nt, "texture coordinate", p, line_no, r) if it else -1)
-            pn.append(_obj_index(i_n, nn, "normal", p, line_no, r) if i_n else -1)
-        for i in range(1, len(refs) - 1):
-            for j in (0, i, i + 1):
-                cv.append(pv[j])
-                ct.append(pt[j])
-                cn.append(pn[j])
-            face_mtl.append(mtl)
-            face_line.append(line_no)
-    return (np.asarray(cv, np.int64), np.asarray(ct, np.int64), np.asarray(cn, np.int64),
-            np.asarray(face_line, np.int64), np.asarray(face_mtl, np.int64))
+    rows = []
+    for k, min_cols in ((sc.V, 3), (sc.VT, 1), (sc.VN, 3)):
+        sel = np.flatnonzero(kind == k)
+        if not len(sel):
+            rows.append(np.zeros((0, 3 if min_cols == 3 else 2)))
+            continue
+        t = ntok[sel]
+        width = int(t[0])
+        if width < min_cols or (t != width).any():
+            return None
+        text = sc.gather(buf, start[sel], end[sel]).tobytes()
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")
+                vals = np.fromstring(text, dtype=np.float64, sep=" ")
+        except (ValueError, DeprecationWarning):
+            return None
+        if len(vals) != width * len(sel):
+            return None
+        rows.append(vals.reshape(-1, width))
+    v_lines = (np.flatnonzero(kind == sc.V) + 1).tolist()
+    # materials: usemtl names in first-use order, the current one at each face
+    mtllibs, mtl_names, mtl_index = [], [], {}
+    events = np.flatnonzero((kind == sc.USEMTL) | (kind == sc.MTLLIB))
+    poly_mtl = np.full(len(poly_line), -1, np.int64)
+    for li in events.tolist():
+        rest = data[start[li]:end[li]].decode("utf-8", errors="replace")
+        if kind[li] == sc.MTLLIB:
+            mtllibs.append((rest.strip(), li + 1))
+            continue
+        name = rest.strip() or None
+        if name not in mtl_index:
+            mtl_index[name] = len(mtl_names)
+            mtl_names.append(name)
+        poly_mtl[np.searchsorted(poly_line, li + 1):] = mtl_index[name]
+    return (rows[0], v_lines, rows[1], rows[2], corners, poly_start, poly_line, poly_mtl,
+            mtllibs, mtl_names)
 
 
-def read(p: Path, data: bytes) -> dict:
-    """Parse an OBJ file's bytes into the raw arrays :func:`bake.io.mesh.finish` takes.
-
-    Parameters
-    ----------
-    p : Path
-        The file (for messages, and to find its MTL).
-    data : bytes
-        Its content.
-
-    Returns
-    -------
-    dict
-        ``vertices`` (n, 3), ``faces`` (m, 3) int64, and where the file has them
-        ``uv`` (n, 2), ``normals`` (n, 3), ``colors`` (n, 4), ``material``.
-    """
-    if b"\x00" in data[:65536]:
-        raise InputError("binary data, not a text OBJ file", file=p)
+def _parse_lines(p: Path, data: bytes):
+    """The line-by-line parser: every OBJ the fast path leaves, and every message."""
     text = data.decode("utf-8", errors="replace").replace("\\\r\n", " ").replace("\\\n", " ")
     v_rest, v_lines, vt_rest, vt_lines, vn_rest, vn_lines = [], [], [], [], [], []
     f_recs = []  # (line, refs text, vertices so far, vts so far, vns so far, material)
@@ -187,6 +152,65 @@ def read(p: Path, data: bytes) -> dict:
         # comments, o, g, s, l, p, vp, curves and the rest: nothing to bake
 
     vrows = _rows(v_rest, v_lines, "vertex", p, 3)
+    trows = _rows(vt_rest, vt_lines, "texture coordinate", p, 1)
+    nrows = _rows(vn_rest, vn_lines, "normal", p, 3)
+    corners, poly_start, poly_line, poly_mtl = _faces_slow(f_recs, p)
+    return (vrows, v_lines, trows, nrows, corners, poly_start, poly_line, poly_mtl,
+            mtllibs, mtl_names)
+
+
+def _faces_slow(recs, p):
+    """Polygons of the face records: corners (k, 3) (0-based v, t, n; -1 none), the
+    polygons' first corners (P + 1,), lines (P,) and materials (P,)."""
+    corners, starts, lines, mtls = [], [0], [], []
+    for line_no, rest, nv, nt, nn, mtl in recs:
+        refs = rest.split()
+        if len(refs) < 3:
+            raise InputError("a face needs at least 3 vertices", file=p, key=f"line {line_no}")
+        for r in refs:
+            bits = r.split("/")
+            try:
+                iv = int(bits[0])
+                it = int(bits[1]) if len(bits) > 1 and bits[1] else 0
+                i_n = int(bits[2]) if len(bits) > 2 and bits[2] else 0
+            except ValueError:
+                raise InputError(f"bad face index '{r}'", file=p,
+                                 key=f"line {line_no}") from None
+            corners.append((_obj_index(iv, nv, "vertex", p, line_no, r),
+                            _obj_index(it, nt, "texture coordinate", p, line_no, r)
+                            if it else -1,
+                            _obj_index(i_n, nn, "normal", p, line_no, r) if i_n else -1))
+        starts.append(len(corners))
+        lines.append(line_no)
+        mtls.append(mtl)
+    return (np.asarray(corners, np.int64).reshape(-1, 3), np.asarray(starts, np.int64),
+            np.asarray(lines, np.int64), np.asarray(mtls, np.int64))
+
+
+def read(p: Path, data: bytes) -> dict:
+    """Parse an OBJ file's bytes into the raw arrays :func:`bake.io.mesh.finish` takes.
+
+    Parameters
+    ----------
+    p : Path
+        The file (for messages, and to find its MTL).
+    data : bytes
+        Its content.
+
+    Returns
+    -------
+    dict
+        ``vertices`` (n, 3), ``faces`` (m, 3) int64, and where the file has them
+        ``uv`` (n, 2), ``normals`` (n, 3), ``colors`` (n, 4), ``material``.
+    """
+    if b"\x00" in data[:65536]:
+        raise InputError("binary data, not a text OBJ file", file=p)
+    parsed = _parse_fast(data)
+    if parsed is None:  # unusual bytes or a bad line: line by line, naming the line
+        parsed = _parse_lines(p, data)
+    vrows, v_lines, trows, nrows, corners, poly_start, poly_line, poly_mtl, mtllibs, \
+        mtl_names = parsed
+
     vs = [r[:3] for r in vrows] if isinstance(vrows, list) else vrows[:, :3]
     vcols = []
     if isinstance(vrows, np.ndarray):
@@ -194,30 +218,31 @@ def read(p: Path, data: bytes) -> dict:
             vcols = list(enumerate(vrows[:, 3:7].tolist()))
     else:
         vcols = [(i, r[3:7]) for i, r in enumerate(vrows) if len(r) >= 6]
-    trows = _rows(vt_rest, vt_lines, "texture coordinate", p, 1)
     vts = [(r[0], r[1] if len(r) > 1 else 0.0) for r in trows] \
         if isinstance(trows, list) else \
         (trows[:, :2] if trows.shape[1] >= 2 else np.column_stack([trows[:, 0], 0 * trows[:, 0]]))
-    nrows = _rows(vn_rest, vn_lines, "normal", p, 3)
     vns = [r[:3] for r in nrows] if isinstance(nrows, list) else nrows[:, :3]
-
-    fast = _faces_fast(f_recs) if f_recs else None
-    if fast is None:
-        fast = _faces_slow(f_recs, p)
-    cv, ct, cn, face_line, face_mtl = fast
-    face_mtl = face_mtl.tolist()
 
     n = len(vs)
     verts = np.asarray(vs, dtype=np.float64).reshape(-1, 3)
 
     # forward references (an index past the vertices read so far) were allowed above;
     # check them against the final counts now
-    for arr, count, what in ((cv, n, "vertex"), (ct, len(vts), "texture coordinate"),
-                             (cn, len(vns), "normal")):
+    corner_poly = np.repeat(np.arange(len(poly_line)), np.diff(poly_start))
+    for col, count, what in ((0, n, "vertex"), (1, len(vts), "texture coordinate"),
+                             (2, len(vns), "normal")):
+        arr = corners[:, col]
         if len(arr) and arr.max() >= count:
             c = int(np.argmax(arr >= count))
             raise InputError(f"face refers to {what} {int(arr[c]) + 1}, but the file has "
-                             f"{count}", file=p, key=f"line {face_line[c // 3]}")
+                             f"{count}", file=p, key=f"line {poly_line[corner_poly[c]]}")
+
+    # polygons into triangles (convex: fans; concave: ear clipping), corners following
+    tri_c = triangulate(verts, poly_start, corners[:, 0]).reshape(-1)
+    tri_poly = np.repeat(np.arange(len(poly_line)), np.diff(poly_start) - 2)
+    cv, ct, cn = (np.ascontiguousarray(corners[tri_c, i]) for i in range(3))
+    face_line = poly_line[tri_poly]
+    face_mtl = poly_mtl[tri_poly].tolist()
 
     has_t = bool(len(ct)) and bool((ct >= 0).any())
     has_n = bool(len(cn)) and bool((cn >= 0).any())

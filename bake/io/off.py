@@ -2,7 +2,8 @@
 
 Parsed here (trimesh's loader puts triangles before quads, reordering faces). Text
 ``[ST][C][N]OFF`` headers: per vertex ``x y z [nx ny nz] [r g b [a]] [s t]``; polygons are
-triangulated as fans in file order. Colours above 1 are taken as 0-255 (``colors_8bit``).
+triangulated in file order (:func:`bake.io.polygons.triangulate`: convex ones as fans,
+concave ones by ear clipping). Colours above 1 are taken as 0-255 (``colors_8bit``).
 Binary OFF is not supported.
 """
 from __future__ import annotations
@@ -12,7 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .mesh import fan, parse_floats
+from .mesh import parse_floats
+from .polygons import triangulate
 
 __all__ = ["read", "counts"]
 
@@ -105,7 +107,12 @@ def read(p: Path, data: bytes) -> dict:
                 raise InputError(f"face refers to vertex {j}, but the file has {nv} "
                                  f"(counting from 0)", file=p, key=f"line {no}")
         polys.append(idx)
-    out = {"vertices": np.asarray(verts, dtype=np.float64).reshape(-1, 3), "faces": fan(polys),
+    vertices = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
+    corners = np.fromiter((j for poly in polys for j in poly), dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum([len(poly) for poly in polys])]).astype(np.int64)
+    faces = corners[triangulate(vertices, offsets, corners)] if polys else \
+        np.zeros((0, 3), np.int64)
+    out = {"vertices": vertices, "faces": faces,
            "vertex_key": lambda j: f"line {v_lines[j]}"}
     if has_n:
         out["normals"] = normals

@@ -30,7 +30,8 @@ import numpy as np
 
 from ..colour import linear_to_srgb, to_unorm8
 from ..errors import InputError
-from .mesh import fan, info, split_corners
+from .mesh import info, split_corners
+from .polygons import triangulate
 from .writer import atomic_write, world
 
 __all__ = ["read", "counts", "save"]
@@ -140,8 +141,8 @@ def read(p: Path, data: bytes) -> dict:
         k = idx.shape[1]
         if k < 3:
             raise InputError("faces have fewer than 3 vertices", file=p)
-        fan_corners = np.array([(0, i, i + 1) for i in range(1, k - 1)]).reshape(-1)
-        tri = idx.astype(np.int64)[:, fan_corners].reshape(-1, 3)
+        corners = idx.astype(np.int64).reshape(-1)
+        offsets = np.arange(len(idx) + 1, dtype=np.int64) * k
         polys = None
     else:
         polys = _lists(idx)
@@ -149,7 +150,11 @@ def read(p: Path, data: bytes) -> dict:
             if len(poly) < 3:
                 raise InputError(f"face {j} (counting from 0) has fewer than 3 vertices",
                                  file=p)
-        tri = fan(polys)
+        corners = np.fromiter((j for poly in polys for j in poly), dtype=np.int64)
+        offsets = np.concatenate([[0], np.cumsum([len(q) for q in polys])]).astype(np.int64)
+    # convex polygons as fans, concave ones by ear clipping: corner positions
+    tri_c = triangulate(out["vertices"], offsets, corners)
+    tri = corners[tri_c]
     if texc is not None and polys is None:
         polys = idx.tolist()
     if texc is not None:
@@ -157,12 +162,9 @@ def read(p: Path, data: bytes) -> dict:
         if len(tlists) == len(polys) and all(len(t) == 2 * len(q) for t, q in
                                              zip(tlists, polys)):
             # per-corner UVs, triangulated like the faces
-            corner_uv = []
-            for t, q in zip(tlists, polys):
-                t = np.asarray(t, dtype=np.float64).reshape(-1, 2)
-                for i in range(1, len(q) - 1):
-                    corner_uv.extend((t[0], t[i], t[i + 1]))
-            corner_uv = np.asarray(corner_uv).reshape(-1, 2)
+            cuv = np.concatenate([np.asarray(t, dtype=np.float64).reshape(-1, 2)
+                                  for t in tlists])
+            corner_uv = cuv[tri_c.reshape(-1)]
             if tri.size and (tri.min() < 0 or tri.max() >= n):
                 out["faces"] = tri
                 return out  # _finish reports the bad index
