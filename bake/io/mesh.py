@@ -12,7 +12,8 @@ all of them (an unreferenced vertex stays, with no effect on a bake). Only where
 gives one position several UVs or normals (an OBJ ``f 1/1/1 ...`` that uses vertex 1 with
 different ``vt``/``vn``, a PLY's per-corner ``texcoord`` list) must a position be split;
 the extra copies are *appended* after the file's vertices, in the order the faces first
-use them. Polygons are triangulated as fans ``(0, i, i + 1)``, in the file's face order.
+use them. Polygons are triangulated in the file's face order, convex ones as fans ``(0, i,
+i + 1)``, concave ones by ear clipping in their plane (:mod:`bake.io.polygons`).
 
 Vertex colours
 --------------
