@@ -6,6 +6,11 @@ vertex one (median) UV index so seams are smeared; it also splits the mesh by ma
 in reverse order, resolves negative indices against the end of the file, and turns MTL
 into a PBR material that loses ``Ke``/``Ns``.
 
+Parsing is one numba pass over the bytes (:mod:`bake.io._obj_scan`) with the floats
+parsed by numpy; a file with unusual bytes or a bad line goes to the line-by-line
+parser (:func:`_parse_lines`), which gives the same arrays and names the line at
+fault. Polygons are triangulated by :func:`bake.io.polygons.triangulate`.
+
 Reading keeps the file's vertices in order; a position used with several ``vt``/``vn``
 is split (copies appended, :func:`bake.io.mesh.split_corners`). Vertex colours ``v x y z
 r g b`` are floats in [0, 1] (values above 1 are taken as 0-255). Each ``usemtl`` group
