@@ -77,7 +77,16 @@ attenuation = [1.0, 0.05, 0.0]
 
 
 def uv_sphere(n_vertices: int):
-    """A UV sphere with about ``n_vertices`` vertices: (v (n, 3) float32, f (m, 3) int32)."""
+    """A UV sphere with about ``n_vertices`` vertices: (v (n, 3) float32, f (m, 3) int32),
+    wound outward.
+
+    Examples
+    --------
+    >>> import normals
+    >>> v, f = uv_sphere(2000)
+    >>> normals.inside_out(v, f), bool(normals.winding_report(v, f).n_flipped)
+    (False, False)
+    """
     rings = int(np.sqrt(n_vertices / 2.0))
     segs = 2 * rings
     th = np.linspace(0.0, np.pi, rings + 2)[1:-1]
@@ -92,6 +101,7 @@ def uv_sphere(n_vertices: int):
     top, bot = len(v) - 2, len(v) - 1
     f = np.r_[f, np.c_[np.full(segs, top), idx[0], np.roll(idx[0], -1)],
               np.c_[np.full(segs, bot), np.roll(idx[-1], -1), idx[-1]]]
+    f = f[:, ::-1]  # wound outward (counter-clockwise seen from outside)
     return v.astype(np.float32), f.astype(np.int32)
 
 
