@@ -21,7 +21,7 @@ from ..errors import InputError, warn
 from ..material import Material
 from .mesh import parse_floats
 
-__all__ = ["obj_material", "obj_materials"]
+__all__ = ["obj_materials"]
 
 
 def _find_mtl(p: Path, spec: str) -> list[Path]:
@@ -31,38 +31,6 @@ def _find_mtl(p: Path, spec: str) -> list[Path]:
     if whole.is_file():
         return [whole]
     return [base / s.replace("\\", "/") for s in spec.split()]
-
-
-def obj_material(p: Path, mtllibs, wanted: str | None) -> Material | None:
-    """The material ``wanted`` from an OBJ's ``mtllib`` lines, or None.
-
-    Parameters
-    ----------
-    p : Path
-        The OBJ file (MTL paths are relative to it).
-    mtllibs : list of (str, int)
-        Each ``mtllib`` line's text and line number.
-    wanted : str or None
-        The first ``usemtl`` name; None only checks that the libraries and their
-        textures can be read.
-    """
-    libs: dict[str, tuple[dict, Path]] = {}
-    for spec, line_no in mtllibs:
-        for mp in _find_mtl(p, spec):
-            if not mp.is_file():
-                warn(f"{p}: line {line_no}: material library '{mp.name}' not found; "
-                     f"using the default material")
-                continue
-            for name, entry in _parse_mtl(mp).items():
-                libs.setdefault(name, (entry, mp))
-    if wanted is None:
-        return None
-    if wanted not in libs:
-        if libs or not mtllibs:
-            warn(f"{p}: material {wanted!r} is not defined in its MTL; using the default")
-        return None
-    entry, mp = libs[wanted]
-    return _mtl_to_material(entry, mp, wanted)
 
 
 def obj_materials(p: Path, mtllibs, wanted) -> tuple[list, list]:
