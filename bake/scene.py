@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError, warn
+from .errors import InputError
 from .lights import LIGHT_TYPES as _LIGHT_CLASSES
 from .lights import MAX_SAMPLES, Viewer  # noqa: F401 - MAX_SAMPLES: part of the scene format
 from .material import Material

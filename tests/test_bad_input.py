@@ -22,8 +22,6 @@ import io
 import json
 import os
 import stat
-import subprocess
-import sys
 import time
 import warnings
 from pathlib import Path
@@ -176,6 +174,7 @@ def test_binary_file_with_an_obj_name(d):
     s = obj_scene(d, rng.integers(0, 256, 4096, dtype=np.uint8).tobytes(), "noise.obj")
     before = snapshot(d)
     refused(vbake("bake", s, "-o", d / "keep.glb"), "noise.obj", "binary")
+    assert_untouched(d, before)
     # a PNG renamed to .obj, and a binary PLY renamed to .obj
     png(d / "pic.png")
     refused(vbake_inproc("bake", obj_scene(d, (d / "pic.png").read_bytes(), "pic.obj"),

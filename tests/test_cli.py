@@ -1,7 +1,6 @@
 """The command line: exit statuses, one-line errors, files written whole, vertex order."""
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from pathlib import Path

@@ -40,7 +40,7 @@ import numpy as np
 
 _ROOT = Path(__file__).resolve().parents[2]  # the clone
 
-from .common import fmt, interleaved, md_table, ratio, srgb8_differ, srgb_steps  # noqa: E402
+from .common import fmt, interleaved, md_table, srgb8_differ, srgb_steps  # noqa: E402
 
 ROOM_SCENE = _ROOT / "samples" / "room" / "scene.toml"
 

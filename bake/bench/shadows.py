@@ -47,7 +47,6 @@ import argparse
 import warnings
 import json
 import statistics
-import sys
 import time
 from pathlib import Path
 

@@ -14,7 +14,6 @@ Plain numpy (an independent implementation), a minute or so::
 """
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np

@@ -246,7 +246,6 @@ def read(p: Path, data: bytes) -> dict:
     tri_c = triangulate(verts, poly_start, corners[:, 0]).reshape(-1)
     tri_poly = np.repeat(np.arange(len(poly_line)), np.diff(poly_start) - 2)
     cv, ct, cn = (np.ascontiguousarray(corners[tri_c, i]) for i in range(3))
-    face_line = poly_line[tri_poly]
     face_mtl = poly_mtl[tri_poly].tolist()
 
     has_t = bool(len(ct)) and bool((ct >= 0).any())
