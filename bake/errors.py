@@ -38,7 +38,7 @@ class InputError(ValueError):
         super().__init__(": ".join(parts))
 
 
-_HELD: list[list[str]] = []
+_HELD: list[list] = []  # messages (str) and deferred InputErrors
 
 
 def warn(message: str) -> None:
@@ -50,6 +50,19 @@ def warn(message: str) -> None:
     import logging
 
     logging.getLogger("vbake").warning(message)
+
+
+def defer(error: InputError) -> None:
+    """Raise ``error``, or, inside :func:`hold_warnings`, keep it with the held messages.
+
+    A reader defers what is wrong with a file's material (a texture that is missing): the
+    bake raises it only if it lights faces with that material, so a scene that replaces
+    the material, or ``vbake normals``, which needs none, is not refused.
+    """
+    if _HELD:
+        _HELD[-1].append(error)
+        return
+    raise error
 
 
 @contextmanager

@@ -100,6 +100,8 @@ def resolve(scene_path, index: int, obj, mesh) -> MaterialGroups:
             chosen.append(fm if fm is not None else DEFAULT_MATERIAL)
             where.append(("file", None))
             for w in notes[g] if g < len(notes) else ():
+                if isinstance(w, InputError):  # deferred: the material is used after all
+                    raise w
                 warn(w)  # about a material of the file that the scene keeps
     # groups: faces whose materials resolve to the same material share one
     uniq: list[Material] = []

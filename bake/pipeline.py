@@ -531,7 +531,7 @@ def normals_file(mesh_path, out_path, *, weighting: str | None = None, crease_an
     if not (np.isfinite(crease_angle) and 0.0 <= crease_angle <= 180.0):
         raise InputError("must be between 0 and 180 degrees", key="--crease-angle")
     out_ext = check_output_path(out_path, NORMALS_EXTENSIONS, inputs=(mesh_path,)).suffix.lower()
-    mesh = load_mesh(mesh_path)
+    mesh = load_mesh(mesh_path, materials=False)  # normals need no material or texture
     if WRITERS[out_ext].float32:  # 32-bit float positions
         _check_extent(mesh.vertices, file=mesh_path)
     v, f = nrm.check_mesh(mesh.vertices, mesh.faces)

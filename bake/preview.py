@@ -375,7 +375,7 @@ def _load_file(p: Path) -> DisplayMesh:
         return _load_gltf(p)
     from .io import load_mesh
 
-    m = load_mesh(p)  # trimesh's raw PLY/STL/OFF parsers, never a processed Trimesh
+    m = load_mesh(p, materials=False)  # the preview shows vertex colours, no material
     pos = np.asarray(m.vertices, np.float64)
     faces = np.asarray(m.faces)
     nrm = None if m.normals is None else np.asarray(m.normals, np.float64)

@@ -160,3 +160,32 @@ def test_fix_winding_key_must_be_a_boolean(tmp_path):
               "-o", tmp_path / "o.glb")
     one_line_error(r, "objects[0].fix_winding", "true or false")
     assert not (tmp_path / "o.glb").exists()
+
+
+def _obj_with_missing_texture(d):
+    (d / "m.obj").write_text("mtllib m.mtl\nusemtl a\nv 0 0 0\nv 1 0 0\nv 0 1 0\n"
+                             "vt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n")
+    (d / "m.mtl").write_text("newmtl a\nKd 1 0 0\nmap_Kd missing.png\n")
+
+
+def test_a_missing_texture_refuses_only_the_bakes_that_use_it(tmp_path):
+    """Issue 12, item 10: vbake normals needs no texture, nor does a bake whose scene
+    replaces the material; a bake that lights the faces with it is refused."""
+    _obj_with_missing_texture(tmp_path)
+    r = vbake("normals", tmp_path / "m.obj", "-o", tmp_path / "n.ply")
+    assert r.returncode == 0 and "missing.png" not in r.stderr, r.stderr
+    assert len(trimesh.load(tmp_path / "n.ply", process=False).vertices) == 3
+    s = tmp_path / "s.toml"
+    s.write_text('[[objects]]\nmesh = "m.obj"\n')
+    one_line_error(vbake("bake", s, "-o", tmp_path / "o.glb"), "m.mtl", "line 3",
+                   "texture 'missing.png' not found")
+    assert not (tmp_path / "o.glb").exists()
+    light = '[[lights]]\ntype = "directional"\ndirection = [0.0, 0.0, -1.0]\n'
+    for obj in ('material = "x"\n', 'materials = { a = "x" }\n'):
+        s.write_text(f'{light}[materials.x]\ndiffuse = [0.0, 0.5, 0.0]\n[[objects]]\n'
+                     f'mesh = "m.obj"\n{obj}')
+        r = vbake("bake", s, "-o", tmp_path / "o.glb", one_thread=True)
+        assert r.returncode == 0 and "missing.png" not in r.stderr, r.stderr
+        # Ag Ka + Ld Kd (n . l = 1): 0.2 * 0.2 + (0, 0.5, 0)
+        c = bake.bake(bake.load_scene(s)).objects[0].colors
+        np.testing.assert_allclose(c[:, :3], np.tile([0.04, 0.54, 0.04], (3, 1)), atol=1e-6)

@@ -82,7 +82,7 @@ from pathlib import Path
 import numpy as np
 
 from ..colour import srgb_to_linear, to_unorm16
-from ..errors import InputError, warn
+from ..errors import InputError, defer, warn
 from ..material import Material, MetallicRoughness, Texture
 from .mesh import read_file
 from .writer import atomic_write, world
@@ -525,7 +525,10 @@ class Gltf:
                 warn(f"{self.p}: material {name!r}: texture {ti} has no supported image; "
                      f"ignored")
             else:
-                tex = self.image(src)
+                try:
+                    tex = self.image(src)
+                except InputError as missing:  # raised by the bake if the material is used
+                    defer(missing)
         # the emissive, occlusion and metallic-roughness textures, sampled at the vertices;
         # one that cannot be used takes its factor with it (a factor without the texture
         # that masks it is wrong everywhere the texture is dark)

@@ -80,9 +80,10 @@ class MeshData:
     face_material : (m,) int64 or None
         Index into ``materials`` of each face; None when every face uses
         ``materials[0]`` (or there is none).
-    material_warnings : tuple of tuple of str
+    material_warnings : tuple of tuple of (str or InputError)
         What the reader had to say about each material (held back: the bake prints
-        them only for materials the scene does not replace).
+        them, and raises the deferred errors, only for materials the scene does not
+        replace).
     """
 
     vertices: np.ndarray
@@ -99,7 +100,7 @@ class MeshData:
     material_warnings: tuple = ()
 
 
-def load_mesh(path, *, hold_material_warnings: bool = False) -> MeshData:
+def load_mesh(path, *, hold_material_warnings: bool = False, materials: bool = True) -> MeshData:
     """Read a mesh file.
 
     Parameters
@@ -110,7 +111,11 @@ def load_mesh(path, *, hold_material_warnings: bool = False) -> MeshData:
     hold_material_warnings : bool
         True: what the reader says about the file's materials is only kept in
         :attr:`MeshData.material_warnings` (the bake prints it for the materials the
-        scene does not replace); False: it is also printed.
+        scene does not replace); False: it is also printed, and a deferred error (a
+        material's texture that cannot be read) is raised.
+    materials : bool
+        False: the caller needs no material (``vbake normals``): what is said about
+        them, errors included, is dropped.
 
     Returns
     -------
@@ -133,9 +138,11 @@ def load_mesh(path, *, hold_material_warnings: bool = False) -> MeshData:
             f"(supported: {', '.join(READERS)})", file=p)
     data = read_file(p)
     mesh = finish(p, READERS[ext].read(p, data))
-    if not hold_material_warnings:
+    if materials and not hold_material_warnings:
         for notes in mesh.material_warnings:
             for w in notes:
+                if isinstance(w, InputError):
+                    raise w
                 warn(w)
     return mesh
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import InputError, warn
+from ..errors import InputError, defer, warn
 from ..material import Material
 from .mesh import parse_floats
 
@@ -175,13 +175,16 @@ def _mtl_to_material(entry: dict, mp: Path, name: str) -> Material:
         if k in entry:
             fname, line_no = entry[k]
             tp = mp.parent / fname.replace("\\", "/")
+            # a texture that cannot be read is deferred (bake.errors.defer): the bake
+            # raises it only if the material lights faces
             if not tp.is_file():
-                raise InputError(f"texture '{fname}' not found", file=mp, key=f"line {line_no}")
+                defer(InputError(f"texture '{fname}' not found", file=mp, key=f"line {line_no}"))
+                continue
             try:
                 textures[k] = load_texture(tp)
             except InputError as e:  # name the MTL line that references the image
-                raise InputError(f"texture '{fname}': {e.message}", file=mp,
-                                 key=f"line {line_no}") from None
+                defer(InputError(f"texture '{fname}': {e.message}", file=mp,
+                                 key=f"line {line_no}"))
     kw = dict(ambient=get("Ka", (0.2, 0.2, 0.2)), diffuse=tuple(kd) + (alpha,),
               specular=specular, emission=get("Ke", (0.0, 0.0, 0.0)), shininess=shininess,
               diffuse_texture=textures.get("map_Kd"), specular_texture=textures.get("map_Ks"),
