@@ -503,7 +503,28 @@ def load_scene(path) -> Scene:
         non-affine transform, duplicate names, no objects.
     """
     p = Path(path).resolve()
-    data = _parse(p)
+    return scene_from_data(_parse(p), p)
+
+
+def scene_from_data(data: dict, path) -> Scene:
+    """Validate a scene file's parsed content as :func:`load_scene` does.
+
+    For content that was changed after parsing (``vbake batch`` puts an asset in place
+    of a template's placeholder object): every key keeps its validation, and errors
+    name ``path`` and the key; relative paths are resolved against ``path``'s folder.
+
+    Parameters
+    ----------
+    data : dict
+        What the TOML or JSON parser returned for ``path``.
+    path : str or Path
+        The scene file the content came from.
+
+    Returns
+    -------
+    Scene
+    """
+    p = Path(path).resolve()
     r = _Reader(p)
     r.table(data, "", _TOP_KEYS)
 
