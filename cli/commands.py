@@ -81,3 +81,83 @@ def cmd_bench(args) -> int:
 
     run_bench(quick=args.quick, out=args.out)
     return 0
+
+
+class _BatchProgress:
+    """``batch 12/40 done, 1 failed, 2.3 assets/s, 12 s left`` redrawn on a terminal."""
+
+    def __init__(self, quiet: bool, stream=None):
+        self.stream = stream or sys.stderr
+        self.enabled = not quiet and hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.start = time.perf_counter()
+        self.baked = 0
+        self.drawn = False
+
+    def __call__(self, rec, report, total) -> None:
+        if rec["status"] != "skipped":
+            self.baked += 1
+        if not self.enabled:
+            return
+        done = len(report.records)
+        failed = report.count("failed", "error")
+        dt = time.perf_counter() - self.start
+        rate = self.baked / dt if dt > 0 else 0.0
+        left = f", {(total - done) / rate:.0f} s left" if rate > 0 and done < total else ""
+        self.stream.write(f"\r\x1b[Kbatch {done}/{total} done, {failed} failed, "
+                          f"{rate:.2f} assets/s{left}")
+        self.stream.flush()
+        self.drawn = True
+
+    def close(self) -> None:
+        if self.drawn:
+            self.stream.write("\r\x1b[K")
+            self.stream.flush()
+
+
+def cmd_batch(args) -> int:
+    from bake import batch
+    from bake.errors import InputError
+
+    batch.require_dask()
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"must be >= 1, not {args.workers}", key="--workers")
+    if args.workers is not None and args.scheduler:
+        raise InputError("applies to the local cluster only, not with --scheduler",
+                         key="--workers")
+    jobs_files = [i for i in args.inputs if os.path.splitext(i)[1].lower() in (".toml", ".json")]
+    if jobs_files:
+        if len(args.inputs) != 1:
+            raise InputError("a batch file is given alone, without other inputs",
+                             file=jobs_files[0])
+        jobs = batch.read_jobs_file(jobs_files[0], args.output, scene=args.scene,
+                                    formats=args.format, precision=args.precision)
+    else:
+        jobs = batch.plan_jobs(args.inputs, args.scene, args.output, formats=args.format,
+                               precision=args.precision)
+    progress = _BatchProgress(args.quiet)
+    try:
+        report = batch.run_batch(jobs, args.output, scheduler=args.scheduler,
+                                 workers=args.workers, force=args.force, on_result=progress)
+    finally:
+        progress.close()
+    if args.json:
+        import json
+        from pathlib import Path
+
+        from bake.io.writer import atomic_write
+
+        doc = {"outdir": str(args.output), "seconds": round(report.seconds, 3),
+               "exit_status": report.exit_status, "records": report.records}
+        text = (json.dumps(doc, indent=1) + "\n").encode()
+        atomic_write(Path(args.json), lambda f: f.write(text))
+    if not args.quiet:
+        sys.stderr.write(batch.summary_table(report) + "\n")
+    for r in report.records:
+        if r["status"] in ("failed", "error"):
+            sys.stderr.write(f"vbake: error: {r['error']}\n")
+    n_run = len(report.records) - report.count("skipped")
+    rate = f" ({n_run / report.seconds:.2f} assets/s)" if n_run and report.seconds > 0 else ""
+    _say(args, f"batch: {report.count('baked')} baked, {report.count('skipped')} up to date, "
+               f"{report.count('failed', 'error')} failed of {len(report.records)} in "
+               f"{report.seconds:.1f} s{rate} -> {args.output}")
+    return report.exit_status

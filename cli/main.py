@@ -119,6 +119,38 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--out", metavar="DIR", default=None,
                     help="also write the tables and plots to DIR (default: none, print only)")
     _add_common(be)
+
+    ba = sub.add_parser("batch", help="bake many assets under one scene template on a Dask "
+                                      "cluster (local by default)",
+                        description="Bake each input mesh as the object of a scene template "
+                                    "(its placeholder object mesh = \"{asset}\", or added to "
+                                    "its objects) into OUTDIR, mirroring the input paths; "
+                                    "re-running skips what is up to date (docs/batch.md). "
+                                    "Needs the cluster extra: pip install 'vbake[cluster]'.")
+    ba.add_argument("inputs", metavar="INPUT", nargs="+",
+                    help="mesh files, folders (searched for mesh files) or globs; or one batch "
+                         "file (.toml or .json) listing the jobs")
+    ba.add_argument("--scene", metavar="TEMPLATE", default=None,
+                    help="the scene template (.toml or .json); required unless a batch file "
+                         "names it")
+    ba.add_argument("-o", "--output", metavar="OUTDIR", required=True,
+                    help="output folder (created; holds the manifest vbake-batch.json); "
+                         "required")
+    ba.add_argument("--format", metavar="FORMATS", default="glb",
+                    help="comma-separated output formats: glb, ply, gltf (default glb)")
+    ba.add_argument("--precision", choices=("float32", "float64"), default="float32",
+                    help="shading precision (default float32)")
+    ba.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                    help="a running Dask scheduler, e.g. tcp://HOST:8786 (default: a local "
+                         "cluster started and stopped by the command)")
+    ba.add_argument("--workers", metavar="N", type=int, default=None,
+                    help="worker processes of the local cluster (default: the CPUs)")
+    ba.add_argument("--force", action="store_true",
+                    help="bake every asset (default: skip those whose outputs are up to date)")
+    ba.add_argument("--json", metavar="FILE", default=None,
+                    help="also write the run's records as JSON to FILE (default: none; the "
+                         "manifest in OUTDIR has them too)")
+    _add_common(ba)
     return parser
 
 
