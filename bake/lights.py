@@ -400,8 +400,161 @@ class SpotLight(PointLight):
 
 Light = DirectionalLight | PointLight | SpotLight
 
+
+def sky_factor(c):
+    """``K(c) = (1/pi) ∫ max(w·u, 0) max(w·n, 0) dw`` over the sphere, for ``c = n·u``.
+
+    The overlap of two clamped cosine lobes whose axes make the angle ``θ = acos c``:
+    ``K = (2 / (3 pi)) ((pi - θ) c + sin θ)``; ``K(1) = 2/3``, ``K(-1) = 0`` and
+    ``K(c) - K(-c) = 2c/3``.
+
+    Parameters
+    ----------
+    c : (k,) float64, clipped to [-1, 1]
+
+    Returns
+    -------
+    (k,) float64
+
+    Examples
+    --------
+    >>> [round(float(x), 12) for x in sky_factor(np.array([1.0, 0.0, -1.0]))]
+    [0.666666666667, 0.212206590789, 0.0]
+    """
+    c = np.clip(np.asarray(c, dtype=np.float64), -1.0, 1.0)
+    theta = np.arccos(c)
+    return (2.0 / (3.0 * np.pi)) * ((np.pi - theta) * c + np.sqrt(np.maximum(1.0 - c * c, 0.0)))
+
+
+@dataclass(frozen=True)
+class SkyLight:
+    """Light from every direction, its radiance a function of the angle to ``up`` (a sky).
+
+    With ``t = w·up`` for a unit direction ``w``, the radiance is linear in ``t`` on each
+    side of the horizon::
+
+        L(w) = horizon + t (zenith - horizon)      t >= 0 (above the horizon)
+        L(w) = horizon - t (ground - horizon)      t <  0 (below it)
+
+    continuous everywhere (``horizon`` at ``t = 0``). A sky lights a vertex with the
+    material's diffuse colour only (no ambient, no specular) times the irradiance
+    ``E = (1/pi) ∫ L(w) V(w) max(n·w, 0) dw``; without shadows (``V = 1``) this is in
+    closed form, :meth:`irradiance`. It is not a point or directional light: the
+    shadow-ray code and the shading kernel's per-light tables never see it
+    (``bake.scene.Scene.skies`` holds the skies apart from ``lights``).
+
+    Parameters
+    ----------
+    zenith, horizon, ground : (3,) float
+        Linear RGB radiance straight up, at the horizon and straight down; each >= 0.
+    up : (3,) float
+        The zenith direction (normalised; not zero).
+    shadows : bool
+        Occlude the sky by the scene (hemisphere rays; one ray set serves the ambient
+        occlusion too).
+
+    Examples
+    --------
+    >>> sky = SkyLight(zenith=(0.2, 0.4, 1.0), horizon=(0.6, 0.7, 0.8))
+    >>> sky.radiance(np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])).tolist()
+    [[0.2, 0.4, 1.0], [0.6, 0.7, 0.8]]
+    >>> np.round(sky.irradiance(np.array([[0.0, 1.0, 0.0]])), 6).tolist()  # H/3 + 2Z/3
+    [[0.333333, 0.5, 0.933333]]
+    """
+
+    zenith: Vec3 = (1.0, 1.0, 1.0)
+    horizon: Vec3 = (1.0, 1.0, 1.0)
+    ground: Vec3 = (0.0, 0.0, 0.0)
+    up: Vec3 = (0.0, 1.0, 0.0)
+    shadows: bool = False
+    name: str = ""
+
+    type_name = "sky"
+    kind_id = None
+    """Not a kernel light: no kind number, no packed row, no shadow rays of its own."""
+    common_keys = ("type", "name", "shadows")
+    """The keys every light has that a sky has too (no ambient, diffuse, specular)."""
+    scene_keys = ("zenith", "horizon", "ground", "up")
+
+    def __post_init__(self):
+        for f in ("zenith", "horizon", "ground"):
+            v = _vec3(getattr(self, f), f)
+            if min(v) < 0.0:
+                raise ValueError(f"{f} must not be negative (a radiance)")
+            object.__setattr__(self, f, v)
+        up = _vec3(self.up, "up")
+        object.__setattr__(self, "up", tuple(float(x) for x in _unit(up, "up")))
+
+    @classmethod
+    def from_scene(cls, r, t: dict, key: str, kw: dict):
+        """As :meth:`DirectionalLight.from_scene`: ``zenith`` is required, ``horizon``
+        defaults to ``zenith`` and ``ground`` to black."""
+        k = lambda name: f"{key}.{name}"  # noqa: E731
+        if "zenith" not in t:
+            raise r.err(k("zenith"), "missing (required for a sky light: its radiance "
+                                     "straight up, linear RGB)")
+        for c in ("zenith", "horizon", "ground"):
+            if c in t:
+                v = r.vector(t[c], k(c))
+                for i, x in enumerate(v):
+                    if x < 0:
+                        raise r.err(f"{k(c)}[{i}]", f"must be >= 0 (a radiance), not {x:g}")
+                kw[c] = v
+        kw.setdefault("horizon", kw["zenith"])
+        if "up" in t:
+            kw["up"] = r.direction(t["up"], k("up"))
+        return cls(**kw)
+
+    def transformed(self, scale: float, offset) -> "SkyLight":
+        """The same sky in a scene moved by ``p' = scale p + offset``: unchanged."""
+        return self
+
+    @property
+    def unit_up(self) -> np.ndarray:
+        """(3,) float64: the normalised zenith direction."""
+        return np.asarray(self.up, dtype=np.float64)
+
+    def radiance(self, directions) -> np.ndarray:
+        """``L(w)`` (k, 3) float64 for unit ``directions`` (k, 3) float64."""
+        t = np.asarray(directions, dtype=np.float64) @ self.unit_up
+        z, h, g = (np.asarray(x) for x in (self.zenith, self.horizon, self.ground))
+        above = np.maximum(t, 0.0)[:, None]
+        below = np.maximum(-t, 0.0)[:, None]
+        return h + above * (z - h) + below * (g - h)
+
+    def irradiance(self, normals) -> np.ndarray:
+        """The unshadowed ``E(n) = (1/pi) ∫ L(w) max(n·w, 0) dw`` (k, 3) float64, in closed
+        form: with ``c = n·up`` and :func:`sky_factor` ``K``,
+        ``E = horizon + K(c) (zenith - horizon) + K(-c) (ground - horizon)``.
+        0 where the normal has no answer (``|n|² < 0.25``)."""
+        n = np.asarray(normals, dtype=np.float64)
+        ok = np.einsum("ij,ij->i", n, n) >= 0.25
+        c = n @ self.unit_up
+        z, h, g = (np.asarray(x) for x in (self.zenith, self.horizon, self.ground))
+        e = h + sky_factor(c)[:, None] * (z - h) + sky_factor(-c)[:, None] * (g - h)
+        e[~ok] = 0.0
+        return np.maximum(e, 0.0)
+
+
+class SkySum:
+    """Several skies as one: ``radiance`` is the sum of theirs (what the hemisphere rays
+    take for the shadowed skies of a scene)."""
+
+    def __init__(self, skies):
+        self.skies = tuple(skies)
+
+    def radiance(self, directions) -> np.ndarray:
+        out = np.zeros((len(directions), 3))
+        for s in self.skies:
+            out += s.radiance(directions)
+        return out
+
+
 #: The light classes by scene ``type`` name, in the order the scene format lists them.
-LIGHT_TYPES: dict[str, type] = {cls.type_name: cls for cls in (DirectionalLight, PointLight, SpotLight)}
+LIGHT_TYPES: dict[str, type] = {cls.type_name: cls
+                                for cls in (DirectionalLight, PointLight, SpotLight, SkyLight)}
+#: The lights the shading kernel's per-light loop and the shadow rays take.
+KERNEL_LIGHT_TYPES = (DirectionalLight, PointLight, SpotLight)
 
 
 @dataclass(frozen=True)

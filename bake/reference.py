@@ -42,13 +42,13 @@ def shade_reference(positions, normals, material: Material, lights, *,
                     specular_model: str = "blinn-phong", clamp: bool = True,
                     vertex_colors=None, diffuse_tex=None, specular_tex=None,
                     visibility=None, emission_tex=None, occlusion=None, diffuse_scale=None,
-                    specular_scale=None, shininess_map=None) -> np.ndarray:
+                    specular_scale=None, shininess_map=None, irradiance=None) -> np.ndarray:
     """The lighting equation of ``docs/lighting.md``, in plain float64 numpy.
 
     Same arguments and result as :func:`bake.shading.shade` (without ``precision``
     and ``chunk_size``)::
 
-        P = e·Te + o·Ag·a + Σi att·spot·( o·La·a + vis·ndl·Ld·d )
+        P = e·Te + o·Ag·a + Σi att·spot·( o·La·a + vis·ndl·Ld·d ) + E·d
         S = Σi att·spot·vis·f·spec·Ls·s
         C = clamp( clamp(P)·Td + clamp(S)·Ts )     (no textures: clamp(P + S))
 
@@ -82,6 +82,9 @@ def shade_reference(positions, normals, material: Material, lights, *,
         Multiplies ``s`` per vertex.
     shininess_map : (n,) float, optional
         ``σ`` per vertex, in place of the material's.
+    irradiance : (n, 3) float, optional
+        ``E``, a sky's irradiance: ``E·d`` joins ``P`` (``d`` per vertex, as a light's
+        diffuse term has it; not multiplied by ``o``).
 
     Returns
     -------
@@ -150,6 +153,8 @@ def shade_reference(positions, normals, material: Material, lights, *,
     v, viewer_ok = viewer.to_viewer(p)
 
     P = e + Ag * (a * o[:, None])
+    if irradiance is not None:
+        P = P + _rows("irradiance", irradiance, k, (3,)) * d
     S = np.zeros((k, 3))
     for i, light in enumerate(lights):
         l, dist, _ok = light.to_light(p)      # l = 0 where the vertex is at the light

@@ -3,9 +3,12 @@
 This module is *the* implementation a bake uses of the OpenGL 2.1 fixed-function
 vertex lighting equation as ``docs/lighting.md`` states it::
 
-    P = e + Ag·a + Σi att·spot·( La·a + vis·ndl·Ld·d )
+    P = e + Ag·a + Σi att·spot·( La·a + vis·ndl·Ld·d ) + E·d
     S = Σi att·spot·vis·f·spec·Ls·s
     C = clamp( clamp(P)·Td + clamp(S)·Ts )        (without textures: clamp(P + S))
+
+(``E``: a sky light's irradiance per vertex, ``irradiance=``; the sky is no light of
+the per-light loop.)
 
 Call :func:`shade` with world-space positions and normals, a material and the lights;
 it returns RGBA per vertex, bit for bit the same for any ``chunk_size`` and thread
@@ -24,7 +27,7 @@ from llvmlite import ir
 from numba.core import types
 from numba.extending import intrinsic
 
-from .lights import LIGHT_DIRECTIONAL, LIGHT_SPOT, LIGHT_TYPES, Viewer, pack_lights
+from .lights import KERNEL_LIGHT_TYPES, LIGHT_DIRECTIONAL, LIGHT_SPOT, Viewer, pack_lights
 from .material import Material
 
 __all__ = ["shade", "pow01", "SPECULAR_MODELS", "PRECISIONS", "BLOCK"]
@@ -487,6 +490,21 @@ def _local(g, sc, vis, vj, voff, m, F, lw, lc, is_spot, spot_pow, spec_mode, sig
 
 
 @nb.njit(cache=True, error_model="numpy")
+def _sky(sc, s0, m, irr, dsky):
+    """Add the per-vertex irradiance ``irr`` (k, 3) F times the material's diffuse ``dsky``
+    (3,) F and the per-vertex diffuse scale to a block's sums, like a light's diffuse."""
+    dr = dsky[0]
+    dg = dsky[1]
+    db = dsky[2]
+    for t in range(m):
+        i = s0 + t
+        kd = sc[_KD + t]
+        sc[_AR + t] += (irr[i, 0] * dr) * kd
+        sc[_AG + t] += (irr[i, 1] * dg) * kd
+        sc[_AB + t] += (irr[i, 2] * db) * kd
+
+
+@nb.njit(cache=True, error_model="numpy")
 def _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, te, has_te, clamp):
     """Material, vertex colours, textures and clamps; write RGBA.
 
@@ -597,7 +615,7 @@ def _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, te, ha
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _shade_kernel(pos, nrm, out, F, kind, lw, lc, lmode, base, sigma, htol2, h_const,
                   vc, vc_mode, td, has_td, ts, has_ts, te, has_te, mv, has_mv, vis, has_vis,
-                  local_viewer, vpos, vdir, clamp, n_run):
+                  local_viewer, vpos, vdir, clamp, n_run, irr, has_irr, dsky):
     """Shade one chunk: ``out[i] = RGBA`` for the vertices ``pos[3i:3i+3], nrm[3i:3i+3]``.
 
     pos, nrm : (3k,) float64 (flattened (k, 3)); out : (k, 4) F.
@@ -607,6 +625,8 @@ def _shade_kernel(pos, nrm, out, F, kind, lw, lc, lmode, base, sigma, htol2, h_c
     (occlusion, diffuse scale, specular scale RGB, shininess) when has_mv.
     vis : (L, k) F (transposed), or (1, BLOCK) ones when not has_vis.
     n_run : how many runs of blocks to hand out to the threads.
+    irr : (k, 3) F per-vertex irradiance (a sky's) when has_irr; dsky : (3,) F the
+    material's diffuse colour it multiplies.
     """
     n = out.shape[0]
     n_light = kind.shape[0]
@@ -630,6 +650,8 @@ def _shade_kernel(pos, nrm, out, F, kind, lw, lc, lmode, base, sigma, htol2, h_c
                 else:
                     _local(g, sc, vis, vj, voff, m, F, lw[j], lc[j], lmode[j, 1] != 0,
                            lmode[j, 2] != 0, lmode[j, 0], sigma, htol2)
+            if has_irr:
+                _sky(sc, s0, m, irr, dsky)
             _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, te, has_te,
                     clamp)
 
@@ -699,14 +721,16 @@ def _validate(positions, normals, material, lights, ambient, viewer, specular_mo
     if not isinstance(material, Material):
         raise ValueError(f"material must be a bake.material.Material, "
                          f"got {type(material).__name__}")
-    light_classes = tuple(LIGHT_TYPES.values())
+    light_classes = KERNEL_LIGHT_TYPES
     if isinstance(lights, light_classes):
         raise ValueError("lights must be a sequence of lights, not one light")
     lights = list(lights)
     for i, li in enumerate(lights):
         if not isinstance(li, light_classes):
+            hint = (" (a sky light enters through irradiance=, e.g. its irradiance(normals))"
+                    if getattr(li, "type_name", None) == "sky" else "")
             raise ValueError(f"lights[{i}] must be a DirectionalLight, PointLight or SpotLight, "
-                             f"got {type(li).__name__}")
+                             f"got {type(li).__name__}{hint}")
     ag = _finite_vec(ambient, 3, "ambient")
     if viewer is None:
         viewer = Viewer()
@@ -838,12 +862,12 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
           vertex_colors=None, diffuse_tex=None, specular_tex=None, visibility=None,
           precision: str = "float32", chunk_size: int = 65536, emission_tex=None,
           occlusion=None, diffuse_scale=None, specular_scale=None,
-          shininess_map=None) -> np.ndarray:
+          shininess_map=None, irradiance=None) -> np.ndarray:
     """Bake OpenGL fixed-function vertex lighting into per-vertex RGBA colours.
 
     Evaluates ``docs/lighting.md``'s equation at every vertex::
 
-        P = e + Ag·a + Σi att·spot·( La·a + vis·ndl·Ld·d )
+        P = e + Ag·a + Σi att·spot·( La·a + vis·ndl·Ld·d ) + E·d
         S = Σi att·spot·vis·f·spec·Ls·s
         C = clamp( clamp(P)·Td + clamp(S)·Ts )     (no textures: C = clamp(P + S))
 
@@ -888,7 +912,13 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
         ``specular = (1, 1, 1)`` to set the colour per vertex).
     shininess_map : (n,) float, optional
         ``σ`` per vertex, ``>= 0``, in place of the material's shininess.
-        With none of these five the result is bit for bit what it is without them.
+    irradiance : (n, 3) float, optional
+        ``E``, a sky's irradiance per vertex (:meth:`bake.lights.SkyLight.irradiance`, or
+        the hemisphere rays' shadowed one): ``E·d`` is added to ``P`` like a light's
+        diffuse term (``d`` with its diffuse scale, vertex colour and texture ``Td``); no
+        ambient, no specular, and ``occlusion`` does not multiply it. Give 0 where the
+        normal has no answer.
+        With none of these six the result is bit for bit what it is without them.
     precision : {"float32", "float64"}
         Type of the colour arithmetic and of the result. Geometry is float64 either
         way; float32 stays within a quarter of an 8-bit sRGB step of float64.
@@ -944,6 +974,8 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
     n = pos.shape[0]
     te, per_vertex = _validate_per_vertex(n, chunk_size, emission_tex, occlusion,
                                           diffuse_scale, specular_scale, shininess_map)
+    irr = None if irradiance is None else _check_rows(
+        "irradiance", irradiance, n, (3,), chunk_size, True)
     out = np.empty((n, 4), dtype=F)
     if n == 0:
         return out
@@ -959,6 +991,8 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
     dummy_mv = np.zeros((1, 6), F)
     has_vis = vis is not None and len(lights) > 0
     no_shadow = np.ones((1, BLOCK), F)
+    big = float(np.finfo(F).max)
+    dsky = np.clip(np.asarray(material.diffuse[:3], np.float64), -big, big).astype(F)
 
     for s in range(0, n, chunk_size):
         e = min(n, s + chunk_size)
@@ -974,5 +1008,6 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
             dummy_mv if not per_vertex else _mv_chunk(per_vertex, s, e, F, material),
             bool(per_vertex),
             vis_t, has_vis, viewer.is_local, vpos, vdir, bool(clamp),
-            _RUNS_PER_THREAD * nb.get_num_threads())
+            _RUNS_PER_THREAD * nb.get_num_threads(),
+            dummy if irr is None else _chunk(irr, s, e, F), irr is not None, dsky)
     return out
