@@ -30,10 +30,11 @@ import numpy as np
 
 from .errors import InputError
 from .lights import LIGHT_TYPES as _LIGHT_CLASSES
+from .lights import KERNEL_LIGHT_TYPES as _KERNEL_LIGHTS
 from .lights import MAX_SAMPLES, Viewer  # noqa: F401 - MAX_SAMPLES: part of the scene format
 from .material import Material
 
-__all__ = ["Scene", "SceneObject", "load_scene"]
+__all__ = ["Scene", "SceneObject", "OcclusionSettings", "load_scene", "parse_layers", "LAYERS"]
 
 _EPS = float(np.finfo(np.float64).eps)
 
@@ -43,16 +44,24 @@ SPECULAR_MODELS = ("blinn-phong", "phong")
 COLORSPACES = ("linear", "display")
 LIGHT_TYPES = tuple(_LIGHT_CLASSES)   # the scene ``type`` names, from bake.lights
 
-_TOP_KEYS = ("ambient", "specular_model", "clamp", "colorspace", "viewer", "lights",
-             "materials", "objects")
+_TOP_KEYS = ("ambient", "specular_model", "clamp", "colorspace", "layers", "viewer",
+             "occlusion", "lights", "materials", "objects")
+#: The layers a bake can write apart (``layers``, ``--layers``): ``docs/lighting.md``.
+LAYERS = ("direct", "occlusion", "sky")
+_OCCLUSION_KEYS = ("samples", "distance")
+#: Hemisphere rays per vertex when ``[occlusion]`` does not say.
+OCCLUSION_SAMPLES = 64
+#: The most hemisphere rays per vertex ``[occlusion] samples`` may ask for.
+MAX_OCCLUSION_SAMPLES = 65536
 _VIEWER_KEYS = ("position", "direction")
 _LIGHT_COMMON = ("type", "name", "ambient", "diffuse", "specular", "shadows")
-_LIGHT_KEYS = {name: _LIGHT_COMMON + cls.scene_keys for name, cls in _LIGHT_CLASSES.items()}
+_LIGHT_KEYS = {name: getattr(cls, "common_keys", _LIGHT_COMMON) + cls.scene_keys
+               for name, cls in _LIGHT_CLASSES.items()}
 _ALL_LIGHT_KEYS = tuple(dict.fromkeys(k for ks in _LIGHT_KEYS.values() for k in ks))
 _MATERIAL_KEYS = ("ambient", "diffuse", "specular", "emission", "shininess",
                   "diffuse_texture", "specular_texture")
 _OBJECT_KEYS = ("mesh", "name", "material", "materials", "transform", "normals", "weighting",
-                "crease_angle", "vertex_colors", "fix_winding")
+                "crease_angle", "vertex_colors", "fix_winding", "occlusion")
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,6 +94,9 @@ class SceneObject:
     fix_winding : bool
         Rewind faces that disagree with their neighbours, and turn closed patches
         outward, before computing normals.
+    occlusion : bool
+        Whether the object receives ambient occlusion (when the scene has ``[occlusion]``);
+        it still casts it either way.
     """
 
     name: str
@@ -97,6 +109,7 @@ class SceneObject:
     crease_angle: float = 180.0
     vertex_colors: bool = True
     fix_winding: bool = False
+    occlusion: bool = True
 
     def __eq__(self, other):
         if not isinstance(other, SceneObject):
@@ -108,7 +121,8 @@ class SceneObject:
                 and self.normals == other.normals and self.weighting == other.weighting
                 and self.crease_angle == other.crease_angle
                 and self.vertex_colors == other.vertex_colors
-                and self.fix_winding == other.fix_winding)
+                and self.fix_winding == other.fix_winding
+                and self.occlusion == other.occlusion)
 
     __hash__ = None
 
@@ -131,6 +145,13 @@ class Scene:
         ``"linear"`` or ``"display"``.
     viewer : Viewer
     lights : tuple of DirectionalLight | PointLight | SpotLight
+        The lights of the shading kernel's per-light loop and of the shadow rays.
+    skies : tuple of SkyLight
+        The ``type = "sky"`` entries of ``[[lights]]``, kept apart from ``lights``.
+    occlusion : OcclusionSettings or None
+        The ``[occlusion]`` table; None without one (no ambient occlusion).
+    layers : tuple of str
+        The layers the output files hold beside the combined colour (``LAYERS``).
     materials : dict[str, Material]
         The ``[materials]`` table, by name.
     objects : tuple of SceneObject
@@ -146,6 +167,32 @@ class Scene:
     lights: tuple = ()
     materials: dict = field(default_factory=dict)
     objects: tuple = ()
+    skies: tuple = ()
+    occlusion: "OcclusionSettings | None" = None
+    layers: tuple = ()
+
+    @property
+    def needs_hemisphere(self) -> bool:
+        """Whether the bake traces hemisphere rays: an ``[occlusion]`` table or a shadowed
+        sky."""
+        return self.occlusion is not None or any(s.shadows for s in self.skies)
+
+
+@dataclass(frozen=True)
+class OcclusionSettings:
+    """The ``[occlusion]`` table.
+
+    Parameters
+    ----------
+    samples : int
+        Hemisphere rays per vertex, 1 to ``MAX_OCCLUSION_SAMPLES``.
+    distance : float
+        Rays meeting nothing within this distance (scene units, > 0) count as open;
+        ``inf``: unbounded.
+    """
+
+    samples: int = OCCLUSION_SAMPLES
+    distance: float = math.inf
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -345,6 +392,55 @@ def _viewer(r: _Reader, value) -> Viewer:
     return Viewer()
 
 
+def _occlusion(r: _Reader, value) -> OcclusionSettings:
+    t = r.table(value, "occlusion", _OCCLUSION_KEYS)
+    kw = {}
+    if "samples" in t:
+        kw["samples"] = r.whole(t["samples"], "occlusion.samples", minimum=1)
+        if kw["samples"] > MAX_OCCLUSION_SAMPLES:
+            raise r.err("occlusion.samples", f"must be <= {MAX_OCCLUSION_SAMPLES} (hemisphere "
+                                             f"rays per vertex), not {t['samples']}")
+    if "distance" in t:
+        d = t["distance"]
+        if isinstance(d, float) and math.isinf(d) and d > 0:  # TOML's inf: unbounded
+            kw["distance"] = math.inf
+        else:
+            kw["distance"] = r.number(d, "occlusion.distance")
+            if not kw["distance"] > 0.0:
+                raise r.err("occlusion.distance", f"must be > 0 (scene units), not {d}")
+    return OcclusionSettings(**kw)
+
+
+def parse_layers(value, *, file=None, key: str = "layers") -> tuple[str, ...]:
+    """The layer names of ``value`` (a list of names, or one comma-separated string, as
+    ``--layers`` gives it), checked against :data:`LAYERS`, duplicates dropped.
+
+    Examples
+    --------
+    >>> parse_layers("sky,direct")
+    ('sky', 'direct')
+    """
+    if isinstance(value, str):
+        names = [x.strip() for x in value.split(",") if x.strip()] if value.strip() else []
+    elif isinstance(value, list):
+        names = value
+    else:
+        raise InputError(f"must be a list of layer names, not {_kind(value)}", file=file, key=key)
+    out = []
+    for i, nm in enumerate(names):
+        k = f"{key}[{i}]" if isinstance(value, list) else key
+        if not isinstance(nm, str):
+            raise InputError(f"must be a layer name (a string), not {_kind(nm)}", file=file, key=k)
+        if nm not in LAYERS:
+            close = difflib.get_close_matches(nm, LAYERS, n=1, cutoff=0.6)
+            hint = f"did you mean '{close[0]}'? " if close else ""
+            raise InputError(f"unknown layer '{nm}' ({hint}expected "
+                             f"{', '.join(repr(o) for o in LAYERS)})", file=file, key=k)
+        if nm not in out:
+            out.append(nm)
+    return tuple(out)
+
+
 def _light(r: _Reader, value, key: str):
     if not isinstance(value, dict):
         raise r.err(key, f"must be a table, not {_kind(value)}")
@@ -477,6 +573,8 @@ def _object(r: _Reader, value, key: str, materials: dict) -> dict:
         out["vertex_colors"] = r.boolean(t["vertex_colors"], k("vertex_colors"))
     if "fix_winding" in t:
         out["fix_winding"] = r.boolean(t["fix_winding"], k("fix_winding"))
+    if "occlusion" in t:
+        out["occlusion"] = r.boolean(t["occlusion"], k("occlusion"))
     return out
 
 
@@ -540,6 +638,14 @@ def scene_from_data(data: dict, path) -> Scene:
         kw["colorspace"] = r.choice(data["colorspace"], "colorspace", COLORSPACES)
     if "viewer" in data:
         kw["viewer"] = _viewer(r, data["viewer"])
+    if "layers" in data:
+        if not isinstance(data["layers"], list):
+            raise r.err("layers", f"must be a list of layer names (of "
+                                  f"{', '.join(repr(x) for x in LAYERS)}), not "
+                                  f"{_kind(data['layers'])}")
+        kw["layers"] = parse_layers(data["layers"], file=p)
+    if "occlusion" in data:
+        kw["occlusion"] = _occlusion(r, data["occlusion"])
 
     lights = []
     if "lights" in data:
@@ -562,7 +668,8 @@ def scene_from_data(data: dict, path) -> Scene:
                                                      f"(also lights[{names[light.name]}])")
                 names[light.name] = i
             lights.append(light)
-    kw["lights"] = tuple(lights)
+    kw["lights"] = tuple(li for li in lights if isinstance(li, _KERNEL_LIGHTS))
+    kw["skies"] = tuple(li for li in lights if not isinstance(li, _KERNEL_LIGHTS))
 
     materials: dict[str, Material] = {}
     if "materials" in data:
