@@ -1,6 +1,7 @@
 """The bake, stage by stage: files → scene → world-space arrays → normals → lighting → colours.
 
-:func:`bake` runs :data:`STAGES` (load, normals, materials, shadows, shading) in order over one
+:func:`bake` runs :data:`STAGES` (load, normals, materials, shadows, occlusion, shading) in
+order over one
 :class:`ObjectState` per scene object; a new stage (occlusion, refinement) is one function
 of ``(run, states)`` added to that tuple. :func:`normals_file` is ``vbake normals``.
 """
@@ -247,6 +248,13 @@ class ObjectState:
     vertex_group : (n,) int64 or None
         The material group of every vertex once vertices are split along the boundaries
         between materials (stage ``materials``); None with one material.
+    ambient_occlusion : (n,) float32 or None
+        ``A``, the cosine-weighted visible fraction of the hemisphere (stage
+        ``occlusion``); None where the scene has no ``[occlusion]`` or the object has
+        ``occlusion = false``.
+    shadowed_sky : (n, 3) float32 or None
+        The shadowed skies' irradiance ``(1/pi) ∫ L V (n·w) dw`` (stage ``occlusion``);
+        None without a sky with ``shadows = true``.
     baked : BakedObject or None
         What the bake returns for it (stage ``shading``).
     """
@@ -261,17 +269,32 @@ class ObjectState:
     visibility: np.ndarray | None = None
     groups: object = None
     vertex_group: np.ndarray | None = None
+    ambient_occlusion: np.ndarray | None = None
+    shadowed_sky: np.ndarray | None = None
     baked: BakedObject | None = None
 
 
 @dataclass(eq=False)
 class BakeRun:
-    """What the stages of one bake share: the scene, the options, the timings."""
+    """What the stages of one bake share: the scene, the options, the timings, and the
+    ray scene once a stage has built it (the shadows and occlusion stages share it)."""
 
     scene: object
     precision: str = "float32"
     progress: object = None
     timings: dict = field(default_factory=dict)
+    shadow_scene: object = None
+
+    def ray_scene(self, states):
+        """The one :class:`bake.rays.ShadowScene` over every object, built on first use."""
+        if self.shadow_scene is None:
+            from .rays import ShadowScene
+
+            t0 = time.perf_counter()
+            self.shadow_scene = ShadowScene([(st.world_positions, st.world_faces)
+                                             for st in states])
+            self.tick("bvh", t0)
+        return self.shadow_scene
 
     def tick(self, stage: str, t0: float) -> None:
         """Add the time since ``t0`` to ``timings[stage]``."""
@@ -397,11 +420,9 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
     lights = tuple(run.scene.lights)
     if not any(li.shadows for li in lights):
         return
-    from .rays import ShadowScene, visibility_all
+    from .rays import visibility_all
 
-    t0 = time.perf_counter()
-    sscene = ShadowScene([(st.world_positions, st.world_faces) for st in states])
-    run.tick("bvh", t0)
+    sscene = run.ray_scene(states)
     t0 = time.perf_counter()
     cb = (lambda d, t: run.report("shadows", d, t)) if run.progress else None
     for st in states:
@@ -410,9 +431,96 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
     run.tick("shadows", t0)
 
 
+def _has_normal(normals) -> np.ndarray:
+    """(n,) bool: the normals that have an answer (``|n|² >= 0.25``)."""
+    return np.einsum("ij,ij->i", normals, normals) >= 0.25
+
+
+def stage_occlusion(run: BakeRun, states: list[ObjectState]) -> None:
+    """Hemisphere rays (:func:`bake.rays.occlusion.hemisphere`), only when the scene has an
+    ``[occlusion]`` table or a sky with ``shadows = true``: one ray set per vertex gives
+    both the occlusion ``A`` (objects with ``occlusion = true``) and the shadowed skies'
+    irradiance (every object). Vertices without a normal are not traced."""
+    from .lights import SkySum
+    from .scene import OCCLUSION_SAMPLES
+
+    scene = run.scene
+    if not scene.needs_hemisphere:
+        return
+    from .rays.occlusion import hemisphere
+
+    shadowed = [s for s in scene.skies if s.shadows]
+    sky = None if not shadowed else (shadowed[0] if len(shadowed) == 1 else SkySum(shadowed))
+    occ = scene.occlusion
+    samples = occ.samples if occ is not None else OCCLUSION_SAMPLES
+    distance = occ.distance if occ is not None else float("inf")
+    todo = [st for st in states if sky is not None or st.obj.occlusion]
+    if not todo:
+        return
+    sscene = run.ray_scene(states)
+    t0 = time.perf_counter()
+    for k, st in enumerate(todo):
+        cb = (lambda d, t, k=k: run.report("occlusion", k * t + d, len(todo) * t)) \
+            if run.progress else None
+        ok = _has_normal(st.world_normals)
+        res = hemisphere(sscene, st.world_positions, st.world_normals, samples=samples,
+                         distance=distance, sky=sky, need=ok, progress=cb)
+        if occ is not None and st.obj.occlusion:
+            a = np.asarray(res.visible, dtype=np.float32).copy()
+            a[~ok] = 1.0
+            st.ambient_occlusion = a
+        if sky is not None:
+            st.shadowed_sky = _shadowed_sky(sscene, st, shadowed, sky, res, ok)
+    run.tick("occlusion", t0)
+
+
+def _shadowed_sky(sscene, st: ObjectState, skies, sky, res, ok) -> np.ndarray:
+    """(n, 3) float32: the shadowed skies' irradiance as the closed form less what the rays
+    found blocked, ``E(n) - (mean L - mean L V)`` over each vertex's own rays (a control
+    variate: exactly the closed form where no ray is blocked, as on a convex object alone).
+
+    ``mean L`` is the same rays' sky with nothing in the way: :func:`hemisphere` again,
+    not adaptive, at each vertex's ray count, with a distance no triangle is within."""
+    from .rays.occlusion import hemisphere
+
+    s1 = np.asarray(res.sky, dtype=np.float64)
+    s0 = s1.copy()
+    used = np.asarray(res.samples_used)
+    blocked = ok & (np.asarray(res.visible) < 1.0)
+    tiny = 1e-20 / float(sscene.scale)
+    for k in np.unique(used[blocked]):
+        sel = blocked & (used == k)
+        r0 = hemisphere(sscene, st.world_positions, st.world_normals, samples=int(k),
+                        distance=tiny, sky=sky, need=sel, adaptive=False)
+        s0[sel] = np.asarray(r0.sky, dtype=np.float64)[sel]
+    e = np.zeros_like(s1)
+    for s in skies:
+        e += s.irradiance(st.world_normals)
+    e = np.maximum(e - (s0 - s1), 0.0)
+    e[~ok] = 0.0
+    return e.astype(np.float32)
+
+
+def sky_irradiance(scene, st: ObjectState) -> np.ndarray | None:
+    """(n, 3) float64: every sky's irradiance at the object's vertices (the unshadowed ones
+    in closed form, the shadowed ones from the occlusion stage); None without a sky."""
+    if not scene.skies:
+        return None
+    e = np.zeros((len(st.world_normals), 3))
+    for s in scene.skies:
+        if not s.shadows:
+            e += s.irradiance(st.world_normals)
+    if st.shadowed_sky is not None:
+        e += st.shadowed_sky
+    return e
+
+
 def stage_shading(run: BakeRun, states: list[ObjectState]) -> None:
     """The lighting equation at every vertex: material, textures and vertex colours sampled
-    at the (possibly split) vertices, visibility applied; every colour finite."""
+    at the (possibly split) vertices, visibility applied; every colour finite. With a sky
+    or ambient occlusion, the layers ``direct`` and ``sky`` are shaded apart too."""
+    from dataclasses import replace
+
     from .groups import shading_inputs
     from .shading import PRECISIONS, shade
 
@@ -427,40 +535,74 @@ def stage_shading(run: BakeRun, states: list[ObjectState]) -> None:
         if obj.vertex_colors and mesh.colors is not None:
             vc = _take(_vertex_colours(mesh, scene.colorspace), vmap)
 
-        def lit(material, idx):
-            """Shade the vertices ``idx`` (None: all) with ``material``."""
+        irr = sky_irradiance(scene, st)
+        ao = st.ambient_occlusion
+
+        def lit(material, idx, layer="all"):
+            """Shade the vertices ``idx`` (None: all) with ``material``: the whole equation
+            (``all``), or its layer ``direct`` (no sky, no ambient occlusion) or ``sky``
+            (the skies alone)."""
             pick = (lambda a: a) if idx is None else (lambda a: None if a is None else a[idx])
             mat, kw = shading_inputs(material, pick(uv), decode_srgb=decode)
+            lights, ambient, vis, e = scene.lights, scene.ambient, pick(st.visibility), None
+            if layer != "direct":
+                e = pick(irr)
+            if layer == "all" and ao is not None:
+                kw["occlusion"] = pick(ao) if kw.get("occlusion") is None \
+                    else kw["occlusion"] * pick(ao)
+            if layer == "sky":
+                lights, ambient, vis = (), (0.0, 0.0, 0.0), None
+                mat = replace(mat, emission=(0.0, 0.0, 0.0))
+                kw.pop("emission_tex", None)
+                kw.pop("occlusion", None)
             with np.errstate(over="ignore", invalid="ignore"):  # judged just below
                 return shade(pick(st.world_positions), pick(st.world_normals), mat,
-                             scene.lights, ambient=scene.ambient, viewer=scene.viewer,
+                             lights, ambient=ambient, viewer=scene.viewer,
                              specular_model=scene.specular_model, clamp=scene.clamp,
-                             vertex_colors=pick(vc), visibility=pick(st.visibility),
-                             precision=run.precision, **kw)
+                             vertex_colors=pick(vc), visibility=vis,
+                             precision=run.precision, irradiance=e, **kw)
 
-        materials = st.groups.materials
-        if st.vertex_group is None:
-            colors = lit(materials[0], None)
-        else:  # one shade call per material, over its vertices
-            colors = np.empty((len(geo.vertices), 4), PRECISIONS[run.precision])
+        def shaded(layer):
+            materials = st.groups.materials
+            if st.vertex_group is None:
+                return lit(materials[0], None, layer)
+            # one shade call per material, over its vertices
+            out = np.empty((len(geo.vertices), 4), PRECISIONS[run.precision])
             for g, material in enumerate(materials):
                 idx = np.flatnonzero(st.vertex_group == g)
                 if len(idx):
-                    colors[idx] = lit(material, idx)
+                    out[idx] = lit(material, idx, layer)
+            return out
+
+        colors = shaded("all")
         _check_colours(colors, scene, st.index, run.precision)
+        n = len(geo.vertices)
+        if irr is None and ao is None:  # the whole equation is the direct layer
+            layers = {"direct": colors[:, :3].astype(np.float32),
+                      "occlusion": np.ones(n, np.float32),
+                      "sky": np.zeros((n, 3), np.float32)}
+        else:
+            direct = shaded("direct")
+            _check_colours(direct, scene, st.index, run.precision)
+            sky = np.zeros((n, 3), np.float32) if irr is None else shaded("sky")[:, :3]
+            layers = {"direct": direct[:, :3].astype(np.float32),
+                      "occlusion": (np.ones(n, np.float32) if ao is None
+                                    else np.asarray(ao, np.float32)),
+                      "sky": np.asarray(sky, np.float32)}
         st.baked = BakedObject(
             name=obj.name, positions=geo.vertices, normals=geo.normals, faces=geo.faces,
             colors=colors, transform=np.asarray(obj.transform, dtype=np.float64), uv=uv,
-            vertex_map=vmap, normal_valid=geo.valid)
+            vertex_map=vmap, normal_valid=geo.valid, layers=layers)
         run.report("shading", st.index + 1, len(states))
     run.tick("shading", t0)
 
 
 #: The bake's stages in order; each takes (run, states) and fills in the states' fields.
-STAGES = (stage_load, stage_normals, stage_materials, stage_shadows, stage_shading)
+STAGES = (stage_load, stage_normals, stage_materials, stage_shadows, stage_occlusion,
+          stage_shading)
 
 
-def bake(scene, *, precision: str = "float32", progress=None) -> BakeResult:
+def bake(scene, *, precision: str = "float32", progress=None, layers=None) -> BakeResult:
     """Bake a scene: every object's vertex colours under every light.
 
     Runs :data:`STAGES` in order over one :class:`ObjectState` per object.
@@ -473,6 +615,9 @@ def bake(scene, *, precision: str = "float32", progress=None) -> BakeResult:
         Shading precision.
     progress : callable(stage: str, done: int, total: int), optional
         Called as the work advances (the command line draws it on a terminal).
+    layers : sequence of str, optional
+        The layers the output files hold (``direct``, ``occlusion``, ``sky``), in place of
+        the scene's ``layers`` (``--layers``). Every object's ``layers`` has them all.
 
     Returns
     -------
@@ -494,8 +639,14 @@ def bake(scene, *, precision: str = "float32", progress=None) -> BakeResult:
     states = [ObjectState(i, obj) for i, obj in enumerate(scene.objects)]
     for stage in STAGES:
         stage(run, states)
+    if layers is None:
+        layers = scene.layers
+    else:
+        from .scene import parse_layers
+
+        layers = parse_layers(list(layers), key="--layers")
     return BakeResult(tuple(st.baked for st in states), colorspace=scene.colorspace,
-                      clamp=scene.clamp, timings=run.timings)
+                      clamp=scene.clamp, timings=run.timings, layers=tuple(layers))
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,12 @@ class BakedObject:
         None when the output has the input's vertices in the input's order.
     normal_valid : (n,) bool or None
         False where the normal had no answer (zero normal: ambient and emission only).
+    layers : dict[str, ndarray]
+        The bake's terms apart (``docs/lighting.md``, "Layers"): ``direct`` (n, 3) float32,
+        the colour without the sky and without ambient occlusion; ``occlusion`` (n,)
+        float32, the occlusion factor ``A`` (1 where none was traced); ``sky`` (n, 3)
+        float32, the colour the skies alone give (0 without a sky). Empty for objects a
+        bake did not make.
     """
 
     name: str
@@ -41,6 +47,7 @@ class BakedObject:
     uv: np.ndarray | None = None
     vertex_map: np.ndarray | None = None
     normal_valid: np.ndarray | None = None
+    layers: dict = field(default_factory=dict)
 
     @property
     def world_positions(self) -> np.ndarray:
@@ -77,12 +84,16 @@ class BakeResult:
         Whether colours were clamped to [0, 1].
     timings : dict
         Seconds per stage.
+    layers : tuple of str
+        The layers the output files hold beside the combined colour (the scene's
+        ``layers``, or ``--layers``); every object's ``layers`` has them all either way.
     """
 
     objects: tuple
     colorspace: str = "linear"
     clamp: bool = True
     timings: dict = field(default_factory=dict)
+    layers: tuple = ()
 
     @property
     def n_vertices(self) -> int:
