@@ -975,9 +975,89 @@ def preview(obj, faces=None, colors=None, *, normals=None, colorspace: str | Non
     return target
 
 
+#: The layers a bake can write (``bake.scene.LAYERS``): scalar ones show as grey.
+LAYER_NAMES = ("direct", "occlusion", "sky")
+
+
+def read_layer(path, name: str) -> np.ndarray:
+    """A layer a bake wrote into ``path``: (n,) or (n, 3) float64, linear, over the file's
+    vertices in the order the preview reads them (glTF: the attribute ``_NAME`` of every
+    primitive; PLY: the vertex properties ``name`` or ``name_red/green/blue``).
+
+    Raises
+    ------
+    InputError
+        An unknown layer name, or a file without that layer (key ``--layer``).
+    """
+    p = Path(os.fspath(path))
+    if name not in LAYER_NAMES:
+        raise InputError(f"unknown layer '{name}' (expected "
+                         f"{', '.join(repr(x) for x in LAYER_NAMES)})", key="--layer")
+    missing = InputError(f"has no layer '{name}' (bake it with --layers {name}, or "
+                         f"layers = [\"{name}\"] in the scene)", file=p, key="--layer")
+    ext = p.suffix.lower()
+    if ext in (".glb", ".gltf"):
+        from .io.gltf import read_gltf
+
+        g = read_gltf(p)
+        out = []
+        for pr in g.primitives():
+            idx = pr.attributes.get("_" + name.upper())
+            if idx is None:
+                raise missing
+            a = np.asarray(g.accessor(idx), dtype=np.float64)
+            out.append(a.reshape(len(a), -1))
+        a = np.concatenate(out) if out else np.zeros((0, 1))
+        return a[:, 0] if a.shape[1] == 1 else a[:, :3]
+    if ext == ".ply":
+        return _ply_layer(p, name, missing)
+    raise missing
+
+
+def _ply_layer(p: Path, name: str, missing: InputError) -> np.ndarray:
+    """A layer of a binary little-endian PLY (as vbake writes them)."""
+    data = p.read_bytes()
+    end = data.find(b"end_header\n")
+    if end < 0:
+        raise missing
+    lines = data[:end].decode("ascii", "replace").splitlines()
+    if "format binary_little_endian 1.0" not in lines:
+        raise missing
+    types = {"float": "<f4", "float32": "<f4", "double": "<f8", "uchar": "u1", "uint8": "u1",
+             "char": "i1", "short": "<i2", "ushort": "<u2", "int": "<i4", "uint": "<u4"}
+    fields, count, in_vertex = [], 0, False
+    for ln in lines:
+        w = ln.split()
+        if w[:1] == ["element"]:
+            in_vertex = w[1] == "vertex"
+            if in_vertex:
+                count = int(w[2])
+        elif w[:1] == ["property"] and in_vertex:
+            if w[1] == "list" or w[1] not in types:
+                raise missing
+            fields.append((w[2], types[w[1]]))
+    names = [f for f, _ in fields]
+    vert = np.frombuffer(data, dtype=np.dtype(fields), count=count, offset=end + 11)
+    if name in names:
+        return vert[name].astype(np.float64)
+    chans = [f"{name}_{c}" for c in ("red", "green", "blue")]
+    if all(c in names for c in chans):
+        return np.column_stack([vert[c] for c in chans]).astype(np.float64)
+    raise missing
+
+
+def _layer_rgb(values: np.ndarray) -> np.ndarray:
+    """(n, 3) sRGB bytes of a linear layer; a scalar layer as grey."""
+    v = np.asarray(values, dtype=np.float64)
+    if v.ndim == 1:
+        v = np.repeat(v[:, None], 3, axis=1)
+    return to_unorm8(linear_to_srgb(np.clip(v, 0.0, 1.0)))
+
+
 def preview_file(path, *, screenshot=None, size=None, compare=None, show_normals: bool = False,
                  wireframe: bool = False, view="iso", focus=None, zoom: float = 1.0,
-                 azimuth: float = 0.0, elevation: float = 0.0) -> Path | None:
+                 azimuth: float = 0.0, elevation: float = 0.0,
+                 layer: str | None = None) -> Path | None:
     """:func:`preview` of a file (what ``vbake preview FILE`` runs).
 
     Parameters
@@ -986,6 +1066,9 @@ def preview_file(path, *, screenshot=None, size=None, compare=None, show_normals
         A ``.ply``, ``.glb`` or ``.gltf`` file (``.obj``, ``.stl``, ``.off`` are read too).
     screenshot, size, compare, show_normals, wireframe, view, focus, zoom, azimuth, elevation
         As for :func:`preview`; ``compare`` is a second file.
+    layer : str, optional
+        Show this layer of the bake (:func:`read_layer`; ``occlusion`` as grey) instead
+        of its colour, in both files.
 
     Returns
     -------
@@ -996,6 +1079,21 @@ def preview_file(path, *, screenshot=None, size=None, compare=None, show_normals
     _check_input(p)
     if compare is not None:
         _check_input(Path(os.fspath(compare)))
+    if layer is not None:
+        from dataclasses import replace
+
+        def shown(q):
+            dm = _load_file(q)
+            rgb = _layer_rgb(read_layer(q, layer))
+            if len(rgb) != len(dm.positions):
+                raise InputError(f"layer '{layer}' has {len(rgb)} values for "
+                                 f"{len(dm.positions)} vertices", file=q, key="--layer")
+            return replace(dm, rgb=rgb, grey=None)
+
+        if screenshot is None and not has_display():
+            screenshot = default_screenshot_path(p)
+        p = shown(p)
+        compare = None if compare is None else shown(Path(os.fspath(compare)))
     return preview(p, screenshot=screenshot, size=size,
                    compare=None if compare is None else Path(os.fspath(compare)),
                    show_normals=show_normals, wireframe=wireframe, view=view, focus=focus,

@@ -18,6 +18,11 @@ def cmd_bake(args) -> int:
     from bake.io import BAKE_EXTENSIONS, check_output_path
 
     t0 = time.perf_counter()
+    layers = None
+    if getattr(args, "layers", None) is not None:
+        from bake.scene import parse_layers
+
+        layers = parse_layers(args.layers, key="--layers")
     outs = list(args.output)
     seen: dict[str, str] = {}
     for out in outs:
@@ -35,7 +40,7 @@ def cmd_bake(args) -> int:
                           inputs=[args.scene] + [o.mesh for o in scene.objects])
     progress = Progress(args.quiet)
     try:
-        result = bake.bake(scene, precision=args.precision, progress=progress)
+        result = bake.bake(scene, precision=args.precision, progress=progress, layers=layers)
         for out in outs:
             bake.write(result, out)
     finally:
@@ -70,7 +75,7 @@ def cmd_preview(args) -> int:
     preview_file(args.file, screenshot=args.screenshot, size=args.size, compare=args.compare,
                  show_normals=args.normals, wireframe=args.wireframe, view=args.view,
                  focus=args.focus, zoom=args.zoom, azimuth=args.azimuth,
-                 elevation=args.elevation)
+                 elevation=args.elevation, layer=args.layer)
     if args.screenshot:
         _say(args, f"wrote {args.screenshot}")
     return 0

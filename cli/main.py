@@ -54,6 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--precision", choices=("float32", "float64"), default="float32",
                    help="shading precision (default float32: within a quarter of an 8-bit step "
                         "of float64)")
+    b.add_argument("--layers", metavar="NAMES", default=None,
+                   help="comma-separated layers the files hold beside the colour: direct, "
+                        "occlusion, sky (default: the scene's layers key; '' for none)")
     _add_common(b)
 
     n = sub.add_parser("normals", help="compute smooth vertex normals of a mesh",
@@ -110,6 +113,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--elevation", metavar="DEG", type=float, default=0.0,
                    help="raise the camera DEG degrees above --view's direction, negative "
                         "lowers it (default 0; front -15 looks along -z)")
+    p.add_argument("--layer", metavar="NAME", default=None,
+                   help="show one layer of a bake written with it (direct, occlusion, sky; "
+                        "a scalar layer as grey) instead of its colour (default: the colour)")
     _add_common(p)
 
     be = sub.add_parser("bench", help="speed against error, side by side with peer libraries",

@@ -1078,6 +1078,11 @@ def _gltf_document(objs: list, space: str, *, colours: bool):
             attributes["COLOR_0"] = buf.add(q, _USHORT, "VEC4", _ARRAY_BUFFER,
                                             normalized=True)
             prim["material"] = material(bool((q[:, 3] < 65535).any()))
+            for lname, a in getattr(o, "layers", {}).items():
+                # application-specific attributes: an underscore and the name in capitals
+                attributes["_" + lname.upper()] = buf.add(
+                    np.ascontiguousarray(a, np.float32), _FLOAT,
+                    "SCALAR" if a.ndim == 1 else "VEC3", _ARRAY_BUFFER)
         if len(faces):
             # 65535 is the primitive-restart value of UNSIGNED_SHORT: not an index
             small = len(pos) <= 65535

@@ -32,7 +32,7 @@ import os
 import stat
 import tempfile
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -118,6 +118,8 @@ def write(result: BakeResult, path, *, force_colorspace: str | None = None) -> W
         raise InputError(f"unknown colour space {space!r} (use 'linear' or 'display')",
                          key="colorspace")
     objs = [prepare(o, i) for i, o in enumerate(result.objects)]
+    for i, (o, p) in enumerate(zip(result.objects, objs)):
+        p.layers = _layers(o, i, getattr(result, "layers", ()), space)
     n_clipped = _clip_colours(objs, quiet=result.clamp)
     _warn_invisible(result, objs)
     n_vertices = sum(len(o.positions) for o in objs)
@@ -315,6 +317,7 @@ class Prepared:
     uv: np.ndarray | None           # (n, 2) float64
     rgba: np.ndarray | None         # (n, 4) float64, in the result's colour space
     transform: np.ndarray           # (4, 4) float64
+    layers: dict = field(default_factory=dict)  # name -> (n,) or (n, 3) float32, linear
 
 
 def prepare(obj: BakedObject, index: int, need_colours: bool = True) -> Prepared:
@@ -396,6 +399,30 @@ def prepare(obj: BakedObject, index: int, need_colours: bool = True) -> Prepared
     if not np.array_equal(m[3], [0.0, 0.0, 0.0, 1.0]):
         raise ValueError(f"{where}: transform must be affine (last row 0, 0, 0, 1)")
     return Prepared(name, p, f, nrm, valid, uv, rgba, m)
+
+
+def _layers(obj: BakedObject, index: int, names, space: str) -> dict:
+    """The layers ``names`` of ``obj`` for a writer: float32, finite, colour layers
+    (``direct``, ``sky``) linear (sRGB-decoded from a ``display`` bake), ``occlusion``
+    as it is (a factor)."""
+    from ..colour import srgb_to_linear
+
+    out = {}
+    n = len(obj.positions)
+    have = getattr(obj, "layers", None) or {}
+    for name in names:
+        if name not in have:
+            raise ValueError(f"object {index} ({obj.name!r}): no layer {name!r} in the bake")
+        a = np.asarray(have[name], dtype=np.float64)
+        if a.shape not in ((n,), (n, 3)):
+            raise ValueError(f"object {index}: layer {name!r} must be ({n},) or ({n}, 3), "
+                             f"got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"object {index}: layer {name!r} is not finite (a bug in the bake)")
+        if a.ndim == 2 and space == "display":
+            a = srgb_to_linear(a)
+        out[name] = a.astype(np.float32)
+    return out
 
 
 _WARNED_INVISIBLE: "weakref.WeakSet" = weakref.WeakSet()
