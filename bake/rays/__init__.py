@@ -1,8 +1,10 @@
-"""Rays against the scene's triangles, with Embree: shadow visibility today.
+"""Rays against the scene's triangles, with Embree: shadow visibility and hemisphere rays.
 
 - :mod:`bake.rays.shadows`: :class:`ShadowScene` (one Embree scene over every object,
   built once per bake), :func:`visibility` / :func:`visibility_all` (``vis`` per vertex
   and light) and :func:`shadow_rays` (the rays themselves);
+- :mod:`bake.rays.occlusion`: :func:`hemisphere` (ambient occlusion and sky light per
+  vertex, :class:`HemisphereResult`) and :func:`hemisphere_rays`;
 - :mod:`bake.rays.embree`: the binding (Embree 4 through ctypes and numba, embreex as
   the fallback);
 - :mod:`bake.rays.order`: trace order (Morton keys, radix sort, the coherence test);
@@ -10,6 +12,8 @@
 
 Importing this package loads neither numba nor Embree; the first pass does.
 """
+from .occlusion import HemisphereResult, hemisphere, hemisphere_rays
 from .shadows import ShadowRays, ShadowScene, shadow_rays, visibility, visibility_all
 
-__all__ = ["ShadowScene", "ShadowRays", "visibility", "visibility_all", "shadow_rays"]
+__all__ = ["ShadowScene", "ShadowRays", "visibility", "visibility_all", "shadow_rays",
+           "HemisphereResult", "hemisphere", "hemisphere_rays"]
