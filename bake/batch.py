@@ -399,7 +399,7 @@ def template_scene(template, asset, overrides=None, where=None, data=None):
         raise
 
 
-def check_template(template) -> list[str]:
+def check_template(template, overrides=None, where=None) -> list[str]:
     """Validate a template up front (with a one-triangle stand-in for the asset) and
     return the files it references besides itself (textures, its other objects' meshes),
     which the manifest hashes with it.
@@ -415,7 +415,7 @@ def check_template(template) -> list[str]:
     with tempfile.TemporaryDirectory(prefix="vbake-template-") as d:
         stand_in = (Path(d) / "asset.obj").resolve()
         stand_in.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
-        scene = template_scene(tp, stand_in, data=data)
+        scene = template_scene(tp, stand_in, overrides, where, data=data)
         files += [str(o.mesh) for o in scene.objects if Path(o.mesh) != stand_in]
     for m in (data.get("materials") or {}).values():
         if isinstance(m, dict):
@@ -644,6 +644,9 @@ def _start_client(scheduler, workers, n_jobs):
     n = max(1, min(n, n_jobs))
     cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                        host="127.0.0.1", dashboard_address=None,
+                                       # no dashboard; the scheduler's HTTP routes on a
+                                       # free loopback port (8787 may be taken)
+                                       scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                                        silence_logs=logging.CRITICAL)
     return distributed.Client(cluster), cluster
 
@@ -691,6 +694,11 @@ def run_batch(jobs: list[Job], outdir, *, scheduler=None, workers=None, force=Fa
     if client is None:
         require_dask()
     template_files = {t: check_template(t) for t in sorted({j.scene for j in jobs})}
+    checked = set()
+    for j in jobs:  # a jobs file's overrides, once per template and set of overrides
+        if j.overrides and (j.scene, repr(j.overrides)) not in checked:
+            checked.add((j.scene, repr(j.overrides)))
+            check_template(j.scene, j.overrides, j.where)
     assets = _load_manifest(outdir)
     report = BatchReport()
     todo = []

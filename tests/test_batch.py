@@ -1,0 +1,261 @@
+"""``vbake batch`` on a real local Dask cluster (two worker processes on 127.0.0.1).
+
+Tiny generated assets (icospheres of 162 vertices, PLY and OBJ); every output is compared
+byte for byte with what ``vbake bake`` writes for that asset alone under the same
+template.
+"""
+from __future__ import annotations
+
+import builtins
+import json
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+distributed = pytest.importorskip("distributed")
+
+import trimesh  # noqa: E402
+
+from bake import batch  # noqa: E402
+from cli.main import main  # noqa: E402
+
+TEMPLATE = """\
+ambient = [0.1, 0.1, 0.1]
+
+[[lights]]
+type = "directional"
+direction = [0, -1, -1]
+
+[[lights]]
+type = "point"
+position = [2, 2, 2]
+diffuse = [0.5, 0.5, 0.4]
+
+[materials.red]
+diffuse = [0.8, 0.2, 0.1]
+specular = [0.5, 0.5, 0.5]
+shininess = 20
+
+[materials.blue]
+diffuse = [0.1, 0.2, 0.8]
+
+[[objects]]
+mesh = "{asset}"
+material = "red"
+"""
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """Two worker processes, one thread each, on the loopback address; closed after."""
+    c = distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
+                                 host="127.0.0.1", dashboard_address=None,
+                                 scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+    client = distributed.Client(c)
+    try:
+        yield c, client
+    finally:
+        client.close()
+        c.close()
+
+
+def make_assets(root: Path, n: int = 4, bad: bool = True) -> list[Path]:
+    """``n`` icospheres (PLY and OBJ, one in a subfolder), plus one corrupt PLY."""
+    out = []
+    for i in range(n):
+        m = trimesh.creation.icosphere(subdivisions=2, radius=1.0 + 0.1 * i)
+        sub = root / ("sub" if i % 2 else "")
+        sub.mkdir(parents=True, exist_ok=True)
+        p = sub / f"ball{i}.{'obj' if i % 3 == 1 else 'ply'}"
+        m.export(p)
+        out.append(p)
+    if bad:
+        p = root / "broken.ply"
+        p.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nend_header\n1\n")
+        out.append(p)
+    return out
+
+
+def template(tmp: Path) -> Path:
+    t = tmp / "lighting.toml"
+    t.write_text(TEMPLATE)
+    return t
+
+
+def single_bake(tmpl: Path, asset: Path, outs: list[Path], material: str | None = None) -> None:
+    """``vbake bake`` of the asset alone under the template (a scene beside it)."""
+    text = tmpl.read_text().replace("{asset}", str(asset.resolve()))
+    if material:
+        text = text.replace('material = "red"', f'material = "{material}"')
+    s = tmpl.parent / f"single_{asset.stem}.toml"
+    s.write_text(text)
+    for o in outs:
+        o.parent.mkdir(parents=True, exist_ok=True)
+    assert main(["bake", str(s), "-q"] + [a for o in outs for a in ("-o", str(o))]) == 0
+
+
+def no_temp_files(d: Path) -> bool:
+    return not [p for p in d.rglob("*") if p.name.startswith(".") and p.suffix == ".tmp"]
+
+
+def manifest(out: Path) -> dict:
+    return json.loads((out / batch.MANIFEST).read_text())
+
+
+def test_corrupt_asset_fails_alone_and_outputs_equal_vbake_bake(tmp_path, cluster, capsys):
+    c, _ = cluster
+    assets = make_assets(tmp_path / "in")
+    tmpl = template(tmp_path)
+    out = tmp_path / "out"
+    rc = main(["batch", str(tmp_path / "in"), "--scene", str(tmpl), "-o", str(out),
+               "--format", "glb,ply", "--scheduler", c.scheduler_address])
+    err = capsys.readouterr().err
+    assert rc == 2
+    bad = [ln for ln in err.splitlines() if ln.startswith("vbake: error:")]
+    assert len(bad) == 1 and str(assets[-1]) in bad[0], err
+    assert "Traceback" not in err
+    assert "broken" in err and "failed" in err  # in the summary table
+    ref = tmp_path / "ref"
+    for a in assets[:-1]:
+        rel = a.relative_to(tmp_path / "in").with_suffix("")
+        outs = [ref / rel.with_suffix(".glb"), ref / rel.with_suffix(".ply")]
+        single_bake(tmpl, a, outs)
+        for o in outs:
+            got = out / o.relative_to(ref)
+            assert got.read_bytes() == o.read_bytes(), got
+    assert not (out / "broken.glb").exists() and not (out / "broken.ply").exists()
+    m = manifest(out)
+    assert m["assets"]["broken"]["status"] == "failed"
+    assert sorted(k for k, e in m["assets"].items() if e["status"] == "baked") == \
+        ["ball0", "ball2", "sub/ball1", "sub/ball3"]
+    assert no_temp_files(out)
+
+
+def test_killed_worker_job_is_retried_nothing_lost(tmp_path, cluster, monkeypatch, capsys):
+    c, client = cluster
+    assets = make_assets(tmp_path / "in", n=4, bad=False)
+    tmpl = template(tmp_path)
+    out = tmp_path / "out"
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    hook = f"ball2:60:{marks}"
+    # lambdas travel by value, so these run on the workers' own os.environ
+    client.run(lambda k, v: os.environ.__setitem__(k, v), batch._SLOW_HOOK, hook)
+    rc = []
+    t = threading.Thread(target=lambda: rc.append(main(
+        ["batch", str(tmp_path / "in"), "--scene", str(tmpl), "-o", str(out), "-q",
+         "--scheduler", c.scheduler_address])))
+    t.start()
+    try:
+        marker = marks / "ball2.pid"
+        deadline = time.monotonic() + 120
+        while not (marker.exists() and marker.read_text()) and time.monotonic() < deadline \
+                and t.is_alive():
+            time.sleep(0.05)
+        pid = int(marker.read_text())
+        assert pid in client.run(os.getpid).values()  # a worker of this cluster: kill it
+        os.kill(pid, signal.SIGKILL)
+        t.join(180)
+        assert not t.is_alive()
+    finally:
+        client.run(lambda k: os.environ.pop(k, None), batch._SLOW_HOOK)
+    assert rc == [0], capsys.readouterr().err
+    ref = tmp_path / "ref"
+    for a in assets:
+        rel = a.relative_to(tmp_path / "in").with_suffix(".glb")
+        single_bake(tmpl, a, [ref / rel])
+        assert (out / rel).read_bytes() == (ref / rel).read_bytes()
+    files = sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
+    assert files == ["ball0.glb", "ball2.glb", "sub/ball1.glb", "sub/ball3.glb",
+                     batch.MANIFEST]
+    m = manifest(out)
+    assert sorted(m["run"]["baked"]) == ["ball0", "ball2", "sub/ball1", "sub/ball3"]
+    client.wait_for_workers(2, timeout=60)
+
+
+def test_interrupted_batch_resumes_with_only_the_missing(tmp_path, cluster, monkeypatch,
+                                                         capsys):
+    c, _ = cluster
+    make_assets(tmp_path / "in", n=5, bad=False)
+    tmpl = template(tmp_path)
+    out = tmp_path / "out"
+    cmd = ["batch", str(tmp_path / "in"), "--scene", str(tmpl), "-o", str(out),
+           "--scheduler", c.scheduler_address]
+    monkeypatch.setenv(batch._INTERRUPT_HOOK, "2")
+    assert main(cmd) == 130
+    done = manifest(out)["run"]["baked"]
+    assert len(done) == 2
+    monkeypatch.delenv(batch._INTERRUPT_HOOK)
+    assert main(cmd) == 0
+    run = manifest(out)["run"]
+    assert sorted(run["skipped"]) == sorted(done)
+    assert len(run["baked"]) == 3 and not set(run["baked"]) & set(done)
+    assert no_temp_files(out)
+    assert main(cmd + ["--force", "-q"]) == 0
+    assert len(manifest(out)["run"]["baked"]) == 5
+    # a changed template bakes all again
+    tmpl.write_text(TEMPLATE.replace("0.1, 0.1, 0.1", "0.2, 0.1, 0.1"))
+    assert main(cmd + ["-q"]) == 0
+    assert manifest(out)["run"]["skipped"] == []
+
+
+def test_workers_1_local_cluster_and_jobs_file(tmp_path, capsys):
+    assets = make_assets(tmp_path / "in", n=2, bad=False)
+    tmpl = template(tmp_path)
+    jobs = tmp_path / "jobs.toml"
+    jobs.write_text(f'scene = "{tmpl.name}"\nformats = ["ply"]\n\n'
+                    '[[jobs]]\ninput = "in/ball0.ply"\n\n'
+                    '[[jobs]]\ninput = "in/sub/*.obj"\noutput = "blue"\n'
+                    '[jobs.object]\nmaterial = "blue"\n')
+    out = tmp_path / "out"
+    report = tmp_path / "report.json"
+    assert main(["batch", str(jobs), "-o", str(out), "--workers", "1", "-q",
+                 "--json", str(report)]) == 0
+    ref = tmp_path / "ref"
+    single_bake(tmpl, assets[0], [ref / "ball0.ply"])
+    single_bake(tmpl, assets[1], [ref / "ball1.ply"], material="blue")
+    assert (out / "ball0.ply").read_bytes() == (ref / "ball0.ply").read_bytes()
+    assert (out / "blue/ball1.ply").read_bytes() == (ref / "ball1.ply").read_bytes()
+    recs = json.loads(report.read_text())["records"]
+    assert [(r["key"], r["status"], r["vertices"]) for r in recs] == \
+        [("ball0", "baked", 162), ("blue/ball1", "baked", 162)]
+
+
+def test_bad_template_and_bad_override_are_one_line_before_any_cluster(tmp_path, capsys):
+    make_assets(tmp_path / "in", n=1, bad=False)
+    tmpl = template(tmp_path)
+    tmpl.write_text(TEMPLATE.replace("shininess = 20", "shinyness = 20"))
+    assert main(["batch", str(tmp_path / "in"), "--scene", str(tmpl), "-o",
+                 str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"vbake: error: {tmpl}: materials.red.shinyness: unknown key 'shinyness' "
+                   "(did you mean 'shininess'?)")
+    tmpl.write_text(TEMPLATE)
+    jobs = tmp_path / "jobs.json"
+    jobs.write_text(json.dumps({"scene": "lighting.toml", "jobs": [
+        {"input": "in", "object": {"material": "green"}}]}))
+    assert main(["batch", str(jobs), "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"vbake: error: {jobs}: jobs[0].object.material: no material "
+                              "named 'green'"), err
+
+
+def test_without_dask_one_line_how_to_install(tmp_path, monkeypatch, capsys):
+    real = builtins.__import__
+
+    def fake(name, *a, **k):
+        if name == "distributed" or name.startswith("distributed."):
+            raise ImportError(f"No module named {name!r}")
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", fake)
+    rc = main(["batch", str(tmp_path), "--scene", "x.toml", "-o", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.count("\n") == 1 and err.startswith("vbake: error: ")
+    assert "pip install 'vbake[cluster]'" in err
+    assert not (tmp_path / "out").exists()
