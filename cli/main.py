@@ -137,11 +137,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="mesh files, folders (searched for mesh files) or globs; or one batch "
                          "file (.toml or .json) listing the jobs")
     ba.add_argument("--scene", metavar="TEMPLATE", default=None,
-                    help="the scene template (.toml or .json); required unless a batch file "
-                         "names it")
+                    help="the scene template (.toml or .json); no default: required unless a "
+                         "batch file names it")
     ba.add_argument("-o", "--output", metavar="OUTDIR", required=True,
                     help="output folder (created; holds the manifest vbake-batch.json); "
-                         "required")
+                         "required, no default")
     ba.add_argument("--format", metavar="FORMATS", default="glb",
                     help="comma-separated output formats: glb, ply, gltf (default glb)")
     ba.add_argument("--precision", choices=("float32", "float64"), default="float32",
