@@ -285,7 +285,7 @@ def test_vbake_bench_quick_writes_tables_plots_and_json(tmp_path, capsys):
     for png in ("normals.png", "gouraud.png", "shadows_noise.png", "room.png"):
         assert (out / png).stat().st_size > 1000, png
     for heading in ("# vbake bench (quick)", "## 1. Normals", "## 2. Precision", "## 3. Gouraud",
-                    "## 4. Shadows", "## 5. The room", "Machine: ", "logical CPUs", "threading layer",
+                    "## 4. Shadows", "## 5. The room", "## 6. Occlusion", "Machine: ", "logical CPUs", "threading layer",
                     "| package | version |", "| embreex |"):
         assert heading in md, heading
     for cols in ("| weighting |", "/ Open3D |", "| case | vertices | lights | max (steps) |",
@@ -296,7 +296,13 @@ def test_vbake_bench_quick_writes_tables_plots_and_json(tmp_path, capsys):
         assert cols in md, cols
     assert "**Failed**" not in md
     res = json.loads((out / "bench.json").read_text())
-    assert set(res["sections"]) == {"normals", "precision", "gouraud", "shadows", "room"}
+    assert set(res["sections"]) == {"normals", "precision", "gouraud", "shadows", "room",
+                                    "occlusion"}
+    # the stratified (Sobol) directions: below independent ones at every N beyond 16, and
+    # falling faster than 1/sqrt(N)
+    for case in res["sections"]["occlusion"]["error"].values():
+        assert all(a < b for a, b in zip(case["sobol"][1:], case["random"][1:])), case
+        assert case["slope_sobol"] < -0.6 and -0.65 < case["slope_random"] < -0.35, case
     assert res["machine"]["cpu_count"] >= 1 and res["machine"]["versions"]["numpy"]
     assert res["errors"] == {}
     prec = res["sections"]["precision"]["errors"]

@@ -9,6 +9,7 @@ gouraud            3. Gouraud error against mesh density
 shadows            4. shadow rays per second against raw embreex and Open3D
 shadow_quality     4. false shadows and leaks at scale; soft-shadow noise against samples
 room               5. the room end to end: time and peak memory per stage
+occlusion          6. ambient occlusion: error against samples, adaptive sampling, rays/s
 shading            throughput of the lighting kernel (``python -m bake.bench.shading``)
 end_to_end         the whole ``vbake bake`` command on a 1M-vertex scene
 surfaces           analytic surfaces with exact normals (shared with the tests)

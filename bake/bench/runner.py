@@ -1,6 +1,6 @@
 """``vbake bench``: speed against error, section by section, with the machine it ran on.
 
-:func:`run_bench` runs the five sections and prints one Markdown document;
+:func:`run_bench` runs the six sections and prints one Markdown document;
 with ``out`` it also writes ``bench.md``, ``bench.json`` and the plots (PNG) there.
 
 =====  ===========================================  =================================
@@ -13,6 +13,8 @@ with ``out`` it also writes ``bench.md``, ``bench.json`` and the plots (PNG) the
        false shadows and leaks at scale; soft-      ``bake/bench/shadow_quality.py``
        shadow noise against samples
  5     the room end to end: time, peak memory       ``bake/bench/room.py``
+ 6     occlusion: error against samples, adaptive   ``bake/bench/occlusion.py``
+       sampling, hemisphere rays/s vs Open3D
 =====  ===========================================  =================================
 
 Every timing is the median of several runs after a warm-up, interleaved with the peer
@@ -27,7 +29,7 @@ Examples
 --------
 >>> from bake.bench import SECTIONS, run_bench
 >>> SECTIONS
-('normals', 'precision', 'gouraud', 'shadows', 'room')
+('normals', 'precision', 'gouraud', 'shadows', 'room', 'occlusion')
 
 ``run_bench(quick=True, out="bench_out")`` runs them all (``vbake bench --quick``).
 """
@@ -47,7 +49,7 @@ import numpy as np
 
 log = logging.getLogger("vbake.bench")
 
-SECTIONS = ("normals", "precision", "gouraud", "shadows", "room")
+SECTIONS = ("normals", "precision", "gouraud", "shadows", "room", "occlusion")
 QUICK_BUDGET_S = 60.0
 _ROOT = Path(__file__).resolve().parents[2]  # the clone
 
@@ -342,8 +344,18 @@ def section_room(quick: bool) -> dict:
     return {"result": res, "markdown": bench_room.markdown(res), "plots": plots}
 
 
+# --------------------------------------------------------------------------- section 6
+def section_occlusion(quick: bool) -> dict:
+    from . import occlusion as bench_occlusion
+
+    res = bench_occlusion.run(quick=quick, verbose=False)
+    md = ("## 6. Occlusion: error against samples, adaptive sampling, rays per second\n\n"
+          + bench_occlusion.markdown(res))
+    return {"result": res, "markdown": md, "plots": {}}
+
+
 _RUNNERS = {"normals": section_normals, "precision": section_precision, "gouraud": section_gouraud,
-            "shadows": section_shadows, "room": section_room}
+            "shadows": section_shadows, "room": section_room, "occlusion": section_occlusion}
 
 
 # --------------------------------------------------------------------------- the document
