@@ -436,41 +436,65 @@ def _has_normal(normals) -> np.ndarray:
     return np.einsum("ij,ij->i", normals, normals) >= 0.25
 
 
-def stage_occlusion(run: BakeRun, states: list[ObjectState]) -> None:
-    """Hemisphere rays (:func:`bake.rays.occlusion.hemisphere`), only when the scene has an
-    ``[occlusion]`` table or a sky with ``shadows = true``: one ray set per vertex gives
-    both the occlusion ``A`` (objects with ``occlusion = true``) and the shadowed skies'
-    irradiance (every object). Vertices without a normal are not traced."""
+def occlusion_plan(scene):
+    """What the occlusion stage traces for ``scene``: ``(sky, shadowed, samples, distance)``
+    (the shadowed skies as one radiance, or None; the list of them; the ``[occlusion]``
+    samples and distance), or None when the scene needs no hemisphere rays."""
     from .lights import SkySum
     from .scene import OCCLUSION_SAMPLES
 
-    scene = run.scene
     if not scene.needs_hemisphere:
-        return
-    from .rays.occlusion import hemisphere
-
+        return None
     shadowed = [s for s in scene.skies if s.shadows]
     sky = None if not shadowed else (shadowed[0] if len(shadowed) == 1 else SkySum(shadowed))
     occ = scene.occlusion
     samples = occ.samples if occ is not None else OCCLUSION_SAMPLES
     distance = occ.distance if occ is not None else float("inf")
-    todo = [st for st in states if sky is not None or st.obj.occlusion]
+    return sky, shadowed, samples, distance
+
+
+def occlusion_objects(scene, states: list[ObjectState]) -> list[ObjectState]:
+    """The objects the occlusion stage traces (none without hemisphere rays)."""
+    plan = occlusion_plan(scene)
+    if plan is None:
+        return []
+    return [st for st in states if plan[0] is not None or st.obj.occlusion]
+
+
+def object_occlusion(run: BakeRun, sscene, st: ObjectState, plan, progress=None) -> None:
+    """The occlusion stage for one whole object (its adaptive sampling looks at its
+    neighbours in trace order, so an object is never cut): fills ``st.ambient_occlusion``
+    and ``st.shadowed_sky``. ``plan`` is :func:`occlusion_plan`'s."""
+    from .rays.occlusion import hemisphere
+
+    sky, shadowed, samples, distance = plan
+    occ = run.scene.occlusion
+    ok = _has_normal(st.world_normals)
+    res = hemisphere(sscene, st.world_positions, st.world_normals, samples=samples,
+                     distance=distance, sky=sky, need=ok, progress=progress)
+    if occ is not None and st.obj.occlusion:
+        a = np.asarray(res.visible, dtype=np.float32).copy()
+        a[~ok] = 1.0
+        st.ambient_occlusion = a
+    if sky is not None:
+        st.shadowed_sky = _shadowed_sky(sscene, st, shadowed, sky, res, ok)
+
+
+def stage_occlusion(run: BakeRun, states: list[ObjectState]) -> None:
+    """Hemisphere rays (:func:`bake.rays.occlusion.hemisphere`), only when the scene has an
+    ``[occlusion]`` table or a sky with ``shadows = true``: one ray set per vertex gives
+    both the occlusion ``A`` (objects with ``occlusion = true``) and the shadowed skies'
+    irradiance (every object). Vertices without a normal are not traced."""
+    todo = occlusion_objects(run.scene, states)
     if not todo:
         return
+    plan = occlusion_plan(run.scene)
     sscene = run.ray_scene(states)
     t0 = time.perf_counter()
     for k, st in enumerate(todo):
         cb = (lambda d, t, k=k: run.report("occlusion", k * t + d, len(todo) * t)) \
             if run.progress else None
-        ok = _has_normal(st.world_normals)
-        res = hemisphere(sscene, st.world_positions, st.world_normals, samples=samples,
-                         distance=distance, sky=sky, need=ok, progress=cb)
-        if occ is not None and st.obj.occlusion:
-            a = np.asarray(res.visible, dtype=np.float32).copy()
-            a[~ok] = 1.0
-            st.ambient_occlusion = a
-        if sky is not None:
-            st.shadowed_sky = _shadowed_sky(sscene, st, shadowed, sky, res, ok)
+        object_occlusion(run, sscene, st, plan, cb)
     run.tick("occlusion", t0)
 
 
@@ -515,84 +539,128 @@ def sky_irradiance(scene, st: ObjectState) -> np.ndarray | None:
     return e
 
 
-def stage_shading(run: BakeRun, states: list[ObjectState]) -> None:
-    """The lighting equation at every vertex: material, textures and vertex colours sampled
-    at the (possibly split) vertices, visibility applied; every colour finite. With a sky
-    or ambient occlusion, the layers ``direct`` and ``sky`` are shaded apart too."""
+def shade_range(run: BakeRun, st: ObjectState, lo: int = 0, hi: int | None = None,
+                visibility=None):
+    """The lighting equation at the object's vertices ``lo:hi`` (default all): material,
+    textures and vertex colours sampled at the (possibly split) vertices, visibility
+    applied. Each vertex's colour depends on its own inputs only (:func:`bake.shading.shade`
+    is bit for bit the same on any subset), so a range gives the whole object's bytes.
+
+    Parameters
+    ----------
+    visibility : (hi - lo, L) float32, optional
+        The range's shadow visibility; default ``st.visibility[lo:hi]``.
+
+    Returns
+    -------
+    colors : (k, 4) float32 or float64
+        The whole equation.
+    direct : (k, 4) or None
+        The layer ``direct`` (no sky, no ambient occlusion); None when that is ``colors``
+        (no sky and no ambient occlusion).
+    sky : (k, 3) or None
+        The layer ``sky`` (the skies alone); None without a sky.
+    """
     from dataclasses import replace
 
     from .groups import shading_inputs
     from .shading import PRECISIONS, shade
 
     scene = run.scene
-    t0 = time.perf_counter()
     decode = scene.colorspace == "linear"
+    obj, mesh, geo = st.obj, st.mesh, st.geo
+    n = len(geo.vertices)
+    hi = n if hi is None else hi
+    whole = lo == 0 and hi == n
+    cut = (lambda a: a) if whole else (lambda a: None if a is None else a[lo:hi])
+    vmap = geo.vertex_map
+    uv = cut(_take(mesh.uv, vmap))
+    vc = None
+    if obj.vertex_colors and mesh.colors is not None:
+        vc = cut(_take(_vertex_colours(mesh, scene.colorspace), vmap))
+    irr = sky_irradiance(scene, st)
+    irr = cut(irr)
+    ao = cut(st.ambient_occlusion)
+    vis_r = cut(st.visibility) if visibility is None else visibility
+    positions, normals = cut(st.world_positions), cut(st.world_normals)
+    group = cut(st.vertex_group)
+
+    def lit(material, idx, layer="all"):
+        """Shade the vertices ``idx`` (None: all) with ``material``: the whole equation
+        (``all``), or its layer ``direct`` (no sky, no ambient occlusion) or ``sky``
+        (the skies alone)."""
+        pick = (lambda a: a) if idx is None else (lambda a: None if a is None else a[idx])
+        mat, kw = shading_inputs(material, pick(uv), decode_srgb=decode)
+        lights, ambient, vis, e = scene.lights, scene.ambient, pick(vis_r), None
+        if layer != "direct":
+            e = pick(irr)
+        if layer == "all" and ao is not None:
+            kw["occlusion"] = pick(ao) if kw.get("occlusion") is None \
+                else kw["occlusion"] * pick(ao)
+        if layer == "sky":
+            lights, ambient, vis = (), (0.0, 0.0, 0.0), None
+            mat = replace(mat, emission=(0.0, 0.0, 0.0))
+            kw.pop("emission_tex", None)
+            kw.pop("occlusion", None)
+        with np.errstate(over="ignore", invalid="ignore"):  # judged by finish_object
+            return shade(pick(positions), pick(normals), mat,
+                         lights, ambient=ambient, viewer=scene.viewer,
+                         specular_model=scene.specular_model, clamp=scene.clamp,
+                         vertex_colors=pick(vc), visibility=vis,
+                         precision=run.precision, irradiance=e, **kw)
+
+    def shaded(layer):
+        materials = st.groups.materials
+        if group is None:
+            return lit(materials[0], None, layer)
+        # one shade call per material, over its vertices
+        out = np.empty((hi - lo, 4), PRECISIONS[run.precision])
+        for g, material in enumerate(materials):
+            idx = np.flatnonzero(group == g)
+            if len(idx):
+                out[idx] = lit(material, idx, layer)
+        return out
+
+    colors = shaded("all")
+    if irr is None and ao is None:  # the whole equation is the direct layer
+        return colors, None, None
+    direct = shaded("direct")
+    sky = None if irr is None else shaded("sky")[:, :3]
+    return colors, direct, sky
+
+
+def finish_object(run: BakeRun, st: ObjectState, colors, direct=None, sky=None) -> BakedObject:
+    """The object's :class:`BakedObject` from its shaded vertices (:func:`shade_range`
+    over all of them): every colour finite (InputError otherwise), the layers."""
+    scene, obj, geo = run.scene, st.obj, st.geo
+    _check_colours(colors, scene, st.index, run.precision)
+    n = len(geo.vertices)
+    ao = st.ambient_occlusion
+    if direct is None:  # the whole equation is the direct layer
+        layers = {"direct": colors[:, :3].astype(np.float32),
+                  "occlusion": np.ones(n, np.float32),
+                  "sky": np.zeros((n, 3), np.float32)}
+    else:
+        _check_colours(direct, scene, st.index, run.precision)
+        sky = np.zeros((n, 3), np.float32) if sky is None else sky
+        layers = {"direct": direct[:, :3].astype(np.float32),
+                  "occlusion": (np.ones(n, np.float32) if ao is None
+                                else np.asarray(ao, np.float32)),
+                  "sky": np.asarray(sky, np.float32)}
+    return BakedObject(
+        name=obj.name, positions=geo.vertices, normals=geo.normals, faces=geo.faces,
+        colors=colors, transform=np.asarray(obj.transform, dtype=np.float64),
+        uv=_take(st.mesh.uv, geo.vertex_map), vertex_map=geo.vertex_map,
+        normal_valid=geo.valid, layers=layers)
+
+
+def stage_shading(run: BakeRun, states: list[ObjectState]) -> None:
+    """The lighting equation at every vertex (:func:`shade_range`), every colour finite
+    (:func:`finish_object`). With a sky or ambient occlusion, the layers ``direct`` and
+    ``sky`` are shaded apart too."""
+    t0 = time.perf_counter()
     for st in states:
-        obj, mesh, geo = st.obj, st.mesh, st.geo
-        vmap = geo.vertex_map
-        uv = _take(mesh.uv, vmap)
-        vc = None
-        if obj.vertex_colors and mesh.colors is not None:
-            vc = _take(_vertex_colours(mesh, scene.colorspace), vmap)
-
-        irr = sky_irradiance(scene, st)
-        ao = st.ambient_occlusion
-
-        def lit(material, idx, layer="all"):
-            """Shade the vertices ``idx`` (None: all) with ``material``: the whole equation
-            (``all``), or its layer ``direct`` (no sky, no ambient occlusion) or ``sky``
-            (the skies alone)."""
-            pick = (lambda a: a) if idx is None else (lambda a: None if a is None else a[idx])
-            mat, kw = shading_inputs(material, pick(uv), decode_srgb=decode)
-            lights, ambient, vis, e = scene.lights, scene.ambient, pick(st.visibility), None
-            if layer != "direct":
-                e = pick(irr)
-            if layer == "all" and ao is not None:
-                kw["occlusion"] = pick(ao) if kw.get("occlusion") is None \
-                    else kw["occlusion"] * pick(ao)
-            if layer == "sky":
-                lights, ambient, vis = (), (0.0, 0.0, 0.0), None
-                mat = replace(mat, emission=(0.0, 0.0, 0.0))
-                kw.pop("emission_tex", None)
-                kw.pop("occlusion", None)
-            with np.errstate(over="ignore", invalid="ignore"):  # judged just below
-                return shade(pick(st.world_positions), pick(st.world_normals), mat,
-                             lights, ambient=ambient, viewer=scene.viewer,
-                             specular_model=scene.specular_model, clamp=scene.clamp,
-                             vertex_colors=pick(vc), visibility=vis,
-                             precision=run.precision, irradiance=e, **kw)
-
-        def shaded(layer):
-            materials = st.groups.materials
-            if st.vertex_group is None:
-                return lit(materials[0], None, layer)
-            # one shade call per material, over its vertices
-            out = np.empty((len(geo.vertices), 4), PRECISIONS[run.precision])
-            for g, material in enumerate(materials):
-                idx = np.flatnonzero(st.vertex_group == g)
-                if len(idx):
-                    out[idx] = lit(material, idx, layer)
-            return out
-
-        colors = shaded("all")
-        _check_colours(colors, scene, st.index, run.precision)
-        n = len(geo.vertices)
-        if irr is None and ao is None:  # the whole equation is the direct layer
-            layers = {"direct": colors[:, :3].astype(np.float32),
-                      "occlusion": np.ones(n, np.float32),
-                      "sky": np.zeros((n, 3), np.float32)}
-        else:
-            direct = shaded("direct")
-            _check_colours(direct, scene, st.index, run.precision)
-            sky = np.zeros((n, 3), np.float32) if irr is None else shaded("sky")[:, :3]
-            layers = {"direct": direct[:, :3].astype(np.float32),
-                      "occlusion": (np.ones(n, np.float32) if ao is None
-                                    else np.asarray(ao, np.float32)),
-                      "sky": np.asarray(sky, np.float32)}
-        st.baked = BakedObject(
-            name=obj.name, positions=geo.vertices, normals=geo.normals, faces=geo.faces,
-            colors=colors, transform=np.asarray(obj.transform, dtype=np.float64), uv=uv,
-            vertex_map=vmap, normal_valid=geo.valid, layers=layers)
+        st.baked = finish_object(run, st, *shade_range(run, st))
         run.report("shading", st.index + 1, len(states))
     run.tick("shading", t0)
 
@@ -639,6 +707,13 @@ def bake(scene, *, precision: str = "float32", progress=None, layers=None) -> Ba
     states = [ObjectState(i, obj) for i, obj in enumerate(scene.objects)]
     for stage in STAGES:
         stage(run, states)
+    return bake_result(run, states, layers)
+
+
+def bake_result(run: BakeRun, states: list[ObjectState], layers=None) -> BakeResult:
+    """The :class:`BakeResult` of states the shading stage has filled in; ``layers`` as
+    :func:`bake` takes them (None: the scene's)."""
+    scene = run.scene
     if layers is None:
         layers = scene.layers
     else:

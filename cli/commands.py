@@ -39,16 +39,55 @@ def cmd_bake(args) -> int:
         check_output_path(out, BAKE_EXTENSIONS,
                           inputs=[args.scene] + [o.mesh for o in scene.objects])
     progress = Progress(args.quiet)
+    split = _split_client(args)
     try:
-        result = bake.bake(scene, precision=args.precision, progress=progress, layers=layers)
+        if split is None:
+            result = bake.bake(scene, precision=args.precision, progress=progress, layers=layers)
+        else:
+            from bake.split import bake_split
+
+            result = bake_split(scene, split[0], precision=args.precision, layers=layers,
+                                chunk=args.chunk, progress=progress)
         for out in outs:
             bake.write(result, out)
     finally:
         progress.close()
+        if split is not None:
+            split[0].close()
+            if split[1] is not None:
+                split[1].close()
     _say(args, f"baked {result.n_vertices:,} vertices of {len(result.objects)} object(s) under "
                f"{len(scene.lights)} light(s) in {time.perf_counter() - t0:.2f} s -> "
                + ", ".join(map(str, outs)))
     return 0
+
+
+def _split_client(args):
+    """``(client, own cluster or None)`` for ``vbake bake --scheduler/--workers``, or None."""
+    from bake.errors import InputError
+
+    scheduler, workers, chunk = (getattr(args, k, None) for k in ("scheduler", "workers", "chunk"))
+    if workers is not None and workers < 1:
+        raise InputError(f"must be >= 1, not {workers}", key="--workers")
+    if workers is not None and scheduler:
+        raise InputError("applies to the local cluster only, not with --scheduler",
+                         key="--workers")
+    if chunk is not None and chunk < 1:
+        raise InputError(f"must be >= 1, not {chunk}", key="--chunk")
+    if scheduler is None and workers is None:
+        if chunk is not None:
+            raise InputError("applies with --scheduler or --workers only", key="--chunk")
+        return None
+    try:
+        import distributed  # noqa: F401  (only whether it is there)
+    except ImportError:
+        from bake.batch import INSTALL_HINT
+
+        raise InputError("needs Dask (dask.distributed), which is not installed: "
+                         + INSTALL_HINT, key="--scheduler" if scheduler else "--workers") from None
+    from bake.batch import _start_client
+
+    return _start_client(scheduler, workers, 1 << 30)
 
 
 def cmd_normals(args) -> int:

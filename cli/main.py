@@ -57,6 +57,16 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--layers", metavar="NAMES", default=None,
                    help="comma-separated layers the files hold beside the colour: direct, "
                         "occlusion, sky (default: the scene's layers key; '' for none)")
+    b.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="split the scene's vertices across the workers of this running Dask "
+                        "scheduler, e.g. tcp://HOST:8786; the same bytes as one process "
+                        "(default: none, bake in this process)")
+    b.add_argument("--workers", metavar="N", type=int, default=None,
+                   help="split across a local Dask cluster of N worker processes, started "
+                        "and stopped by the command (default: none, bake in this process)")
+    b.add_argument("--chunk", metavar="VERTICES", type=int, default=None,
+                   help="vertices per task with --scheduler or --workers (default: 4 tasks "
+                        "per worker thread, at least 4096 vertices)")
     _add_common(b)
 
     n = sub.add_parser("normals", help="compute smooth vertex normals of a mesh",

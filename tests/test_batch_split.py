@@ -1,0 +1,222 @@
+"""``vbake bake SCENE --scheduler ADDRESS``: one scene's vertices split across the workers of
+a real local Dask cluster (two worker processes on 127.0.0.1), compared byte for byte with
+the single-process ``vbake bake``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+distributed = pytest.importorskip("distributed")
+
+import trimesh  # noqa: E402
+
+import bake  # noqa: E402
+from bake import split  # noqa: E402
+from cli.main import main  # noqa: E402
+
+LIGHTS = """\
+ambient = [0.1, 0.1, 0.1]
+
+[[lights]]
+type = "directional"
+direction = [-0.3, -1.0, -0.2]
+shadows = true
+
+[[lights]]
+type = "point"
+position = [0.5, 2.5, 1.0]
+diffuse = [0.6, 0.5, 0.4]
+shadows = true
+
+[[lights]]
+type = "point"
+position = [-1.5, 2.0, -0.5]
+diffuse = [0.3, 0.4, 0.6]
+specular = [0.5, 0.5, 0.5]
+radius = 0.3
+samples = 8
+shadows = true
+
+[materials.red]
+diffuse = [0.8, 0.2, 0.1]
+specular = [0.5, 0.5, 0.5]
+shininess = 20
+
+[materials.blue]
+diffuse = [0.1, 0.2, 0.8]
+
+[[objects]]
+mesh = "floor.ply"
+
+[[objects]]
+mesh = "ball.ply"
+material = "red"
+transform = [[1, 0, 0, 0], [0, 1, 0, 1.0], [0, 0, 1, 0], [0, 0, 0, 1]]
+
+[[objects]]
+mesh = "box.obj"
+material = "blue"
+crease_angle = 30
+transform = [[1, 0, 0, 1.2], [0, 1, 0, 0.5], [0, 0, 1, 0.3], [0, 0, 0, 1]]
+"""
+
+OCCLUSION = """
+[[lights]]
+type = "sky"
+zenith = [0.25, 0.45, 0.9]
+horizon = [0.6, 0.6, 0.6]
+shadows = true
+
+[occlusion]
+samples = 32
+"""
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """Two worker processes, one thread each, on the loopback address; closed after."""
+    c = distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
+                                 host="127.0.0.1", dashboard_address=None,
+                                 scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+    client = distributed.Client(c)
+    try:
+        yield c, client
+    finally:
+        client.close()
+        c.close()
+
+
+def _scene(d: Path, occlusion: bool = False) -> Path:
+    d.mkdir(parents=True, exist_ok=True)
+    floor = trimesh.creation.box(extents=(4.0, 0.1, 4.0))
+    floor = trimesh.Trimesh(*trimesh.remesh.subdivide_to_size(floor.vertices, floor.faces, 0.25))
+    floor.export(d / "floor.ply")
+    trimesh.creation.icosphere(subdivisions=3, radius=0.6).export(d / "ball.ply")
+    box = trimesh.creation.box(extents=(0.6, 0.8, 0.6))
+    trimesh.Trimesh(*trimesh.remesh.subdivide_to_size(box.vertices, box.faces, 0.1)).export(
+        d / "box.obj")
+    p = d / "scene.toml"
+    p.write_text(LIGHTS + (OCCLUSION if occlusion else ""))
+    return p
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    """The shadows scene and the occlusion scene, each with its single-process bake in
+    GLB and PLY (``vbake bake``)."""
+    out = {}
+    for name, occ in (("shadows", False), ("occlusion", True)):
+        d = tmp_path_factory.mktemp(name)
+        s = _scene(d, occ)
+        assert main(["bake", str(s), "-o", str(d / "one.glb"), "-o", str(d / "one.ply"),
+                     "-q"]) == 0
+        out[name] = s
+    return out
+
+
+def _same_files(scene: Path, tag: str) -> None:
+    d = scene.parent
+    for ext in ("glb", "ply"):
+        a, b = (d / f"one.{ext}").read_bytes(), (d / f"{tag}.{ext}").read_bytes()
+        assert a == b, (tag, ext)
+
+
+def test_vertex_counts_cut_objects(scenes):
+    """The chunk sizes the tests use cut objects mid-way and span several."""
+    counts = [len(o.colors) for o in bake.bake(bake.load_scene(scenes["shadows"])).objects]
+    assert len(counts) == 3 and sum(counts) > 3000
+    assert sum(c > 700 for c in counts) >= 2
+
+
+@pytest.mark.parametrize("chunk", [700, 100000])
+def test_split_bake_equals_single_process(cluster, scenes, chunk):
+    """``vbake bake --scheduler`` with chunks that cut objects mid-way (700 vertices), and
+    one chunk for the whole scene: GLB and PLY the same bytes as ``vbake bake``."""
+    c, _ = cluster
+    s = scenes["shadows"]
+    tag = f"split{chunk}"
+    assert main(["bake", str(s), "-o", str(s.parent / f"{tag}.glb"),
+                 "-o", str(s.parent / f"{tag}.ply"), "--scheduler", c.scheduler_address,
+                 "--chunk", str(chunk), "-q"]) == 0
+    _same_files(s, tag)
+
+
+def test_split_with_occlusion_and_shadowed_sky(cluster, scenes):
+    """Occlusion (adaptive, by neighbours) runs per whole object on one worker; the
+    chunks cut objects: the same bytes, layers included (the arrays too)."""
+    c, client = cluster
+    s = scenes["occlusion"]
+    assert main(["bake", str(s), "-o", str(s.parent / "occ.glb"), "-o", str(s.parent / "occ.ply"),
+                 "--scheduler", c.scheduler_address, "--chunk", "900", "-q"]) == 0
+    _same_files(s, "occ")
+    scene = bake.load_scene(s)
+    one = bake.bake(scene)
+    two = split.bake_split(scene, client, chunk=1234)
+    for a, b in zip(one.objects, two.objects):
+        assert a.colors.tobytes() == b.colors.tobytes()
+        for k in ("direct", "occlusion", "sky"):
+            assert a.layers[k].tobytes() == b.layers[k].tobytes(), k
+    assert (one.objects[1].layers["occlusion"] < 1).any()  # occlusion was traced
+
+
+def test_ray_structure_built_once_per_worker(cluster, scenes):
+    """Many chunks of one job: each worker builds the Embree scene once, and forgets the
+    job at the end."""
+    _, client = cluster
+    before = client.run(split.worker_stats)
+    scene = bake.load_scene(scenes["shadows"])
+    result = split.bake_split(scene, client, chunk=300, precision="float64")
+    after = client.run(split.worker_stats)
+    n_chunks = -(-result.n_vertices // 300)
+    assert n_chunks >= 10
+    assert sum(after[w]["chunks"] - before[w]["chunks"] for w in after) == n_chunks
+    for w in after:
+        used = after[w]["chunks"] > before[w]["chunks"]
+        assert after[w]["ray_builds"] - before[w]["ray_builds"] == int(used), w
+        assert after[w]["prepared"] - before[w]["prepared"] == int(used), w
+        assert after[w]["jobs"] == []
+    one = bake.bake(scene, precision="float64")
+    assert all(a.colors.tobytes() == b.colors.tobytes()
+               for a, b in zip(one.objects, result.objects))
+
+
+def test_local_workers_one(scenes):
+    """``--workers 1``: a local cluster started and stopped by the command."""
+    s = scenes["shadows"]
+    assert main(["bake", str(s), "-o", str(s.parent / "w1.glb"), "-o", str(s.parent / "w1.ply"),
+                 "--workers", "1", "--chunk", "2000", "-q"]) == 0
+    _same_files(s, "w1")
+
+
+def test_bad_scheduler_address_is_one_line(scenes, capsys):
+    s = scenes["shadows"]
+    rc = main(["bake", str(s), "-o", str(s.parent / "bad.glb"), "--scheduler",
+               "nonsense://127.0.0.1:1", "-q"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.count("\n") == 1 and err.startswith("vbake: error: nonsense://127.0.0.1:1: "
+                                                   "--scheduler: cannot connect"), err
+    assert not (s.parent / "bad.glb").exists()
+
+
+@pytest.mark.parametrize("argv, key", [(["--workers", "0"], "--workers"),
+                                       (["--chunk", "0", "--workers", "1"], "--chunk"),
+                                       (["--chunk", "10"], "--chunk")])
+def test_bad_split_options(scenes, capsys, argv, key):
+    s = scenes["shadows"]
+    assert main(["bake", str(s), "-o", str(s.parent / "bad.glb"), "-q"] + argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{key}: " in err, err
+
+
+def test_colours_assembled_in_place(cluster, scenes):
+    """A chunk spanning the end of one object and the start of the next fills both."""
+    _, client = cluster
+    scene = bake.load_scene(scenes["shadows"])
+    one = bake.bake(scene)
+    n0 = len(one.objects[0].colors)
+    two = split.bake_split(scene, client, chunk=n0 - 5)
+    assert all(np.array_equal(a.colors, b.colors) for a, b in zip(one.objects, two.objects))
