@@ -293,10 +293,48 @@ class RTCScene:
 _KE = None
 
 
+def _occluded_rays_py(fn1, fnw, W, scn, ray, valid, qargs, out_o, out_d, kr, tfar, occ):
+    """Trace the ``kr`` prepared rays (origins ``out_o``, directions ``out_d``, float32,
+    in the scene's normalised frame; ``tfar``) into ``occ`` (1: occluded, 0: arrived):
+    rtcOccluded1 per ray (``W`` 1, ``fn1``) or rtcOccluded<W> on packets of ``W``
+    consecutive rays (``fnw``). ``ray``/``valid``: one packet's aligned scratch, set up
+    by ``init_packet``. Shared by the shadow and the hemisphere passes."""
+    if W == 1:
+        for r in range(kr):
+            ray[0] = out_o[r, 0]
+            ray[1] = out_o[r, 1]
+            ray[2] = out_o[r, 2]
+            ray[4] = out_d[r, 0]
+            ray[5] = out_d[r, 1]
+            ray[6] = out_d[r, 2]
+            ray[8] = tfar
+            _rtc_occ1(fn1, scn, ray, qargs)
+            occ[r] = 1 if ray[8] < 0.0 else 0     # occluded: tfar = -inf
+    else:
+        for r0 in range(0, kr, W):
+            w = min(W, kr - r0)
+            for q in range(W):
+                if q < w:
+                    r = r0 + q
+                    valid[q] = -1
+                    ray[q] = out_o[r, 0]
+                    ray[W + q] = out_o[r, 1]
+                    ray[2 * W + q] = out_o[r, 2]
+                    ray[4 * W + q] = out_d[r, 0]
+                    ray[5 * W + q] = out_d[r, 1]
+                    ray[6 * W + q] = out_d[r, 2]
+                    ray[8 * W + q] = tfar
+                else:
+                    valid[q] = 0                  # lane off (keeps its last, finite ray)
+            _rtc_occw(fnw, valid, scn, ray, qargs)
+            for q in range(w):
+                occ[r0 + q] = 1 if ray[8 * W + q] < 0.0 else 0
+
+
 def kernels() -> SimpleNamespace:
     """The compiled binding (or loaded from numba's disk cache), once: ``occ1`` and
     ``occw`` (intrinsics calling ``rtcOccluded1`` / ``rtcOccluded<N>`` at an address),
-    ``init_packet`` (inline) and ``occluded_raw``."""
+    ``init_packet`` (inline), ``occluded_raw`` and ``occluded_rays`` (inline)."""
     global _KE, _rtc_occ1, _rtc_occw, _init_packet
     if _KE is None:
         import numba as nb
@@ -304,7 +342,9 @@ def kernels() -> SimpleNamespace:
         _init_packet = nb.njit(cache=True, nogil=True, inline="always")(_init_packet_py)
         _rtc_occ1, _rtc_occw = _make_intrinsics()
         _KE = SimpleNamespace(occ1=_rtc_occ1, occw=_rtc_occw, init_packet=_init_packet,
-                              occluded_raw=nb.njit(cache=True, nogil=True)(_occluded_raw_py))
+                              occluded_raw=nb.njit(cache=True, nogil=True)(_occluded_raw_py),
+                              occluded_rays=nb.njit(cache=True, nogil=True,
+                                                    inline="always")(_occluded_rays_py))
     return _KE
 
 

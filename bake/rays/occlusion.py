@@ -266,8 +266,7 @@ def _sky_add_py(L, rvis, verts, kv, ns, acc):
 
 
 _init_packet = _init_packet_py    # compiled versions by these names (embree.kernels)
-_rtc_occ1 = None
-_rtc_occw = None
+_occluded_rays = None             # embree.kernels().occluded_rays
 _setup_k = _setup_py
 _reduce_k = _reduce_py
 
@@ -294,36 +293,7 @@ def _pass_py(P, Nrm, order, a, b, k0, k1, centre, scale, seed, out_o, out_d, out
         j1 = min(b, j0 + sub)
         kv, kr = _setup_k(P, Nrm, order, j0, j1, k0, k1, centre, scale, seed,
                           out_o, out_d, out_v, want, dirs, tot_r)
-        if W == 1:
-            for r in range(kr):
-                ray[0] = out_o[r, 0]
-                ray[1] = out_o[r, 1]
-                ray[2] = out_o[r, 2]
-                ray[4] = out_d[r, 0]
-                ray[5] = out_d[r, 1]
-                ray[6] = out_d[r, 2]
-                ray[8] = tfar
-                _rtc_occ1(fn1, scn, ray, qargs)
-                occ[r] = 1 if ray[8] < 0.0 else 0
-        else:
-            for r0 in range(0, kr, W):
-                w = min(W, kr - r0)
-                for q in range(W):
-                    if q < w:
-                        r = r0 + q
-                        valid[q] = -1
-                        ray[q] = out_o[r, 0]
-                        ray[W + q] = out_o[r, 1]
-                        ray[2 * W + q] = out_o[r, 2]
-                        ray[4 * W + q] = out_d[r, 0]
-                        ray[5 * W + q] = out_d[r, 1]
-                        ray[6 * W + q] = out_d[r, 2]
-                        ray[8 * W + q] = tfar
-                    else:
-                        valid[q] = 0
-                _rtc_occw(fnw, valid, scn, ray, qargs)
-                for q in range(w):
-                    occ[r0 + q] = 1 if ray[8 * W + q] < 0.0 else 0
+        _occluded_rays(fn1, fnw, W, scn, ray, valid, qargs, out_o, out_d, kr, tfar, occ)
         _reduce_k(occ, out_v, kv, ns, k1, count, used, want, rvis, tot_r)
         if want:
             for j in range(kv):
@@ -360,7 +330,7 @@ def _kernels():
     """Compile (or load from numba's disk cache) the kernels, once:
     ``(setup, reduce, sky_add, keys, pass)``."""
     global _K, _rev32, _lk, _sobol2, _seeds, _offset, _valid, _morton24
-    global _setup_k, _reduce_k, _init_packet, _rtc_occ1, _rtc_occw
+    global _setup_k, _reduce_k, _init_packet, _occluded_rays
     if _K is None:
         import numba as nb
 
@@ -368,7 +338,7 @@ def _kernels():
         _offset = _shadows._offset     # the shadow rays' compiled offset, reused
         ek = embree.kernels()
         ok = _order.kernels()
-        _init_packet, _rtc_occ1, _rtc_occw, _morton24 = ek.init_packet, ek.occ1, ek.occw, ok.morton24
+        _init_packet, _occluded_rays, _morton24 = ek.init_packet, ek.occluded_rays, ok.morton24
         inline = nb.njit(cache=True, nogil=True, inline="always")
         _rev32 = inline(_rev32_py)
         _lk = inline(_lk_py)

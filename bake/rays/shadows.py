@@ -321,6 +321,7 @@ _morton24 = _morton24_py          # the compiled Morton code, by this global nam
 _init_packet = _init_packet_py    # and the compiled packet initialiser (embree.kernels)
 _rtc_occ1 = None                  # numba intrinsics (embree.kernels)
 _rtc_occw = None
+_occluded_rays = None             # embree.kernels().occluded_rays
 _setup_k = _setup_py              # the compiled set-up, by this global name
 
 
@@ -349,36 +350,7 @@ def _pass_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
         j1 = min(b, j0 + sub)
         kv, kr = _setup_k(P, Nrm, order, j0, j1, kind, lw, tn, axis, cos_cut, radius, samples,
                           centre, scale, seed, out_o, out_d, out_v)
-        if W == 1:
-            for r in range(kr):
-                ray[0] = out_o[r, 0]
-                ray[1] = out_o[r, 1]
-                ray[2] = out_o[r, 2]
-                ray[4] = out_d[r, 0]
-                ray[5] = out_d[r, 1]
-                ray[6] = out_d[r, 2]
-                ray[8] = tfar
-                _rtc_occ1(fn1, scn, ray, qargs)
-                occ[r] = 1 if ray[8] < 0.0 else 0     # occluded: tfar = -inf
-        else:
-            for r0 in range(0, kr, W):
-                w = min(W, kr - r0)
-                for q in range(W):
-                    if q < w:
-                        r = r0 + q
-                        valid[q] = -1
-                        ray[q] = out_o[r, 0]
-                        ray[W + q] = out_o[r, 1]
-                        ray[2 * W + q] = out_o[r, 2]
-                        ray[4 * W + q] = out_d[r, 0]
-                        ray[5 * W + q] = out_d[r, 1]
-                        ray[6 * W + q] = out_d[r, 2]
-                        ray[8 * W + q] = tfar
-                    else:
-                        valid[q] = 0                  # lane off (keeps its last, finite ray)
-                _rtc_occw(fnw, valid, scn, ray, qargs)
-                for q in range(w):
-                    occ[r0 + q] = 1 if ray[8 * W + q] < 0.0 else 0
+        _occluded_rays(fn1, fnw, W, scn, ray, valid, qargs, out_o, out_d, kr, tfar, occ)
         # reduce (as _reduce_py: the fraction of a vertex's rays that arrive)
         for j in range(kv):
             c = 0
@@ -503,13 +475,14 @@ _KD = None
 def _kernels_direct():
     """The Embree-4-direct kernels (compiled, or loaded from numba's cache), once:
     ``(pass, occluded_raw, coherent, keys, compact, radix, pass1)``."""
-    global _KD, _setup_k, _rtc_occ1, _rtc_occw, _init_packet, _morton24
+    global _KD, _setup_k, _rtc_occ1, _rtc_occw, _init_packet, _morton24, _occluded_rays
     if _KD is None:
         import numba as nb
 
         ek = embree.kernels()
         ok = _order.kernels()
         _init_packet, _rtc_occ1, _rtc_occw, _morton24 = ek.init_packet, ek.occ1, ek.occw, ok.morton24
+        _occluded_rays = ek.occluded_rays
         setup, _, _ = _kernels()
         _setup_k = setup
         _KD = (nb.njit(cache=True, nogil=True)(_pass_py),
