@@ -1,5 +1,5 @@
 """Helpers the test modules share: the command-line runner, the one-line-error check, a
-one-numba-thread fixture and a grid builder. Import the functions with
+one-numba-thread fixture, a grid builder and a local Dask cluster. Import the functions with
 ``from conftest import vbake, one_line_error, grid``; use the fixture with
 ``pytestmark = pytest.mark.usefixtures("one_numba_thread")``.
 """
@@ -75,3 +75,19 @@ def one_numba_thread():
     numba.set_num_threads(1)
     yield
     numba.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A real Dask ``LocalCluster``: two worker processes, one thread each, on the loopback
+    address; ``(cluster, client)``, both closed after the module."""
+    distributed = pytest.importorskip("distributed")
+    c = distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
+                                 host="127.0.0.1", dashboard_address=None,
+                                 scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+    client = distributed.Client(c)
+    try:
+        yield c, client
+    finally:
+        client.close()
+        c.close()

@@ -49,20 +49,6 @@ material = "red"
 """
 
 
-@pytest.fixture(scope="module")
-def cluster():
-    """Two worker processes, one thread each, on the loopback address; closed after."""
-    c = distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
-                                 host="127.0.0.1", dashboard_address=None,
-                                 scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
-    client = distributed.Client(c)
-    try:
-        yield c, client
-    finally:
-        client.close()
-        c.close()
-
-
 def make_assets(root: Path, n: int = 4, bad: bool = True) -> list[Path]:
     """``n`` icospheres (PLY and OBJ, one in a subfolder), plus one corrupt PLY."""
     out = []

@@ -75,20 +75,6 @@ samples = 32
 """
 
 
-@pytest.fixture(scope="module")
-def cluster():
-    """Two worker processes, one thread each, on the loopback address; closed after."""
-    c = distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
-                                 host="127.0.0.1", dashboard_address=None,
-                                 scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
-    client = distributed.Client(c)
-    try:
-        yield c, client
-    finally:
-        client.close()
-        c.close()
-
-
 def _scene(d: Path, occlusion: bool = False) -> Path:
     d.mkdir(parents=True, exist_ok=True)
     floor = trimesh.creation.box(extents=(4.0, 0.1, 4.0))
