@@ -13,6 +13,7 @@ import pytest
 
 import normals
 from bake.rays import HemisphereResult, ShadowScene, hemisphere, hemisphere_rays
+from bake.bench.occlusion import rect, wall, well  # noqa: E402
 from bake.rays.occlusion import FIRST_BATCH
 
 FRAMES = [
@@ -25,35 +26,6 @@ T_DIR = np.array([1.0, -0.6, 0.8])
 
 
 # --------------------------------------------------------------------------- geometry
-
-def rect(x0, x1, y0, y1, z, nx, ny):
-    """A grid of (nx-1)(ny-1)*2 triangles at height z."""
-    x = np.linspace(x0, x1, nx)
-    y = np.linspace(y0, y1, ny)
-    X, Y = np.meshgrid(x, y, indexing="ij")
-    V = np.stack([X.ravel(), Y.ravel(), np.full(X.size, float(z))], axis=1)
-    idx = np.arange(nx * ny).reshape(nx, ny)
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
-    return V, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-
-
-def wall(d, H, L):
-    """The plane x = d, 0 <= z <= H, |y| <= L/2."""
-    V, F = rect(0.0, H, -L / 2, L / 2, 0.0, 5, 41)
-    return np.stack([np.full(len(V), d), V[:, 1], V[:, 0]], axis=1), F
-
-
-def well(R, H, seg=256):
-    """A tube of radius R from z = 0 to H (open top) on a floor disc at z = 0."""
-    t = 2 * np.pi * np.arange(seg) / seg
-    ring = np.stack([R * np.cos(t), R * np.sin(t)], axis=1)
-    V = np.concatenate([np.c_[ring, np.zeros(seg)], np.c_[ring, np.full(seg, H)], [[0.0, 0, 0]]])
-    i = np.arange(seg)
-    j = (i + 1) % seg
-    F = np.concatenate([np.stack([i, j, seg + j], 1), np.stack([i, seg + j, seg + i], 1),
-                        np.stack([np.full(seg, 2 * seg), j, i], 1)])
-    return V, F
-
 
 def box(lo, hi, n=5):
     """A closed axis-aligned box of six n x n grids."""

@@ -38,7 +38,8 @@ from bake.rays import ShadowScene, hemisphere, hemisphere_rays
 NS = (16, 64, 256, 1024)
 
 
-def _rect(x0, x1, y0, y1, z, nx, ny):
+def rect(x0, x1, y0, y1, z, nx, ny):
+    """A grid of (nx-1)(ny-1)*2 triangles at height z (shared with tests/test_occlusion.py)."""
     x = np.linspace(x0, x1, nx)
     y = np.linspace(y0, y1, ny)
     X, Y = np.meshgrid(x, y, indexing="ij")
@@ -48,12 +49,14 @@ def _rect(x0, x1, y0, y1, z, nx, ny):
     return V, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
 
 
-def _wall(d, H, L):
-    V, F = _rect(0.0, H, -L / 2, L / 2, 0.0, 5, 41)
+def wall(d, H, L):
+    """The plane x = d, 0 <= z <= H, |y| <= L/2."""
+    V, F = rect(0.0, H, -L / 2, L / 2, 0.0, 5, 41)
     return np.stack([np.full(len(V), d), V[:, 1], V[:, 0]], axis=1), F
 
 
-def _well(R, H, seg=256):
+def well(R, H, seg=256):
+    """A tube of radius R from z = 0 to H (open top) on a floor disc at z = 0."""
     t = 2 * np.pi * np.arange(seg) / seg
     ring = np.stack([R * np.cos(t), R * np.sin(t)], axis=1)
     V = np.concatenate([np.c_[ring, np.zeros(seg)], np.c_[ring, np.full(seg, H)], [[0.0, 0, 0]]])
@@ -99,9 +102,9 @@ def _slope(ns, errs):
 def _error_cases(quick):
     m = 64 if quick else 256
     d, H = 1.0, 1.0
-    wall_scene = ShadowScene([_rect(-3.0, d, -100.0, 100.0, 0.0, 5, 201), _wall(d, H, 200 * H)])
+    wall_scene = ShadowScene([rect(-3.0, d, -100.0, 100.0, 0.0, 5, 201), wall(d, H, 200 * H)])
     Pw = np.stack([np.zeros(m), np.linspace(-10, 10, m), np.zeros(m)], axis=1)
-    well_scene = ShadowScene([_well(1.0, 2.0)])
+    well_scene = ShadowScene([well(1.0, 2.0)])
     return [("wall", wall_scene, Pw, 1.0 - wall_formula(d, H)),
             ("well", well_scene, np.zeros((m, 3)), 1.0 / 5.0)]
 
@@ -171,13 +174,13 @@ def run(quick: bool = False, verbose: bool = True) -> dict:
     nfix = (16, 32, 64, 128, 256) if quick else (16, 32, 64, 128, 256, 512, 1024)
     S_list = (64, 256) if quick else (256, 1024)
     g = 61 if quick else 131
-    fl = _rect(-10.0, 2.9, -10.0, 10.0, 0.0, g, g + 20)
-    sc = ShadowScene([_rect(-12.0, 2.9, -100.0, 100.0, 0.0, 5, 201), _wall(3.0, 1.0, 200.0)])
+    fl = rect(-10.0, 2.9, -10.0, 10.0, 0.0, g, g + 20)
+    sc = ShadowScene([rect(-12.0, 2.9, -100.0, 100.0, 0.0, 5, 201), wall(3.0, 1.0, 200.0)])
     ref = 1.0 - wall_formula(3.0 - fl[0][:, 0], 1.0)
     ad = [_adaptive_case("floor beside the wall (unbounded)", sc, fl[0], _up(len(fl[0])), ref,
                          S_list, np.inf, nfix)]
-    floor = _rect(-4.0, 2.95, -4.0, 4.0, 0.0, 70 if quick else 140, 80 if quick else 161)
-    sc2 = ShadowScene([floor, _wall(3.0, 1.0, 6.0), _ball(2, 0.5, (0.0, 0.0, 0.8))])
+    floor = rect(-4.0, 2.95, -4.0, 4.0, 0.0, 70 if quick else 140, 80 if quick else 161)
+    sc2 = ShadowScene([floor, wall(3.0, 1.0, 6.0), _ball(2, 0.5, (0.0, 0.0, 0.8))])
     P2, N2 = floor[0], _up(len(floor[0]))
     ref2 = hemisphere(sc2, P2, N2, samples=4096, adaptive=False, distance=1.0).visible.astype(float)
     ad.append(_adaptive_case("floor, wall and ball (distance 1)", sc2, P2, N2, ref2, S_list, 1.0, nfix))
@@ -190,7 +193,7 @@ def run(quick: bool = False, verbose: bool = True) -> dict:
                       f" -> saved {100 * r['saved']:.0f}%")
     # ---- speed against Open3D
     gs, bs, S = (101, 3, 32) if quick else (301, 5, 64)
-    meshes = [_rect(-4.0, 4.0, -4.0, 4.0, 0.0, gs, gs), _ball(bs, 1.0, (0.0, 0.0, 1.5))]
+    meshes = [rect(-4.0, 4.0, -4.0, 4.0, 0.0, gs, gs), _ball(bs, 1.0, (0.0, 0.0, 1.5))]
     P = np.concatenate([V for V, _ in meshes])
     import normals
 
@@ -229,7 +232,7 @@ def run(quick: bool = False, verbose: bool = True) -> dict:
                                                 for a, b in t.items()))
     # ---- 1M vertices at 64 samples
     g1 = 201 if quick else 1001
-    big = [_rect(-4.0, 4.0, -4.0, 4.0, 0.0, g1, g1), _ball(4, 1.0, (0.0, 0.0, 1.5))]
+    big = [rect(-4.0, 4.0, -4.0, 4.0, 0.0, g1, g1), _ball(4, 1.0, (0.0, 0.0, 1.5))]
     P1 = np.concatenate([V for V, _ in big])
     N1 = np.concatenate([normals.vertex_normals(V, F)[0] for V, F in big])
     s1 = ShadowScene(big)
