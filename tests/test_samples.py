@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import logging
+import re
 import subprocess
 import sys
 import tomllib
@@ -193,20 +194,30 @@ def test_mesh_faces_outwards(path):
         assert path.stem in {"floor", "walls", "teapot", "ball", "tiles"}, path
 
 
+def _documented_keys(heading: str) -> set[str]:
+    """The keys docs/scene-format.md's tables list in the section titled ``heading`` (with
+    its subsections)."""
+    lines = (REPO / "docs" / "scene-format.md").read_text().splitlines()
+    start = next(i for i, t in enumerate(lines) if t.startswith("## ") and heading in t)
+    end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")),
+               len(lines))
+    keys = {m.group(1) for t in lines[start:end]
+            if (m := re.match(r"^\| `([a-z_]+)` \|", t))}
+    assert keys, heading
+    return keys
+
+
 def test_uses_only_documented_keys():
-    """Scene files use scene.md's keys plus vbake's documented extras (name, radius, samples)."""
-    top = {"ambient", "specular_model", "clamp", "colorspace", "viewer", "lights",
-           "materials", "objects"}
-    light = {"type", "name", "direction", "position", "diffuse", "specular", "ambient",
-             "shadows", "attenuation", "cutoff", "exponent", "radius", "samples"}
-    material = {"ambient", "diffuse", "specular", "emission", "shininess",
-                "diffuse_texture", "specular_texture"}
-    obj = {"name", "mesh", "material", "transform", "normals", "weighting", "crease_angle",
-           "vertex_colors"}
+    """Every key of every sample scene is in docs/scene-format.md's table for its section."""
+    top = _documented_keys("Top-level keys")
+    light = _documented_keys("[[lights]]")
+    material = _documented_keys("[materials.NAME]")
+    obj = _documented_keys("[[objects]]")
     for p in SCENES:
         d = tomllib.loads(p.read_text())
         assert set(d) <= top, p
-        assert set(d.get("viewer", {})) <= {"position", "direction"}, p
+        assert set(d.get("viewer", {})) <= _documented_keys("[viewer]"), p
+        assert set(d.get("occlusion", {})) <= _documented_keys("[occlusion]"), p
         for li in d.get("lights", []):
             assert set(li) <= light, (p, li)
         for m in d.get("materials", {}).values():
@@ -320,10 +331,12 @@ def test_room_cli(tmp_path):
 @pytest.fixture(scope="module")
 def room():
     scene = bake.load_scene(SAMPLES / "room" / "scene.toml")
-    lights = {li.name: li for li in scene.lights}
+    lights = {li.name: li for li in scene.lights + scene.skies}
+    assert set(lights) == {"sun", "lamp", "spot", "sky"}
 
     def variant(keep):
-        s = dataclasses.replace(scene, lights=tuple(lights[n] for n in keep))
+        s = dataclasses.replace(scene, lights=tuple(li for li in scene.lights if li.name in keep),
+                                skies=tuple(li for li in scene.skies if li.name in keep))
         res, warnings = _bake_quietly(s)
         assert warnings == []
         return _by_name(res)
@@ -398,7 +411,7 @@ def test_room_teapot_casts_shadows_on_the_table(room):
 
     # the sun's shadow: vertices whose ray towards the sun hits the teapot, against the
     # ring of unshadowed vertices within 8 cm of them. With all four lights on, the lamp,
-    # the spot and the fill light it too, so it is darker, not black: ~0.19 against ~0.27.
+    # the spot and the sky light it too, so it is darker, not black.
     # With the sun alone, only the ambient term is left in it: ~0.035 against ~0.16.
     towards_sun = -np.asarray(room["lights"]["sun"].unit_direction)
     for case, factor in (("full", 0.8), ("sun_only", 0.35)):
