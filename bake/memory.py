@@ -25,16 +25,22 @@ TEXT_LOAD_BYTES_PER_LINE = 800
 BINARY_LOAD_BYTES_PER_VERTEX, BINARY_LOAD_BYTES_PER_FACE = 120, 80
 #: Extra bytes per vertex for each texture (the sampled colours).
 TEXTURE_BYTES_PER_VERTEX = 24
+#: Extra bytes per vertex for each layer kept apart (``layers``): up to three float32
+#: channels in the result (measured: 21 MB for direct, occlusion and sky at 1M vertices).
+LAYER_BYTES_PER_VERTEX = 12
 #: The estimate times this must fit in the memory available.
 MEMORY_MARGIN = 1.2
 
 
 def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats=None,
-                    textures=None, flat=None) -> int:
+                    textures=None, flat=None, layers: int = 0) -> int:
     """Bytes a bake of meshes with these counts needs, beyond what the process already uses.
 
     The peak of three stages: reading the largest file (while the meshes read before it
-    are kept), the shadow stage (with ``shadows``) and the rest of the bake.
+    are kept), the ray stage (with ``shadows``: shadow rays, or the hemisphere rays of
+    occlusion and a shadowed sky, which need the same BVH and bounded per-thread ray
+    buffers; measured 510 MB beyond start-up for either on a 1M-vertex grid) and the rest
+    of the bake.
 
     Parameters
     ----------
@@ -43,13 +49,16 @@ def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats
     n_lights : int
         All the scene's lights (with shadows, visibility is kept per vertex and light).
     shadows : bool
-        Whether any light casts shadows.
+        Whether the bake traces rays (a shadowed light, ``[occlusion]``, a shadowed sky
+        or bounces).
     formats : sequence of str, optional
         Each mesh file's extension (``".obj"``...); default binary.
     textures : sequence of int, optional
         Textures per object.
     flat : sequence of bool, optional
         Objects with flat normals (three vertices per triangle after the split).
+    layers : int
+        Lighting layers kept apart beside the combined colour.
 
     Returns
     -------
@@ -59,6 +68,8 @@ def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats
     --------
     >>> estimate_memory([(1_000_000, 2_000_000)]) / 1e6
     376.0
+    >>> estimate_memory([(1_000_000, 2_000_000)], shadows=True, layers=3) / 1e6
+    616.0
     """
     bake_b = shadow_b = kept = 0
     load = []
@@ -73,9 +84,11 @@ def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats
         if flat is not None and flat[j]:
             nv = max(nv, 3 * nf)
         extra = TEXTURE_BYTES_PER_VERTEX * (textures[j] if textures is not None else 0) * nv
+        extra += LAYER_BYTES_PER_VERTEX * layers * nv
         vis = 4 * n_lights * nv if shadows else 0  # float32 per vertex and light, to the end
         bake_b += BYTES_PER_VERTEX * nv + BYTES_PER_FACE * nf + extra + vis
-        shadow_b += SHADOW_BYTES_PER_VERTEX * nv + SHADOW_BYTES_PER_FACE * nf + vis
+        shadow_b += (SHADOW_BYTES_PER_VERTEX * nv + SHADOW_BYTES_PER_FACE * nf + vis
+                     + LAYER_BYTES_PER_VERTEX * layers * nv)
     peak = max(bake_b, shadow_b if shadows else 0, kept + max(load, default=0))
     return int(peak)
 
@@ -123,8 +136,10 @@ def check_memory(scene, counts) -> None:
         m = obj.material
         textures.append(0 if m is None else
                         int(m.diffuse_texture is not None) + int(m.specular_texture is not None))
-    need = estimate_memory(known, n_lights=len(scene.lights),
-                           shadows=any(li.shadows for li in scene.lights),
+    rays = (any(li.shadows for li in scene.lights + scene.skies)
+            or scene.occlusion is not None or getattr(scene, "bounces", 0) > 0)
+    need = estimate_memory(known, n_lights=len(scene.lights), shadows=rays,
+                           layers=len(scene.layers),
                            formats=[o.mesh.suffix.lower() for o in scene.objects],
                            textures=textures, flat=[o.normals == "flat" for o in scene.objects])
     need = need * MEMORY_MARGIN

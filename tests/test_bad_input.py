@@ -915,6 +915,26 @@ def test_memory_check_on_real_counts(d, monkeypatch):
     assert vbake_inproc("bake", s, "-o", d / "fits.glb").returncode == 0
 
 
+def test_memory_check_counts_the_hemisphere_rays_and_layers(d, monkeypatch):
+    """Occlusion needs the ray stage's BVH as shadows do, and layers are kept per vertex:
+    memory that fits the plain bake refuses the same mesh with [occlusion] and layers."""
+    import bake.memory as pl
+
+    _grid(30, 1.0).export(d / "floor.ply")
+    counts = [(900, 2 * 29 * 29)]
+    plain = pl.estimate_memory(counts, formats=[".ply"])
+    rays = pl.estimate_memory(counts, formats=[".ply"], shadows=True, layers=3)
+    assert rays > plain + 3 * pl.LAYER_BYTES_PER_VERTEX * 900
+    monkeypatch.setattr(pl, "available_memory", lambda: int(plain * pl.MEMORY_MARGIN) + 1)
+    assert vbake_inproc("bake", write_scene(d, '[[objects]]\nmesh = "floor.ply"\n'),
+                        "-o", d / "fits.glb").returncode == 0
+    s = write_scene(d, 'layers = ["direct", "occlusion", "sky"]\n[occlusion]\nsamples = 4\n\n'
+                       '[[objects]]\nmesh = "floor.ply"\n')
+    before = snapshot(d)
+    refused(vbake_inproc("bake", s, "-o", d / "keep.glb"), "900 vertices", "GB of memory")
+    assert_untouched(d, before)
+
+
 def test_memory_estimate_grows_with_what_the_bake_keeps():
     from bake.memory import estimate_memory
 
@@ -926,6 +946,7 @@ def test_memory_estimate_grows_with_what_the_bake_keeps():
     # OBJ and OFF are parsed as text: reading them is the peak
     assert estimate_memory([(10 ** 6, 2 * 10 ** 6)], formats=[".obj"]) > 2e9
     assert estimate_memory([(10 ** 6, 2 * 10 ** 6)], flat=[True]) > 2 * base
+    assert estimate_memory([(10 ** 6, 2 * 10 ** 6)], layers=3) > base + 30e6
 
 
 def test_mesh_counts_from_headers_match_the_loaded_meshes(d):
