@@ -34,11 +34,26 @@ def cmd_bake(args) -> int:
             same = "" if seen[real] == str(out) else f" (as {seen[real]})"
             raise InputError(f"the same output path is given twice{same}", file=out, key="-o")
         seen[real] = str(out)
-    scene = bake.load_scene(args.scene)
+    scene = bake.load_scene(args.scene, camera=getattr(args, "camera", None))
+    if getattr(args, "exposure", None) is not None:
+        from bake.scene import with_exposure
+
+        scene = with_exposure(scene, args.exposure)
+    if getattr(args, "refine", None) is not None:
+        from bake.refine import with_tolerance
+
+        scene = with_tolerance(scene, args.refine)
     for out in outs:
         check_output_path(out, BAKE_EXTENSIONS,
                           inputs=[args.scene] + [o.mesh for o in scene.objects])
     progress = Progress(args.quiet)
+    if any(o.refine is not None and o.refine.enabled for o in scene.objects) and (
+            getattr(args, "scheduler", None) or getattr(args, "workers", None) is not None):
+        from bake.errors import InputError
+
+        raise InputError("refinement (the scene's refine or --refine) is not done across "
+                         "Dask workers yet; bake without --scheduler/--workers",
+                         key="--scheduler" if args.scheduler else "--workers")
     split = _split_client(args)
     try:
         if split is None:
@@ -57,7 +72,8 @@ def cmd_bake(args) -> int:
             if split[1] is not None:
                 split[1].close()
     _say(args, f"baked {result.n_vertices:,} vertices of {len(result.objects)} object(s) under "
-               f"{len(scene.lights)} light(s) in {time.perf_counter() - t0:.2f} s -> "
+               f"{len(scene.lights) + len(scene.skies)} light(s) in "
+               f"{time.perf_counter() - t0:.2f} s -> "
                + ", ".join(map(str, outs)))
     return 0
 

@@ -329,9 +329,10 @@ def test_cli_layers_override_and_preview(tmp_path):
     assert r.returncode == 0, r.stderr
     attrs = read_gltf(tmp_path / "o.glb").tree["meshes"][0]["primitives"][0]["attributes"]
     assert "_SKY" in attrs and "_OCCLUSION" in attrs and "_DIRECT" not in attrs
-    r = vbake("bake", sc, "-o", tmp_path / "d.glb", "-q")
+    r = vbake("bake", sc, "-o", tmp_path / "d.glb")
     attrs = read_gltf(tmp_path / "d.glb").tree["meshes"][0]["primitives"][0]["attributes"]
     assert "_DIRECT" in attrs and "_SKY" not in attrs
+    assert "under 1 light(s)" in r.stderr, r.stderr      # the sky is a light in the summary
     r = vbake("preview", tmp_path / "o.glb", "--layer", "occlusion", "--screenshot",
               tmp_path / "occ.png", "--size", "64", "48", "-q")
     assert r.returncode == 0, r.stderr
