@@ -665,9 +665,20 @@ def stage_shading(run: BakeRun, states: list[ObjectState]) -> None:
     run.tick("shading", t0)
 
 
+def stage_refine(run: BakeRun, states: list[ObjectState]) -> None:
+    """Refinement (``refine`` in the scene or ``--refine``; :mod:`bake.refine`): split the
+    edges of the shaded objects where interpolation strays from the lighting, bake the
+    new vertices with the stages above, replace ``st.baked``. Nothing without it."""
+    if not any(st.obj.refine is not None and st.obj.refine.enabled for st in states):
+        return
+    from .refine import refine_states
+
+    refine_states(run, states)
+
+
 #: The bake's stages in order; each takes (run, states) and fills in the states' fields.
 STAGES = (stage_load, stage_normals, stage_materials, stage_shadows, stage_occlusion,
-          stage_shading)
+          stage_shading, stage_refine)
 
 
 def bake(scene, *, precision: str = "float32", progress=None, layers=None) -> BakeResult:

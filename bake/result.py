@@ -36,6 +36,10 @@ class BakedObject:
         float32, the occlusion factor ``A`` (1 where none was traced); ``sky`` (n, 3)
         float32, the colour the skies alone give (0 without a sky). Empty for objects a
         bake did not make.
+    refinement : bake.refine.Refinement or None
+        Where each vertex came from, for an object the ``refine`` stage refined (its
+        input vertices and weights, each face's input face); ``vertex_map`` then holds
+        each vertex's input vertex of largest weight. None otherwise.
     """
 
     name: str
@@ -48,6 +52,7 @@ class BakedObject:
     vertex_map: np.ndarray | None = None
     normal_valid: np.ndarray | None = None
     layers: dict = field(default_factory=dict)
+    refinement: object = None
 
     @property
     def world_positions(self) -> np.ndarray:

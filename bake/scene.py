@@ -45,7 +45,7 @@ COLORSPACES = ("linear", "display")
 LIGHT_TYPES = tuple(_LIGHT_CLASSES)   # the scene ``type`` names, from bake.lights
 
 _TOP_KEYS = ("ambient", "specular_model", "clamp", "colorspace", "layers", "viewer",
-             "occlusion", "lights", "materials", "objects")
+             "occlusion", "refine", "lights", "materials", "objects")
 #: The layers a bake can write apart (``layers``, ``--layers``): ``docs/lighting.md``.
 LAYERS = ("direct", "occlusion", "sky")
 _OCCLUSION_KEYS = ("samples", "distance")
@@ -61,7 +61,9 @@ _ALL_LIGHT_KEYS = tuple(dict.fromkeys(k for ks in _LIGHT_KEYS.values() for k in 
 _MATERIAL_KEYS = ("ambient", "diffuse", "specular", "emission", "shininess",
                   "diffuse_texture", "specular_texture")
 _OBJECT_KEYS = ("mesh", "name", "material", "materials", "transform", "normals", "weighting",
-                "crease_angle", "vertex_colors", "fix_winding", "occlusion")
+                "crease_angle", "vertex_colors", "fix_winding", "occlusion", "refine")
+#: The keys of a ``refine`` table (scene level and per object): ``bake/refine.py``.
+_REFINE_KEYS = ("tolerance", "max_vertices")
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,6 +99,9 @@ class SceneObject:
     occlusion : bool
         Whether the object receives ambient occlusion (when the scene has ``[occlusion]``);
         it still casts it either way.
+    refine : bake.refine.RefineSettings or None
+        The object's ``refine`` (its own keys over the scene's); None: not refined;
+        ``enabled`` False: ``refine = false``.
     """
 
     name: str
@@ -110,6 +115,7 @@ class SceneObject:
     vertex_colors: bool = True
     fix_winding: bool = False
     occlusion: bool = True
+    refine: object = None
 
     def __eq__(self, other):
         if not isinstance(other, SceneObject):
@@ -122,7 +128,8 @@ class SceneObject:
                 and self.crease_angle == other.crease_angle
                 and self.vertex_colors == other.vertex_colors
                 and self.fix_winding == other.fix_winding
-                and self.occlusion == other.occlusion)
+                and self.occlusion == other.occlusion
+                and self.refine == other.refine)
 
     __hash__ = None
 
@@ -152,6 +159,8 @@ class Scene:
         The ``[occlusion]`` table; None without one (no ambient occlusion).
     layers : tuple of str
         The layers the output files hold beside the combined colour (``LAYERS``).
+    refine : bake.refine.RefineSettings or None
+        The scene-level ``refine`` table (every object's default); None without one.
     materials : dict[str, Material]
         The ``[materials]`` table, by name.
     objects : tuple of SceneObject
@@ -170,6 +179,7 @@ class Scene:
     skies: tuple = ()
     occlusion: "OcclusionSettings | None" = None
     layers: tuple = ()
+    refine: object = None
 
     @property
     def needs_hemisphere(self) -> bool:
@@ -411,6 +421,33 @@ def _occlusion(r: _Reader, value) -> OcclusionSettings:
     return OcclusionSettings(**kw)
 
 
+def _refine(r: _Reader, value, key: str, base=None):
+    """A ``refine`` value: ``true``, ``false`` or a table of :data:`_REFINE_KEYS`, over
+    ``base`` (the scene's, for an object)."""
+    from dataclasses import replace
+
+    from .refine import RefineSettings
+
+    base = RefineSettings() if base is None or not base.enabled else base
+    if isinstance(value, bool):
+        return base if value else replace(base, enabled=False)
+    if not isinstance(value, dict):
+        raise r.err(key, f"must be a table (tolerance, max_vertices) or true/false, "
+                         f"not {_kind(value)}")
+    t = r.table(value, key, _REFINE_KEYS)
+    kw = {}
+    if "tolerance" in t:
+        tol = r.number(t["tolerance"], f"{key}.tolerance", minimum=0.0)
+        if not tol > 0.0:
+            raise r.err(f"{key}.tolerance", "must be > 0 (8-bit steps of the output; 0 would "
+                                            "split every edge whose lighting changes at all, "
+                                            "until max_vertices)")
+        kw["tolerance"] = tol
+    if "max_vertices" in t:
+        kw["max_vertices"] = r.whole(t["max_vertices"], f"{key}.max_vertices", minimum=1)
+    return replace(base, enabled=True, **kw)
+
+
 def parse_layers(value, *, file=None, key: str = "layers") -> tuple[str, ...]:
     """The layer names of ``value`` (a list of names, or one comma-separated string, as
     ``--layers`` gives it), checked against :data:`LAYERS`, duplicates dropped.
@@ -518,7 +555,7 @@ def _transform(r: _Reader, value, key: str) -> np.ndarray:
     return _readonly(m)
 
 
-def _object(r: _Reader, value, key: str, materials: dict) -> dict:
+def _object(r: _Reader, value, key: str, materials: dict, refine=None) -> dict:
     t = r.table(value, key, _OBJECT_KEYS)
     k = lambda n: f"{key}.{n}"  # noqa: E731
     if "mesh" not in t:
@@ -575,6 +612,10 @@ def _object(r: _Reader, value, key: str, materials: dict) -> dict:
         out["fix_winding"] = r.boolean(t["fix_winding"], k("fix_winding"))
     if "occlusion" in t:
         out["occlusion"] = r.boolean(t["occlusion"], k("occlusion"))
+    if "refine" in t:
+        out["refine"] = _refine(r, t["refine"], k("refine"), refine)
+    elif refine is not None:
+        out["refine"] = refine
     return out
 
 
@@ -646,6 +687,8 @@ def scene_from_data(data: dict, path) -> Scene:
         kw["layers"] = parse_layers(data["layers"], file=p)
     if "occlusion" in data:
         kw["occlusion"] = _occlusion(r, data["occlusion"])
+    if "refine" in data:
+        kw["refine"] = _refine(r, data["refine"], "refine")
 
     lights = []
     if "lights" in data:
@@ -692,7 +735,8 @@ def scene_from_data(data: dict, path) -> Scene:
                                f"not {_kind(obs)}")
     if not obs:
         raise r.err("objects", "is empty: a scene needs at least one object")
-    specs = [_object(r, ov, f"objects[{i}]", materials) for i, ov in enumerate(obs)]
+    specs = [_object(r, ov, f"objects[{i}]", materials, kw.get("refine"))
+             for i, ov in enumerate(obs)]
     taken: dict[str, int] = {}
     for i, s in enumerate(specs):
         if s["name"] is not None:
