@@ -1,13 +1,17 @@
-"""Rays from vertices that lie on another object's surface: a floor modelled apart from its
-wall, whose edge vertices sit in the wall's plane.
+"""Rays from vertices that lie on another surface: a floor modelled apart from its wall,
+whose edge vertices sit in the wall's plane; a table leg (a box) standing on a floor.
 
-Such a vertex's rays start on the wall, and every ray counts the wall as hit at t = 0:
-occlusion 0 (about 0.5 is right: the wall covers half of the floor vertex's hemisphere)
-and false shadows along the seam. This is a known defect (docs/lighting.md, "Known
-limitation"): the tests are strict xfails, so that they fail the day it is fixed and get
-their marks removed. The fix must keep flat and convex surfaces free of self-occlusion
-(an origin moved towards the faces' centroids sinks into a convex mesh; a tangential
-move sinks into a concave one).
+Such a vertex's usual ray origin (moved along its own normal) runs along the other
+surface, not off it: every ray would count that surface as hit at t = 0 (occlusion 0 where
+about 0.5 is right, false shadows along the seam), or, an origin a rounding error behind
+it, none would. :mod:`bake.rays.contact` moves these origins to the side of the other
+surface the vertex's own surface is on; every other vertex keeps its origin bit for bit
+(flat and convex surfaces stay free of self-occlusion: tests/test_occlusion.py,
+tests/test_shadows.py). The exact values here: a point on a convex solid's face, at its
+foot, sees exactly half of its hemisphere (0.75 at a vertical edge), whatever the solid's
+size; each case runs as built, scaled by 1e-3 and 1e3, moved by 1e5, and turned about an
+oblique axis (so that the float32 origins land a rounding error either side of the other
+surface, not exactly in its plane).
 """
 from __future__ import annotations
 
@@ -15,6 +19,9 @@ import numpy as np
 import pytest
 
 import bake
+from bake.lights import DirectionalLight
+from bake.rays import ShadowScene, hemisphere, visibility
+from bake.rays.contact import contacts
 from conftest import grid
 
 pytestmark = pytest.mark.usefixtures("one_numba_thread")
@@ -45,11 +52,6 @@ def _floor_and_wall(d, scale=1.0, offset=0.0):
     return floor * scale + offset
 
 
-SEAM = pytest.mark.xfail(strict=True, reason="known: rays from a vertex on another mesh's "
-                                               "surface count it as hit at t = 0")
-
-
-@SEAM
 @pytest.mark.parametrize("scale,offset", [(1.0, 0.0), (1e-3, 0.0), (1e3, 0.0), (1.0, 1e5)])
 def test_occlusion_on_a_seam_with_another_mesh(tmp_path, scale, offset):
     floor = _floor_and_wall(tmp_path, scale, offset)
@@ -70,7 +72,6 @@ def test_occlusion_on_a_seam_with_another_mesh(tmp_path, scale, offset):
     assert np.all(np.abs(a[near] - np.median(a[seam])) < 0.08)
 
 
-@SEAM
 def test_no_false_shadow_on_a_seam_with_another_mesh(tmp_path):
     """A sun that lights the floor and shines away from the wall: the seam vertices are
     lit like their neighbours (their shadow rays start on the wall)."""
@@ -86,3 +87,217 @@ def test_no_false_shadow_on_a_seam_with_another_mesh(tmp_path):
     inner = np.abs(x + 0.9) < 1e-6
     assert seam.sum() == inner.sum() == 21
     np.testing.assert_allclose(fl.colors[seam], fl.colors[inner], atol=1e-6)
+
+
+# --------------------------------------------------------------------------- the API, exact values
+
+def _rotation(angle=0.7, axis=(1.0, 2.0, -0.5)):
+    k = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+class Frame:
+    """p' = s R p + t (1, -0.6, 0.8), R a rotation (or the identity)."""
+
+    def __init__(self, s, t, turned=False):
+        self.s, self.t = float(s), float(t) * np.array([1.0, -0.6, 0.8])
+        self.R = _rotation() if turned else np.eye(3)
+
+    def p(self, x):
+        return self.s * (np.asarray(x, float) @ self.R.T) + self.t
+
+    def n(self, x):
+        return np.asarray(x, float) @ self.R.T
+
+    def d(self, x):
+        return tuple(self.n(np.asarray(x, float)))
+
+
+FRAMES = [pytest.param(1.0, 0.0, False, id="unit"), pytest.param(1e-3, 0.0, False, id="x1e-3"),
+          pytest.param(1e3, 0.0, False, id="x1e3"), pytest.param(1.0, 1e5, False, id="moved1e5"),
+          pytest.param(1.0, 0.0, True, id="turned"),
+          pytest.param(1e3, 1e5, True, id="turned-x1e3-moved1e5")]
+
+
+def _face(n, lo, hi, fixed, ax, outward):
+    """An n x n grid on the face ``x[ax] = fixed`` of the box [lo, hi], wound to face
+    ``outward`` (+1: +ax, -1: -ax), and its normals."""
+    u, v = [a for a in range(3) if a != ax]
+    g, f = grid(n, lo=0.0, hi=1.0)
+    V = np.empty((len(g), 3))
+    V[:, u] = lo[u] + g[:, 0] * (hi[u] - lo[u])
+    V[:, v] = lo[v] + g[:, 1] * (hi[v] - lo[v])
+    V[:, ax] = fixed
+    want = np.zeros(3)
+    want[ax] = outward
+    if np.cross(V[f[0, 1]] - V[f[0, 0]], V[f[0, 2]] - V[f[0, 0]]) @ want < 0:
+        f = f[:, ::-1]
+    return V, f, np.tile(want, (len(V), 1))
+
+
+def _leg(lo=(-0.1, -0.1, 0.0), hi=(0.1, 0.1, 1.0), n=5):
+    """A box of six separate n x n grids (hard edges: each face its own vertices and its
+    normal), wound outwards: (vertices, faces, normals, face axis and side per vertex)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    Vs, Fs, Ns, tags, off = [], [], [], [], 0
+    for ax in range(3):
+        for side, sg in ((lo[ax], -1.0), (hi[ax], 1.0)):
+            V, f, N = _face(n, lo, hi, side, ax, sg)
+            Vs.append(V)
+            Fs.append(f + off)
+            Ns.append(N)
+            tags.append(np.full(len(V), 2 * ax + (sg > 0)))
+            off += len(V)
+    return np.concatenate(Vs), np.concatenate(Fs), np.concatenate(Ns), np.concatenate(tags)
+
+
+def _floor(n=41, lo=-1.0, hi=1.0):
+    v, f = grid(n, lo=lo, hi=hi)                      # z = 0, wound to face +z
+    return v, f, np.tile([0.0, 0.0, 1.0], (len(v), 1))
+
+
+def _exact_half(a, want, tol=0.01):
+    assert len(a) and np.all(np.abs(a - want) < tol), (want, np.round(a, 4))
+
+
+@pytest.mark.parametrize("s,t,turned", FRAMES)
+def test_table_leg_on_a_floor(s, t, turned):
+    fr = Frame(s, t, turned)
+    fv, ff, fn = _floor()
+    lv, lf, ln, tag = _leg()
+    scene = ShadowScene([(fr.p(fv), ff), (fr.p(lv), lf)])
+    P = np.concatenate([fr.p(fv), fr.p(lv)])
+    N = fr.n(np.concatenate([fn, ln]))
+    nf = len(fv)
+    r = hemisphere(scene, P, N, samples=1024, adaptive=False)
+    a_floor, a_leg = r.visible[:nf], r.visible[nf:]
+    x, y = fv[:, 0], fv[:, 1]
+    e = 1e-9
+    inside = (np.abs(x) < 0.1 - e) & (np.abs(y) < 0.1 - e)
+    edge_x = (np.abs(np.abs(x) - 0.1) < e) & (np.abs(y) < 0.1 - e)
+    edge_y = (np.abs(np.abs(y) - 0.1) < e) & (np.abs(x) < 0.1 - e)
+    corner = (np.abs(np.abs(x) - 0.1) < e) & (np.abs(np.abs(y) - 0.1) < e)
+    assert inside.sum() == 9 and edge_x.sum() == edge_y.sum() == 6 and corner.sum() == 4
+    # under the leg: nothing; at the foot of a side: half (the leg is convex, the point on
+    # its face); at a corner of the foot: three quarters
+    assert np.all(a_floor[inside] == 0.0)
+    _exact_half(a_floor[edge_x | edge_y], 0.5)
+    _exact_half(a_floor[corner], 0.75)
+    # the leg's side faces at their foot: the floor hides the lower half of the hemisphere
+    side = tag < 4                                    # the x and y faces
+    foot = side & (np.abs(lv[:, 2]) < e)
+    assert foot.sum() == 20
+    _exact_half(a_leg[foot], 0.5)
+    # the top of the leg sees everything (its edges too, where the side faces pass)
+    top = tag == 5
+    assert np.all(a_leg[top] == 1.0)
+    # the contacts: the floor round the foot and the leg's vertices on its hard edges (each
+    # face's vertices lie in the next face's plane there); no other vertex is moved. Turned,
+    # some of them need no move (the usual offset, by whole ulps per coordinate, is not
+    # quite along the normal and may already clear the other surface)
+    c = contacts(scene, P, N)
+    lo, hi = np.array([-0.1, -0.1, 0.0]), np.array([0.1, 0.1, 1.0])
+    on_edge = ((np.abs(lv - lo) < e) | (np.abs(lv - hi) < e)).sum(axis=1) >= 2
+    want = np.concatenate([np.flatnonzero(edge_x | edge_y | corner), nf + np.flatnonzero(on_edge)])
+    got = np.flatnonzero(c.index >= 0)
+    assert np.isin(got, want).all() and (turned or np.array_equal(got, want))
+
+
+def _floor_and_wall_api(fr, back=False, n=21):
+    """A 2 x 2 floor (z = 0, facing +z) and a single-sided 2 x 1 wall standing on it at
+    x = 0, facing +x. The floor lies in front of the wall (x in [0, 2]), or behind it
+    (``back``: x in [-2, 0])."""
+    v, f = grid(n, lo=0.0, hi=2.0)
+    if back:
+        v = v - [2.0, 0.0, 0.0]
+    v[:, 1] -= 1.0                                     # y in [-1, 1]
+    fn = np.tile([0.0, 0.0, 1.0], (len(v), 1))
+    wv, wf, _ = _face(n, np.array([0.0, -1.0, 0.0]), np.array([0.0, 1.0, 1.0]), 0.0, 0, 1.0)
+    scene = ShadowScene([(fr.p(v), f), (fr.p(wv), wf)])
+    return scene, v, fr.p(v), fr.n(fn)
+
+
+@pytest.mark.parametrize("s,t,turned", FRAMES)
+@pytest.mark.parametrize("back", [False, True], ids=["front", "back"])
+def test_floor_at_the_foot_of_a_wall_sees_half(s, t, turned, back):
+    fr = Frame(s, t, turned)
+    scene, v, P, N = _floor_and_wall_api(fr, back)
+    seam = (np.abs(v[:, 0]) < 1e-9) & (np.abs(v[:, 1]) < 0.55)     # away from the wall's ends
+    assert seam.sum() == 11
+    a = hemisphere(scene, P, N, samples=1024, adaptive=False).visible
+    # a point at the foot of a wall sees half of its hemisphere (a little more near the
+    # wall's ends, 0.45 away); from behind the single-sided wall as from its front
+    _exact_half(a[seam], 0.5, tol=0.015)
+
+
+@pytest.mark.parametrize("s,t,turned", FRAMES)
+def test_sun_on_a_seam(s, t, turned):
+    """Floor in front of the wall. A sun in front (it shines on the floor and away from
+    the wall's plane): the seam is lit like the rest of the floor. A sun behind the wall:
+    the seam is in the wall's shadow, with the floor out to the shadow's edge."""
+    fr = Frame(s, t, turned)
+    scene, v, P, N = _floor_and_wall_api(fr)
+    x = v[:, 0]
+    inner = np.abs(v[:, 1]) < 0.45                    # the shadow's sides stay clear
+    lit = visibility(scene, P, N, DirectionalLight(direction=fr.d([-0.6, 0.1, -1.0]), shadows=True))
+    assert np.all(lit == 1.0)
+    # behind: light travelling +x and down at 45 degrees: the 1-high wall's shadow
+    # reaches x = 1 (exactly: vertices on x = 1 are on its edge and left out)
+    vis = visibility(scene, P, N, DirectionalLight(direction=fr.d([1.0, 0.0, -1.0]), shadows=True))
+    assert np.all(vis[inner & (x < 1.0 - 1e-9)] == 0.0)
+    assert np.all(vis[x > 1.0 + 1e-9] == 1.0)
+    assert np.all(vis[inner & (np.abs(x) < 1e-9)] == 0.0)      # the seam itself
+
+
+@pytest.mark.parametrize("s,t,turned", FRAMES)
+def test_single_sided_wall_seen_from_behind_casts_shadows(s, t, turned):
+    """Floor behind the single-sided wall: rays from the floor that meet the wall's back
+    at a normal distance are blocked, and the seam is on the floor's side of the wall."""
+    fr = Frame(s, t, turned)
+    scene, v, P, N = _floor_and_wall_api(fr, back=True)
+    x = v[:, 0]
+    inner = np.abs(v[:, 1]) < 0.45
+    # light travelling -x and down at 45 degrees: the wall's back shadows x in (-1, 0]
+    vis = visibility(scene, P, N, DirectionalLight(direction=fr.d([-1.0, 0.0, -1.0]), shadows=True))
+    assert np.all(vis[inner & (x > -1.0 + 1e-9)] == 0.0)
+    assert np.all(vis[inner & (x <= -0.5) & (x > -1.0 + 1e-9)] == 0.0)   # far from the seam
+    assert np.all(vis[x < -1.0 - 1e-9] == 1.0)
+    # light from the floor's side: nothing in the way, the seam included
+    lit = visibility(scene, P, N, DirectionalLight(direction=fr.d([0.6, 0.1, -1.0]), shadows=True))
+    assert np.all(lit == 1.0)
+
+
+def test_contact_origins_are_the_same_with_any_threads_and_need():
+    fr = Frame(1.0, 0.0, True)
+    fv, ff, fn = _floor()
+    lv, lf, ln, _ = _leg()
+    scene = ShadowScene([(fr.p(fv), ff), (fr.p(lv), lf)])
+    P = np.concatenate([fr.p(fv), fr.p(lv)])
+    N = fr.n(np.concatenate([fn, ln]))
+    c1 = contacts(scene, P, N, threads=1)
+    c3 = contacts(scene, P, N, threads=3)
+    assert np.array_equal(c1.index, c3.index) and c1.origins.tobytes() == c3.origins.tobytes()
+    need = np.zeros(len(P), bool)
+    need[::2] = True
+    cn = contacts(scene, P, N, need=need)
+    sel = np.flatnonzero(need & (c1.index >= 0))
+    assert np.array_equal(np.flatnonzero(cn.index >= 0), sel)
+    assert cn.origins.tobytes() == c1.origins[c1.index[sel]].tobytes()
+    # a vertex without a normal is no contact (it gets no rays)
+    N2 = N.copy()
+    N2[sel[:3]] = 0.0
+    assert np.all(contacts(scene, P, N2).index[sel[:3]] == -1)
+
+
+def test_back_to_back_sheets_keep_their_origins():
+    """A zero-thickness floor on the ceiling of the room below (two coincident sheets
+    facing apart): no origin can be in front of both, and each side sees its own
+    half-space, as before."""
+    v, f = grid(11)
+    up = np.tile([0.0, 0.0, 1.0], (len(v), 1))
+    scene = ShadowScene([(v, f), (v, f[:, ::-1])])
+    P = np.concatenate([v, v])
+    N = np.concatenate([up, -up])
+    assert np.all(contacts(scene, P, N).index == -1)
+    assert np.all(hemisphere(scene, P, N, samples=64).visible == 1.0)

@@ -50,7 +50,7 @@ from .order import _morton24_py
 from .pool import default_threads as _default_threads
 from .pool import share_out as _share_out
 from .pool import thread_scratch as _thread_scratch
-from .shadows import ShadowScene, _check_inputs, _offset_py
+from .shadows import ShadowScene, _check_inputs, _contact_arrays, _offset_py
 
 __all__ = ["HemisphereResult", "hemisphere", "hemisphere_rays", "FIRST_BATCH", "NEIGHBOURS"]
 
@@ -173,10 +173,18 @@ _valid = _valid_py
 
 def _setup_py(P, Nrm, order, a, b, k0, k1, centre, scale, seed, out_o, out_d, out_v,
               want, dirs, doff):
+    """``_setup_c_py`` without contact vertices (every origin the usual one)."""
+    return _setup_c(P, Nrm, order, a, b, k0, k1, centre, scale, seed, out_o, out_d, out_v,
+                    want, dirs, doff, np.zeros(0, np.int32), np.zeros((0, 3), np.float32))
+
+
+def _setup_c_py(P, Nrm, order, a, b, k0, k1, centre, scale, seed, out_o, out_d, out_v,
+                want, dirs, doff, cidx, corr):
     """Rays ``k0 .. k1-1`` of vertices ``order[a:b]`` (``order`` empty: vertices a:b).
 
-    Writes float32 origins (the normalised vertex moved by shadows' ``_offset``) and
-    unit directions to ``out_o``, ``out_d``, each traced vertex to ``out_v`` and, if
+    Writes float32 origins (the normalised vertex moved by shadows' ``_offset``, or a
+    contact vertex's ``corr[cidx[i]]``, :mod:`bake.rays.contact`; ``cidx`` may be empty)
+    and unit directions to ``out_o``, ``out_d``, each traced vertex to ``out_v`` and, if
     ``want``, the float64 world directions to ``dirs[doff:]``. Returns (vertices, rays).
     """
     kv = 0
@@ -194,6 +202,11 @@ def _setup_py(P, Nrm, order, a, b, k0, k1, centre, scale, seed, out_o, out_d, ou
         o0 = _offset(np.float32((P[i, 0] - cx) * scale), nx)
         o1 = _offset(np.float32((P[i, 1] - cy) * scale), ny)
         o2 = _offset(np.float32((P[i, 2] - cz) * scale), nz)
+        if cidx.shape[0] > 0 and cidx[i] >= 0:
+            c = cidx[i]
+            o0 = corr[c, 0]
+            o1 = corr[c, 1]
+            o2 = corr[c, 2]
         inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz)
         wx = nx * inv
         wy = ny * inv
@@ -267,13 +280,14 @@ def _sky_add_py(L, rvis, verts, kv, ns, acc):
 
 _init_packet = _init_packet_py    # compiled versions by these names (embree.kernels)
 _occluded_rays = None             # embree.kernels().occluded_rays
+_setup_c = _setup_c_py
 _setup_k = _setup_py
 _reduce_k = _reduce_py
 
 
 def _pass_py(P, Nrm, order, a, b, k0, k1, centre, scale, seed, out_o, out_d, out_v, occ,
              fn1, fnw, scn, tfar, width, ray, rayu, valid, qargs, count, used,
-             want, dirs, rvis, verts):
+             want, dirs, rvis, verts, cidx, corr):
     """Set up, trace (Embree 4 direct) and count rays ``k0 .. k1-1`` of vertices
     ``order[a:b]``: ``_setup_py`` on ``len(out_v)`` vertices at a time, then
     rtcOccluded1 per ray (``width`` 1) or rtcOccluded<width> on packets of consecutive
@@ -291,8 +305,8 @@ def _pass_py(P, Nrm, order, a, b, k0, k1, centre, scale, seed, out_o, out_d, out
     j0 = a
     while j0 < b:
         j1 = min(b, j0 + sub)
-        kv, kr = _setup_k(P, Nrm, order, j0, j1, k0, k1, centre, scale, seed,
-                          out_o, out_d, out_v, want, dirs, tot_r)
+        kv, kr = _setup_c(P, Nrm, order, j0, j1, k0, k1, centre, scale, seed,
+                          out_o, out_d, out_v, want, dirs, tot_r, cidx, corr)
         _occluded_rays(fn1, fnw, W, scn, ray, valid, qargs, out_o, out_d, kr, tfar, occ)
         _reduce_k(occ, out_v, kv, ns, k1, count, used, want, rvis, tot_r)
         if want:
@@ -328,9 +342,10 @@ _K = None
 
 def _kernels():
     """Compile (or load from numba's disk cache) the kernels, once:
-    ``(setup, reduce, sky_add, keys, pass)``."""
+    ``(setup, reduce, sky_add, keys, pass, setup_c)`` (``setup``: ``setup_c`` without
+    contact vertices)."""
     global _K, _rev32, _lk, _sobol2, _seeds, _offset, _valid, _morton24
-    global _setup_k, _reduce_k, _init_packet, _occluded_rays
+    global _setup_k, _setup_c, _reduce_k, _init_packet, _occluded_rays
     if _K is None:
         import numba as nb
 
@@ -346,9 +361,10 @@ def _kernels():
         _seeds = inline(_seeds_py)
         _valid = inline(_valid_py)
         jit = nb.njit(cache=True, nogil=True)
+        _setup_c = jit(_setup_c_py)
         _setup_k = jit(_setup_py)
         _reduce_k = jit(_reduce_py)
-        _K = (_setup_k, _reduce_k, jit(_sky_add_py), jit(_keys_py), jit(_pass_py))
+        _K = (_setup_k, _reduce_k, jit(_sky_add_py), jit(_keys_py), jit(_pass_py), _setup_c)
     return _K
 
 
@@ -390,7 +406,7 @@ def _tfar(scene: ShadowScene, distance: float) -> np.float32:
 
 
 def hemisphere_rays(scene: ShadowScene, points, normals, *, samples: int, first: int = 0,
-                    need=None):
+                    need=None, contacts=None):
     """The rays :func:`hemisphere` traces (without adaptive sampling), in vertex order.
 
     Parameters
@@ -401,6 +417,8 @@ def hemisphere_rays(scene: ShadowScene, points, normals, *, samples: int, first:
         Rays ``first .. samples-1`` of each traced vertex.
     first : int
     need : (n,) bool, optional
+    contacts : bake.rays.contact.Contacts, optional
+        As for :func:`hemisphere`.
 
     Returns
     -------
@@ -422,7 +440,8 @@ def hemisphere_rays(scene: ShadowScene, points, normals, *, samples: int, first:
     k0 = int(first)
     if not 0 <= k0 < S:
         raise ValueError(f"first must be in [0, samples), got {first!r}")
-    setup = _kernels()[0]
+    setup = _kernels()[5]
+    cidx, corr = _contact_arrays(scene, P, N, need, contacts, None)
     idx = np.flatnonzero(nd) if use else np.arange(len(P))
     m = len(idx)
     ns = S - k0
@@ -430,7 +449,7 @@ def hemisphere_rays(scene: ShadowScene, points, normals, *, samples: int, first:
     d = np.empty((m * ns, 3), np.float32)
     v = np.empty(m, np.int64)
     kv, kr = setup(P, N, idx, 0, m, k0, S, np.ascontiguousarray(scene.centre, np.float64),
-                   float(scene.scale), _SEED, o, d, v, False, np.zeros((1, 3)), 0)
+                   float(scene.scale), _SEED, o, d, v, False, np.zeros((1, 3)), 0, cidx, corr)
     return o[:kr].copy(), d[:kr].copy(), v[:kv].copy()
 
 
@@ -444,7 +463,7 @@ def _scratch(rays: int, verts: int, W: int):
 def hemisphere(scene: ShadowScene, points, normals, *, samples: int, distance: float = np.inf,
                sky=None, need=None, adaptive: bool = True, threads: int | None = None,
                progress: Callable[[int, int], None] | None = None,
-               trace: str | None = None) -> HemisphereResult:
+               trace: str | None = None, contacts=None) -> HemisphereResult:
     """Cosine-weighted visible fraction and sky light of each vertex's hemisphere.
 
     Parameters
@@ -482,6 +501,9 @@ def hemisphere(scene: ShadowScene, points, normals, *, samples: int, distance: f
     trace : {"single", "packet4", "packet8", "packet16"}, optional
         As for :func:`bake.rays.shadows.visibility` (default ``$VBAKE_SHADOW_TRACE``,
         else packets of 8 rays); the result does not depend on it.
+    contacts : bake.rays.contact.Contacts, optional
+        The contact vertices' origins (:func:`bake.rays.contact.contacts` of these points
+        and normals); default: found here. Pass them to share one search between passes.
 
     Returns
     -------
@@ -521,8 +543,9 @@ def hemisphere(scene: ShadowScene, points, normals, *, samples: int, distance: f
     used = np.zeros(n, np.int32)
     want = sky is not None
     acc = np.zeros((n, 3), np.float64) if want else None
-    setup, reduce_k, sky_add, _, passk = _kernels()
+    _, reduce_k, sky_add, _, passk, setup = _kernels()
     nthreads = _default_threads() if threads is None else max(1, int(threads))
+    cidx, corr = _contact_arrays(scene, P, N, need, contacts, nthreads)
     centre = np.ascontiguousarray(scene.centre, np.float64)
     sc = float(scene.scale)
     tf = _tfar(scene, dist)
@@ -571,7 +594,7 @@ def hemisphere(scene: ShadowScene, points, normals, *, samples: int, distance: f
             if rtc is not None and trace_rays:
                 kv, kr = passk(P, N, order_p, a, b, k0, k1, centre, sc, _SEED, o, d, vi, occ,
                                rtc.fn_occ1, fnw, rtc.scene, tf, width, ray, ray.view(np.uint32),
-                               valid, qargs, count, used, want, dirs, rvis, verts)
+                               valid, qargs, count, used, want, dirs, rvis, verts, cidx, corr)
                 if kv < 0:
                     raise RuntimeError("hemisphere: scratch buffers too small")
             else:                      # embreex, or no triangles: set up the chunk, then trace
@@ -579,7 +602,7 @@ def hemisphere(scene: ShadowScene, points, normals, *, samples: int, distance: f
                 dc = np.empty(((b - a) * ns, 3), np.float32)
                 vc = np.empty(b - a, np.int64)
                 kv, kr = setup(P, N, order_p, a, b, k0, k1, centre, sc, _SEED, oc, dc, vc,
-                               want, dirs, 0)
+                               want, dirs, 0, cidx, corr)
                 if not trace_rays:     # sky only, V = 1: no rays, count and used unchanged
                     rvis[:kr] = 1
                     verts[:kv] = vc[:kv]

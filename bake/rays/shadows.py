@@ -79,6 +79,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 import time
 from typing import Callable, NamedTuple, Sequence
 
@@ -124,12 +125,13 @@ _SEED = 0x5DEECE66D               # the sphere lights' per-vertex sample rotatio
 # number (bake.lights: LIGHT_DIRECTIONAL, LIGHT_SPOT; numba folds them as constants).
 
 def _vertex_ray_py(P, Nrm, i, kind, lx, ly, lz, tx, ty, tz, ax, ay, az, cos_cut, cc2,
-                   pm_light, cx, cy, cz, scale):
+                   pm_light, cx, cy, cz, scale, cidx, corr):
     """The ray of vertex ``i`` to the light, or none: ``(ok, o0, o1, o2, w0, w1, w2)``.
 
     ``ok`` is False (no ray: ``vis`` stays 1) for a zero or non-finite normal, a
     vertex facing away from the light, at the light, or outside a spot's cone.
-    ``o`` is the float32 origin in the normalised scene; ``w`` (float64) the
+    ``o`` is the float32 origin in the normalised scene (a contact vertex's from
+    ``corr[cidx[i]]``, :mod:`bake.rays.contact`; ``cidx`` may be empty); ``w`` (float64) the
     direction: ``l`` for a directional light, else the light's normalised
     position minus ``o``. Every pass and backend makes its rays with this.
     """
@@ -163,6 +165,11 @@ def _vertex_ray_py(P, Nrm, i, kind, lx, ly, lz, tx, ty, tz, ax, ay, az, cos_cut,
     o0 = _offset(np.float32((px - cx) * scale), nx)
     o1 = _offset(np.float32((py - cy) * scale), ny)
     o2 = _offset(np.float32((pz - cz) * scale), nz)
+    if cidx.shape[0] > 0 and cidx[i] >= 0:      # a contact vertex (bake.rays.contact)
+        c = cidx[i]
+        o0 = corr[c, 0]
+        o1 = corr[c, 1]
+        o2 = corr[c, 2]
     if kind == LIGHT_DIRECTIONAL:
         return True, o0, o1, o2, lx, ly, lz
     # to the light (the ray's tfar, 1 - STOP, stops it just short)
@@ -207,7 +214,7 @@ _faces_light = _faces_light_py
 
 
 def _setup_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
-              centre, scale, seed, out_o, out_d, out_v):
+              centre, scale, seed, out_o, out_d, out_v, cidx, corr):
     """Rays for vertices ``order[a:b]``. Returns (vertices with rays, rays).
 
     P, Nrm : (n, 3) float64 world points and unit normals.
@@ -216,6 +223,7 @@ def _setup_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
     lw : (3,) world light vector (``l`` for directional, position otherwise).
     tn : (3,) the light's position in the normalised scene.
     out_o, out_d : (cap * samples, 3) float32; out_v : (cap,) int64.
+    cidx, corr : the contact vertices' origins (:class:`bake.rays.contact.Contacts`).
     """
     kv = 0
     kr = 0
@@ -233,7 +241,7 @@ def _setup_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
         i = j if ident else order[j]
         ok, o0, o1, o2, wx, wy, wz = _vertex_ray(P, Nrm, i, kind, lx, ly, lz, tx, ty, tz,
                                                  ax, ay, az, cos_cut, cc2, pm_light,
-                                                 cx, cy, cz, scale)
+                                                 cx, cy, cz, scale, cidx, corr)
         if not ok:
             continue
         if kind == LIGHT_DIRECTIONAL or samples == 1:
@@ -327,7 +335,7 @@ _setup_k = _setup_py              # the compiled set-up, by this global name
 
 def _pass_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
              centre, scale, seed, out_o, out_d, out_v, occ, fn1, fnw, scn, tfar, width,
-             ray, rayu, valid, qargs, vis):
+             ray, rayu, valid, qargs, vis, cidx, corr):
     """Set up, trace (Embree 4 direct) and reduce vertices ``order[a:b]`` into ``vis``.
 
     out_o, out_d : (sub * samples, 3) float32, out_v : (sub,) int64, occ : (sub * samples,) int32
@@ -349,7 +357,7 @@ def _pass_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
     while j0 < b:
         j1 = min(b, j0 + sub)
         kv, kr = _setup_k(P, Nrm, order, j0, j1, kind, lw, tn, axis, cos_cut, radius, samples,
-                          centre, scale, seed, out_o, out_d, out_v)
+                          centre, scale, seed, out_o, out_d, out_v, cidx, corr)
         _occluded_rays(fn1, fnw, W, scn, ray, valid, qargs, out_o, out_d, kr, tfar, occ)
         # reduce (as _reduce_py: the fraction of a vertex's rays that arrive)
         for j in range(kv):
@@ -365,7 +373,7 @@ def _pass_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
 
 
 def _pass1_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, centre, scale,
-              fn1, fnw, scn, tfar, width, ray, rayu, valid, lanev, qargs, vis):
+              fn1, fnw, scn, tfar, width, ray, rayu, valid, lanev, qargs, vis, cidx, corr):
     """Hard shadows (one ray a vertex): ``_pass_py`` with the set-up writing each ray
     straight into the packet (``_vertex_ray``: the same rays, bit for bit) and
     ``vis`` written as each packet returns; no set-up buffers, no copy.
@@ -396,7 +404,7 @@ def _pass1_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, centre, scale,
             j += 1
             ok, o0, o1, o2, wx, wy, wz = _vertex_ray(P, Nrm, i, kind, lx, ly, lz, tx, ty, tz,
                                                      ax, ay, az, cos_cut, cc2, pm_light,
-                                                     cx, cy, cz, scale)
+                                                     cx, cy, cz, scale, cidx, corr)
             if not ok:
                 continue
             ray[q] = o0
@@ -561,7 +569,29 @@ class ShadowScene:
         Vn = np.ascontiguousarray((V - centre) * self.scale, dtype=np.float32) if len(F) else None
         self._rtc, self._embree, self._mesh, self.backend = embree.build(
             Vn, F, robust=self.robust, backend=backend, log_prefix="shadows")
+        # the traced triangles, for the contact search (bake.rays.contact): the direct
+        # binding's own copies where it has them
+        if self._rtc is not None:
+            self._tri = (self._rtc.V[:len(Vn)], self._rtc.F.view(np.int32))
+        else:
+            self._tri = (Vn, F.astype(np.int32)) if len(F) else None
+        self._tree = None
+        self._tree_lock = threading.Lock()
         self.build_seconds = time.perf_counter() - t0
+
+    def contact_tree(self):
+        """The search tree of :mod:`bake.rays.contact` over the traced triangles (built on
+        first use, once), or None for a scene without triangles."""
+        if self._tri is None:
+            return None
+        with self._tree_lock:
+            if self._tree is None:
+                from .contact import tree
+
+                t0 = time.perf_counter()
+                self._tree = tree(*self._tri)
+                self.tree_seconds = time.perf_counter() - t0
+        return self._tree
 
     def normalise_points(self, p: np.ndarray) -> np.ndarray:
         """(k, 3) float64 world -> the normalised scene (float64)."""
@@ -602,6 +632,23 @@ def _check_inputs(points, normals, need):
     return P, N, nd, use
 
 
+def _contact_arrays(scene, P, N, need, contacts, threads):
+    """``(index, origins)`` of the contact vertices (:mod:`bake.rays.contact`): the given
+    ones, checked, or found now."""
+    if scene._rtc is None and scene._embree is None:
+        return np.zeros(0, np.int32), np.zeros((0, 3), np.float32)
+    if contacts is None:
+        from .contact import contacts as _find
+
+        contacts = _find(scene, P, N, need=need, threads=threads)
+    idx = np.ascontiguousarray(contacts.index, np.int32)
+    org = np.ascontiguousarray(contacts.origins, np.float32)
+    if idx.shape != (len(P),) or org.ndim != 2 or org.shape[1] != 3 or \
+            (len(idx) and idx.max(initial=-1) >= len(org)):
+        raise ValueError(f"contacts do not fit these {len(P)} points")
+    return idx, org
+
+
 class ShadowRays(NamedTuple):
     """The rays one pass traces, in the scene's normalised space.
 
@@ -618,14 +665,15 @@ class ShadowRays(NamedTuple):
 
 
 def shadow_rays(scene: ShadowScene, points, normals, light, *, need=None,
-                order: str = "vertex") -> ShadowRays:
+                order: str = "vertex", contacts=None) -> ShadowRays:
     """The occlusion rays :func:`visibility` traces, all at once (for tests and benchmarks).
 
     ``order="vertex"``: in vertex order; ``"trace"``: in the order visibility traces them
     (vertices sorted by grid cell: ``_trace_order`` with the Embree 4 backend,
-    :func:`bake.rays.order.cell_order` with embreex).
+    :func:`bake.rays.order.cell_order` with embreex). ``contacts``: as for :func:`visibility`.
     """
     P, N, nd, use = _check_inputs(points, normals, need)
+    cidx, corr = _contact_arrays(scene, P, N, need, contacts, None)
     setup, _, order_k = _kernels()
     kind, lw, tn, axis, cos_cut, radius, S = _light_params(scene, light)
     if order == "trace" and scene._rtc is not None:
@@ -642,7 +690,7 @@ def shadow_rays(scene: ShadowScene, points, normals, light, *, need=None,
     d = np.empty((m * S, 3), np.float32)
     v = np.empty(m, np.int64)
     kv, kr = setup(P, N, idx, 0, m, kind, lw, tn, axis, cos_cut, radius, S,
-                   scene.centre, scene.scale, _SEED, o, d, v)
+                   scene.centre, scene.scale, _SEED, o, d, v, cidx, corr)
     return ShadowRays(o[:kr].copy(), d[:kr].copy(), math.inf if kind == LIGHT_DIRECTIONAL else TFAR,
                       v[:kv].copy(), S)
 
@@ -690,7 +738,7 @@ def _direct_buffers(rays: int, verts: int):
 def visibility(scene: ShadowScene, points, normals, light, *, need=None,
                progress: Callable[[int, int], None] | None = None,
                threads: int | None = None, stats: dict | None = None,
-               trace: str | None = None) -> np.ndarray:
+               trace: str | None = None, contacts=None) -> np.ndarray:
     """Fraction of ``light`` that reaches each vertex.
 
     Parameters
@@ -718,6 +766,11 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         on packets of N consecutive rays in trace order (default
         ``$VBAKE_SHADOW_TRACE``, else the widest packet the CPU runs natively:
         16 with AVX-512, 8 with AVX2). The result does not depend on it.
+    contacts : bake.rays.contact.Contacts, optional
+        The contact vertices' origins of these points and normals
+        (:func:`bake.rays.contact.contacts`, with a ``need`` that covers this one);
+        default: found here (one point query per vertex). Pass them to share one
+        search between passes over the same points.
 
     Returns
     -------
@@ -740,6 +793,7 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         return vis
     setup, reduce, order_k = _kernels()
     nthreads = _default_threads() if threads is None else max(1, int(threads))
+    cidx, corr = _contact_arrays(scene, P, N, need, contacts, nthreads)
     rtc = scene._rtc
     if rtc is not None:
         # only the vertices that face the light go into the trace order (a mask made in
@@ -781,7 +835,7 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
             if S == 1:                 # hard shadows: set up straight into the packet
                 kv, kr = pass1(P, N, order, a, b, kind, lw, tn, axis, cos_cut, centre, sc,
                                rtc.fn_occ1, fnw, rtc.scene, tf, width, ray, ray.view(np.uint32),
-                               valid, vi, qargs, vis)
+                               valid, vi, qargs, vis, cidx, corr)
                 if kv < 0:
                     raise RuntimeError("shadows: scratch buffers too small")
                 return b - a, kv, kr
@@ -789,7 +843,8 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
             o, d, vi, occ = o[:sub * S], d[:sub * S], vi[:sub], occ[:sub * S]
             kv, kr = passk(P, N, order, a, b, kind, lw, tn, axis, cos_cut, radius, S,
                            centre, sc, _SEED, o, d, vi, occ, rtc.fn_occ1, fnw,
-                           rtc.scene, tf, width, ray, ray.view(np.uint32), valid, qargs, vis)
+                           rtc.scene, tf, width, ray, ray.view(np.uint32), valid, qargs, vis,
+                           cidx, corr)
             if kv < 0:
                 raise RuntimeError("shadows: scratch buffers too small")
             return b - a, kv, kr
@@ -799,7 +854,7 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         m = b - a
         o, d, vi = _buffers(per * S, per)
         kv, kr = setup(P, N, order, a, b, kind, lw, tn, axis, cos_cut, radius, S,
-                       centre, sc, _SEED, o, d, vi)
+                       centre, sc, _SEED, o, d, vi, cidx, corr)
         if kr:
             res = emb.run(o[:kr], d[:kr], dists=None if tfar1 is None else tfar1[:kr],
                           query="OCCLUDED")
@@ -841,7 +896,8 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
 
 def visibility_all(scene: ShadowScene, points, normals, lights, *, need=None,
                    progress: Callable[[int, int], None] | None = None,
-                   threads: int | None = None, stats: list | None = None) -> np.ndarray:
+                   threads: int | None = None, stats: list | None = None,
+                   contacts=None) -> np.ndarray:
     """``vis`` for several lights: (n, L) float32; a column of ones where ``shadows`` is off.
 
     ``progress(done, total)`` counts vertices over all shadowed lights;
@@ -853,13 +909,17 @@ def visibility_all(scene: ShadowScene, points, normals, lights, *, need=None,
     out = np.ones((n, len(lights)), np.float32)
     m = n if need is None else int(np.count_nonzero(need))
     total = m * sum(1 for li in lights if getattr(li, "shadows", False))
+    if total and contacts is None:     # one contact search for every light
+        from .contact import contacts as _find
+
+        contacts = _find(scene, P, normals, need=need, threads=threads)
     base = 0
     for i, li in enumerate(lights):
         st = {}
         if getattr(li, "shadows", False):
             cb = None if progress is None else (lambda d, t, b=base: progress(b + d, total))
             out[:, i] = visibility(scene, P, normals, li, need=need, progress=cb,
-                                   threads=threads, stats=st)
+                                   threads=threads, stats=st, contacts=contacts)
             base += m
         if stats is not None:
             stats.append(st)

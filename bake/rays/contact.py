@@ -1,0 +1,482 @@
+"""Contact vertices: ray origins moved off the other surfaces a vertex lies on.
+
+A vertex can lie on a surface other than its own: the edge of a floor modelled apart
+from its walls sits in a wall's plane, a table leg's foot on the floor, each face of a
+hard-edged box on the next face's plane. The usual origin (the vertex moved along its own
+normal, :mod:`bake.rays.shadows`) runs along such a surface, not off it: every ray meets
+it at ``t ≈ 0`` (visibility 0 along the seam), or, where the float32 origin lands a
+rounding error behind it, rays into it miss it. :func:`contacts` finds these vertices and
+gives each an origin on its side of every surface through it; the shadow and hemisphere
+passes use it in place of the usual one.
+
+The rule, in the scene's normalised frame (the triangles fill [-1, 1]):
+
+- the triangles through a vertex ``p`` are those within :data:`THROUGH` of it; those
+  whose normal (by their winding) is within 60 degrees of the vertex's normal
+  (:data:`OWN`) are its own surface, the others are contacts. A vertex without contacts
+  -- any vertex inside a flat, convex or smoothly curved surface -- keeps its origin bit
+  for bit;
+- a contact's side is the side of its plane the own triangles reach (their corners
+  beyond ``THROUGH``): a floor in front of a wall, the wall's front; a floor behind a
+  single-sided wall, its back; a floor passing under a leg's face (both sides), the front;
+  a surface the own triangles lie in (the leg's bottom face, for the floor round it, or
+  a second sheet back to back with the vertex's own) sets no side;
+- the usual origin is projected, triangle after triangle, to :data:`AHEAD` on the side of
+  every contact and in front of every own triangle it is not already :data:`CLEAR` of
+  (at most 8 sweeps), and kept if it then clears all of them in float32. A floor vertex at
+  the foot of a wall ends up ``AHEAD`` in front of the wall: rays into the wall meet it,
+  rays away from it leave. Where no such point exists (a ball's lowest vertex on a floor:
+  the floor's front and the ball's outside exclude each other there) the usual origin
+  is kept.
+
+Farther than ``THROUGH`` from a vertex a surface occludes whatever side a ray meets.
+
+Why origins and not a hit filter (count a hit near ``t = 0`` only if it enters a
+triangle's front): no filter brings back the rays that miss a wall the float32 origin
+lies a rounding error behind, a filter cannot tell a floor in front of a single-sided
+wall from one behind it, and the embreex fallback has no filter callbacks. The search is
+a bounding-volume hierarchy over the traced float32 triangles in Morton order,
+:data:`LEAF` a leaf (:func:`tree`, built once per scene on first use), and one point
+query per vertex (numba, on the pass's thread pool, float64): the same origins with either
+backend, on every run and with any number of threads. What it costs: BENCHMARKS.md
+(occlusion section).
+
+>>> import numpy as np
+>>> from bake.rays import ShadowScene
+>>> q = np.array([[0, 1, 2], [0, 2, 3]])
+>>> floor = np.array([[0., 0, 0], [2, 0, 0], [2, 2, 0], [0, 2, 0]])   # z = 0, facing +z
+>>> wall = np.array([[0., 0, 0], [0, 2, 0], [0, 2, 2], [0, 0, 2]])    # x = 0, facing +x
+>>> sc = ShadowScene([(floor, q), (wall, q)])
+>>> c = contacts(sc, np.array([[0., 1, 0], [1, 1, 0]]), np.array([[0., 0, 1], [0, 0, 1]]))
+>>> c.index.tolist(), bool(c.origins[0, 0] > sc.normalise_points([[0., 1, 0]])[0, 0])
+([0, -1], True)
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from .pool import default_threads as _default_threads
+from .pool import share_out as _share_out
+
+__all__ = ["Contacts", "contacts", "tree", "THROUGH", "CLEAR", "AHEAD", "OWN", "LEAF"]
+
+#: A triangle within this distance of a vertex (normalised scene) passes through it:
+#: 16 float32 ulps of the scene's largest coordinates.
+THROUGH = 2.0 ** -19
+#: An origin this far in front of a triangle's plane clears it (8 ulps at 1; the usual
+#: offset, 256 ulps, clears its own surface by more).
+CLEAR = 2.0 ** -21
+#: Where a contact vertex's origin goes: this far on its side of each surface through it.
+AHEAD = 2.0 ** -18
+#: A triangle through a vertex whose normal is within 60 degrees of the vertex's normal is
+#: the vertex's own surface (or alike); the others are contacts.
+OWN = 0.5
+LEAF = 4                          # triangles per leaf of the search tree
+_MAXC = 32                        # triangles through one vertex, at most (more: usual origin)
+_SWEEPS = 8
+_MIN_THREADED = 65536             # smaller point sets run on the calling thread
+_CHUNK = 16384
+
+
+class Contacts(NamedTuple):
+    """What :func:`contacts` returns.
+
+    index : (n,) int32
+        -1 for a vertex with the usual origin, else its row in ``origins``.
+    origins : (k, 3) float32
+        The contact vertices' origins, in the scene's normalised frame.
+    """
+    index: np.ndarray
+    origins: np.ndarray
+
+
+# --------------------------------------------------------------------------- kernels
+# Plain Python here; compiled with numba (cache=True) by _kernels() on first use.
+
+def _tri_keys_py(V, F, keys):
+    """keys[t] = the 30-bit Morton code of triangle t's centroid (10 bits an axis)."""
+    for t in range(F.shape[0]):
+        code = 0
+        for ax in range(3):
+            c = (np.float64(V[F[t, 0], ax]) + np.float64(V[F[t, 1], ax]) +
+                 np.float64(V[F[t, 2], ax])) / 3.0
+            g = int(min(max((c + 1.0) * 512.0, 0.0), 1023.0))
+            for b in range(10):
+                code |= ((g >> b) & 1) << (3 * b + ax)
+        keys[t] = code
+    return 0
+
+
+def _tree_boxes_py(V, F, perm, L, B, lo, hi):
+    """Leaf ``j`` (node ``L + j``) holds triangles ``perm[j*B : (j+1)*B]``; node ``i``'s
+    box is the union of nodes ``2i`` and ``2i + 1``'s (an implicit complete binary tree)."""
+    m = perm.shape[0]
+    for nd in range(2 * L):
+        for ax in range(3):
+            lo[nd, ax] = np.inf
+            hi[nd, ax] = -np.inf
+    for t in range(m):
+        nd = L + t // B
+        f = perm[t]
+        for k in range(3):
+            for ax in range(3):
+                x = np.float64(V[F[f, k], ax])
+                if x < lo[nd, ax]:
+                    lo[nd, ax] = x
+                if x > hi[nd, ax]:
+                    hi[nd, ax] = x
+    for nd in range(L - 1, 0, -1):
+        for ax in range(3):
+            lo[nd, ax] = min(lo[2 * nd, ax], lo[2 * nd + 1, ax])
+            hi[nd, ax] = max(hi[2 * nd, ax], hi[2 * nd + 1, ax])
+    return 0
+
+
+def _plane_py(V, F, f):
+    """Triangle f's unit normal (by its winding) and offset ``n·v0``; ok False if degenerate."""
+    ax_ = np.float64(V[F[f, 0], 0])
+    ay_ = np.float64(V[F[f, 0], 1])
+    az_ = np.float64(V[F[f, 0], 2])
+    ux = np.float64(V[F[f, 1], 0]) - ax_
+    uy = np.float64(V[F[f, 1], 1]) - ay_
+    uz = np.float64(V[F[f, 1], 2]) - az_
+    vx = np.float64(V[F[f, 2], 0]) - ax_
+    vy = np.float64(V[F[f, 2], 1]) - ay_
+    vz = np.float64(V[F[f, 2], 2]) - az_
+    nx = uy * vz - uz * vy
+    ny = uz * vx - ux * vz
+    nz = ux * vy - uy * vx
+    nn = nx * nx + ny * ny + nz * nz
+    # degenerate: the cross product within rounding of zero against the edges
+    if not (nn > 1e-24 * (ux * ux + uy * uy + uz * uz) * (vx * vx + vy * vy + vz * vz)) or nn == 0.0:
+        return False, 0.0, 0.0, 0.0, 0.0
+    inv = 1.0 / math.sqrt(nn)
+    nx *= inv
+    ny *= inv
+    nz *= inv
+    return True, nx, ny, nz, nx * ax_ + ny * ay_ + nz * az_
+
+
+def _dist2_py(V, F, f, px, py, pz):
+    """Squared distance from p to triangle f (Ericson, "Real-Time Collision Detection" 5.1.5)."""
+    ax_ = np.float64(V[F[f, 0], 0])
+    ay_ = np.float64(V[F[f, 0], 1])
+    az_ = np.float64(V[F[f, 0], 2])
+    bx = np.float64(V[F[f, 1], 0])
+    by = np.float64(V[F[f, 1], 1])
+    bz = np.float64(V[F[f, 1], 2])
+    cx = np.float64(V[F[f, 2], 0])
+    cy = np.float64(V[F[f, 2], 1])
+    cz = np.float64(V[F[f, 2], 2])
+    abx, aby, abz = bx - ax_, by - ay_, bz - az_
+    acx, acy, acz = cx - ax_, cy - ay_, cz - az_
+    apx, apy, apz = px - ax_, py - ay_, pz - az_
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        qx, qy, qz = ax_, ay_, az_
+    else:
+        bpx, bpy, bpz = px - bx, py - by, pz - bz
+        d3 = abx * bpx + aby * bpy + abz * bpz
+        d4 = acx * bpx + acy * bpy + acz * bpz
+        cpx, cpy, cpz = px - cx, py - cy, pz - cz
+        d5 = abx * cpx + aby * cpy + abz * cpz
+        d6 = acx * cpx + acy * cpy + acz * cpz
+        vc = d1 * d4 - d3 * d2
+        vb = d5 * d2 - d1 * d6
+        va = d3 * d6 - d5 * d4
+        if d3 >= 0.0 and d4 <= d3:
+            qx, qy, qz = bx, by, bz
+        elif d6 >= 0.0 and d5 <= d6:
+            qx, qy, qz = cx, cy, cz
+        elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+            w = d1 / (d1 - d3)
+            qx, qy, qz = ax_ + w * abx, ay_ + w * aby, az_ + w * abz
+        elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+            w = d2 / (d2 - d6)
+            qx, qy, qz = ax_ + w * acx, ay_ + w * acy, az_ + w * acz
+        elif va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+            w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+            qx, qy, qz = bx + w * (cx - bx), by + w * (cy - by), bz + w * (cz - bz)
+        else:
+            den = va + vb + vc
+            if not (den != 0.0):
+                return np.inf
+            v = vb / den
+            w = vc / den
+            qx = ax_ + abx * v + acx * w
+            qy = ay_ + aby * v + acy * w
+            qz = az_ + abz * v + acz * w
+    dx, dy, dz = px - qx, py - qy, pz - qz
+    return dx * dx + dy * dy + dz * dz
+
+
+_plane = _plane_py
+_dist2 = _dist2_py
+
+
+def _through_py(V, F, perm, lo, hi, L, B, px, py, pz, nx, ny, nz, stack, pl, collect):
+    """The triangles through p (within THROUGH). Without ``collect``: 1 if one of them is a
+    contact (its normal more than 60 degrees from the vertex normal ``n``), else 0 (stops
+    at the first). With it: every one's plane, in ``pl`` rows (nx, ny, nz, d, n·normal,
+    triangle); returns how many (-1: more than ``pl`` holds)."""
+    r = THROUGH
+    r2 = r * r
+    m = perm.shape[0]
+    sp = 1
+    stack[0] = 1
+    k = 0
+    while sp > 0:
+        sp -= 1
+        nd = stack[sp]
+        if (px + r < lo[nd, 0] or px - r > hi[nd, 0] or py + r < lo[nd, 1] or
+                py - r > hi[nd, 1] or pz + r < lo[nd, 2] or pz - r > hi[nd, 2]):
+            continue
+        if nd < L:
+            stack[sp] = 2 * nd + 1
+            stack[sp + 1] = 2 * nd
+            sp += 2
+            continue
+        t0 = (nd - L) * B
+        for t in range(t0, min(m, t0 + B)):
+            f = perm[t]
+            ok, tx, ty, tz, d = _plane(V, F, f)
+            if not ok:
+                continue
+            c = tx * nx + ty * ny + tz * nz
+            if not collect and c >= OWN:
+                continue                       # the vertex's own surface, or alike
+            if _dist2(V, F, f, px, py, pz) > r2:
+                continue
+            if not collect:
+                return 1
+            if k == pl.shape[0]:
+                return -1
+            pl[k, 0] = tx
+            pl[k, 1] = ty
+            pl[k, 2] = tz
+            pl[k, 3] = d
+            pl[k, 4] = c
+            pl[k, 5] = f
+            k += 1
+    return k
+
+
+_through = _through_py
+
+
+def _sides_py(V, F, pl, k, side):
+    """side[j] for each triangle j through the vertex (rows of ``pl``): +1 (the origin must
+    be in front of it), -1 (behind it) or 0 (no constraint). An own triangle (``c >= OWN``):
+    +1. A contact: the side the own triangles' corners reach beyond THROUGH from its plane;
+    +1 (its front) if they reach both; 0 if none does (coplanar with it, or no own ones)."""
+    for j in range(k):
+        if pl[j, 4] >= OWN:
+            side[j] = 1
+            continue
+        fr = False
+        bk = False
+        for q in range(k):
+            if pl[q, 4] < OWN:
+                continue
+            g = int(pl[q, 5])
+            for e in range(3):
+                s = (pl[j, 0] * np.float64(V[F[g, e], 0]) + pl[j, 1] * np.float64(V[F[g, e], 1]) +
+                     pl[j, 2] * np.float64(V[F[g, e], 2]) - pl[j, 3])
+                if s > THROUGH:
+                    fr = True
+                elif s < -THROUGH:
+                    bk = True
+        side[j] = 1 if fr else (-1 if bk else 0)
+    return 0
+
+
+_sides = _sides_py
+
+
+def _contacts_py(P, Nrm, need, use_need, a, b, centre, scale, V, F, perm, lo, hi, L, B,
+                 flag, out):
+    """Vertices a..b: flag[i] = 1 and out[i] = the moved float32 origin for a contact
+    vertex (module docstring), else flag[i] = 0. Returns how many are contacts."""
+    stack = np.empty(128, np.int64)
+    pl = np.empty((_MAXC, 6), np.float64)
+    side = np.empty(_MAXC, np.int64)
+    cx, cy, cz = centre[0], centre[1], centre[2]
+    cnt = 0
+    for i in range(a, b):
+        flag[i] = 0
+        if use_need and not need[i]:
+            continue
+        nx = Nrm[i, 0]
+        ny = Nrm[i, 1]
+        nz = Nrm[i, 2]
+        nn = nx * nx + ny * ny + nz * nz
+        if not (nn > 0.25 and nn < 4.0):
+            continue                           # no rays from it
+        inv = 1.0 / math.sqrt(nn)
+        ux = nx * inv
+        uy = ny * inv
+        uz = nz * inv
+        px = (P[i, 0] - cx) * scale
+        py = (P[i, 1] - cy) * scale
+        pz = (P[i, 2] - cz) * scale
+        if _through(V, F, perm, lo, hi, L, B, px, py, pz, ux, uy, uz, stack, pl, False) == 0:
+            continue
+        k = _through(V, F, perm, lo, hi, L, B, px, py, pz, ux, uy, uz, stack, pl, True)
+        if k <= 0:
+            continue
+        _sides(V, F, pl, k, side)
+        # the usual origin, as the passes make it
+        o0 = _offset(np.float32(px), nx)
+        o1 = _offset(np.float32(py), ny)
+        o2 = _offset(np.float32(pz), nz)
+        qx = np.float64(o0)
+        qy = np.float64(o1)
+        qz = np.float64(o2)
+        moved = True
+        for _ in range(_SWEEPS):
+            moved = False
+            for j in range(k):
+                if side[j] == 0:
+                    continue
+                sg = np.float64(side[j])
+                s = sg * (pl[j, 0] * qx + pl[j, 1] * qy + pl[j, 2] * qz - pl[j, 3])
+                if s < CLEAR:
+                    g = sg * (AHEAD - s)
+                    qx += g * pl[j, 0]
+                    qy += g * pl[j, 1]
+                    qz += g * pl[j, 2]
+                    moved = True
+            if not moved:
+                break
+        if moved:
+            continue                           # no point on the right side of them all
+        r0 = np.float32(qx)
+        r1 = np.float32(qy)
+        r2 = np.float32(qz)
+        ok = True
+        for j in range(k):
+            if side[j] != 0:
+                s = np.float64(side[j]) * (pl[j, 0] * np.float64(r0) + pl[j, 1] * np.float64(r1) +
+                                           pl[j, 2] * np.float64(r2) - pl[j, 3])
+                if s < CLEAR:
+                    ok = False
+        if not ok or (r0 == o0 and r1 == o1 and r2 == o2):
+            continue
+        flag[i] = 1
+        out[i, 0] = r0
+        out[i, 1] = r1
+        out[i, 2] = r2
+        cnt += 1
+    return cnt
+
+
+_offset = None                    # bake.rays.shadows' compiled origin offset
+_K = None
+
+
+def _kernels():
+    """Compile (or load from numba's disk cache) the kernels, once: ``(keys, boxes, contacts)``."""
+    global _K, _offset, _plane, _dist2, _through, _sides
+    if _K is None:
+        import numba as nb
+
+        from . import shadows as _shadows
+
+        _shadows._kernels()
+        _offset = _shadows._offset
+        inline = nb.njit(cache=True, nogil=True, inline="always")
+        _plane = inline(_plane_py)
+        _dist2 = nb.njit(cache=True, nogil=True)(_dist2_py)
+        _through = nb.njit(cache=True, nogil=True)(_through_py)
+        _sides = nb.njit(cache=True, nogil=True)(_sides_py)
+        jit = nb.njit(cache=True, nogil=True)
+        _K = (jit(_tri_keys_py), jit(_tree_boxes_py), jit(_contacts_py))
+    return _K
+
+
+# --------------------------------------------------------------------------- API
+
+class Tree(NamedTuple):
+    """The search tree over a scene's float32 normalised triangles (:func:`tree`)."""
+    V: np.ndarray                 # (nv, 3) float32
+    F: np.ndarray                 # (m, 3) int32
+    perm: np.ndarray              # (m,) int64, triangles in Morton order
+    lo: np.ndarray                # (2L, 3) float64 node boxes (node 1 the root)
+    hi: np.ndarray
+    L: int                        # leaves (a power of two)
+
+
+def tree(V: np.ndarray, F: np.ndarray) -> Tree:
+    """The search tree over triangles ``F`` of the float32 normalised vertices ``V``:
+    triangles sorted by the Morton code of their centroids, :data:`LEAF` a leaf, an
+    implicit complete binary tree of boxes above."""
+    keys_k, boxes_k, _ = _kernels()
+    V = np.ascontiguousarray(V, np.float32)
+    F = np.ascontiguousarray(F, np.int32)
+    m = len(F)
+    keys = np.empty(m, np.int64)
+    keys_k(V, F, keys)
+    perm = np.argsort(keys, kind="stable").astype(np.int64)
+    L = 1
+    while L * LEAF < m:
+        L *= 2
+    lo = np.empty((2 * L, 3), np.float64)
+    hi = np.empty((2 * L, 3), np.float64)
+    boxes_k(V, F, perm, L, LEAF, lo, hi)
+    return Tree(V, F, perm, lo, hi, L)
+
+
+def contacts(scene, points, normals, *, need=None, threads: int | None = None) -> Contacts:
+    """The contact vertices of ``points`` in ``scene`` and their ray origins.
+
+    Parameters
+    ----------
+    scene : ShadowScene
+    points, normals : (n, 3) float64
+        World positions and unit normals (a zero or non-finite normal: no rays, no contact).
+    need : (n,) bool, optional
+        The vertices to look at (default all).
+    threads : int, optional
+        Worker threads (default: the CPUs this process may use); the answer does not
+        depend on it.
+
+    Returns
+    -------
+    Contacts
+        ``index`` (n,) int32 (-1: the usual origin), ``origins`` (k, 3) float32.
+    """
+    from .shadows import _check_inputs
+
+    P, N, nd, use = _check_inputs(points, normals, need)
+    n = len(P)
+    index = np.full(n, -1, np.int32)
+    t = scene.contact_tree()
+    if t is None or n == 0:
+        return Contacts(index, np.zeros((0, 3), np.float32))
+    run = _kernels()[2]
+    flag = np.zeros(n, np.int8)
+    out = np.zeros((n, 3), np.float32)
+    centre = np.ascontiguousarray(scene.centre, np.float64)
+    sc = float(scene.scale)
+    bounds = [(a, min(n, a + _CHUNK)) for a in range(0, n, _CHUNK)]
+
+    def work(ab):
+        return run(P, N, nd, use, ab[0], ab[1], centre, sc, t.V, t.F, t.perm, t.lo, t.hi,
+                   t.L, LEAF, flag, out)
+
+    nthreads = _default_threads() if threads is None else max(1, int(threads))
+    if nthreads == 1 or n < _MIN_THREADED:
+        for ab in bounds:
+            work(ab)
+    else:
+        _share_out(work, bounds, nthreads, lambda rs: None)
+    idx = np.flatnonzero(flag)
+    index[idx] = np.arange(len(idx), dtype=np.int32)
+    return Contacts(index, np.ascontiguousarray(out[idx]))
+
+
+NO_CONTACTS = (np.zeros(0, np.int32), np.zeros((0, 3), np.float32))
