@@ -630,11 +630,15 @@ class BatchReport:
 
 
 def _start_client(scheduler, workers, n_jobs):
+    """``(client, own LocalCluster or None)``. vbake's clients are never the process's
+    default Dask client (``set_as_default=False``): a caller's default stays theirs, and
+    a ``Client(address)`` that fails to connect cannot be left behind as the default (a
+    half-made client, until the garbage collector finds it)."""
     distributed = require_dask()
     logging.getLogger("distributed").setLevel(logging.CRITICAL)
     if scheduler:
         try:
-            client = distributed.Client(scheduler, timeout="10s")
+            client = distributed.Client(scheduler, timeout="10s", set_as_default=False)
         except (OSError, TimeoutError, ValueError) as e:
             raise InputError(f"cannot connect to the Dask scheduler: {e}", file=scheduler,
                              key="--scheduler") from None
@@ -648,7 +652,7 @@ def _start_client(scheduler, workers, n_jobs):
                                        # free loopback port (8787 may be taken)
                                        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                                        silence_logs=logging.CRITICAL)
-    return distributed.Client(cluster), cluster
+    return distributed.Client(cluster, set_as_default=False), cluster
 
 
 def run_batch(jobs: list[Job], outdir, *, scheduler=None, workers=None, force=False,
@@ -752,7 +756,7 @@ def run_batch(jobs: list[Job], outdir, *, scheduler=None, workers=None, force=Fa
                    for j in todo]
         job_of = {f.key: j for f, j in zip(futures, todo)}
         n_results = 0
-        for fut in as_completed(futures):
+        for fut in as_completed(futures, loop=client.loop):  # not the default client's
             j = job_of[fut.key]
             try:
                 rec = fut.result()

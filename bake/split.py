@@ -275,7 +275,11 @@ def bake_split(scene, client, *, precision: str = "float32", layers=None, chunk=
         occ = {}
         done = 0
         run.report("chunks", 0, len(bounds))
-        for fut in as_completed(futures):
+        # the client's own loop: as_completed(futures) alone runs on the process's default
+        # client's loop, and when that is another client (a caller's, or one whose
+        # connection failed and is not yet collected) the futures' completion never
+        # wakes it: the stall of issue 17
+        for fut in as_completed(futures, loop=client.loop):
             res = fut.result()  # a worker's InputError comes back as itself
             if isinstance(res, tuple):  # an occlusion task
                 occ[next(k for k, f in occ_f.items() if f.key == fut.key)] = res[:2]

@@ -4,6 +4,8 @@ the single-process ``vbake bake``.
 """
 from __future__ import annotations
 
+import gc
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -198,9 +200,6 @@ def test_bad_split_options(scenes, capsys, argv, key):
     assert err.count("\n") == 1 and f"{key}: " in err, err
 
 
-@pytest.mark.skip(reason="known defect (issue 17): after another module's LocalCluster ran in "
-                         "the same process, this split bake can stall in as_completed for "
-                         "minutes or for good; it passes alone (pytest this test by name)")
 def test_colours_assembled_in_place(cluster, scenes):
     """A chunk spanning the end of one object and the start of the next fills both."""
     _, client = cluster
@@ -209,3 +208,103 @@ def test_colours_assembled_in_place(cluster, scenes):
     n0 = len(one.objects[0].colors)
     two = split.bake_split(scene, client, chunk=n0 - 5)
     assert all(np.array_equal(a.colors, b.colors) for a, b in zip(one.objects, two.objects))
+
+
+def _finishes(fn, seconds: float = 180.0):
+    """``fn()``'s value, or a failure naming the stall if it has not returned in
+    ``seconds`` (a guard against hanging the suite, not a speed test: a split bake here
+    takes about a second)."""
+    out = []
+    t = threading.Thread(target=lambda: out.append(fn()), daemon=True)
+    t.start()
+    t.join(seconds)
+    assert not t.is_alive(), f"stalled: {fn} had not returned after {seconds} s"
+    assert out, "raised (see the thread's traceback above)"
+    return out[0]
+
+
+@pytest.fixture
+def half_made_default_client(cluster):
+    """The process's default Dask client made a half-made one, as ``Client(address)``
+    leaves it when it fails to connect (registered as the default, its own IO loop
+    running, nothing scheduled on it) until the garbage collector finds it: the state
+    in which ``test_colours_assembled_in_place`` stalled after
+    ``test_bad_scheduler_address_is_one_line``."""
+    try:
+        distributed.Client("nonsense://127.0.0.1:1", timeout="2s")
+    except ValueError as e:
+        keep = e  # noqa: F841  (its traceback holds the half-made client)
+    z = distributed.default_client()
+    assert z is not cluster[1] and z.status != "running"  # the state to test is reached
+    try:
+        yield z
+    finally:
+        z.close()
+        del keep
+
+
+def test_split_bake_does_not_use_the_default_client(cluster, scenes, tmp_path,
+                                                    half_made_default_client):
+    """The split bake and the batch wait on their own client's futures whatever the
+    process's default client is (they waited on the default's event loop, which never
+    woke: issue 17's stall)."""
+    from bake import batch
+
+    _, client = cluster
+    scene = bake.load_scene(scenes["shadows"])
+    one = bake.bake(scene)
+    two = _finishes(lambda: split.bake_split(scene, client, chunk=1000))
+    assert all(a.colors.tobytes() == b.colors.tobytes() for a, b in zip(one.objects, two.objects))
+    jobs = batch.plan_jobs([scenes["shadows"].parent / "ball.ply"], scenes["shadows"],
+                           tmp_path / "out", formats="ply")
+    report = _finishes(lambda: batch.run_batch(jobs, tmp_path / "out", client=client))
+    assert [r["status"] for r in report.records] == ["baked"]
+
+
+def test_failed_connection_leaves_the_default_client_alone(cluster, scenes, capsys):
+    """``vbake bake --scheduler`` at a bad address, with the garbage collector held off
+    so that the half-made client survives: the process's default client is still the
+    one it was, and the next split bake on it finishes."""
+    _, client = cluster
+    assert distributed.default_client() is client
+    s = scenes["shadows"]
+    gc.disable()
+    try:
+        for addr in ("nonsense://127.0.0.1:1", "tcp://127.0.0.1:1"):
+            assert main(["bake", str(s), "-o", str(s.parent / "bad.glb"), "--scheduler",
+                         addr, "-q"]) == 2
+            assert distributed.default_client() is client, addr
+        scene = bake.load_scene(s)
+        two = _finishes(lambda: split.bake_split(scene, client, chunk=1500))
+    finally:
+        gc.enable()
+    assert "cannot connect" in capsys.readouterr().err
+    one = bake.bake(scene)
+    assert all(a.colors.tobytes() == b.colors.tobytes() for a, b in zip(one.objects, two.objects))
+
+
+def test_split_bakes_back_to_back_and_after_a_batch(cluster, scenes, tmp_path):
+    """A batch, then the same scene split twice on the same cluster: each job has its
+    own task keys and worker cache entry (by job id), the second split bake reuses
+    nothing of the first, and both equal the single-process bake; the workers hold no
+    job afterwards."""
+    from bake import batch
+
+    _, client = cluster
+    s = scenes["shadows"]
+    jobs = batch.plan_jobs([s.parent / "ball.ply"], s, tmp_path / "out", formats="glb")
+    report = _finishes(lambda: batch.run_batch(jobs, tmp_path / "out", client=client))
+    assert [r["status"] for r in report.records] == ["baked"]
+    scene = bake.load_scene(s)
+    one = bake.bake(scene)
+    before = client.run(split.worker_stats)
+    results = [_finishes(lambda: split.bake_split(scene, client, chunk=800)) for _ in range(2)]
+    after = client.run(split.worker_stats)
+    for two in results:
+        assert all(a.colors.tobytes() == b.colors.tobytes()
+                   for a, b in zip(one.objects, two.objects))
+    # each job is prepared afresh on every worker that ran a chunk of it: two jobs, so
+    # 2 to 4 preparations in all, and none kept
+    made = sum(after[w]["prepared"] - before[w]["prepared"] for w in after)
+    assert 2 <= made <= 4, made
+    assert all(after[w]["jobs"] == [] for w in after)
