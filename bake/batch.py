@@ -9,7 +9,7 @@ key keeps its checks and every error names the template and the key.
 
 The jobs run on ``dask.distributed`` (the ``cluster`` extra): a ``LocalCluster`` of worker
 processes started and stopped by :func:`run_batch`, or an existing cluster by its
-scheduler's address. Workers read the inputs at the paths the client gives and ship each
+scheduler's address; a small batch runs in the vbake process itself (:func:`local_pool`). Workers read the inputs at the paths the client gives and ship each
 output's bytes back; the client writes them into OUTDIR atomically and records them in
 the manifest (:data:`MANIFEST`), so that a re-run skips what is up to date.
 
@@ -44,7 +44,7 @@ from .errors import InputError
 
 __all__ = ["PLACEHOLDER", "MANIFEST", "Job", "BatchReport", "expand_inputs", "output_paths",
            "plan_jobs", "read_jobs_file", "template_scene", "check_template", "fingerprint",
-           "run_job", "run_batch", "require_dask", "INSTALL_HINT"]
+           "run_job", "run_batch", "require_dask", "local_pool", "INSTALL_HINT"]
 
 log = logging.getLogger("vbake")
 
@@ -68,13 +68,27 @@ _SLOW_HOOK = "VBAKE_BATCH_TEST_SLOW"
 _INTERRUPT_HOOK = "VBAKE_BATCH_TEST_INTERRUPT_AFTER"
 
 
-def require_dask():
-    """Import ``distributed`` or raise InputError with the one line that says how to get it."""
+def require_dask(load: bool = True):
+    """Import ``distributed`` or raise InputError with the one line that says how to get it.
+
+    ``load=False`` only checks that it is installed and returns None: importing Dask takes
+    about a second, which a batch run in-process (:func:`local_pool`) does not pay.
+    """
+    hint = "vbake batch needs Dask (dask.distributed), which is not installed: " + INSTALL_HINT
+    if not load:
+        import importlib.util
+
+        try:
+            found = importlib.util.find_spec("distributed") is not None
+        except (ImportError, ValueError):
+            found = False
+        if not found:
+            raise InputError(hint)
+        return None
     try:
         import distributed
     except ImportError:
-        raise InputError("vbake batch needs Dask (dask.distributed), which is not installed: "
-                         + INSTALL_HINT) from None
+        raise InputError(hint) from None
     return distributed
 
 
@@ -560,8 +574,11 @@ def run_job(spec: dict) -> dict:
     rec = {"key": spec["key"], "asset": spec["asset"], "worker_pid": os.getpid()}
     vlog = logging.getLogger("vbake")
     handler = _Collect()
-    old_level, old_prop = vlog.level, vlog.propagate
-    vlog.addHandler(handler)
+    # the job's lines go to its record only (the client says them once, with the key):
+    # the logger's own handlers too are set aside, which matters in-process, where they
+    # are the command line's
+    old_level, old_prop, old_handlers = vlog.level, vlog.propagate, vlog.handlers
+    vlog.handlers = [handler]
     vlog.setLevel(logging.WARNING)
     vlog.propagate = False
     try:
@@ -597,7 +614,7 @@ def run_job(spec: dict) -> dict:
         rec.update(status="error", error=f"{spec['asset']}: internal error: "
                                          f"{type(e).__name__}: {e}")
     finally:
-        vlog.removeHandler(handler)
+        vlog.handlers = old_handlers
         vlog.setLevel(old_level)
         vlog.propagate = old_prop
     rec["warnings"] = handler.lines
@@ -612,11 +629,14 @@ def run_job(spec: dict) -> dict:
 class BatchReport:
     """What :func:`run_batch` did: one record per job (``key``, ``asset``, ``status``
     ``baked`` / ``skipped`` / ``failed`` / ``error``, ``vertices``, ``seconds``,
-    ``outputs``, ``error``), the wall time, and the workers."""
+    ``outputs``, ``error``), the wall time, the workers, and the ``pool``:
+    ``"in-process"``, ``"processes"`` (a LocalCluster) or ``"cluster"`` (``--scheduler`` or
+    a given client); empty when nothing was baked."""
 
     records: list = field(default_factory=list)
     seconds: float = 0.0
     workers: int = 0
+    pool: str = ""
 
     def count(self, *status) -> int:
         return sum(1 for r in self.records if r["status"] in status)
@@ -627,6 +647,47 @@ class BatchReport:
         if self.count("error"):
             return 1
         return 2 if self.count("failed") else 0
+
+
+#: A batch of at most this many assets to bake runs in-process (:func:`local_pool`).
+IN_PROCESS_MAX_JOBS = 4
+#: ... and only while its input files add up to at most this many bytes.
+IN_PROCESS_MAX_BYTES = 16 << 20
+
+
+def local_pool(n_jobs: int, input_bytes: int, workers=None) -> str:
+    """Where a batch without ``--scheduler`` runs: ``"in-process"`` or ``"processes"``.
+
+    In-process (the jobs one after another in the vbake process itself, no Dask cluster)
+    when the batch is small: at most :data:`IN_PROCESS_MAX_JOBS` assets to bake, their
+    input files at most :data:`IN_PROCESS_MAX_BYTES` in all, and no ``--workers`` of 2 or
+    more. Starting worker processes (a Python, Dask, vbake and its kernels in each) costs
+    more than such a batch's bakes; a crash there loses at most those few assets, and the
+    manifest lets a re-run resume. Otherwise a LocalCluster of worker processes, where a
+    worker killed (out of memory, a crash) loses only its job, which is retried elsewhere.
+
+    Examples
+    --------
+    >>> local_pool(2, 300_000), local_pool(2, 300_000, workers=1)
+    ('in-process', 'in-process')
+    >>> local_pool(5, 300_000), local_pool(2, 300_000, workers=2), local_pool(1, 64 << 20)
+    ('processes', 'processes', 'processes')
+    """
+    if workers is not None and workers >= 2:
+        return "processes"
+    if n_jobs <= IN_PROCESS_MAX_JOBS and input_bytes <= IN_PROCESS_MAX_BYTES:
+        return "in-process"
+    return "processes"
+
+
+def _input_bytes(jobs) -> int:
+    n = 0
+    for j in jobs:
+        try:
+            n += os.path.getsize(j.asset)
+        except OSError:
+            pass  # it fails when baked
+    return n
 
 
 def _start_client(scheduler, workers, n_jobs):
@@ -666,9 +727,10 @@ def run_batch(jobs: list[Job], outdir, *, scheduler=None, workers=None, force=Fa
     outdir : str or Path
         Created if missing; holds the outputs and the manifest :data:`MANIFEST`.
     scheduler : str, optional
-        A running scheduler's address (``tcp://host:8786``); default a LocalCluster of
-        ``workers`` processes (default: the CPUs this process may use), one thread each,
-        closed on return.
+        A running scheduler's address (``tcp://host:8786``). Without it a small batch
+        runs in this process (:func:`local_pool`), a larger one on a LocalCluster of
+        ``workers`` processes (default: the CPUs this process may use, at most one per
+        job), one thread each, closed on return.
     force : bool
         Bake every job, even those whose outputs are up to date.
     on_result : callable(record, report, total), optional
@@ -696,7 +758,7 @@ def run_batch(jobs: list[Job], outdir, *, scheduler=None, workers=None, force=Fa
     except OSError as e:
         raise InputError(f"cannot create: {e.strerror or e}", file=outdir, key="-o") from None
     if client is None:
-        require_dask()
+        require_dask(load=False)
     template_files = {t: check_template(t) for t in sorted({j.scene for j in jobs})}
     checked = set()
     for j in jobs:  # a jobs file's overrides, once per template and set of overrides
@@ -742,20 +804,22 @@ def run_batch(jobs: list[Job], outdir, *, scheduler=None, workers=None, force=Fa
     futures = []
     interrupt_after = int(os.environ.get(_INTERRUPT_HOOK, "0") or 0)
     closing = None
-    try:
-        if client is None:
-            client, own = _start_client(scheduler, workers, len(todo))
-            closing = client
-        report.workers = len(client.scheduler_info().get("workers", {}))
+
+    def spec(j: Job) -> dict:
+        return {"key": j.key, "asset": j.asset, "scene": j.scene, "outputs": list(j.outputs),
+                "precision": j.precision, "overrides": j.overrides, "where": j.where}
+
+    def in_process():
+        for j in todo:
+            yield j, run_job(spec(j))
+
+    def on_cluster():
         from distributed import as_completed
 
-        futures = [client.submit(run_job, {"key": j.key, "asset": j.asset, "scene": j.scene,
-                                           "outputs": list(j.outputs), "precision": j.precision,
-                                           "overrides": j.overrides, "where": j.where},
-                                 key=f"vbake-batch-{j.key}-{os.urandom(4).hex()}", pure=False)
-                   for j in todo]
+        futures.extend(client.submit(run_job, spec(j), pure=False,
+                                     key=f"vbake-batch-{j.key}-{os.urandom(4).hex()}")
+                       for j in todo)
         job_of = {f.key: j for f, j in zip(futures, todo)}
-        n_results = 0
         for fut in as_completed(futures, loop=client.loop):  # not the default client's
             j = job_of[fut.key]
             try:
@@ -768,6 +832,24 @@ def run_batch(jobs: list[Job], outdir, *, scheduler=None, workers=None, force=Fa
                        "error": f"{j.asset}: internal error: {msg}", "seconds": 0.0,
                        "warnings": []}
             fut.release()
+            yield j, rec
+
+    try:
+        if client is not None or scheduler:
+            report.pool = "cluster"
+        else:
+            report.pool = local_pool(len(todo), _input_bytes(todo), workers)
+        if report.pool == "in-process":
+            report.workers = 1
+            results = in_process()
+        else:
+            if client is None:
+                client, own = _start_client(scheduler, workers, len(todo))
+                closing = client
+            report.workers = len(client.scheduler_info().get("workers", {}))
+            results = on_cluster()
+        n_results = 0
+        for j, rec in results:
             _finish(rec, j, outdir, assets, fps[j.key], run)
             report.records.append(rec)
             for w in rec.pop("warnings", []):

@@ -178,7 +178,7 @@ def cmd_batch(args) -> int:
     from bake import batch
     from bake.errors import InputError
 
-    batch.require_dask()
+    batch.require_dask(load=False)  # the import only when a cluster is used
     if args.workers is not None and args.workers < 1:
         raise InputError(f"must be >= 1, not {args.workers}", key="--workers")
     if args.workers is not None and args.scheduler:

@@ -161,10 +161,13 @@ def build_parser() -> argparse.ArgumentParser:
     ba.add_argument("--precision", choices=("float32", "float64"), default="float32",
                     help="shading precision (default float32)")
     ba.add_argument("--scheduler", metavar="ADDRESS", default=None,
-                    help="a running Dask scheduler, e.g. tcp://HOST:8786 (default: a local "
-                         "cluster started and stopped by the command)")
+                    help="a running Dask scheduler, e.g. tcp://HOST:8786 (default: a few "
+                         "small assets in this process, more on a local cluster started and "
+                         "stopped by the command; docs/batch.md)")
     ba.add_argument("--workers", metavar="N", type=int, default=None,
-                    help="worker processes of the local cluster (default: the CPUs)")
+                    help="worker processes of the local cluster (default: the CPUs, at most "
+                         "one per asset); 2 or more always starts them, even for a batch "
+                         "small enough to run in this process")
     ba.add_argument("--force", action="store_true",
                     help="bake every asset (default: skip those whose outputs are up to date)")
     ba.add_argument("--json", metavar="FILE", default=None,

@@ -10,6 +10,7 @@ import builtins
 import json
 import os
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -230,18 +231,83 @@ def test_bad_template_and_bad_override_are_one_line_before_any_cluster(tmp_path,
                               "named 'green'"), err
 
 
-def test_without_dask_one_line_how_to_install(tmp_path, monkeypatch, capsys):
-    real = builtins.__import__
+@pytest.mark.parametrize("how", ["not installed", "import fails"])
+def test_without_dask_one_line_how_to_install(tmp_path, monkeypatch, capsys, how):
+    """No Dask: one line saying how to get it, before anything is done (the command only
+    looks for Dask, since a small batch does not import it: ``bake.batch.local_pool``);
+    and a batch that does import it says the same when the import fails."""
+    if how == "not installed":
+        monkeypatch.setitem(sys.modules, "distributed", None)  # import and find_spec: none
+        argv = ["batch", str(tmp_path), "--scene", "x.toml", "-o", str(tmp_path / "out")]
+    else:
+        real = builtins.__import__
 
-    def fake(name, *a, **k):
-        if name == "distributed" or name.startswith("distributed."):
-            raise ImportError(f"No module named {name!r}")
-        return real(name, *a, **k)
+        def fake(name, *a, **k):
+            if name == "distributed" or name.startswith("distributed."):
+                raise ImportError(f"No module named {name!r}")
+            return real(name, *a, **k)
 
-    monkeypatch.setattr(builtins, "__import__", fake)
-    rc = main(["batch", str(tmp_path), "--scene", "x.toml", "-o", str(tmp_path / "out")])
+        monkeypatch.setattr(builtins, "__import__", fake)
+        make_assets(tmp_path / "in", n=1, bad=False)
+        argv = ["batch", str(tmp_path / "in"), "--scene", str(template(tmp_path)), "-o",
+                str(tmp_path / "out"), "--workers", "2"]  # worker processes: Dask imported
+    rc = main(argv)
     err = capsys.readouterr().err
     assert rc == 2
-    assert err.count("\n") == 1 and err.startswith("vbake: error: ")
+    assert err.count("\n") == 1 and err.startswith("vbake: error: "), err
     assert "pip install 'vbake[cluster]'" in err
-    assert not (tmp_path / "out").exists()
+    assert not list((tmp_path / "out").glob("*.glb"))
+
+
+def test_small_batch_runs_in_process_same_bytes(tmp_path, capsys):
+    """A batch of a few small assets runs in the vbake process (no cluster to start), one
+    asset after another: the same bytes as ``vbake bake``, a bad asset still fails alone,
+    and an asset's warning is said once, with its key, while the client's own lines are
+    not swallowed."""
+    assets = make_assets(tmp_path / "in", n=2)
+    odd = tmp_path / "in" / "odd.obj"  # one vertex used by no face: a warning
+    odd.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 5 5 5\nf 1 2 3\n")
+    tmpl = template(tmp_path)
+    out = tmp_path / "out"
+    jobs = batch.plan_jobs([tmp_path / "in"], tmpl, out, formats="glb,ply")
+    assert len(jobs) == 4 and batch.local_pool(4, sum(os.path.getsize(j.asset) for j in jobs)) \
+        == "in-process"
+    rep = batch.run_batch(jobs, out)
+    assert rep.pool == "in-process" and rep.workers == 1
+    by = {r["key"]: r for r in rep.records}
+    assert {k: r["status"] for k, r in by.items()} == {
+        "ball0": "baked", "sub/ball1": "baked", "broken": "failed", "odd": "baked"}
+    assert all(r["worker_pid"] == os.getpid() for r in rep.records)
+    ref = tmp_path / "ref"
+    for a in assets[:2] + [odd]:
+        rel = a.relative_to(tmp_path / "in").with_suffix("")
+        outs = [ref / rel.with_suffix(".glb"), ref / rel.with_suffix(".ply")]
+        single_bake(tmpl, a, outs)
+        for o in outs:
+            assert (out / o.relative_to(ref)).read_bytes() == o.read_bytes(), o
+    capsys.readouterr()
+    # through the command: the warning once, with the asset's key, and the summary line
+    rc = main(["batch", str(tmp_path / "in"), "--scene", str(tmpl), "-o", str(out),
+               "--force", "--format", "glb,ply"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    warned = [ln for ln in err.splitlines() if "used by no face" in ln]
+    assert len(warned) == 1 and warned[0].startswith("vbake: WARNING: odd: "), err
+    assert "batch: 3 baked, 0 up to date, 1 failed of 4" in err, err
+
+
+def test_larger_batch_runs_on_worker_processes(tmp_path, monkeypatch):
+    """Past the in-process size the jobs run on a LocalCluster of worker processes (other
+    pids), with the same bytes as in-process."""
+    make_assets(tmp_path / "in", n=2, bad=False)
+    tmpl = template(tmp_path)
+    jobs = batch.plan_jobs([tmp_path / "in"], tmpl, tmp_path / "a")
+    here = batch.run_batch(jobs, tmp_path / "a")
+    assert here.pool == "in-process"
+    monkeypatch.setattr(batch, "IN_PROCESS_MAX_JOBS", 1)  # 2 jobs: past it
+    there = batch.run_batch(jobs, tmp_path / "b", workers=1)
+    assert there.pool == "processes" and there.workers == 1
+    assert all(r["worker_pid"] != os.getpid() for r in there.records)
+    for j in jobs:
+        for o in j.outputs:
+            assert (tmp_path / "a" / o).read_bytes() == (tmp_path / "b" / o).read_bytes()
