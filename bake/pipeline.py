@@ -1,7 +1,7 @@
 """The bake, stage by stage: files → scene → world-space arrays → normals → lighting → colours.
 
-:func:`bake` runs :data:`STAGES` (load, normals, materials, shadows, occlusion, shading) in
-order over one
+:func:`bake` runs :data:`STAGES` (load, normals, materials, shadows, occlusion, indirect,
+shading) in order over one
 :class:`ObjectState` per scene object; a new stage (occlusion, refinement) is one function
 of ``(run, states)`` added to that tuple. :func:`normals_file` is ``vbake normals``.
 """
@@ -255,6 +255,9 @@ class ObjectState:
     shadowed_sky : (n, 3) float32 or None
         The shadowed skies' irradiance ``(1/pi) ∫ L V (n·w) dw`` (stage ``occlusion``);
         None without a sky with ``shadows = true``.
+    indirect : (n, 3) float32 or None
+        The irradiance of the last diffuse bounce, ``(1/pi) ∫ B V (n·w) dw`` (stage
+        ``indirect``, :mod:`bake.indirect`); None with ``bounces = 0``.
     baked : BakedObject or None
         What the bake returns for it (stage ``shading``).
     """
@@ -271,6 +274,7 @@ class ObjectState:
     vertex_group: np.ndarray | None = None
     ambient_occlusion: np.ndarray | None = None
     shadowed_sky: np.ndarray | None = None
+    indirect: np.ndarray | None = None
     baked: BakedObject | None = None
 
 
@@ -540,7 +544,7 @@ def sky_irradiance(scene, st: ObjectState) -> np.ndarray | None:
 
 
 def shade_range(run: BakeRun, st: ObjectState, lo: int = 0, hi: int | None = None,
-                visibility=None):
+                visibility=None, with_indirect: bool = False):
     """The lighting equation at the object's vertices ``lo:hi`` (default all): material,
     textures and vertex colours sampled at the (possibly split) vertices, visibility
     applied. Each vertex's colour depends on its own inputs only (:func:`bake.shading.shade`
@@ -550,6 +554,8 @@ def shade_range(run: BakeRun, st: ObjectState, lo: int = 0, hi: int | None = Non
     ----------
     visibility : (hi - lo, L) float32, optional
         The range's shadow visibility; default ``st.visibility[lo:hi]``.
+    with_indirect : bool
+        Return the layer ``indirect`` too (a fourth value).
 
     Returns
     -------
@@ -560,6 +566,9 @@ def shade_range(run: BakeRun, st: ObjectState, lo: int = 0, hi: int | None = Non
         (no sky and no ambient occlusion).
     sky : (k, 3) or None
         The layer ``sky`` (the skies alone); None without a sky.
+    indirect : (k, 3) or None
+        With ``with_indirect``: the layer ``indirect`` (the bounced light alone,
+        ``st.indirect``); None without bounces.
     """
     from dataclasses import replace
 
@@ -580,6 +589,7 @@ def shade_range(run: BakeRun, st: ObjectState, lo: int = 0, hi: int | None = Non
         vc = cut(_take(_vertex_colours(mesh, scene.colorspace), vmap))
     irr = sky_irradiance(scene, st)
     irr = cut(irr)
+    ind = cut(st.indirect)
     ao = cut(st.ambient_occlusion)
     vis_r = cut(st.visibility) if visibility is None else visibility
     positions, normals = cut(st.world_positions), cut(st.world_normals)
@@ -588,16 +598,18 @@ def shade_range(run: BakeRun, st: ObjectState, lo: int = 0, hi: int | None = Non
     def lit(material, idx, layer="all"):
         """Shade the vertices ``idx`` (None: all) with ``material``: the whole equation
         (``all``), or its layer ``direct`` (no sky, no ambient occlusion) or ``sky``
-        (the skies alone)."""
+        (the skies alone) or ``indirect`` (the bounced light alone)."""
         pick = (lambda a: a) if idx is None else (lambda a: None if a is None else a[idx])
         mat, kw = shading_inputs(material, pick(uv), decode_srgb=decode)
         lights, ambient, vis, e = scene.lights, scene.ambient, pick(vis_r), None
-        if layer != "direct":
+        if layer in ("all", "sky"):
             e = pick(irr)
+        if layer == "indirect" or (layer == "all" and ind is not None):
+            e = pick(ind) if e is None else e + pick(ind)
         if layer == "all" and ao is not None:
             kw["occlusion"] = pick(ao) if kw.get("occlusion") is None \
                 else kw["occlusion"] * pick(ao)
-        if layer == "sky":
+        if layer in ("sky", "indirect"):
             lights, ambient, vis = (), (0.0, 0.0, 0.0), None
             mat = replace(mat, emission=(0.0, 0.0, 0.0))
             kw.pop("emission_tex", None)
@@ -622,14 +634,16 @@ def shade_range(run: BakeRun, st: ObjectState, lo: int = 0, hi: int | None = Non
         return out
 
     colors = shaded("all")
-    if irr is None and ao is None:  # the whole equation is the direct layer
-        return colors, None, None
+    indirect = None if ind is None else shaded("indirect")[:, :3]
+    if irr is None and ao is None and ind is None:  # the whole equation is the direct layer
+        return (colors, None, None, None) if with_indirect else (colors, None, None)
     direct = shaded("direct")
     sky = None if irr is None else shaded("sky")[:, :3]
-    return colors, direct, sky
+    return (colors, direct, sky, indirect) if with_indirect else (colors, direct, sky)
 
 
-def finish_object(run: BakeRun, st: ObjectState, colors, direct=None, sky=None) -> BakedObject:
+def finish_object(run: BakeRun, st: ObjectState, colors, direct=None, sky=None,
+                  indirect=None) -> BakedObject:
     """The object's :class:`BakedObject` from its shaded vertices (:func:`shade_range`
     over all of them): every colour finite (InputError otherwise), the layers."""
     scene, obj, geo = run.scene, st.obj, st.geo
@@ -647,6 +661,8 @@ def finish_object(run: BakeRun, st: ObjectState, colors, direct=None, sky=None) 
                   "occlusion": (np.ones(n, np.float32) if ao is None
                                 else np.asarray(ao, np.float32)),
                   "sky": np.asarray(sky, np.float32)}
+    layers["indirect"] = (np.zeros((n, 3), np.float32) if indirect is None
+                          else np.asarray(indirect, np.float32))
     return BakedObject(
         name=obj.name, positions=geo.vertices, normals=geo.normals, faces=geo.faces,
         colors=colors, transform=np.asarray(obj.transform, dtype=np.float64),
@@ -660,7 +676,7 @@ def stage_shading(run: BakeRun, states: list[ObjectState]) -> None:
     ``sky`` are shaded apart too."""
     t0 = time.perf_counter()
     for st in states:
-        st.baked = finish_object(run, st, *shade_range(run, st))
+        st.baked = finish_object(run, st, *shade_range(run, st, with_indirect=True))
         run.report("shading", st.index + 1, len(states))
     run.tick("shading", t0)
 
@@ -676,9 +692,21 @@ def stage_refine(run: BakeRun, states: list[ObjectState]) -> None:
     refine_states(run, states)
 
 
+def stage_indirect(run: BakeRun, states: list[ObjectState]) -> None:
+    """Diffuse bounces (:func:`bake.indirect.bounce`), only with ``bounces > 0``: fills
+    ``st.indirect``, which the shading stage adds to the light arriving at each vertex."""
+    if not getattr(run.scene, "bounces", 0):
+        return
+    from .indirect import bounce
+
+    t0 = time.perf_counter()
+    bounce(run, states)
+    run.tick("indirect", t0)
+
+
 #: The bake's stages in order; each takes (run, states) and fills in the states' fields.
 STAGES = (stage_load, stage_normals, stage_materials, stage_shadows, stage_occlusion,
-          stage_shading, stage_refine)
+          stage_indirect, stage_shading, stage_refine)
 
 
 def bake(scene, *, precision: str = "float32", progress=None, layers=None) -> BakeResult:
@@ -695,7 +723,8 @@ def bake(scene, *, precision: str = "float32", progress=None, layers=None) -> Ba
     progress : callable(stage: str, done: int, total: int), optional
         Called as the work advances (the command line draws it on a terminal).
     layers : sequence of str, optional
-        The layers the output files hold (``direct``, ``occlusion``, ``sky``), in place of
+        The layers the output files hold (``direct``, ``occlusion``, ``sky``,
+        ``indirect``), in place of
         the scene's ``layers`` (``--layers``). Every object's ``layers`` has them all.
 
     Returns

@@ -976,7 +976,7 @@ def preview(obj, faces=None, colors=None, *, normals=None, colorspace: str | Non
 
 
 #: The layers a bake can write (``bake.scene.LAYERS``): scalar ones show as grey.
-LAYER_NAMES = ("direct", "occlusion", "sky")
+LAYER_NAMES = ("direct", "occlusion", "sky", "indirect")
 
 
 def read_layer(path, name: str) -> np.ndarray:

@@ -595,7 +595,10 @@ def refine_mesh(positions, faces, colors, evaluate, *, normals=None, valid=None,
             break
         fg = ginv[fa]
         fl = glen[fg]
-        tie = np.where(fl == fl.max(axis=1, keepdims=True), fg, np.iinfo(np.int64).max)
+        # the longest edge; lengths within rounding noise of each other tie, and the tie
+        # goes to the lower edge id (so that a scaled or moved copy splits alike)
+        tie = np.where(fl >= fl.max(axis=1, keepdims=True) * (1.0 - 1e-9), fg,
+                       np.iinfo(np.int64).max)
         longest = np.argmin(tie, axis=1)
         order = cand[np.lexsort((gk[cand], -gerr[cand]))]   # worst first
         room = max_vertices - len(V)

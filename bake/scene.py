@@ -45,14 +45,18 @@ COLORSPACES = ("linear", "display")
 LIGHT_TYPES = tuple(_LIGHT_CLASSES)   # the scene ``type`` names, from bake.lights
 
 _TOP_KEYS = ("ambient", "specular_model", "clamp", "colorspace", "layers", "viewer",
-             "occlusion", "refine", "lights", "materials", "objects")
+             "occlusion", "refine", "bounces", "bounce_samples", "lights", "materials", "objects")
 #: The layers a bake can write apart (``layers``, ``--layers``): ``docs/lighting.md``.
-LAYERS = ("direct", "occlusion", "sky")
+LAYERS = ("direct", "occlusion", "sky", "indirect")
 _OCCLUSION_KEYS = ("samples", "distance")
 #: Hemisphere rays per vertex when ``[occlusion]`` does not say.
 OCCLUSION_SAMPLES = 64
 #: The most hemisphere rays per vertex ``[occlusion] samples`` may ask for.
 MAX_OCCLUSION_SAMPLES = 65536
+#: The most diffuse bounces ``bounces`` may ask for (each is one pass of gathering rays).
+MAX_BOUNCES = 64
+#: Gathering rays per vertex and bounce when ``bounce_samples`` does not say.
+BOUNCE_SAMPLES = 64
 _VIEWER_KEYS = ("position", "direction")
 _LIGHT_COMMON = ("type", "name", "ambient", "diffuse", "specular", "shadows")
 _LIGHT_KEYS = {name: getattr(cls, "common_keys", _LIGHT_COMMON) + cls.scene_keys
@@ -161,6 +165,10 @@ class Scene:
         The layers the output files hold beside the combined colour (``LAYERS``).
     refine : bake.refine.RefineSettings or None
         The scene-level ``refine`` table (every object's default); None without one.
+    bounces : int
+        Diffuse bounces of indirect light, 0 (none, the default) to ``MAX_BOUNCES``.
+    bounce_samples : int
+        Gathering rays per vertex and bounce, 1 to ``MAX_OCCLUSION_SAMPLES``.
     materials : dict[str, Material]
         The ``[materials]`` table, by name.
     objects : tuple of SceneObject
@@ -180,6 +188,8 @@ class Scene:
     occlusion: "OcclusionSettings | None" = None
     layers: tuple = ()
     refine: object = None
+    bounces: int = 0
+    bounce_samples: int = BOUNCE_SAMPLES
 
     @property
     def needs_hemisphere(self) -> bool:
@@ -687,6 +697,16 @@ def scene_from_data(data: dict, path) -> Scene:
         kw["layers"] = parse_layers(data["layers"], file=p)
     if "occlusion" in data:
         kw["occlusion"] = _occlusion(r, data["occlusion"])
+    if "bounces" in data:
+        kw["bounces"] = r.whole(data["bounces"], "bounces", minimum=0)
+        if kw["bounces"] > MAX_BOUNCES:
+            raise r.err("bounces", f"must be <= {MAX_BOUNCES} (the most diffuse bounces "
+                                   f"vbake traces), not {data['bounces']}")
+    if "bounce_samples" in data:
+        kw["bounce_samples"] = r.whole(data["bounce_samples"], "bounce_samples", minimum=1)
+        if kw["bounce_samples"] > MAX_OCCLUSION_SAMPLES:
+            raise r.err("bounce_samples", f"must be <= {MAX_OCCLUSION_SAMPLES} (gathering "
+                                          f"rays per vertex), not {data['bounce_samples']}")
     if "refine" in data:
         kw["refine"] = _refine(r, data["refine"], "refine")
 

@@ -237,6 +237,9 @@ def bake_split(scene, client, *, precision: str = "float32", layers=None, chunk=
                            occlusion_objects)
     from .shading import PRECISIONS
 
+    if getattr(scene, "bounces", 0):  # a bounce gathers from every object at once
+        raise InputError("bounces > 0 is not split across workers: bake this scene "
+                         "without --scheduler/--workers", file=scene.path, key="bounces")
     run = BakeRun(scene, precision, progress)
     states = [ObjectState(i, obj) for i, obj in enumerate(scene.objects)]
     for stage in STAGES[:3]:

@@ -1,0 +1,422 @@
+"""Adaptive refinement (``bake/refine.py``, issue 15): conformity, where new vertices lie and
+what they carry, the vertex map, the budget, creases, seams and non-manifold edges, scale,
+determinism, convergence on hard light edges, and the scene keys' errors."""
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+import bake
+from bake.bench import refine as BR
+from bake.refine import edge_error, refine_mesh
+from conftest import one_line_error, vbake
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# --------------------------------------------------------------------------- helpers
+def step_colours(threshold: float, axis: int = 2):
+    """A colour function with a hard step at ``position[axis] > threshold`` (display)."""
+    def ev(p):
+        c = (p["position"][:, axis:axis + 1] > threshold).astype(np.float64)
+        return {"color": np.hstack([c, c, c, np.ones_like(c)])}
+    return ev
+
+
+def ramp_colours(ev_scale: float = 1.0):
+    """A smooth but curved colour over x (display): only some refinement is needed."""
+    def ev(p):
+        x = p["position"][:, :1] / ev_scale
+        c = 0.5 + 0.5 * np.sin(3.0 * x)
+        return {"color": np.hstack([c, c, c, np.ones_like(c)])}
+    return ev
+
+
+def run(v, f, ev, **kw):
+    kw.setdefault("colorspace", "display")
+    return refine_mesh(v, f, ev({"position": np.asarray(v, float)})["color"], ev, **kw)
+
+
+def edge_counts(positions, faces):
+    """{(pos_a, pos_b) sorted: number of faces}, edges by position."""
+    keys = [tuple(map(float, p)) for p in positions]
+    out = {}
+    for tri in faces:
+        for i in range(3):
+            a, b = keys[tri[i]], keys[tri[(i + 1) % 3]]
+            k = (a, b) if a <= b else (b, a)
+            out[k] = out.get(k, 0) + 1
+    return out
+
+
+def check_conforming(v_in, f_in, r):
+    """Every output edge is shared by exactly the faces its input edge had: an edge on
+    input edge (i, j) by as many as (i, j); an edge inside an input triangle by 2."""
+    src, w = r.refinement.sources, r.refinement.weights
+    ins = edge_counts(v_in, f_in)
+    keys_in = [tuple(map(float, p)) for p in v_in]
+    out = edge_counts(r.positions, r.faces)
+    pos_key = {tuple(map(float, p)): i for i, p in enumerate(r.positions)}
+    for (a, b), cnt in out.items():
+        ia, ib = pos_key[a], pos_key[b]
+        s = set(src[ia][w[ia] > 0]) | set(src[ib][w[ib] > 0])
+        if len(s) == 2:
+            i, j = sorted(s)
+            ka, kb = keys_in[i], keys_in[j]
+            k = (ka, kb) if ka <= kb else (kb, ka)
+            assert cnt == ins[k], (a, b, cnt, ins[k])
+        else:
+            assert len(s) == 3 and cnt == 2, (a, b, s, cnt)
+
+
+def check_on_input(v_in, f_in, r, rtol=1e-12):
+    """Each output vertex is the weighted sum of its sources; each face's vertices have
+    their sources among its input face's vertices, with weights >= 0 summing to 1."""
+    src, w = r.refinement.sources, r.refinement.weights
+    v_in = np.asarray(v_in, float)
+    scale = np.abs(v_in).max()
+    recon = np.einsum("nk,nkd->nd", w, v_in[src])
+    assert np.abs(recon - r.positions).max() <= rtol * scale
+    assert (w >= 0).all() and np.allclose(w.sum(1), 1.0, rtol=0, atol=1e-15)
+    fs = r.refinement.face_source
+    for face, parent in zip(r.faces, fs):
+        allowed = set(np.asarray(f_in)[parent])
+        for vtx in face:
+            assert set(src[vtx][w[vtx] > 0]) <= allowed
+
+
+def min_angle(v, f):
+    return float(trimesh.triangles.angles(np.asarray(v, float)[np.asarray(f)]).min())
+
+
+# --------------------------------------------------------------------------- the mesh
+def test_closed_sphere_stays_closed_and_conforming():
+    m = trimesh.creation.icosphere(2)
+    r = run(m.vertices, m.faces, step_colours(0.3), normals=m.vertex_normals,
+            max_vertices=5000)
+    assert len(r.positions) > 3 * len(m.vertices) and len(r.positions) <= 5000
+    t = trimesh.Trimesh(r.positions, r.faces, process=False)
+    assert t.is_watertight and t.is_winding_consistent and t.euler_number == 2
+    # the outward winding is kept: every face normal points away from the centre
+    assert (np.einsum("ij,ij->i", t.face_normals, t.triangles_center) > 0).all()
+    check_conforming(m.vertices, m.faces, r)
+    check_on_input(m.vertices, m.faces, r)
+    # longest-edge bisection: angles stay bounded (at least half the smallest input angle)
+    assert min_angle(r.positions, r.faces) >= 0.5 * min_angle(m.vertices, m.faces) - 1e-9
+    # refined only near the step: faces far from it keep their size
+    far = np.abs(t.triangles_center[:, 2] - 0.3) > 0.3
+    assert np.allclose(t.area_faces[far].max(), trimesh.Trimesh(m.vertices, m.faces).area_faces.max(),
+                       rtol=0.05)
+
+
+def test_normals_and_linear_attributes_are_interpolated():
+    m = trimesh.creation.icosphere(1)
+    uv = np.c_[m.vertices[:, 0], m.vertices[:, 1] * 2.0]
+    vc = np.c_[m.vertices * 0.5 + 0.5, np.ones(len(m.vertices))]
+    group = np.zeros(len(m.vertices), np.int64)
+    r = run(m.vertices, m.faces, step_colours(0.2), normals=m.vertex_normals,
+            linear={"uv": uv, "vcolor": vc}, categorical={"group": group}, max_vertices=800)
+    src, w = r.refinement.sources, r.refinement.weights
+    n = len(m.vertices)
+    assert len(r.positions) > n
+    # linear attributes: exactly the barycentric mix of the input's
+    assert np.allclose(r.linear["uv"], np.einsum("nk,nkd->nd", w, uv[src]), atol=1e-14)
+    assert np.allclose(r.linear["vcolor"], np.einsum("nk,nkd->nd", w, vc[src]), atol=1e-14)
+    assert (r.categorical["group"] == 0).all()
+    # normals unit, and between their sources' (positive dot with the weighted mix)
+    assert np.allclose(np.linalg.norm(r.normals, axis=1), 1.0, atol=1e-14)
+    mix = np.einsum("nk,nkd->nd", w, np.asarray(m.vertex_normals)[src])
+    assert (np.einsum("ij,ij->i", r.normals, mix / np.linalg.norm(mix, axis=1)[:, None])
+            > 0.999).all()
+    # a first-level midpoint's normal is exactly its endpoints' normalised sum
+    first = np.flatnonzero((w[:, 1] == 0.5) & (w[:, 0] == 0.5))
+    assert len(first)
+    a, b = src[first, 0], src[first, 1]
+    s = m.vertex_normals[a] + m.vertex_normals[b]
+    assert np.allclose(r.normals[first], s / np.linalg.norm(s, axis=1)[:, None], atol=1e-15)
+    # colours of new vertices are the evaluated ones at their positions
+    assert np.array_equal(r.baked["color"], step_colours(0.2)({"position": r.positions})["color"])
+
+
+def test_error_estimate_is_srgb_steps_of_midpoint_against_mean():
+    # linear 0.5 is sRGB 0.7354; the mean of 0 and 1 is 0.5 in linear light too
+    assert edge_error([[0.5] * 3], [[0.0] * 3], [[1.0] * 3], "linear")[0] == 0.0
+    e = edge_error([[0.25, 0.5, 0.5]], [[0.0] * 3], [[1.0] * 3], "linear")[0]
+    from bake.colour import linear_to_srgb
+    assert e == pytest.approx(255 * (linear_to_srgb(0.5) - linear_to_srgb(0.25)), rel=1e-12)
+
+
+def test_budget_smaller_than_input_leaves_the_mesh_alone():
+    m = trimesh.creation.icosphere(2)
+    r = run(m.vertices, m.faces, step_colours(0.3), max_vertices=10)
+    assert np.array_equal(r.positions, m.vertices) and np.array_equal(r.faces, m.faces)
+    assert r.refinement.budget_reached and not r.refinement.passes
+    assert (r.refinement.weights[:, 0] == 1).all()
+
+
+def test_budget_is_kept_and_the_worst_edge_goes_first():
+    # two steps on a strip: a big one at x = 0.3 (full jump) and a small one at x = 0.7
+    v, f = BR.grid(9, size=2.0)
+    v = v[:, [0, 2, 1]]                      # the grid in the xy plane
+    def ev(p):
+        x = p["position"][:, :1]
+        c = 0.5 * (x > 0.3) + 0.1 * (x > 0.71) + 0.2
+        return {"color": np.hstack([c, c, c, np.ones_like(c)])}
+    r = run(v, f, ev, max_vertices=len(v) + 12)
+    assert len(v) < len(r.positions) <= len(v) + 12
+    assert r.refinement.budget_reached and not r.refinement.converged
+    new = r.positions[len(v):]
+    # the first pass splits along the big step only; the small one has to wait
+    assert np.all(np.abs(new[:, 0] - 0.3) < 0.5)
+    assert r.refinement.max_error > 1.0      # the error that remains is reported
+    check_conforming(v, f, r)
+
+
+def test_slivers_and_needles():
+    # a fan of needle triangles (aspect about 1e4) and a sliver, with a step across them
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1e-4, 0], [0, 1e-4, 0], [0.5, 2e-4, 0],
+                  [2, 0, 0], [2, 1e-4, 0]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3], [3, 2, 4], [1, 5, 6], [1, 6, 2]])
+    r = run(v, f, step_colours(0.37, axis=0), max_vertices=400)
+    assert np.isfinite(r.positions).all()
+    check_conforming(v, f, r)
+    check_on_input(v, f, r)
+    assert min_angle(r.positions, r.faces) >= 0.5 * min_angle(v, f) - 1e-12
+    # split where the step is: vertices around x = 0.37 get dense
+    near = np.abs(r.positions[:, 0] - 0.37) < 0.05
+    assert near.sum() >= 6
+
+
+def test_non_manifold_edge_is_split_for_every_face():
+    # three triangles share the edge 0-1 (a "book" of three pages)
+    v = np.array([[0, 0, 0], [0, 0, 1], [1, 0, 0.5], [-0.5, 0.8, 0.5], [-0.5, -0.8, 0.5]], float)
+    f = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]])
+    r = run(v, f, step_colours(0.5, axis=2), max_vertices=200)
+    # every piece of the edge 0-1 is still shared by the three pages
+    pieces = [k for k, c in edge_counts(r.positions, r.faces).items()
+              if k[0][:2] == (0.0, 0.0) and k[1][:2] == (0.0, 0.0)]
+    assert len(pieces) > 1
+    assert all(edge_counts(r.positions, r.faces)[k] == 3 for k in pieces)
+    check_conforming(v, f, r)
+
+
+def test_crease_and_seam_copies_split_together():
+    # two triangles folded at 90 degrees along x = 0..1 with split vertices (a crease:
+    # each side its own normal) and different UVs per side (a seam)
+    v = np.array([[0, 0, 0], [1, 0, 0], [0.5, 1, 0],          # side A (z = 0 plane)
+                  [0, 0, 0], [1, 0, 0], [0.5, 0, 1]], float)  # side B (y = 0 plane)
+    f = np.array([[0, 1, 2], [4, 3, 5]])
+    nrm = np.array([[0, 0, 1]] * 3 + [[0, -1, 0]] * 3, float)
+    uv = np.array([[0, 0], [1, 0], [0.5, 1], [2, 0], [3, 0], [2.5, 1]], float)
+    r = run(v, f, step_colours(0.4, axis=0), normals=nrm, linear={"uv": uv}, max_vertices=100)
+    on_edge = np.flatnonzero((r.positions[:, 1] == 0) & (r.positions[:, 2] == 0))
+    pts = {}
+    for i in on_edge:
+        pts.setdefault(tuple(r.positions[i]), []).append(i)
+    new = [p for p in pts if p[0] not in (0.0, 1.0)]
+    assert new                                   # the shared edge was split
+    for p in new:
+        ids = pts[p]
+        assert len(ids) == 2                     # one copy per side: the crease stays
+        n = {tuple(r.normals[i]) for i in ids}
+        assert n == {(0.0, 0.0, 1.0), (0.0, -1.0, 0.0)}
+        us = sorted(float(r.linear["uv"][i][0]) for i in ids)
+        assert us == pytest.approx([p[0], 2.0 + p[0]], abs=1e-15)   # the seam stays
+    # welded by position the two sides still share every piece of the edge
+    t = trimesh.Trimesh(r.positions, r.faces)    # merges vertices by position
+    assert len(trimesh.grouping.group_rows(t.edges_sorted, require_count=2)) >= len(new) + 1
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1e3])
+def test_scale_does_not_change_the_refinement(scale):
+    m = trimesh.creation.icosphere(2)
+    ref = run(m.vertices, m.faces, step_colours(0.3), normals=m.vertex_normals,
+              max_vertices=3000)
+    r = run(m.vertices * scale, m.faces, step_colours(0.3 * scale), normals=m.vertex_normals,
+            max_vertices=3000)
+    assert np.array_equal(r.faces, ref.faces)
+    assert np.allclose(r.positions, ref.positions * scale, rtol=1e-15, atol=0)
+
+
+def test_smooth_light_converges_below_the_tolerance():
+    v, f = BR.grid(5, size=2.0)
+    v = v[:, [0, 2, 1]]
+    for tol in (4.0, 1.0):
+        r = run(v, f, ramp_colours(), tolerance=tol, max_vertices=10 ** 6)
+        assert r.refinement.converged and r.refinement.max_error <= tol
+    r4 = run(v, f, ramp_colours(), tolerance=4.0)
+    assert len(r4.positions) < len(r.positions)
+
+
+def test_bad_arguments_raise():
+    m = trimesh.creation.icosphere(0)
+    with pytest.raises(ValueError, match="tolerance"):
+        run(m.vertices, m.faces, step_colours(0), tolerance=0.0)
+    with pytest.raises(ValueError, match="max_vertices"):
+        run(m.vertices, m.faces, step_colours(0), max_vertices=0)
+
+
+# --------------------------------------------------------------------------- the bake
+@pytest.fixture(scope="module")
+def scene_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("refine")
+    BR.write_scene(d / "plain", sphere_level=1, grid_n=6)
+    BR.write_scene(d / "refined", sphere_level=1, grid_n=6,
+                   refine="[refine]\ntolerance = 1.0\nmax_vertices = 4000\n")
+    return d
+
+
+def test_scene_without_refine_bakes_as_before(scene_dir):
+    a = bake.bake(bake.load_scene(scene_dir / "plain" / "scene.toml"))
+    assert "refine" not in a.timings
+    assert all(o.refinement is None for o in a.objects)
+    s = bake.load_scene(scene_dir / "refined" / "scene.toml")
+    off = bake.scene.scene_from_data(
+        {**__import__("tomllib").loads((scene_dir / "refined" / "scene.toml").read_text()),
+         "refine": False}, scene_dir / "refined" / "scene.toml")
+    b = bake.bake(off)
+    for x, y in zip(a.objects, b.objects):
+        assert np.array_equal(x.colors, y.colors) and np.array_equal(x.faces, y.faces)
+    assert s.objects[0].refine.max_vertices == 4000
+
+
+def test_bake_refines_and_maps_vertices(scene_dir):
+    plain = bake.bake(bake.load_scene(scene_dir / "plain" / "scene.toml"))
+    res = bake.bake(bake.load_scene(scene_dir / "refined" / "scene.toml"))
+    assert "refine" in res.timings
+    for p, o in zip(plain.objects, res.objects):
+        ref = o.refinement
+        n = len(p.positions)
+        assert n < len(o.positions) <= 4000
+        # the input's vertices keep their place and their bytes
+        assert np.array_equal(o.colors[:n], p.colors) and np.array_equal(o.positions[:n], p.positions)
+        for k in ("direct", "sky", "occlusion"):
+            assert len(o.layers[k]) == len(o.positions)
+        mesh = trimesh.load(scene_dir / "refined" / f"{o.name}.ply", process=False)
+        recon = np.einsum("nk,nkd->nd", ref.weights, np.asarray(mesh.vertices)[ref.sources])
+        assert np.abs(recon - o.positions).max() <= 1e-12 * np.abs(mesh.vertices).max()
+        assert np.array_equal(o.vertex_map[:n], np.arange(n))
+        assert np.isfinite(o.colors).all() and o.colors.dtype == p.colors.dtype
+        assert len(ref.passes) >= 2
+    sphere = trimesh.Trimesh(res.objects[1].positions, res.objects[1].faces)
+    assert sphere.is_watertight and sphere.euler_number == 2
+    # the new vertices' colours are the bake's: the refined meshes written with their
+    # normals and baked again give the same colours (the same lights and shadows)
+    d = scene_dir / "rebake"
+    d.mkdir(exist_ok=True)
+    text = (scene_dir / "plain" / "scene.toml").read_text()
+    for o in res.objects:
+        bake.io.write_normals_mesh(d / f"{o.name}.ply", o.positions, o.faces, o.normals)
+        text = text.replace(f'mesh = "{o.name}.ply"', f'mesh = "{o.name}.ply"\nnormals = "file"')
+    (d / "scene.toml").write_text(text)
+    again = bake.bake(bake.load_scene(d / "scene.toml"))
+    for o, a in zip(res.objects, again.objects):
+        same = np.abs(o.colors.astype(float) - a.colors).max(axis=1) <= 2e-6
+        assert same.mean() >= 0.99, (o.name, same.mean())
+
+
+def test_hard_spot_edge_error_falls_with_each_pass(scene_dir):
+    scene = bake.load_scene(scene_dir / "plain" / "scene.toml")
+    run_, states = BR.prepared(scene)
+    rows = BR.passes(run_, [s for s in states if s.obj.name == "plane"], n_passes=4, levels=0)
+    ada = rows[0]["adaptive"]
+    p99 = [a["p99"] for a in ada]
+    mean = [a["mean"] for a in ada]
+    assert all(b < a for a, b in zip(mean, mean[1:])), mean
+    assert p99[-1] < 0.6 * p99[0], p99
+    assert ada[0]["max"] > 100                   # the hard edges: a full jump at the start
+
+
+def _digest(res) -> str:
+    h = hashlib.sha256()
+    for o in res.objects:
+        for a in (o.positions, o.faces, o.colors, o.normals, o.refinement.sources,
+                  o.refinement.weights):
+            h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def test_same_bytes_with_one_and_two_threads(scene_dir):
+    code = ("import sys, bake, hashlib, numpy as np; sys.path.insert(0, 'tests');"
+            "import test_refine as T;"
+            f"print(T._digest(bake.bake(bake.load_scene(r'{scene_dir / 'refined' / 'scene.toml'}'))))")
+    out = []
+    for t in ("1", "2"):
+        e = dict(os.environ, NUMBA_NUM_THREADS=t)
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           cwd=ROOT, env=e)
+        assert r.returncode == 0, r.stderr
+        out.append(r.stdout.strip().splitlines()[-1])
+    assert out[0] == out[1]
+
+
+def test_cli_refine_and_log(scene_dir, tmp_path):
+    r = vbake("bake", scene_dir / "plain" / "scene.toml", "--refine", "2", "-o",
+              tmp_path / "o.ply", one_thread=True)
+    assert r.returncode == 0, r.stderr
+    assert "plane: refined" in r.stderr and "sphere: refined" in r.stderr
+    m = trimesh.load(tmp_path / "o.ply", process=False)
+    assert len(m.vertices) > 36 + 42
+
+
+# --------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize("text, key, words", [
+    ("refine = { tolerance = -1.0 }", "refine.tolerance", ">= 0"),
+    ("refine = { tolerance = 0 }", "refine.tolerance", "must be > 0"),
+    ("refine = { max_vertices = 0 }", "refine.max_vertices", ">= 1"),
+    ("refine = { max_vertices = 2.5 }", "refine.max_vertices", "whole number"),
+    ("refine = { tolerance = \"fine\" }", "refine.tolerance", "must be a number"),
+    ("refine = 3", "refine", "must be a table"),
+    ("refine = { tolerence = 1 }", "refine.tolerence", "did you mean 'tolerance'"),
+])
+def test_bad_refine_values_are_one_line_errors(tmp_path, text, key, words):
+    (tmp_path / "t.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "s.toml").write_text(f'{text}\n[[objects]]\nmesh = "t.obj"\n')
+    r = vbake("bake", tmp_path / "s.toml", "-o", tmp_path / "o.ply", one_thread=True)
+    one_line_error(r, "s.toml", key, words)
+    assert not (tmp_path / "o.ply").exists()
+
+
+def test_bad_object_refine_value(tmp_path):
+    (tmp_path / "t.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "s.toml").write_text('[[objects]]\nmesh = "t.obj"\nrefine = "yes"\n')
+    r = vbake("bake", tmp_path / "s.toml", "-o", tmp_path / "o.ply", one_thread=True)
+    one_line_error(r, "objects[0].refine", "must be a table")
+
+
+@pytest.mark.parametrize("value, words", [("0", "0 would split every edge"),
+                                          ("-2", "> 0"), ("nan", "> 0")])
+def test_bad_refine_option(tmp_path, value, words):
+    (tmp_path / "t.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "s.toml").write_text('[[objects]]\nmesh = "t.obj"\n')
+    r = vbake("bake", tmp_path / "s.toml", "-o", tmp_path / "o.ply", f"--refine={value}",
+              one_thread=True)
+    one_line_error(r, "--refine", words)
+    r = vbake("bake", tmp_path / "s.toml", "-o", tmp_path / "o.ply", "--refine", "abc",
+              one_thread=True)
+    assert r.returncode == 2 and "--refine" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_object_settings_override_the_scene(tmp_path):
+    (tmp_path / "t.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "s.toml").write_text(
+        'refine = { tolerance = 2.0, max_vertices = 50 }\n'
+        '[[objects]]\nmesh = "t.obj"\n'
+        '[[objects]]\nmesh = "t.obj"\nrefine = { max_vertices = 9 }\n'
+        '[[objects]]\nmesh = "t.obj"\nrefine = false\n')
+    s = bake.load_scene(tmp_path / "s.toml")
+    r = [o.refine for o in s.objects]
+    assert (r[0].tolerance, r[0].max_vertices, r[0].enabled) == (2.0, 50, True)
+    assert (r[1].tolerance, r[1].max_vertices, r[1].enabled) == (2.0, 9, True)
+    assert not r[2].enabled
+    from bake.refine import with_tolerance
+    s2 = with_tolerance(s, 0.5)
+    assert [o.refine.tolerance for o in s2.objects[:2]] == [0.5, 0.5]
+    assert not s2.objects[2].refine.enabled
