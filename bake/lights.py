@@ -21,6 +21,12 @@ Conventions (OpenGL 2.1, section 2.14.1):
 - ``radius > 0`` with ``samples > 1`` makes a point or spot light a sphere light for
   soft shadows (it changes nothing else).
 
+``falloff = "gltf"`` gives a light glTF's physical model (``KHR_lights_punctual``)
+instead: ``intensity`` in candela (point, spot) or lux (directional), a linear ``color``,
+``Ld = Ls = exposure·intensity·color / π`` (the Lambertian BRDF's ``1/π``), no ambient,
+inverse-square attenuation with the optional ``range`` window, a spot's smooth falloff
+from ``inner_cutoff`` to ``cutoff`` and a normalised specular lobe (``docs/lighting.md``).
+
 Examples
 --------
 >>> import numpy as np
@@ -31,6 +37,7 @@ Examples
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -63,6 +70,10 @@ def _unit(v: Vec3, name: str) -> np.ndarray:
     return a / n
 
 
+FALLOFFS = ("opengl", "gltf")
+"""A light's falloff model: OpenGL 2.1's (the default) or glTF's physical one."""
+
+
 @dataclass(frozen=True)
 class _LightBase:
     ambient: Vec3 = (0.0, 0.0, 0.0)
@@ -70,10 +81,52 @@ class _LightBase:
     specular: Vec3 = (1.0, 1.0, 1.0)
     shadows: bool = False
     name: str = ""
+    falloff: str = "opengl"
+    intensity: float = 1.0
+    color: Vec3 = (1.0, 1.0, 1.0)
+    exposure: float = 1.0
 
     def _check_colours(self):
+        if self.falloff not in FALLOFFS:
+            raise ValueError(f"falloff must be one of {FALLOFFS}, not {self.falloff!r}")
+        if self.falloff == "gltf":
+            # glTF's physical model: the colours follow from intensity, color and exposure
+            col = _vec3(self.color, "color")
+            if min(col) < 0:
+                raise ValueError("color must not be negative")
+            for f, lo in (("intensity", 0.0), ("exposure", 0.0)):
+                x = float(getattr(self, f))
+                if not (math.isfinite(x) and x >= lo):
+                    raise ValueError(f"{f} must be finite and >= 0")
+                object.__setattr__(self, f, x)
+            object.__setattr__(self, "color", col)
+            k = self.exposure * self.intensity / math.pi
+            rad = tuple(k * c for c in col)
+            object.__setattr__(self, "ambient", (0.0, 0.0, 0.0))
+            object.__setattr__(self, "diffuse", rad)
+            object.__setattr__(self, "specular", rad)
         for f in ("ambient", "diffuse", "specular"):
             object.__setattr__(self, f, _vec3(getattr(self, f), f))
+
+    @property
+    def physical(self) -> bool:
+        """Whether the light follows glTF's physical model (``falloff = "gltf"``)."""
+        return self.falloff == "gltf"
+
+    def with_exposure(self, exposure: float) -> "_LightBase":
+        """The light under another scene ``exposure`` (an OpenGL light is unchanged)."""
+        return replace(self, exposure=float(exposure)) if self.physical else self
+
+    def specular_weight(self, ndl, f, shininess):
+        """What multiplies ``spec·Ls·s`` besides ``att·spot·vis``: OpenGL's ``f`` (1 where
+        ``n·l > 0``), or for glTF's model the normalised Blinn-Phong lobe's
+        ``ndl·(σ + 8) / 8`` (with ``Ls``'s ``1/π``: ``(σ + 8) / (8π)``).
+
+        ndl, f : (k,) float64; shininess : float or (k,) float64. Returns (k,) float64.
+        """
+        if not self.physical:
+            return np.asarray(f, dtype=np.float64)
+        return np.asarray(ndl, dtype=np.float64) * (np.asarray(shininess, np.float64) + 8.0) / 8.0
 
     def packed(self) -> dict:
         """This light's row of :func:`pack_lights`' tables (the colours excepted)."""
@@ -134,7 +187,8 @@ class DirectionalLight(_LightBase):
         return cls(**kw)
 
     def packed(self) -> dict:
-        return {"kind": self.kind_id, "vec": -self.unit_direction, "att": (1.0, 0.0, 0.0)}
+        return {"kind": self.kind_id, "vec": -self.unit_direction, "att": (1.0, 0.0, 0.0),
+                "physical": 1.0 if self.physical else 0.0}
 
     def ray_params(self, centre, scale: float) -> tuple:
         return (self.kind_id, -self.unit_direction, np.zeros(3), np.zeros(3), -2.0, 0.0, 1)
@@ -193,16 +247,26 @@ class PointLight(_LightBase):
         Radius of the sphere light for soft shadows (0: a point).
     samples : int
         Shadow rays per vertex for a sphere light.
+    range : float
+        ``falloff = "gltf"`` only: the distance where glTF's window
+        ``clamp(1 - (d/range)^4, 0, 1)`` reaches 0 (``inf``: no window).
+
+    Examples
+    --------
+    >>> bulb = PointLight(position=(0, 0, 2), falloff="gltf", intensity=10.0, range=4.0)
+    >>> [round(float(a), 6) for a in bulb.attenuation(np.array([1.0, 2.0, 4.0]))]
+    [0.996094, 0.234375, 0.0]
     """
 
     position: Vec3 = (0.0, 0.0, 1.0)
     attenuation_factors: Vec3 = (1.0, 0.0, 0.0)
     radius: float = 0.0
     samples: int = 1
+    range: float = math.inf
 
     type_name = "point"
     kind_id = LIGHT_POINT
-    scene_keys = ("position", "attenuation", "radius", "samples")
+    scene_keys = ("position", "attenuation", "radius", "samples", "range")
 
     def __post_init__(self):
         self._check_colours()
@@ -217,6 +281,9 @@ class PointLight(_LightBase):
             raise ValueError("radius must be finite and >= 0")
         if int(self.samples) != self.samples or self.samples < 1:
             raise ValueError("samples must be a whole number >= 1")
+        if not float(self.range) > 0.0:  # NaN too
+            raise ValueError("range must be > 0 (inf: no range window)")
+        object.__setattr__(self, "range", float(self.range))
 
     @classmethod
     def _read_point(cls, r, t: dict, key: str, kw: dict) -> dict:
@@ -244,6 +311,16 @@ class PointLight(_LightBase):
                                           f"not {t['samples']}")
         if (kw.get("radius", 0.0) > 0 or kw.get("samples", 1) > 1) and not kw.get("shadows"):
             warn(f"{r.path}: {key}: radius and samples only matter with shadows = true")
+        if "range" in t:
+            if kw.get("falloff") != "gltf":
+                raise r.err(k("range"), "applies to falloff = \"gltf\" only (OpenGL's "
+                                        "falloff is set by attenuation)")
+            kw["range"] = r.number(t["range"], k("range"))
+            if not kw["range"] > 0:
+                raise r.err(k("range"), f"must be > 0, not {t['range']}")
+        if kw.get("falloff") == "gltf" and "attenuation" in t:
+            raise r.err(k("attenuation"), "applies to falloff = \"opengl\" only (glTF's "
+                                          "falloff is inverse-square, with range)")
         return kw
 
     @classmethod
@@ -252,7 +329,11 @@ class PointLight(_LightBase):
         return PointLight(**cls._read_point(r, t, key, kw))
 
     def packed(self) -> dict:
-        return {"kind": self.kind_id, "vec": self.position, "att": self.attenuation_factors}
+        row = {"kind": self.kind_id, "vec": self.position, "att": self.attenuation_factors}
+        if self.physical:
+            row["physical"] = 1.0
+            row["inv_range"] = 0.0 if math.isinf(self.range) else 1.0 / self.range
+        return row
 
     def ray_params(self, centre, scale: float) -> tuple:
         lw = np.asarray(self.position, dtype=np.float64)
@@ -295,9 +376,16 @@ class PointLight(_LightBase):
         return l, dist, ok
 
     def attenuation(self, dist: np.ndarray) -> np.ndarray:
-        """(k,) float64: ``1 / (kc + kl d + kq d^2)``."""
-        kc, kl, kq = self.attenuation_factors
+        """(k,) float64: ``1 / (kc + kl d + kq d^2)``; for ``falloff = "gltf"``
+        ``clamp(1 - (d/range)^4, 0, 1) / d^2`` (inf at ``d = 0``)."""
         d = np.asarray(dist, dtype=np.float64)
+        if self.physical:
+            q = d * (0.0 if math.isinf(self.range) else 1.0 / self.range)
+            q2 = q * q
+            window = np.clip(1.0 - q2 * q2, 0.0, 1.0)
+            with np.errstate(divide="ignore"):
+                return window / (d * d)
+        kc, kl, kq = self.attenuation_factors
         return 1.0 / (kc + kl * d + kq * d * d)
 
     def spot(self, l: np.ndarray) -> np.ndarray:
@@ -317,15 +405,28 @@ class SpotLight(PointLight):
         The cone's half-angle in degrees, 0..90.
     exponent : float
         ``spot = max(dot(-l, ŝ), 0) ** exponent`` inside the cone, 0 outside.
+    inner_cutoff : float
+        ``falloff = "gltf"`` only: the half-angle in degrees (below ``cutoff``) inside
+        which the spot is at full strength; from there to ``cutoff`` it falls off as
+        ``clamp((c - cos cutoff) / max(cos inner_cutoff - cos cutoff, 0.001), 0, 1)^2``
+        (glTF's ``innerConeAngle`` and ``outerConeAngle``).
+
+    Examples
+    --------
+    >>> torch = SpotLight(falloff="gltf", cutoff=60.0, inner_cutoff=0.0)
+    >>> l = -np.array([[0.0, 0.0, -1.0], [np.sin(np.pi / 3), 0.0, -0.5]])  # 0 and 60 deg
+    >>> [round(float(x), 12) for x in torch.spot(l)]
+    [1.0, 0.0]
     """
 
     direction: Vec3 = (0.0, 0.0, -1.0)
     cutoff: float = 45.0
     exponent: float = 0.0
+    inner_cutoff: float = 0.0
 
     type_name = "spot"
     kind_id = LIGHT_SPOT
-    scene_keys = PointLight.scene_keys + ("direction", "cutoff", "exponent")
+    scene_keys = PointLight.scene_keys + ("direction", "cutoff", "exponent", "inner_cutoff")
 
     def __post_init__(self):
         super().__post_init__()
@@ -335,6 +436,10 @@ class SpotLight(PointLight):
             raise ValueError("cutoff must be between 0 and 90 degrees")
         if not (np.isfinite(self.exponent) and self.exponent >= 0.0):
             raise ValueError("exponent must be finite and >= 0")
+        if not (np.isfinite(self.inner_cutoff) and 0.0 <= self.inner_cutoff):
+            raise ValueError("inner_cutoff must be finite and >= 0")
+        if self.physical and not self.inner_cutoff < self.cutoff:
+            raise ValueError("inner_cutoff must be below cutoff")
 
     @classmethod
     def from_scene(cls, r, t: dict, key: str, kw: dict):
@@ -347,6 +452,11 @@ class SpotLight(PointLight):
         if "direction" not in t:
             raise r.err(k("direction"), "missing (required for a spot light: the cone's axis)")
         direction = r.direction(t["direction"], k("direction"))
+        if kw.get("falloff") == "gltf":
+            return cls._gltf_from_scene(r, t, key, kw, direction)
+        if "inner_cutoff" in t:
+            raise r.err(k("inner_cutoff"), "applies to falloff = \"gltf\" only (OpenGL's "
+                                           "spot falls off by exponent)")
         cutoff = 180.0
         if "cutoff" in t:
             cutoff = r.number(t["cutoff"], k("cutoff"))
@@ -363,9 +473,42 @@ class SpotLight(PointLight):
             return cls(direction=direction, cutoff=cutoff, exponent=exponent, **kw)
         return PointLight(**kw)
 
+    @classmethod
+    def _gltf_from_scene(cls, r, t, key, kw, direction):
+        """A ``falloff = "gltf"`` spot: ``cutoff`` (outer, default 45, glTF's) in (0, 90],
+        ``inner_cutoff`` (default 0) below it, no ``exponent``."""
+        k = lambda name: f"{key}.{name}"  # noqa: E731
+        if "exponent" in t:
+            raise r.err(k("exponent"), "applies to falloff = \"opengl\" only (glTF's spot "
+                                       "falls off from inner_cutoff to cutoff)")
+        cutoff = 45.0
+        if "cutoff" in t:
+            cutoff = r.number(t["cutoff"], k("cutoff"))
+            if not 0.0 < cutoff <= 90.0:
+                raise r.err(k("cutoff"), f"must be in (0, 90] degrees, not {t['cutoff']}")
+        inner = 0.0
+        if "inner_cutoff" in t:
+            inner = r.number(t["inner_cutoff"], k("inner_cutoff"), minimum=0.0)
+            if not inner < cutoff:
+                raise r.err(k("inner_cutoff"), f"must be below cutoff ({cutoff:g}), not "
+                                               f"{t['inner_cutoff']}")
+        return cls(direction=direction, cutoff=cutoff, inner_cutoff=inner, **kw)
+
     def packed(self) -> dict:
-        return dict(super().packed(), axis=self.unit_direction, cos_cutoff=self.cos_cutoff,
-                    exponent=self.exponent)
+        row = dict(super().packed(), axis=self.unit_direction, cos_cutoff=self.cos_cutoff,
+                   exponent=self.exponent)
+        if self.physical:
+            row["exponent"] = 0.0
+            row["spot_scale"], row["spot_offset"] = self.cone_scale_offset
+        return row
+
+    @property
+    def cone_scale_offset(self) -> tuple[float, float]:
+        """glTF's ``(lightAngleScale, lightAngleOffset)``: the smooth falloff is
+        ``clamp(c·scale + offset, 0, 1)^2``."""
+        cos_outer = self.cos_cutoff
+        scale = 1.0 / max(0.001, math.cos(math.radians(self.inner_cutoff)) - cos_outer)
+        return scale, -cos_outer * scale
 
     def ray_params(self, centre, scale: float) -> tuple:
         kind, lw, tn, _, _, radius, samples = super().ray_params(centre, scale)
@@ -392,6 +535,9 @@ class SpotLight(PointLight):
         at_light = ~np.any(la != 0.0, axis=1)
         c = -(la @ self.unit_direction)
         c[at_light] = 1.0
+        if self.physical:
+            scale, offset = self.cone_scale_offset
+            return np.clip(c * scale + offset, 0.0, 1.0) ** 2
         inside = c >= self.cos_cutoff
         out = np.zeros(len(c))
         out[inside] = np.power(np.maximum(c[inside], 0.0), self.exponent)
@@ -620,7 +766,9 @@ def pack_lights(lights) -> dict[str, np.ndarray]:
         ``kind (L,) int64`` (0 directional, 1 point, 2 spot), ``vec (L, 3)`` (the
         position, or for a directional light ``l = -direction`` normalised),
         ``axis (L, 3)`` (spot axis, normalised), ``att (L, 3)`` (kc, kl, kq),
-        ``cos_cutoff (L,)``, ``exponent (L,)``, ``ambient``/``diffuse``/``specular (L, 3)``.
+        ``cos_cutoff (L,)``, ``exponent (L,)``, ``ambient``/``diffuse``/``specular (L, 3)``;
+        for glTF's falloff ``physical (L,)`` (1), ``inv_range (L,)`` (``1/range``, 0: none),
+        ``spot_scale``/``spot_offset (L,)`` (the smooth cone).
 
     Examples
     --------
@@ -635,6 +783,10 @@ def pack_lights(lights) -> dict[str, np.ndarray]:
         "att": np.zeros((L, 3)),
         "cos_cutoff": np.full(L, -1.0),
         "exponent": np.zeros(L),
+        "physical": np.zeros(L),
+        "inv_range": np.zeros(L),
+        "spot_scale": np.zeros(L),
+        "spot_offset": np.zeros(L),
         "ambient": np.zeros((L, 3)),
         "diffuse": np.zeros((L, 3)),
         "specular": np.zeros((L, 3)),

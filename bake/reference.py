@@ -183,7 +183,8 @@ def shade_reference(positions, normals, material: Material, lights, *,
         Ld = np.asarray(light.diffuse)
         Ls = np.asarray(light.specular)
         P = P + (att * spot)[:, None] * (La * (a * o[:, None]) + (vis * ndl)[:, None] * Ld * d)
-        S = S + (att * spot * vis * f * spec)[:, None] * Ls * s
+        fw = light.specular_weight(ndl, f, shininess)  # f, or glTF's ndl (σ + 8) / 8
+        S = S + (att * spot * vis * fw * spec)[:, None] * Ls * s
 
     if diffuse_tex is not None or specular_tex is not None:
         Td = np.ones((k, 3)) if diffuse_tex is None else _rows("diffuse_tex", diffuse_tex, k, (3,))

@@ -31,6 +31,7 @@ import numpy as np
 from .errors import InputError
 from .lights import LIGHT_TYPES as _LIGHT_CLASSES
 from .lights import KERNEL_LIGHT_TYPES as _KERNEL_LIGHTS
+from .lights import FALLOFFS as _FALLOFFS
 from .lights import MAX_SAMPLES, Viewer  # noqa: F401 - MAX_SAMPLES: part of the scene format
 from .material import Material
 
@@ -44,7 +45,7 @@ SPECULAR_MODELS = ("blinn-phong", "phong")
 COLORSPACES = ("linear", "display")
 LIGHT_TYPES = tuple(_LIGHT_CLASSES)   # the scene ``type`` names, from bake.lights
 
-_TOP_KEYS = ("ambient", "specular_model", "clamp", "colorspace", "layers", "viewer",
+_TOP_KEYS = ("ambient", "exposure", "specular_model", "clamp", "colorspace", "layers", "viewer",
              "occlusion", "refine", "bounces", "bounce_samples", "lights", "materials", "objects")
 #: The layers a bake can write apart (``layers``, ``--layers``): ``docs/lighting.md``.
 LAYERS = ("direct", "occlusion", "sky", "indirect")
@@ -58,14 +59,19 @@ MAX_BOUNCES = 64
 #: Gathering rays per vertex and bounce when ``bounce_samples`` does not say.
 BOUNCE_SAMPLES = 64
 _VIEWER_KEYS = ("position", "direction")
-_LIGHT_COMMON = ("type", "name", "ambient", "diffuse", "specular", "shadows")
+_LIGHT_COMMON = ("type", "name", "ambient", "diffuse", "specular", "shadows", "falloff",
+                 "intensity", "color")
+#: A light's falloff models (``falloff``): OpenGL's, or glTF's physical one.
+FALLOFFS = _FALLOFFS
+#: The scene's ``exposure`` when it does not say (``docs/lighting.md``).
+EXPOSURE = 1.0
 _LIGHT_KEYS = {name: getattr(cls, "common_keys", _LIGHT_COMMON) + cls.scene_keys
                for name, cls in _LIGHT_CLASSES.items()}
 _ALL_LIGHT_KEYS = tuple(dict.fromkeys(k for ks in _LIGHT_KEYS.values() for k in ks))
 _MATERIAL_KEYS = ("ambient", "diffuse", "specular", "emission", "shininess",
                   "diffuse_texture", "specular_texture")
 _OBJECT_KEYS = ("mesh", "name", "material", "materials", "transform", "normals", "weighting",
-                "crease_angle", "vertex_colors", "fix_winding", "occlusion", "refine")
+                "crease_angle", "vertex_colors", "fix_winding", "occlusion", "lights", "refine")
 #: The keys of a ``refine`` table (scene level and per object): ``bake/refine.py``.
 _REFINE_KEYS = ("tolerance", "max_vertices")
 
@@ -148,6 +154,9 @@ class Scene:
         The scene file (absolute).
     ambient : (3,) float
         Global ambient ``Ag``.
+    exposure : float
+        Multiplies the intensities of the lights with ``falloff = "gltf"`` (already
+        applied to them: :func:`with_exposure` changes it).
     specular_model : str
         ``"blinn-phong"`` or ``"phong"``.
     clamp : bool
@@ -177,6 +186,7 @@ class Scene:
 
     path: Path
     ambient: tuple[float, float, float] = (0.2, 0.2, 0.2)
+    exposure: float = EXPOSURE
     specular_model: str = "blinn-phong"
     clamp: bool = True
     colorspace: str = "linear"
@@ -381,6 +391,13 @@ class _Reader:
         return s
 
 
+def _merge_lights(scene_lights: list, file_lights: list) -> list:
+    """The scene's lights followed by a glTF file's, except those a scene light of the
+    same name replaces (a TOML key overrides what the file says)."""
+    names = {li.name for li in scene_lights if li.name}
+    return list(scene_lights) + [li for li in file_lights if li.name not in names]
+
+
 def _kind(v) -> str:
     if v is None:
         return "null"
@@ -488,7 +505,7 @@ def parse_layers(value, *, file=None, key: str = "layers") -> tuple[str, ...]:
     return tuple(out)
 
 
-def _light(r: _Reader, value, key: str):
+def _light(r: _Reader, value, key: str, exposure: float = EXPOSURE):
     if not isinstance(value, dict):
         raise r.err(key, f"must be a table, not {_kind(value)}")
     if "type" not in value:
@@ -509,7 +526,55 @@ def _light(r: _Reader, value, key: str):
             kw[c] = r.vector(t[c], k(c))
     if "shadows" in t:
         kw["shadows"] = r.boolean(t["shadows"], k("shadows"))
+    _physical_keys(r, t, key, kind, kw, exposure)
     return _LIGHT_CLASSES[kind].from_scene(r, t, key, kw)
+
+
+def _physical_keys(r: _Reader, t: dict, key: str, kind: str, kw: dict, exposure: float):
+    """``falloff``, ``intensity`` and ``color`` of a light table into ``kw``."""
+    k = lambda name: f"{key}.{name}"  # noqa: E731
+    falloff = r.choice(t["falloff"], k("falloff"), FALLOFFS) if "falloff" in t else "opengl"
+    if falloff == "opengl":
+        for name in ("intensity", "color"):
+            if name in t:
+                raise r.err(k(name), 'applies to falloff = "gltf" only (an OpenGL light '
+                                     'has ambient, diffuse and specular colours)')
+        return
+    if kind == "sky":
+        raise r.err(k("falloff"), "does not apply to a sky light")
+    for name in ("ambient", "diffuse", "specular"):
+        if name in t:
+            raise r.err(k(name), 'applies to falloff = "opengl" only (a glTF light has '
+                                 'intensity and color)')
+    kw.update(falloff="gltf", exposure=exposure)
+    if "intensity" in t:
+        kw["intensity"] = r.number(t["intensity"], k("intensity"), minimum=0.0)
+    if "color" in t:
+        c = r.vector(t["color"], k("color"))
+        for i, x in enumerate(c):
+            if x < 0:
+                raise r.err(f"{k('color')}[{i}]", f"must be >= 0 (linear RGB), not {x:g}")
+        kw["color"] = c
+
+
+def with_exposure(scene: "Scene", exposure: float) -> "Scene":
+    """The scene under another ``exposure`` (``--exposure``): its glTF-model lights'
+    colours follow.
+
+    Examples
+    --------
+    >>> from bake.lights import PointLight
+    >>> s = Scene(path=Path("s.toml"), lights=(PointLight(falloff="gltf", intensity=3.0),))
+    >>> round(with_exposure(s, 2.0).lights[0].diffuse[0] * math.pi, 12)
+    6.0
+    """
+    from dataclasses import replace
+
+    e = float(exposure)
+    if not (math.isfinite(e) and e >= 0.0):
+        raise InputError(f"must be a finite number >= 0, not {exposure}", key="--exposure")
+    return replace(scene, exposure=e,
+                   lights=tuple(li.with_exposure(e) for li in scene.lights))
 
 
 def _material(r: _Reader, value, name: str, key: str) -> Material:
@@ -622,6 +687,10 @@ def _object(r: _Reader, value, key: str, materials: dict, refine=None) -> dict:
         out["fix_winding"] = r.boolean(t["fix_winding"], k("fix_winding"))
     if "occlusion" in t:
         out["occlusion"] = r.boolean(t["occlusion"], k("occlusion"))
+    if "lights" in t:
+        out["lights"] = r.choice(t["lights"], k("lights"), ("file", "none"))
+        if out["lights"] == "file" and mesh.suffix.lower() not in (".gltf", ".glb"):
+            raise r.err(k("lights"), f'"file" needs a glTF mesh (.gltf or .glb), not {rel}')
     if "refine" in t:
         out["refine"] = _refine(r, t["refine"], k("refine"), refine)
     elif refine is not None:
@@ -629,13 +698,17 @@ def _object(r: _Reader, value, key: str, materials: dict, refine=None) -> dict:
     return out
 
 
-def load_scene(path) -> Scene:
+def load_scene(path, *, camera: str | None = None) -> Scene:
     """Read and validate a scene file.
 
     Parameters
     ----------
     path : str or Path
-        A ``.toml`` or ``.json`` file with the keys of ``scene.md``.
+        A ``.toml`` or ``.json`` file with the keys of ``scene.md``, or a glTF file
+        (``.gltf``, ``.glb``): its meshes, materials, ``KHR_lights_punctual`` lights and
+        camera are the scene (:func:`bake.io.gltf_scene.gltf_scene`).
+    camera : str, optional
+        A glTF scene's camera to take as the viewer (default: its first).
 
     Returns
     -------
@@ -652,6 +725,13 @@ def load_scene(path) -> Scene:
         non-affine transform, duplicate names, no objects.
     """
     p = Path(path).resolve()
+    if p.suffix.lower() in (".gltf", ".glb"):
+        from .io.gltf_scene import gltf_scene
+
+        return gltf_scene(p, camera=camera)
+    if camera is not None:
+        raise InputError("applies to a glTF scene (.gltf or .glb); a TOML or JSON scene "
+                         "sets its [viewer]", key="--camera")
     return scene_from_data(_parse(p), p)
 
 
@@ -680,6 +760,8 @@ def scene_from_data(data: dict, path) -> Scene:
     kw: dict = {"path": p}
     if "ambient" in data:
         kw["ambient"] = r.vector(data["ambient"], "ambient")
+    if "exposure" in data:
+        kw["exposure"] = r.number(data["exposure"], "exposure", minimum=0.0)
     if "specular_model" in data:
         kw["specular_model"] = r.choice(data["specular_model"], "specular_model",
                                         SPECULAR_MODELS)
@@ -720,7 +802,7 @@ def scene_from_data(data: dict, path) -> Scene:
         names: dict[str, int] = {}
         for i, lv in enumerate(ls):
             try:
-                light = _light(r, lv, f"lights[{i}]")
+                light = _light(r, lv, f"lights[{i}]", kw.get("exposure", EXPOSURE))
             except ValueError as e:
                 if isinstance(e, InputError):
                     raise
@@ -774,6 +856,13 @@ def scene_from_data(data: dict, path) -> Scene:
                 name = f"{base}_{n}"
             s["name"] = name
             taken[name] = i
+        file_lights = s.pop("lights", None)
         objects.append(SceneObject(**s))
+        if file_lights == "file":
+            from .io.gltf_scene import file_lights as read_file_lights
+
+            lights = _merge_lights(lights, read_file_lights(
+                s["mesh"], s.get("transform"), kw.get("exposure", EXPOSURE)))
+    kw["lights"] = tuple(li for li in lights if isinstance(li, _KERNEL_LIGHTS))
     kw["objects"] = tuple(objects)
     return Scene(**kw)

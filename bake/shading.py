@@ -316,9 +316,11 @@ def _spec_term(sc, t, lfx, lfy, lfz, ndl, gate, sigma, htol2, F, SPEC):
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
-def _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPEC, H_CONST):
-    """A directional light over a block. ``SPEC`` (0 none, 1 Blinn-Phong, 2 Phong) and
-    ``H_CONST`` are constants at each call site, so each call is its own branch-free loop."""
+def _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPEC, H_CONST,
+                       PHYS=False):
+    """A directional light over a block. ``SPEC`` (0 none, 1 Blinn-Phong, 2 Phong),
+    ``H_CONST`` and ``PHYS`` (glTF's model: the specular weighted by ``ndl (σ + 8) / 8``)
+    are constants at each call site, so each call is its own branch-free loop."""
     l0 = lw[0]
     l1 = lw[1]
     l2 = lw[2]
@@ -353,6 +355,8 @@ def _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPEC, H
         sc[_AB + t] += wd * db
         if SPEC != 0:
             gate = sc[_TL + t] * vv * sc[_VG + t]
+            if PHYS:
+                gate = gate * (ndl * ((sc[_SIG + t] + F(8.0)) * F(0.125)))
             if SPEC == 1 and H_CONST:
                 nh = sc[_FX + t] * hfx + sc[_FY + t] * hfy + sc[_FZ + t] * hfz
                 ws = (gate * hgate) * pow01(max(nh, zero), sc[_SIG + t], F)
@@ -364,13 +368,24 @@ def _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPEC, H
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _directional(g, sc, vis, vj, voff, m, F, lw, lc, spec_mode, h_const, sigma, htol2):
+def _directional(g, sc, vis, vj, voff, m, F, lw, lc, spec_mode, h_const, sigma, htol2,
+                 phys):
     """One directional light over a block.
 
     lw (float64): 0-2 l, 3-5 constant half vector (infinite viewer), 6 its gate.
     lc (F): 0-2 Ld·d, 3-5 Ls·s.  spec_mode: 0 none, 1 Blinn-Phong, 2 Phong.
+    phys: glTF's model (its specular weight).
     """
-    if spec_mode == 0:
+    if phys and spec_mode != 0:
+        if spec_mode == 1 and h_const:
+            _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, 1, True, True)
+        elif spec_mode == 1:
+            _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, 1, False,
+                               True)
+        else:
+            _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, 2, False,
+                               True)
+    elif spec_mode == 0:
         _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, 0, False)
     elif spec_mode == 1 and h_const:
         _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, 1, True)
@@ -381,9 +396,11 @@ def _directional(g, sc, vis, vj, voff, m, F, lw, lc, spec_mode, h_const, sigma, 
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
-def _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPOT, SPOT_POW, SPEC):
-    """A point or spot light over a block; ``SPOT``, ``SPOT_POW`` and ``SPEC`` are
-    constants at each call site."""
+def _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPOT, SPOT_POW, SPEC,
+                 PHYS=False):
+    """A point or spot light over a block; ``SPOT``, ``SPOT_POW``, ``SPEC`` and ``PHYS``
+    (glTF's model: inverse square with the range window, the smooth cone, the weighted
+    specular) are constants at each call site."""
     qx = lw[0]
     qy = lw[1]
     qz = lw[2]
@@ -395,6 +412,9 @@ def _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPOT, SPOT_PO
     ay = lw[8]
     az = lw[9]
     cosc = lw[10]
+    irng = lw[12]
+    ssc = lw[13]
+    soff = lw[14]
     zero = F(0.0)
     one = F(1.0)
     # float32 cannot hold the attenuation right next to a light with kc = 0: cap it where
@@ -411,9 +431,20 @@ def _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPOT, SPOT_PO
         lx = dx * inv
         ly = dy * inv
         lz = dz * inv
-        att = 1.0 / (kc + kl * dist + kq * dist * dist)
-        w = F(min(att, att_cap)) if att < math.inf else zero
-        if SPOT:
+        if PHYS:
+            # glTF: clamp(1 - (d/range)^4, 0, 1) / d^2, times the smooth cone, in float64
+            qd = dist * irng
+            q2 = qd * qd
+            att = max(min(1.0 - q2 * q2, 1.0), 0.0) / (dist * dist)
+            if SPOT:
+                c = -(lx * ax + ly * ay + lz * az) if ok else 1.0
+                cone = max(min(c * ssc + soff, 1.0), 0.0)
+                att = att * (cone * cone)
+            w = F(min(att, att_cap)) if att < math.inf else zero
+        else:
+            att = 1.0 / (kc + kl * dist + kq * dist * dist)
+            w = F(min(att, att_cap)) if att < math.inf else zero
+        if SPOT and not PHYS:
             # at the light l is undefined: no cone test, spot = 1 (attenuated ambient only)
             c = -(lx * ax + ly * ay + lz * az) if ok else 1.0
             w = w if c >= cosc else zero
@@ -452,6 +483,8 @@ def _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPOT, SPOT_PO
         sc[_AB + t] += wa * ab + wd * db
         if SPEC != 0:
             gate = wv * sc[_TL + t] * sc[_VG + t]
+            if PHYS:
+                gate = gate * (ndl * ((sc[_SIG + t] + F(8.0)) * F(0.125)))
             ws = _spec_term(sc, t, sc[_TLX + t], sc[_TLY + t], sc[_TLZ + t], ndl, gate,
                             sigma, htol2, F, SPEC)
             sc[_SR + t] += ws * sr * sc[_KSR + t]
@@ -460,13 +493,32 @@ def _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPOT, SPOT_PO
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _local(g, sc, vis, vj, voff, m, F, lw, lc, is_spot, spot_pow, spec_mode, sigma, htol2):
+def _local(g, sc, vis, vj, voff, m, F, lw, lc, is_spot, spot_pow, spec_mode, sigma, htol2,
+           phys):
     """One point or spot light over a block.
 
     lw (float64): 0-2 position, 3 max|position|, 4-6 kc kl kq, 7-9 spot axis,
-    10 cos cutoff, 11 exponent.  lc (F): 0-2 La·a, 3-5 Ld·d, 6-8 Ls·s.
+    10 cos cutoff, 11 exponent, 12 1/range (0: none), 13-14 the smooth cone's scale and
+    offset (glTF).  lc (F): 0-2 La·a, 3-5 Ld·d, 6-8 Ls·s.  phys: glTF's model.
     """
-    if not is_spot:
+    if phys:
+        if not is_spot:
+            if spec_mode == 0:
+                _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, False, False, 0,
+                             True)
+            elif spec_mode == 1:
+                _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, False, False, 1,
+                             True)
+            else:
+                _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, False, False, 2,
+                             True)
+        elif spec_mode == 0:
+            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, False, 0, True)
+        elif spec_mode == 1:
+            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, False, 1, True)
+        else:
+            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, False, 2, True)
+    elif not is_spot:
         if spec_mode == 0:
             _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, False, False, 0)
         elif spec_mode == 1:
@@ -619,8 +671,9 @@ def _shade_kernel(pos, nrm, out, F, kind, lw, lc, lmode, base, sigma, htol2, h_c
     """Shade one chunk: ``out[i] = RGBA`` for the vertices ``pos[3i:3i+3], nrm[3i:3i+3]``.
 
     pos, nrm : (3k,) float64 (flattened (k, 3)); out : (k, 4) F.
-    kind : (L,) int64; lw : (L, 12) float64 geometry; lc : (L, 9) F colours;
-    lmode : (L, 3) int64: spec mode (0 none, 1 Blinn, 2 Phong), is_spot, spot_pow.
+    kind : (L,) int64; lw : (L, 16) float64 geometry; lc : (L, 9) F colours;
+    lmode : (L, 4) int64: spec mode (0 none, 1 Blinn, 2 Phong), is_spot, spot_pow,
+    physical (glTF's falloff).
     te : (k, 3) F emission texture when has_te; mv : (k, 6) F per-vertex material
     (occlusion, diffuse scale, specular scale RGB, shininess) when has_mv.
     vis : (L, k) F (transposed), or (1, BLOCK) ones when not has_vis.
@@ -646,10 +699,10 @@ def _shade_kernel(pos, nrm, out, F, kind, lw, lc, lmode, base, sigma, htol2, h_c
                 voff = s0 if has_vis else 0
                 if kind[j] == LIGHT_DIRECTIONAL:
                     _directional(g, sc, vis, vj, voff, m, F, lw[j], lc[j], lmode[j, 0],
-                                 h_const, sigma, htol2)
+                                 h_const, sigma, htol2, lmode[j, 3] != 0)
                 else:
                     _local(g, sc, vis, vj, voff, m, F, lw[j], lc[j], lmode[j, 1] != 0,
-                           lmode[j, 2] != 0, lmode[j, 0], sigma, htol2)
+                           lmode[j, 2] != 0, lmode[j, 0], sigma, htol2, lmode[j, 3] != 0)
             if has_irr:
                 _sky(sc, s0, m, irr, dsky)
             _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, te, has_te,
@@ -808,9 +861,9 @@ def _light_tables(lights, material, ag, viewer, F, specular_model):
     h_const = not viewer.is_local
     vdir = np.asarray(viewer.direction, np.float64)
     kind = packed["kind"].astype(np.int64)
-    lw = np.zeros((L, 12))
+    lw = np.zeros((L, 16))
     lc = np.zeros((L, 9))
-    lmode = np.zeros((L, 3), np.int64)
+    lmode = np.zeros((L, 4), np.int64)
     const_lit = ag * a
     for j in range(L):
         has_spec = spec_any and bool(np.any(packed["specular"][j] != 0.0))
@@ -834,12 +887,16 @@ def _light_tables(lights, material, ag, viewer, F, specular_model):
             lw[j, 7:10] = packed["axis"][j]
             lw[j, 10] = packed["cos_cutoff"][j]
             lw[j, 11] = packed["exponent"][j]
+            lw[j, 12] = packed["inv_range"][j]
+            lw[j, 13] = packed["spot_scale"][j]
+            lw[j, 14] = packed["spot_offset"][j]
             lmode[j, 1] = 1 if kind[j] == LIGHT_SPOT else 0
             lmode[j, 2] = 1 if (kind[j] == LIGHT_SPOT and packed["exponent"][j] != 0.0) else 0
             lc[j, 0:3] = packed["ambient"][j] * a
             lc[j, 3:6] = packed["diffuse"][j] * d
             lc[j, 6:9] = packed["specular"][j] * s
         lmode[j, 0] = spec_code if has_spec else 0
+        lmode[j, 3] = 1 if packed["physical"][j] != 0.0 else 0
     base = np.concatenate([material.emission, const_lit, material.diffuse[3:4]])
     # saturate before the cast: a valid but huge colour product (1e39 in float32) must not
     # become inf, or 0 * inf = NaN on the vertices that light does not reach

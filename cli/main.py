@@ -46,7 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Evaluate the lighting equation at every vertex of a scene and "
                                    f"write the colours. OUT may be {one_of(BAKE_EXTENSIONS)}; give -o "
                                    "several times to write several files from one bake.")
-    b.add_argument("scene", metavar="SCENE", help="scene file (.toml or .json)")
+    b.add_argument("scene", metavar="SCENE",
+                   help="scene file (.toml or .json), or a glTF scene (.gltf or .glb: its "
+                        "meshes, materials, KHR_lights_punctual lights and camera)")
     b.add_argument("-o", "--output", metavar="OUT", action="append", required=True,
                    help=f"output file, {one_of(BAKE_EXTENSIONS)} (.ply: sRGB uchar colours, world "
                         "space; glTF: linear COLOR_0, one node per object); required, no "
@@ -57,6 +59,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--layers", metavar="NAMES", default=None,
                    help="comma-separated layers the files hold beside the colour: direct, "
                         "occlusion, sky (default: the scene's layers key; '' for none)")
+    b.add_argument("--camera", metavar="NAME", default=None,
+                   help="a glTF scene's camera (its name or its node's) as the viewer of the "
+                        "specular term (default: the scene's first camera; none: the "
+                        "infinite viewer)")
+    b.add_argument("--exposure", metavar="E", type=float, default=None,
+                   help="multiplies the physical intensities of glTF-model lights (candela, "
+                        "lux) into output values, >= 0 (default: the scene's exposure key, "
+                        "else 1)")
     b.add_argument("--refine", metavar="TOL", type=float, default=None,
                    help="refine every object (except those with refine = false) until "
                         "Gouraud interpolation is within TOL 8-bit steps of the exact "

@@ -571,6 +571,46 @@ class Gltf:
         except ValueError as err:
             raise self._bad(f"material {name!r}: {err}") from None
 
+    def node_worlds(self) -> list[tuple[int, np.ndarray]]:
+        """``(node index, (4, 4) float64 world matrix)`` for every node of the default
+        scene, depth first in file order (a node reached twice appears twice).
+
+        The default scene is ``scene`` (else ``scenes[0]``); a file without scenes uses
+        every root node.
+
+        Raises
+        ------
+        InputError
+            A missing scene or node, a bad node transform, a node cycle.
+        """
+        p, tree = self.p, self.tree
+        nodes = tree.get("nodes", [])
+        scenes = tree.get("scenes", [])
+        if scenes:
+            si = tree.get("scene", 0)
+            if not isinstance(si, int) or not 0 <= si < len(scenes):
+                raise InputError(f"scene {si} does not exist", file=p)
+            roots = scenes[si].get("nodes", [])
+        else:
+            children = {c for n in nodes for c in n.get("children", [])}
+            roots = [i for i in range(len(nodes)) if i not in children]
+        out = []
+        stack = [(r, np.eye(4), 0) for r in reversed(roots)]
+        while stack:
+            ni, parent, depth = stack.pop()
+            if not isinstance(ni, int) or not 0 <= ni < len(nodes) or depth > 256:
+                raise InputError(f"node {ni} does not exist (or the node graph has a cycle)",
+                                 file=p)
+            node = nodes[ni]
+            try:
+                world = parent @ node_matrix(node)
+            except (ValueError, TypeError):
+                raise InputError(f"node {ni} has a bad transform", file=p) from None
+            out.append((ni, world))
+            for c in reversed(node.get("children", [])):
+                stack.append((c, world, depth + 1))
+        return out
+
     def primitives(self) -> list[Primitive]:
         """Every triangle primitive placed by the nodes of the default scene.
 
@@ -596,32 +636,11 @@ class Gltf:
 
         # (node, mesh index, world matrix) in scene-graph order
         instances: list[tuple[int | None, int, np.ndarray]] = []
-        scenes = tree.get("scenes", [])
-        if scenes:
-            si = tree.get("scene", 0)
-            if not 0 <= si < len(scenes):
-                raise InputError(f"scene {si} does not exist", file=p)
-            roots = scenes[si].get("nodes", [])
-        else:
-            children = {c for n in nodes for c in n.get("children", [])}
-            roots = [i for i in range(len(nodes)) if i not in children]
         if not nodes and meshes:
             instances = [(None, i, np.eye(4)) for i in range(len(meshes))]
-        stack = [(r, np.eye(4), 0) for r in reversed(roots)]
-        while stack:
-            ni, parent, depth = stack.pop()
-            if not isinstance(ni, int) or not 0 <= ni < len(nodes) or depth > 256:
-                raise InputError(f"node {ni} does not exist (or the node graph has a cycle)",
-                                 file=p)
-            node = nodes[ni]
-            try:
-                world = parent @ node_matrix(node)
-            except (ValueError, TypeError):
-                raise InputError(f"node {ni} has a bad transform", file=p) from None
-            if "mesh" in node:
-                instances.append((ni, node["mesh"], world))
-            for c in reversed(node.get("children", [])):
-                stack.append((c, world, depth + 1))
+        for ni, world in self.node_worlds():
+            if "mesh" in nodes[ni]:
+                instances.append((ni, nodes[ni]["mesh"], world))
 
         out = []
         skipped = 0

@@ -1,0 +1,488 @@
+"""A glTF file as a scene (issue 16): ``KHR_lights_punctual`` lights with glTF's physical
+falloff, the camera as the viewer, ``exposure``, and a TOML scene around a glTF
+(``lights = "file"``).
+
+Expected values are computed by hand from the extension's formulas (``docs/lighting.md``):
+a point light of ``I`` candela at distance ``d`` and angle ``θ`` to a Lambertian surface
+of albedo ``ρ`` gives ``exposure ρ I cos θ / (π d²)``, times the range window
+``clamp(1 - (d/range)^4, 0, 1)`` and, for a spot, ``clamp(c·scale + offset, 0, 1)²``.
+The Khronos validator's own ``KHR_lights_punctual`` documents in
+``../shared/assets/gltf`` (skipped, saying why, where that folder is absent; they must run
+under CI) bake when the validator finds no error in them and are refused otherwise.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import one_line_error, vbake
+
+from bake.errors import InputError
+from bake.io.gltf import glb_bytes, read_gltf
+from bake.lights import DirectionalLight, PointLight, SpotLight, Viewer
+from bake.material import Material
+from bake.reference import shade_reference
+from bake.scene import load_scene, with_exposure
+from bake.shading import shade
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "assets" / "gltf"
+LIGHT_DOCS = SHARED / "khr_lights_punctual"
+
+# a camera under the plane looking up (+Z of its node points down, -Z up): with the
+# infinite viewer v = (0, 0, -1) no vertex of the plane z = 0 (normal +z) has a highlight
+# (n·h <= 0), so the bake is the diffuse term alone
+CAM_BELOW = {"camera": 0, "rotation": [1.0, 0.0, 0.0, 0.0], "name": "below"}
+ORTHO = {"type": "orthographic", "orthographic": {"xmag": 1, "ymag": 1, "znear": 0.1,
+                                                  "zfar": 100}}
+
+
+def _need_shared():
+    if not LIGHT_DOCS.is_dir():
+        why = f"{LIGHT_DOCS} not found (the project's shared test assets)"
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"shared test assets required under CI: {why}")
+        pytest.skip(why)
+
+
+def plane_points(n: int = 9, half: float = 3.0) -> np.ndarray:
+    """(n*n, 3) float64 vertices of a grid over [-half, half]² at z = 0."""
+    x, y = np.meshgrid(np.linspace(-half, half, n), np.linspace(-half, half, n))
+    return np.column_stack([x.ravel(), y.ravel(), np.zeros(n * n)])
+
+
+def scene_gltf(path: Path, *, lights=(), light_nodes=(), cameras=(), camera_nodes=(),
+               points=None, base=(0.5, 0.5, 0.5), metallic=0.0, roughness=1.0,
+               extra_nodes=(), mesh_node=None) -> Path:
+    """A ``.glb`` with a grid plane at z = 0 (normals +z, material ``base``), the given
+    ``KHR_lights_punctual`` lights and their nodes, and cameras and their nodes.
+
+    ``light_nodes`` / ``camera_nodes`` / ``extra_nodes``: node dicts (the light and camera
+    references filled in by the caller); all become roots of the scene unless they are
+    someone's children.
+    """
+    pts = plane_points() if points is None else np.asarray(points, np.float64)
+    n = int(round(math.sqrt(len(pts))))
+    faces = []
+    for j in range(n - 1):
+        for i in range(n - 1):
+            a = j * n + i
+            faces += [[a, a + 1, a + n + 1], [a, a + n + 1, a + n]]
+    pos = pts.astype(np.float32)
+    nrm = np.tile(np.float32([0, 0, 1]), (len(pts), 1))
+    idx = np.asarray(faces, np.uint32).reshape(-1)
+    binary = pos.tobytes() + nrm.tobytes() + idx.tobytes()
+    nodes = [dict(mesh_node or {}, mesh=0, name=(mesh_node or {}).get("name", "plane"))]
+    nodes += [dict(x) for x in extra_nodes] + [dict(x) for x in light_nodes] + \
+        [dict(x) for x in camera_nodes]
+    children = {c for nd in nodes for c in nd.get("children", [])}
+    doc = {
+        "asset": {"version": "2.0"},
+        "scene": 0,
+        "scenes": [{"nodes": [i for i in range(len(nodes)) if i not in children]}],
+        "nodes": nodes,
+        "meshes": [{"name": "plane", "primitives": [{
+            "attributes": {"POSITION": 0, "NORMAL": 1}, "indices": 2, "material": 0}]}],
+        "materials": [{"name": "m", "pbrMetallicRoughness": {
+            "baseColorFactor": list(base) + [1.0], "metallicFactor": metallic,
+            "roughnessFactor": roughness}}],
+        "accessors": [
+            {"bufferView": 0, "componentType": 5126, "count": len(pos), "type": "VEC3",
+             "min": pos.min(0).tolist(), "max": pos.max(0).tolist()},
+            {"bufferView": 1, "componentType": 5126, "count": len(pos), "type": "VEC3"},
+            {"bufferView": 2, "componentType": 5125, "count": len(idx), "type": "SCALAR"}],
+        "bufferViews": [
+            {"buffer": 0, "byteOffset": 0, "byteLength": pos.nbytes},
+            {"buffer": 0, "byteOffset": pos.nbytes, "byteLength": nrm.nbytes},
+            {"buffer": 0, "byteOffset": 2 * pos.nbytes, "byteLength": idx.nbytes}],
+        "buffers": [{"byteLength": len(binary)}],
+    }
+    if lights:
+        doc["extensionsUsed"] = ["KHR_lights_punctual"]
+        doc["extensions"] = {"KHR_lights_punctual": {"lights": list(lights)}}
+    if cameras:
+        doc["cameras"] = list(cameras)
+    path.write_bytes(glb_bytes(doc, binary))
+    return path
+
+
+def light_node(i: int = 0, **kw) -> dict:
+    return dict(kw, extensions={"KHR_lights_punctual": {"light": i}})
+
+
+def baked_colours(out: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(world positions (n, 3), linear RGBA (n, 4)) of a baked glTF's one primitive."""
+    prim, = read_gltf(out).primitives()
+    return prim.world_positions, prim.colors
+
+
+def bake_file(tmp_path: Path, src: Path, *extra) -> tuple[np.ndarray, np.ndarray]:
+    out = tmp_path / "baked.glb"
+    r = vbake("bake", src, "-o", out, "-q", *extra, one_thread=True)
+    assert r.returncode == 0, r.stderr
+    return baked_colours(out)
+
+
+Q16 = 0.5 / 65535 + 1e-7   # COLOR_0 is normalized UNSIGNED_SHORT, the bake float32
+
+
+# ------------------------------------------------------------------ hand-computed values
+
+
+@pytest.mark.parametrize("intensity,height,rho", [(5.0, 2.0, 0.5), (40.0, 4.0, 0.8)])
+def test_point_light_is_rho_I_cos_over_pi_d2(tmp_path, intensity, height, rho):
+    src = scene_gltf(tmp_path / "s.glb", base=(rho, rho, rho),
+                     lights=[{"type": "point", "intensity": intensity}],
+                     light_nodes=[light_node(translation=[0.0, 0.0, height])],
+                     cameras=[ORTHO], camera_nodes=[CAM_BELOW])
+    p, c = bake_file(tmp_path, src)
+    d = np.linalg.norm(p - [0.0, 0.0, height], axis=1)
+    cos_t = height / d
+    want = rho * intensity * cos_t / (math.pi * d * d)
+    assert want.max() < 1.0 and want.min() < 0.5 * want.max()   # a real spread of values
+    for ch in range(3):
+        np.testing.assert_allclose(c[:, ch], want, rtol=0, atol=Q16 + 2e-7 * want.max())
+    np.testing.assert_array_equal(c[:, 3], 1.0)
+
+
+def test_light_colour_and_exposure_scale_linearly(tmp_path):
+    colour = [1.0, 0.5, 0.25]
+    src = scene_gltf(tmp_path / "s.glb", base=(0.6, 0.6, 0.6),
+                     lights=[{"type": "point", "intensity": 3.0, "color": colour}],
+                     light_nodes=[light_node(translation=[0.5, 0.0, 2.0])],
+                     cameras=[ORTHO], camera_nodes=[CAM_BELOW])
+    p, c1 = bake_file(tmp_path, src)
+    _, c2 = bake_file(tmp_path, src, "--exposure", "0.5")
+    d = np.linalg.norm(p - [0.5, 0.0, 2.0], axis=1)
+    want = 0.6 * 3.0 * (2.0 / d) / (math.pi * d * d)
+    for ch in range(3):
+        np.testing.assert_allclose(c1[:, ch], want * colour[ch], atol=2 * Q16)
+        np.testing.assert_allclose(c2[:, ch], 0.5 * want * colour[ch], atol=2 * Q16)
+
+
+@pytest.mark.parametrize("rng", [2.5, 4.0])
+def test_range_window_at_several_distances(tmp_path, rng):
+    h = 1.0
+    src = scene_gltf(tmp_path / "s.glb", base=(0.9, 0.9, 0.9),
+                     lights=[{"type": "point", "intensity": 2.0, "range": rng}],
+                     light_nodes=[light_node(translation=[0.0, 0.0, h])],
+                     cameras=[ORTHO], camera_nodes=[CAM_BELOW])
+    p, c = bake_file(tmp_path, src)
+    d = np.linalg.norm(p - [0.0, 0.0, h], axis=1)
+    window = np.clip(1.0 - (d / rng) ** 4, 0.0, 1.0)
+    want = 0.9 * 2.0 * (h / d) * window / (math.pi * d * d)
+    assert (d > rng).any() and ((d < rng) & (window < 0.9)).any()   # both sides, the ramp
+    np.testing.assert_allclose(c[:, 0], want, atol=Q16 + 1e-7)
+    assert np.all(c[d >= rng, 0] == 0.0)
+
+
+def test_spot_cone_falloff_at_several_angles(tmp_path):
+    inner, outer, h, intensity = 0.3, 0.9, 1.5, 6.0
+    src = scene_gltf(tmp_path / "s.glb", points=plane_points(13, 3.0), base=(1.0, 1.0, 1.0),
+                     lights=[{"type": "spot", "intensity": intensity,
+                              "spot": {"innerConeAngle": inner, "outerConeAngle": outer}}],
+                     # identity rotation: the spot shines along -Z, straight down
+                     light_nodes=[light_node(translation=[0.0, 0.0, h])],
+                     cameras=[ORTHO], camera_nodes=[CAM_BELOW])
+    p, c = bake_file(tmp_path, src)
+    d = np.linalg.norm(p - [0.0, 0.0, h], axis=1)
+    cd = h / d                                   # cos of the angle to the axis = cos θ here
+    scale = 1.0 / max(0.001, math.cos(inner) - math.cos(outer))
+    cone = np.clip(cd * scale - math.cos(outer) * scale, 0.0, 1.0) ** 2
+    want = intensity * cd * cone / (math.pi * d * d)
+    ang = np.arccos(cd)
+    assert (ang < inner).any() and (ang > outer).any() and \
+        ((ang > inner) & (ang < outer)).sum() >= 8     # inside, outside and on the ramp
+    np.testing.assert_allclose(c[:, 0], want, atol=Q16 + 1e-7)
+    assert np.all(c[ang >= outer, 0] == 0.0)
+
+
+def test_directional_light_is_rho_E_cos_over_pi_along_node_minus_z(tmp_path):
+    # rotate the node 60 degrees about +Y: its -Z axis becomes (-sin 60, 0, -cos 60)
+    a = math.radians(60.0)
+    q = [0.0, math.sin(a / 2), 0.0, math.cos(a / 2)]
+    src = scene_gltf(tmp_path / "s.glb", base=(0.7, 0.7, 0.7),
+                     lights=[{"type": "directional", "intensity": 2.0}],
+                     light_nodes=[light_node(rotation=q, translation=[9.0, 9.0, 9.0])],
+                     cameras=[ORTHO], camera_nodes=[CAM_BELOW])
+    s = load_scene(src)
+    sun, = s.lights
+    np.testing.assert_allclose(sun.direction, [-math.sin(a), 0.0, -math.cos(a)], atol=1e-7)
+    _, c = bake_file(tmp_path, src)
+    np.testing.assert_allclose(c[:, 0], 0.7 * 2.0 * math.cos(a) / math.pi, atol=Q16 + 1e-7)
+
+
+def test_specular_is_the_normalised_blinn_phong_lobe(tmp_path):
+    """Infinite viewer straight above (no camera): at a vertex, S = I/d² cos θ
+    (σ + 8)/(8π) (n·h)^σ F0 with σ = 1 (roughness 1), F0 = 0.04; the diffuse as above."""
+    h, intensity, rho = 2.0, 10.0, 0.5
+    src = scene_gltf(tmp_path / "s.glb", base=(rho, rho, rho),
+                     lights=[{"type": "point", "intensity": intensity}],
+                     light_nodes=[light_node(translation=[0.0, 0.0, h])])
+    assert not load_scene(src).viewer.is_local
+    p, c = bake_file(tmp_path, src)
+    lv = np.array([0.0, 0.0, h]) - p
+    d = np.linalg.norm(lv, axis=1)
+    ll = lv / d[:, None]
+    hv = ll + [0.0, 0.0, 1.0]
+    nh = hv[:, 2] / np.linalg.norm(hv, axis=1)
+    cos_t = ll[:, 2]
+    e = intensity / (d * d)
+    want = rho * e * cos_t / math.pi + e * cos_t * (1 + 8) / (8 * math.pi) * nh * 0.04
+    np.testing.assert_allclose(c[:, 0], np.minimum(want, 1.0), atol=Q16 + 1e-6)
+
+
+def test_light_placed_by_its_world_matrix_and_unscaled_by_it(tmp_path):
+    """A point light under a parent node scaled by 3 and moved: the position is the world
+    translation; the scale does not change the intensity or the range."""
+    parent = {"name": "rig", "translation": [1.0, 0.0, 0.0], "scale": [3.0, 3.0, 3.0],
+              "children": [2]}
+    src = scene_gltf(tmp_path / "s.glb",
+                     lights=[{"type": "point", "intensity": 4.0, "range": 5.0}],
+                     extra_nodes=[parent],
+                     light_nodes=[light_node(translation=[0.0, 0.0, 0.5])])
+    bulb, = load_scene(src).lights
+    assert bulb.position == (1.0, 0.0, 1.5) and bulb.range == 5.0 and bulb.intensity == 4.0
+
+
+def test_shade_matches_the_reference_with_gltf_lights():
+    rng = np.random.default_rng(7)
+    p = rng.normal(size=(3000, 3)) * 2
+    n = rng.normal(size=(3000, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    m = Material(ambient=(0.3, 0.3, 0.3), diffuse=(0.5, 0.6, 0.7, 1.0),
+                 specular=(0.2, 0.3, 0.4), shininess=20.0)
+    lights = [PointLight(position=(0, 0, 3), falloff="gltf", intensity=5, color=(1, .5, .2),
+                         range=6.0),
+              SpotLight(position=(1, 1, 3), direction=(0, 0, -1), cutoff=50.0,
+                        inner_cutoff=20.0, falloff="gltf", intensity=7.0),
+              DirectionalLight(direction=(0, -1, -1), falloff="gltf", intensity=0.5)]
+    for viewer in (None, Viewer(position=(0.0, 0.0, 10.0))):
+        ref = shade_reference(p, n, m, lights, ambient=(0, 0, 0), viewer=viewer, clamp=False)
+        assert np.ptp(ref[:, 0]) > 0.5
+        for prec, tol in (("float64", 1e-12), ("float32", 2e-6)):
+            got = shade(p, n, m, lights, ambient=(0, 0, 0), viewer=viewer, precision=prec,
+                        clamp=False)
+            np.testing.assert_allclose(got, ref, rtol=0, atol=tol * max(1.0, ref.max()))
+
+
+def test_gltf_light_has_no_ambient_and_its_colours_follow_intensity():
+    li = PointLight(falloff="gltf", intensity=2.0, color=(1.0, 0.5, 0.0), exposure=3.0,
+                    ambient=(1.0, 1.0, 1.0))
+    assert li.ambient == (0.0, 0.0, 0.0)
+    np.testing.assert_allclose(li.diffuse, np.array([1.0, 0.5, 0.0]) * 6.0 / math.pi)
+    assert li.specular == li.diffuse
+    assert li.with_exposure(1.5).diffuse[0] == pytest.approx(3.0 / math.pi)
+    assert DirectionalLight().with_exposure(5.0) == DirectionalLight()
+
+
+# ------------------------------------------------------------------ the camera
+
+
+def test_first_camera_is_the_viewer_and_camera_picks_by_name(tmp_path):
+    persp = {"type": "perspective", "perspective": {"yfov": 0.8, "znear": 0.1}}
+    src = scene_gltf(tmp_path / "s.glb", cameras=[persp, dict(ORTHO, name="top")],
+                     camera_nodes=[{"camera": 0, "name": "eye", "translation": [1, 2, 3]},
+                                   {"camera": 1, "rotation": [1.0, 0.0, 0.0, 0.0]}])
+    v = load_scene(src).viewer
+    assert v.position == (1.0, 2.0, 3.0)
+    top = load_scene(src, camera="top").viewer
+    assert not top.is_local
+    np.testing.assert_allclose(top.direction, [0.0, 0.0, -1.0], atol=1e-12)
+    assert load_scene(src, camera="eye").viewer.position == (1.0, 2.0, 3.0)
+
+
+def test_camera_moves_the_highlight(tmp_path):
+    """With a local viewer right above one corner, that corner's highlight is the largest."""
+    persp = {"type": "perspective", "perspective": {"yfov": 0.8, "znear": 0.1}}
+    src = scene_gltf(tmp_path / "s.glb", base=(0.0, 0.0, 0.0), roughness=0.3,
+                     lights=[{"type": "point", "intensity": 30.0}],
+                     light_nodes=[light_node(translation=[0.0, 0.0, 3.0])],
+                     cameras=[persp], camera_nodes=[{"camera": 0, "translation": [2, 2, 0.5]}])
+    p, c = bake_file(tmp_path, src)
+    # the mirror direction of the light at (0, 0, 3) seen from (2, 2, 0.5): about (1.7, 1.7)
+    best = p[int(np.argmax(c[:, 0]))]
+    assert best[0] > 0.5 and best[1] > 0.5
+
+
+def test_camera_not_found_is_one_line_and_writes_nothing(tmp_path):
+    src = scene_gltf(tmp_path / "s.glb", cameras=[ORTHO], camera_nodes=[CAM_BELOW])
+    out = tmp_path / "o.glb"
+    one_line_error(vbake("bake", src, "-o", out, "--camera", "nope"), "--camera", "nope",
+                   "'below'")
+    assert not out.exists()
+    toml = tmp_path / "s.toml"
+    toml.write_text('[[objects]]\nmesh = "s.glb"\n')
+    one_line_error(vbake("bake", toml, "-o", out, "--camera", "below"), "--camera",
+                   "glTF scene")
+    assert not out.exists()
+
+
+# ------------------------------------------------------------------ refusals
+
+
+def test_light_on_a_singular_node_is_refused(tmp_path):
+    src = scene_gltf(tmp_path / "s.glb", lights=[{"type": "point"}],
+                     light_nodes=[light_node(scale=[0.0, 1.0, 1.0])])
+    out = tmp_path / "o.glb"
+    one_line_error(vbake("bake", src, "-o", out), "nodes[1]", "singular")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("light,key", [
+    ({"type": "point", "intensity": -1}, "lights[0].intensity"),
+    ({"type": "point", "color": [1, 2, 0]}, "lights[0].color"),
+    ({"type": "point", "range": 0}, "lights[0].range"),
+    ({"type": "spot", "spot": {"outerConeAngle": 2.0}}, "lights[0].spot.outerConeAngle"),
+])
+def test_bad_light_values_are_refused(tmp_path, light, key):
+    src = scene_gltf(tmp_path / "s.glb", lights=[light], light_nodes=[light_node()])
+    out = tmp_path / "o.glb"
+    one_line_error(vbake("bake", src, "-o", out), key)
+    assert not out.exists()
+
+
+def test_unknown_light_type_is_left_out_with_a_warning(tmp_path):
+    src = scene_gltf(tmp_path / "s.glb", lights=[{"type": "spherical"}, {"type": "point"}],
+                     light_nodes=[light_node(0), light_node(1, translation=[0, 0, 1])])
+    r = vbake("bake", src, "-o", tmp_path / "o.glb", one_thread=True)
+    assert r.returncode == 0, r.stderr
+    assert "unknown light type 'spherical'" in r.stderr
+    assert len(load_scene(src).lights) == 1
+
+
+def _report_errors(path: Path) -> int:
+    return json.loads(Path(str(path) + ".report.json").read_text())["issues"]["numErrors"]
+
+
+def _light_docs():
+    if not LIGHT_DOCS.is_dir():
+        return ["(absent)"]
+    return sorted(str(p.relative_to(LIGHT_DOCS)) for p in LIGHT_DOCS.glob("*/*.gltf"))
+
+
+@pytest.mark.parametrize("doc", _light_docs())
+def test_khronos_light_documents_bake_or_are_refused_as_the_validator_says(tmp_path, doc):
+    _need_shared()
+    src = LIGHT_DOCS / doc
+    out = tmp_path / "o.glb"
+    r = vbake("bake", src, "-o", out, one_thread=True)
+    if _report_errors(src) == 0:
+        assert r.returncode == 0, r.stderr
+        assert out.is_file() and read_gltf(out).tree["asset"]["version"] == "2.0"
+    else:
+        one_line_error(r, src.name, "KHR_lights_punctual")
+        assert not out.exists()
+
+
+def test_the_khronos_documents_are_all_there():
+    _need_shared()
+    docs = _light_docs()
+    valid = [d for d in docs if _report_errors(LIGHT_DOCS / d) == 0]
+    assert len(docs) == 17 and len(valid) == 7
+
+
+# ------------------------------------------------------------------ TOML around glTF
+
+
+def test_toml_gltf_falloff_light_bakes_as_the_gltf_scene(tmp_path):
+    src = scene_gltf(tmp_path / "s.glb", base=(0.5, 0.5, 0.5),
+                     lights=[{"type": "spot", "intensity": 6.0, "range": 5.0,
+                              "spot": {"innerConeAngle": 0.2, "outerConeAngle": 0.8}}],
+                     light_nodes=[light_node(translation=[0.5, 0.0, 2.0])])
+    _, want = bake_file(tmp_path, src)
+    toml = tmp_path / "t.toml"
+    toml.write_text(f"""ambient = [0, 0, 0]
+exposure = 1.0
+[[lights]]
+type = "spot"
+falloff = "gltf"
+intensity = 6.0
+range = 5.0
+position = [0.5, 0.0, 2.0]
+direction = [0, 0, -1]
+cutoff = {math.degrees(0.8)!r}
+inner_cutoff = {math.degrees(0.2)!r}
+[[objects]]
+mesh = "s.glb"
+""")
+    _, got = bake_file(tmp_path, toml)
+    np.testing.assert_allclose(got, want, atol=2 * Q16)
+    assert np.ptp(want[:, 0]) > 0.05
+
+
+def test_exposure_scene_key_and_option(tmp_path):
+    src = scene_gltf(tmp_path / "s.glb")
+    toml = tmp_path / "t.toml"
+    toml.write_text('exposure = 0.25\n[[lights]]\ntype = "point"\nfalloff = "gltf"\n'
+                    'intensity = 2.0\nposition = [0, 0, 1]\n[[objects]]\nmesh = "s.glb"\n')
+    s = load_scene(toml)
+    assert s.exposure == 0.25
+    assert s.lights[0].diffuse[0] == pytest.approx(0.25 * 2.0 / math.pi)
+    assert with_exposure(s, 1.0).lights[0].diffuse[0] == pytest.approx(2.0 / math.pi)
+    pytest.raises(InputError, with_exposure, s, -1.0)
+    assert load_scene(src).exposure == 1.0
+
+
+@pytest.mark.parametrize("text,key", [
+    ('[[lights]]\ntype = "point"\nposition = [0, 0, 1]\nintensity = 2\n', "lights[0].intensity"),
+    ('[[lights]]\ntype = "point"\nfalloff = "gltf"\nposition = [0, 0, 1]\ndiffuse = [1, 1, 1]\n',
+     "lights[0].diffuse"),
+    ('[[lights]]\ntype = "point"\nfalloff = "gltf"\nposition = [0, 0, 1]\n'
+     'attenuation = [1, 0, 1]\n', "lights[0].attenuation"),
+    ('[[lights]]\ntype = "point"\nposition = [0, 0, 1]\nrange = 3\n', "lights[0].range"),
+    ('[[lights]]\ntype = "spot"\nfalloff = "gltf"\nposition = [0, 0, 1]\n'
+     'direction = [0, 0, -1]\ncutoff = 30\ninner_cutoff = 40\n', "lights[0].inner_cutoff"),
+    ('[[lights]]\ntype = "point"\nfalloff = "pbr"\nposition = [0, 0, 1]\n', "lights[0].falloff"),
+    ('exposure = -1\n', "exposure"),
+])
+def test_bad_physical_light_keys_in_toml(tmp_path, text, key):
+    scene_gltf(tmp_path / "s.glb")
+    toml = tmp_path / "t.toml"
+    toml.write_text(text + '[[objects]]\nmesh = "s.glb"\n')
+    one_line_error(vbake("bake", toml, "-o", tmp_path / "o.glb"), "t.toml", key)
+    assert not (tmp_path / "o.glb").exists()
+
+
+def test_lights_file_imports_the_file_lights_and_toml_overrides_by_name(tmp_path):
+    scene_gltf(tmp_path / "s.glb",
+               lights=[{"type": "point", "intensity": 4.0, "name": "bulb"},
+                       {"type": "directional", "intensity": 1.0, "name": "sun"}],
+               light_nodes=[light_node(0, translation=[0.0, 0.0, 1.0]), light_node(1)])
+    toml = tmp_path / "t.toml"
+    base = ('[[objects]]\nmesh = "s.glb"\nlights = "file"\n'
+            'transform = [[1, 0, 0, 5], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]\n')
+    toml.write_text('exposure = 0.5\n' + base)
+    s = load_scene(toml)
+    bulb, sun = s.lights
+    assert (bulb.name, bulb.position, bulb.exposure) == ("bulb", (5.0, 0.0, 1.0), 0.5)
+    assert sun.name == "sun" and sun.direction == (0.0, 0.0, -1.0)
+    toml.write_text('[[lights]]\ntype = "point"\nname = "bulb"\nposition = [0, 0, 9]\n' + base)
+    mine, sun = load_scene(toml).lights
+    assert mine.position == (0.0, 0.0, 9.0) and mine.falloff == "opengl" and sun.name == "sun"
+    toml.write_text('[[objects]]\nmesh = "s.glb"\n')
+    assert load_scene(toml).lights == ()            # lights = "file" is asked for, not implied
+
+
+def test_lights_file_needs_a_gltf_mesh(tmp_path):
+    (tmp_path / "t.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    toml = tmp_path / "t.toml"
+    toml.write_text('[[objects]]\nmesh = "t.obj"\nlights = "file"\n')
+    one_line_error(vbake("bake", toml, "-o", tmp_path / "o.glb"), "objects[0].lights")
+
+
+def test_glb_scene_without_lights_and_with_no_mesh(tmp_path):
+    src = scene_gltf(tmp_path / "s.glb")
+    s = load_scene(src)
+    assert s.lights == () and s.ambient == (0.0, 0.0, 0.0) and len(s.objects) == 1
+    empty = tmp_path / "e.gltf"
+    empty.write_text(json.dumps({"asset": {"version": "2.0"}}))
+    assert load_scene(empty).objects == ()
+    r = vbake("bake", empty, "-o", tmp_path / "e.glb", one_thread=True)
+    assert r.returncode == 0, r.stderr
+    assert struct.unpack_from("<4s", (tmp_path / "e.glb").read_bytes())[0] == b"glTF"
