@@ -128,12 +128,18 @@ def bounce(run, states) -> None:
     total = N * len(states)
     rays = 0
     E = np.zeros_like(B0)
+    from .rays.contact import contacts as find_contacts
+
+    found = {}                        # each object's contact origins, found once
     for k in range(N):
         for j, st in enumerate(states):
             a, b = offs[j], offs[j + 1]
             if need[a:b].any():
+                if j not in found:
+                    found[j] = find_contacts(sscene, st.world_positions, st.world_normals,
+                                             need=need[a:b])
                 g = gather(sscene, st.world_positions, st.world_normals, B, F, fronts,
-                           samples=S, need=need[a:b])
+                           samples=S, need=need[a:b], contacts=found[j])
                 E[a:b] = g.irradiance
                 rays += g.rays
             run.report("indirect", k * len(states) + j + 1, total)

@@ -5,7 +5,8 @@ triangle each ray hits (its index in the scene, objects concatenated in order) a
 hit's barycentric coordinates ``(u, v)`` (the point is ``(1-u-v) p0 + u p1 + v p2`` of the
 triangle's corners) and distance. :func:`gather` traces the hemisphere rays of
 :mod:`bake.rays.occlusion` (cosine-weighted, Owen-scrambled Sobol per vertex, the same
-origin offset, from the same set-up kernel, with this module's own scramble seed) and
+origin offset and contact origins, :mod:`bake.rays.contact`, from the same set-up
+kernel, with this module's own scramble seed) and
 returns, per vertex, the mean over its rays of a per-vertex radiance interpolated
 barycentrically at each hit: ``(1/pi) ∫ B(hit(w)) (n·w) dw``. A ray that meets nothing,
 or meets the back of a triangle (the side its vertices' normals point away from,
@@ -39,7 +40,7 @@ from . import order as _order
 from .pool import default_threads as _default_threads
 from .pool import share_out as _share_out
 from .pool import thread_scratch as _thread_scratch
-from .shadows import ShadowScene, _check_inputs
+from .shadows import ShadowScene, _check_inputs, _contact_arrays
 
 __all__ = ["Hits", "GatherResult", "intersect", "gather", "face_fronts", "FIRST_BATCH",
            "NEIGHBOURS", "AGREE", "SEED"]
@@ -251,12 +252,12 @@ def _shade_hits_py(prim, uu, vv, d, vidx, kv, ns, F, front, B, acc, track, lo, h
 
 
 _shade_hits = _shade_hits_py
-_setup = None                     # bake.rays.occlusion's compiled ray set-up
+_setup = None                     # bake.rays.occlusion's compiled ray set-up (with contacts)
 
 
 def _gather_pass_py(P, Nrm, order, a, b, k0, k1, centre, scale, seed, out_o, out_d, out_v,
                     prim, uu, vv, tt, fn1, fnw, W, scn, rh, rhu, valid, qargs, tfar,
-                    F, front, B, acc, used, track, lo, hi, dirs):
+                    F, front, B, acc, used, track, lo, hi, dirs, cidx, corr):
     """Set up (occlusion's kernel), intersect and shade rays ``k0 .. k1-1`` of vertices
     ``order[a:b]``, ``len(out_v)`` vertices at a time. Returns the rays traced."""
     sub = out_v.shape[0]
@@ -267,7 +268,7 @@ def _gather_pass_py(P, Nrm, order, a, b, k0, k1, centre, scale, seed, out_o, out
     while j0 < b:
         j1 = min(b, j0 + sub)
         kv, kr = _setup(P, Nrm, order, j0, j1, k0, k1, centre, scale, seed,
-                        out_o, out_d, out_v, False, dirs, 0)
+                        out_o, out_d, out_v, False, dirs, 0, cidx, corr)
         _intersect_rays(fn1, fnw, W, scn, rh, rhu, valid, qargs, out_o, out_d, kr, tfar,
                         prim, uu, vv, tt)
         _shade_hits(prim, uu, vv, out_d, out_v, kv, ns, F, front, B, acc, track, lo, hi)
@@ -290,7 +291,7 @@ def _kernels():
 
         ek = embree.kernels()
         _rtc1, _rtcw = ek.occ1, ek.occw
-        _setup = _occ._kernels()[0]
+        _setup = _occ._kernels()[5]
         inline = nb.njit(cache=True, nogil=True, inline="always")
         jit = nb.njit(cache=True, nogil=True)
         _init_rayhit = inline(_init_rayhit_py)
@@ -458,7 +459,7 @@ def face_fronts(vertices, faces, normals) -> np.ndarray:
 def gather(scene: ShadowScene, points, normals, radiance, faces, fronts, *, samples: int,
            need=None, adaptive: bool = True, threads: int | None = None,
            progress: Callable[[int, int], None] | None = None,
-           trace: str | None = None) -> GatherResult:
+           trace: str | None = None, contacts=None) -> GatherResult:
     """Cosine-weighted mean of a per-vertex radiance seen from each vertex.
 
     Parameters
@@ -489,6 +490,9 @@ def gather(scene: ShadowScene, points, normals, radiance, faces, fronts, *, samp
         Vertices done of the vertices traced, per pass, from the calling thread.
     trace : str, optional
         As for :func:`intersect`.
+    contacts : bake.rays.contact.Contacts, optional
+        The contact vertices' origins (:func:`bake.rays.contact.contacts` of these
+        points and ``need``); default: found here.
 
     Returns
     -------
@@ -538,8 +542,9 @@ def gather(scene: ShadowScene, points, normals, radiance, faces, fronts, *, samp
         return GatherResult(acc, 0, used)
     order = _order.cell_order(P, ok, True, centre, sc)
     _, shade_k, pass_k = _kernels()
-    setup = _occ._kernels()[0]
+    setup = _occ._kernels()[5]
     nthreads = _default_threads() if threads is None else max(1, int(threads))
+    cidx, corr = _contact_arrays(scene, P, N, ok, contacts, nthreads)
     if rtc is not None:
         W = _width(trace)
         fns = _entry_points()
@@ -568,13 +573,14 @@ def gather(scene: ShadowScene, points, normals, radiance, faces, fronts, *, samp
                 return b - a, pass_k(P, N, order_p, a, b, k0, k1, centre, sc, SEED,
                                      o[:sub * ns], d[:sub * ns], vi[:sub], pr, uu, vv, tt,
                                      fn1, fnw, W, scn, rh, rh.view(np.uint32), valid, qargs,
-                                     tf, F, fr, Bv, acc, used, track, lo, hi, dirs)
+                                     tf, F, fr, Bv, acc, used, track, lo, hi, dirs,
+                                     cidx, corr)
             m = b - a                  # embreex: set up the chunk, intersect, shade
             oc = np.empty((m * ns, 3), np.float32)
             dc = np.empty((m * ns, 3), np.float32)
             vc = np.empty(m, np.int64)
             kv, kr = setup(P, N, order_p, a, b, k0, k1, centre, sc, SEED, oc, dc, vc,
-                           False, dirs, 0)
+                           False, dirs, 0, cidx, corr)
             h = intersect(scene, oc[:kr], dc[:kr])
             shade_k(h.prim, h.u, h.v, dc, vc, kv, ns, F, fr, Bv, acc, track, lo, hi)
             used[vc[:kv]] = k1
