@@ -322,9 +322,9 @@ class _Verts:
         out["world"] = _transform(out["position"], transform)
         return out
 
-    def append(self, rec: dict, rows) -> None:
+    def append(self, rec: dict) -> None:
         for k in self.a:
-            self.a[k] = np.concatenate([self.a[k], rec[k][rows]])
+            self.a[k] = np.concatenate([self.a[k], rec[k]])
 
 
 def _closure_py(order, fg, longest, ptr, adj, copies, room, marked, stack):
@@ -389,6 +389,46 @@ def _closure(order, fg, longest, copies, room):
     return marked, int(taken)
 
 
+def _split_faces_py(F, fa, longest, amid, out, parent):
+    """The loop of :func:`_split_faces`; returns the number of faces written."""
+    k = 0
+    for f in range(F.shape[0]):
+        j = longest[f]
+        j1 = (j + 1) % 3
+        j2 = (j + 2) % 3
+        a, b, c = F[f, j], F[f, j1], F[f, j2]
+        M, Q, P = amid[fa[f, j]], amid[fa[f, j1]], amid[fa[f, j2]]
+        if M < 0:
+            out[k, 0], out[k, 1], out[k, 2] = F[f, 0], F[f, 1], F[f, 2]
+            parent[k] = f
+            k += 1
+            continue
+        if P >= 0:
+            out[k, 0], out[k, 1], out[k, 2] = a, M, P
+            out[k + 1, 0], out[k + 1, 1], out[k + 1, 2] = P, M, c
+            parent[k] = f
+            parent[k + 1] = f
+            k += 2
+        else:
+            out[k, 0], out[k, 1], out[k, 2] = a, M, c
+            parent[k] = f
+            k += 1
+        if Q >= 0:
+            out[k, 0], out[k, 1], out[k, 2] = M, b, Q
+            out[k + 1, 0], out[k + 1, 1], out[k + 1, 2] = M, Q, c
+            parent[k] = f
+            parent[k + 1] = f
+            k += 2
+        else:
+            out[k, 0], out[k, 1], out[k, 2] = M, b, c
+            parent[k] = f
+            k += 1
+    return k
+
+
+_split_kernel = None
+
+
 def _split_faces(F, fa, longest, amid):
     """The faces after splitting the edges with ``amid >= 0`` (their new vertex), each
     face through its longest edge ``ab`` (midpoint M) and then, if marked, its other
@@ -402,28 +442,22 @@ def _split_faces(F, fa, longest, amid):
         Children in place of their parent, in order; the winding is kept.
     parent : (m',) int64
     """
-    m = len(F)
-    r = np.arange(m)
+    global _split_kernel
+    r = np.arange(len(F))
     j = longest
-    a, b, c = F[r, j], F[r, (j + 1) % 3], F[r, (j + 2) % 3]
-    M, Q, P = amid[fa[r, j]], amid[fa[r, (j + 1) % 3]], amid[fa[r, (j + 2) % 3]]
-    m0, m1, m2 = M >= 0, Q >= 0, P >= 0
-    if np.any((m1 | m2) & ~m0):  # pragma: no cover - _closure guarantees it
+    m0 = amid[fa[r, j]] >= 0
+    other = (amid[fa[r, (j + 1) % 3]] >= 0) | (amid[fa[r, (j + 2) % 3]] >= 0)
+    if np.any(other & ~m0):  # pragma: no cover - _closure guarantees it
         raise AssertionError("a face split without its longest edge")
-    kids = np.empty((m, 4, 3), np.int64)
-    keep = np.zeros((m, 4), bool)
-    kids[:, 0] = np.where(m0[:, None],
-                          np.where(m2[:, None], np.stack([a, M, P], 1), np.stack([a, M, c], 1)),
-                          F)
-    keep[:, 0] = True
-    kids[:, 1] = np.stack([P, M, c], 1)
-    keep[:, 1] = m2
-    kids[:, 2] = np.where(m1[:, None], np.stack([M, b, Q], 1), np.stack([M, b, c], 1))
-    keep[:, 2] = m0
-    kids[:, 3] = np.stack([M, Q, c], 1)
-    keep[:, 3] = m1
-    parent = np.broadcast_to(r[:, None], (m, 4))[keep]
-    return kids[keep], parent
+    if _split_kernel is None:
+        import numba
+
+        _split_kernel = numba.njit(cache=True, nogil=True)(_split_faces_py)
+    out = np.empty((4 * len(F), 3), np.int64)
+    parent = np.empty(4 * len(F), np.int64)
+    k = _split_kernel(np.ascontiguousarray(F), np.ascontiguousarray(fa),
+                      np.ascontiguousarray(longest, np.int64), amid, out, parent)
+    return out[:k].copy(), parent[:k].copy()
 
 
 # --------------------------------------------------------------------------- the driver
@@ -547,24 +581,27 @@ def refine_mesh(positions, faces, colors, evaluate, *, normals=None, valid=None,
             inb = pos < len(cache_k)
             found[inb] = cache_k[pos[inb]] == ak[inb]
         todo = np.flatnonzero(~found)
-        rec_new = None
+        # the cache keeps, per edge, its error and its midpoint's baked values only (the
+        # midpoint's attributes are made again, the same way, when the edge is split)
+        rec = {}
         if len(todo):
-            rec_new = V.midpoints(ea[todo], eb[todo], transform)
-            got = evaluate({k: x for k, x in rec_new.items()
+            mids = V.midpoints(ea[todo], eb[todo], transform)
+            got = evaluate({k: x for k, x in mids.items()
                             if k not in ("src_i", "src_w", "world")})
+            del mids
+            new = {}
             for k in bk:
                 if k not in got:
                     raise ValueError(f"evaluate() did not return {k!r}")
-                rec_new["baked:" + k] = np.asarray(got[k]).astype(bk[k].dtype, copy=False)
+                new["baked:" + k] = np.asarray(got[k]).astype(bk[k].dtype, copy=False)
             c = V.a["baked:color"]
-            rec_new["err"] = edge_error(rec_new["baked:color"], c[ea[todo]], c[eb[todo]],
-                                        colorspace)
-        rec = {}
-        for k in (rec_new if rec_new is not None else cache):
-            src = rec_new[k] if rec_new is not None else cache[k]
+            new["err"] = edge_error(new["baked:color"], c[ea[todo]], c[eb[todo]], colorspace)
+            del got
+        for k in (new if len(todo) else cache):
+            src = new[k] if len(todo) else cache[k]
             out = np.empty((len(ak),) + src.shape[1:], src.dtype)
-            if rec_new is not None:
-                out[todo] = rec_new[k]
+            if len(todo):
+                out[todo] = new[k]
             if found.any():
                 out[found] = cache[k][pos[found]]
             rec[k] = out
@@ -617,8 +654,11 @@ def refine_mesh(positions, faces, colors, evaluate, *, normals=None, valid=None,
         gnew = np.full(G, -1, np.int64)
         gnew[mg] = next_gid + np.arange(len(mg))
         next_gid += len(mg)
-        rec["gid"] = gnew[ginv]
-        V.append(rec, split)
+        mids = V.midpoints(ea[split], eb[split], transform)
+        mids["gid"] = gnew[ginv[split]]
+        for k in bk:
+            mids["baked:" + k] = rec["baked:" + k][split]
+        V.append(mids)
         F, parent = _split_faces(F, fa, longest, amid)
         face_src = face_src[parent]
         passes.append({"pass": len(passes) + 1, "measured": int(len(todo)),
