@@ -285,7 +285,8 @@ def test_vbake_bench_quick_writes_tables_plots_and_json(tmp_path, capsys):
     for png in ("normals.png", "gouraud.png", "shadows_noise.png", "room.png"):
         assert (out / png).stat().st_size > 1000, png
     for heading in ("# vbake bench (quick)", "## 1. Normals", "## 2. Precision", "## 3. Gouraud",
-                    "## 4. Shadows", "## 5. The room", "## 6. Occlusion", "Machine: ", "logical CPUs", "threading layer",
+                    "## 4. Shadows", "## 5. The room", "## 6. Occlusion",
+                    "## 7. Indirect light", "Machine: ", "logical CPUs", "threading layer",
                     "| package | version |", "| embreex |"):
         assert heading in md, heading
     for cols in ("| weighting |", "/ Open3D |", "| case | vertices | lights | max (steps) |",
@@ -297,7 +298,12 @@ def test_vbake_bench_quick_writes_tables_plots_and_json(tmp_path, capsys):
     assert "**Failed**" not in md
     res = json.loads((out / "bench.json").read_text())
     assert set(res["sections"]) == {"normals", "precision", "gouraud", "shadows", "room",
-                                    "occlusion"}
+                                    "occlusion", "indirect"}
+    # indirect: the first bounce's error falls with the samples and has no bias
+    rows = [r for r in res["sections"]["indirect"]["error"]["rows"] if not r["adaptive"]]
+    assert all(a["rms_rel_error"] > b["rms_rel_error"] for a, b in zip(rows, rows[1:])), rows
+    assert all(abs(r["mean_rel_error"]) < 0.01 for r in rows), rows
+    assert res["sections"]["indirect"]["speed"]["rays"] > 0
     # the stratified (Sobol) directions: below independent ones at every N beyond 16, and
     # falling faster than 1/sqrt(N)
     for case in res["sections"]["occlusion"]["error"].values():

@@ -1,6 +1,6 @@
 """``vbake bench``: speed against error, section by section, with the machine it ran on.
 
-:func:`run_bench` runs the six sections and prints one Markdown document;
+:func:`run_bench` runs the seven sections and prints one Markdown document;
 with ``out`` it also writes ``bench.md``, ``bench.json`` and the plots (PNG) there.
 
 =====  ===========================================  =================================
@@ -15,6 +15,9 @@ with ``out`` it also writes ``bench.md``, ``bench.json`` and the plots (PNG) the
  5     the room end to end: time, peak memory       ``bake/bench/room.py``
  6     occlusion: error against samples, adaptive   ``bake/bench/occlusion.py``
        sampling, hemisphere rays/s vs Open3D
+ 7     indirect: bounce error against samples and   ``bake/bench/indirect.py``
+       time, intersect rays/s vs Open3D, the room
+       with one bounce (full run only)
 =====  ===========================================  =================================
 
 Every timing is the median of several runs after a warm-up, interleaved with the peer
@@ -29,7 +32,7 @@ Examples
 --------
 >>> from bake.bench import SECTIONS, run_bench
 >>> SECTIONS
-('normals', 'precision', 'gouraud', 'shadows', 'room', 'occlusion')
+('normals', 'precision', 'gouraud', 'shadows', 'room', 'occlusion', 'indirect')
 
 ``run_bench(quick=True, out="bench_out")`` runs them all (``vbake bench --quick``).
 """
@@ -49,7 +52,7 @@ import numpy as np
 
 log = logging.getLogger("vbake.bench")
 
-SECTIONS = ("normals", "precision", "gouraud", "shadows", "room", "occlusion")
+SECTIONS = ("normals", "precision", "gouraud", "shadows", "room", "occlusion", "indirect")
 QUICK_BUDGET_S = 60.0
 _ROOT = Path(__file__).resolve().parents[2]  # the clone
 
@@ -354,8 +357,19 @@ def section_occlusion(quick: bool) -> dict:
     return {"result": res, "markdown": md, "plots": {}}
 
 
+# --------------------------------------------------------------------------- section 7
+def section_indirect(quick: bool) -> dict:
+    from . import indirect as bench_indirect
+
+    res = bench_indirect.run(quick=quick, verbose=False)
+    md = ("## 7. Indirect light: bounce error against samples, intersect rays per second\n\n"
+          + bench_indirect.markdown(res))
+    return {"result": res, "markdown": md, "plots": {}}
+
+
 _RUNNERS = {"normals": section_normals, "precision": section_precision, "gouraud": section_gouraud,
-            "shadows": section_shadows, "room": section_room, "occlusion": section_occlusion}
+            "shadows": section_shadows, "room": section_room, "occlusion": section_occlusion,
+            "indirect": section_indirect}
 
 
 # --------------------------------------------------------------------------- the document
