@@ -364,3 +364,26 @@ def test_progress_reaches_the_total():
     hemisphere(scene, P, N, samples=64, progress=lambda d, t: calls.append((d, t)), threads=2)
     assert calls[0][0] == 0 and calls[-1][0] == calls[-1][1] == len(P) * 64
     assert all(b[0] >= a[0] for a, b in zip(calls, calls[1:]))
+
+
+def test_a_far_thin_occluder_is_not_missed_by_adaptive_sampling():
+    # a floor far from a long, low wall (0.15-1.4% of the sky): 16 rays mostly miss it.
+    # A vertex whose first rays all arrive goes on unless nothing reaches above its plane,
+    # so adaptive sampling gives what fixed sampling gives (the same rays: every vertex
+    # here sees the wall); a floor with nothing above stops at 16 rays, exactly 1
+    from bake.rays.contact import anything_above
+
+    fl = rect(-10.0, -1.0, -10.0, 10.0, 0.0, 21, 41)
+    scene = ShadowScene([fl, wall(3.0, 1.0, 200.0)])
+    P, N = fl[0], up(len(fl[0]))
+    assert anything_above(scene, P, N, np.arange(len(P))).all()
+    assert not anything_above(scene, P, N, np.arange(len(P)), distance=3.5).any()
+    fixed = hemisphere(scene, P, N, samples=256, adaptive=False)
+    ad = hemisphere(scene, P, N, samples=256)
+    assert np.all(ad.samples_used == 256)
+    assert ad.visible.tobytes() == fixed.visible.tobytes()
+    assert fixed.visible.min() < 1.0
+    alone = hemisphere(ShadowScene([fl]), P, N, samples=256)
+    assert np.all(alone.samples_used == FIRST_BATCH) and np.all(alone.visible == 1.0)
+    near = hemisphere(scene, P, N, samples=256, distance=3.5)
+    assert np.all(near.samples_used == FIRST_BATCH) and np.all(near.visible == 1.0)

@@ -78,6 +78,7 @@ LEAF = 4                          # triangles per leaf of the search tree
 _MAXC = 32                        # triangles through one vertex, at most (more: usual origin)
 _SWEEPS = 8
 _MIN_THREADED = 65536             # smaller point sets run on the calling thread
+_MAX_LEAVES = 64                  # leaves _above_py looks at before it says "something above"
 _CHUNK = 16384
 
 
@@ -374,12 +375,94 @@ def _contacts_py(P, Nrm, need, use_need, a, b, centre, scale, V, F, perm, lo, hi
     return cnt
 
 
+def _above_py(V, F, perm, lo, hi, L, B, idx, P, Nrm, centre, scale, dist, out):
+    """out[j] = 1 if the open half-space above vertex ``idx[j]``'s tangent plane holds a
+    triangle corner (more than THROUGH above it) of a triangle whose box is within
+    ``dist`` (normalised) of the vertex, else 0; 1 also where the search gives up after
+    :data:`_MAX_LEAVES` leaves (a surface whose own plane the boxes cannot separate)."""
+    stack = np.empty(128, np.int64)
+    m = perm.shape[0]
+    d2 = dist * dist
+    cx, cy, cz = centre[0], centre[1], centre[2]
+    for j in range(idx.shape[0]):
+        i = idx[j]
+        px = (P[i, 0] - cx) * scale
+        py = (P[i, 1] - cy) * scale
+        pz = (P[i, 2] - cz) * scale
+        nx = Nrm[i, 0]
+        ny = Nrm[i, 1]
+        nz = Nrm[i, 2]
+        inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz)
+        nx *= inv
+        ny *= inv
+        nz *= inv
+        h = px * nx + py * ny + pz * nz + THROUGH
+        found = 0
+        leaves = 0
+        sp = 1
+        stack[0] = 1
+        while sp > 0 and found == 0:
+            sp -= 1
+            nd = stack[sp]
+            top = ((hi[nd, 0] if nx > 0.0 else lo[nd, 0]) * nx + (hi[nd, 1] if ny > 0.0 else lo[nd, 1]) * ny +
+                   (hi[nd, 2] if nz > 0.0 else lo[nd, 2]) * nz)
+            if not (top > h):
+                continue                       # the box is all below the plane
+            ex = max(lo[nd, 0] - px, max(0.0, px - hi[nd, 0]))
+            ey = max(lo[nd, 1] - py, max(0.0, py - hi[nd, 1]))
+            ez = max(lo[nd, 2] - pz, max(0.0, pz - hi[nd, 2]))
+            if ex * ex + ey * ey + ez * ez > d2:
+                continue                       # farther than the rays reach
+            if nd < L:
+                stack[sp] = 2 * nd + 1
+                stack[sp + 1] = 2 * nd
+                sp += 2
+                continue
+            leaves += 1
+            if leaves > _MAX_LEAVES:
+                found = 1
+                break
+            t0 = (nd - L) * B
+            for t in range(t0, min(m, t0 + B)):
+                f = perm[t]
+                up = False
+                bx0 = np.inf
+                by0 = np.inf
+                bz0 = np.inf
+                bx1 = -np.inf
+                by1 = -np.inf
+                bz1 = -np.inf
+                for e in range(3):
+                    qx = np.float64(V[F[f, e], 0])
+                    qy = np.float64(V[F[f, e], 1])
+                    qz = np.float64(V[F[f, e], 2])
+                    if qx * nx + qy * ny + qz * nz > h:
+                        up = True
+                    bx0 = min(bx0, qx)
+                    by0 = min(by0, qy)
+                    bz0 = min(bz0, qz)
+                    bx1 = max(bx1, qx)
+                    by1 = max(by1, qy)
+                    bz1 = max(bz1, qz)
+                if not up:
+                    continue
+                ex = max(bx0 - px, max(0.0, px - bx1))
+                ey = max(by0 - py, max(0.0, py - by1))
+                ez = max(bz0 - pz, max(0.0, pz - bz1))
+                if ex * ex + ey * ey + ez * ez <= d2:
+                    found = 1
+                    break
+        out[j] = found
+    return 0
+
+
 _offset = None                    # bake.rays.shadows' compiled origin offset
 _K = None
 
 
 def _kernels():
-    """Compile (or load from numba's disk cache) the kernels, once: ``(keys, boxes, contacts)``."""
+    """Compile (or load from numba's disk cache) the kernels, once:
+    ``(keys, boxes, contacts, above)``."""
     global _K, _offset, _plane, _dist2, _through, _sides
     if _K is None:
         import numba as nb
@@ -394,7 +477,7 @@ def _kernels():
         _through = nb.njit(cache=True, nogil=True)(_through_py)
         _sides = nb.njit(cache=True, nogil=True)(_sides_py)
         jit = nb.njit(cache=True, nogil=True)
-        _K = (jit(_tri_keys_py), jit(_tree_boxes_py), jit(_contacts_py))
+        _K = (jit(_tri_keys_py), jit(_tree_boxes_py), jit(_contacts_py), jit(_above_py))
     return _K
 
 
@@ -414,7 +497,7 @@ def tree(V: np.ndarray, F: np.ndarray) -> Tree:
     """The search tree over triangles ``F`` of the float32 normalised vertices ``V``:
     triangles sorted by the Morton code of their centroids, :data:`LEAF` a leaf, an
     implicit complete binary tree of boxes above."""
-    keys_k, boxes_k, _ = _kernels()
+    keys_k, boxes_k = _kernels()[:2]
     V = np.ascontiguousarray(V, np.float32)
     F = np.ascontiguousarray(F, np.int32)
     m = len(F)
@@ -479,4 +562,36 @@ def contacts(scene, points, normals, *, need=None, threads: int | None = None) -
     return Contacts(index, np.ascontiguousarray(out[idx]))
 
 
-NO_CONTACTS = (np.zeros(0, np.int32), np.zeros((0, 3), np.float32))
+
+def anything_above(scene, points, normals, idx, distance: float = np.inf,
+                   threads: int | None = None) -> np.ndarray:
+    """Whether any triangle of ``scene`` reaches above the tangent plane of vertices ``idx``
+    (more than :data:`THROUGH` above, its box within ``distance`` world units): (k,) bool.
+    False means that vertex's hemisphere rays cannot meet anything (conservative: True
+    where the search gives up). ``points``, ``normals``: (n, 3) float64, valid normals at
+    ``idx``."""
+    idx = np.ascontiguousarray(idx, np.int64)
+    out = np.zeros(len(idx), np.int8)
+    t = scene.contact_tree()
+    if t is None or len(idx) == 0:
+        return out.astype(bool)
+    P = np.ascontiguousarray(points, np.float64)
+    N = np.ascontiguousarray(normals, np.float64)
+    run = _kernels()[3]
+    centre = np.ascontiguousarray(scene.centre, np.float64)
+    sc = float(scene.scale)
+    d = float(distance) * sc
+    d = d if d < 1e30 else np.inf
+    bounds = [(a, min(len(idx), a + _CHUNK)) for a in range(0, len(idx), _CHUNK)]
+
+    def work(ab):
+        return run(t.V, t.F, t.perm, t.lo, t.hi, t.L, LEAF, idx[ab[0]:ab[1]], P, N, centre, sc, d,
+                   out[ab[0]:ab[1]])
+
+    nthreads = _default_threads() if threads is None else max(1, int(threads))
+    if nthreads == 1 or len(idx) < _MIN_THREADED:
+        for ab in bounds:
+            work(ab)
+    else:
+        _share_out(work, bounds, nthreads, lambda rs: None)
+    return out.astype(bool)

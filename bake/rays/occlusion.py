@@ -28,7 +28,12 @@ and some do not (so its two halves, or rays within a half, disagree), or its cou
 differs from that of a neighbour in trace order (the vertices traced just before and
 after it, which are close in space) -- or if it lies within :data:`NEIGHBOURS` places
 in trace order of such a vertex, so that a vertex that missed a small occluder with its
-first rays is not left at 1 beside one that saw it. Open and fully enclosed surfaces
+first rays is not left at 1 beside one that saw it. And a vertex whose first rays all
+arrive stops only if no triangle reaches above its tangent plane within ``distance``
+(:func:`bake.rays.contact.anything_above`, a search of the contact tree; with
+:data:`GEOMETRY_CHECK`): then every ray would arrive and 1 is exact, where before a far,
+thin occluder that its 16 rays missed left it at 1 whatever ``samples`` asked for.
+Open surfaces (nothing above, or nothing within ``distance``) and fully enclosed ones
 stop early; what it saves at equal error: ``bake/bench/occlusion.py``.
 """
 from __future__ import annotations
@@ -52,10 +57,12 @@ from .pool import share_out as _share_out
 from .pool import thread_scratch as _thread_scratch
 from .shadows import ShadowScene, _check_inputs, _contact_arrays, _offset_py
 
-__all__ = ["HemisphereResult", "hemisphere", "hemisphere_rays", "FIRST_BATCH", "NEIGHBOURS"]
+__all__ = ["HemisphereResult", "hemisphere", "hemisphere_rays", "FIRST_BATCH", "NEIGHBOURS",
+           "GEOMETRY_CHECK"]
 
 FIRST_BATCH = 16                  # rays per vertex before adaptive sampling decides
 NEIGHBOURS = 8                    # a vertex this close in trace order to one that disagrees goes on
+GEOMETRY_CHECK = True             # a vertex whose first rays all arrive stops only with nothing above it
 _SEED = 0x243F6A8885A308D3        # the per-vertex scramble (pi's bits; shadows use their own)
 _RAYS_PER_CHUNK = 65536           # as the shadow pass
 _MIN_RAYS_PER_CHUNK = 8192
@@ -651,6 +658,12 @@ def hemisphere(scene: ShadowScene, points, normals, *, samples: int, distance: f
             cs = np.concatenate([[0], np.cumsum(refine, dtype=np.int64)])
             j = np.arange(len(c))
             refine = cs[np.minimum(j + w + 1, len(c))] - cs[np.maximum(j - w, 0)] > 0
+        if GEOMETRY_CHECK:             # all arrived: stop only if nothing is above it at all
+            op = ~refine & (c == B0)
+            if op.any():
+                from .contact import anything_above
+
+                refine[op] = anything_above(scene, P, N, o1[op], dist, threads=nthreads)
         o2 = o1[refine]
         if len(o2):
             rays += run_pass(o2, len(o2), B0, S, m_all * B0, (S - B0) * (m_all / len(o2)))
