@@ -7,13 +7,14 @@ shell loop.
   ``force=True``: assets per second with the cluster already up.
 * **Scheduler overhead**: the round trip of a no-op task (submit, run on a worker, result
   back), one at a time, and the cost per task of many no-op tasks submitted at once.
-* **Command against shell loop**: the wall time of ``vbake batch`` (a fresh process that
-  starts and stops its own cluster) for the first ``k`` assets, against the sum of ``k``
-  separate ``vbake bake`` processes (each starts Python and loads the kernels).
+* **Command against shell loop**: the wall time of ``vbake batch`` (a fresh process; by
+  default a small batch runs in it, a larger one on worker processes it starts and stops)
+  for the first ``k`` assets, against the sum of ``k`` separate ``vbake bake`` processes
+  (each starts Python and loads the kernels); medians of ``--repeats`` rounds.
 
 Usage::
 
-    python -m bake.bench.batch [--assets 8] [--subdivisions 4]
+    python -m bake.bench.batch [--assets 8] [--subdivisions 4] [--repeats 3]
 """
 from __future__ import annotations
 
@@ -135,26 +136,42 @@ def scheduler_overhead(n: int = 200) -> dict:
         cluster.close()
 
 
-def command_vs_loop(d: Path, tmpl: Path, assets, ks) -> list[dict]:
-    """Wall time of ``vbake batch`` (fresh process, own cluster) on the first k assets,
-    against k ``vbake bake`` processes one after another."""
-    loop = []
+def command_vs_loop(d: Path, tmpl: Path, assets, ks, repeats: int = 3) -> list[dict]:
+    """Wall time of ``vbake batch`` (a fresh process) on the first k assets, by default
+    (:func:`bake.batch.local_pool` picks in-process or worker processes), with
+    ``--workers 1`` and with ``--workers 2``, against k ``vbake bake`` processes one after
+    another; medians of ``repeats`` rounds (each round runs every command once, so the
+    machine's noise falls on all of them alike)."""
+    from bake import batch
+
     for a in assets[: max(ks)]:
-        s = d / f"single_{a.stem}.toml"
-        s.write_text(tmpl.read_text().replace("{asset}", str(a)))
-        t = time.perf_counter()
-        subprocess.run([_vbake(), "bake", str(s), "-o", str(d / f"{a.stem}.glb"), "-q"],
-                       check=True)
-        loop.append(time.perf_counter() - t)
+        (d / f"single_{a.stem}.toml").write_text(tmpl.read_text().replace("{asset}", str(a)))
+    runs: dict = {}
+    for rnd in range(repeats):
+        loop = []
+        for a in assets[: max(ks)]:
+            t = time.perf_counter()
+            subprocess.run([_vbake(), "bake", str(d / f"single_{a.stem}.toml"), "-o",
+                            str(d / f"{a.stem}.glb"), "-q"], check=True)
+            loop.append(time.perf_counter() - t)
+        for k in ks:
+            runs.setdefault((k, "loop"), []).append(sum(loop[:k]))
+            for name, extra in (("default", []), ("w1", ["--workers", "1"]),
+                                ("w2", ["--workers", "2"])):
+                out = d / f"out_{k}_{name}_{rnd}"
+                t = time.perf_counter()
+                subprocess.run([_vbake(), "batch", *map(str, assets[:k]), "--scene", str(tmpl),
+                                "-o", str(out), "-q", *extra], check=True)
+                runs.setdefault((k, name), []).append(time.perf_counter() - t)
     rows = []
     for k in ks:
-        row = {"k": k, "loop_s": sum(loop[:k])}
-        for w in (1, 2):
-            out = d / f"out_{k}_{w}"
-            t = time.perf_counter()
-            subprocess.run([_vbake(), "batch", *map(str, assets[:k]), "--scene", str(tmpl),
-                            "-o", str(out), "--workers", str(w), "-q"], check=True)
-            row[f"batch{w}_s"] = time.perf_counter() - t
+        nbytes = sum(os.path.getsize(a) for a in assets[:k])
+        row = {"k": k, "pool": batch.local_pool(k, nbytes),
+               "pool_w1": batch.local_pool(k, nbytes, 1)}
+        for name in ("loop", "default", "w1", "w2"):
+            row[name] = statistics.median(runs[(k, name)])
+        row["ratio"] = statistics.median(
+            a / b for a, b in zip(runs[(k, "loop")], runs[(k, "default")]))
         rows.append(row)
     return rows
 
@@ -162,6 +179,8 @@ def command_vs_loop(d: Path, tmpl: Path, assets, ks) -> list[dict]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--assets", type=int, default=8)
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="rounds of the command against shell loop comparison (medians)")
     ap.add_argument("--subdivisions", type=int, default=4,
                     help="icosphere subdivisions (4: 2,562 vertices)")
     a = ap.parse_args(argv)
@@ -185,13 +204,15 @@ def main(argv=None) -> int:
         o = scheduler_overhead()
         print(f"\nscheduler: no-op round trip {o['round_trip_ms']:.2f} ms (median), "
               f"{o['per_task_ms']:.2f} ms per task for 200 at once\n")
-        ks = sorted({1, 2, 4, a.assets})
-        print("| assets | vbake bake loop (s) | vbake batch --workers 1 (s) | "
-              "vbake batch --workers 2 (s) |")
-        print("|---|---|---|---|")
-        for r in command_vs_loop(d, tmpl, assets, ks):
-            print(f"| {r['k']} | {r['loop_s']:.2f} | {r['batch1_s']:.2f} | "
-                  f"{r['batch2_s']:.2f} |")
+        ks = sorted({1, 2, 3, 5} | {min(a.assets, 8)})
+        ks = [k for k in ks if k <= a.assets]
+        print(f"medians of {a.repeats} rounds\n")
+        print("| assets | vbake bake loop (s) | vbake batch (s) | its pool | "
+              "--workers 1 (s) | --workers 2 (s) | loop / batch |")
+        print("|---|---|---|---|---|---|---|")
+        for r in command_vs_loop(d, tmpl, assets, ks, a.repeats):
+            print(f"| {r['k']} | {r['loop']:.2f} | {r['default']:.2f} | {r['pool']} | "
+                  f"{r['w1']:.2f} ({r['pool_w1']}) | {r['w2']:.2f} | {r['ratio']:.2f} |")
     return 0
 
 
