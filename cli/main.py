@@ -58,7 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "of float64)")
     b.add_argument("--layers", metavar="NAMES", default=None,
                    help="comma-separated layers the files hold beside the colour: direct, "
-                        "occlusion, sky (default: the scene's layers key; '' for none)")
+                        "occlusion, sky, indirect (default: the scene's layers key; '' for "
+                        "none)")
     b.add_argument("--camera", metavar="NAME", default=None,
                    help="a glTF scene's camera (its name or its node's) as the viewer of the "
                         "specular term (default: the scene's first camera; none: the "
@@ -138,7 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="raise the camera DEG degrees above --view's direction, negative "
                         "lowers it (default 0; front -15 looks along -z)")
     p.add_argument("--layer", metavar="NAME", default=None,
-                   help="show one layer of a bake written with it (direct, occlusion, sky; "
+                   help="show one layer of a bake written with it (direct, occlusion, sky, indirect; "
                         "a scalar layer as grey) instead of its colour (default: the colour)")
     _add_common(p)
 

@@ -345,3 +345,17 @@ def test_bad_bounces(tmp_path, line, needles):
     assert r.returncode == 2
     one_line_error(r, "s.toml", *needles)
     assert not (tmp_path / "o.glb").exists()
+
+
+def test_bounces_refused_with_refine_and_split(tmp_path):
+    _inward_sphere(tmp_path / "in.ply")
+    p = _furnace_scene(tmp_path, 0.5, 0.1, 1)
+    p.write_text(p.read_text() + "refine = true\n")
+    r = vbake("bake", str(p), "-o", str(tmp_path / "o.glb"))
+    assert r.returncode == 2
+    one_line_error(r, "refine", "bounces")
+    assert not (tmp_path / "o.glb").exists()
+    from bake.split import bake_split
+
+    with pytest.raises(InputError, match="not split across workers"):
+        bake_split(bake.load_scene(_furnace_scene(tmp_path, 0.5, 0.1, 1)), client=None)
