@@ -710,6 +710,7 @@ def point_baker(run, states, st):
     plan = pl.occlusion_plan(scene)
     hemi = plan is not None and (plan[0] is not None or st.obj.occlusion)
     T = st.obj.transform
+    bounced = getattr(st, "indirect", None) is not None
 
     def evaluate(pts: dict) -> dict:
         k = len(pts["position"])
@@ -730,13 +731,22 @@ def point_baker(run, states, st):
                                               probe.world_normals, lights)
         if hemi:
             pl.object_occlusion(run, sscene, probe, plan)
-        colors, direct, sky = pl.shade_range(run, probe)
+        ind = None
+        if bounced:  # the bounced irradiance: interpolated along the edges, not gathered
+            probe.indirect = np.asarray(pts["indirect"], np.float32)
+            colors, direct, sky, ind = pl.shade_range(run, probe, with_indirect=True)
+        else:
+            colors, direct, sky = pl.shade_range(run, probe)[:3]
         ao = probe.ambient_occlusion
-        return {"color": colors,
-                "direct": (colors if direct is None else direct)[:, :3].astype(np.float32),
-                "sky": np.zeros((k, 3), np.float32) if sky is None
-                else np.asarray(sky, np.float32),
-                "occlusion": np.ones(k, np.float32) if ao is None else np.asarray(ao, np.float32)}
+        out = {"color": colors,
+               "direct": (colors if direct is None else direct)[:, :3].astype(np.float32),
+               "sky": np.zeros((k, 3), np.float32) if sky is None
+               else np.asarray(sky, np.float32),
+               "occlusion": np.ones(k, np.float32) if ao is None else np.asarray(ao, np.float32)}
+        if bounced:
+            out["indirect"] = (np.zeros((k, 3), np.float32) if ind is None
+                               else np.asarray(ind, np.float32))
+        return out
 
     return evaluate
 
@@ -763,15 +773,25 @@ def refine_object(run, states, st) -> None:
                                     geo.vertex_map)
     if st.vertex_group is not None:
         categorical["group"] = st.vertex_group
+    if getattr(st, "indirect", None) is not None:  # diffuse bounces: interpolated
+        linear["indirect"] = st.indirect
     si = np.repeat(vmap[:, None], 3, axis=1)
     sw = np.zeros((n, 3))
     sw[:, 0] = 1.0
     layers = b.layers
-    r = refine_mesh(geo.vertices, geo.faces, b.colors, point_baker(run, states, st),
+    bake_points = point_baker(run, states, st)
+
+    def evaluate(pts):
+        out = bake_points(pts)
+        for k, v in layers.items():  # a layer the point bake does not make is zero
+            if k not in out:
+                out[k] = np.zeros((len(pts["position"]),) + v.shape[1:], v.dtype)
+        return out
+
+    r = refine_mesh(geo.vertices, geo.faces, b.colors, evaluate,
                     normals=geo.normals, valid=geo.valid, linear=linear,
                     categorical=categorical,
-                    baked={"direct": layers["direct"], "sky": layers["sky"],
-                           "occlusion": layers["occlusion"]},
+                    baked=dict(layers),
                     sources=(si, sw), transform=st.obj.transform, tolerance=s.tolerance,
                     max_vertices=s.max_vertices, colorspace=run.scene.colorspace,
                     name=st.obj.name)
@@ -786,8 +806,7 @@ def refine_object(run, states, st) -> None:
                        vertex_map=None if len(r.positions) == n and geo.vertex_map is None
                        else dom,
                        normal_valid=r.valid,
-                       layers={"direct": r.baked["direct"], "sky": r.baked["sky"],
-                               "occlusion": r.baked["occlusion"]},
+                       layers={k: r.baked[k] for k in layers},
                        refinement=ref)
     tol = f"{s.tolerance:g} step{'s' if s.tolerance != 1 else ''}"
     p = len(ref.passes)

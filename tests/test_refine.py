@@ -420,3 +420,25 @@ def test_object_settings_override_the_scene(tmp_path):
     s2 = with_tolerance(s, 0.5)
     assert [o.refine.tolerance for o in s2.objects[:2]] == [0.5, 0.5]
     assert not s2.objects[2].refine.enabled
+
+
+def test_refine_with_occlusion_and_a_shadowed_sky(tmp_path):
+    text = BR.write_scene(tmp_path, sphere_level=1, grid_n=5).read_text()
+    text = ('refine = { tolerance = 2.0, max_vertices = 600 }\n'
+            'layers = ["direct", "occlusion", "sky", "indirect"]\n'
+            '[occlusion]\nsamples = 16\n' + text.replace('ambient = [0.05, 0.05, 0.05]\n', '')
+            + '\n[[lights]]\ntype = "sky"\nzenith = [0.2, 0.3, 0.5]\nshadows = true\n')
+    # TOML: top-level keys before the first table
+    head, rest = text.split("[occlusion]", 1)
+    (tmp_path / "scene.toml").write_text(head + "ambient = [0.05, 0.05, 0.05]\n[occlusion]" + rest)
+    res = bake.bake(bake.load_scene(tmp_path / "scene.toml"))
+    for o in res.objects:
+        n = len(o.positions)
+        assert 25 < n <= 600 or o.name == "sphere"
+        assert o.refinement is not None
+        for k, v in o.layers.items():
+            assert len(v) == n and np.isfinite(v).all(), k
+        assert np.isfinite(o.colors).all()
+        assert (o.layers["occlusion"] <= 1).all() and (o.layers["occlusion"] >= 0).all()
+    bake.write(res, tmp_path / "o.glb")
+    assert (tmp_path / "o.glb").stat().st_size > 0

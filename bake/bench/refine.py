@@ -218,7 +218,10 @@ def compare(run, states, *, levels: int, budgets, rounds: int = 3, colorspace="l
         row = {"object": st.obj.name, "input_vertices": len(P), "uniform": uni, "adaptive": ada}
         ok_u = next((u for u in uni if u["p99"] < 1.0), None)
         ok_a = next((a for a in ada if a["p99"] < 1.0), None)
-        if ok_u and ok_a:
+        row["uniform_reached"] = ok_u is not None
+        if ok_u is None:   # uniform did not get there: timed at its finest level (a bound)
+            ok_u = uni[-1]
+        if ok_a:
             Lu, Ba = ok_u["level"], ok_a["budget"]
 
             def t_uniform():
@@ -274,8 +277,7 @@ def run(quick: bool = False) -> dict:
     t0 = time.perf_counter()
     res = {"quick": bool(quick)}
     with tempfile.TemporaryDirectory() as d:
-        scene = bake.load_scene(write_scene(Path(d) / "sp", sphere_level=2 if quick else 3,
-                                            grid_n=11 if quick else 21))
+        scene = bake.load_scene(write_scene(Path(d) / "sp", sphere_level=2, grid_n=11))
         run_, states = prepared(scene)
         levels = 4 if quick else 5
         budgets = [int(1000 * 1.5 ** k) for k in range(30)]
@@ -290,6 +292,33 @@ def run(quick: bool = False) -> dict:
     return res
 
 
+def plot(res: dict, path) -> None:
+    """Vertices against the p99 error, adaptive against uniform, one panel per object."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    objs = res["compare"]["objects"]
+    fig, axes = plt.subplots(1, len(objs), figsize=(5 * len(objs), 4), squeeze=False)
+    for ax, o in zip(axes[0], objs):
+        ax.plot([u["vertices"] for u in o["uniform"]], [max(u["p99"], 1e-2) for u in o["uniform"]],
+                "s-", label="uniform (midpoint)")
+        ax.plot([a["vertices"] for a in o["adaptive"]],
+                [max(a["p99"], 1e-2) for a in o["adaptive"]], "o-", label="adaptive (tol 1)")
+        ax.axhline(1.0, color="grey", lw=0.8, ls="--")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("vertices")
+        ax.set_ylabel("p99 error (8-bit steps, area-weighted)")
+        ax.set_title(o["object"])
+        ax.legend(fontsize=8)
+        ax.grid(True, which="both", lw=0.3, alpha=0.5)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def markdown(res: dict) -> str:
     L = ["## 7. Refinement: vertices where the light needs them\n",
          "Sphere over a plane under a hard-edged spot cone and a shadowed point light "
@@ -302,15 +331,19 @@ def markdown(res: dict) -> str:
     for o in res["compare"]["objects"]:
         u = next((x for x in o["uniform"] if x["p99"] < 1.0), o["uniform"][-1])
         a = next((x for x in o["adaptive"] if x["p99"] < 1.0), o["adaptive"][-1])
+        more = "" if o.get("uniform_reached", True) else " > "
         rows.append([o["object"], fmt(o["input_vertices"]),
-                     f"{fmt(u['vertices'])} (level {u['level']})",
+                     f"{more}{fmt(u['vertices'])} (level {u['level']})",
                      f"{u['p99']:.2f} / {u['max']:.1f}",
                      fmt(a["vertices"]), f"{a['p99']:.2f} / {a['max']:.1f}",
-                     fmt(o.get("vertex_ratio"), 3), fmt(o.get("time_uniform_s"), 3),
-                     fmt(o.get("time_adaptive_s"), 3), fmt(o.get("time_ratio"), 2)])
+                     ("< " if more else "") + fmt(o.get("vertex_ratio"), 3),
+                     fmt(o.get("time_uniform_s"), 3), fmt(o.get("time_adaptive_s"), 3),
+                     ("< " if more else "") + fmt(o.get("time_ratio"), 2)])
     L.append(md_table(["object", "input v", "uniform v", "uniform p99 / max", "adaptive v",
                        "adaptive p99 / max", "v ratio", "uniform s", "adaptive s",
                        "time ratio"], rows))
+    L.append("\n`>` / `<`: uniform subdivision had not reached p99 < 1 at its finest level "
+             "measured, so it needs more vertices than shown and its time is a lower bound.")
     L.append("\nError after each pass on the plane (hard spot-cone and shadow edges), p99 / "
              "mean / max steps:\n")
     for o in res["passes"]:
@@ -326,11 +359,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--plot", default=None)
     a = ap.parse_args(argv)
     res = run(quick=a.quick)
     print(markdown(res))
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=1, default=float))
+    if a.plot:
+        plot(res, a.plot)
     return 0
 
 
