@@ -296,6 +296,24 @@ def test_small_batch_runs_in_process_same_bytes(tmp_path, capsys):
     assert "batch: 3 baked, 0 up to date, 1 failed of 4" in err, err
 
 
+def test_interrupted_in_process_batch_resumes(tmp_path, monkeypatch, capsys):
+    """In-process too, an interrupt keeps what finished (whole files, in the manifest)
+    and the re-run bakes only the rest."""
+    make_assets(tmp_path / "in", n=4, bad=False)
+    out = tmp_path / "out"
+    cmd = ["batch", str(tmp_path / "in"), "--scene", str(template(tmp_path)), "-o", str(out),
+           "-q"]
+    monkeypatch.setenv(batch._INTERRUPT_HOOK, "3")
+    assert main(cmd) == 130
+    done = manifest(out)["run"]["baked"]
+    assert len(done) == 3 and len(list(out.rglob("*.glb"))) == 3
+    monkeypatch.delenv(batch._INTERRUPT_HOOK)
+    assert main(cmd) == 0
+    run = manifest(out)["run"]
+    assert sorted(run["skipped"]) == sorted(done) and len(run["baked"]) == 1
+    assert no_temp_files(out)
+
+
 def test_larger_batch_runs_on_worker_processes(tmp_path, monkeypatch):
     """Past the in-process size the jobs run on a LocalCluster of worker processes (other
     pids), with the same bytes as in-process."""
