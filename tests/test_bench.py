@@ -282,11 +282,11 @@ def test_vbake_bench_quick_writes_tables_plots_and_json(tmp_path, capsys):
     stdout = capsys.readouterr().out
     md = (out / "bench.md").read_text(encoding="utf-8")
     assert stdout.strip() == md.strip()
-    for png in ("normals.png", "gouraud.png", "shadows_noise.png", "room.png"):
+    for png in ("normals.png", "gouraud.png", "shadows_noise.png", "room.png", "refine.png"):
         assert (out / png).stat().st_size > 1000, png
     for heading in ("# vbake bench (quick)", "## 1. Normals", "## 2. Precision", "## 3. Gouraud",
                     "## 4. Shadows", "## 5. The room", "## 6. Occlusion",
-                    "## 7. Indirect light", "Machine: ", "logical CPUs", "threading layer",
+                    "## 7. Indirect light", "## 8. Refinement", "Machine: ", "logical CPUs", "threading layer",
                     "| package | version |", "| embreex |"):
         assert heading in md, heading
     for cols in ("| weighting |", "/ Open3D |", "| case | vertices | lights | max (steps) |",
@@ -298,7 +298,7 @@ def test_vbake_bench_quick_writes_tables_plots_and_json(tmp_path, capsys):
     assert "**Failed**" not in md
     res = json.loads((out / "bench.json").read_text())
     assert set(res["sections"]) == {"normals", "precision", "gouraud", "shadows", "room",
-                                    "occlusion", "indirect"}
+                                    "occlusion", "indirect", "refine"}
     # indirect: the first bounce's error falls with the samples and has no bias
     rows = [r for r in res["sections"]["indirect"]["error"]["rows"] if not r["adaptive"]]
     assert all(a["rms_rel_error"] > b["rms_rel_error"] for a, b in zip(rows, rows[1:])), rows

@@ -277,17 +277,15 @@ def run(quick: bool = False) -> dict:
     t0 = time.perf_counter()
     res = {"quick": bool(quick)}
     with tempfile.TemporaryDirectory() as d:
-        scene = bake.load_scene(write_scene(Path(d) / "sp", sphere_level=2, grid_n=11))
+        scene = bake.load_scene(write_scene(Path(d) / "sp", sphere_level=1 if quick else 2,
+                                            grid_n=6 if quick else 11))
         run_, states = prepared(scene)
-        levels = 4 if quick else 5
-        budgets = [int(1000 * 1.5 ** k) for k in range(30)]
+        levels = 3 if quick else 5
+        budgets = [1500] if quick else [int(1000 * 1.5 ** k) for k in range(30)]
         res["compare"] = compare(run_, states, levels=levels, budgets=budgets,
                                  rounds=1 if quick else 3)
-        scene2 = bake.load_scene(write_scene(Path(d) / "pl", sphere=True,
-                                             sphere_level=2, grid_n=11))
-        run2, states2 = prepared(scene2)
-        res["passes"] = passes(run2, [s for s in states2 if s.obj.name == "plane"],
-                               n_passes=4 if quick else 6, levels=3 if quick else 4)
+        res["passes"] = passes(run_, [s for s in states if s.obj.name == "plane"],
+                               n_passes=3 if quick else 6, levels=2 if quick else 4)
     res["seconds"] = time.perf_counter() - t0
     return res
 
@@ -320,7 +318,7 @@ def plot(res: dict, path) -> None:
 
 
 def markdown(res: dict) -> str:
-    L = ["## 7. Refinement: vertices where the light needs them\n",
+    L = ["## 8. Refinement: vertices where the light needs them\n",
          "Sphere over a plane under a hard-edged spot cone and a shadowed point light "
          "(`bake/bench/refine.py`). Error: 64 barycentric samples in every triangle, the "
          "interpolated colour against the exact lighting there (shadow rays and shading at "

@@ -18,6 +18,9 @@ with ``out`` it also writes ``bench.md``, ``bench.json`` and the plots (PNG) the
  7     indirect: bounce error against samples and   ``bake/bench/indirect.py``
        time, intersect rays/s vs Open3D, the room
        with one bounce (full run only)
+ 8     refine: vertices and bake time for p99 < 1  ``bake/bench/refine.py``
+       step, adaptive vs uniform subdivision;
+       error per pass on hard light edges
 =====  ===========================================  =================================
 
 Every timing is the median of several runs after a warm-up, interleaved with the peer
@@ -32,7 +35,7 @@ Examples
 --------
 >>> from bake.bench import SECTIONS, run_bench
 >>> SECTIONS
-('normals', 'precision', 'gouraud', 'shadows', 'room', 'occlusion', 'indirect')
+('normals', 'precision', 'gouraud', 'shadows', 'room', 'occlusion', 'indirect', 'refine')
 
 ``run_bench(quick=True, out="bench_out")`` runs them all (``vbake bench --quick``).
 """
@@ -52,7 +55,8 @@ import numpy as np
 
 log = logging.getLogger("vbake.bench")
 
-SECTIONS = ("normals", "precision", "gouraud", "shadows", "room", "occlusion", "indirect")
+SECTIONS = ("normals", "precision", "gouraud", "shadows", "room", "occlusion", "indirect",
+            "refine")
 QUICK_BUDGET_S = 60.0
 _ROOT = Path(__file__).resolve().parents[2]  # the clone
 
@@ -367,9 +371,18 @@ def section_indirect(quick: bool) -> dict:
     return {"result": res, "markdown": md, "plots": {}}
 
 
+# --------------------------------------------------------------------------- section 8
+def section_refine(quick: bool) -> dict:
+    from . import refine as bench_refine
+
+    res = bench_refine.run(quick=quick)
+    return {"result": res, "markdown": bench_refine.markdown(res),
+            "plots": {"refine.png": lambda p: bench_refine.plot(res, p)}}
+
+
 _RUNNERS = {"normals": section_normals, "precision": section_precision, "gouraud": section_gouraud,
             "shadows": section_shadows, "room": section_room, "occlusion": section_occlusion,
-            "indirect": section_indirect}
+            "indirect": section_indirect, "refine": section_refine}
 
 
 # --------------------------------------------------------------------------- the document
