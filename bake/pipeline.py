@@ -1,7 +1,7 @@
 """The bake, stage by stage: files → scene → world-space arrays → normals → lighting → colours.
 
 :func:`bake` runs :data:`STAGES` (load, normals, materials, shadows, occlusion, indirect,
-shading) in order over one
+shading, refine) in order over one
 :class:`ObjectState` per scene object; a new stage (occlusion, refinement) is one function
 of ``(run, states)`` added to that tuple. :func:`normals_file` is ``vbake normals``.
 """
