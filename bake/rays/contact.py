@@ -111,10 +111,16 @@ def _tri_keys_py(V, F, keys):
     return 0
 
 
-def _tree_boxes_py(V, F, perm, L, B, lo, hi):
+def _tree_boxes_py(V, F, perm, L, B, lo, hi, Nt, cone):
     """Leaf ``j`` (node ``L + j``) holds triangles ``perm[j*B : (j+1)*B]``; node ``i``'s
-    box is the union of nodes ``2i`` and ``2i + 1``'s (an implicit complete binary tree)."""
+    box is the union of nodes ``2i`` and ``2i + 1``'s (an implicit complete binary tree).
+    Nt[t]: sorted triangle t's unit normal (float32; 0 if degenerate)."""
     m = perm.shape[0]
+    for t in range(m):
+        ok, nx, ny, nz, _ = _plane(V, F, perm[t])
+        Nt[t, 0] = np.float32(nx) if ok else np.float32(0.0)
+        Nt[t, 1] = np.float32(ny) if ok else np.float32(0.0)
+        Nt[t, 2] = np.float32(nz) if ok else np.float32(0.0)
     for nd in range(2 * L):
         for ax in range(3):
             lo[nd, ax] = np.inf
@@ -133,6 +139,57 @@ def _tree_boxes_py(V, F, perm, L, B, lo, hi):
         for ax in range(3):
             lo[nd, ax] = min(lo[2 * nd, ax], lo[2 * nd + 1, ax])
             hi[nd, ax] = max(hi[2 * nd, ax], hi[2 * nd + 1, ax])
+    # normal cones: axis (cone[:, :3]) and half-angle (ang) of every node's triangles'
+    # normals (degenerate ones left out); cone[:, 3] = cos(60 deg - half-angle), so that
+    # n·axis >= cone[:, 3] means every triangle below is within 60 degrees of n
+    ang = np.full(2 * L, -1.0)         # -1: no triangle
+    for nd in range(2 * L):
+        cone[nd, 0] = 0.0
+        cone[nd, 1] = 0.0
+        cone[nd, 2] = 0.0
+    for t in range(m):
+        nd = L + t // B
+        for ax in range(3):
+            cone[nd, ax] += np.float64(Nt[t, ax])
+    for nd in range(2 * L - 1, 0, -1):   # axes bottom up (children before parents)
+        if nd >= L:
+            ax_, ay_, az_ = cone[nd, 0], cone[nd, 1], cone[nd, 2]
+        else:
+            ax_ = cone[2 * nd, 0] + cone[2 * nd + 1, 0]
+            ay_ = cone[2 * nd, 1] + cone[2 * nd + 1, 1]
+            az_ = cone[2 * nd, 2] + cone[2 * nd + 1, 2]
+        ln = math.sqrt(ax_ * ax_ + ay_ * ay_ + az_ * az_)
+        if ln > 0.0:
+            ax_ /= ln
+            ay_ /= ln
+            az_ /= ln
+        cone[nd, 0] = ax_
+        cone[nd, 1] = ay_
+        cone[nd, 2] = az_
+    for nd in range(2 * L - 1, 0, -1):   # half-angles bottom up (children before parents)
+        a = -1.0
+        if nd >= L:
+            t0 = (nd - L) * B
+            for t in range(t0, min(m, t0 + B)):
+                if Nt[t, 0] == 0.0 and Nt[t, 1] == 0.0 and Nt[t, 2] == 0.0:
+                    continue
+                d = (cone[nd, 0] * Nt[t, 0] + cone[nd, 1] * Nt[t, 1] + cone[nd, 2] * Nt[t, 2])
+                a = max(a, math.acos(min(1.0, max(-1.0, d))))
+        else:
+            for ch in (2 * nd, 2 * nd + 1):
+                if ang[ch] < 0.0:
+                    continue
+                d = (cone[nd, 0] * cone[ch, 0] + cone[nd, 1] * cone[ch, 1] +
+                     cone[nd, 2] * cone[ch, 2])
+                a = max(a, math.acos(min(1.0, max(-1.0, d))) + ang[ch])
+        ang[nd] = a
+    for nd in range(1, 2 * L):
+        if ang[nd] < 0.0:
+            cone[nd, 3] = -np.inf          # no triangle: nothing below can be a contact
+        elif ang[nd] + 1e-6 < math.pi / 3.0:
+            cone[nd, 3] = math.cos(math.pi / 3.0 - ang[nd] - 1e-6)
+        else:
+            cone[nd, 3] = np.inf           # too wide to tell
     return 0
 
 
@@ -219,7 +276,7 @@ _plane = _plane_py
 _dist2 = _dist2_py
 
 
-def _through_py(V, F, perm, lo, hi, L, B, px, py, pz, nx, ny, nz, stack, pl, collect):
+def _through_py(V, F, perm, lo, hi, Nt, cone, L, B, px, py, pz, nx, ny, nz, stack, pl, collect):
     """The triangles through p (within THROUGH). Without ``collect``: 1 if one of them is a
     contact (its normal more than 60 degrees from the vertex normal ``n``), else 0 (stops
     at the first). With it: every one's plane, in ``pl`` rows (nx, ny, nz, d, n·normal,
@@ -236,6 +293,8 @@ def _through_py(V, F, perm, lo, hi, L, B, px, py, pz, nx, ny, nz, stack, pl, col
         if (px + r < lo[nd, 0] or px - r > hi[nd, 0] or py + r < lo[nd, 1] or
                 py - r > hi[nd, 1] or pz + r < lo[nd, 2] or pz - r > hi[nd, 2]):
             continue
+        if not collect and cone[nd, 0] * nx + cone[nd, 1] * ny + cone[nd, 2] * nz >= cone[nd, 3]:
+            continue                           # every triangle below is the own surface, or alike
         if nd < L:
             stack[sp] = 2 * nd + 1
             stack[sp + 1] = 2 * nd
@@ -243,17 +302,21 @@ def _through_py(V, F, perm, lo, hi, L, B, px, py, pz, nx, ny, nz, stack, pl, col
             continue
         t0 = (nd - L) * B
         for t in range(t0, min(m, t0 + B)):
+            if not collect:                    # (the float32 normal: a quick first look)
+                c32 = Nt[t, 0] * nx + Nt[t, 1] * ny + Nt[t, 2] * nz
+                if c32 >= OWN or (Nt[t, 0] == 0.0 and Nt[t, 1] == 0.0 and Nt[t, 2] == 0.0):
+                    continue                   # the vertex's own surface or alike, or degenerate
             f = perm[t]
+            if not collect:
+                if _dist2(V, F, f, px, py, pz) <= r2:
+                    return 1
+                continue
             ok, tx, ty, tz, d = _plane(V, F, f)
             if not ok:
                 continue
             c = tx * nx + ty * ny + tz * nz
-            if not collect and c >= OWN:
-                continue                       # the vertex's own surface, or alike
             if _dist2(V, F, f, px, py, pz) > r2:
                 continue
-            if not collect:
-                return 1
             if k == pl.shape[0]:
                 return -1
             pl[k, 0] = tx
@@ -298,8 +361,8 @@ def _sides_py(V, F, pl, k, side):
 _sides = _sides_py
 
 
-def _contacts_py(P, Nrm, need, use_need, a, b, centre, scale, V, F, perm, lo, hi, L, B,
-                 flag, out):
+def _contacts_py(P, Nrm, need, use_need, a, b, centre, scale, V, F, perm, lo, hi, Nt, cone,
+                 L, B, flag, out):
     """Vertices a..b: flag[i] = 1 and out[i] = the moved float32 origin for a contact
     vertex (module docstring), else flag[i] = 0. Returns how many are contacts."""
     stack = np.empty(128, np.int64)
@@ -324,9 +387,10 @@ def _contacts_py(P, Nrm, need, use_need, a, b, centre, scale, V, F, perm, lo, hi
         px = (P[i, 0] - cx) * scale
         py = (P[i, 1] - cy) * scale
         pz = (P[i, 2] - cz) * scale
-        if _through(V, F, perm, lo, hi, L, B, px, py, pz, ux, uy, uz, stack, pl, False) == 0:
+        if _through(V, F, perm, lo, hi, Nt, cone, L, B, px, py, pz, ux, uy, uz, stack, pl,
+                    False) == 0:
             continue
-        k = _through(V, F, perm, lo, hi, L, B, px, py, pz, ux, uy, uz, stack, pl, True)
+        k = _through(V, F, perm, lo, hi, Nt, cone, L, B, px, py, pz, ux, uy, uz, stack, pl, True)
         if k <= 0:
             continue
         _sides(V, F, pl, k, side)
@@ -490,6 +554,8 @@ class Tree(NamedTuple):
     perm: np.ndarray              # (m,) int64, triangles in Morton order
     lo: np.ndarray                # (2L, 3) float64 node boxes (node 1 the root)
     hi: np.ndarray
+    Nt: np.ndarray                # (m, 3) float32 unit normals, in ``perm``'s order
+    cone: np.ndarray              # (2L, 4) float64 normal cones: axis, cos(60 deg - half-angle)
     L: int                        # leaves (a power of two)
 
 
@@ -509,8 +575,10 @@ def tree(V: np.ndarray, F: np.ndarray) -> Tree:
         L *= 2
     lo = np.empty((2 * L, 3), np.float64)
     hi = np.empty((2 * L, 3), np.float64)
-    boxes_k(V, F, perm, L, LEAF, lo, hi)
-    return Tree(V, F, perm, lo, hi, L)
+    Nt = np.empty((m, 3), np.float32)
+    cone = np.empty((2 * L, 4), np.float64)
+    boxes_k(V, F, perm, L, LEAF, lo, hi, Nt, cone)
+    return Tree(V, F, perm, lo, hi, Nt, cone, L)
 
 
 def contacts(scene, points, normals, *, need=None, threads: int | None = None) -> Contacts:
@@ -549,7 +617,7 @@ def contacts(scene, points, normals, *, need=None, threads: int | None = None) -
 
     def work(ab):
         return run(P, N, nd, use, ab[0], ab[1], centre, sc, t.V, t.F, t.perm, t.lo, t.hi,
-                   t.L, LEAF, flag, out)
+                   t.Nt, t.cone, t.L, LEAF, flag, out)
 
     nthreads = _default_threads() if threads is None else max(1, int(threads))
     if nthreads == 1 or n < _MIN_THREADED:
