@@ -288,6 +288,7 @@ class BakeRun:
     progress: object = None
     timings: dict = field(default_factory=dict)
     shadow_scene: object = None
+    contacts: dict = field(default_factory=dict)
 
     def ray_scene(self, states):
         """The one :class:`bake.rays.ShadowScene` over every object, built on first use."""
@@ -299,6 +300,18 @@ class BakeRun:
                                              for st in states])
             self.tick("bvh", t0)
         return self.shadow_scene
+
+    def ray_contacts(self, sscene, st):
+        """Object ``st``'s contact vertices and their ray origins
+        (:func:`bake.rays.contacts`), found once and shared by the shadow and occlusion
+        stages."""
+        got = self.contacts.get(id(st))
+        if got is None or got[0] is not st:
+            from .rays import contacts
+
+            got = self.contacts[id(st)] = (st, contacts(sscene, st.world_positions,
+                                                        st.world_normals))
+        return got[1]
 
     def tick(self, stage: str, t0: float) -> None:
         """Add the time since ``t0`` to ``timings[stage]``."""
@@ -431,7 +444,7 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
     cb = (lambda d, t: run.report("shadows", d, t)) if run.progress else None
     for st in states:
         st.visibility = visibility_all(sscene, st.world_positions, st.world_normals, lights,
-                                       progress=cb)
+                                       progress=cb, contacts=run.ray_contacts(sscene, st))
     run.tick("shadows", t0)
 
 
@@ -475,7 +488,8 @@ def object_occlusion(run: BakeRun, sscene, st: ObjectState, plan, progress=None)
     occ = run.scene.occlusion
     ok = _has_normal(st.world_normals)
     res = hemisphere(sscene, st.world_positions, st.world_normals, samples=samples,
-                     distance=distance, sky=sky, need=ok, progress=progress)
+                     distance=distance, sky=sky, need=ok, progress=progress,
+                     contacts=run.ray_contacts(sscene, st))
     if occ is not None and st.obj.occlusion:
         a = np.asarray(res.visible, dtype=np.float32).copy()
         a[~ok] = 1.0
@@ -509,6 +523,7 @@ def _shadowed_sky(sscene, st: ObjectState, skies, sky, res, ok) -> np.ndarray:
 
     ``mean L`` is the same rays' sky with nothing in the way: :func:`hemisphere` again,
     not adaptive, at each vertex's ray count, with a distance no triangle is within."""
+    from .rays.contact import Contacts
     from .rays.occlusion import hemisphere
 
     s1 = np.asarray(res.sky, dtype=np.float64)
@@ -516,10 +531,12 @@ def _shadowed_sky(sscene, st: ObjectState, skies, sky, res, ok) -> np.ndarray:
     used = np.asarray(res.samples_used)
     blocked = ok & (np.asarray(res.visible) < 1.0)
     tiny = 1e-20 / float(sscene.scale)
+    # no ray reaches a triangle: the ordinary origins will do (no contact search)
+    none = Contacts(np.full(len(used), -1, np.int32), np.zeros((0, 3), np.float32))
     for k in np.unique(used[blocked]):
         sel = blocked & (used == k)
         r0 = hemisphere(sscene, st.world_positions, st.world_normals, samples=int(k),
-                        distance=tiny, sky=sky, need=sel, adaptive=False)
+                        distance=tiny, sky=sky, need=sel, adaptive=False, contacts=none)
         s0[sel] = np.asarray(r0.sky, dtype=np.float64)[sel]
     e = np.zeros_like(s1)
     for s in skies:
