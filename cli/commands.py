@@ -64,7 +64,7 @@ def cmd_bake(args) -> int:
             result = bake_split(scene, split[0], precision=args.precision, layers=layers,
                                 chunk=args.chunk, progress=progress)
         for out in outs:
-            bake.write(result, out)
+            _write(args, scene, result, out)
     finally:
         progress.close()
         if split is not None:
@@ -76,6 +76,54 @@ def cmd_bake(args) -> int:
                f"{time.perf_counter() - t0:.2f} s -> "
                + ", ".join(map(str, outs)))
     return 0
+
+
+def _gltf_scene_tree(scene, result, out):
+    """The input glTF and the colours on its vertices when ``out`` is a glTF written into
+    the input's own node tree (a glTF scene, no refinement), else None."""
+    from pathlib import Path
+
+    if Path(out).suffix.lower() not in (".glb", ".gltf") or \
+            scene.path.suffix.lower() not in (".glb", ".gltf"):
+        return None
+    if any(getattr(o, "refinement", None) is not None for o in result.objects):
+        from bake.errors import warn
+
+        warn(f"{out}: refined objects have new vertices, which the input's node tree cannot "
+             f"hold: written flattened, one node per object")
+        return None
+    import numpy as np
+
+    from bake.io.gltf import read_gltf
+    from bake.io.gltf_tree import vertex_colours
+
+    g = read_gltf(scene.path)
+    n = sum(len(p.positions) for p in g.primitives())
+    rgba = vertex_colours(result.objects[0], n) if result.objects else np.zeros((0, 4))
+    return g, rgba
+
+
+def _write(args, scene, result, out) -> None:
+    """One output: a glTF scene's glTF output keeps the input's tree (bake.io.gltf_tree)."""
+    import bake
+
+    keep = getattr(args, "keep_materials", False)
+    tree = _gltf_scene_tree(scene, result, out)
+    if tree is None:
+        if keep:
+            from bake.errors import InputError
+
+            raise InputError("applies to a glTF scene (.gltf or .glb) written as glTF",
+                             key="--keep-materials")
+        bake.write(result, out)
+        return
+    from bake.io.gltf_tree import save_tree
+
+    if result.layers:
+        from bake.errors import warn
+
+        warn(f"{out}: layers are not written into a glTF scene's own tree (only COLOR_0)")
+    save_tree(out, tree[0], tree[1], result.colorspace, keep_materials=keep)
 
 
 def _split_client(args):

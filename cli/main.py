@@ -51,7 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "meshes, materials, KHR_lights_punctual lights and camera)")
     b.add_argument("-o", "--output", metavar="OUT", action="append", required=True,
                    help=f"output file, {one_of(BAKE_EXTENSIONS)} (.ply: sRGB uchar colours, world "
-                        "space; glTF: linear COLOR_0, one node per object); required, no "
+                        "space; glTF: linear COLOR_0, one node per object, or a glTF "
+                        "scene's own node tree); required, no "
                         "default")
     b.add_argument("--precision", choices=("float32", "float64"), default="float32",
                    help="shading precision (default float32: within a quarter of an 8-bit step "
@@ -68,6 +69,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="multiplies the physical intensities of glTF-model lights (candela, "
                         "lux) into output values, >= 0 (default: the scene's exposure key, "
                         "else 1)")
+    b.add_argument("--keep-materials", action="store_true",
+                   help="a glTF scene's glTF output keeps the input's materials, the bake in "
+                        "COLOR_0 for engines that multiply it (default: vbake's unlit "
+                        "material, which shows COLOR_0 as it is)")
     b.add_argument("--refine", metavar="TOL", type=float, default=None,
                    help="refine every object (except those with refine = false) until "
                         "Gouraud interpolation is within TOL 8-bit steps of the exact "

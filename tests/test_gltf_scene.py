@@ -486,3 +486,81 @@ def test_glb_scene_without_lights_and_with_no_mesh(tmp_path):
     r = vbake("bake", empty, "-o", tmp_path / "e.glb", one_thread=True)
     assert r.returncode == 0, r.stderr
     assert struct.unpack_from("<4s", (tmp_path / "e.glb").read_bytes())[0] == b"glTF"
+
+
+# ------------------------------------------------------------------ the input's tree kept
+
+
+def _validator_issues(path):
+    from test_output import validate
+
+    rep = validate(path)["issues"]
+    return rep["numErrors"], rep["numWarnings"], {m["code"] for m in rep["messages"]}
+
+
+def _instanced(tmp_path):
+    persp = {"type": "perspective", "perspective": {"yfov": 0.8, "znear": 0.1}, "name": "eye"}
+    return scene_gltf(tmp_path / "inst.glb", points=plane_points(5, 1.0),
+                      lights=[{"type": "point", "intensity": 5.0, "name": "bulb"}],
+                      light_nodes=[light_node(translation=[0, 0, 1.5], name="bulb")],
+                      cameras=[persp], camera_nodes=[{"camera": 0, "translation": [0, 0, 9],
+                                                      "name": "eye"}],
+                      extra_nodes=[{"name": "copy", "mesh": 0, "translation": [3, 0, 0],
+                                    "scale": [2, 2, 2], "extras": {"tag": 7}}],
+                      mesh_node={"name": "orig", "extras": {"a": 1}})
+
+
+def test_baked_glb_keeps_the_node_tree_and_bakes_each_instance_in_place(tmp_path):
+    src = _instanced(tmp_path)
+    out = tmp_path / "out.glb"
+    r = vbake("bake", src, "-o", out, "-q", one_thread=True)
+    assert r.returncode == 0, r.stderr
+    t_in, g = read_gltf(src).tree, read_gltf(out)
+    t = g.tree
+    for a, b in zip(t_in["nodes"], t["nodes"]):
+        assert {k: v for k, v in a.items() if k != "mesh"} == \
+            {k: v for k, v in b.items() if k != "mesh"}          # names, TRS, extras, lights
+    assert [n.get("mesh") for n in t["nodes"]] == [0, 1, None, None]
+    assert [m["name"] for m in t["meshes"]] == ["plane", "plane#2"]
+    assert t["cameras"] == t_in["cameras"] and t["extensions"] == t_in["extensions"]
+    p0, p1 = g.primitives()
+    assert (p0.name, p1.name) == ("orig", "copy")
+    # the copy shares the accessors except COLOR_0
+    a0, a1 = (t["meshes"][i]["primitives"][0]["attributes"] for i in (0, 1))
+    assert a0["POSITION"] == a1["POSITION"] and a0["COLOR_0"] != a1["COLOR_0"]
+    # each placement lit where it is: the point light at (0, 0, 1.5), rho = 0.5, I = 5,
+    # seen from the camera at (0, 0, 9): diffuse and the sigma = 1 highlight (F0 = 0.04)
+    for pr in (p0, p1):
+        w = pr.world_positions
+        lv = np.array([0.0, 0.0, 1.5]) - w
+        d = np.linalg.norm(lv, axis=1)
+        ll = lv / d[:, None]
+        vv = np.array([0.0, 0.0, 9.0]) - w
+        hv = ll + vv / np.linalg.norm(vv, axis=1, keepdims=True)
+        nh = hv[:, 2] / np.linalg.norm(hv, axis=1)
+        e = 5.0 * ll[:, 2] / (d * d)
+        want = 0.5 * e / math.pi + e * 9.0 / (8 * math.pi) * nh * 0.04
+        np.testing.assert_allclose(pr.colors[:, 0], want, atol=2 * Q16 + 1e-6)
+    assert np.abs(p1.colors - p0.colors).max() > 0.1                # the same mesh, lit apart
+    errs, warns, codes = _validator_issues(out)
+    assert errs == 0 and warns == 0
+    assert codes <= _validator_issues(src)[2] | {"UNUSED_OBJECT"}   # the replaced material
+
+
+def test_keep_materials_keeps_the_pbr_material_under_color_0(tmp_path):
+    src = _instanced(tmp_path)
+    out = tmp_path / "out.gltf"
+    r = vbake("bake", src, "-o", out, "-q", "--keep-materials", one_thread=True)
+    assert r.returncode == 0, r.stderr
+    t = read_gltf(out).tree
+    assert t["materials"] == read_gltf(src).tree["materials"]
+    assert all(m["primitives"][0]["material"] == 0 and "COLOR_0" in m["primitives"][0]["attributes"]
+               for m in t["meshes"])
+    assert "KHR_materials_unlit" not in t.get("extensionsUsed", [])
+    assert _validator_issues(out)[:2] == (0, 0)
+    toml = tmp_path / "t.toml"
+    toml.write_text('[[objects]]\nmesh = "inst.glb"\n')
+    one_line_error(vbake("bake", toml, "-o", tmp_path / "o.glb", "--keep-materials"),
+                   "--keep-materials")
+    assert not (tmp_path / "o.glb").exists()
+

@@ -1,0 +1,228 @@
+"""The bake of a glTF scene written into the input's own tree (``vbake bake scene.glb -o out.glb``).
+
+:func:`save_tree` writes a copy of the input document with the baked colours added as
+each primitive's ``COLOR_0``: the node tree, names, transforms, ``extras``, cameras,
+lights, UV sets, skins and every other property stay as they were; external buffers and
+images are embedded (the output is one self-contained file). Where one mesh is placed by
+several nodes (instancing), each placement is baked in its own place, so the colours
+differ: the first node keeps the mesh, every further node gets its own copy of the mesh
+(named ``<mesh>#2``, ``#3``...) whose primitives share the input's accessors except
+``COLOR_0``. The primitives' materials become vbake's unlit material (as the flattened
+writer's), or stay the input's with ``keep_materials`` (for engines that multiply
+``COLOR_0`` into the PBR base colour). An input ``COLOR_0`` is replaced (its accessor
+stays, unused).
+
+Examples
+--------
+>>> import os, tempfile
+>>> import numpy as np
+>>> from bake.io import write_arrays
+>>> from bake.io.gltf import read_gltf
+>>> d = tempfile.mkdtemp()
+>>> src = os.path.join(d, "tri.glb")
+>>> _ = write_arrays(src, np.eye(3), [[0, 1, 2]], np.ones((3, 4)))
+>>> out = os.path.join(d, "out.glb")
+>>> save_tree(out, read_gltf(src), np.array([[1.0, 0.5, 0.25, 1.0]] * 3), "linear")
+>>> read_gltf(out).primitives()[0].colors[0].round(4).tolist()
+[1.0, 0.5, 0.25, 1.0]
+"""
+from __future__ import annotations
+
+import base64
+import copy
+import json
+import logging
+import urllib.parse
+from pathlib import Path
+
+import numpy as np
+
+from ..colour import srgb_to_linear, to_unorm16
+from .gltf import _MESHOPT, _UNLIT, _generator, _serialise_gltf
+from .writer import atomic_write
+
+__all__ = ["save_tree", "vertex_colours"]
+
+log = logging.getLogger("vbake")
+
+_MIME = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg",
+         ".webp": "image/webp", ".ktx2": "image/ktx2"}
+
+
+def vertex_colours(obj, n_input: int) -> np.ndarray:
+    """(n_input, 4) float64: a baked object's colours on the input's vertices.
+
+    ``obj.vertex_map`` (output vertex -> input vertex) where the bake split vertices; an
+    input vertex split into several output vertices takes its first one's colour.
+    """
+    c = np.asarray(obj.colors, dtype=np.float64)
+    if c.shape[1] == 3:
+        c = np.concatenate([c, np.ones((len(c), 1))], axis=1)
+    vm = getattr(obj, "vertex_map", None)
+    if vm is None and len(c) == n_input:
+        return c
+    vm = np.arange(len(c)) if vm is None else np.asarray(vm)
+    keys, first = np.unique(vm, return_index=True)
+    out = np.zeros((n_input, 4))
+    out[:, 3] = 1.0
+    ok = keys < n_input
+    out[keys[ok]] = c[first[ok]]
+    if len(vm) != n_input:
+        log.info("%d baked vertices for %d input vertices: each input vertex takes the "
+                 "colour of its first copy in the kept node tree", len(vm), n_input)
+    return out
+
+
+class _Out:
+    """The output binary buffer: the input's buffers and images, then the colours."""
+
+    def __init__(self):
+        self.data = bytearray()
+
+    def put(self, raw: bytes) -> int:
+        self.data += b"\0" * (-len(self.data) % 4)
+        off = len(self.data)
+        self.data += raw
+        return off
+
+
+def _document(g, rgba, space: str, keep_materials: bool):
+    tree = copy.deepcopy(g.tree)
+    out = _Out()
+    # buffers: every one holding data goes into the output's buffer 0; a meshopt fallback
+    # buffer (no data) stays a buffer of its own
+    bufs = tree.get("buffers", []) or []
+    new_bufs = [None]
+    where: dict[int, tuple[int, int]] = {}
+    for i, b in enumerate(bufs):
+        if g._is_fallback(i) and any((b.get("extensions") or {}).get(e) for e in _MESHOPT):
+            where[i] = (len(new_bufs), 0)
+            new_bufs.append(b)
+        else:
+            where[i] = (0, out.put(g.buffer(i)[: b.get("byteLength", 0)]))
+
+    def repoint(obj):
+        bi = obj.get("buffer", 0)
+        if isinstance(bi, int) and bi in where:
+            nb, off = where[bi]
+            obj["buffer"] = nb
+            obj["byteOffset"] = obj.get("byteOffset", 0) + off
+
+    views = tree.setdefault("bufferViews", [])
+    for v in views:
+        repoint(v)
+        for e in _MESHOPT:
+            if e in (v.get("extensions") or {}):
+                repoint(v["extensions"][e])
+    # images by URI: embedded
+    for i, im in enumerate(tree.get("images", []) or []):
+        if "uri" in im:
+            uri = im.pop("uri")
+            raw = g._uri_bytes(uri, f"image {i}")
+            if uri.startswith("data:"):
+                mime = uri[5:].split(";")[0].split(",")[0] or "image/png"
+            else:
+                mime = _MIME.get(Path(urllib.parse.unquote(uri)).suffix.lower(), "image/png")
+            views.append({"buffer": 0, "byteOffset": out.put(raw), "byteLength": len(raw)})
+            im["bufferView"] = len(views) - 1
+            im.setdefault("mimeType", mime)
+
+    # the colours, one accessor per primitive placement
+    accs = tree.setdefault("accessors", [])
+    meshes = tree.get("meshes", [])
+    nodes = tree.get("nodes", [])
+    materials = tree.setdefault("materials", [])
+    unlit: dict[bool, int] = {}
+
+    def unlit_material(blend: bool) -> int:
+        if blend not in unlit:
+            m = {"name": f"vbake_unlit_{'blend' if blend else 'opaque'}",
+                 "pbrMetallicRoughness": {"baseColorFactor": [1.0, 1.0, 1.0, 1.0],
+                                          "metallicFactor": 0.0, "roughnessFactor": 1.0},
+                 "doubleSided": True, "extensions": {_UNLIT: {}}}
+            if blend:
+                m["alphaMode"] = "BLEND"
+            unlit[blend] = len(materials)
+            materials.append(m)
+        return unlit[blend]
+
+    placed: dict[int, int | None] = {}   # mesh -> the node that keeps it
+    node_mesh: dict[int | None, int] = {}
+    copies: dict[int, int] = {}
+    start = 0
+    for pr in g.primitives():
+        n = len(pr.positions)
+        c = rgba[start:start + n].copy()
+        start += n
+        if space == "display":
+            c[:, :3] = srgb_to_linear(c[:, :3])
+        q = to_unorm16(np.clip(c, 0.0, 1.0))
+        views.append({"buffer": 0, "byteOffset": out.put(q.astype("<u2").tobytes()),
+                      "byteLength": q.nbytes, "target": 34962})
+        accs.append({"bufferView": len(views) - 1, "componentType": 5123, "count": n,
+                     "type": "VEC4", "normalized": True})
+        key = pr.node
+        if key not in node_mesh:
+            if pr.mesh not in placed:
+                placed[pr.mesh] = key
+                node_mesh[key] = pr.mesh
+            else:  # a further placement of an instanced mesh: its own copy
+                m = copy.deepcopy(g.tree["meshes"][pr.mesh])
+                copies[pr.mesh] = copies.get(pr.mesh, 1) + 1
+                m["name"] = f"{m.get('name', f'mesh{pr.mesh}')}#{copies[pr.mesh]}"
+                meshes.append(m)
+                node_mesh[key] = len(meshes) - 1
+                nodes[key]["mesh"] = len(meshes) - 1
+        prim = meshes[node_mesh[key]]["primitives"][pr.primitive]
+        prim.setdefault("attributes", {})["COLOR_0"] = len(accs) - 1
+        if not keep_materials:
+            prim["material"] = unlit_material(bool((q[:, 3] < 65535).any()))
+    if unlit:
+        used = tree.setdefault("extensionsUsed", [])
+        if _UNLIT not in used:
+            used.append(_UNLIT)
+    if not materials:
+        tree.pop("materials")
+    for k in ("accessors", "bufferViews"):
+        if not tree[k]:
+            tree.pop(k)
+    out.data += b"\0" * (-len(out.data) % 4)
+    if out.data:
+        new_bufs[0] = {"byteLength": len(out.data)}
+        tree["buffers"] = new_bufs
+    elif len(new_bufs) > 1:
+        new_bufs[0] = {"byteLength": 0}
+        tree["buffers"] = new_bufs
+    else:
+        tree.pop("buffers", None)
+    asset = tree.setdefault("asset", {"version": "2.0"})
+    asset["generator"] = _generator()
+    return tree, bytes(out.data)
+
+
+def save_tree(target, g, rgba, space: str, *, keep_materials: bool = False) -> None:
+    """Write the glTF ``g`` with ``rgba`` as its primitives' ``COLOR_0`` (atomically).
+
+    Parameters
+    ----------
+    target : str or Path
+        ``.glb`` or ``.gltf`` (an embedded buffer).
+    g : bake.io.gltf.Gltf
+        The input, as the bake read it (:meth:`~bake.io.gltf.Gltf.primitives` order).
+    rgba : (n, 4) float
+        The colours of every primitive's vertices, concatenated in that order, in
+        ``space`` (``"linear"`` or ``"display"``: sRGB-decoded first); clipped to [0, 1].
+    keep_materials : bool
+        Keep the input's materials instead of vbake's unlit one.
+    """
+    target = Path(target)
+    doc, binary = _document(g, np.asarray(rgba, dtype=np.float64).reshape(-1, 4), space,
+                            keep_materials)
+    if target.suffix.lower() == ".glb":
+        atomic_write(target, lambda f: _serialise_gltf(f, doc, binary, glb=True))
+        return
+    if binary:
+        doc["buffers"][0]["uri"] = ("data:application/octet-stream;base64,"
+                                    + base64.b64encode(binary).decode("ascii"))
+    text = json.dumps(doc, indent=1, ensure_ascii=False).encode("utf-8") + b"\n"
+    atomic_write(target, lambda f: f.write(text))
