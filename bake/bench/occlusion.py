@@ -275,7 +275,9 @@ def markdown(res: dict) -> str:
                           "ll" + "r" * (len(NS) + 1)))
     lines.append("")
     lines.append("Adaptive sampling (16 rays, then `samples` where they or their trace-order "
-                 "neighbours within 8 disagree) against fixed sampling at equal error:")
+                 "neighbours within 8 disagree, or where they all arrive but a triangle reaches "
+                 "above the vertex's plane within `distance`) against fixed sampling at equal "
+                 "error:")
     lines.append("")
     rows = []
     for c in res["adaptive"]:
