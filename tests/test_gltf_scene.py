@@ -488,6 +488,69 @@ def test_glb_scene_without_lights_and_with_no_mesh(tmp_path):
     assert struct.unpack_from("<4s", (tmp_path / "e.glb").read_bytes())[0] == b"glTF"
 
 
+# ------------------------------------------------------------------ compressed meshes
+
+
+def _rotated_min_first(faces):
+    """Each triangle's corners rotated (not reflected) so that the smallest index leads."""
+    k = np.argmin(faces, axis=1)
+    return np.stack([faces[np.arange(len(faces)), (k + j) % 3] for j in range(3)], axis=1)
+
+
+def test_draco_and_meshopt_files_read_as_the_plain_file(tmp_path):
+    """The same grid written plain, Draco-compressed and meshopt-compressed (the
+    benchmark's writer, the libraries' own encoders): meshopt is lossless (identical
+    arrays); Draco quantizes (14-bit positions over a span of 2, 10-bit normals) and
+    reorders, so its vertex set matches within the quantization step."""
+    from bake.bench.gltf_load import write_files
+    from bake.io import load_mesh
+
+    files = write_files(tmp_path, 40)
+    plain, mo, dr = (load_mesh(files[k]) for k in ("plain", "meshopt", "draco"))
+    np.testing.assert_array_equal(mo.vertices, plain.vertices)
+    # meshopt's index codec may rotate a triangle's corners (the winding stays)
+    np.testing.assert_array_equal(_rotated_min_first(mo.faces), _rotated_min_first(plain.faces))
+    np.testing.assert_array_equal(mo.normals, plain.normals)
+    np.testing.assert_array_equal(mo.uv, plain.uv)
+    assert dr.vertices.shape == plain.vertices.shape and dr.faces.shape == plain.faces.shape
+    from scipy.spatial import cKDTree
+
+    step = 2.0 / (2 ** 14 - 1)                     # the quantization step of the positions
+    dist, near = cKDTree(plain.vertices).query(dr.vertices)
+    assert dist.max() <= step and len(np.unique(near)) == len(near)   # a one-to-one match
+    np.testing.assert_allclose(dr.normals, plain.normals[near], atol=5e-3)
+    np.testing.assert_allclose(dr.uv, plain.uv[near], atol=2.0 / 4095)
+    # the same triangles, through the match
+    assert set(map(tuple, _rotated_min_first(near[dr.faces]))) == \
+        set(map(tuple, _rotated_min_first(plain.faces)))
+
+    def area(m):
+        v = m.vertices[m.faces]
+        return 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1).sum()
+
+    assert area(dr) == pytest.approx(area(plain), rel=1e-4)
+    r = read_gltf(files["draco"])
+    r.primitives()
+    assert r.decode_seconds > 0.0
+
+
+def test_compressed_gltf_scene_bakes_like_the_plain_one(tmp_path):
+    from bake.bench.gltf_load import write_files
+
+    files = write_files(tmp_path, 12)
+    outs = {}
+    for k in ("plain", "meshopt"):
+        toml = tmp_path / f"{k}.toml"
+        toml.write_text('[[lights]]\ntype = "directional"\ndirection = [0.3, 0.2, -1]\n'
+                        f'[[objects]]\nmesh = "{files[k].name}"\nnormals = "file"\n')
+        out = tmp_path / f"{k}.out.glb"
+        r = vbake("bake", toml, "-o", out, "-q", one_thread=True)
+        assert r.returncode == 0, r.stderr
+        outs[k] = baked_colours(out)[1]
+    assert np.ptp(outs["plain"][:, 0]) > 0.05       # the normals vary, and so does the light
+    np.testing.assert_array_equal(outs["meshopt"], outs["plain"])
+
+
 # ------------------------------------------------------------------ the input's tree kept
 
 
@@ -564,3 +627,20 @@ def test_keep_materials_keeps_the_pbr_material_under_color_0(tmp_path):
                    "--keep-materials")
     assert not (tmp_path / "o.glb").exists()
 
+
+@pytest.mark.parametrize("name", ["BoxDraco.gltf", "BoxMeshopt.gltf", "BoxMeshopt.glb"])
+def test_compressed_gltf_scene_bakes_into_a_self_contained_valid_file(tmp_path, name):
+    """External .bin, Draco (used) and meshopt (required, with its fallback buffer) inputs:
+    one self-contained GLB, its compression extensions kept, the validator clean."""
+    _need_shared()
+    src = SHARED / "compressed" / name
+    out = tmp_path / "out.glb"
+    r = vbake("bake", src, "-o", out, "-q", one_thread=True)
+    assert r.returncode == 0, r.stderr
+    g = read_gltf(out)
+    assert all("uri" not in b for b in g.tree["buffers"])
+    assert g.tree.get("extensionsRequired") == read_gltf(src).tree.get("extensionsRequired")
+    pr, = g.primitives()
+    assert pr.colors.shape == (24, 4) and np.all(np.isfinite(pr.colors))
+    errs, warns, _ = _validator_issues(out)
+    assert errs == 0 and warns <= _validator_issues(src)[1]

@@ -672,9 +672,10 @@ def test_gltf_bad(tmp_path):
     bad(p, "line 1")
     p.write_text(json.dumps({"asset": {"version": "1.0"}}))
     bad(p, "version")
+    # a required extension vbake does not support (Draco and meshopt it decodes)
     p.write_text(json.dumps({"asset": {"version": "2.0"},
-                             "extensionsRequired": ["KHR_draco_mesh_compression"]}))
-    bad(p, "KHR_draco_mesh_compression")
+                             "extensionsRequired": ["KHR_texture_basisu"]}))
+    bad(p, "KHR_texture_basisu", "does not support")
     p.write_text(json.dumps({"asset": {"version": "2.0"}, "meshes": []}))
     bad(p, "no triangle")
     g = tmp_path / "bad.glb"

@@ -12,6 +12,7 @@ import json
 import logging
 import os
 import struct
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,7 @@ import pytest
 import bake
 from bake.errors import InputError
 from bake.io import load_mesh
-from bake.io.gltf import glb_bytes
+from bake.io.gltf import glb_bytes, read_gltf
 from conftest import one_line_error, vbake
 
 pytestmark = pytest.mark.usefixtures("one_numba_thread")
@@ -147,18 +148,31 @@ def _tri_gltf(path: Path, *, pos=TRI_POS, prim_ext=None, with_views=True, used=(
 DRACO_EXT = {"KHR_draco_mesh_compression": {"bufferView": 1, "attributes": {"POSITION": 0}}}
 
 
-def test_draco_used_not_required_without_fallback_is_refused(tmp_path):
-    """The accessors have no bufferView (the data is only in the Draco stream): they read
-    as zeros, and every vertex was baked at the origin with exit status 0."""
+def test_draco_used_not_required_with_bad_draco_data_is_refused(tmp_path):
+    """The accessors have no bufferView (the data is only in the Draco stream, here not
+    Draco at all): refused, not read as zeros (every vertex at the origin)."""
     p = _tri_gltf(tmp_path / "draco.glb", prim_ext=DRACO_EXT, with_views=False,
                   used=["KHR_draco_mesh_compression"])
     msg = str(pytest.raises(InputError, load_mesh, p).value)
-    assert "KHR_draco_mesh_compression" in msg and "does not support" in msg, msg
+    assert "KHR_draco_mesh_compression" in msg and "cannot be decoded" in msg, msg
     s = _scene(tmp_path, "draco.glb")
     out = tmp_path / "out.glb"
     one_line_error(vbake("bake", s, "-o", out), "draco.glb", "KHR_draco_mesh_compression",
-                   "does not support")
+                   "cannot be decoded")
     assert not out.exists()
+
+
+def test_draco_without_dracopy_is_refused_naming_the_package(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "DracoPy", None)   # import DracoPy: ImportError
+    p = _tri_gltf(tmp_path / "draco.glb", prim_ext=DRACO_EXT, with_views=False,
+                  used=["KHR_draco_mesh_compression"])
+    msg = str(pytest.raises(InputError, load_mesh, p).value)
+    assert "KHR_draco_mesh_compression" in msg and "DracoPy" in msg and "\n" not in msg, msg
+    p = _tri_gltf(tmp_path / "req.glb", used=["EXT_meshopt_compression"],
+                  required=["EXT_meshopt_compression"])
+    monkeypatch.setitem(sys.modules, "meshoptimizer", None)
+    msg = str(pytest.raises(InputError, load_mesh, p).value)
+    assert "EXT_meshopt_compression" in msg and "meshoptimizer" in msg, msg
 
 
 def test_draco_used_with_an_uncompressed_fallback_reads_the_fallback(tmp_path):
@@ -169,11 +183,13 @@ def test_draco_used_with_an_uncompressed_fallback_reads_the_fallback(tmp_path):
     np.testing.assert_array_equal(m.faces, [[0, 1, 2]])
 
 
-def test_meshopt_used_not_required_with_a_fallback_buffer_is_refused(tmp_path):
+def test_meshopt_fallback_buffer_with_bad_meshopt_data_is_refused(tmp_path):
+    """The views' data exist only compressed (the fallback buffer is empty), and what is
+    there is not meshopt data: refused, not read as zeros."""
     p = _tri_gltf(tmp_path / "mo.glb", used=["EXT_meshopt_compression"],
                   meshopt_fallback=True)
     msg = str(pytest.raises(InputError, load_mesh, p).value)
-    assert "EXT_meshopt_compression" in msg and "does not support" in msg, msg
+    assert "EXT_meshopt_compression" in msg and "cannot be decoded" in msg, msg
 
 
 def test_zero_filled_accessor_without_compression_is_still_read(tmp_path):
@@ -192,19 +208,39 @@ def _need_shared():
         pytest.skip(why)
 
 
-@pytest.mark.parametrize("name,ext", [
-    ("BoxDraco.gltf", "KHR_draco_mesh_compression"),        # used, not required
-    ("DracoSparseMesh.gltf", "KHR_draco_mesh_compression"),
-    ("BoxMeshopt.glb", "EXT_meshopt_compression"),
-    ("BoxMeshopt.gltf", "EXT_meshopt_compression"),
-])
-def test_real_compressed_gltf_files_are_refused(tmp_path, name, ext):
+@pytest.mark.parametrize("name", ["BoxDraco.gltf", "DracoSparseMesh.gltf", "BoxMeshopt.glb",
+                                  "BoxMeshopt.gltf"])
+def test_real_compressed_gltf_files_are_decoded(tmp_path, name):
+    """glTF-Transform's Draco (used, not required; and required) and meshopt (required,
+    quantized, octahedral normals) files: the decoded positions span exactly the
+    accessor's min/max, every index is a vertex, and each box face's winding agrees with
+    its decoded normals."""
     _need_shared()
     p = COMPRESSED / name
-    msg = str(pytest.raises(InputError, load_mesh, p).value)
-    assert ext in msg and "does not support" in msg and "\n" not in msg, msg
-    one_line_error(vbake("normals", p, "-o", tmp_path / "n.ply"), name, ext)
-    assert not (tmp_path / "n.ply").exists()
+    m = load_mesh(p)
+    g = read_gltf(p)
+    acc = g.tree["accessors"][g.tree["meshes"][0]["primitives"][0]["attributes"]["POSITION"]]
+    if acc.get("normalized") or acc["componentType"] != 5126:   # quantized: node scale
+        lo, hi = m.vertices.min(0), m.vertices.max(0)
+    else:
+        lo, hi = np.array(acc["min"]), np.array(acc["max"])
+    np.testing.assert_allclose(m.vertices.min(0), lo, atol=1e-6)
+    np.testing.assert_allclose(m.vertices.max(0), hi, atol=1e-6)
+    assert m.faces.min() == 0 and m.faces.max() == len(m.vertices) - 1
+    assert m.normals is not None
+    np.testing.assert_allclose(np.linalg.norm(m.normals, axis=1), 1.0, atol=1e-2)
+    if name.startswith("Box"):
+        assert m.vertices.shape == (24, 3) and m.faces.shape == (12, 3)
+        np.testing.assert_allclose(np.abs(m.vertices), 0.5, atol=1e-6)   # a unit cube
+        v = m.vertices[m.faces]
+        fn = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+        fn /= np.linalg.norm(fn, axis=1, keepdims=True)
+        assert np.all(np.einsum("ij,ij->i", fn, m.normals[m.faces[:, 0]]) > 0.99)
+    else:
+        assert json.loads(p.read_text())["extensionsRequired"] == ["KHR_draco_mesh_compression"]
+        assert m.faces.shape == (102, 3)
+    r = vbake("normals", p, "-o", tmp_path / "n.ply", one_thread=True)
+    assert r.returncode == 0, r.stderr
 
 
 @pytest.mark.parametrize("ext,where", [

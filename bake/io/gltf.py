@@ -92,6 +92,7 @@ __all__ = ["Gltf", "Primitive", "read_gltf", "glb_bytes", "read", "counts_glb",
 
 log = logging.getLogger("vbake")
 
+_EYE4 = np.eye(4)
 #: The object-space normal glTF gets for a vertex that has none.
 FALLBACK_NORMAL = (0.0, 0.0, 1.0)
 
@@ -103,10 +104,12 @@ _COMPONENT = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16,
 _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 _SUPPORTED_REQUIRED = {"KHR_materials_emissive_strength", "KHR_mesh_quantization",
                        "KHR_materials_unlit"}
-# geometry compression vbake cannot decode: refused when required, and when only "used"
-# wherever a primitive's data has no uncompressed fallback
+# geometry compression, decoded by bake.io.gltf_decode where its package is installed;
+# without it: refused when required, and when only "used" wherever a primitive's data has
+# no uncompressed fallback
 _DRACO = "KHR_draco_mesh_compression"
 _MESHOPT = ("EXT_meshopt_compression", "KHR_meshopt_compression")
+_COMPRESSION = (_DRACO,) + _MESHOPT
 # used (not required) extensions vbake does not support, with what it does instead
 _IGNORED_USED = {
     "EXT_mesh_gpu_instancing": "each instanced mesh is baked once, at its node's own "
@@ -177,6 +180,8 @@ class Primitive:
     def world_positions(self) -> np.ndarray:
         """(n, 3) float64 positions through :attr:`matrix`."""
         m = self.matrix
+        if np.array_equal(m, _EYE4):  # the same values (-0.0 becomes 0.0 as through m)
+            return self.positions + 0.0
         with np.errstate(over="ignore", invalid="ignore"):  # overflow: the loader says so
             return self.positions @ m[:3, :3].T + m[:3, 3]
 
@@ -241,11 +246,19 @@ class Gltf:
                              f"(only 2.0)", file=p)
         required = self.tree.get("extensionsRequired", [])
         for ext in required:
-            if ext not in _SUPPORTED_REQUIRED:
+            if ext in _COMPRESSION:
+                from .gltf_decode import _need
+
+                _need(ext, p)
+            elif ext not in _SUPPORTED_REQUIRED:
                 raise _unsupported(p, ext)
         self._warn_ignored_extensions(required)
         self._buffers: dict[int, bytes] = {}
         self._images: dict[int, Texture] = {}
+        self._decoded: dict[int, np.ndarray] = {}   # accessor -> Draco-decoded values
+        self._views: dict[int, bytes] = {}          # bufferView -> meshopt-decoded bytes
+        #: Seconds spent decompressing Draco and meshopt data so far.
+        self.decode_seconds = 0.0
 
     def _warn_ignored_extensions(self, required) -> None:
         """One warning line per used (not required) extension of :data:`_IGNORED_USED`
@@ -332,7 +345,11 @@ class Gltf:
         v = views[i]
         for ext in _MESHOPT:
             if ext in (v.get("extensions") or {}) and self._is_fallback(v.get("buffer", 0)):
-                raise _unsupported(self.p, ext, key=f"bufferViews[{i}]")
+                if i not in self._views:
+                    from .gltf_decode import meshopt_view
+
+                    self._views[i] = meshopt_view(self, i, v, ext)
+                return self._views[i], 0, v.get("byteLength", 0), v.get("byteStride")
         buf = self.buffer(v.get("buffer", 0))
         off, length = v.get("byteOffset", 0), v.get("byteLength", 0)
         if off + length > len(buf):
@@ -375,7 +392,9 @@ class Gltf:
             raise self._bad(f"accessor {i} has an unknown component type or type")
         dt = np.dtype(dt).newbyteorder("<")
         elem = dt.itemsize * width
-        if "bufferView" in a:
+        if i in self._decoded:  # Draco: the decoded values, in the stored component type
+            arr = self._decoded[i].astype(dt)
+        elif "bufferView" in a:
             buf, voff, vlen, stride = self.view(a["bufferView"])
             stride = stride or elem
             off = voff + a.get("byteOffset", 0)
@@ -702,18 +721,27 @@ class Gltf:
         return out
 
     def _check_compressed(self, prim: dict, key: str) -> None:
-        """Refuse a primitive whose geometry exists only in compressed form: it carries a
-        compression extension and one of its accessors (POSITION, indices or another
-        attribute) has neither a bufferView nor sparse values (it would read as zeros:
-        every vertex at the origin)."""
+        """A primitive with a compression extension whose accessors (POSITION, indices or
+        another attribute) are not all uncompressed (a bufferView or sparse values; those
+        are exact and read as they are): decoded from Draco
+        (:func:`bake.io.gltf_decode.draco_accessors`) where DracoPy is installed, else
+        refused (it would read as zeros: every vertex at the origin)."""
         exts = [e for e in (prim.get("extensions") or {}) if e == _DRACO or e in _MESHOPT]
         if not exts:
             return
         accs = self.tree.get("accessors", [])
-        for i in [*prim.get("attributes", {}).values(), prim.get("indices")]:
-            if isinstance(i, int) and 0 <= i < len(accs) and \
-                    "bufferView" not in accs[i] and not accs[i].get("sparse"):
-                raise _unsupported(self.p, exts[0], key=key)
+        missing = [i for i in [*prim.get("attributes", {}).values(), prim.get("indices")]
+                   if isinstance(i, int) and 0 <= i < len(accs)
+                   and "bufferView" not in accs[i] and not accs[i].get("sparse")]
+        if not missing:  # an uncompressed copy of every accessor: exact, read as it is
+            return
+        if _DRACO in exts:
+            from .gltf_decode import available, draco_accessors
+
+            if available(_DRACO):
+                self._decoded.update(draco_accessors(self, prim, key))
+                return
+        raise _unsupported(self.p, exts[0], key=key)
 
     def _check_accessor(self, i, key: str) -> None:
         accs = self.tree.get("accessors", [])
@@ -727,6 +755,10 @@ class Gltf:
 
 def _unsupported(p: Path, ext: str, key: str | None = None) -> InputError:
     """The refusal of a glTF extension vbake cannot do without (one line)."""
+    if ext in _COMPRESSION:
+        from .gltf_decode import _need
+
+        _need(ext, p, key)  # raises where the package is missing
     return InputError(f"requires the glTF extension {ext}, which vbake does not support",
                       file=p, key=key)
 
