@@ -411,3 +411,380 @@ def closed_surface_sums(vertices, faces, cx, cy, cz):
         sz += nz
         area_abs += math.sqrt(nx * nx + ny * ny + nz * nz)
     return vol, vol_abs, sx, sy, sz, area_abs
+
+
+# ------------------------------------------------------------------ crease splitting
+# split_creases works vertex by vertex: the corners around each (welded) vertex are
+# listed in one bucket (a counting sort by vertex, so within a bucket in corner order),
+# and everything it decides about a corner - which edges around the vertex are shared
+# by exactly two faces, which of those are soft, which corners they join - is found
+# inside that bucket. Buckets are independent, so any split of them between threads
+# gives the same bits.
+
+@nb.njit(cache=True, nogil=True)
+def bucket_count_range(faces, ids, f0, f1, cnt):
+    """``cnt[ids[v]] += 1`` for every corner ``v`` of faces ``f0:f1``."""
+    for f in range(f0, f1):
+        cnt[ids[faces[f, 0]]] += 1
+        cnt[ids[faces[f, 1]]] += 1
+        cnt[ids[faces[f, 2]]] += 1
+
+
+@nb.njit(cache=True, nogil=True)
+def bucket_fill_range(faces, ids, f0, f1, cursor, rec):
+    """The corners of faces ``f0:f1`` into their buckets: row ``cursor[a]`` (advanced)
+    of ``rec`` gets ``(3 f + k, vertex, next welded vertex, previous welded vertex)``
+    for the corner ``k`` of face ``f`` at welded vertex ``a``."""
+    for f in range(f0, f1):
+        i0 = faces[f, 0]; i1 = faces[f, 1]; i2 = faces[f, 2]  # noqa: E702
+        a0 = ids[i0]; a1 = ids[i1]; a2 = ids[i2]  # noqa: E702
+        r = cursor[a0]; cursor[a0] = r + 1  # noqa: E702
+        rec[r, 0] = 3 * f; rec[r, 1] = i0; rec[r, 2] = a1; rec[r, 3] = a2  # noqa: E702
+        r = cursor[a1]; cursor[a1] = r + 1  # noqa: E702
+        rec[r, 0] = 3 * f + 1; rec[r, 1] = i1; rec[r, 2] = a2; rec[r, 3] = a0  # noqa: E702
+        r = cursor[a2]; cursor[a2] = r + 1  # noqa: E702
+        rec[r, 0] = 3 * f + 2; rec[r, 1] = i2; rec[r, 2] = a0; rec[r, 3] = a1  # noqa: E702
+
+
+@nb.njit(cache=True, inline="always")
+def _find(par, x):
+    while par[x] != x:
+        par[x] = par[par[x]]
+        x = par[x]
+    return x
+
+
+@nb.njit(cache=True, inline="always")
+def _soft_pair(x1, y1, z1, x2, y2, z2, all_soft, t_deg, ct, st, band):
+    """Is the edge between two faces (normals ``(x1, y1, z1)``, ``(x2, y2, z2)``;
+    opposite windings) soft?
+
+    The angle is compared with the threshold ``t_deg`` (cosine ``ct``, sine ``st``)
+    through the sign of ``sin(angle - t)``. Returns 1 (soft), 0 (hard) or 2: within
+    ``band`` of the threshold, where the reference's decision is taken (``_fan``).
+    """
+    if (x1 == 0.0 and y1 == 0.0 and z1 == 0.0) or (x2 == 0.0 and y2 == 0.0 and z2 == 0.0):
+        return 0  # a degenerate face
+    if all_soft:
+        return 1
+    c = x1 * x2 + y1 * y2 + z1 * z2
+    cx = y1 * z2 - z1 * y2
+    cy = z1 * x2 - x1 * z2
+    cz = x1 * y2 - y1 * x2
+    s = math.sqrt(cx * cx + cy * cy + cz * cz)
+    if s == 0.0:  # parallel: exactly 0 or 180 degrees however atan2 is computed
+        return 1 if c > 0.0 else 0
+    if t_deg == 0.0:
+        return 0
+    d = ct * s - st * c  # |(c, s)| sin(angle - t), |(c, s)| = 1 within rounding
+    if d > band:
+        return 0
+    if d < -band:
+        return 1
+    return 2
+
+
+@nb.njit(cache=True, inline="always")
+def _fan(a, r0, d, fn, m, rec, all_soft, t_deg, ct, st, band, keys, key_soft, pend, npend,
+         nxs, nys, nzs, par, seen, rank, nxa, pva):
+    """The corners of bucket ``a`` (rows ``r0 : r0 + d`` of ``rec``): union their soft
+    edges, and give each corner the rank of its (input vertex, smoothing group) among
+    that vertex's groups (by first corner). Returns (hard edges counted here, npend);
+    ``par[j]`` ends as the first corner of ``j``'s component, ``seen[j]`` True where
+    ``j`` is the first corner of its group."""
+    for j in range(d):
+        f = rec[r0 + j, 0] // 3
+        nxs[j] = fn[f, 0]; nys[j] = fn[f, 1]; nzs[j] = fn[f, 2]  # noqa: E702
+        par[j] = j
+        seen[j] = False
+    for j in range(d):
+        nxa[j] = rec[r0 + j, 2]
+        pva[j] = rec[r0 + j, 3]
+    hard = 0
+    for j in range(d):
+        b = nxa[j]
+        if b == a:
+            continue
+        n_out = 0; n_in = 0; partner = 0; before = 0  # noqa: E702
+        for i in range(d):
+            eo = nxa[i] == b
+            ei = pva[i] == b
+            n_out += eo
+            before += eo and i < j
+            n_in += ei
+            partner = i if ei else partner
+            seen[i] = seen[i] or ei
+        if n_out + n_in != 2:
+            continue
+        if n_out == 1:
+            code = _soft_pair(nxs[j], nys[j], nzs[j], nxs[partner], nys[partner], nzs[partner],
+                              all_soft, t_deg, ct, st, band)
+            soft = code == 1
+            if code == 2:
+                fa = np.int64(rec[r0 + j, 0] // 3)
+                fb = np.int64(rec[r0 + partner, 0] // 3)
+                lo = min(fa, fb)
+                key = lo * m + (fa + fb - lo)
+                ilo = 0
+                ihi = keys.shape[0]
+                while ilo < ihi:
+                    mid = (ilo + ihi) >> 1
+                    if keys[mid] < key:
+                        ilo = mid + 1
+                    else:
+                        ihi = mid
+                if ilo < keys.shape[0] and keys[ilo] == key:
+                    soft = key_soft[ilo]
+                else:
+                    if npend < pend.shape[0]:
+                        pend[npend, 0] = lo
+                        pend[npend, 1] = fa + fb - lo
+                    npend += 1
+            if soft:
+                ra = _find(par, j); rb = _find(par, partner)  # noqa: E702
+                if ra < rb:
+                    par[rb] = ra
+                elif rb < ra:
+                    par[ra] = rb
+            elif a < b:
+                hard += 1
+        elif before == 0 and a < b:  # both faces run the edge the same way
+            hard += 1
+    for j in range(d):  # edges met only as incoming (both faces the same way round)
+        b = rec[r0 + j, 3]
+        if b == a or seen[j]:
+            continue
+        n_in = 0; first = True  # noqa: E702
+        for i in range(d):
+            if rec[r0 + i, 3] == b:
+                n_in += 1
+                if i < j:
+                    first = False
+        if n_in == 2 and first and a < b:
+            hard += 1
+    u0 = rec[r0, 1]
+    one = True
+    for j in range(1, d):
+        if rec[r0 + j, 1] != u0:
+            one = False
+            break
+    ncomp = 0
+    for j in range(d):
+        r = _find(par, j)
+        par[j] = r
+        seen[j] = r == j
+        if one:  # one input vertex: its groups are the components
+            if r == j:
+                rank[j] = ncomp
+                ncomp += 1
+            else:
+                rank[j] = rank[r]
+        else:
+            g = -1
+            top = -1
+            u = rec[r0 + j, 1]
+            for i in range(j):
+                if rec[r0 + i, 1] == u:
+                    if par[i] == r:
+                        g = rank[i]
+                        break
+                    top = max(top, rank[i])
+            rank[j] = g if g >= 0 else top + 1
+            seen[j] = g < 0
+    return hard, npend
+
+
+@nb.njit(cache=True, inline="always")
+def _closed_soft_fan(a, r0, d, fn, rec, all_soft, t_deg, ct, st, band, nxs, nys, nzs, par):
+    """True when the corners of bucket ``a`` all belong to one input vertex and close into
+    one fan whose every edge is shared by exactly two faces, run in opposite directions,
+    and soft: then they form one group. Gathers the face normals into ``nxs, nys, nzs``.
+
+    Each corner's outgoing edge (to its next vertex ``b``) must meet exactly one corner
+    coming in from ``b``: the first match of every corner, taken over all of them, must
+    hit each corner once (a bit mask), which rules out repeated and unmatched edges.
+    """
+    u0 = rec[r0, 1]
+    used = np.uint64(0)
+    for j in range(d):
+        b = rec[r0 + j, 2]
+        if rec[r0 + j, 1] != u0 or b == a:
+            return False
+        i = 0
+        while i < d and rec[r0 + i, 3] != b:
+            i += 1
+        if i == d:
+            return False
+        bit = np.uint64(1) << np.uint64(i)
+        if used & bit:
+            return False
+        used |= bit
+        par[j] = i
+        f = rec[r0 + j, 0] // 3
+        nxs[j] = fn[f, 0]; nys[j] = fn[f, 1]; nzs[j] = fn[f, 2]  # noqa: E702
+    for j in range(d):
+        i = par[j]
+        if _soft_pair(nxs[j], nys[j], nzs[j], nxs[i], nys[i], nzs[i], all_soft, t_deg, ct, st,
+                      band) != 1:
+            return False
+    return True
+
+
+@nb.njit(cache=True, nogil=True)
+def crease_fans(fn, w, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft, pend,
+                cancel_factor, cnt, rank_out, prov_n, prov_valid):
+    """Buckets ``a0:a1`` of :func:`normals.split_creases`, in one pass.
+
+    Each input vertex ``u`` gets ``cnt[u]`` groups; each corner ``c`` its group's rank
+    ``rank_out[c]`` among them (by first corner; ``rank_out`` comes zeroed and only
+    the others are written). The normal of each vertex's first group
+    goes to row ``u`` of ``prov_n``, ``prov_valid``; those of the others are returned.
+
+    Returns
+    -------
+    hard : int
+        Interior edges (two faces) that are not soft, counted at their lower vertex.
+    npend : int
+        Angle decisions left to the caller (``pend``).
+    ex_u, ex_rank : (e,) int64
+    ex_n : (e, 3) float64
+    ex_valid : (e,) bool
+        The other groups: input vertex, rank, normal, validity.
+    """
+    m = fn.shape[0]
+    dmax = 1
+    for a in range(a0, a1):
+        dmax = max(dmax, start[a + 1] - start[a])
+    nxs = np.empty(dmax)
+    nys = np.empty(dmax)
+    nzs = np.empty(dmax)
+    par = np.empty(dmax, np.int64)
+    rank = np.empty(dmax, np.int64)
+    seen = np.empty(dmax, np.bool_)
+    acc = np.empty((dmax, 4))
+    nxa = np.empty(dmax, np.int64)
+    pva = np.empty(dmax, np.int64)
+    cap = 64
+    ex_u = np.empty(cap, np.int64)
+    ex_rank = np.empty(cap, np.int64)
+    ex_n = np.empty((cap, 3))
+    ex_valid = np.empty(cap, np.bool_)
+    one_n = np.empty((1, 3))
+    one_valid = np.empty(1, np.bool_)
+    ne = 0
+    tr = t_deg * (math.pi / 180.0)
+    ct = math.cos(tr)
+    st = math.sin(tr)
+    tol = cancel_factor * EPS
+    hard = 0
+    npend = 0
+    for a in range(a0, a1):
+        r0 = start[a]
+        d = start[a + 1] - r0
+        if d == 0:
+            continue
+        if d <= 64 and _closed_soft_fan(a, r0, d, fn, rec, all_soft, t_deg, ct, st, band,
+                                        nxs, nys, nzs, par):
+            # the common case: one vertex, one group (rank 0: rank_out is left alone)
+            x = 0.0; y = 0.0; z = 0.0; ws = 0.0  # noqa: E702
+            for j in range(d):
+                c = rec[r0 + j, 0]
+                wj = w[c // 3, c - 3 * (c // 3)]
+                x += wj * nxs[j]; y += wj * nys[j]; z += wj * nzs[j]; ws += wj  # noqa: E702
+            u = rec[r0, 1]
+            cnt[u] = 1
+            _normalise_into(x, y, z, ws, u, prov_n, prov_valid, tol)
+            continue
+        h, npend = _fan(a, r0, d, fn, m, rec, all_soft, t_deg, ct, st, band, keys, key_soft,
+                        pend, npend, nxs, nys, nzs, par, seen, rank, nxa, pva)
+        hard += h
+        for j in range(d):  # component sums in corner order, from zero (as bincount)
+            r = par[j]
+            if r == j:
+                acc[j, 0] = 0.0; acc[j, 1] = 0.0; acc[j, 2] = 0.0; acc[j, 3] = 0.0  # noqa: E702
+            c = rec[r0 + j, 0]
+            wj = w[c // 3, c - 3 * (c // 3)]
+            acc[r, 0] += wj * nxs[j]; acc[r, 1] += wj * nys[j]; acc[r, 2] += wj * nzs[j]  # noqa: E702
+            acc[r, 3] += wj
+        for j in range(d):
+            u = rec[r0 + j, 1]
+            rk = rank[j]
+            if rk:
+                rank_out[rec[r0 + j, 0]] = rk
+            if not seen[j]:
+                continue
+            cnt[u] = rk + 1
+            r = par[j]
+            if rk == 0:
+                _normalise_into(acc[r, 0], acc[r, 1], acc[r, 2], acc[r, 3], u, prov_n, prov_valid,
+                                tol)
+                continue
+            if ne == cap:
+                cap *= 2
+                ex_u = _grown(ex_u, cap)
+                ex_rank = _grown(ex_rank, cap)
+                ex_valid = _grown(ex_valid, cap)
+                bigger = np.empty((cap, 3))
+                bigger[:ne] = ex_n
+                ex_n = bigger
+            _normalise_into(acc[r, 0], acc[r, 1], acc[r, 2], acc[r, 3], 0, one_n, one_valid, tol)
+            ex_u[ne] = u
+            ex_rank[ne] = rk
+            ex_n[ne, 0] = one_n[0, 0]; ex_n[ne, 1] = one_n[0, 1]; ex_n[ne, 2] = one_n[0, 2]  # noqa: E702
+            ex_valid[ne] = one_valid[0]
+            ne += 1
+    return hard, npend, ex_u[:ne], ex_rank[:ne], ex_n[:ne], ex_valid[:ne]
+
+
+@nb.njit(cache=True)
+def _grown(x, cap):
+    y = np.empty(cap, x.dtype)
+    y[:x.shape[0]] = x
+    return y
+
+
+@nb.njit(cache=True, nogil=True)
+def crease_offsets(cnt):
+    """First new vertex of each input vertex (an unused one keeps one), and the total."""
+    n = cnt.shape[0]
+    off = np.empty(n, np.int64)
+    k = 0
+    for u in range(n):
+        off[u] = k
+        k += max(cnt[u], 1)
+    return off, k
+
+
+@nb.njit(cache=True, nogil=True)
+def crease_rows(cnt, off, vertices, prov_n, prov_valid, u0, u1, out_v, out_n, out_valid,
+                out_vmap):
+    """Rows of the new vertices of input vertices ``u0:u1`` (first groups, and the one row
+    of an unused vertex: zero normal, invalid); positions and input vertex of all."""
+    for u in range(u0, u1):
+        i = off[u]
+        c = cnt[u]
+        if c == 0:
+            out_valid[i] = False
+            out_n[i, 0] = 0.0; out_n[i, 1] = 0.0; out_n[i, 2] = 0.0  # noqa: E702
+        else:
+            out_valid[i] = prov_valid[u]
+            out_n[i, 0] = prov_n[u, 0]; out_n[i, 1] = prov_n[u, 1]; out_n[i, 2] = prov_n[u, 2]  # noqa: E702
+        for j in range(i, i + max(c, 1)):
+            out_vmap[j] = u
+            out_v[j, 0] = vertices[u, 0]; out_v[j, 1] = vertices[u, 1]; out_v[j, 2] = vertices[u, 2]  # noqa: E702
+
+
+@nb.njit(cache=True, nogil=True)
+def crease_extras(off, ex_u, ex_rank, ex_n, ex_valid, out_n, out_valid):
+    for e in range(ex_u.shape[0]):
+        i = off[ex_u[e]] + ex_rank[e]
+        out_n[i, 0] = ex_n[e, 0]; out_n[i, 1] = ex_n[e, 1]; out_n[i, 2] = ex_n[e, 2]  # noqa: E702
+        out_valid[i] = ex_valid[e]
+
+
+@nb.njit(cache=True, nogil=True)
+def crease_faces(faces, off, c0, c1, out):
+    """``out[c] = off[vertex of corner c] + out[c]`` (the rank) for corners ``c0:c1``."""
+    for c in range(c0, c1):
+        f = c // 3
+        out[c] += off[faces[f, c - 3 * f]]

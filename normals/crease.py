@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels as K
-from .topology import edge_pairs
+from . import threads as T
 from .vertex import (CANCEL_FACTOR, DEFAULT_WEIGHTING, DEFAULT_WELD_TOLERANCE, check_mesh,
                      kernel_scale, weld_groups)
 
@@ -81,63 +81,93 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     n, m = len(v), len(f)
     if m == 0:
         return SplitMesh(v.copy(), f, np.zeros((n, 3)), np.zeros(n, bool), np.arange(n), 0)
-    w, fn = K.corner_weights_kernel(kernel_scale(v)[0], f, K.WEIGHTINGS[weighting])
+    nt = T.threads_for("crease", m)
+    with T.numba_threads(T.threads_for("face_normals", m)):
+        w, fn = K.corner_weights_kernel(kernel_scale(v)[0], f, K.WEIGHTINGS[weighting])
     ids = weld_groups(v, weld_tolerance)[0] if (weld and n > 1) else np.arange(n)
-    p = edge_pairs(ids[f], n)
-    nf, ng = fn[p.f], fn[p.g]
+    start, rec = _buckets(f, ids, nt)
+    # with two threads, the buckets in 4 parts of about equal corner counts (any split
+    # gives the same bits)
+    cuts = np.searchsorted(start, np.arange(1, 4) * (start[-1] // 4)) if nt > 1 else []
+    cuts = np.unique(np.r_[0, cuts, n]).astype(np.int64)
+    parts = list(zip(cuts[:-1], cuts[1:]))
+    all_soft = bool(crease_angle >= 180.0)
+    t_deg = float(crease_angle)
+    # beyond rounding of the angle test's terms (unit normals, cos and sin of the threshold)
+    band = 1e-9 * np.radians(t_deg) + 1e-13
+    keys, key_soft = np.zeros(0, np.int64), np.zeros(0, np.bool_)
+    cnt = np.zeros(n, np.int64)
+    rank = np.zeros(3 * m, np.int64)  # becomes the new faces
+    prov_n = np.empty((n, 3))
+    prov_valid = np.empty(n, np.bool_)
+
+    def fans(a0, a1, pend):
+        return K.crease_fans(fn, w, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft,
+                             pend, CANCEL_FACTOR, cnt, rank, prov_n, prov_valid)
+    pends = [np.zeros((64, 2), np.int64) for _ in parts]
+    res = T.run(fans, [(a0, a1, p) for (a0, a1), p in zip(parts, pends)], nt)
+    if any(r[1] for r in res):
+        # angles within rounding of the threshold: the reference's numpy expression decides
+        if any(r[1] > len(p) for r, p in zip(res, pends)):
+            pends = [np.zeros((r[1], 2), np.int64) for r in res]
+            cnt[:] = 0
+            rank[:] = 0
+            res = T.run(fans, [(a0, a1, p) for (a0, a1), p in zip(parts, pends)], nt)
+        pairs = np.unique(np.concatenate([p[:r[1]] for r, p in zip(res, pends)]), axis=0)
+        keys, key_soft = _exact_soft(fn, pairs, t_deg)
+        cnt[:] = 0
+        rank[:] = 0
+        res = T.run(fans, [(a0, a1, pends[0][:0]) for a0, a1 in parts], nt)
+    n_hard = int(sum(r[0] for r in res))
+    off, k = K.crease_offsets(cnt)
+    out_v = np.empty((k, 3))
+    out_n = prov_n if k == n else np.empty((k, 3))
+    out_valid = prov_valid if k == n else np.empty(k, np.bool_)
+    out_vmap = np.empty(k, np.int64)
+    rows = np.linspace(0, n, 5 if nt > 1 else 2).astype(np.int64)
+    T.run(K.crease_rows, [(cnt, off, v, prov_n, prov_valid, u0, u1, out_v, out_n, out_valid,
+                           out_vmap) for u0, u1 in zip(rows[:-1], rows[1:])], nt)
+    for r in res:
+        K.crease_extras(off, r[2], r[3], r[4], r[5], out_n, out_valid)
+    if k > n:
+        cs = np.linspace(0, 3 * m, 5 if nt > 1 else 2).astype(np.int64)
+        T.run(K.crease_faces, [(f, off, c0, c1, rank) for c0, c1 in zip(cs[:-1], cs[1:])], nt)
+    else:
+        rank = f.reshape(-1).copy()
+    return SplitMesh(out_v, rank.reshape(m, 3), out_n, out_valid, out_vmap, n_hard)
+
+
+def _buckets(f, ids, nt):
+    """Every corner listed under its welded vertex (a counting sort, so in corner order
+    within each): ``start`` (n + 1,) int64 and ``rec`` (3m, 4) int32 rows ``(3 f + k,
+    vertex, next welded vertex, previous welded vertex)``. With two threads, counted and
+    filled in two halves of the faces (the same rows either way)."""
+    n, m = len(ids), len(f)
+    halves = [(0, m // 2), (m // 2, m)] if nt > 1 else [(0, m)]
+    cnts = [np.zeros(n, np.int64) for _ in halves]
+    T.run(K.bucket_count_range, [(f, ids, f0, f1, c) for (f0, f1), c in zip(halves, cnts)], nt)
+    tot = cnts[0] if len(cnts) == 1 else cnts[0] + cnts[1]
+    start = np.zeros(n + 1, np.int64)
+    np.cumsum(tot, out=start[1:])
+    cursors = [start[:-1].copy()]
+    if len(cnts) == 2:
+        cursors.append(cursors[0] + cnts[0])
+    rec = np.empty((3 * m, 4), np.int32 if max(n, 3 * m) < 2 ** 31 else np.int64)
+    T.run(K.bucket_fill_range, [(f, ids, f0, f1, c, rec) for (f0, f1), c in zip(halves, cursors)],
+          nt)
+    return start, rec
+
+
+def _exact_soft(fn, pairs, t_deg):
+    """The soft test of the reference (numpy) implementation on face pairs ``(lo, hi)``:
+    sorted keys ``lo * m + hi`` and the decisions."""
+    nf, ng = fn[pairs[:, 0]], fn[pairs[:, 1]]
     cosang = np.einsum("ij,ij->i", nf, ng)
     sinang = np.linalg.norm(np.cross(nf, ng), axis=1)
     angle = np.degrees(np.arctan2(sinang, cosang))
-    nondegen = (np.abs(nf).sum(1) > 0) & (np.abs(ng).sum(1) > 0)
-    soft = (angle <= crease_angle) & ~p.same_direction & nondegen
-    if crease_angle >= 180.0:
-        soft = ~p.same_direction & nondegen
-    n_hard = int(len(soft) - soft.sum())
-    f_, k_, g_, l_ = p.f[soft], p.k[soft], p.g[soft], p.l[soft]
-    # opposite directions: (f,k) meets (g,l+1) and (f,k+1) meets (g,l)
-    c_a = np.r_[3 * f_ + k_, 3 * f_ + (k_ + 1) % 3]
-    c_b = np.r_[3 * g_ + (l_ + 1) % 3, 3 * g_ + l_]
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    graph = coo_matrix((np.ones(len(c_a), np.int8), (c_a, c_b)), shape=(3 * m, 3 * m))
-    _, comp = connected_components(graph, directed=False)
-    corner_vertex = f.reshape(-1)
-    # a new vertex per (input vertex, smoothing group); keep unused input vertices too
-    used = np.zeros(n, bool)
-    used[corner_vertex] = True
-    unused = np.flatnonzero(~used)
-    keys_v = np.r_[corner_vertex, unused]
-    keys_c = np.r_[comp, np.full(len(unused), -1)]
-    first_use = np.r_[np.arange(3 * m), np.full(len(unused), 3 * m)]
-    order = np.lexsort((first_use, keys_c, keys_v))
-    kv, kc = keys_v[order], keys_c[order]
-    new = np.r_[True, (kv[1:] != kv[:-1]) | (kc[1:] != kc[:-1])]
-    new_id_sorted = np.cumsum(new) - 1
-    new_id = np.empty_like(new_id_sorted)
-    new_id[order] = new_id_sorted
-    starts = np.flatnonzero(new)
-    # keep the new vertices in order of input vertex, then first use of the group
-    vertex_map = kv[starts]
-    group_first = first_use[order][starts]
-    perm = np.lexsort((group_first, vertex_map))
-    rank = np.empty_like(perm)
-    rank[perm] = np.arange(len(perm))
-    new_id = rank[new_id]
-    vertex_map = vertex_map[perm]
-    k = len(vertex_map)
-    corner_new = new_id[:3 * m]
-    # normal of a group: sum over the group's corners (all positions in it, welded)
-    contrib = (w.reshape(-1, 1) * np.repeat(fn, 3, axis=0))
-    comp_tot = np.zeros((int(comp.max()) + 1 if m else 0, 4))
-    for c in range(3):
-        comp_tot[:, c] = np.bincount(comp, weights=contrib[:, c], minlength=len(comp_tot))
-    comp_tot[:, 3] = np.bincount(comp, weights=w.reshape(-1), minlength=len(comp_tot))
-    tot = np.zeros((k, 4))
-    tot[corner_new] = comp_tot[comp]
-    new_vertices = v[vertex_map]
-    nrm, valid, _, _ = K.normalise(tot, np.zeros(k, np.uint32), new_vertices, CANCEL_FACTOR)
-    return SplitMesh(new_vertices, corner_new.reshape(m, 3), nrm, valid, vertex_map, n_hard)
+    keys = pairs[:, 0] * len(fn) + pairs[:, 1]
+    order = np.argsort(keys)
+    return keys[order], (angle <= t_deg)[order]
 
 
 def flat_normals(vertices, faces) -> SplitMesh:
@@ -161,7 +191,8 @@ def flat_normals(vertices, faces) -> SplitMesh:
     ([[0, 1, 2]], [0.0, 0.0, 1.0])
     """
     v, f = check_mesh(vertices, faces)
-    fn, dbl_area = K.face_normals_kernel(kernel_scale(v)[0], f)
+    with T.numba_threads(T.threads_for("face_normals", len(f))):
+        fn, dbl_area = K.face_normals_kernel(kernel_scale(v)[0], f)
     vmap = f.reshape(-1).copy()
     nrm = np.repeat(fn, 3, axis=0)
     valid = np.repeat(dbl_area > 0, 3)

@@ -1,7 +1,6 @@
 """Smooth vertex normals: the normalised weighted sum of the normals of the faces sharing a vertex."""
 from __future__ import annotations
 
-import os
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -9,6 +8,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import _kernels as K
+from . import threads as T
 
 DEFAULT_WEIGHTING = "max"
 """The default weighting, chosen by ``bake/bench/normals.py`` (see BENCHMARKS.md):
@@ -114,18 +114,6 @@ SPLIT_FACES = 200_000
 
 SPLIT_BLOCK = 8192
 """Faces per block: one part takes the even blocks, the other the odd ones."""
-
-_POOL = None
-
-
-def _helper_thread():
-    global _POOL
-    if _POOL is None:
-        from concurrent.futures import ThreadPoolExecutor
-
-        _POOL = ThreadPoolExecutor(1, thread_name_prefix="vbake-normals")
-    return _POOL
-
 
 class _Sums(NamedTuple):
     """One set of corner sums: ``acc`` (n, 4) float64 (weighted normal, weight) and
@@ -275,16 +263,11 @@ def _sums(v, f, mode, mine, theirs, clear):
         boxes = [finish(0, n)]
     else:
         b = SPLIT_BLOCK
-        if (os.cpu_count() or 1) > 1:
-            job = _helper_thread().submit(K.accumulate_range, v, f, mode, b, m, o, ho, b, 2 * b)
-            nd, bad = K.accumulate_range(v, f, mode, 0, m, a, ha, b, 2 * b)
-            nd1, bad1 = job.result()
-            job = _helper_thread().submit(finish, n // 2, n)
-            boxes = [finish(0, n // 2), job.result()]
-        else:
-            nd, bad = K.accumulate_range(v, f, mode, 0, m, a, ha, b, 2 * b)
-            nd1, bad1 = K.accumulate_range(v, f, mode, b, m, o, ho, b, 2 * b)
-            boxes = [finish(0, n)]
+        nt = T.threads_for("vertex_normals", m)
+        (nd, bad), (nd1, bad1) = T.run(K.accumulate_range, [(v, f, mode, 0, m, a, ha, b, 2 * b),
+                                                           (v, f, mode, b, m, o, ho, b, 2 * b)], nt)
+        rows = np.linspace(0, n, 2 * nt + 1).astype(np.int64) if nt > 1 else np.array([0, n])
+        boxes = T.run(finish, list(zip(rows[:-1], rows[1:])), nt)
         nd += nd1
         bad = bad if bad >= 0 else bad1
     box = np.array([r[1:] for r in boxes])
@@ -474,7 +457,8 @@ def face_normals(vertices, faces):
     """
     v, f = check_mesh(vertices, faces)
     vs, k = kernel_scale(v)
-    fn, dbl_area = K.face_normals_kernel(vs, f)
+    with T.numba_threads(T.threads_for("face_normals", len(f))):
+        fn, dbl_area = K.face_normals_kernel(vs, f)
     if k:
         with np.errstate(over="ignore"):
             dbl_area = np.ldexp(dbl_area, 2 * k)

@@ -674,6 +674,201 @@ def test_split_creases_keeps_unused_vertices_and_flags_them():
     assert not s.valid[-1] and np.array_equal(s.normals[-1], [0.0, 0.0, 0.0])
 
 
+def _reference_split_creases(vertices, faces, crease_angle, weighting="max", weld=True):
+    """The first implementation of ``split_creases`` (numpy and scipy: edge pairs by a sort,
+    corner groups by connected components), kept as the reference for the fast one."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from normals import _kernels as K
+    from normals.topology import edge_pairs
+    from normals.vertex import CANCEL_FACTOR, check_mesh, kernel_scale, weld_groups
+
+    v, f = check_mesh(vertices, faces)
+    n, m = len(v), len(f)
+    w, fn = K.corner_weights_kernel(kernel_scale(v)[0], f, K.WEIGHTINGS[weighting])
+    ids = weld_groups(v)[0] if (weld and n > 1) else np.arange(n)
+    p = edge_pairs(ids[f], n)
+    nf, ng = fn[p.f], fn[p.g]
+    angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(nf, ng), axis=1),
+                                  np.einsum("ij,ij->i", nf, ng)))
+    nondegen = (np.abs(nf).sum(1) > 0) & (np.abs(ng).sum(1) > 0)
+    soft = ((angle <= crease_angle) | (crease_angle >= 180.0)) & ~p.same_direction & nondegen
+    f_, k_, g_, l_ = p.f[soft], p.k[soft], p.g[soft], p.l[soft]
+    c_a = np.r_[3 * f_ + k_, 3 * f_ + (k_ + 1) % 3]
+    c_b = np.r_[3 * g_ + (l_ + 1) % 3, 3 * g_ + l_]
+    graph = coo_matrix((np.ones(len(c_a), np.int8), (c_a, c_b)), shape=(3 * m, 3 * m))
+    comp = connected_components(graph, directed=False)[1]
+    used = np.zeros(n, bool)
+    used[f.reshape(-1)] = True
+    unused = np.flatnonzero(~used)
+    keys_v = np.r_[f.reshape(-1), unused]
+    keys_c = np.r_[comp, np.full(len(unused), -1)]
+    first_use = np.r_[np.arange(3 * m), np.full(len(unused), 3 * m)]
+    order = np.lexsort((first_use, keys_c, keys_v))
+    kv, kc = keys_v[order], keys_c[order]
+    new = np.r_[True, (kv[1:] != kv[:-1]) | (kc[1:] != kc[:-1])]
+    new_id = np.empty(len(order), np.int64)
+    new_id[order] = np.cumsum(new) - 1
+    starts = np.flatnonzero(new)
+    vertex_map = kv[starts]
+    perm = np.lexsort((first_use[order][starts], vertex_map))
+    rank = np.empty_like(perm)
+    rank[perm] = np.arange(len(perm))
+    new_id = rank[new_id]
+    vertex_map = vertex_map[perm]
+    k = len(vertex_map)
+    contrib = w.reshape(-1, 1) * np.repeat(fn, 3, axis=0)
+    comp_tot = np.zeros((int(comp.max()) + 1, 4))
+    for c in range(3):
+        comp_tot[:, c] = np.bincount(comp, weights=contrib[:, c], minlength=len(comp_tot))
+    comp_tot[:, 3] = np.bincount(comp, weights=w.reshape(-1), minlength=len(comp_tot))
+    tot = np.zeros((k, 4))
+    tot[new_id[:3 * m]] = comp_tot[comp]
+    nrm, valid, _, _ = K.normalise(tot, np.zeros(k, np.uint32), v[vertex_map], CANCEL_FACTOR)
+    return (v[vertex_map], new_id[:3 * m].reshape(m, 3), nrm, valid, vertex_map,
+            int(len(soft) - soft.sum()))
+
+
+def _assert_same_split(s, ref):
+    for got, want in zip((s.vertices, s.faces, s.normals, s.valid, s.vertex_map), ref[:5]):
+        assert got.dtype == want.dtype and np.array_equal(got, want)
+    assert s.n_hard_edges == ref[5]
+
+
+def _crease_hard_cases():
+    """(name, vertices, faces): welds, seams, flips, fins, repeated indices, duplicates."""
+    import trimesh
+
+    rng = np.random.default_rng(7)
+    ico = trimesh.creation.icosphere(2)
+    iv, jf = np.asarray(ico.vertices), np.asarray(ico.faces, np.int64)
+    flipped = jf.copy()
+    sel = rng.random(len(jf)) < 0.3
+    flipped[sel] = flipped[sel][:, ::-1]
+    hexa = trimesh.creation.cylinder(radius=1.0, height=2.0, sections=6)
+    seam = S.jitter(S.uv_sphere(8, 16, seam=True), seed=2)
+    soup = iv[jf.reshape(-1)]
+    mid = 0.5 * (iv[jf[0, 0]] + iv[jf[0, 1]])
+    cases = [
+        ("hexagonal prism (60 degrees between sides)", np.asarray(hexa.vertices), np.asarray(hexa.faces)),
+        ("uv seam", seam.vertices, seam.faces),
+        ("triangle soup", soup, np.arange(len(soup)).reshape(-1, 3)),
+        ("30% flipped", iv, flipped),
+        ("non-manifold and repeated index", iv, np.vstack([jf, jf[:7], [[0, 0, 1], [2, 3, 3]]])),
+        ("zero-area face and unused vertex", np.vstack([iv, mid, [[9.0, 9, 9]]]),
+         np.vstack([jf, [[jf[0, 0], len(iv), jf[0, 1]]]])),
+        ("doubled closed mesh", np.vstack([iv, iv]), np.vstack([jf, jf + len(iv)])),
+    ]
+    for t in range(6):  # random meshes on a coarse grid: many shared positions and edges
+        pts = rng.integers(0, 5, (40, 3)).astype(float)
+        cases.append((f"random grid mesh {t}", pts, rng.integers(0, 40, (80, 3))))
+    return cases
+
+
+@pytest.mark.parametrize("angle", [0.0, 30.0, 60.0, 90.0, 180.0])
+@pytest.mark.parametrize("weld", [True, False])
+def test_split_creases_equals_the_reference_implementation(angle, weld):
+    """Same new vertices in the same order, same faces, bit-identical normals and validity,
+    same hard-edge count as the numpy/scipy implementation, on hard cases (including edges
+    exactly at the threshold: the hexagonal prism's 60-degree sides)."""
+    for name, v, f in _crease_hard_cases():
+        for weighting in (("max", "angle") if angle == 30.0 else ("max",)):
+            s = normals.split_creases(v, f, angle, weighting=weighting, weld=weld)
+            _assert_same_split(s, _reference_split_creases(v, f, angle, weighting, weld))
+
+
+def test_split_creases_threshold_edges_decided_as_the_reference():
+    """At 60 degrees the prism's side edges are within rounding of the threshold: the
+    decision is the reference's, and between 59.9 and 60.1 the result changes."""
+    import trimesh
+
+    c = trimesh.creation.cylinder(radius=1.0, height=2.0, sections=6)
+    v, f = np.asarray(c.vertices), np.asarray(c.faces)
+    counts = [len(normals.split_creases(v, f, a).vertices) for a in (59.9, 60.0, 60.1)]
+    assert counts[0] > counts[2]
+    _assert_same_split(normals.split_creases(v, f, 60.0), _reference_split_creases(v, f, 60.0))
+
+
+def test_split_creases_same_bits_on_one_and_two_threads(monkeypatch):
+    """Above the crease threshold the buckets are shared between two threads: the bytes
+    must be the same as on one, and the reference's."""
+    from normals import threads as T
+
+    s = S.jitter(S.uv_sphere(200, 300, seam=True), seed=5)  # seam welds, jitter creases
+    v, f = s.vertices, s.faces
+    assert len(f) >= T.THRESHOLDS["crease"]
+    out = {}
+    for t in ("1", "2"):
+        monkeypatch.setenv("VBAKE_THREADS", t)
+        out[t] = normals.split_creases(v, f, 1.0)
+    assert len(out["1"].vertices) > len(v)  # some vertices were split
+    ref = _reference_split_creases(v, f, 1.0)
+    _assert_same_split(out["1"], ref)
+    _assert_same_split(out["2"], ref)
+
+
+# ---------------------------------------------------------------- the thread rule
+def test_thread_rule_threshold_and_override(monkeypatch):
+    from normals import threads as T
+
+    monkeypatch.setattr(T, "physical_cores", lambda: 2)
+    monkeypatch.delenv("VBAKE_THREADS", raising=False)
+    for kernel, limit in T.THRESHOLDS.items():
+        assert T.threads_for(kernel, limit - 1) == 1 and T.threads_for(kernel, limit) == 2
+    monkeypatch.setattr(T, "physical_cores", lambda: 1)  # two hardware threads of one core
+    assert T.threads_for("crease", 10 ** 9) == 1
+    monkeypatch.setenv("VBAKE_THREADS", "2")
+    assert T.threads_for("crease", 10 ** 9) == 2 and T.threads_for("crease", 10) == 1
+    monkeypatch.setenv("VBAKE_THREADS", "1")
+    monkeypatch.setattr(T, "physical_cores", lambda: 8)
+    assert T.threads_for("vertex_normals", 10 ** 9) == 1
+    from normals import vertex as V
+    assert T.THRESHOLDS["vertex_normals"] == V.SPLIT_FACES  # two parts only where two exist
+
+
+def test_physical_cores_counts_hardware_threads_of_a_core_once(tmp_path):
+    from normals import threads as T
+
+    cpus = sorted(os.sched_getaffinity(0))
+
+    def fake(core_of):
+        root = tmp_path / str(len(list(tmp_path.iterdir())))
+        for c in cpus:
+            d = root / f"cpu{c}" / "topology"
+            d.mkdir(parents=True)
+            (d / "physical_package_id").write_text("0\n")
+            (d / "core_id").write_text(f"{core_of(c)}\n")
+        return str(root)
+    assert T.physical_cores(fake(lambda c: 0)) == 1  # all siblings of one core
+    assert T.physical_cores(fake(lambda c: c)) == len(cpus)
+    assert T.physical_cores(fake(lambda c: c // 2)) == len({c // 2 for c in cpus})
+    assert T.physical_cores(str(tmp_path / "missing")) == len(cpus)  # unreadable: CPUs
+
+
+def test_run_does_not_wait_for_a_busy_helper():
+    """Jobs are claimed: with the helper thread blocked elsewhere, the caller does them all
+    (in job order in the result) and returns without waiting for the helper."""
+    import threading
+
+    from normals import threads as T
+
+    release = threading.Event()
+    blocker = T._helper().submit(release.wait, 30)
+    try:
+        caller = threading.get_ident()
+        who = []
+        out = T.run(lambda x: (who.append(threading.get_ident()), x * x)[1], [(i,) for i in range(5)], 2)
+        assert out == [0, 1, 4, 9, 16] and set(who) == {caller}
+        assert not blocker.done()
+    finally:
+        release.set()
+    blocker.result()
+    assert T.run(lambda x: x + 1, [(1,), (2,)], 2) == [2, 3]  # and the helper works again
+    with pytest.raises(ZeroDivisionError):
+        T.run(lambda x: 1 // x, [(1,), (0,), (2,)], 2)
+
+
 def test_flat_normals():
     s = mesh("torus", "coarse", True)
     fl = normals.flat_normals(s.vertices, s.faces)
@@ -844,8 +1039,9 @@ def test_split_creases_empty_mesh():
 
 
 def test_big_mesh_two_halves_same_bits_threaded_or_not(monkeypatch):
-    """Above SPLIT_FACES the faces are summed in two halves, on two cores when there are
-    two: the bits must not depend on that, and must match the one-pass sum to rounding."""
+    """Above SPLIT_FACES the faces are summed in two halves, on two threads where the
+    thread rule says so: the bits must not depend on that, and must match the one-pass
+    sum to rounding."""
     import trimesh
 
     from normals import vertex as V
@@ -853,8 +1049,9 @@ def test_big_mesh_two_halves_same_bits_threaded_or_not(monkeypatch):
     m = trimesh.creation.icosphere(subdivisions=7)
     v, f = np.asarray(m.vertices), np.asarray(m.faces)
     assert len(f) >= V.SPLIT_FACES
+    monkeypatch.setenv("VBAKE_THREADS", "2")
     n2, ok2 = normals.vertex_normals(v, f)
-    monkeypatch.setattr(os, "cpu_count", lambda: 1)
+    monkeypatch.setenv("VBAKE_THREADS", "1")
     n1, ok1 = normals.vertex_normals(v, f)
     assert np.array_equal(n1, n2) and np.array_equal(ok1, ok2) and ok1.all()
     monkeypatch.setattr(V, "SPLIT_FACES", 10 ** 12)

@@ -1,0 +1,134 @@
+"""How many threads the normals kernels run on, and how their parts are shared out.
+
+The rule (measurements in BENCHMARKS.md, "Normals: threads"):
+
+- at most two threads, and two only where this process may run on two physical
+  cores (hardware threads of one core count once: they share its caches and load
+  ports, which these memory-bound kernels use up), or ``VBAKE_THREADS`` says so;
+- two only for meshes of at least :data:`THRESHOLDS` faces for that kernel, where
+  the work per thread is far above the cost of handing a part to the other thread;
+- parts are claimed, not assigned: each thread takes the next part not yet started,
+  so a helper thread that is slow to start (its core busy) leaves its parts to the
+  caller, who then waits only for a part already running.
+
+Every part writes its own outputs, so the bits never depend on the thread count.
+
+>>> threads_for("vertex_normals", 1000)
+1
+>>> run(lambda x: x * x, [(1,), (2,), (3,)], 2)
+[1, 4, 9]
+"""
+from __future__ import annotations
+
+import os
+import threading
+from contextlib import contextmanager
+
+THRESHOLDS = {"vertex_normals": 200_000, "crease": 100_000, "face_normals": 100_000}
+"""Faces from which a kernel runs on two threads (fewer: one); see BENCHMARKS.md."""
+
+_POOL = None
+_POOL_LOCK = threading.Lock()
+
+
+def usable_cpus() -> int:
+    """Logical CPUs this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def physical_cores(sysfs: str = "/sys/devices/system/cpu") -> int:
+    """Physical cores among the CPUs this process may run on (hardware threads of one
+    core counted once); :func:`usable_cpus` where the topology cannot be read."""
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return usable_cpus()
+    cores = set()
+    for c in cpus:
+        base = os.path.join(sysfs, f"cpu{c}", "topology")
+        try:
+            with open(os.path.join(base, "physical_package_id")) as fh:
+                pkg = fh.read().strip()
+            with open(os.path.join(base, "core_id")) as fh:
+                core = fh.read().strip()
+        except OSError:
+            return len(cpus)
+        cores.add((pkg, core))
+    return max(1, len(cores))
+
+
+def max_threads() -> int:
+    """2 with two physical cores, else 1; ``VBAKE_THREADS=1`` or ``2`` overrides."""
+    env = os.environ.get("VBAKE_THREADS", "").strip()
+    if env.isdigit() and int(env) >= 1:
+        return min(2, int(env))
+    return min(2, physical_cores())
+
+
+def threads_for(kernel: str, faces: int) -> int:
+    """Threads for ``kernel`` (a key of :data:`THRESHOLDS`) on a mesh of ``faces`` faces."""
+    return max_threads() if faces >= THRESHOLDS[kernel] else 1
+
+
+def _helper():
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            _POOL = ThreadPoolExecutor(1, thread_name_prefix="vbake-normals")
+        return _POOL
+
+
+def run(fn, jobs, nthreads: int) -> list:
+    """``[fn(*job) for job in jobs]``, on the calling thread and, with ``nthreads > 1``,
+    one helper thread (the kernels release the GIL). Each thread claims the next job
+    not yet started; the caller never waits for a job nobody has begun."""
+    jobs = list(jobs)
+    if nthreads <= 1 or len(jobs) <= 1:
+        return [fn(*job) for job in jobs]
+    lock = threading.Lock()
+    state = {"next": 0, "stop": False}
+    out = [None] * len(jobs)
+
+    def take():
+        with lock:
+            k = state["next"]
+            if state["stop"] or k >= len(jobs):
+                return -1
+            state["next"] = k + 1
+            return k
+
+    def loop():
+        try:
+            while (k := take()) >= 0:
+                out[k] = fn(*jobs[k])
+        except BaseException:
+            state["stop"] = True
+            raise
+
+    helper = _helper().submit(loop)
+    try:
+        loop()
+    finally:
+        if not helper.cancel():  # not started (the helper busy elsewhere): nothing to wait for
+            helper.exception()  # else wait for its running job, whatever happened here
+    if not helper.cancelled():
+        helper.result()
+    return out
+
+
+@contextmanager
+def numba_threads(n: int):
+    """numba's thread count for the parallel kernels called inside (this thread only)."""
+    import numba
+
+    old = numba.get_num_threads()
+    numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(old)
