@@ -75,6 +75,7 @@ AHEAD = 2.0 ** -18
 #: the vertex's own surface (or alike); the others are contacts.
 OWN = 0.5
 LEAF = 4                          # triangles per leaf of the search tree
+GRID = 64                         # cells per axis of the grid of normal cones (a first look)
 _MAXC = 32                        # triangles through one vertex, at most (more: usual origin)
 _SWEEPS = 8
 _MIN_THREADED = 65536             # smaller point sets run on the calling thread
@@ -190,6 +191,84 @@ def _tree_boxes_py(V, F, perm, L, B, lo, hi, Nt, cone):
             cone[nd, 3] = math.cos(math.pi / 3.0 - ang[nd] - 1e-6)
         else:
             cone[nd, 3] = np.inf           # too wide to tell
+    return 0
+
+
+def _cell_range_py(lo_, hi_, G):
+    """The grid cells (0..G-1 on an axis) that [lo_ - THROUGH, hi_ + THROUGH] overlaps."""
+    a = int(min(max((lo_ - THROUGH + 1.0) * (0.5 * G), 0.0), G - 1.0))
+    b = int(min(max((hi_ + THROUGH + 1.0) * (0.5 * G), 0.0), G - 1.0))
+    return a, b
+
+
+_cell_range = _cell_range_py
+
+
+def _grid_py(V, F, perm, Nt, G, cap, acc, grid):
+    """The normal cone of the triangles near each cell of a G^3 grid over [-1, 1]^3 (within
+    THROUGH of it; degenerate ones left out): grid[c] = axis and cos(60 deg - half-angle),
+    as the tree's nodes (-inf: no triangle, inf: too wide). Returns 0, or -1 if the
+    triangles' boxes cover more than ``cap`` cells in all (then the grid is not used)."""
+    m = perm.shape[0]
+    tot = 0
+    for t in range(m):
+        f = perm[t]
+        x0 = min(V[F[f, 0], 0], min(V[F[f, 1], 0], V[F[f, 2], 0]))
+        x1 = max(V[F[f, 0], 0], max(V[F[f, 1], 0], V[F[f, 2], 0]))
+        y0 = min(V[F[f, 0], 1], min(V[F[f, 1], 1], V[F[f, 2], 1]))
+        y1 = max(V[F[f, 0], 1], max(V[F[f, 1], 1], V[F[f, 2], 1]))
+        z0 = min(V[F[f, 0], 2], min(V[F[f, 1], 2], V[F[f, 2], 2]))
+        z1 = max(V[F[f, 0], 2], max(V[F[f, 1], 2], V[F[f, 2], 2]))
+        a0, b0 = _cell_range(np.float64(x0), np.float64(x1), G)
+        a1, b1 = _cell_range(np.float64(y0), np.float64(y1), G)
+        a2, b2 = _cell_range(np.float64(z0), np.float64(z1), G)
+        tot += (b0 - a0 + 1) * (b1 - a1 + 1) * (b2 - a2 + 1)
+        if tot > cap:
+            return -1
+    for c in range(G * G * G):
+        acc[c, 0] = 0.0
+        acc[c, 1] = 0.0
+        acc[c, 2] = 0.0
+        acc[c, 3] = -1.0               # the half-angle; -1: no triangle
+    for sweep in range(2):             # 0: sum the normals, 1: the largest angle to the axis
+        for t in range(m):
+            if Nt[t, 0] == 0.0 and Nt[t, 1] == 0.0 and Nt[t, 2] == 0.0:
+                continue
+            f = perm[t]
+            x0 = min(V[F[f, 0], 0], min(V[F[f, 1], 0], V[F[f, 2], 0]))
+            x1 = max(V[F[f, 0], 0], max(V[F[f, 1], 0], V[F[f, 2], 0]))
+            y0 = min(V[F[f, 0], 1], min(V[F[f, 1], 1], V[F[f, 2], 1]))
+            y1 = max(V[F[f, 0], 1], max(V[F[f, 1], 1], V[F[f, 2], 1]))
+            z0 = min(V[F[f, 0], 2], min(V[F[f, 1], 2], V[F[f, 2], 2]))
+            z1 = max(V[F[f, 0], 2], max(V[F[f, 1], 2], V[F[f, 2], 2]))
+            a0, b0 = _cell_range(np.float64(x0), np.float64(x1), G)
+            a1, b1 = _cell_range(np.float64(y0), np.float64(y1), G)
+            a2, b2 = _cell_range(np.float64(z0), np.float64(z1), G)
+            for gx in range(a0, b0 + 1):
+                for gy in range(a1, b1 + 1):
+                    for gz in range(a2, b2 + 1):
+                        c = (gx * G + gy) * G + gz
+                        if sweep == 0:
+                            acc[c, 0] += Nt[t, 0]
+                            acc[c, 1] += Nt[t, 1]
+                            acc[c, 2] += Nt[t, 2]
+                            acc[c, 3] = 0.0
+                        else:
+                            d = grid[c, 0] * Nt[t, 0] + grid[c, 1] * Nt[t, 1] + grid[c, 2] * Nt[t, 2]
+                            acc[c, 3] = max(acc[c, 3], math.acos(min(1.0, max(-1.0, d))))
+        if sweep == 0:
+            for c in range(G * G * G):
+                ln = math.sqrt(acc[c, 0] ** 2 + acc[c, 1] ** 2 + acc[c, 2] ** 2)
+                for ax in range(3):
+                    grid[c, ax] = acc[c, ax] / ln if ln > 0.0 else 0.0
+    for c in range(G * G * G):
+        h = acc[c, 3]
+        if h < 0.0:
+            grid[c, 3] = -np.inf
+        elif h + 1e-6 < math.pi / 3.0:
+            grid[c, 3] = math.cos(math.pi / 3.0 - h - 1e-6)
+        else:
+            grid[c, 3] = np.inf
     return 0
 
 
@@ -362,7 +441,7 @@ _sides = _sides_py
 
 
 def _contacts_py(P, Nrm, need, use_need, a, b, centre, scale, V, F, perm, lo, hi, Nt, cone,
-                 L, B, flag, out):
+                 L, B, grid, G, flag, out):
     """Vertices a..b: flag[i] = 1 and out[i] = the moved float32 origin for a contact
     vertex (module docstring), else flag[i] = 0. Returns how many are contacts."""
     stack = np.empty(128, np.int64)
@@ -387,6 +466,13 @@ def _contacts_py(P, Nrm, need, use_need, a, b, centre, scale, V, F, perm, lo, hi
         px = (P[i, 0] - cx) * scale
         py = (P[i, 1] - cy) * scale
         pz = (P[i, 2] - cz) * scale
+        if G > 0:                              # the grid's cone: no contact possible here
+            gx = int(min(max((px + 1.0) * (0.5 * G), 0.0), G - 1.0))
+            gy = int(min(max((py + 1.0) * (0.5 * G), 0.0), G - 1.0))
+            gz = int(min(max((pz + 1.0) * (0.5 * G), 0.0), G - 1.0))
+            c = (gx * G + gy) * G + gz
+            if grid[c, 0] * ux + grid[c, 1] * uy + grid[c, 2] * uz >= grid[c, 3]:
+                continue
         if _through(V, F, perm, lo, hi, Nt, cone, L, B, px, py, pz, ux, uy, uz, stack, pl,
                     False) == 0:
             continue
@@ -526,8 +612,8 @@ _K = None
 
 def _kernels():
     """Compile (or load from numba's disk cache) the kernels, once:
-    ``(keys, boxes, contacts, above)``."""
-    global _K, _offset, _plane, _dist2, _through, _sides
+    ``(keys, boxes, contacts, above, grid)``."""
+    global _K, _offset, _plane, _dist2, _through, _sides, _cell_range
     if _K is None:
         import numba as nb
 
@@ -541,7 +627,9 @@ def _kernels():
         _through = nb.njit(cache=True, nogil=True)(_through_py)
         _sides = nb.njit(cache=True, nogil=True)(_sides_py)
         jit = nb.njit(cache=True, nogil=True)
-        _K = (jit(_tri_keys_py), jit(_tree_boxes_py), jit(_contacts_py), jit(_above_py))
+        _cell_range = inline(_cell_range_py)
+        _K = (jit(_tri_keys_py), jit(_tree_boxes_py), jit(_contacts_py), jit(_above_py),
+              jit(_grid_py))
     return _K
 
 
@@ -557,6 +645,8 @@ class Tree(NamedTuple):
     Nt: np.ndarray                # (m, 3) float32 unit normals, in ``perm``'s order
     cone: np.ndarray              # (2L, 4) float64 normal cones: axis, cos(60 deg - half-angle)
     L: int                        # leaves (a power of two)
+    grid: np.ndarray              # (G^3, 4) float64: the same cones per cell of a G^3 grid
+    G: int                        # 0: no grid
 
 
 def tree(V: np.ndarray, F: np.ndarray) -> Tree:
@@ -578,7 +668,11 @@ def tree(V: np.ndarray, F: np.ndarray) -> Tree:
     Nt = np.empty((m, 3), np.float32)
     cone = np.empty((2 * L, 4), np.float64)
     boxes_k(V, F, perm, L, LEAF, lo, hi, Nt, cone)
-    return Tree(V, F, perm, lo, hi, Nt, cone, L)
+    G = GRID
+    grid = np.empty((G ** 3, 4), np.float64)
+    if _kernels()[4](V, F, perm, Nt, G, 16 * m + G ** 3, np.empty((G ** 3, 4)), grid) < 0:
+        G, grid = 0, np.zeros((1, 4))
+    return Tree(V, F, perm, lo, hi, Nt, cone, L, grid, G)
 
 
 def contacts(scene, points, normals, *, need=None, threads: int | None = None) -> Contacts:
@@ -617,7 +711,7 @@ def contacts(scene, points, normals, *, need=None, threads: int | None = None) -
 
     def work(ab):
         return run(P, N, nd, use, ab[0], ab[1], centre, sc, t.V, t.F, t.perm, t.lo, t.hi,
-                   t.Nt, t.cone, t.L, LEAF, flag, out)
+                   t.Nt, t.cone, t.L, LEAF, t.grid, t.G, flag, out)
 
     nthreads = _default_threads() if threads is None else max(1, int(threads))
     if nthreads == 1 or n < _MIN_THREADED:
