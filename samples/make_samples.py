@@ -613,12 +613,26 @@ def room(out: Path | None = None, detail: float = 1.0) -> None:
     write_png(wood_texture(), out / "textures" / "wood.png")
 
 
+# --------------------------------------------------------------------------- glow
+
+
+def glow(out: Path | None = None) -> None:
+    """A glowing ball lighting a floor, a wall and a box, with no light in the scene."""
+    out = out or HERE / "glow"
+    out.mkdir(parents=True, exist_ok=True)
+    write_ply(grid(3.0, 60), out / "floor.ply")          # the floor, and the wall turned up
+    write_ply(trimesh.creation.icosphere(subdivisions=3, radius=0.45), out / "ball.ply")
+    v, f = grid_box((0.6, 0.0, -0.25), (1.1, 0.5, 0.25), (10, 10, 10))
+    write_ply(trimesh.Trimesh(v, f, process=False), out / "box.ply")
+
+
 SAMPLES = {
     "three_lights": three_lights,
     "phong_vs_blinn": phong_vs_blinn,
     "creases": creases,
     "textured": textured,
     "room": room,
+    "glow": glow,
 }
 
 

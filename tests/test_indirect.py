@@ -359,3 +359,26 @@ def test_bounces_refused_with_refine_and_split(tmp_path):
 
     with pytest.raises(InputError, match="not split across workers"):
         bake_split(bake.load_scene(_furnace_scene(tmp_path, 0.5, 0.1, 1)), client=None)
+
+
+def test_glow_sample_shows_what_it_says():
+    """samples/glow: no light object, yet the ball lights the floor, the wall and the box
+    (brightest near it), the box's side facing the ball outshines its far side, and the
+    floor's colour is its bounced light alone."""
+    root = Path(__file__).resolve().parent.parent / "samples" / "glow"
+    r = bake.bake(bake.load_scene(root / "scene.toml"))
+    o = {x.name: x for x in r.objects}
+    floor = o["floor"]
+    p = floor.world_positions
+    luma = floor.colors[:, :3].astype(np.float64) @ [0.2126, 0.7152, 0.0722]
+    d = np.hypot(p[:, 0], p[:, 2] + 0.1)
+    assert luma[d < 0.6].mean() > 3 * luma[d > 1.2].mean() > 0
+    assert np.abs(floor.colors[:, :3] - floor.layers["indirect"]).max() < 1e-6
+    assert o["wall"].colors[:, :3].mean() > 0.02
+    box = o["box"]
+    bp, bn = box.world_positions, box.world_normals
+    lb = box.colors[:, :3].astype(np.float64) @ [0.2126, 0.7152, 0.0722]
+    facing = (bn[:, 0] < -0.99) & (bp[:, 1] > 0.02)          # towards the ball (-x)
+    away = (bn[:, 0] > 0.99) & (bp[:, 1] > 0.02)
+    assert lb[facing].mean() > 3 * lb[away].mean()
+    assert r.objects[2].colors[:, 0].min() == 1.0            # the ball, clamped
