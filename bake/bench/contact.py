@@ -56,6 +56,7 @@ def measure(reps: int = 3) -> dict:
     sc = ShadowScene(big)
     out["build"] = sc.build_seconds
     hemisphere(sc, P[:1000], N[:1000], samples=4)     # compile, and the tree
+    hemisphere(sc, P[:1000], N[:1000], samples=32, distance=1.0)   # and adaptive sampling's
     light = PointLight(position=(0.5, 0.3, 5.0), shadows=True)
     out["hemisphere fixed 64"] = _med(lambda: hemisphere(sc, P, N, samples=64, adaptive=False), reps)
     out["hemisphere adaptive 64, distance 1"] = _med(
