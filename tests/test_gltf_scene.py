@@ -644,3 +644,57 @@ def test_compressed_gltf_scene_bakes_into_a_self_contained_valid_file(tmp_path, 
     assert pr.colors.shape == (24, 4) and np.all(np.isfinite(pr.colors))
     errs, warns, _ = _validator_issues(out)
     assert errs == 0 and warns <= _validator_issues(src)[1]
+
+
+def test_external_buffer_and_image_are_embedded(tmp_path):
+    """A .gltf with its buffer in a .bin and its base colour texture in a .png beside it:
+    the baked GLB holds both (the image as a bufferView with its mimeType), nothing else
+    is needed beside it, and the validator finds no error or warning."""
+    from PIL import Image
+
+    Image.new("RGB", (4, 4), (200, 100, 50)).save(tmp_path / "tex.png")
+    pos = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+    nrm = np.tile(np.float32([0, 0, 1]), (3, 1))
+    uv = np.array([[0, 1], [1, 1], [0, 0]], np.float32)
+    idx = np.array([0, 1, 2, 0], np.uint16)            # padded to 4 bytes
+    (tmp_path / "tri.bin").write_bytes(pos.tobytes() + nrm.tobytes() + uv.tobytes()
+                                       + idx.tobytes())
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0, 1]}],
+           "nodes": [{"mesh": 0, "name": "tri"}, light_node(translation=[0.3, 0.3, 1])],
+           "extensionsUsed": ["KHR_lights_punctual"],
+           "extensions": {"KHR_lights_punctual": {"lights": [{"type": "point",
+                                                               "intensity": 2.0}]}},
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "NORMAL": 1,
+                                                      "TEXCOORD_0": 2},
+                                       "indices": 3, "material": 0}]}],
+           "materials": [{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0},
+                                                   "metallicFactor": 0.0}}],
+           "textures": [{"source": 0}], "images": [{"uri": "tex.png"}],
+           "accessors": [
+               {"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3",
+                "min": [0, 0, 0], "max": [1, 1, 0]},
+               {"bufferView": 1, "componentType": 5126, "count": 3, "type": "VEC3"},
+               {"bufferView": 2, "componentType": 5126, "count": 3, "type": "VEC2"},
+               {"bufferView": 3, "componentType": 5123, "count": 3, "type": "SCALAR"}],
+           "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 36},
+                           {"buffer": 0, "byteOffset": 36, "byteLength": 36},
+                           {"buffer": 0, "byteOffset": 72, "byteLength": 24},
+                           {"buffer": 0, "byteOffset": 96, "byteLength": 6}],
+           "buffers": [{"uri": "tri.bin", "byteLength": 104}]}
+    src = tmp_path / "tri.gltf"
+    src.write_text(json.dumps(doc))
+    out_dir = tmp_path / "elsewhere"
+    out_dir.mkdir()
+    out = out_dir / "out.glb"
+    r = vbake("bake", src, "-o", out, "-q", "--keep-materials", one_thread=True)
+    assert r.returncode == 0, r.stderr
+    t = read_gltf(out).tree
+    im, = t["images"]
+    assert "uri" not in im and im["mimeType"] == "image/png"
+    assert all("uri" not in b for b in t["buffers"])
+    g = read_gltf(out)
+    tex = g.image(0)
+    assert tex is not None
+    pr, = g.primitives()
+    assert pr.uv is not None and pr.colors[:, 0].max() > 0.05
+    assert _validator_issues(out)[:2] == (0, 0)
