@@ -698,3 +698,83 @@ def test_external_buffer_and_image_are_embedded(tmp_path):
     pr, = g.primitives()
     assert pr.uv is not None and pr.colors[:, 0].max() > 0.05
     assert _validator_issues(out)[:2] == (0, 0)
+
+
+# ------------------------------------------------------------------ KHR_texture_transform
+
+
+def _textured_tri(path: Path, transform: dict | None, uv) -> Path:
+    pos = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+    uv = np.asarray(uv, np.float32)
+    binary = pos.tobytes() + uv.tobytes()
+    info = {"index": 0}
+    if transform is not None:
+        info["extensions"] = {"KHR_texture_transform": transform}
+    png = tmp_png()
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+           "nodes": [{"mesh": 0}],
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1},
+                                       "material": 0}]}],
+           "materials": [{"pbrMetallicRoughness": {"baseColorTexture": info},
+                          "emissiveTexture": dict(info)}],
+           "textures": [{"source": 0}],
+           "images": [{"bufferView": 2, "mimeType": "image/png"}],
+           "accessors": [
+               {"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3",
+                "min": [0, 0, 0], "max": [1, 1, 0]},
+               {"bufferView": 1, "componentType": 5126, "count": 3, "type": "VEC2"}],
+           "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 36},
+                           {"buffer": 0, "byteOffset": 36, "byteLength": 24},
+                           {"buffer": 0, "byteOffset": 60, "byteLength": len(png)}],
+           "buffers": [{"byteLength": 60 + len(png)}]}
+    if transform is not None:
+        doc["extensionsUsed"] = ["KHR_texture_transform"]
+    path.write_bytes(glb_bytes(doc, binary + png))
+    return path
+
+
+def tmp_png() -> bytes:
+    import io
+
+    from PIL import Image
+
+    b = io.BytesIO()
+    Image.new("RGB", (2, 2), (255, 0, 0)).save(b, format="PNG")
+    return b.getvalue()
+
+
+@pytest.mark.parametrize("transform,want", [
+    # offset and scale: uv' = offset + scale * uv
+    ({"offset": [0.5, 0.25], "scale": [2.0, 0.5]}, [[0.5, 0.25], [2.5, 0.25], [0.5, 0.75]]),
+    # the extension's own example: the lower left quadrant, rotated clockwise 90 degrees
+    ({"offset": [0, 1], "rotation": math.pi / 2, "scale": [0.5, 0.5]},
+     [[0.0, 1.0], [0.0, 0.5], [0.5, 1.0]]),
+    ({"offset": [0, 1], "scale": [1, -1]}, [[0.0, 1.0], [1.0, 1.0], [0.0, 0.0]]),  # flip t
+])
+def test_texture_transform_moves_the_uvs_the_textures_are_sampled_at(tmp_path, transform,
+                                                                      want):
+    from bake.io import load_mesh
+
+    uv = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]            # glTF's convention (t down)
+    m = load_mesh(_textured_tri(tmp_path / "t.glb", transform, uv))
+    got = np.column_stack([m.uv[:, 0], 1.0 - m.uv[:, 1]])  # back to glTF's convention
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    plain = load_mesh(_textured_tri(tmp_path / "p.glb", None, uv))
+    np.testing.assert_allclose(np.column_stack([plain.uv[:, 0], 1 - plain.uv[:, 1]]), uv)
+
+
+def test_texture_transforms_that_differ_warn_and_take_the_first(tmp_path, caplog):
+    from bake.io import load_mesh
+
+    p = _textured_tri(tmp_path / "t.glb", {"offset": [0.5, 0.0]}, [[0, 0], [1, 0], [0, 1]])
+    doc = read_gltf(p).tree
+    doc["materials"][0]["emissiveTexture"]["extensions"]["KHR_texture_transform"] = \
+        {"offset": [0.0, 0.5]}
+    data = p.read_bytes()
+    n = struct.unpack_from("<I", data, 12)[0]
+    binary = data[20 + n + 8:]
+    p.write_bytes(glb_bytes(doc, binary))
+    with caplog.at_level("WARNING", logger="vbake"):
+        m = load_mesh(p)
+    assert "KHR_texture_transform differ" in caplog.text
+    np.testing.assert_allclose(m.uv[:, 0], [0.5, 1.5, 0.5])

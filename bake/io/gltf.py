@@ -470,8 +470,6 @@ class Gltf:
         used (another TEXCOORD set, no TEXCOORD_0, no texture or image, an unreadable image):
         the caller then leaves the texture's factor out."""
         lost = "vbake leaves its factor out"
-        if "KHR_texture_transform" in info.get("extensions", {}):
-            warn(f"{self.p}: material {name!r}: KHR_texture_transform is ignored")
         tc = info.get("texCoord", 0)
         if tc != 0:
             warn(f"{self.p}: material {name!r}: {what} uses TEXCOORD_{tc}, which vbake does "
@@ -530,8 +528,6 @@ class Gltf:
         tex = None
         bct = pbr.get("baseColorTexture")
         if bct is not None:
-            if "KHR_texture_transform" in bct.get("extensions", {}):
-                warn(f"{self.p}: material {name!r}: KHR_texture_transform is ignored")
             if bct.get("texCoord", 0) != 0:
                 warn(f"{self.p}: material {name!r}: base colour texture uses TEXCOORD_"
                      f"{bct['texCoord']}; vbake reads TEXCOORD_0")
@@ -629,6 +625,43 @@ class Gltf:
             for c in reversed(node.get("children", [])):
                 stack.append((c, world, depth + 1))
         return out
+
+    def uv_transform(self, mi) -> np.ndarray | None:
+        """(3, 3) float64: the ``KHR_texture_transform`` of material ``mi``'s textures
+        (glTF's UV convention, ``uv' = M (u, v, 1)``), or None without one.
+
+        ``M = T(offset) R(rotation) S(scale)`` with ``R = [[cos, sin], [-sin, cos]]`` (row
+        by row: the extension's GLSL read as rows, which its example, "the lower left
+        quadrant rotated clockwise 90°", and three.js confirm). vbake samples every texture of a material at one UV per
+        vertex, so the textures must agree; where they do not, the base colour texture's
+        transform is used, with a warning (a texture without one has the identity).
+        """
+        mats = self.tree.get("materials", [])
+        if not isinstance(mi, int) or not 0 <= mi < len(mats):
+            return None
+        m = mats[mi]
+        pbr = m.get("pbrMetallicRoughness", {}) or {}
+        infos = [pbr.get("baseColorTexture"), pbr.get("metallicRoughnessTexture"),
+                 m.get("emissiveTexture"), m.get("occlusionTexture")]
+        infos = [i for i in infos if isinstance(i, dict)]
+        mats3 = []
+        for info in infos:
+            t = (info.get("extensions") or {}).get("KHR_texture_transform")
+            mats3.append(np.eye(3) if not isinstance(t, dict) else _uv_matrix(t))
+        if not mats3 or all(np.array_equal(x, np.eye(3)) for x in mats3):
+            return None
+        if any(not np.array_equal(x, mats3[0]) for x in mats3[1:]):
+            warn(f"{self.p}: material {m.get('name', f'material{mi}')!r}: its textures' "
+                 f"KHR_texture_transform differ; vbake samples them all at one UV and uses "
+                 f"the first texture's transform")
+        for info in infos:
+            t = (info.get("extensions") or {}).get("KHR_texture_transform") or {}
+            if isinstance(t, dict) and t.get("texCoord", info.get("texCoord", 0)) != \
+                    info.get("texCoord", 0):
+                warn(f"{self.p}: material {m.get('name', f'material{mi}')!r}: "
+                     f"KHR_texture_transform's texCoord is not used (vbake reads TEXCOORD_0)")
+                break
+        return mats3[0]
 
     def primitives(self) -> list[Primitive]:
         """Every triangle primitive placed by the nodes of the default scene.
@@ -790,6 +823,33 @@ def node_matrix(node: dict) -> np.ndarray:
     return m
 
 
+def _uv_matrix(t: dict) -> np.ndarray:
+    """(3, 3) float64 of one ``KHR_texture_transform`` object (bad values: identity parts).
+
+    Examples
+    --------
+    >>> m = _uv_matrix({"offset": [0.5, 0.0], "scale": [2.0, 2.0]})
+    >>> (m @ [0.25, 0.25, 1.0]).tolist()
+    [1.0, 0.5, 1.0]
+    """
+    def vec(key, default):
+        v = t.get(key, default)
+        ok = isinstance(v, list) and len(v) == 2 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+            for x in v)
+        return [float(x) for x in v] if ok else list(default)
+
+    ox, oy = vec("offset", (0.0, 0.0))
+    sx, sy = vec("scale", (1.0, 1.0))
+    r = t.get("rotation", 0.0)
+    r = float(r) if isinstance(r, (int, float)) and math.isfinite(r) else 0.0
+    c, s = math.cos(r), math.sin(r)
+    tr = np.array([[1.0, 0.0, ox], [0.0, 1.0, oy], [0.0, 0.0, 1.0]])
+    rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    sc = np.diag([sx, sy, 1.0])
+    return tr @ rot @ sc
+
+
 def _triangles(idx: np.ndarray, mode: int) -> np.ndarray:
     """(m, 3) int64 triangles from an index list in ``mode`` (4 list, 5 strip, 6 fan)."""
     if mode == 4:
@@ -846,12 +906,18 @@ def read(p: Path, data: bytes) -> dict:
     """
     g = Gltf(p, data)
     parts = []
+    uv_mats: dict = {}
     for pr in g.primitives():
         part = {"v": pr.world_positions, "f": pr.world_faces, "mat": pr.material}
         if pr.normals is not None:
             part["n"] = pr.world_normals
         if pr.uv is not None:
             t = pr.uv.copy()
+            if pr.material not in uv_mats:  # once per material (its warnings too)
+                uv_mats[pr.material] = g.uv_transform(pr.material)
+            mt = uv_mats[pr.material]
+            if mt is not None:  # KHR_texture_transform, in glTF's own UV convention
+                t = t @ mt[:2, :2].T + mt[:2, 2]
             t[:, 1] = 1.0 - t[:, 1]  # glTF's origin is the top-left
             part["uv"] = t
         if pr.colors is not None:
