@@ -363,7 +363,26 @@ def _closure_py(order, fg, longest, ptr, adj, copies, room, marked, stack):
     return total, order.shape[0]
 
 
+def _csr_py(flat, ptr, adj):
+    """The faces of each edge (a counting sort of ``flat``, face order kept)."""
+    fill = ptr[:-1].copy()
+    for t in range(flat.shape[0]):
+        e = flat[t]
+        adj[fill[e]] = t // 3
+        fill[e] += 1
+
+
 _closure_kernel = None
+_csr_kernel_c = None
+
+
+def _csr_kernel(flat, ptr, adj):
+    global _csr_kernel_c
+    if _csr_kernel_c is None:
+        import numba
+
+        _csr_kernel_c = numba.njit(cache=True, nogil=True)(_csr_py)
+    _csr_kernel_c(np.ascontiguousarray(flat, np.int64), ptr, adj)
 
 
 def _closure(order, fg, longest, copies, room):
@@ -376,10 +395,10 @@ def _closure(order, fg, longest, copies, room):
         _closure_kernel = numba.njit(cache=True, nogil=True)(_closure_py)
     G = len(copies)
     flat = fg.reshape(-1)
-    by_edge = np.argsort(flat, kind="stable")
-    adj = (by_edge // 3).astype(np.int64)
     ptr = np.zeros(G + 1, np.int64)
     np.cumsum(np.bincount(flat, minlength=G), out=ptr[1:])
+    adj = np.empty(len(flat), np.int64)
+    _csr_kernel(flat, ptr, adj)
     marked = np.zeros(G, np.bool_)
     stack = np.empty(G, np.int64)
     _, taken = _closure_kernel(np.ascontiguousarray(order, np.int64),
@@ -608,13 +627,19 @@ def refine_mesh(positions, faces, colors, evaluate, *, normals=None, valid=None,
         cache_k, cache = ak, rec
         err = rec["err"]
         # ---- geometric edges: the copies of one edge are split together
-        gid = V.a["gid"]
-        ga, gb = gid[ea], gid[eb]
-        gk, ginv = np.unique((np.minimum(ga, gb) << 32) | np.maximum(ga, gb),
-                             return_inverse=True)
+        if next_gid == len(V):   # no copies: every vertex is its own geometric vertex
+            gk, ginv = ak, np.arange(len(ak))   # (and gid == index, kept so by the splits)
+        else:
+            gid = V.a["gid"]
+            ga, gb = gid[ea], gid[eb]
+            gk, ginv = np.unique((np.minimum(ga, gb) << 32) | np.maximum(ga, gb),
+                                 return_inverse=True)
         G = len(gk)
         gerr = np.zeros(G)
-        np.maximum.at(gerr, ginv, err)
+        if G == len(ak):
+            gerr[ginv] = err
+        else:
+            np.maximum.at(gerr, ginv, err)
         w = V.a["world"]
         glen = np.zeros(G)
         glen[ginv] = np.einsum("ij,ij->i", w[ea] - w[eb], w[ea] - w[eb])
