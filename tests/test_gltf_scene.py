@@ -778,3 +778,20 @@ def test_texture_transforms_that_differ_warn_and_take_the_first(tmp_path, caplog
         m = load_mesh(p)
     assert "KHR_texture_transform differ" in caplog.text
     np.testing.assert_allclose(m.uv[:, 0], [0.5, 1.5, 0.5])
+
+
+def test_lights_extension_listed_as_required_bakes(tmp_path):
+    """Blender's exporter lists KHR_lights_punctual in extensionsRequired: the scene, and
+    a TOML object using the file as a mesh, bake (the lights are read or left alone)."""
+    src = scene_gltf(tmp_path / "s.glb", lights=[{"type": "point", "intensity": 3.0}],
+                     light_nodes=[light_node(translation=[0, 0, 1])])
+    data = src.read_bytes()
+    n = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20:20 + n])
+    doc["extensionsRequired"] = ["KHR_lights_punctual"]
+    src.write_bytes(glb_bytes(doc, data[20 + n + 8:]))
+    assert len(load_scene(src).lights) == 1
+    toml = tmp_path / "t.toml"
+    toml.write_text('[[objects]]\nmesh = "s.glb"\n')
+    r = vbake("bake", toml, "-o", tmp_path / "o.glb", "-q", one_thread=True)
+    assert r.returncode == 0, r.stderr

@@ -103,7 +103,8 @@ _COMPONENT = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16,
               5125: np.uint32, 5126: np.float32}
 _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 _SUPPORTED_REQUIRED = {"KHR_materials_emissive_strength", "KHR_mesh_quantization",
-                       "KHR_materials_unlit"}
+                       "KHR_materials_unlit", "KHR_lights_punctual",  # Blender requires it
+                       "KHR_texture_transform"}
 # geometry compression, decoded by bake.io.gltf_decode where its package is installed;
 # without it: refused when required, and when only "used" wherever a primitive's data has
 # no uncompressed fallback
