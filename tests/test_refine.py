@@ -442,3 +442,21 @@ def test_refine_with_occlusion_and_a_shadowed_sky(tmp_path):
         assert (o.layers["occlusion"] <= 1).all() and (o.layers["occlusion"] >= 0).all()
     bake.write(res, tmp_path / "o.glb")
     assert (tmp_path / "o.glb").stat().st_size > 0
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1e3])
+def test_bake_at_scale_refines_alike(tmp_path, scale):
+    ref_text = "refine = { tolerance = 2.0, max_vertices = 3000 }\n"
+    a = bake.bake(bake.load_scene(BR.write_scene(tmp_path / "one", sphere_level=1, grid_n=6,
+                                                 refine=ref_text)))
+    b = bake.bake(bake.load_scene(BR.write_scene(tmp_path / "s", sphere_level=1, grid_n=6,
+                                                 scale=scale, refine=ref_text)))
+    for x, y in zip(a.objects, b.objects):
+        # object space is the same; only the transform and the lights scale
+        assert abs(len(x.positions) - len(y.positions)) <= 0.02 * len(x.positions)
+        n = min(len(x.positions), len(y.positions))
+        same = np.all(x.positions[:n] == y.positions[:n], axis=1)
+        assert same.mean() > 0.9
+        assert np.isfinite(y.colors).all()
+        both = np.flatnonzero(same)
+        assert np.abs(x.colors[both].astype(float) - y.colors[both]).max() < 1e-5
