@@ -693,7 +693,7 @@ def _object(r: _Reader, value, key: str, materials: dict, refine=None) -> dict:
             raise r.err(k("lights"), f'"file" needs a glTF mesh (.gltf or .glb), not {rel}')
     if "refine" in t:
         out["refine"] = _refine(r, t["refine"], k("refine"), refine)
-    elif refine is not None:
+    elif refine is not None and refine.enabled:  # a scene's refine = false: nothing to inherit
         out["refine"] = refine
     return out
 

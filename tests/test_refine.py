@@ -420,6 +420,11 @@ def test_object_settings_override_the_scene(tmp_path):
     s2 = with_tolerance(s, 0.5)
     assert [o.refine.tolerance for o in s2.objects[:2]] == [0.5, 0.5]
     assert not s2.objects[2].refine.enabled
+    # a scene-level refine = false refines nothing, and --refine still refines every object
+    (tmp_path / "f.toml").write_text('refine = false\n[[objects]]\nmesh = "t.obj"\n')
+    f = bake.load_scene(tmp_path / "f.toml")
+    assert f.objects[0].refine is None and not f.refine.enabled
+    assert with_tolerance(f, 3.0).objects[0].refine.tolerance == 3.0
 
 
 def test_refine_with_occlusion_and_a_shadowed_sky(tmp_path):
