@@ -655,6 +655,12 @@ IN_PROCESS_MAX_JOBS = 4
 IN_PROCESS_MAX_BYTES = 16 << 20
 
 
+#: Without ``--workers``, one worker process per this many jobs to bake, up to the CPUs:
+#: each bake already uses every core, and a second worker's start-up (about 1.7 s on two
+#: cores) is won back at about 0.03 s per 10k-vertex asset (``BENCHMARKS.md``).
+JOBS_PER_WORKER = 16
+
+
 def local_pool(n_jobs: int, input_bytes: int, workers=None) -> str:
     """Where a batch without ``--scheduler`` runs: ``"in-process"`` or ``"processes"``.
 
@@ -704,8 +710,12 @@ def _start_client(scheduler, workers, n_jobs):
             raise InputError(f"cannot connect to the Dask scheduler: {e}", file=scheduler,
                              key="--scheduler") from None
         return client, None
-    n = workers or len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
-        else (workers or os.cpu_count() or 1)
+    if workers:
+        n = workers
+    else:
+        cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
+            else (os.cpu_count() or 1)
+        n = min(cpus, -(-n_jobs // JOBS_PER_WORKER))
     n = max(1, min(n, n_jobs))
     cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                        host="127.0.0.1", dashboard_address=None,
@@ -729,8 +739,8 @@ def run_batch(jobs: list[Job], outdir, *, scheduler=None, workers=None, force=Fa
     scheduler : str, optional
         A running scheduler's address (``tcp://host:8786``). Without it a small batch
         runs in this process (:func:`local_pool`), a larger one on a LocalCluster of
-        ``workers`` processes (default: the CPUs this process may use, at most one per
-        job), one thread each, closed on return.
+        ``workers`` processes (default: one per :data:`JOBS_PER_WORKER` jobs to bake, up
+        to the CPUs this process may use), one thread each, closed on return.
     force : bool
         Bake every job, even those whose outputs are up to date.
     on_result : callable(record, report, total), optional

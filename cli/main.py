@@ -181,9 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "small assets in this process, more on a local cluster started and "
                          "stopped by the command; docs/batch.md)")
     ba.add_argument("--workers", metavar="N", type=int, default=None,
-                    help="worker processes of the local cluster (default: the CPUs, at most "
-                         "one per asset); 2 or more always starts them, even for a batch "
-                         "small enough to run in this process")
+                    help="worker processes of the local cluster (default: one per 16 "
+                         "assets to bake, up to the CPUs); 2 or more always starts them, even "
+                         "for a batch small enough to run in this process")
     ba.add_argument("--force", action="store_true",
                     help="bake every asset (default: skip those whose outputs are up to date)")
     ba.add_argument("--json", metavar="FILE", default=None,
