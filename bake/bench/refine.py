@@ -283,7 +283,7 @@ def run(quick: bool = False) -> dict:
         levels = 3 if quick else 5
         budgets = [1500] if quick else [int(1000 * 1.5 ** k) for k in range(30)]
         res["compare"] = compare(run_, states, levels=levels, budgets=budgets,
-                                 rounds=1 if quick else 3)
+                                 rounds=1 if quick else 5)
         res["passes"] = passes(run_, [s for s in states if s.obj.name == "plane"],
                                n_passes=3 if quick else 6, levels=2 if quick else 4)
     res["seconds"] = time.perf_counter() - t0
