@@ -329,14 +329,17 @@ def markdown(res: dict) -> str:
     for o in res["compare"]["objects"]:
         u = next((x for x in o["uniform"] if x["p99"] < 1.0), o["uniform"][-1])
         a = next((x for x in o["adaptive"] if x["p99"] < 1.0), o["adaptive"][-1])
-        more = "" if o.get("uniform_reached", True) else " > "
+        more = "" if o.get("uniform_reached", True) else "> "
+
+        def bound(x, nd):
+            return fmt(x, nd) if x is None or not more else "< " + fmt(x, nd)
         rows.append([o["object"], fmt(o["input_vertices"]),
                      f"{more}{fmt(u['vertices'])} (level {u['level']})",
                      f"{u['p99']:.2f} / {u['max']:.1f}",
                      fmt(a["vertices"]), f"{a['p99']:.2f} / {a['max']:.1f}",
-                     ("< " if more else "") + fmt(o.get("vertex_ratio"), 3),
+                     bound(o.get("vertex_ratio"), 3),
                      fmt(o.get("time_uniform_s"), 3), fmt(o.get("time_adaptive_s"), 3),
-                     ("< " if more else "") + fmt(o.get("time_ratio"), 2)])
+                     bound(o.get("time_ratio"), 2)])
     L.append(md_table(["object", "input v", "uniform v", "uniform p99 / max", "adaptive v",
                        "adaptive p99 / max", "v ratio", "uniform s", "adaptive s",
                        "time ratio"], rows))
