@@ -121,19 +121,23 @@ def bounce(run, states) -> None:
     Nw = np.concatenate([st.world_normals for st in states])
     fronts = face_fronts(sscene.normalise_points(V), F, Nw)
     del V
-    parts = [outgoing(run, st) for st in states]
-    for st, (e, rho, e_in) in zip(states, parts):
-        _finite(e + rho * e_in, scene, st)
-    B0 = np.concatenate([e + rho * e_in for e, rho, e_in in parts])
-    rho_all = np.concatenate([p[1] for p in parts])
-    del parts
+    n_all = int(offs[-1])
+    B0 = np.empty((n_all, 3), np.float32)          # light, in float32 as the hits read it
+    rho_all = np.empty((n_all, 3), np.float32)
+    for j, st in enumerate(states):                # one object's float64 arrays at a time
+        e, rho, e_in = outgoing(run, st)
+        b0 = e + rho * e_in
+        _finite(b0, scene, st)
+        B0[offs[j]:offs[j + 1]] = b0
+        rho_all[offs[j]:offs[j + 1]] = rho
+        del e, rho, e_in, b0
     nn = np.einsum("ij,ij->i", Nw, Nw)
     need = (nn >= 0.25) & np.any(rho_all != 0.0, axis=1)   # an exact 0 reflects nothing
     del Nw, nn
-    B = B0.astype(np.float32)
+    B = B0.copy()
     total = N * len(states)
     rays = 0
-    E = np.zeros_like(B0)
+    E = np.zeros((n_all, 3), np.float32)
     from .rays.contact import contacts as find_contacts
 
     found = {}                        # each object's contact origins, found once
@@ -150,7 +154,8 @@ def bounce(run, states) -> None:
                 rays += g.rays
             run.report("indirect", k * len(states) + j + 1, total)
         if k + 1 < N:
-            B = (B0 + rho_all * E).astype(np.float32)
+            np.multiply(rho_all, E, out=B)
+            B += B0
     for j, st in enumerate(states):
         st.indirect = E[offs[j]:offs[j + 1]].astype(np.float32)
     m = int(np.count_nonzero(need))

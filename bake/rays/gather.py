@@ -57,6 +57,7 @@ _MIN_CHUNKS = 64
 _SUB_RAYS = 512                   # rays set up at a time inside a chunk
 _HIT_FLOATS = 24                  # floats per lane of an RTCRayHitN (ray 12, hit 9, padding)
 _INVALID = np.uint32(0xFFFFFFFF)  # RTC_INVALID_GEOMETRY_ID
+_FACE_CHUNK = 65536               # faces at a time in face_fronts
 
 
 class Hits(NamedTuple):
@@ -419,7 +420,7 @@ def face_fronts(vertices, faces, normals) -> np.ndarray:
     The geometric normal of the winding, flipped where it disagrees with the sum of the
     three vertex normals (the side whose light the vertices hold); zero for a triangle
     of no area. Computed on the vertices scaled by their largest magnitude, so that
-    neither huge nor tiny coordinates overflow.
+    neither huge nor tiny coordinates overflow, :data:`_FACE_CHUNK` faces at a time.
 
     Parameters
     ----------
@@ -444,16 +445,20 @@ def face_fronts(vertices, faces, normals) -> np.ndarray:
     if not len(F):
         return np.zeros((0, 3), np.float32)
     s = float(np.abs(V).max(initial=0.0))
-    V = V / s if s > 0.0 else V
-    p0, p1, p2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    c = np.cross(p1 - p0, p2 - p0)
-    side = np.einsum("ij,ij->i", c, N[F[:, 0]] + N[F[:, 1]] + N[F[:, 2]])
-    c[side < 0.0] *= -1.0
-    ln = np.linalg.norm(c, axis=1)
-    ok = ln > 0.0
-    c[ok] /= ln[ok, None]
-    c[~ok] = 0.0
-    return c.astype(np.float32)
+    inv = 1.0 / s if s > 0.0 else 1.0
+    out = np.empty((len(F), 3), np.float32)
+    for a in range(0, len(F), _FACE_CHUNK):
+        f = F[a:a + _FACE_CHUNK]
+        p0 = V[f[:, 0]] * inv
+        c = np.cross(V[f[:, 1]] * inv - p0, V[f[:, 2]] * inv - p0)
+        side = np.einsum("ij,ij->i", c, N[f[:, 0]] + N[f[:, 1]] + N[f[:, 2]])
+        c[side < 0.0] *= -1.0
+        ln = np.linalg.norm(c, axis=1)
+        ok = ln > 0.0
+        c[ok] /= ln[ok, None]
+        c[~ok] = 0.0
+        out[a:a + len(f)] = c
+    return out
 
 
 def gather(scene: ShadowScene, points, normals, radiance, faces, fronts, *, samples: int,
