@@ -347,10 +347,11 @@ def face_normals_kernel(vertices, faces):
 
 @nb.njit(cache=True, parallel=True)
 def corner_weights_kernel(vertices, faces, mode):
-    """Per-corner scalar weights (m, 3) and unit face normals (m, 3); zero if degenerate."""
+    """Unit face normals and per-corner weights, one row per face: (m, 6) float64
+    ``(nx, ny, nz, w0, w1, w2)``, zero for a degenerate face (one row, one cache access
+    for split_creases, which reads both together)."""
     m = faces.shape[0]
-    w = np.zeros((m, 3))
-    nrm = np.zeros((m, 3))
+    nw = np.zeros((m, 6))
     for f in nb.prange(m):
         i0 = faces[f, 0]; i1 = faces[f, 1]; i2 = faces[f, 2]  # noqa: E702
         nx, ny, nz, w0, w1, w2, ok = _corner_weights(
@@ -358,9 +359,9 @@ def corner_weights_kernel(vertices, faces, mode):
             vertices[i1, 0], vertices[i1, 1], vertices[i1, 2],
             vertices[i2, 0], vertices[i2, 1], vertices[i2, 2], mode)
         if ok:
-            nrm[f, 0] = nx; nrm[f, 1] = ny; nrm[f, 2] = nz  # noqa: E702
-            w[f, 0] = w0; w[f, 1] = w1; w[f, 2] = w2  # noqa: E702
-    return w, nrm
+            nw[f, 0] = nx; nw[f, 1] = ny; nw[f, 2] = nz  # noqa: E702
+            nw[f, 3] = w0; nw[f, 4] = w1; nw[f, 5] = w2  # noqa: E702
+    return nw
 
 
 @nb.njit(cache=True)
@@ -631,9 +632,10 @@ def _closed_soft_fan(a, r0, d, fn, rec, all_soft, t_deg, ct, st, band, nxs, nys,
 
 
 @nb.njit(cache=True, nogil=True)
-def crease_fans(fn, w, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft, pend,
+def crease_fans(fn, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft, pend,
                 cancel_factor, cnt, rank_out, prov_n, prov_valid):
-    """Buckets ``a0:a1`` of :func:`normals.split_creases`, in one pass.
+    """Buckets ``a0:a1`` of :func:`normals.split_creases`, in one pass (``fn``: the
+    (m, 6) rows of :func:`corner_weights_kernel`).
 
     Each input vertex ``u`` gets ``cnt[u]`` groups; each corner ``c`` its group's rank
     ``rank_out[c]`` among them (by first corner; ``rank_out`` comes zeroed and only
@@ -689,7 +691,7 @@ def crease_fans(fn, w, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft
             x = 0.0; y = 0.0; z = 0.0; ws = 0.0  # noqa: E702
             for j in range(d):
                 c = rec[r0 + j, 0]
-                wj = w[c // 3, c - 3 * (c // 3)]
+                wj = fn[c // 3, 3 + c - 3 * (c // 3)]
                 x += wj * nxs[j]; y += wj * nys[j]; z += wj * nzs[j]; ws += wj  # noqa: E702
             u = rec[r0, 1]
             cnt[u] = 1
@@ -703,7 +705,7 @@ def crease_fans(fn, w, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft
             if r == j:
                 acc[j, 0] = 0.0; acc[j, 1] = 0.0; acc[j, 2] = 0.0; acc[j, 3] = 0.0  # noqa: E702
             c = rec[r0 + j, 0]
-            wj = w[c // 3, c - 3 * (c // 3)]
+            wj = fn[c // 3, 3 + c - 3 * (c // 3)]
             acc[r, 0] += wj * nxs[j]; acc[r, 1] += wj * nys[j]; acc[r, 2] += wj * nzs[j]  # noqa: E702
             acc[r, 3] += wj
         for j in range(d):

@@ -83,7 +83,7 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
         return SplitMesh(v.copy(), f, np.zeros((n, 3)), np.zeros(n, bool), np.arange(n), 0)
     nt = T.threads_for("crease", m)
     with T.numba_threads(T.threads_for("face_normals", m)):
-        w, fn = K.corner_weights_kernel(kernel_scale(v)[0], f, K.WEIGHTINGS[weighting])
+        fn = K.corner_weights_kernel(kernel_scale(v)[0], f, K.WEIGHTINGS[weighting])
     ids = weld_groups(v, weld_tolerance)[0] if (weld and n > 1) else np.arange(n)
     start, rec = _buckets(f, ids, nt)
     # with two threads, the buckets in 4 parts of about equal corner counts (any split
@@ -102,7 +102,7 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     prov_valid = np.empty(n, np.bool_)
 
     def fans(a0, a1, pend):
-        return K.crease_fans(fn, w, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft,
+        return K.crease_fans(fn, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft,
                              pend, CANCEL_FACTOR, cnt, rank, prov_n, prov_valid)
     pends = [np.zeros((64, 2), np.int64) for _ in parts]
     res = T.run(fans, [(a0, a1, p) for (a0, a1), p in zip(parts, pends)], nt)
@@ -161,7 +161,7 @@ def _buckets(f, ids, nt):
 def _exact_soft(fn, pairs, t_deg):
     """The soft test of the reference (numpy) implementation on face pairs ``(lo, hi)``:
     sorted keys ``lo * m + hi`` and the decisions."""
-    nf, ng = fn[pairs[:, 0]], fn[pairs[:, 1]]
+    nf, ng = fn[pairs[:, 0], :3], fn[pairs[:, 1], :3]
     cosang = np.einsum("ij,ij->i", nf, ng)
     sinang = np.linalg.norm(np.cross(nf, ng), axis=1)
     angle = np.degrees(np.arctan2(sinang, cosang))

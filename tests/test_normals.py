@@ -686,7 +686,8 @@ def _reference_split_creases(vertices, faces, crease_angle, weighting="max", wel
 
     v, f = check_mesh(vertices, faces)
     n, m = len(v), len(f)
-    w, fn = K.corner_weights_kernel(kernel_scale(v)[0], f, K.WEIGHTINGS[weighting])
+    nw = K.corner_weights_kernel(kernel_scale(v)[0], f, K.WEIGHTINGS[weighting])
+    fn, w = np.ascontiguousarray(nw[:, :3]), np.ascontiguousarray(nw[:, 3:])
     ids = weld_groups(v)[0] if (weld and n > 1) else np.arange(n)
     p = edge_pairs(ids[f], n)
     nf, ng = fn[p.f], fn[p.g]
