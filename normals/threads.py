@@ -24,8 +24,12 @@ import os
 import threading
 from contextlib import contextmanager
 
-THRESHOLDS = {"vertex_normals": 200_000, "crease": 100_000, "face_normals": 100_000}
-"""Faces from which a kernel runs on two threads (fewer: one); see BENCHMARKS.md."""
+THRESHOLDS = {"vertex_normals": 1_000_000, "crease": 1_000_000, "face_normals": 4_000_000}
+"""Faces from which a kernel runs on two threads (fewer: one): where two threads were
+clearly faster than one (median at most 0.9 of it) in ``python -m bake.bench.normals
+--only threads`` on the loaded 2-core machine of BENCHMARKS.md; face normals alone never
+were up to 1.3M faces. (vertex_normals sums in two parts from ``SPLIT_FACES`` faces
+whatever the thread count.)"""
 
 _POOL = None
 _POOL_LOCK = threading.Lock()

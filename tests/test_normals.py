@@ -798,7 +798,7 @@ def test_split_creases_same_bits_on_one_and_two_threads(monkeypatch):
 
     s = S.jitter(S.uv_sphere(200, 300, seam=True), seed=5)  # seam welds, jitter creases
     v, f = s.vertices, s.faces
-    assert len(f) >= T.THRESHOLDS["crease"]
+    monkeypatch.setitem(T.THRESHOLDS, "crease", len(f) // 2)  # two threads whatever the rule
     out = {}
     for t in ("1", "2"):
         monkeypatch.setenv("VBAKE_THREADS", t)
@@ -825,7 +825,7 @@ def test_thread_rule_threshold_and_override(monkeypatch):
     monkeypatch.setattr(T, "physical_cores", lambda: 8)
     assert T.threads_for("vertex_normals", 10 ** 9) == 1
     from normals import vertex as V
-    assert T.THRESHOLDS["vertex_normals"] == V.SPLIT_FACES  # two parts only where two exist
+    assert T.THRESHOLDS["vertex_normals"] >= V.SPLIT_FACES  # two threads only where two parts
 
 
 def test_physical_cores_counts_hardware_threads_of_a_core_once(tmp_path):
@@ -1047,9 +1047,12 @@ def test_big_mesh_two_halves_same_bits_threaded_or_not(monkeypatch):
 
     from normals import vertex as V
 
+    from normals import threads as T
+
     m = trimesh.creation.icosphere(subdivisions=7)
     v, f = np.asarray(m.vertices), np.asarray(m.faces)
     assert len(f) >= V.SPLIT_FACES
+    monkeypatch.setitem(T.THRESHOLDS, "vertex_normals", V.SPLIT_FACES)
     monkeypatch.setenv("VBAKE_THREADS", "2")
     n2, ok2 = normals.vertex_normals(v, f)
     monkeypatch.setenv("VBAKE_THREADS", "1")
