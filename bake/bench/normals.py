@@ -22,6 +22,12 @@ Sections
    Open3D. Building a peer's own data structure is excluded where the peer allows it
    (see ``PEERS`` for exactly what is timed).
 4. Where vbake's time goes (its stages timed separately through ``normals._kernels``).
+5. ``normals.split_creases`` against ``vertex_normals`` on the same mesh, interleaved:
+   the speed mesh at 60 degrees and the room's creased meshes (each triangle split into
+   k², ``bake/bench/room.py``) at the room's angles; with the thread rule's choice and
+   on one thread.
+6. The thread rule (``normals/threads.py``): each parallel path of the normals on one
+   and on two threads (``VBAKE_THREADS``), interleaved, at several sizes.
 
 A peer that does not import is skipped and the tables say so.
 """
@@ -569,6 +575,97 @@ def bench_profile(quick=False, rounds=None):
             "rows": [{"stage": k, "median_ms": 1e3 * t} for k, t in med.items()]}
 
 
+def _timed_pairs(cases, rounds, threads=None):
+    """Interleaved medians (ms) of the callables of each case: ``cases`` maps a case name
+    to ``{contestant: fn}``; ``threads``: VBAKE_THREADS for the runs (None: the rule)."""
+    old = os.environ.get("VBAKE_THREADS")
+    try:
+        if threads is not None:
+            os.environ["VBAKE_THREADS"] = str(threads)
+        out = {}
+        for case, fns in cases.items():
+            med, _ = _interleaved({k: (lambda: None, lambda _, g=g: g()) for k, g in fns.items()},
+                                  rounds)
+            out[case] = {k: 1e3 * t for k, t in med.items()}
+        return out
+    finally:
+        if old is None:
+            os.environ.pop("VBAKE_THREADS", None)
+        else:
+            os.environ["VBAKE_THREADS"] = old
+
+
+def _room_meshes(k):
+    """(name, vertices, faces, crease angle) of the room's creased objects, split into k²."""
+    import bake
+    from bake.io import load_mesh
+    from .room import ROOM, split_triangles
+
+    out = []
+    for o in bake.load_scene(ROOM).objects:
+        if o.crease_angle < 180.0:
+            m = load_mesh(o.mesh)
+            v, f, _ = split_triangles(np.asarray(m.vertices), np.asarray(m.faces), k)
+            out.append((o.name, v, f, float(o.crease_angle)))
+    return out
+
+
+def bench_crease(quick=False, rounds=None):
+    """Section 5: split_creases against vertex_normals on the same meshes."""
+    from normals import threads as T
+
+    rounds = rounds or (5 if quick else 9)
+    k = 1 if quick else 7
+    v, f = _speed_mesh(quick)
+    meshes = [(f"icosphere ({len(f):,} faces)", v, f, 60.0)]
+    meshes += [(f"room {name} (k={k}, {len(ff):,} faces)", vv, ff, ang)
+               for name, vv, ff, ang in _room_meshes(k)]
+    cases = {name: {"split_creases": lambda v=v, f=f, a=a: normals.split_creases(v, f, a),
+                    "vertex_normals": lambda v=v, f=f: normals.vertex_normals(v, f)}
+             for name, v, f, a in meshes}
+    rows = []
+    res = {"rule": _timed_pairs(cases, rounds), "one thread": _timed_pairs(cases, rounds, 1)}
+    for name, v, f, a in meshes:
+        s = normals.split_creases(v, f, a)
+        r = {"mesh": name, "faces": len(f), "vertices": len(v), "crease_angle": a,
+             "new_vertices": len(s.vertices), "hard_edges": s.n_hard_edges,
+             "threads": T.threads_for("crease", len(f))}
+        for label, t in res.items():
+            r[label] = {"split_ms": t[name]["split_creases"], "vertex_ms": t[name]["vertex_normals"],
+                        "ratio": t[name]["split_creases"] / t[name]["vertex_normals"]}
+        rows.append(r)
+    return {"rounds": rounds, "k": k, "rows": rows,
+            "worst_ratio": max(r["rule"]["ratio"] for r in rows)}
+
+
+def bench_threads(quick=False, rounds=None):
+    """Section 6: each parallel path of the normals on one thread and on two."""
+    import trimesh
+
+    from normals import threads as T
+    from normals import vertex as V
+
+    rounds = rounds or (5 if quick else 9)
+    levels = (3, 4, 5) if quick else (5, 6, 7, 8)
+    rows = []
+    for lev in levels:
+        m = trimesh.creation.icosphere(subdivisions=lev)
+        v, f = np.ascontiguousarray(m.vertices), np.ascontiguousarray(m.faces, np.int64)
+        paths = {"split_creases": lambda v=v, f=f: normals.split_creases(v, f, 60.0),
+                 "face_normals": lambda v=v, f=f: normals.face_normals(v, f)}
+        if len(f) >= V.SPLIT_FACES:  # below it vertex_normals sums in one part, on one thread
+            paths["vertex_normals"] = lambda v=v, f=f: normals.vertex_normals(v, f)
+        t1 = _timed_pairs({"x": {k + " 1": g for k, g in paths.items()}}, rounds, 1)["x"]
+        t2 = _timed_pairs({"x": {k + " 2": g for k, g in paths.items()}}, rounds, 2)["x"]
+        for k in paths:
+            kernel = {"split_creases": "crease"}.get(k, k)
+            rows.append({"path": k, "faces": len(f), "one_ms": t1[k + " 1"], "two_ms": t2[k + " 2"],
+                         "ratio": t2[k + " 2"] / t1[k + " 1"], "threshold": T.THRESHOLDS[kernel],
+                         "rule": T.threads_for(kernel, len(f))})
+    return {"rounds": rounds, "rows": rows, "physical_cores": T.physical_cores(),
+            "usable_cpus": T.usable_cpus(), "max_threads": T.max_threads()}
+
+
 def run(quick=False) -> dict:
     """Run every section; returns a JSON-serialisable dict (``markdown(result)`` renders it)."""
     t0 = time.perf_counter()
@@ -577,6 +674,8 @@ def run(quick=False) -> dict:
     out["peers"] = bench_peers(quick)
     out["speed"] = bench_speed(quick)
     out["profile"] = bench_profile(quick)
+    out["crease"] = bench_crease(quick)
+    out["threads"] = bench_threads(quick)
     # weightings' own time (from the speed run)
     times = {r["contestant"]: r["median_ms"] for r in out["speed"]["rows"]}
     out["weightings"]["time_ms"] = {
@@ -726,6 +825,41 @@ def markdown(res: dict) -> str:
         L.append("|---|---:|")
         for r in pr["rows"]:
             L.append(f"| {r['stage']} | {r['median_ms']:.1f} |")
+    L.append(crease_markdown(res["crease"]))
+    L.append(threads_markdown(res["threads"]))
+    return "\n".join(L) + "\n"
+
+
+def crease_markdown(c: dict) -> str:
+    """Section 5 as Markdown."""
+    L = ["## 5. Crease splitting against vertex_normals\n",
+         f"`normals.split_creases(v, f, angle)` and `normals.vertex_normals(v, f)` on the same "
+         f"mesh, interleaved ({c['rounds']} rounds, order shuffled); medians. The room's meshes "
+         f"split into k² = {c['k'] ** 2} (bake/bench/room.py), at the room's crease angles. "
+         "`rule`: the thread count normals.threads chooses; `1 thread`: VBAKE_THREADS=1.\n",
+         "| mesh | angle | new vertices | hard edges | threads | split (ms) | vertex_normals (ms) | "
+         "ratio | 1 thread: split | vertex_normals | ratio |",
+         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in c["rows"]:
+        a, b = r["rule"], r["one thread"]
+        L.append(f"| {r['mesh']} | {r['crease_angle']:g} | {r['new_vertices']:,} | {r['hard_edges']:,} | "
+                 f"{r['threads']} | {a['split_ms']:.1f} | {a['vertex_ms']:.1f} | **{a['ratio']:.2f}** | "
+                 f"{b['split_ms']:.1f} | {b['vertex_ms']:.1f} | {b['ratio']:.2f} |")
+    L.append(f"\nWorst ratio (the rule's threads): **{c['worst_ratio']:.2f}**.\n")
+    return "\n".join(L)
+
+
+def threads_markdown(t: dict) -> str:
+    """Section 6 as Markdown."""
+    L = ["## 6. Threads: each parallel path on one thread and on two\n",
+         f"{t['usable_cpus']} usable CPUs, {t['physical_cores']} physical cores; the rule allows "
+         f"{t['max_threads']} thread(s). Icospheres; interleaved, {t['rounds']} rounds; medians. "
+         "`two / one` < 1: two threads faster. `rule`: threads chosen at this size.\n",
+         "| path | faces | one thread (ms) | two threads (ms) | two / one | threshold | rule |",
+         "|---|---:|---:|---:|---:|---:|---:|"]
+    for r in t["rows"]:
+        L.append(f"| {r['path']} | {r['faces']:,} | {r['one_ms']:.2f} | {r['two_ms']:.2f} | "
+                 f"{r['ratio']:.2f} | {r['threshold']:,} | {r['rule']} |")
     return "\n".join(L) + "\n"
 
 
@@ -733,7 +867,15 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small meshes, finishes in seconds")
     ap.add_argument("--json", type=Path, help="also write the raw results here")
+    ap.add_argument("--only", choices=("crease", "threads"),
+                    help="run only section 5 (crease) or 6 (threads)")
     args = ap.parse_args(argv)
+    if args.only:
+        part = (bench_crease if args.only == "crease" else bench_threads)(args.quick)
+        print((crease_markdown if args.only == "crease" else threads_markdown)(part))
+        if args.json:
+            args.json.write_text(json.dumps(part, indent=1))
+        return 0
     res = run(quick=args.quick)
     print(markdown(res))
     if args.json:
