@@ -125,13 +125,13 @@ _SEED = 0x5DEECE66D               # the sphere lights' per-vertex sample rotatio
 # number (bake.lights: LIGHT_DIRECTIONAL, LIGHT_SPOT; numba folds them as constants).
 
 def _vertex_ray_py(P, Nrm, i, kind, lx, ly, lz, tx, ty, tz, ax, ay, az, cos_cut, cc2,
-                   pm_light, cx, cy, cz, scale, cidx, corr):
+                   pm_light, cx, cy, cz, scale):
     """The ray of vertex ``i`` to the light, or none: ``(ok, o0, o1, o2, w0, w1, w2)``.
 
     ``ok`` is False (no ray: ``vis`` stays 1) for a zero or non-finite normal, a
     vertex facing away from the light, at the light, or outside a spot's cone.
-    ``o`` is the float32 origin in the normalised scene (a contact vertex's from
-    ``corr[cidx[i]]``, :mod:`bake.rays.contact`; ``cidx`` may be empty); ``w`` (float64) the
+    ``o`` is the float32 origin in the normalised scene (the callers put a contact
+    vertex's own in its place, ``_contact_ray_py``); ``w`` (float64) the
     direction: ``l`` for a directional light, else the light's normalised
     position minus ``o``. Every pass and backend makes its rays with this.
     """
@@ -165,11 +165,6 @@ def _vertex_ray_py(P, Nrm, i, kind, lx, ly, lz, tx, ty, tz, ax, ay, az, cos_cut,
     o0 = _offset(np.float32((px - cx) * scale), nx)
     o1 = _offset(np.float32((py - cy) * scale), ny)
     o2 = _offset(np.float32((pz - cz) * scale), nz)
-    if cidx.shape[0] > 0 and cidx[i] >= 0:      # a contact vertex (bake.rays.contact)
-        c = cidx[i]
-        o0 = corr[c, 0]
-        o1 = corr[c, 1]
-        o2 = corr[c, 2]
     if kind == LIGHT_DIRECTIONAL:
         return True, o0, o1, o2, lx, ly, lz
     # to the light (the ray's tfar, 1 - STOP, stops it just short)
@@ -191,6 +186,23 @@ _offset = _offset_py
 
 
 _vertex_ray = _vertex_ray_py
+
+
+def _contact_ray_py(c, corr, kind, tx, ty, tz, o0, o1, o2, wx, wy, wz):
+    """A contact vertex's ray (:mod:`bake.rays.contact`): its origin ``corr[c]`` and, to a
+    point light, the direction from there. (Kept out of ``_vertex_ray_py``: there, the
+    branch made the hard-shadow pass 2x slower.)"""
+    o0 = corr[c, 0]
+    o1 = corr[c, 1]
+    o2 = corr[c, 2]
+    if kind != LIGHT_DIRECTIONAL:
+        wx = tx - np.float64(o0)
+        wy = ty - np.float64(o1)
+        wz = tz - np.float64(o2)
+    return o0, o1, o2, wx, wy, wz
+
+
+_contact_ray = _contact_ray_py
 
 
 def _faces_light_py(P, Nrm, i, kind, lx, ly, lz):
@@ -241,9 +253,12 @@ def _setup_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
         i = j if ident else order[j]
         ok, o0, o1, o2, wx, wy, wz = _vertex_ray(P, Nrm, i, kind, lx, ly, lz, tx, ty, tz,
                                                  ax, ay, az, cos_cut, cc2, pm_light,
-                                                 cx, cy, cz, scale, cidx, corr)
+                                                 cx, cy, cz, scale)
         if not ok:
             continue
+        if cidx.shape[0] > 0 and cidx[i] >= 0:
+            o0, o1, o2, wx, wy, wz = _contact_ray(cidx[i], corr, kind, tx, ty, tz, o0, o1, o2,
+                                                  wx, wy, wz)
         if kind == LIGHT_DIRECTIONAL or samples == 1:
             out_o[kr, 0] = o0
             out_o[kr, 1] = o1
@@ -404,9 +419,12 @@ def _pass1_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, centre, scale,
             j += 1
             ok, o0, o1, o2, wx, wy, wz = _vertex_ray(P, Nrm, i, kind, lx, ly, lz, tx, ty, tz,
                                                      ax, ay, az, cos_cut, cc2, pm_light,
-                                                     cx, cy, cz, scale, cidx, corr)
+                                                     cx, cy, cz, scale)
             if not ok:
                 continue
+            if cidx.shape[0] > 0 and cidx[i] >= 0:
+                o0, o1, o2, wx, wy, wz = _contact_ray(cidx[i], corr, kind, tx, ty, tz, o0, o1, o2,
+                                                      wx, wy, wz)
             ray[q] = o0
             ray[W + q] = o1
             ray[2 * W + q] = o2
@@ -462,7 +480,7 @@ _K = None
 def _kernels():
     """Compile (or load from numba's disk cache) the set-up kernels, once:
     ``(setup, reduce, order)`` (``order``: :func:`bake.rays.order._order_py`)."""
-    global _K, _offset, _vertex_ray, _faces_light
+    global _K, _offset, _vertex_ray, _faces_light, _contact_ray
     if _K is None:
         import numba as nb
 
@@ -471,6 +489,7 @@ def _kernels():
         _offset = jit_inline(_offset_py)
         _faces_light = jit_inline(_faces_light_py)
         _vertex_ray = jit_inline(_vertex_ray_py)
+        _contact_ray = jit_inline(_contact_ray_py)
         setup = nb.njit(cache=True, nogil=True)(_setup_py)
         reduce = nb.njit(cache=True, nogil=True)(_reduce_py)
         _K = (setup, reduce, _order.kernels().order)
