@@ -281,6 +281,28 @@ def test_adaptive_stops_where_rays_agree(tmp_path):
     assert np.abs(b.irradiance - full.irradiance).max() < 0.1 * full.irradiance.max()
 
 
+def test_adaptive_does_not_stop_in_the_dark_under_a_small_light():
+    """A floor under a tiny glowing square: most vertices' first 16 rays miss it, but
+    something is above them, so they go on; with nothing above, 16 rays suffice."""
+    from bake.rays import ShadowScene
+    from bake.rays.gather import FIRST_BATCH, face_fronts, gather
+
+    v, f = grid(41, lo=-4.0, hi=4.0)
+    up = np.tile([0.0, 0, 1], (len(v), 1))
+    lamp = np.array([[-0.1, -0.1, 2.0], [0.1, -0.1, 2.0], [0.1, 0.1, 2.0], [-0.1, 0.1, 2.0]])
+    q = np.array([[0, 2, 1], [0, 3, 2]])                 # facing down
+    sc = ShadowScene([(v, f), (lamp, q)])
+    F = np.concatenate([f, q + len(v)])
+    fr = face_fronts(np.concatenate([v, lamp]), F, np.concatenate([up, -up[:4]]))
+    B = np.concatenate([np.zeros((len(v), 3)), np.full((4, 3), 100.0)]).astype(np.float32)
+    a = gather(sc, v, up, B, F, fr, samples=256)
+    full = gather(sc, v, up, B, F, fr, samples=256, adaptive=False)
+    assert np.array_equal(a.irradiance, full.irradiance)
+    alone = ShadowScene([(v, f)])
+    g = gather(alone, v, up, np.ones((len(v), 3), np.float32), f, fr[:len(f)], samples=256)
+    assert set(g.samples_used.tolist()) == {FIRST_BATCH} and not g.irradiance.any()
+
+
 def test_intersect_matches_embreex_and_geometry():
     """The direct binding's hits against embreex's INTERSECT query and the plane's own
     geometry."""

@@ -22,8 +22,10 @@ Adaptive sampling (``adaptive=True``): every traced vertex gets :data:`FIRST_BAT
 it goes on to ``samples`` only if the values its rays brought disagree (per channel, their
 range exceeds :data:`AGREE` of the largest, plus a floor of rounding noise relative to
 the brightest radiance), or its mean disagrees in the same sense with a neighbour's in
-trace order, or it lies within :data:`NEIGHBOURS` places in trace order of such a vertex.
-A vertex in a uniformly lit enclosure, or one whose rays all escape, stops early.
+trace order, or it lies within :data:`NEIGHBOURS` places in trace order of such a vertex,
+or its rays all brought nothing while some triangle reaches above its tangent plane
+(:func:`bake.rays.contact.anything_above`, as occlusion does). A vertex in a uniformly lit
+enclosure, or one with nothing above it, stops early.
 """
 from __future__ import annotations
 
@@ -625,6 +627,13 @@ def gather(scene: ShadowScene, points, normals, radiance, faces, fronts, *, samp
             cs = np.concatenate([[0], np.cumsum(refine, dtype=np.int64)])
             j = np.arange(len(o1))
             refine = cs[np.minimum(j + NEIGHBOURS + 1, len(o1))] - cs[np.maximum(j - NEIGHBOURS, 0)] > 0
+        # every ray brought nothing: stop only if nothing is above the vertex at all (a
+        # small bright surface its first rays missed would otherwise leave it dark)
+        dark = ~refine & (np.maximum(np.abs(hi[o1]), np.abs(lo[o1])).max(axis=1) <= floor)
+        if dark.any():
+            from .contact import anything_above
+
+            refine[dark] = anything_above(scene, P, N, o1[dark], np.inf, threads=nthreads)
         o2 = np.ascontiguousarray(o1[refine])
         if len(o2):
             rays += run_pass(o2, B0, S, False)
