@@ -36,10 +36,12 @@ triangle's front): no filter brings back the rays that miss a wall the float32 o
 lies a rounding error behind, a filter cannot tell a floor in front of a single-sided
 wall from one behind it, and the embreex fallback has no filter callbacks. The search is
 a bounding-volume hierarchy over the traced float32 triangles in Morton order,
-:data:`LEAF` a leaf (:func:`tree`, built once per scene on first use), and one point
-query per vertex (numba, on the pass's thread pool, float64): the same origins with either
-backend, on every run and with any number of threads. What it costs: BENCHMARKS.md
-(occlusion section).
+:data:`LEAF` a leaf, with each node's normal cone, and a :data:`GRID`³ grid of the same
+cones (:func:`tree`, built once per scene on first use): a vertex whose cell, or else
+whose tree nodes, hold only triangles within 60 degrees of its normal has no contact;
+the others get a float64 point query (numba, on the pass's thread pool). The same
+origins with either backend, on every run and with any number of threads. What it costs:
+BENCHMARKS.md (occlusion section).
 
 >>> import numpy as np
 >>> from bake.rays import ShadowScene
