@@ -790,3 +790,106 @@ def crease_faces(faces, off, c0, c1, out):
     for c in range(c0, c1):
         f = c // 3
         out[c] += off[faces[f, c - 3 * f]]
+
+
+@nb.njit(cache=True, nogil=True)
+def weld_groups_sparse(vertices, cell):
+    """:func:`weld_groups` (the same groups, the same grid) in two passes: a bitmap of the
+    cells' hashes first finds the vertices whose hash another vertex shares (everyone
+    sharing a cell does), and only those go through the hash table.
+
+    Returns ``group`` (n,) int64: the first vertex of each vertex's cell.
+    """
+    n = vertices.shape[0]
+    group = np.arange(n)
+    if n < 2:
+        return group
+    lo0 = vertices[:, 0].min(); lo1 = vertices[:, 1].min(); lo2 = vertices[:, 2].min()  # noqa: E702
+    bits = 64
+    while bits < 8 * n:
+        bits *= 2
+    mask = np.uint64(bits - 1)
+    once = np.zeros(bits // 64, np.uint64)
+    twice = np.zeros(bits // 64, np.uint64)
+    hsh = np.empty(n, np.uint64)
+    for i in range(n):
+        k0 = np.int64(math.floor((vertices[i, 0] - lo0) / cell + 0.5))
+        k1 = np.int64(math.floor((vertices[i, 1] - lo1) / cell + 0.5))
+        k2 = np.int64(math.floor((vertices[i, 2] - lo2) / cell + 0.5))
+        h = np.uint64((k0 * 73856093) ^ (k1 * 19349663) ^ (k2 * 83492791))
+        h = (h ^ (h >> np.uint64(29))) * np.uint64(0x9E3779B97F4A7C15)
+        h = (h ^ (h >> np.uint64(32))) & mask
+        hsh[i] = h
+        word = h >> np.uint64(6)
+        bit = np.uint64(1) << (h & np.uint64(63))
+        if once[word] & bit:
+            twice[word] |= bit
+        else:
+            once[word] |= bit
+    k = 0
+    for i in range(n):
+        h = hsh[i]
+        if twice[h >> np.uint64(6)] & (np.uint64(1) << (h & np.uint64(63))):
+            k += 1
+    if k == 0:
+        return group
+    members = np.empty(k, np.int64)
+    k = 0
+    for i in range(n):
+        h = hsh[i]
+        if twice[h >> np.uint64(6)] & (np.uint64(1) << (h & np.uint64(63))):
+            members[k] = i
+            k += 1
+    sub = _weld_table(vertices, members, cell, lo0, lo1, lo2)
+    for j in range(k):
+        group[members[j]] = members[sub[j]]
+    return group
+
+
+@nb.njit(cache=True)
+def _weld_table(vertices, members, cell, lo0, lo1, lo2):
+    """The hash table of :func:`weld_groups` over ``vertices[members]`` on the grid with
+    origin ``(lo0, lo1, lo2)``: the position in ``members`` of each one's first."""
+    n = members.shape[0]
+    size = 1
+    while size < 2 * n:
+        size *= 2
+    mask = size - 1
+    table = np.full(size, -1, np.int64)
+    keys = np.empty((n, 3), np.int64)
+    group = np.empty(n, np.int64)
+    for j in range(n):
+        i = members[j]
+        k0 = np.int64(math.floor((vertices[i, 0] - lo0) / cell + 0.5))
+        k1 = np.int64(math.floor((vertices[i, 1] - lo1) / cell + 0.5))
+        k2 = np.int64(math.floor((vertices[i, 2] - lo2) / cell + 0.5))
+        keys[j, 0] = k0; keys[j, 1] = k1; keys[j, 2] = k2  # noqa: E702
+        h = (k0 * 73856093) ^ (k1 * 19349663) ^ (k2 * 83492791)
+        h = (h ^ (h >> 29)) * 0x9E3779B97F4A7C15
+        slot = (h ^ (h >> 32)) & mask
+        while True:
+            q = table[slot]
+            if q < 0:
+                table[slot] = j
+                group[j] = j
+                break
+            if keys[q, 0] == k0 and keys[q, 1] == k1 and keys[q, 2] == k2:
+                group[j] = q
+                break
+            slot = (slot + 1) & mask
+    return group
+
+
+@nb.njit(cache=True, nogil=True)
+def axis_extents(vertices):
+    """``vertices.max(axis=0) - vertices.min(axis=0)`` in one pass, (3,) float64."""
+    ext = np.empty(3)
+    for c in range(3):
+        lo = vertices[0, c]
+        hi = lo
+        for i in range(1, vertices.shape[0]):
+            x = vertices[i, c]
+            lo = min(lo, x)
+            hi = max(hi, x)
+        ext[c] = hi - lo
+    return ext

@@ -8,7 +8,7 @@ import numpy as np
 from . import _kernels as K
 from . import threads as T
 from .vertex import (CANCEL_FACTOR, DEFAULT_WEIGHTING, DEFAULT_WELD_TOLERANCE, check_mesh,
-                     kernel_scale, weld_groups)
+                     kernel_scale)
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,7 +84,7 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     nt = T.threads_for("crease", m)
     with T.numba_threads(T.threads_for("face_normals", m)):
         fn = K.corner_weights_kernel(kernel_scale(v)[0], f, K.WEIGHTINGS[weighting])
-    ids = weld_groups(v, weld_tolerance)[0] if (weld and n > 1) else np.arange(n)
+    ids = _weld_ids(v, weld_tolerance) if (weld and n > 1) else np.arange(n)
     start, rec = _buckets(f, ids, nt)
     # with two threads, the buckets in 4 parts of about equal corner counts (any split
     # gives the same bits)
@@ -156,6 +156,17 @@ def _buckets(f, ids, nt):
     T.run(K.bucket_fill_range, [(f, ids, f0, f1, c, rec) for (f0, f1), c in zip(halves, cursors)],
           nt)
     return start, rec
+
+
+def _weld_ids(v, tolerance):
+    """``weld_groups(v, tolerance)[0]``, by :func:`_kernels.weld_groups_sparse`."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        ext = K.axis_extents(v)
+        big = float(np.max(ext))
+        diag = big * float(np.linalg.norm(ext / big)) if big > 0 and np.isfinite(big) else big
+    if not diag > 0.0:
+        return np.zeros(len(v), np.int64)
+    return K.weld_groups_sparse(v, tolerance * diag)
 
 
 def _exact_soft(fn, pairs, t_deg):
