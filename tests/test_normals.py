@@ -809,6 +809,22 @@ def test_split_creases_same_bits_on_one_and_two_threads(monkeypatch):
     _assert_same_split(out["2"], ref)
 
 
+def test_split_creases_weld_equals_weld_groups():
+    """split_creases' two-pass weld gives weld_groups' groups (the same grid, the first
+    vertex of each cell), on grids with many shared cells, at three scales, and with
+    positions a fraction of the tolerance apart."""
+    from normals import crease as C
+    from normals.vertex import DEFAULT_WELD_TOLERANCE, weld_groups
+
+    rng = np.random.default_rng(11)
+    for t in range(24):
+        n = int(rng.integers(2, 4000))
+        v = rng.integers(0, int(rng.integers(2, 40)), (n, 3)).astype(float)
+        v = v * [1e-9, 1.0, 1e7][t % 3] + (t % 2) * rng.normal(0, 1e-13, (n, 3)) * [1e-9, 1.0, 1e7][t % 3]
+        assert np.array_equal(C._weld_ids(v, DEFAULT_WELD_TOLERANCE),
+                              weld_groups(v, DEFAULT_WELD_TOLERANCE)[0])
+
+
 # ---------------------------------------------------------------- the thread rule
 def test_thread_rule_threshold_and_override(monkeypatch):
     from normals import threads as T
