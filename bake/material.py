@@ -73,6 +73,10 @@ class Material:
     metallic_roughness : MetallicRoughness or None
         glTF's ``metallicRoughnessTexture`` with the factors it scales: the diffuse,
         specular and shininess then vary per vertex (:meth:`MetallicRoughness.terms`).
+    unlit : bool
+        glTF's ``KHR_materials_unlit``: the bake is the diffuse colour times the diffuse
+        texture and the vertex colour, with no light, shadow, occlusion, emission or
+        specular term (``docs/lighting.md``).
     """
 
     ambient: Vec3 = (0.2, 0.2, 0.2)
@@ -87,6 +91,7 @@ class Material:
     occlusion_texture: Texture | None = None
     occlusion_strength: float = 1.0
     metallic_roughness: "MetallicRoughness | None" = None
+    unlit: bool = False
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -100,6 +105,7 @@ class Material:
         if not (np.isfinite(self.occlusion_strength) and 0.0 <= self.occlusion_strength <= 1.0):
             raise ValueError("occlusion_strength must be in [0, 1]")
         set_("occlusion_strength", float(self.occlusion_strength))
+        set_("unlit", bool(self.unlit))
 
     @property
     def has_specular(self) -> bool:

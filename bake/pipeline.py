@@ -631,6 +631,12 @@ def shade_range(run: BakeRun, st: ObjectState, lo: int = 0, hi: int | None = Non
             mat = replace(mat, emission=(0.0, 0.0, 0.0))
             kw.pop("emission_tex", None)
             kw.pop("occlusion", None)
+        if material.unlit:  # base colour x texture x vertex colour, as it is (no light)
+            lights, vis, e = (), None, None
+            ambient = (0.0,) * 3 if layer in ("sky", "indirect") else (1.0,) * 3
+            mat = replace(mat, ambient=mat.diffuse[:3], specular=(0.0,) * 3,
+                          emission=(0.0,) * 3)
+            kw = {k: v for k, v in kw.items() if k == "diffuse_tex"}
         with np.errstate(over="ignore", invalid="ignore"):  # judged by finish_object
             return shade(pick(positions), pick(normals), mat,
                          lights, ambient=ambient, viewer=scene.viewer,

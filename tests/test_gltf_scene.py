@@ -58,13 +58,14 @@ def plane_points(n: int = 9, half: float = 3.0) -> np.ndarray:
 
 def scene_gltf(path: Path, *, lights=(), light_nodes=(), cameras=(), camera_nodes=(),
                points=None, base=(0.5, 0.5, 0.5), metallic=0.0, roughness=1.0,
-               extra_nodes=(), mesh_node=None) -> Path:
+               extra_nodes=(), mesh_node=None, colours=None, unlit=False) -> Path:
     """A ``.glb`` with a grid plane at z = 0 (normals +z, material ``base``), the given
     ``KHR_lights_punctual`` lights and their nodes, and cameras and their nodes.
 
     ``light_nodes`` / ``camera_nodes`` / ``extra_nodes``: node dicts (the light and camera
     references filled in by the caller); all become roots of the scene unless they are
-    someone's children.
+    someone's children. ``colours``: (n, 4) float32 ``COLOR_0``; ``unlit``: the material
+    is ``KHR_materials_unlit``.
     """
     pts = plane_points() if points is None else np.asarray(points, np.float64)
     n = int(round(math.sqrt(len(pts))))
@@ -102,9 +103,24 @@ def scene_gltf(path: Path, *, lights=(), light_nodes=(), cameras=(), camera_node
             {"buffer": 0, "byteOffset": 2 * pos.nbytes, "byteLength": idx.nbytes}],
         "buffers": [{"byteLength": len(binary)}],
     }
+    if colours is not None:
+        col = np.asarray(colours, np.float32).reshape(len(pos), 4)
+        doc["meshes"][0]["primitives"][0]["attributes"]["COLOR_0"] = 3
+        doc["accessors"].append({"bufferView": 3, "componentType": 5126,
+                                 "count": len(pos), "type": "VEC4"})
+        doc["bufferViews"].append({"buffer": 0, "byteOffset": len(binary),
+                                   "byteLength": col.nbytes})
+        binary += col.tobytes()
+        doc["buffers"][0]["byteLength"] = len(binary)
+    used = []
+    if unlit:
+        doc["materials"][0]["extensions"] = {"KHR_materials_unlit": {}}
+        used.append("KHR_materials_unlit")
     if lights:
-        doc["extensionsUsed"] = ["KHR_lights_punctual"]
+        used.append("KHR_lights_punctual")
         doc["extensions"] = {"KHR_lights_punctual": {"lights": list(lights)}}
+    if used:
+        doc["extensionsUsed"] = used
     if cameras:
         doc["cameras"] = list(cameras)
     path.write_bytes(glb_bytes(doc, binary))
@@ -795,3 +811,50 @@ def test_lights_extension_listed_as_required_bakes(tmp_path):
     toml.write_text('[[objects]]\nmesh = "s.glb"\n')
     r = vbake("bake", toml, "-o", tmp_path / "o.glb", "-q", one_thread=True)
     assert r.returncode == 0, r.stderr
+
+
+# ------------------------------------------------------------------ KHR_materials_unlit
+
+STRONG = dict(lights=[{"type": "point", "intensity": 400.0},
+                      {"type": "directional", "intensity": 20.0}],
+              light_nodes=[light_node(0, translation=[0.5, 0.0, 1.0]),
+                           light_node(1, rotation=[0.3826834, 0.0, 0.0, 0.9238795])])
+
+
+def test_unlit_material_bakes_base_colour_times_vertex_colour(tmp_path):
+    # strong lights that would saturate a lit material; an unlit one shows its base colour
+    # times COLOR_0 as it is: no light, no shadow, no occlusion, no emission
+    n, rng = 81, np.random.default_rng(16)
+    col = np.column_stack([rng.uniform(0, 1, (n, 3)), rng.uniform(0.2, 1, n)]).astype(np.float32)
+    base = (0.25, 0.5, 1.0)
+    src = scene_gltf(tmp_path / "u.glb", base=base, colours=col, unlit=True, **STRONG)
+    p, c = bake_file(tmp_path, src)
+    want = col.astype(np.float64) * (base + (1.0,))
+    np.testing.assert_allclose(c, want, rtol=0, atol=Q16)
+    # the same plane lit: the lights are strong (the unlit bake is not the lit one by chance)
+    lit = scene_gltf(tmp_path / "l.glb", base=base, colours=col, **STRONG)
+    _, c_lit = bake_file(tmp_path, lit)
+    assert np.abs(c_lit[:, :3] - want[:, :3]).max() > 0.3
+
+
+def test_rebaking_a_baked_glb_gives_back_its_colours_to_the_byte(tmp_path):
+    # a baked glTF is unlit with its light in COLOR_0 (and keeps the scene's lights):
+    # baking it again, lights and all, returns the same COLOR_0 bytes
+    src = scene_gltf(tmp_path / "s.glb", base=(0.8, 0.6, 0.4),
+                     lights=[{"type": "point", "intensity": 8.0}],
+                     light_nodes=[light_node(translation=[0.5, 0.0, 2.0])])
+    once, twice = tmp_path / "once.glb", tmp_path / "twice.glb"
+    for a, b in ((src, once), (once, twice)):
+        r = vbake("bake", a, "-o", b, "-q", one_thread=True)
+        assert r.returncode == 0, r.stderr
+    g1, g2 = read_gltf(once), read_gltf(twice)
+    t1 = g1.tree
+    assert t1["materials"][t1["meshes"][0]["primitives"][0]["material"]]["extensions"] == \
+        {"KHR_materials_unlit": {}}
+    assert "KHR_lights_punctual" in g2.tree.get("extensions", {})
+    c1, c2 = (g.primitives()[0].colors for g in (g1, g2))
+    assert 0.05 < c1[:, :3].std()                       # the first bake really is lit
+    np.testing.assert_array_equal(c2, c1)               # decoded colours: equal
+    raw = [g.accessor(g.tree["meshes"][0]["primitives"][0]["attributes"]["COLOR_0"],
+                      decode=False) for g in (g1, g2)]
+    assert raw[0].dtype == raw[1].dtype and raw[0].tobytes() == raw[1].tobytes()

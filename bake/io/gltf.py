@@ -21,8 +21,10 @@ and roughness ``r`` (glTF defaults 1, 1, 1):
   lower clamp keeps fully rough materials from ``σ = 0``, which would make the highlight a
   hard step (``0^0 = 1``); the upper one keeps a mirror (``r = 0``) finite;
 - emission = ``emissiveFactor`` (times ``KHR_materials_emissive_strength``);
-- ``KHR_materials_unlit``: lit as a plain diffuse material (``m = 0``, no specular), with
-  a warning;
+- ``KHR_materials_unlit``: :attr:`bake.material.Material.unlit`; the bake is
+  ``baseColorFactor × baseColorTexture × COLOR_0`` as it is, with no light, shadow,
+  occlusion or emission (its other inputs are ignored, as the extension says), so that
+  re-baking vbake's own baked file gives back its colours;
 - ``emissiveTexture`` → emission texture (multiplies the emission), ``occlusionTexture``
   (R, with its ``strength``) → occlusion texture (multiplies the ambient terms),
   ``metallicRoughnessTexture`` (B metalness, G roughness) →
@@ -518,10 +520,8 @@ class Gltf:
         strength = float(m.get("extensions", {}).get("KHR_materials_emissive_strength", {})
                          .get("emissiveStrength", 1.0))
         e = [x * strength for x in e]
-        if "KHR_materials_unlit" in m.get("extensions", {}):
-            warn(f"{self.p}: material {name!r} is unlit (KHR_materials_unlit); vbake lights "
-                 f"it as a plain diffuse material")
-            metal, rough = 0.0, 1.0
+        if "KHR_materials_unlit" in m.get("extensions", {}):  # no light: base colour as is
+            metal, rough, e = 0.0, 1.0, [0.0, 0.0, 0.0]
         alpha2 = max(rough * rough, 1e-2) ** 2  # α = r², α² = r⁴
         shininess = min(max(2.0 / alpha2 - 2.0, 1.0), 1e4)
         rgb = b[:3]
@@ -550,11 +550,11 @@ class Gltf:
         # that masks it is wrong everywhere the texture is dark)
         emissive = occlusion = mr = None
         strength_o = 1.0
-        if "emissiveTexture" in m:
+        if "emissiveTexture" in m and not unlit:
             emissive = self._texture(name, m["emissiveTexture"], "emissiveTexture", has_uv)
             if emissive is None:
                 e = [0.0, 0.0, 0.0]
-        if "occlusionTexture" in m:
+        if "occlusionTexture" in m and not unlit:
             occlusion = self._texture(name, m["occlusionTexture"], "occlusionTexture", has_uv)
             so = m["occlusionTexture"].get("strength", 1.0)
             strength_o = min(max(float(so), 0.0), 1.0) if isinstance(so, (int, float)) \
@@ -567,7 +567,7 @@ class Gltf:
                 shininess = 1.0
             else:
                 mr = MetallicRoughness(t_mr, tuple(rgb), metal, rough)
-        if "normalTexture" in m:
+        if "normalTexture" in m and not unlit:
             warn(f"{self.p}: material {name!r}: normalTexture ignored (vertex lighting)")
         try:
             return Material(
@@ -583,6 +583,7 @@ class Gltf:
                 occlusion_texture=occlusion,
                 occlusion_strength=strength_o,
                 metallic_roughness=mr,
+                unlit=unlit,
             )
         except ValueError as err:
             raise self._bad(f"material {name!r}: {err}") from None
