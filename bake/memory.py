@@ -20,6 +20,9 @@ from .io import READERS
 BYTES_PER_VERTEX, BYTES_PER_FACE = 280, 48
 #: The shadow stage, where it is the peak (Embree's BVH and the ray set-up).
 SHADOW_BYTES_PER_VERTEX, SHADOW_BYTES_PER_FACE = 240, 170
+#: The contact search's tree (bake.rays.contact), kept beside Embree's in the ray stage:
+#: 132 MB for 2M triangles.
+CONTACT_BYTES_PER_FACE = 70
 #: Reading a mesh file: text formats (OBJ, OFF) per line, binary ones per vertex/triangle.
 TEXT_LOAD_BYTES_PER_LINE = 800
 BINARY_LOAD_BYTES_PER_VERTEX, BINARY_LOAD_BYTES_PER_FACE = 120, 80
@@ -69,7 +72,7 @@ def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats
     >>> estimate_memory([(1_000_000, 2_000_000)]) / 1e6
     376.0
     >>> estimate_memory([(1_000_000, 2_000_000)], shadows=True, layers=3) / 1e6
-    616.0
+    756.0
     """
     bake_b = shadow_b = kept = 0
     load = []
@@ -87,7 +90,8 @@ def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats
         extra += LAYER_BYTES_PER_VERTEX * layers * nv
         vis = 4 * n_lights * nv if shadows else 0  # float32 per vertex and light, to the end
         bake_b += BYTES_PER_VERTEX * nv + BYTES_PER_FACE * nf + extra + vis
-        shadow_b += (SHADOW_BYTES_PER_VERTEX * nv + SHADOW_BYTES_PER_FACE * nf + vis
+        shadow_b += (SHADOW_BYTES_PER_VERTEX * nv + vis
+                     + (SHADOW_BYTES_PER_FACE + CONTACT_BYTES_PER_FACE) * nf
                      + LAYER_BYTES_PER_VERTEX * layers * nv)
     peak = max(bake_b, shadow_b if shadows else 0, kept + max(load, default=0))
     return int(peak)
