@@ -119,11 +119,12 @@ def _write(args, scene, result, out) -> None:
         return
     from bake.io.gltf_tree import save_tree
 
-    if result.layers:
-        from bake.errors import warn
+    layers = None
+    if result.layers and result.objects:
+        from bake.io.gltf_tree import tree_layers
 
-        warn(f"{out}: layers are not written into a glTF scene's own tree (only COLOR_0)")
-    save_tree(out, tree[0], tree[1], result.colorspace, keep_materials=keep)
+        layers = tree_layers(result.objects[0], result.layers, len(tree[1]), result.colorspace)
+    save_tree(out, tree[0], tree[1], result.colorspace, keep_materials=keep, layers=layers)
 
 
 def _split_client(args):

@@ -858,3 +858,33 @@ def test_rebaking_a_baked_glb_gives_back_its_colours_to_the_byte(tmp_path):
     raw = [g.accessor(g.tree["meshes"][0]["primitives"][0]["attributes"]["COLOR_0"],
                       decode=False) for g in (g1, g2)]
     assert raw[0].dtype == raw[1].dtype and raw[0].tobytes() == raw[1].tobytes()
+
+
+# ------------------------------------------------------------------ layers in the kept tree
+
+def test_layers_are_written_into_the_kept_tree(tmp_path):
+    # the instanced scene (two placements of one mesh) with every layer: each primitive
+    # holds _DIRECT (no sky, no occlusion here: the colour itself), _OCCLUSION (1),
+    # _SKY and _INDIRECT (0), float32 as in the flattened writer, and the file validates
+    src = _instanced(tmp_path)
+    out = tmp_path / "out.glb"
+    r = vbake("bake", src, "-o", out, "-q", "--layers", "direct,occlusion,sky,indirect",
+              one_thread=True)
+    assert r.returncode == 0, r.stderr
+    assert "layers" not in r.stderr
+    g = read_gltf(out)
+    prims = g.primitives()
+    assert len(prims) == 2
+    for mesh, pr in zip(g.tree["meshes"], prims):
+        att = mesh["primitives"][0]["attributes"]
+        assert {"_DIRECT", "_OCCLUSION", "_SKY", "_INDIRECT"} <= set(att)
+        direct = g.accessor(att["_DIRECT"], decode=False)
+        assert direct.dtype == np.float32 and direct.shape == (len(pr.positions), 3)
+        np.testing.assert_allclose(direct, pr.colors[:, :3], rtol=0, atol=Q16)
+        assert direct.max() > 0.05
+        np.testing.assert_array_equal(g.accessor(att["_OCCLUSION"]).reshape(-1), 1.0)
+        np.testing.assert_array_equal(g.accessor(att["_SKY"]), 0.0)
+        np.testing.assert_array_equal(g.accessor(att["_INDIRECT"]), 0.0)
+    a0, a1 = (m["primitives"][0]["attributes"] for m in g.tree["meshes"])
+    assert a0["_DIRECT"] != a1["_DIRECT"]                  # each placement its own layer
+    assert _validator_issues(out)[:2] == (0, 0)

@@ -10,7 +10,8 @@ differ: the first node keeps the mesh, every further node gets its own copy of t
 ``COLOR_0``. The primitives' materials become vbake's unlit material (as the flattened
 writer's), or stay the input's with ``keep_materials`` (for engines that multiply
 ``COLOR_0`` into the PBR base colour). An input ``COLOR_0`` is replaced (its accessor
-stays, unused).
+stays, unused). Layers, when asked for, are float32 attributes ``_DIRECT``,
+``_OCCLUSION``, ``_SKY``, ``_INDIRECT`` beside ``COLOR_0``, as in the flattened writer.
 
 Examples
 --------
@@ -41,12 +42,27 @@ from ..colour import srgb_to_linear, to_unorm16
 from .gltf import _MESHOPT, _UNLIT, _generator, _serialise_gltf
 from .writer import atomic_write
 
-__all__ = ["save_tree", "vertex_colours"]
+__all__ = ["save_tree", "vertex_colours", "tree_layers"]
 
 log = logging.getLogger("vbake")
 
 _MIME = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg",
          ".webp": "image/webp", ".ktx2": "image/ktx2"}
+
+
+def _on_input(a: np.ndarray, vm, n_input: int, fill: np.ndarray) -> np.ndarray:
+    """``a`` (one row per baked vertex) on the input's ``n_input`` vertices: each input
+    vertex takes the row of its first copy (``vm``: baked vertex -> input vertex), else
+    ``fill``."""
+    if vm is None and len(a) == n_input:
+        return a
+    vm = np.arange(len(a)) if vm is None else np.asarray(vm)
+    keys, first = np.unique(vm, return_index=True)
+    out = np.empty((n_input,) + a.shape[1:], a.dtype)
+    out[...] = fill
+    ok = keys < n_input
+    out[keys[ok]] = a[first[ok]]
+    return out
 
 
 def vertex_colours(obj, n_input: int) -> np.ndarray:
@@ -59,18 +75,23 @@ def vertex_colours(obj, n_input: int) -> np.ndarray:
     if c.shape[1] == 3:
         c = np.concatenate([c, np.ones((len(c), 1))], axis=1)
     vm = getattr(obj, "vertex_map", None)
-    if vm is None and len(c) == n_input:
-        return c
-    vm = np.arange(len(c)) if vm is None else np.asarray(vm)
-    keys, first = np.unique(vm, return_index=True)
-    out = np.zeros((n_input, 4))
-    out[:, 3] = 1.0
-    ok = keys < n_input
-    out[keys[ok]] = c[first[ok]]
-    if len(vm) != n_input:
+    if vm is not None and len(vm) != n_input:
         log.info("%d baked vertices for %d input vertices: each input vertex takes the "
                  "colour of its first copy in the kept node tree", len(vm), n_input)
-    return out
+    return _on_input(c, vm, n_input, np.array([0.0, 0.0, 0.0, 1.0]))
+
+
+def tree_layers(obj, names, n_input: int, space: str) -> dict:
+    """The layers ``names`` of a baked object on the input's vertices, as the flattened
+    writer holds them (float32; ``direct``, ``sky``, ``indirect`` linear, ``occlusion`` a
+    factor): name -> (n_input,) or (n_input, 3) float32. Each input vertex takes its first
+    copy's values (as :func:`vertex_colours`); a vertex the bake did not reach gets 0
+    (occlusion 1)."""
+    from .writer import _layers
+
+    vm = getattr(obj, "vertex_map", None)
+    return {k: _on_input(a, vm, n_input, np.float32(1.0 if a.ndim == 1 else 0.0))
+            for k, a in _layers(obj, 0, tuple(names), space).items()}
 
 
 class _Out:
@@ -86,7 +107,7 @@ class _Out:
         return off
 
 
-def _document(g, rgba, space: str, keep_materials: bool):
+def _document(g, rgba, space: str, keep_materials: bool, layers=None):
     tree = copy.deepcopy(g.tree)
     out = _Out()
     # buffers: every one holding data goes into the output's buffer 0; a meshopt fallback
@@ -175,6 +196,14 @@ def _document(g, rgba, space: str, keep_materials: bool):
                 nodes[key]["mesh"] = len(meshes) - 1
         prim = meshes[node_mesh[key]]["primitives"][pr.primitive]
         prim.setdefault("attributes", {})["COLOR_0"] = len(accs) - 1
+        for lname, a in (layers or {}).items():
+            # application-specific attributes, as the flattened writer names them
+            la = np.ascontiguousarray(a[start - n:start], "<f4")
+            views.append({"buffer": 0, "byteOffset": out.put(la.tobytes()),
+                          "byteLength": la.nbytes, "target": 34962})
+            accs.append({"bufferView": len(views) - 1, "componentType": 5126, "count": n,
+                         "type": "SCALAR" if la.ndim == 1 else "VEC3"})
+            prim["attributes"]["_" + lname.upper()] = len(accs) - 1
         if not keep_materials:
             prim["material"] = unlit_material(bool((q[:, 3] < 65535).any()))
     if unlit:
@@ -200,7 +229,8 @@ def _document(g, rgba, space: str, keep_materials: bool):
     return tree, bytes(out.data)
 
 
-def save_tree(target, g, rgba, space: str, *, keep_materials: bool = False) -> None:
+def save_tree(target, g, rgba, space: str, *, keep_materials: bool = False,
+              layers: dict | None = None) -> None:
     """Write the glTF ``g`` with ``rgba`` as its primitives' ``COLOR_0`` (atomically).
 
     Parameters
@@ -214,10 +244,14 @@ def save_tree(target, g, rgba, space: str, *, keep_materials: bool = False) -> N
         ``space`` (``"linear"`` or ``"display"``: sRGB-decoded first); clipped to [0, 1].
     keep_materials : bool
         Keep the input's materials instead of vbake's unlit one.
+    layers : dict, optional
+        name -> (n,) or (n, 3) float32 (:func:`tree_layers`), concatenated as ``rgba``:
+        each primitive gets them as float32 attributes ``_NAME`` (``_DIRECT``,
+        ``_OCCLUSION``...), as in the flattened writer.
     """
     target = Path(target)
     doc, binary = _document(g, np.asarray(rgba, dtype=np.float64).reshape(-1, 4), space,
-                            keep_materials)
+                            keep_materials, layers)
     if target.suffix.lower() == ".glb":
         atomic_write(target, lambda f: _serialise_gltf(f, doc, binary, glb=True))
         return
