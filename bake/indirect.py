@@ -106,12 +106,6 @@ def bounce(run, states) -> None:
     if N <= 0:
         return
     S = int(scene.bounce_samples)
-    refined = [st for st in states if getattr(st.obj, "refine", None) is not None
-               and st.obj.refine.enabled]
-    if refined:  # refinement's new vertices would have no bounce of their own
-        raise InputError("bounces > 0 and refine do not go together yet: bake with "
-                         "bounces = 0 or without refine", file=scene.path,
-                         key=f"objects[{refined[0].index}].refine")
     sscene = run.ray_scene(states)
     sizes = [len(st.world_positions) for st in states]
     offs = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)

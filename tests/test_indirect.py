@@ -369,14 +369,16 @@ def test_bad_bounces(tmp_path, line, needles):
     assert not (tmp_path / "o.glb").exists()
 
 
-def test_bounces_refused_with_refine_and_split(tmp_path):
+def test_bounces_with_refine_and_refused_by_split(tmp_path):
+    """Refinement carries the bounced light to its new vertices (interpolated, bake.refine);
+    a split bake refuses bounces in one line."""
     _inward_sphere(tmp_path / "in.ply")
     p = _furnace_scene(tmp_path, 0.5, 0.1, 1)
     p.write_text(p.read_text() + "refine = true\n")
-    r = vbake("bake", str(p), "-o", str(tmp_path / "o.glb"))
-    assert r.returncode == 2
-    one_line_error(r, "refine", "bounces")
-    assert not (tmp_path / "o.glb").exists()
+    r = bake.bake(bake.load_scene(p))
+    o = r.objects[0]
+    assert len(o.layers["indirect"]) == len(o.positions)
+    assert np.abs(o.colors[:, :3] - 0.15).max() < 1e-3       # E(1 + ρ) everywhere
     from bake.split import bake_split
 
     with pytest.raises(InputError, match="not split across workers"):
