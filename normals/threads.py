@@ -4,9 +4,10 @@ The rule (measurements in BENCHMARKS.md, "Normals: threads"):
 
 - at most two threads, and two only where this process may run on two physical
   cores (hardware threads of one core count once: they share its caches and load
-  ports, which these memory-bound kernels use up), or ``VBAKE_THREADS`` says so;
-- two only for meshes of at least :data:`THRESHOLDS` faces for that kernel, where
-  the work per thread is far above the cost of handing a part to the other thread;
+  ports, which these memory-bound kernels use up);
+- two only for meshes of at least :data:`THRESHOLDS` faces for that kernel: sizes
+  where two threads were measured faster than one in every run (none so far, so
+  one thread by default); ``VBAKE_THREADS=1`` or ``2`` overrides the rule;
 - parts are claimed, not assigned: each thread takes the next part not yet started,
   so a helper thread that is slow to start (its core busy) leaves its parts to the
   caller, who then waits only for a part already running.
@@ -24,12 +25,17 @@ import os
 import threading
 from contextlib import contextmanager
 
-THRESHOLDS = {"vertex_normals": 1_000_000, "crease": 1_000_000, "face_normals": 4_000_000}
-"""Faces from which a kernel runs on two threads (fewer: one): where two threads were
-clearly faster than one (median at most 0.9 of it) in ``python -m bake.bench.normals
---only threads`` on the loaded 2-core machine of BENCHMARKS.md; face normals alone never
-were up to 1.3M faces. (vertex_normals sums in two parts from ``SPLIT_FACES`` faces
-whatever the thread count.)"""
+NEVER = 2 ** 62
+"""A threshold no mesh reaches: the rule never gives that kernel two threads."""
+
+THRESHOLDS = {"vertex_normals": NEVER, "crease": NEVER, "face_normals": NEVER}
+"""Faces from which the rule gives a kernel two threads: where two were faster than one
+(median at most 0.9 of it) in every run of ``python -m bake.bench.normals --only
+threads`` on the 2-core machine of BENCHMARKS.md. None was at every load: vertex_normals
+on 1.3M faces took 0.88 and 0.89 of one thread's time in two runs and 1.14 in a third,
+split_creases 0.78-1.54, the face-normal kernel 0.84-1.46; on the issue's AMD EPYC
+vertex_normals took 1.4 times as long on two. So one thread by default;
+``VBAKE_THREADS=2`` asks for two."""
 
 _POOL = None
 _POOL_LOCK = threading.Lock()
@@ -65,7 +71,8 @@ def physical_cores(sysfs: str = "/sys/devices/system/cpu") -> int:
 
 
 def max_threads() -> int:
-    """2 with two physical cores, else 1; ``VBAKE_THREADS=1`` or ``2`` overrides."""
+    """Threads the rule may use: ``VBAKE_THREADS`` (1 or 2) if set, else 2 with two
+    physical cores, else 1."""
     env = os.environ.get("VBAKE_THREADS", "").strip()
     if env.isdigit() and int(env) >= 1:
         return min(2, int(env))
@@ -73,7 +80,12 @@ def max_threads() -> int:
 
 
 def threads_for(kernel: str, faces: int) -> int:
-    """Threads for ``kernel`` (a key of :data:`THRESHOLDS`) on a mesh of ``faces`` faces."""
+    """Threads for ``kernel`` (a key of :data:`THRESHOLDS`) on a mesh of ``faces`` faces:
+    ``VBAKE_THREADS`` if set (at any size), else two only with two physical cores and
+    from the kernel's threshold."""
+    env = os.environ.get("VBAKE_THREADS", "").strip()
+    if env.isdigit() and int(env) >= 1:
+        return min(2, int(env))
     return max_threads() if faces >= THRESHOLDS[kernel] else 1
 
 

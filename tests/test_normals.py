@@ -792,13 +792,10 @@ def test_split_creases_threshold_edges_decided_as_the_reference():
 
 
 def test_split_creases_same_bits_on_one_and_two_threads(monkeypatch):
-    """Above the crease threshold the buckets are shared between two threads: the bytes
+    """With VBAKE_THREADS=2 the buckets are shared between two threads: the bytes
     must be the same as on one, and the reference's."""
-    from normals import threads as T
-
     s = S.jitter(S.uv_sphere(200, 300, seam=True), seed=5)  # seam welds, jitter creases
     v, f = s.vertices, s.faces
-    monkeypatch.setitem(T.THRESHOLDS, "crease", len(f) // 2)  # two threads whatever the rule
     out = {}
     for t in ("1", "2"):
         monkeypatch.setenv("VBAKE_THREADS", t)
@@ -828,20 +825,26 @@ def test_split_creases_weld_equals_weld_groups():
 # ---------------------------------------------------------------- the thread rule
 def test_thread_rule_threshold_and_override(monkeypatch):
     from normals import threads as T
+    from normals import vertex as V
 
-    monkeypatch.setattr(T, "physical_cores", lambda: 2)
     monkeypatch.delenv("VBAKE_THREADS", raising=False)
-    for kernel, limit in T.THRESHOLDS.items():
-        assert T.threads_for(kernel, limit - 1) == 1 and T.threads_for(kernel, limit) == 2
+    for kernel in T.THRESHOLDS:  # the rule's sizes, whatever they are
+        monkeypatch.setitem(T.THRESHOLDS, kernel, 5000)
+    monkeypatch.setattr(T, "physical_cores", lambda: 2)
+    for kernel in T.THRESHOLDS:
+        assert T.threads_for(kernel, 4999) == 1 and T.threads_for(kernel, 5000) == 2
     monkeypatch.setattr(T, "physical_cores", lambda: 1)  # two hardware threads of one core
     assert T.threads_for("crease", 10 ** 9) == 1
-    monkeypatch.setenv("VBAKE_THREADS", "2")
-    assert T.threads_for("crease", 10 ** 9) == 2 and T.threads_for("crease", 10) == 1
+    monkeypatch.setenv("VBAKE_THREADS", "2")  # the override, at any size
+    assert T.threads_for("crease", 10 ** 9) == 2 and T.threads_for("crease", 10) == 2
     monkeypatch.setenv("VBAKE_THREADS", "1")
     monkeypatch.setattr(T, "physical_cores", lambda: 8)
     assert T.threads_for("vertex_normals", 10 ** 9) == 1
-    from normals import vertex as V
-    assert T.THRESHOLDS["vertex_normals"] >= V.SPLIT_FACES  # two threads only where two parts
+    monkeypatch.undo()
+    # the committed rule: one thread for every kernel at any size unless asked
+    monkeypatch.delenv("VBAKE_THREADS", raising=False)
+    assert all(T.threads_for(k, 10 ** 9) == 1 for k in T.THRESHOLDS)
+    assert V.SPLIT_FACES <= T.THRESHOLDS["vertex_normals"]
 
 
 def test_physical_cores_counts_hardware_threads_of_a_core_once(tmp_path):
@@ -1063,12 +1066,10 @@ def test_big_mesh_two_halves_same_bits_threaded_or_not(monkeypatch):
 
     from normals import vertex as V
 
-    from normals import threads as T
 
     m = trimesh.creation.icosphere(subdivisions=7)
     v, f = np.asarray(m.vertices), np.asarray(m.faces)
     assert len(f) >= V.SPLIT_FACES
-    monkeypatch.setitem(T.THRESHOLDS, "vertex_normals", V.SPLIT_FACES)
     monkeypatch.setenv("VBAKE_THREADS", "2")
     n2, ok2 = normals.vertex_normals(v, f)
     monkeypatch.setenv("VBAKE_THREADS", "1")

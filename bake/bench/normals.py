@@ -655,8 +655,13 @@ def bench_threads(quick=False, rounds=None):
                  "face_normals": lambda v=v, f=f: normals.face_normals(v, f)}
         if len(f) >= V.SPLIT_FACES:  # below it vertex_normals sums in one part, on one thread
             paths["vertex_normals"] = lambda v=v, f=f: normals.vertex_normals(v, f)
-        t1 = _timed_pairs({"x": {k + " 1": g for k, g in paths.items()}}, rounds, 1)["x"]
-        t2 = _timed_pairs({"x": {k + " 2": g for k, g in paths.items()}}, rounds, 2)["x"]
+        saved = dict(T.THRESHOLDS)
+        try:  # VBAKE_THREADS and no size threshold: the given thread count at every size
+            T.THRESHOLDS.update({k: 0 for k in T.THRESHOLDS})
+            t1 = _timed_pairs({"x": {k + " 1": g for k, g in paths.items()}}, rounds, 1)["x"]
+            t2 = _timed_pairs({"x": {k + " 2": g for k, g in paths.items()}}, rounds, 2)["x"]
+        finally:
+            T.THRESHOLDS.update(saved)
         for k in paths:
             kernel = {"split_creases": "crease"}.get(k, k)
             rows.append({"path": k, "faces": len(f), "one_ms": t1[k + " 1"], "two_ms": t2[k + " 2"],
@@ -858,8 +863,9 @@ def threads_markdown(t: dict) -> str:
          "| path | faces | one thread (ms) | two threads (ms) | two / one | threshold | rule |",
          "|---|---:|---:|---:|---:|---:|---:|"]
     for r in t["rows"]:
+        limit = "never" if r["threshold"] >= 2 ** 62 else f"{r['threshold']:,}"
         L.append(f"| {r['path']} | {r['faces']:,} | {r['one_ms']:.2f} | {r['two_ms']:.2f} | "
-                 f"{r['ratio']:.2f} | {r['threshold']:,} | {r['rule']} |")
+                 f"{r['ratio']:.2f} | {limit} | {r['rule']} |")
     return "\n".join(L) + "\n"
 
 
