@@ -13,6 +13,9 @@
   and ``bounce_samples = 64`` put in front of its scene file, baked in a fresh subprocess
   against the same scene without bounces: each stage's time and the process's peak
   resident memory (``VmHWM``).
+- **Against Cycles** where ``$VBAKE_BPY_PYTHON`` names a Python with ``bpy``:
+  :mod:`bake.bench.blender_indirect` (one bounce on a floor, a ball and a wall under a sun;
+  ``--quick``: 64 samples only); skipped, and said so, without it.
 
 Usage::
 
@@ -219,6 +222,10 @@ def run(quick: bool = False, verbose: bool = True) -> dict:
     out["room"] = {"skipped": "the full run only"} if quick else room_one_bounce(quick)
     if verbose:
         print(out["room"])
+    from . import blender_indirect
+
+    out["cycles"] = blender_indirect.run(os.environ.get(blender_indirect.BPY_ENV),
+                                         (64,) if quick else (64, 256), verbose=verbose)
     out["loadavg_end"] = os.getloadavg()[0]
     return out
 
@@ -256,7 +263,7 @@ def markdown(res: dict) -> str:
     if "skipped" in rm:
         lines.append("")
         lines.append(f"The room with one bounce: {rm['skipped']}.")
-        return "\n".join(lines)
+        return "\n".join(lines + _cycles_lines(res))
     lines.append("")
     lines.append(f"The room split {rm['k']}x per edge ({rm['vertices_input']:,} input vertices), "
                  f"{rm['samples']} gathering rays per vertex, a fresh process per bake:")
@@ -270,7 +277,15 @@ def markdown(res: dict) -> str:
                      f"{ind:.1f}", f"{max(r['peak_mb'] for r in runs):.0f}"])
     lines.append(md_table(["bounces", "vertices baked", "bake s", "occlusion s", "indirect s",
                            "peak RSS MB"], rows))
-    return "\n".join(lines)
+    return "\n".join(lines + _cycles_lines(res))
+
+
+def _cycles_lines(res: dict) -> list:
+    if "cycles" not in res:
+        return []
+    from .blender_indirect import markdown as cycles_markdown
+
+    return ["", cycles_markdown(res["cycles"])]
 
 
 def main(argv=None) -> int:
