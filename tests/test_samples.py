@@ -335,8 +335,11 @@ def room():
     assert set(lights) == {"sun", "lamp", "spot", "sky"}
 
     def variant(keep):
+        """The scene with only the lights in ``keep`` and no bounce: direct light only
+        (a bounce spreads every light's share over the whole room)."""
         s = dataclasses.replace(scene, lights=tuple(li for li in scene.lights if li.name in keep),
-                                skies=tuple(li for li in scene.skies if li.name in keep))
+                                skies=tuple(li for li in scene.skies if li.name in keep),
+                                bounces=0)
         res, warnings = _bake_quietly(s)
         assert warnings == []
         return _by_name(res)
@@ -347,6 +350,7 @@ def room():
         "full_result": full,
         "lights": lights,
         "full": _by_name(full),
+        "direct": variant(list(lights)),
         "lamp_only": variant(["lamp"]),
         "sun_only": variant(["sun"]),
         "no_lamp": variant([n for n in lights if n != "lamp"]),
@@ -390,7 +394,7 @@ def test_room_lamp_lights_the_table_around_it(room):
     assert lum[near].mean() > 2.5 * lum[far].mean(), (lum[near].mean(), lum[far].mean())
     # in the full scene the lamp's light is added near it and (almost) nowhere far away:
     # its shade limits it to a pool of about 0.75 m radius
-    p, full, idx = _table_top(room["full"])
+    p, full, idx = _table_top(room["direct"])
     no_lamp = _luma(room["no_lamp"]["table_top"].colors[idx])
     gain = full - no_lamp
     assert gain[near].mean() > 0.04, gain[near].mean()
@@ -439,9 +443,29 @@ def test_room_teapot_casts_shadows_on_the_table(room):
                                                            lum[same_r].mean())
 
 
+def test_room_light_bounces_onto_the_ceiling_and_under_the_table(room):
+    """One bounce: the ceiling, which no light reaches directly except the lamp's glow
+    through the top of its shade, gets warm light from the sunlit floor and table, and
+    so does the table top's underside; the bounce is in the indirect layer and in the
+    colours (against the bake without it)."""
+    assert room["scene"].bounces == 1
+    objs = room["full"]
+    for name, pick in (("walls", lambda p, n: (n[:, 1] < -0.999) & (p[:, 1] > 2.99)),
+                       ("table_top", lambda p, n: n[:, 1] < -0.999)):
+        o = objs[name]
+        sel = pick(o.world_positions, o.world_normals)
+        assert sel.sum() > 100, name
+        ind = np.asarray(o.layers["indirect"], dtype=np.float64)[sel]
+        assert np.all(np.isfinite(ind)) and ind.min() >= 0, name
+        mean = ind.mean(axis=0)
+        assert mean.sum() > 0.01 and mean[0] > mean[2], (name, mean)     # warm: red > blue
+        gain = _luma(o.colors[sel]) - _luma(room["direct"][name].colors[sel])
+        assert np.median(gain) > 0.005, (name, np.median(gain))
+
+
 def test_room_teapot_has_a_highlight(room):
     """Porcelain: the specular highlight saturates a few vertices, not the whole pot."""
-    lum = _luma(room["full"]["teapot"].colors)
+    lum = _luma(room["direct"]["teapot"].colors)
     assert 0.001 < np.mean(lum > 0.95) < 0.1
     assert np.percentile(lum, 10) < 0.3 < np.percentile(lum, 90)
 
