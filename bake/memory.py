@@ -20,6 +20,9 @@ from .io import READERS
 BYTES_PER_VERTEX, BYTES_PER_FACE = 280, 48
 #: The shadow stage, where it is the peak (Embree's BVH and the ray set-up).
 SHADOW_BYTES_PER_VERTEX, SHADOW_BYTES_PER_FACE = 240, 170
+#: The bounce stage's arrays (the light each vertex sends on, the gathered light, the
+#: faces' fronts): 130-230 MB measured at 1.1M vertices (the room, one bounce).
+BOUNCE_BYTES_PER_VERTEX = 210
 #: The contact search's tree (bake.rays.contact), kept beside Embree's in the ray stage:
 #: 132 MB for 2M triangles.
 CONTACT_BYTES_PER_FACE = 70
@@ -36,7 +39,7 @@ MEMORY_MARGIN = 1.2
 
 
 def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats=None,
-                    textures=None, flat=None, layers: int = 0) -> int:
+                    textures=None, flat=None, layers: int = 0, bounces: bool = False) -> int:
     """Bytes a bake of meshes with these counts needs, beyond what the process already uses.
 
     The peak of three stages: reading the largest file (while the meshes read before it
@@ -62,6 +65,8 @@ def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats
         Objects with flat normals (three vertices per triangle after the split).
     layers : int
         Lighting layers kept apart beside the combined colour.
+    bounces : bool
+        Whether the bake gathers bounced light (its arrays are kept through the ray stage).
 
     Returns
     -------
@@ -92,7 +97,8 @@ def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats
         bake_b += BYTES_PER_VERTEX * nv + BYTES_PER_FACE * nf + extra + vis
         shadow_b += (SHADOW_BYTES_PER_VERTEX * nv + vis
                      + (SHADOW_BYTES_PER_FACE + CONTACT_BYTES_PER_FACE) * nf
-                     + LAYER_BYTES_PER_VERTEX * layers * nv)
+                     + LAYER_BYTES_PER_VERTEX * layers * nv
+                     + (BOUNCE_BYTES_PER_VERTEX * nv if bounces else 0))
     peak = max(bake_b, shadow_b if shadows else 0, kept + max(load, default=0))
     return int(peak)
 
@@ -143,7 +149,7 @@ def check_memory(scene, counts) -> None:
     rays = (any(li.shadows for li in scene.lights + scene.skies)
             or scene.occlusion is not None or getattr(scene, "bounces", 0) > 0)
     need = estimate_memory(known, n_lights=len(scene.lights), shadows=rays,
-                           layers=len(scene.layers),
+                           layers=len(scene.layers), bounces=scene.bounces > 0,
                            formats=[o.mesh.suffix.lower() for o in scene.objects],
                            textures=textures, flat=[o.normals == "flat" for o in scene.objects])
     need = need * MEMORY_MARGIN

@@ -947,6 +947,8 @@ def test_memory_estimate_grows_with_what_the_bake_keeps():
     assert estimate_memory([(10 ** 6, 2 * 10 ** 6)], formats=[".obj"]) > 2e9
     assert estimate_memory([(10 ** 6, 2 * 10 ** 6)], flat=[True]) > 2 * base
     assert estimate_memory([(10 ** 6, 2 * 10 ** 6)], layers=3) > base + 30e6
+    rays = estimate_memory([(10 ** 6, 2 * 10 ** 6)], shadows=True)
+    assert estimate_memory([(10 ** 6, 2 * 10 ** 6)], shadows=True, bounces=True) > rays + 200e6
 
 
 def test_mesh_counts_from_headers_match_the_loaded_meshes(d):
