@@ -147,7 +147,7 @@ def check_memory(scene, counts) -> None:
         textures.append(0 if m is None else
                         int(m.diffuse_texture is not None) + int(m.specular_texture is not None))
     rays = (any(li.shadows for li in scene.lights + scene.skies)
-            or scene.occlusion is not None or getattr(scene, "bounces", 0) > 0)
+            or scene.occlusion is not None or scene.bounces > 0)
     need = estimate_memory(known, n_lights=len(scene.lights), shadows=rays,
                            layers=len(scene.layers), bounces=scene.bounces > 0,
                            formats=[o.mesh.suffix.lower() for o in scene.objects],
