@@ -98,7 +98,7 @@ def _gltf_scene_tree(scene, result, out):
     from bake.io.gltf_tree import vertex_colours
 
     g = read_gltf(scene.path)
-    n = sum(len(p.positions) for p in g.primitives())
+    n = sum(count for *_, count in g.layout())  # the vertex counts, nothing decoded
     rgba = vertex_colours(result.objects[0], n) if result.objects else np.zeros((0, 4))
     return g, rgba
 

@@ -815,10 +815,10 @@ def test_lights_extension_listed_as_required_bakes(tmp_path):
 
 # ------------------------------------------------------------------ KHR_materials_unlit
 
-STRONG = dict(lights=[{"type": "point", "intensity": 400.0},
-                      {"type": "directional", "intensity": 20.0}],
-              light_nodes=[light_node(0, translation=[0.5, 0.0, 1.0]),
-                           light_node(1, rotation=[0.3826834, 0.0, 0.0, 0.9238795])])
+STRONG = {"lights": [{"type": "point", "intensity": 400.0},
+                     {"type": "directional", "intensity": 20.0}],
+          "light_nodes": [light_node(0, translation=[0.5, 0.0, 1.0]),
+                          light_node(1, rotation=[0.3826834, 0.0, 0.0, 0.9238795])]}
 
 
 def test_unlit_material_bakes_base_colour_times_vertex_colour(tmp_path):
@@ -828,7 +828,7 @@ def test_unlit_material_bakes_base_colour_times_vertex_colour(tmp_path):
     col = np.column_stack([rng.uniform(0, 1, (n, 3)), rng.uniform(0.2, 1, n)]).astype(np.float32)
     base = (0.25, 0.5, 1.0)
     src = scene_gltf(tmp_path / "u.glb", base=base, colours=col, unlit=True, **STRONG)
-    p, c = bake_file(tmp_path, src)
+    _, c = bake_file(tmp_path, src)
     want = col.astype(np.float64) * (base + (1.0,))
     np.testing.assert_allclose(c, want, rtol=0, atol=Q16)
     # the same plane lit: the lights are strong (the unlit bake is not the lit one by chance)

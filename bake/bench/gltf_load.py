@@ -10,9 +10,11 @@ force="mesh", process=False)``; vbake's time to decompress (``Gltf.decode_second
 reported apart, and so is vbake's glTF write of the baked result for the same mesh. The
 medians of interleaved rounds (:func:`bake.bench.common.interleaved`) after one warm-up
 are printed with the ratio to trimesh's load of the uncompressed file (trimesh reads
-neither compression). The writes are timed apart, after the loads: the flattened
-writer (``write_arrays``) and the glTF scene's own tree (:func:`bake.io.gltf_tree.save_tree`,
-what ``vbake bake scene.glb -o out.glb`` writes).
+neither compression). ``vbake load+tree``, interleaved with the loads, is what ``vbake
+bake scene.glb -o out.glb`` reads and writes around the bake (the mesh, the document's
+vertex counts, the kept tree): the issue's bar is that it takes at most trimesh's load.
+The writes alone are timed apart, after the loads: the flattened writer
+(``write_arrays``) and the glTF scene's own tree (:func:`bake.io.gltf_tree.save_tree`).
 
 Usage::
 
@@ -170,12 +172,23 @@ def run(n: int = 700, rounds: int = 5, keep: Path | None = None) -> dict:
         from ..io.gltf_tree import save_tree
 
         g = read_gltf(files["plain"])
-        rgba = np.ones((sum(len(p.positions) for p in g.primitives()), 4))
+        rgba = np.ones((sum(c for *_, c in g.layout()), 4))
         t0 = time.perf_counter()
         save_tree(d / "tree.glb", g, rgba, "linear")
         return time.perf_counter() - t0
 
-    fns = {"trimesh plain": lambda: trimesh.load(files["plain"], force="mesh", process=False)}
+    def load_and_tree():
+        # what ``vbake bake plain.glb -o out.glb`` reads and writes around the bake: the
+        # mesh (load_mesh), the document again with its vertex counts (layout), the tree
+        from ..io.gltf_tree import save_tree
+
+        load_mesh(files["plain"])
+        g = read_gltf(files["plain"])
+        rgba = np.ones((sum(c for *_, c in g.layout()), 4))
+        save_tree(d / "tree-interleaved.glb", g, rgba, "linear")
+
+    fns = {"trimesh plain": lambda: trimesh.load(files["plain"], force="mesh", process=False),
+           "vbake load+tree": load_and_tree}
     for name in files:
         fns[f"vbake {name}"] = vbake_load(name)
         if name != "plain":

@@ -186,7 +186,7 @@ class Primitive:
         if np.array_equal(m, _EYE4):  # the same values (-0.0 becomes 0.0 as through m)
             return self.positions + 0.0
         with np.errstate(over="ignore", invalid="ignore"):  # overflow: the loader says so
-            return self.positions @ m[:3, :3].T + m[:3, 3]
+            return _apply3(self.positions, m[:3, :3], m[:3, 3])
 
     @property
     def world_normals(self) -> np.ndarray | None:
@@ -195,13 +195,20 @@ class Primitive:
         if self.normals is None:
             return None
         m3 = self.matrix[:3, :3]
-        try:
-            nm = np.linalg.inv(m3).T
-        except np.linalg.LinAlgError:
-            nm = m3
-        nw = self.normals @ nm.T
-        ln = np.linalg.norm(nw, axis=1, keepdims=True)
-        return np.divide(nw, ln, out=np.zeros_like(nw), where=ln > 0)
+        if np.array_equal(m3, _EYE4[:3, :3]):
+            nw = self.normals + 0.0
+        else:
+            try:
+                nm = np.linalg.inv(m3).T
+            except np.linalg.LinAlgError:
+                nm = m3
+            nw = _apply3(self.normals, nm)
+        x, y, z = nw[:, 0], nw[:, 1], nw[:, 2]
+        ln = np.sqrt(x * x + y * y + z * z)[:, None]  # |n|, summed in norm()'s order
+        with np.errstate(divide="ignore", invalid="ignore"):
+            nw /= ln
+        nw[~(ln[:, 0] > 0)] = 0.0  # zero stays zero (so do NaN and an underflowing square)
+        return nw
 
     @property
     def world_faces(self) -> np.ndarray:
@@ -209,6 +216,20 @@ class Primitive:
         if np.linalg.slogdet(self.matrix[:3, :3])[0] < 0:  # the sign, without overflow
             return self.faces[:, ::-1].copy()
         return self.faces
+
+
+def _apply3(a: np.ndarray, m: np.ndarray, t=None) -> np.ndarray:
+    """(n, 3) float64 ``a @ m.T (+ t)``, a column at a time (numpy's matmul of an
+    (n, 3) array by a transposed 3x3 takes its slow non-BLAS loop: 10-100x slower)."""
+    out = np.empty((len(a), 3))
+    for r in range(3):
+        col = out[:, r]
+        np.multiply(a[:, 0], m[r, 0], out=col)
+        col += a[:, 1] * m[r, 1]
+        col += a[:, 2] * m[r, 2]
+        if t is not None:
+            col += t[r]
+    return out
 
 
 class Gltf:
@@ -287,14 +308,15 @@ class Gltf:
             raise InputError(f"truncated: the header says {length} bytes, the file has "
                              f"{len(data)}", file=p)
         off, tree = 12, None
+        whole = memoryview(data)  # the BIN chunk a view of the file's bytes, not a copy
         while off + 8 <= length:
             clen, ctype = struct.unpack_from("<II", data, off)
-            body = data[off + 8: off + 8 + clen]
+            body = whole[off + 8: off + 8 + clen]
             if len(body) < clen:
                 raise InputError("truncated GLB chunk", file=p)
             if ctype == _CHUNK_JSON and tree is None:
                 try:
-                    tree = json.loads(body.decode("utf-8").rstrip(" \x00"))
+                    tree = json.loads(bytes(body).decode("utf-8").rstrip(" \x00"))
                 except (UnicodeDecodeError, json.JSONDecodeError) as e:
                     raise InputError(f"GLB JSON chunk is not valid JSON: {e}", file=p) from None
             elif ctype == _CHUNK_BIN and self.bin is None:
@@ -384,6 +406,23 @@ class Gltf:
         (count, width) ndarray
             ``width`` components per element (1 for SCALAR).
         """
+        arr = self._stored(i)
+        if not decode:
+            return arr if arr.flags.owndata else arr.copy()
+        a = self.tree["accessors"][i]
+        out = arr.astype(np.float64)
+        dt = arr.dtype
+        if a.get("normalized") and np.issubdtype(dt, np.integer):
+            info = np.iinfo(dt)
+            out = out / float(info.max)
+            if info.min < 0:
+                out = np.maximum(out, -1.0)
+        return out
+
+    def _stored(self, i) -> np.ndarray:
+        """The values of ``accessors[i]`` in their stored component type (sparse
+        substitution applied): a read-only view of the buffer where the accessor is
+        plain, else an array of its own."""
         accs = self.tree.get("accessors", [])
         if not isinstance(i, int) or not 0 <= i < len(accs):
             raise self._bad(f"accessor {i} does not exist")
@@ -404,26 +443,20 @@ class Gltf:
             if count and off + stride * (count - 1) + elem > min(voff + vlen, len(buf)):
                 raise self._bad(f"accessor {i} runs past the end of its bufferView")
             arr = np.ndarray((count, width), dtype=dt, buffer=buf, offset=off,
-                             strides=(stride, dt.itemsize)).copy()
+                             strides=(stride, dt.itemsize))
         else:
             arr = np.zeros((count, width), dtype=dt)
         sp = a.get("sparse")
         if sp:
+            if not arr.flags.owndata:
+                arr = arr.copy()
             idx = self._raw(sp["indices"], sp["count"], 1).reshape(-1).astype(np.int64)
             vals = self._raw({**sp["values"], "componentType": a["componentType"]},
                              sp["count"], width)
             if idx.size and (idx.min() < 0 or idx.max() >= count):
                 raise self._bad(f"accessor {i}: sparse index out of range")
             arr[idx] = vals
-        if not decode:
-            return arr
-        out = arr.astype(np.float64)
-        if a.get("normalized") and np.issubdtype(dt, np.integer):
-            info = np.iinfo(dt)
-            out = out / float(info.max)
-            if info.min < 0:
-                out = np.maximum(out, -1.0)
-        return out
+        return arr
 
     def _raw(self, spec: dict, count: int, width: int) -> np.ndarray:
         dt = np.dtype(_COMPONENT[spec["componentType"]]).newbyteorder("<")
@@ -684,75 +717,104 @@ class Gltf:
             cycle, a primitive without ``POSITION``, an index past its vertices, or
             attributes whose counts differ.
         """
-        p, tree = self.p, self.tree
-        nodes = tree.get("nodes", [])
-        meshes = tree.get("meshes", [])
+        p = self.p
+        nodes = self.tree.get("nodes", [])
+        out = []
+        skipped = [0]
+        for ni, mi, wm, pi, mesh, prim in self._triangle_prims(skipped):
+            mode = prim.get("mode", 4)
+            key = f"meshes[{mi}].primitives[{pi}]"
+            attr = prim.get("attributes", {})
+            if "POSITION" not in attr:
+                raise InputError(f"mesh {mi} has a primitive without POSITION", file=p)
+            self._check_compressed(prim, key)
+            pos = self._attribute(attr["POSITION"], f"{key}.attributes.POSITION")
+            bad = ~np.isfinite(pos[:, :3])
+            if bad.any():
+                j = int(np.flatnonzero(bad.any(axis=1))[0])
+                what = "a NaN" if np.isnan(pos[j, :3]).any() else "an infinite"
+                raise InputError(f"vertex {j} (counting from 0) has {what} coordinate",
+                                 file=p, key=f"{key}.attributes.POSITION")
+            nv = len(pos)
+            if "indices" in prim:
+                self._check_accessor(prim["indices"], f"{key}.indices")
+                idx = self._stored(prim["indices"]).astype(np.int64).reshape(-1)
+            else:
+                idx = np.arange(nv, dtype=np.int64)
+            tri = _triangles(idx, mode)
+            if tri.size and (tri.min() < 0 or tri.max() >= nv):
+                raise InputError(f"mesh {mi}: an index refers to vertex {int(tri.max())}, "
+                                 f"but the primitive has {nv}", file=p)
+            arrays = {}
+            if "NORMAL" in attr:
+                arrays["normals"] = self._attribute(attr["NORMAL"],
+                                                    f"{key}.attributes.NORMAL")[:, :3]
+            if "TEXCOORD_0" in attr:
+                arrays["uv"] = self._attribute(attr["TEXCOORD_0"],
+                                               f"{key}.attributes.TEXCOORD_0")[:, :2]
+            if "COLOR_0" in attr:
+                c = self._attribute(attr["COLOR_0"], f"{key}.attributes.COLOR_0")
+                if c.shape[1] == 3:
+                    c = np.concatenate([c, np.ones((len(c), 1))], axis=1)
+                arrays["colors"] = c
+            if any(len(a) != nv for a in arrays.values()):
+                raise InputError(f"mesh {mi}: attribute count differs from POSITION's",
+                                 file=p)
+            name = (nodes[ni].get("name") if ni is not None else None) \
+                or mesh.get("name") or f"mesh{mi}"
+            out.append(Primitive(mesh=mi, primitive=pi, node=ni, name=name, matrix=wm,
+                                 positions=pos[:, :3], faces=tri,
+                                 material=prim.get("material"), attributes=dict(attr),
+                                 indices=prim.get("indices"), mode=mode, **arrays))
+        if skipped[0]:
+            warn(f"{p}: {skipped[0]} point or line primitives skipped")
+        return out
 
+    def _triangle_prims(self, skipped: list):
+        """``(node, mesh, world matrix, primitive index, mesh dict, primitive dict)`` for
+        every triangle primitive the default scene places, in :meth:`primitives` order;
+        ``skipped[0]`` counts the point and line primitives left out."""
+        nodes = self.tree.get("nodes", [])
+        meshes = self.tree.get("meshes", [])
         # (node, mesh index, world matrix) in scene-graph order
         instances: list[tuple[int | None, int, np.ndarray]] = []
         if not nodes and meshes:
             instances = [(None, i, np.eye(4)) for i in range(len(meshes))]
-        for ni, world in self.node_worlds():
+        for ni, wm in self.node_worlds():
             if "mesh" in nodes[ni]:
-                instances.append((ni, nodes[ni]["mesh"], world))
-
-        out = []
-        skipped = 0
-        for ni, mi, world in instances:
+                instances.append((ni, nodes[ni]["mesh"], wm))
+        for ni, mi, wm in instances:
             if not isinstance(mi, int) or not 0 <= mi < len(meshes):
-                raise InputError(f"mesh {mi} does not exist", file=p)
+                raise InputError(f"mesh {mi} does not exist", file=self.p)
             mesh = meshes[mi]
             for pi, prim in enumerate(mesh.get("primitives", [])):
-                mode = prim.get("mode", 4)
-                if mode not in (4, 5, 6):
-                    skipped += 1
+                if prim.get("mode", 4) not in (4, 5, 6):
+                    skipped[0] += 1
                     continue
-                key = f"meshes[{mi}].primitives[{pi}]"
-                attr = prim.get("attributes", {})
-                if "POSITION" not in attr:
-                    raise InputError(f"mesh {mi} has a primitive without POSITION", file=p)
-                self._check_compressed(prim, key)
-                pos = self._attribute(attr["POSITION"], f"{key}.attributes.POSITION")
-                bad = ~np.isfinite(pos[:, :3])
-                if bad.any():
-                    j = int(np.flatnonzero(bad.any(axis=1))[0])
-                    what = "a NaN" if np.isnan(pos[j, :3]).any() else "an infinite"
-                    raise InputError(f"vertex {j} (counting from 0) has {what} coordinate",
-                                     file=p, key=f"{key}.attributes.POSITION")
-                nv = len(pos)
-                if "indices" in prim:
-                    self._check_accessor(prim["indices"], f"{key}.indices")
-                    idx = self.accessor(prim["indices"], decode=False).astype(np.int64)
-                    idx = idx.reshape(-1)
-                else:
-                    idx = np.arange(nv, dtype=np.int64)
-                tri = _triangles(idx, mode)
-                if tri.size and (tri.min() < 0 or tri.max() >= nv):
-                    raise InputError(f"mesh {mi}: an index refers to vertex {int(tri.max())}, "
-                                     f"but the primitive has {nv}", file=p)
-                arrays = {}
-                if "NORMAL" in attr:
-                    arrays["normals"] = self._attribute(attr["NORMAL"],
-                                                        f"{key}.attributes.NORMAL")[:, :3]
-                if "TEXCOORD_0" in attr:
-                    arrays["uv"] = self._attribute(attr["TEXCOORD_0"],
-                                                   f"{key}.attributes.TEXCOORD_0")[:, :2]
-                if "COLOR_0" in attr:
-                    c = self._attribute(attr["COLOR_0"], f"{key}.attributes.COLOR_0")
-                    if c.shape[1] == 3:
-                        c = np.concatenate([c, np.ones((len(c), 1))], axis=1)
-                    arrays["colors"] = c
-                if any(len(a) != nv for a in arrays.values()):
-                    raise InputError(f"mesh {mi}: attribute count differs from POSITION's",
-                                     file=p)
-                name = (nodes[ni].get("name") if ni is not None else None) \
-                    or mesh.get("name") or f"mesh{mi}"
-                out.append(Primitive(mesh=mi, primitive=pi, node=ni, name=name, matrix=world,
-                                     positions=pos[:, :3], faces=tri,
-                                     material=prim.get("material"), attributes=dict(attr),
-                                     indices=prim.get("indices"), mode=mode, **arrays))
-        if skipped:
-            warn(f"{p}: {skipped} point or line primitives skipped")
+                yield ni, mi, wm, pi, mesh, prim
+
+    def layout(self) -> list[tuple[int | None, int, int, int]]:
+        """``(node, mesh, primitive index, vertex count)`` of every primitive
+        :meth:`primitives` gives, in its order, from the JSON alone (no accessor is
+        decoded: the count is ``POSITION``'s, which a decoded accessor must match). For
+        a file :meth:`primitives` has read; InputError where ``POSITION`` is missing.
+
+        Examples
+        --------
+        >>> import os, tempfile
+        >>> from bake.io import write_arrays
+        >>> path = os.path.join(tempfile.mkdtemp(), "tri.glb")
+        >>> _ = write_arrays(path, np.eye(3), [[0, 1, 2]], np.ones((3, 4)))
+        >>> read_gltf(path).layout()
+        [(0, 0, 0, 3)]
+        """
+        accs = self.tree.get("accessors", [])
+        out = []
+        for ni, mi, _, pi, _, prim in self._triangle_prims([0]):
+            i = prim.get("attributes", {}).get("POSITION")
+            if not isinstance(i, int) or not 0 <= i < len(accs):
+                raise InputError(f"mesh {mi} has a primitive without POSITION", file=self.p)
+            out.append((ni, mi, pi, int(accs[i].get("count", 0))))
         return out
 
     def _check_compressed(self, prim: dict, key: str) -> None:
@@ -930,18 +992,19 @@ def read(p: Path, data: bytes) -> dict:
 
     out: dict = {}
     offs = np.cumsum([0] + [len(q["v"]) for q in parts])
-    out["vertices"] = np.concatenate([q["v"] for q in parts])
-    out["faces"] = np.concatenate([q["f"] + o for q, o in zip(parts, offs[:-1])])
+    cat = (lambda arrays: arrays[0]) if len(parts) == 1 else np.concatenate  # one: as it is
+    out["vertices"] = cat([q["v"] for q in parts])
+    out["faces"] = cat([q["f"] + o if o else q["f"] for q, o in zip(parts, offs[:-1])])
     if all("n" in q for q in parts):
-        out["normals"] = np.concatenate([q["n"] for q in parts])
+        out["normals"] = cat([q["n"] for q in parts])
     elif any("n" in q for q in parts):
         warn(f"{p}: only some primitives have normals; ignoring the file's normals")
     if any("uv" in q for q in parts):
         if not all("uv" in q for q in parts):
             warn(f"{p}: some primitives have no TEXCOORD_0; they get UV (0, 0)")
-        out["uv"] = np.concatenate([q.get("uv", np.zeros((len(q["v"]), 2))) for q in parts])
+        out["uv"] = cat([q.get("uv", np.zeros((len(q["v"]), 2))) for q in parts])
     if any("c" in q for q in parts):
-        out["colors"] = np.concatenate([q.get("c", np.ones((len(q["v"]), 4))) for q in parts])
+        out["colors"] = cat([q.get("c", np.ones((len(q["v"]), 4))) for q in parts])
     # one material per glTF material index, in the order the primitives first use them;
     # each face keeps its primitive's (what the reader says about each is held back)
     mats: list = []
@@ -1243,7 +1306,10 @@ def _serialise_gltf(f, doc: dict, binary: bytes, *, glb: bool) -> None:
         f.write(js)
         if binary:
             f.write(struct.pack("<II", len(binary), _CHUNK_BIN))
-            f.write(binary)
+            if hasattr(binary, "write"):  # the kept tree's chunks (gltf_tree._Out)
+                binary.write(f)
+            else:
+                f.write(binary)
     else:
         if binary:
             doc = dict(doc)

@@ -38,11 +38,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..colour import srgb_to_linear, to_unorm16
+from ..colour import srgb_to_linear
 from .gltf import _MESHOPT, _UNLIT, _generator, _serialise_gltf
 from .writer import atomic_write
 
-__all__ = ["save_tree", "vertex_colours", "tree_layers"]
+__all__ = ["save_tree", "tree_layers", "vertex_colours"]
 
 log = logging.getLogger("vbake")
 
@@ -95,16 +95,45 @@ def tree_layers(obj, names, n_input: int, space: str) -> dict:
 
 
 class _Out:
-    """The output binary buffer: the input's buffers and images, then the colours."""
+    """The output binary buffer: the input's buffers and images, then the colours, as
+    a list of chunks (nothing copied; :meth:`write` or :meth:`bytes` at the end)."""
 
     def __init__(self):
-        self.data = bytearray()
+        self.chunks: list = []
+        self.size = 0
 
-    def put(self, raw: bytes) -> int:
-        self.data += b"\0" * (-len(self.data) % 4)
-        off = len(self.data)
-        self.data += raw
+    def put(self, raw) -> int:
+        """Append ``raw`` (bytes, or a C-contiguous array) 4-byte aligned; its offset."""
+        self.pad()
+        off = self.size
+        mv = memoryview(raw).cast("B")
+        self.chunks.append(mv)
+        self.size += mv.nbytes
         return off
+
+    def pad(self) -> None:
+        if self.size % 4:
+            self.chunks.append(b"\0" * (-self.size % 4))
+            self.size += len(self.chunks[-1])
+
+    def __len__(self) -> int:
+        return self.size
+
+    def write(self, f) -> None:
+        for c in self.chunks:
+            f.write(c)
+
+    def bytes(self) -> bytes:
+        return b"".join(self.chunks)
+
+
+def _unorm16(c: np.ndarray) -> np.ndarray:
+    """:func:`bake.colour.to_unorm16` of float64 ``c`` (the same values), in place on one
+    copy."""
+    q = np.clip(c, 0.0, 1.0)
+    q *= 65535.0
+    np.rint(q, out=q)
+    return q.astype(np.uint16)
 
 
 def _document(g, rgba, space: str, keep_materials: bool, layers=None):
@@ -120,7 +149,7 @@ def _document(g, rgba, space: str, keep_materials: bool, layers=None):
             where[i] = (len(new_bufs), 0)
             new_bufs.append(b)
         else:
-            where[i] = (0, out.put(g.buffer(i)[: b.get("byteLength", 0)]))
+            where[i] = (0, out.put(memoryview(g.buffer(i))[: b.get("byteLength", 0)]))
 
     def repoint(obj):
         bi = obj.get("buffer", 0)
@@ -171,35 +200,35 @@ def _document(g, rgba, space: str, keep_materials: bool, layers=None):
     node_mesh: dict[int | None, int] = {}
     copies: dict[int, int] = {}
     start = 0
-    for pr in g.primitives():
-        n = len(pr.positions)
-        c = rgba[start:start + n].copy()
+    for node, mesh_i, prim_i, n in g.layout():  # the primitives, without decoding them
+        c = rgba[start:start + n]
         start += n
         if space == "display":
+            c = c.copy()
             c[:, :3] = srgb_to_linear(c[:, :3])
-        q = to_unorm16(np.clip(c, 0.0, 1.0))
-        views.append({"buffer": 0, "byteOffset": out.put(q.astype("<u2").tobytes()),
+        q = _unorm16(c)  # clipped to [0, 1]; uint16 little-endian (x86, arm)
+        views.append({"buffer": 0, "byteOffset": out.put(q.astype("<u2", copy=False)),
                       "byteLength": q.nbytes, "target": 34962})
         accs.append({"bufferView": len(views) - 1, "componentType": 5123, "count": n,
                      "type": "VEC4", "normalized": True})
-        key = pr.node
+        key = node
         if key not in node_mesh:
-            if pr.mesh not in placed:
-                placed[pr.mesh] = key
-                node_mesh[key] = pr.mesh
+            if mesh_i not in placed:
+                placed[mesh_i] = key
+                node_mesh[key] = mesh_i
             else:  # a further placement of an instanced mesh: its own copy
-                m = copy.deepcopy(g.tree["meshes"][pr.mesh])
-                copies[pr.mesh] = copies.get(pr.mesh, 1) + 1
-                m["name"] = f"{m.get('name', f'mesh{pr.mesh}')}#{copies[pr.mesh]}"
+                m = copy.deepcopy(g.tree["meshes"][mesh_i])
+                copies[mesh_i] = copies.get(mesh_i, 1) + 1
+                m["name"] = f"{m.get('name', f'mesh{mesh_i}')}#{copies[mesh_i]}"
                 meshes.append(m)
                 node_mesh[key] = len(meshes) - 1
                 nodes[key]["mesh"] = len(meshes) - 1
-        prim = meshes[node_mesh[key]]["primitives"][pr.primitive]
+        prim = meshes[node_mesh[key]]["primitives"][prim_i]
         prim.setdefault("attributes", {})["COLOR_0"] = len(accs) - 1
         for lname, a in (layers or {}).items():
             # application-specific attributes, as the flattened writer names them
             la = np.ascontiguousarray(a[start - n:start], "<f4")
-            views.append({"buffer": 0, "byteOffset": out.put(la.tobytes()),
+            views.append({"buffer": 0, "byteOffset": out.put(la),
                           "byteLength": la.nbytes, "target": 34962})
             accs.append({"bufferView": len(views) - 1, "componentType": 5126, "count": n,
                          "type": "SCALAR" if la.ndim == 1 else "VEC3"})
@@ -215,9 +244,9 @@ def _document(g, rgba, space: str, keep_materials: bool, layers=None):
     for k in ("accessors", "bufferViews"):
         if not tree[k]:
             tree.pop(k)
-    out.data += b"\0" * (-len(out.data) % 4)
-    if out.data:
-        new_bufs[0] = {"byteLength": len(out.data)}
+    out.pad()
+    if len(out):
+        new_bufs[0] = {"byteLength": len(out)}
         tree["buffers"] = new_bufs
     elif len(new_bufs) > 1:
         new_bufs[0] = {"byteLength": 0}
@@ -226,7 +255,7 @@ def _document(g, rgba, space: str, keep_materials: bool, layers=None):
         tree.pop("buffers", None)
     asset = tree.setdefault("asset", {"version": "2.0"})
     asset["generator"] = _generator()
-    return tree, bytes(out.data)
+    return tree, out
 
 
 def save_tree(target, g, rgba, space: str, *, keep_materials: bool = False,
@@ -255,8 +284,8 @@ def save_tree(target, g, rgba, space: str, *, keep_materials: bool = False,
     if target.suffix.lower() == ".glb":
         atomic_write(target, lambda f: _serialise_gltf(f, doc, binary, glb=True))
         return
-    if binary:
+    if len(binary):
         doc["buffers"][0]["uri"] = ("data:application/octet-stream;base64,"
-                                    + base64.b64encode(binary).decode("ascii"))
+                                    + base64.b64encode(binary.bytes()).decode("ascii"))
     text = json.dumps(doc, indent=1, ensure_ascii=False).encode("utf-8") + b"\n"
     atomic_write(target, lambda f: f.write(text))

@@ -242,7 +242,7 @@ def finish(p: Path, raw: dict) -> MeshData:
         raise InputError("faces are not triangles", file=p)
     if not np.issubdtype(f.dtype, np.integer):
         raise InputError("face indices are not integers", file=p)
-    f = f.astype(np.int64)
+    f = f.astype(np.int64, copy=False)
     if f.min() < 0:
         j = int(np.flatnonzero((f < 0).any(axis=1))[0])
         raise InputError(f"face {j} (counting from 0) has a negative vertex index", file=p)
