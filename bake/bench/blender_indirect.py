@@ -218,8 +218,13 @@ def run_vbake(work, samples, V, *, ld, rho, seed=None) -> tuple[dict, dict]:
             {"bake_s": total, "timings": dict(r.timings), "log": rays[-1] if rays else None})
 
 
-def run(bpy_python, samples=(64, 256), *, rho=0.8, ld=1.0, verbose=True) -> dict:
-    """The comparison (see the module docstring); ``{"skipped": why}`` without bpy."""
+def run(bpy_python, samples=(64, 256), *, rho=0.8, ld=1.0, verbose=True, keep=None,
+        repeats=5) -> dict:
+    """The comparison (see the module docstring); ``{"skipped": why}`` without bpy.
+    ``keep``: a folder for the per-vertex values (``values_N.npz``: positions, part,
+    contact, the reference, each baker's passes). vbake's bake runs ``repeats`` times
+    (median time; the same values each time, or RuntimeError); Cycles' time is the median
+    of its four indirect bake calls (two passes, two seeds)."""
     if not bpy_python:
         return {"skipped": f"no Python with bpy (set ${BPY_ENV} or --bpy-python)"}
     import warnings
@@ -253,12 +258,27 @@ def run(bpy_python, samples=(64, 256), *, rho=0.8, ld=1.0, verbose=True) -> dict
             c0, i0 = run_cycles(bpy_python, work, S, 0, strength=strength, rho=rho)
             c1, i1 = run_cycles(bpy_python, work, S, 1, strength=strength, rho=rho)
             v0, t0 = run_vbake(work, S, V32, **kw)
+            again = [run_vbake(work, S, V32, **kw) for _ in range(repeats - 1)]
+            if any(not np.array_equal(a["indirect"], v0["indirect"]) for a, _ in again):
+                raise RuntimeError("vbake's indirect layer changed between runs")
+            t0["bake_s_runs"] = [t0["bake_s"]] + [t["bake_s"] for _, t in again]
+            t0["indirect_s_runs"] = [t["timings"]["indirect"] for t in [t0] + [t for _, t in again]]
+            t0["bake_s_median"] = float(np.median(t0["bake_s_runs"]))
+            t0["indirect_s_median"] = float(np.median(t0["indirect_s_runs"]))
             v1, _ = run_vbake(work, S, V32, seed=0x452821E638D01377, **kw)
             v4, _ = run_vbake(work, 4 * S, V32, **kw)
             by_n[S] = c0
+            if keep is not None:
+                Path(keep).mkdir(parents=True, exist_ok=True)
+                np.savez(Path(keep) / f"values_{S}.npz", V=V, N=N, part=part, contact=contact,
+                         ref=ref["indirect"], **{f"cycles_{k}": a for k, a in c0.items()},
+                         **{f"cycles1_{k}": a for k, a in c1.items()},
+                         **{f"vbake_{k}": a for k, a in v0.items()})
             ci, vi = c0["indirect_color"][:, 0], v0["indirect"][:, 0]
             lit = free & (ci > 1e-3)
+            ind = [i["bake_s"][k] for i in (i0, i1) for k in ("indirect_color", "indirect")]
             row = {"samples": S, "cycles": [i0, i1], "vbake": t0,
+                   "cycles_indirect_bake_s_median": float(np.median(ind)),
                    "rgb_spread": float(max(np.abs(c0[k] - c0[k][:, :1]).max() for k in c0)),
                    "direct_vs": _stats((c0["direct_color"] - v0["direct"])[free, 0]),
                    "direct_ratio_median": float(np.median(
@@ -319,14 +339,16 @@ def markdown(res: dict) -> str:
             s = r[k]
             lines.append(f"| {r['samples']} | {name} | {s['mean']:.5f} | {s['p99']:.5f} | "
                          f"{s['max']:.4f} | {s['signed_mean']:+.6f} |")
-    lines += ["", ("| N | Cycles bake call (indirect+colour) | vbake bake | vbake indirect stage "
-                   "| vbake gathering rays per vertex |"), "|---:|---:|---:|---:|---:|"]
+    lines += ["", ("| N | Cycles indirect bake call, median of 4 | vbake bake, median of "
+                   f"{len(res['rows'][0]['vbake']['bake_s_runs'])} | its indirect stage | "
+                   "ratio (bake calls) | vbake gathering rays per vertex |"),
+              "|---:|---:|---:|---:|---:|---:|"]
     for r in res["rows"]:
         msg = r["vbake"].get("log") or ""
         per = msg.split("(", 1)[1].split(" per vertex", 1)[0] if " per vertex" in msg else "?"
-        lines.append(f"| {r['samples']} | {r['cycles'][0]['bake_s']['indirect_color']:.2f} s | "
-                     f"{r['vbake']['bake_s']:.2f} s | "
-                     f"{r['vbake']['timings'].get('indirect', 0.0):.2f} s | {per} |")
+        c, v = r["cycles_indirect_bake_s_median"], r["vbake"]["bake_s_median"]
+        lines.append(f"| {r['samples']} | {c:.2f} s | {v:.3f} s | "
+                     f"{r['vbake']['indirect_s_median']:.3f} s | {c / v:.0f}× | {per} |")
     return "\n".join(lines)
 
 
@@ -338,8 +360,9 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, nargs="+", default=[64, 256],
                     help="samples per vertex, each baker (64 256)")
     ap.add_argument("--json", help="also write the figures to this file (no default)")
+    ap.add_argument("--keep", help="a folder for the per-vertex values (no default)")
     a = ap.parse_args(argv)
-    res = run(a.bpy_python, tuple(a.samples))
+    res = run(a.bpy_python, tuple(a.samples), keep=a.keep)
     print(markdown(res))
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=1), encoding="utf-8")
