@@ -517,10 +517,10 @@ def test_gltf_read_errors(tmp_path):
     with pytest.raises(InputError, match="short.glb"):
         read_gltf(path).primitives()
     doc, binary = _gltf_doc(p, f)
-    doc["extensionsRequired"] = ["KHR_draco_mesh_compression"]
-    path = tmp_path / "draco.glb"
+    doc["extensionsRequired"] = ["KHR_materials_volume"]    # required, and not supported
+    path = tmp_path / "volume.glb"
     path.write_bytes(glb_bytes(doc, binary))
-    with pytest.raises(InputError, match="KHR_draco_mesh_compression"):
+    with pytest.raises(InputError, match="volume.glb.*KHR_materials_volume"):
         read_gltf(path).primitives()
 
 
