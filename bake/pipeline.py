@@ -7,9 +7,11 @@ of ``(run, states)`` added to that tuple. :func:`normals_file` is ``vbake normal
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -335,7 +337,8 @@ def stage_load(run: BakeRun, states: list[ObjectState]) -> None:
     check_memory(scene, [header_counts[o.mesh] for o in scene.objects])
     for st in states:
         t0 = time.perf_counter()
-        st.mesh = load_mesh(st.obj.mesh, hold_material_warnings=True)
+        st.mesh = _exposed(load_mesh(st.obj.mesh, hold_material_warnings=True),
+                           st.obj.mesh, scene.exposure)
         run.tick("load", t0)
         _check_extent(st.mesh.vertices, file=st.obj.mesh)
         st.groups = resolve_groups(scene.path, st.index, st.obj, st.mesh)
@@ -404,6 +407,18 @@ def _report_invalid(path, geo: ObjectGeometry) -> None:
     if degenerate:
         log.warning(f"{path}: {degenerate} vertices have no normal (all their faces are "
                     f"degenerate or cancel); they get ambient and emission only")
+
+
+def _exposed(mesh, path, exposure: float):
+    """A glTF file's materials under the scene's ``exposure``: their emission is glTF's
+    physical emission, which a viewer's exposure scales as it does the lights (a TOML
+    material's emission is an output value and is not scaled)."""
+    if exposure == 1.0 or Path(path).suffix.lower() not in (".glb", ".gltf") \
+            or not mesh.materials:
+        return mesh
+    mats = tuple(m if m is None or not any(m.emission) else dataclasses.replace(
+        m, emission=tuple(float(e) * exposure for e in m.emission)) for m in mesh.materials)
+    return dataclasses.replace(mesh, materials=mats)
 
 
 def stage_materials(run: BakeRun, states: list[ObjectState]) -> None:

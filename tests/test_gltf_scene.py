@@ -58,14 +58,15 @@ def plane_points(n: int = 9, half: float = 3.0) -> np.ndarray:
 
 def scene_gltf(path: Path, *, lights=(), light_nodes=(), cameras=(), camera_nodes=(),
                points=None, base=(0.5, 0.5, 0.5), metallic=0.0, roughness=1.0,
-               extra_nodes=(), mesh_node=None, colours=None, unlit=False) -> Path:
+               extra_nodes=(), mesh_node=None, colours=None, unlit=False,
+               emissive=None) -> Path:
     """A ``.glb`` with a grid plane at z = 0 (normals +z, material ``base``), the given
     ``KHR_lights_punctual`` lights and their nodes, and cameras and their nodes.
 
     ``light_nodes`` / ``camera_nodes`` / ``extra_nodes``: node dicts (the light and camera
     references filled in by the caller); all become roots of the scene unless they are
     someone's children. ``colours``: (n, 4) float32 ``COLOR_0``; ``unlit``: the material
-    is ``KHR_materials_unlit``.
+    is ``KHR_materials_unlit``; ``emissive``: its ``emissiveFactor``.
     """
     pts = plane_points() if points is None else np.asarray(points, np.float64)
     n = int(round(math.sqrt(len(pts))))
@@ -113,6 +114,8 @@ def scene_gltf(path: Path, *, lights=(), light_nodes=(), cameras=(), camera_node
         binary += col.tobytes()
         doc["buffers"][0]["byteLength"] = len(binary)
     used = []
+    if emissive is not None:
+        doc["materials"][0]["emissiveFactor"] = list(emissive)
     if unlit:
         doc["materials"][0]["extensions"] = {"KHR_materials_unlit": {}}
         used.append("KHR_materials_unlit")
@@ -430,6 +433,23 @@ mesh = "s.glb"
     _, got = bake_file(tmp_path, toml)
     np.testing.assert_allclose(got, want, atol=2 * Q16)
     assert np.ptp(want[:, 0]) > 0.05
+
+
+def test_exposure_scales_the_files_emission(tmp_path):
+    """A viewer's exposure multiplies emission as it does the lights: a glTF material's
+    emission bakes times the exposure (a TOML material's emission is an output value
+    and stays)."""
+    src = scene_gltf(tmp_path / "s.glb", base=(0.5, 0.5, 0.5), emissive=(0.8, 0.4, 0.2))
+    _, c1 = bake_file(tmp_path, src)
+    _, c2 = bake_file(tmp_path, src, "--exposure", "0.25")
+    for ch, e in enumerate((0.8, 0.4, 0.2)):
+        np.testing.assert_allclose(c1[:, ch], e, atol=2 * Q16)
+        np.testing.assert_allclose(c2[:, ch], 0.25 * e, atol=2 * Q16)
+    toml = tmp_path / "t.toml"
+    toml.write_text('exposure = 0.25\n[materials.glow]\nemission = [0.6, 0.6, 0.6]\n'
+                    'ambient = [0, 0, 0]\n[[objects]]\nmesh = "s.glb"\nmaterial = "glow"\n')
+    _, c3 = bake_file(tmp_path, toml)
+    np.testing.assert_allclose(c3[:, :3], 0.6, atol=2 * Q16)
 
 
 def test_exposure_scene_key_and_option(tmp_path):
