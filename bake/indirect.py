@@ -52,6 +52,7 @@ def outgoing(run, st):
     Returns
     -------
     e, rho, e_in : (n, 3) float64
+        Computed in the bake's precision (``run.precision``).
     """
     from . import pipeline as pl
     from .material import Material
@@ -63,7 +64,9 @@ def outgoing(run, st):
     bare = replace(scene, lights=(), skies=(), ambient=(0.0, 0.0, 0.0), clamp=False)
     probe = replace(st, visibility=None, ambient_occlusion=None, shadowed_sky=None,
                     indirect=np.ones((n, 3), np.float32))
-    _, e, _, rho = pl.shade_range(pl.BakeRun(bare, "float64"), probe, with_indirect=True)
+    # in the bake's own precision: the same compiled shading kernel as the colours (a
+    # second precision would compile the whole kernel again on a first run, ~70 s)
+    _, e, _, rho = pl.shade_range(pl.BakeRun(bare, run.precision), probe, with_indirect=True)
     e = np.asarray(e, np.float64)[:, :3]
     rho = np.asarray(rho, np.float64)[:, :3]
     # the lights' diffuse terms: a white, purely diffuse material under the scene's lights
@@ -75,7 +78,7 @@ def outgoing(run, st):
             e_in += shade(st.world_positions, st.world_normals, white, scene.lights,
                           ambient=(0.0, 0.0, 0.0), viewer=scene.viewer,
                           specular_model=scene.specular_model, clamp=False,
-                          visibility=st.visibility, precision="float64")[:, :3]
+                          visibility=st.visibility, precision=run.precision)[:, :3]
     sky = pl.sky_irradiance(scene, st)
     if sky is not None:
         e_in += sky
