@@ -893,3 +893,24 @@ def test_same_shadows_with_the_kernels_of_an_avx2_or_sse_cpu(isa):
     limited = run(f"max_isa={isa}")
     assert native[0] == limited[0] == "0"
     assert limited[2] == native[2]
+
+
+@pytest.mark.parametrize("isa, widest", [("avx2", 8), ("sse4.2", 4)])
+def test_packets_are_never_wider_than_the_kernels_embree_runs(isa, widest):
+    """Under ``max_isa`` Embree reports the packets it runs natively, and every trace
+    mode is narrowed to them: a wider packet would go through Embree's emulation, which
+    corrupted memory when two threads traced at once (``rtcOccluded16`` under AVX2
+    kernels; about one run in five of the test above failed that way)."""
+    import os
+
+    script = ("from bake.rays import embree\n"
+              "e = embree.Embree4.get()\n"
+              "print(e.native_width, [embree.trace_width(m, True) for m in "
+              "('single', 'packet4', 'packet8', 'packet16')], embree.auto_trace(True))\n")
+    env = dict(os.environ, VBAKE_EMBREE_CONFIG=f"max_isa={isa}")
+    env.pop("VBAKE_SHADOW_TRACE", None)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         env=env, check=True).stdout.split(None, 1)
+    assert int(out[0]) == widest
+    want = [1, 4, widest, widest]
+    assert out[1].strip() == f"{want} packet{widest}".replace("'", "")

@@ -11,8 +11,9 @@ when the library does not load. :func:`occluded` is the raw occlusion query on e
 The choice is logged at INFO on this module's logger (``bake.rays.embree``).
 
 Packets: :data:`TRACE_MODES` names ``rtcOccluded1`` and ``rtcOccluded4/8/16``;
-:func:`auto_trace` picks the default (the widest packet the CPU runs natively), which
-``$VBAKE_SHADOW_TRACE`` overrides; :func:`query_args` is the read-only
+:func:`auto_trace` picks the default (the widest packet the device runs natively), which
+``$VBAKE_SHADOW_TRACE`` overrides; :func:`trace_width` resolves a mode, never wider than
+that; :func:`query_args` is the read-only
 ``RTCOccludedArguments`` (Embree's ``COHERENT`` flag or not). Nothing here is imported
 or loaded before it is used.
 """
@@ -23,7 +24,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-__all__ = ["build", "occluded", "kernels", "auto_trace", "query_args", "aligned",
+__all__ = ["build", "occluded", "kernels", "auto_trace", "trace_width", "query_args", "aligned",
            "Embree4", "RTCScene", "TRACE_MODES", "PACKET", "RTC_SCENE_FLAG_ROBUST"]
 
 RTC_SCENE_FLAG_ROBUST = 1 << 2           # rtcore_scene.h (Embree 4)
@@ -47,23 +48,56 @@ _QARGS: dict = {}
 def auto_trace(coherent: bool = True) -> str:
     """The default trace mode (measured with bake/bench/shadows.py; every mode
     gives the same answers): packets, 5-25% faster than single rays; of 16 rays
-    (AVX-512) where consecutive rays are coherent, else of 8 (a few % faster there)."""
+    (AVX-512) where consecutive rays are coherent, else of 8 (a few % faster there).
+    The widths are those Embree's device runs natively (:meth:`Embree4.native_width`),
+    else, without the library, the CPU's flags."""
     global _AUTO_TRACE
     if _AUTO_TRACE is None:
-        flags = set()
         try:
-            with open("/proc/cpuinfo") as f:
-                for line in f:
-                    if line.startswith("flags"):
-                        flags = set(line.split(":", 1)[1].split())
-                        break
-        except OSError:  # pragma: no cover - not Linux
-            pass
-        _AUTO_TRACE = ("packet16" if "avx512f" in flags else
-                       "packet8" if "avx2" in flags else "packet4")
+            w = Embree4.get().native_width
+        except OSError:
+            w = _cpu_width()
+        _AUTO_TRACE = {16: "packet16", 8: "packet8", 4: "packet4"}.get(w, "single")
     if not coherent and _AUTO_TRACE == "packet16":
         return "packet8"
     return _AUTO_TRACE
+
+
+def _cpu_width() -> int:
+    """The widest packet the CPU's flags (``/proc/cpuinfo``) suggest."""
+    flags = set()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    flags = set(line.split(":", 1)[1].split())
+                    break
+    except OSError:  # pragma: no cover - not Linux
+        pass
+    return 16 if "avx512f" in flags else 8 if "avx2" in flags else 4
+
+
+def trace_width(trace: str | None, coherent: bool) -> int:
+    """The packet width to trace with: ``trace`` (a :data:`TRACE_MODES` key; None:
+    ``$VBAKE_SHADOW_TRACE``, else :data:`DEFAULT_TRACE`, else :func:`auto_trace`),
+    narrowed to the widest packet the Embree 4 device runs natively. A wider packet
+    would go through Embree's emulation of it, which corrupted memory here when two
+    threads traced at once (``rtcOccluded16`` under ``max_isa=avx2``); every width gives
+    the same answers, so the narrowing changes speed only. Raises ValueError for an
+    unknown mode.
+
+    >>> trace_width("single", True)
+    1
+    """
+    mode = trace or os.environ.get(TRACE_ENV) or DEFAULT_TRACE or auto_trace(coherent)
+    if mode not in TRACE_MODES:
+        raise ValueError(f"trace must be one of {sorted(TRACE_MODES)}, got {mode!r}")
+    width = TRACE_MODES[mode]
+    try:
+        native = Embree4.get().native_width
+    except OSError:
+        return width
+    return width if width <= native else (native if native > 1 else 1)
 
 
 _rtc_occ1 = None                          # numba intrinsics, made by kernels()
@@ -215,6 +249,13 @@ class Embree4:
         self.device = lib.rtcNewDevice(config.encode("ascii") if config else None)
         if not self.device:
             raise OSError(f"rtcNewDevice failed ({path})")
+        prop = lib.rtcGetDeviceProperty
+        prop.restype, prop.argtypes = ctypes.c_ssize_t, [vp, ctypes.c_int]
+        #: the widest packet the device's kernels trace natively (1: none), by
+        #: RTC_DEVICE_PROPERTY_NATIVE_RAY4/8/16_SUPPORTED (32, 33, 34): it follows the
+        #: CPU and a ``max_isa`` in the device configuration
+        self.native_width = max([1] + [w for w, p in ((4, 32), (8, 33), (16, 34))
+                                       if prop(self.device, p) == 1])
 
     @classmethod
     def get(cls):

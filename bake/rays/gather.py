@@ -30,7 +30,6 @@ enclosure, or one with nothing above it, stops early.
 from __future__ import annotations
 
 import ctypes
-import os
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
@@ -318,14 +317,6 @@ def _entry_points():
     return _FNS
 
 
-def _width(trace: str | None) -> int:
-    mode = trace or os.environ.get(embree.TRACE_ENV) or embree.DEFAULT_TRACE or \
-        embree.auto_trace(False)
-    if mode not in embree.TRACE_MODES:
-        raise ValueError(f"trace must be one of {sorted(embree.TRACE_MODES)}, got {mode!r}")
-    return embree.TRACE_MODES[mode]
-
-
 def _scratch(rays: int, verts: int):
     return _thread_scratch("gather", rays, verts, lambda r, v: (
         np.empty((r, 3), np.float32), np.empty((r, 3), np.float32), np.empty(v, np.int64),
@@ -392,7 +383,7 @@ def intersect(scene: ShadowScene, origins, directions, tfar=None, *, threads: in
         tt[hit] = np.asarray(r["tfar"])[hit]
         return Hits(prim, uu, vv, tt)
     chunk_k = _kernels()[0]
-    W = _width(trace)
+    W = embree.trace_width(trace, False)
     fns = _entry_points()
     fnw = fns.get(W, 0)
     qargs = embree.query_args(False)
@@ -553,7 +544,7 @@ def gather(scene: ShadowScene, points, normals, radiance, faces, fronts, *, samp
     nthreads = _default_threads() if threads is None else max(1, int(threads))
     cidx, corr = _contact_arrays(scene, P, N, ok, contacts, nthreads)
     if rtc is not None:
-        W = _width(trace)
+        W = embree.trace_width(trace, False)
         fns = _entry_points()
         fn1, fnw = fns[1], fns.get(W, 0)
         qargs = embree.query_args(False)

@@ -39,7 +39,6 @@ stop early; what it saves at equal error: ``bake/bench/occlusion.py``.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from typing import Callable
 
@@ -47,7 +46,6 @@ import numpy as np
 
 from . import embree, order as _order
 from . import shadows as _shadows
-from .embree import TRACE_MODES as _TRACE_MODES
 from .embree import _init_packet_py
 from .order import ORDER_BITS as _ORDER_BITS
 from .order import SPREAD as _SPREAD
@@ -560,11 +558,7 @@ def hemisphere(scene: ShadowScene, points, normals, *, samples: int, distance: f
     order, m_tr, m_all = _trace_order(P, N, nd, use, centre, sc,
                                       nthreads if n >= _MIN_RAYS_THREADED else 1)
     if rtc is not None:
-        mode = trace or os.environ.get(embree.TRACE_ENV) or embree.DEFAULT_TRACE or \
-            embree.auto_trace(False)
-        if mode not in _TRACE_MODES:
-            raise ValueError(f"trace must be one of {sorted(_TRACE_MODES)}, got {mode!r}")
-        width = _TRACE_MODES[mode]
+        width = embree.trace_width(trace, False)
         fnw = rtc.fn_occw.get(width, 0)
         qargs = embree.query_args(False)
     else:

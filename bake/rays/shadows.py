@@ -88,7 +88,6 @@ import numpy as np
 from ..lights import LIGHT_DIRECTIONAL, LIGHT_SPOT
 from . import embree, order as _order
 from .embree import PACKET as _PACKET
-from .embree import TRACE_MODES as _TRACE_MODES
 from .embree import _init_packet_py
 from .order import ORDER_BITS as _ORDER_BITS
 from .order import SPREAD as _SPREAD
@@ -836,10 +835,7 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         # consecutive rays are close together: the vertex order was kept (a coherent
         # mesh) or sorted by small cells, and a sphere light's rays share an origin
         coherent = True
-        mode = trace or os.environ.get(embree.TRACE_ENV) or embree.DEFAULT_TRACE or embree.auto_trace(coherent)
-        if mode not in _TRACE_MODES:
-            raise ValueError(f"trace must be one of {sorted(_TRACE_MODES)}, got {mode!r}")
-        width = _TRACE_MODES[mode]
+        width = embree.trace_width(trace, coherent)
         fnw = rtc.fn_occw.get(width, 0)
         cflag = os.environ.get(embree.COHERENT_ENV, "auto")
         qargs = embree.query_args(width > 1 and (cflag == "1" or (cflag == "auto" and coherent)))
