@@ -465,3 +465,156 @@ def test_bake_at_scale_refines_alike(tmp_path, scale):
         assert np.isfinite(y.colors).all()
         both = np.flatnonzero(same)
         assert np.abs(x.colors[both].astype(float) - y.colors[both]).max() < 1e-5
+
+
+# --------------------------------------------------------------------------- noise
+def _wall_scene(folder, kind: str, *, spot: bool = False, samples: int = 16,
+                budget: int = 3000):
+    """A 9 x 9 wall (x = 0, 1 x 1, facing +x) standing 5 cm above a 200 x 200 floor.
+
+    ``kind="ao"``: ambient light and occlusion from ``samples`` rays: the floor hides
+    exactly the lower half of every wall vertex's hemisphere (A = 0.5 everywhere, up to
+    the floor's finite size: flat light, noisy estimates). ``kind="soft"``: a sphere light
+    (radius 5, ``samples`` shadow rays) 50 away whose centre lies in the floor's plane:
+    the floor hides its lower half from every wall vertex (a visible fraction of about
+    0.5, nearly linear over the wall). ``spot``: a hard spot cone edge (cutoff 12°, a
+    circle of radius 2 tan 12° about (0, 0.55, 0)) across the wall as well."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    n = 9
+    y, z = np.meshgrid(np.linspace(0.05, 1.05, n), np.linspace(-0.5, 0.5, n), indexing="ij")
+    V = np.c_[np.zeros(n * n), y.ravel(), z.ravel()]
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
+    a = (i * n + j).ravel()
+    F = np.concatenate([np.c_[a, a + n, a + 1], np.c_[a + 1, a + n, a + n + 1]])
+    assert (trimesh.Trimesh(V, F, process=False).face_normals[:, 0] > 0.99).all()
+    trimesh.Trimesh(V, F, process=False).export(folder / "wall.ply")
+    fl = np.array([[-100.0, 0, -100], [100, 0, -100], [100, 0, 100], [-100, 0, 100]])
+    ff = np.array([[0, 2, 1], [0, 3, 2]])
+    assert trimesh.Trimesh(fl, ff, process=False).face_normals[0, 1] > 0.99
+    trimesh.Trimesh(fl, ff, process=False).export(folder / "floor.ply")
+    t = f"refine = {{ tolerance = 1.0, max_vertices = {budget} }}\n"
+    if kind == "ao":
+        t += f"ambient = [1.0, 1.0, 1.0]\n[occlusion]\nsamples = {samples}\n"
+    else:
+        t += ("ambient = [0.0, 0.0, 0.0]\n[[lights]]\ntype = \"point\"\n"
+              f"position = [50.0, 0.0, 0.0]\nradius = 5.0\nsamples = {samples}\n"
+              "shadows = true\nspecular = [0.0, 0.0, 0.0]\n")
+    if spot:
+        t += ("[[lights]]\ntype = \"spot\"\nposition = [2.0, 0.55, 0.0]\n"
+              "direction = [-1.0, 0.0, 0.0]\ncutoff = 12.0\ndiffuse = [0.5, 0.5, 0.5]\n"
+              "specular = [0.0, 0.0, 0.0]\n")
+    t += ("[materials.m]\nambient = [0.6, 0.6, 0.6]\ndiffuse = [0.6, 0.6, 0.6]\n"
+          "[[objects]]\nname = \"wall\"\nmesh = \"wall.ply\"\nmaterial = \"m\"\n"
+          "[[objects]]\nname = \"floor\"\nmesh = \"floor.ply\"\nmaterial = \"m\"\n"
+          "refine = false\n")
+    (folder / "scene.toml").write_text(t)
+    return folder / "scene.toml"
+
+
+def test_edge_error_without_noise_is_unchanged():
+    """Zero standard errors give the same bits as no noise at all (noise-free scenes
+    refine exactly as before); a channel's noise only lowers that channel's error."""
+    rng = np.random.default_rng(5)
+    mid, a, b = (rng.uniform(0, 1, (500, 4)) for _ in range(3))
+    z = np.zeros((500, 3))
+    for cs in ("linear", "display"):
+        plain = edge_error(mid, a, b, cs)
+        assert np.array_equal(edge_error(mid, a, b, cs, noise=(z, z, z)), plain)
+        some = edge_error(mid, a, b, cs, noise=(z + 0.01, z, z + 0.02))
+        assert (some <= plain + 1e-9).all() and (some < plain).mean() > 0.9
+
+
+def test_edge_error_leaves_out_three_standard_errors():
+    """Hand-computed in linear: mid 0.30, endpoints 0.2 (mean 0.2), standard errors 0.01
+    at the midpoint and 0.02 at both endpoints: s = sqrt(0.01² + (0.02² + 0.02²)/4) =
+    0.01732; the difference 0.1 shrinks to 0.1 - 3 s = 0.04804 about 0.25."""
+    def srgb(x):
+        return 1.055 * x ** (1 / 2.4) - 0.055
+    s = np.sqrt(0.01 ** 2 + (0.02 ** 2 + 0.02 ** 2) / 4)
+    half = (0.1 - 3 * s) / 2
+    want = 255 * (srgb(0.25 + half) - srgb(0.25 - half))
+    m, e = np.array([[0.3, 0.3, 0.3]]), np.array([[0.2, 0.2, 0.2]])
+    got = edge_error(m, e, e, "linear", noise=(np.full((1, 3), 0.01), np.full((1, 3), 0.02),
+                                                np.full((1, 3), 0.02)))
+    assert got[0] == pytest.approx(want, rel=1e-12)
+    assert edge_error(m, e, e, "linear", noise=(np.full((1, 3), 0.04),) * 3)[0] == 0.0
+
+
+def test_colour_noise_is_the_binomial_bound_through_the_ambient_term(tmp_path):
+    """Ambient 1 x material ambient 0.6 x A: with A from 16 independent rays the
+    colour's standard error is at most 0.6 sqrt(A (1 - A) / 16) (gain 1); the measured
+    gain of the bake's Sobol rays is well below 1 on this wall."""
+    from bake.refine import _estimates, colour_noise, gain_rows, noise_gain, noise_sources
+
+    scene = bake.load_scene(_wall_scene(tmp_path, "ao"))
+    run_, states = BR.prepared(scene)
+    st = states[0]
+    src = noise_sources(scene, st.obj)
+    assert src.occlusion == 16 and not src.lights and src.sky_peak is None
+    A = st.ambient_occlusion.astype(float)
+    assert 0.4 < A.mean() < 0.6 and ((A > 0) & (A < 1)).all()
+    got = colour_noise(run_, st, src)
+    want = 0.6 * np.sqrt(A * (1 - A) / 16)
+    np.testing.assert_allclose(got, np.repeat(want[:, None], 3, axis=1), rtol=1e-5)
+    # the same vertices again with other rays: how far the stratified estimates really are
+    rows = gain_rows(len(A), want > 0)
+    assert len(rows) == 80 and (rows > np.arange(80)).all()
+    again = BR.prepared(scene)[1][0]
+    est = _estimates(st, src)
+    from bake.refine import point_baker
+    probe = point_baker(run_, states, st).trace(
+        {"position": st.geo.vertices[rows], "normal": st.geo.normals[rows],
+         "valid": st.geo.valid[rows]})
+    g = noise_gain([e[:3] + (e[3][rows], e[4][rows]) + e[5:] for e in est],
+                   _estimates(probe, src))["occlusion"]
+    assert 0.01 <= g < 0.5, g
+    assert np.array_equal(again.ambient_occlusion, st.ambient_occlusion)   # deterministic
+
+
+@pytest.mark.parametrize("kind", ["ao", "soft"])
+def test_flat_light_under_noise_is_not_split(tmp_path, kind, monkeypatch):
+    """Occlusion from 16 rays, or a soft shadow from 16 rays, over a wall whose light is
+    flat (A = 0.5) or linear (the sphere light's visible half): the noise is not taken
+    for light. Without the noise rule (NOISE_SIGMAS = 0) the same wall is split to its
+    budget chasing the noise."""
+    import bake.refine as R
+
+    res = bake.bake(bake.load_scene(_wall_scene(tmp_path / "a", kind)))
+    w = res.objects[0]
+    assert w.refinement.converged and len(w.positions) <= 81 * 1.25, len(w.positions)
+    monkeypatch.setattr(R, "NOISE_SIGMAS", 0.0)
+    old = bake.bake(bake.load_scene(_wall_scene(tmp_path / "b", kind))).objects[0]
+    assert old.refinement.budget_reached and len(old.positions) > 2900
+
+
+@pytest.mark.parametrize("kind", ["ao", "soft"])
+def test_hard_spot_edge_under_the_same_noise_is_split(tmp_path, kind):
+    """The same noisy wall with a hard spot cone edge across it: refined to the budget,
+    and the new vertices lie along the cone's edge (radius 2 tan 12° about (0, 0.55, 0))."""
+    res = bake.bake(bake.load_scene(_wall_scene(tmp_path, kind, spot=True)))
+    w = res.objects[0]
+    assert w.refinement.budget_reached and len(w.positions) > 2900
+    new = w.positions[81:]
+    r = np.hypot(new[:, 1] - 0.55, new[:, 2])
+    near = np.abs(r - 2 * np.tan(np.radians(12))) < 0.1
+    assert near.mean() > 0.95, near.mean()
+
+
+def test_noise_free_scene_has_no_noise_sources(scene_dir):
+    """Hard shadows and spot cones are exact: no noise is estimated, and refine_mesh with
+    zero noise carried refines exactly as without it."""
+    from bake.refine import noise_sources
+
+    scene = bake.load_scene(scene_dir / "refined" / "scene.toml")
+    assert all(noise_sources(scene, o) is None for o in scene.objects)
+    v, f = BR.grid(9)
+    ev = step_colours(0.3)
+    a = run(v, f, ev, tolerance=1.0, max_vertices=900)
+
+    def ev_n(p):
+        return {**ev(p), "noise": np.zeros((len(p["position"]), 3), np.float32)}
+    b = run(v, f, ev_n, tolerance=1.0, max_vertices=900,
+            baked={"noise": np.zeros((len(v), 3), np.float32)})
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.faces, b.faces)
+    assert len(a.refinement.passes) >= 2
