@@ -722,11 +722,18 @@ def stage_shading(run: BakeRun, states: list[ObjectState]) -> None:
 def stage_refine(run: BakeRun, states: list[ObjectState]) -> None:
     """Refinement (``refine`` in the scene or ``--refine``; :mod:`bake.refine`): split the
     edges of the shaded objects where interpolation strays from the lighting, bake the
-    new vertices with the stages above, replace ``st.baked``. Nothing without it."""
+    new vertices with the stages above, replace ``st.baked``. Objects with
+    ``refine.simplify`` are first simplified where the light is flat
+    (:func:`bake.simplify.simplify_states`). Nothing without it."""
     if not any(st.obj.refine is not None and st.obj.refine.enabled for st in states):
         return
     from .refine import refine_states
 
+    if any(st.obj.refine is not None and st.obj.refine.enabled
+           and getattr(st.obj.refine, "simplify", False) for st in states):
+        from .simplify import simplify_states
+
+        simplify_states(run, states)
     refine_states(run, states)
 
 

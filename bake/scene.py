@@ -73,7 +73,7 @@ _MATERIAL_KEYS = ("ambient", "diffuse", "specular", "emission", "shininess",
 _OBJECT_KEYS = ("mesh", "name", "material", "materials", "transform", "normals", "weighting",
                 "crease_angle", "vertex_colors", "fix_winding", "occlusion", "lights", "refine")
 #: The keys of a ``refine`` table (scene level and per object): ``bake/refine.py``.
-_REFINE_KEYS = ("tolerance", "max_vertices")
+_REFINE_KEYS = ("tolerance", "max_vertices", "simplify")
 
 
 @dataclass(frozen=True, eq=False)
@@ -459,7 +459,7 @@ def _refine(r: _Reader, value, key: str, base=None):
     if isinstance(value, bool):
         return base if value else replace(base, enabled=False)
     if not isinstance(value, dict):
-        raise r.err(key, f"must be a table (tolerance, max_vertices) or true/false, "
+        raise r.err(key, f"must be a table (tolerance, max_vertices, simplify) or true/false, "
                          f"not {_kind(value)}")
     t = r.table(value, key, _REFINE_KEYS)
     kw = {}
@@ -472,6 +472,8 @@ def _refine(r: _Reader, value, key: str, base=None):
         kw["tolerance"] = tol
     if "max_vertices" in t:
         kw["max_vertices"] = r.whole(t["max_vertices"], f"{key}.max_vertices", minimum=1)
+    if "simplify" in t:
+        kw["simplify"] = r.boolean(t["simplify"], f"{key}.simplify")
     return replace(base, enabled=True, **kw)
 
 
