@@ -178,9 +178,9 @@ class RefinedMesh:
 def _merge_sources_py(ia, wa, ib, wb, out_i, out_w):
     """The midpoint's sources: the union of two vertices' (index, weight) triples with
     half weights, duplicates summed, zero weights dropped, padded with the first index."""
+    idx = np.empty(6, np.int64)
+    w = np.empty(6)
     for r in range(ia.shape[0]):
-        idx = np.empty(6, np.int64)
-        w = np.zeros(6)
         k = 0
         for s in range(6):
             if s < 3:
@@ -247,14 +247,30 @@ def _encode(c, colorspace: str) -> np.ndarray:
     return linear_to_srgb(c) if colorspace == "linear" else np.clip(c, 0.0, 1.0)
 
 
-def edge_error(mid, a, b, colorspace: str = "linear") -> np.ndarray:
+#: How many standard errors of an edge's error estimate (:func:`edge_error`'s ``noise``)
+#: the estimate must pass the tolerance by before the edge is split. The noise bounds
+#: (:func:`colour_noise`) are one standard error or more, so at 3 an edge whose light is
+#: flat is split rarely (and its new edges rarer still: the splitting dies out).
+NOISE_SIGMAS = 3.0
+
+
+def edge_error(mid, a, b, colorspace: str = "linear", noise=None) -> np.ndarray:
     """(k,) float64: 8-bit steps of the sRGB output between the exact colour at edge
     midpoints and the mean of the endpoints' colours (interpolated in the scene's colour
     space, as a glTF viewer blends ``COLOR_0``), the largest over R, G, B.
 
+    With ``noise`` (the colours' standard errors, where they are Monte Carlo estimates),
+    only what the noise cannot explain counts: in each channel the difference
+    ``mid - mean`` (scene colour space) is shrunk towards 0 by :data:`NOISE_SIGMAS` times
+    its standard error ``sqrt(s_mid² + (s_a² + s_b²) / 4)`` (the three estimates use
+    independent rays), about the pair's centre, before it is encoded; a channel whose
+    standard error is 0 gives exactly the error without ``noise``.
+
     Parameters
     ----------
     mid, a, b : (k, 3) or (k, 4) float
+    noise : ((k, 3), (k, 3), (k, 3)) float, optional
+        The standard errors of ``mid``, ``a`` and ``b`` per channel (scene colour space).
 
     Examples
     --------
@@ -262,12 +278,33 @@ def edge_error(mid, a, b, colorspace: str = "linear") -> np.ndarray:
     0.0
     >>> float(edge_error([[1.0, 0.5, 0.5]], [[0.0, 0, 0]], [[1.0, 1, 1]], "display")[0])
     127.5
+
+    A difference of 0.1 with a standard error of 0.02 at the midpoint: 0.1 - 3 x 0.02
+    remains (10.2 steps); with 0.04 none does.
+
+    >>> z = np.zeros((1, 3))
+    >>> m, e = [[0.6, 0.5, 0.5]], [[0.5, 0.5, 0.5]]
+    >>> round(float(edge_error(m, e, e, "display", noise=(z + 0.02, z, z))[0]), 6)
+    10.2
+    >>> float(edge_error(m, e, e, "display", noise=(z + 0.04, z, z))[0])
+    0.0
     """
     mid = np.asarray(mid, dtype=np.float64)
     mean = 0.5 * (np.asarray(a, dtype=np.float64)[:, :3] + np.asarray(b, dtype=np.float64)[:, :3])
     if not len(mid):
         return np.zeros(0)
     d = np.abs(_encode(mid, colorspace) - _encode(mean, colorspace))
+    if noise is not None:
+        sm, sa, sb = (np.asarray(x, dtype=np.float64)[:, :3] for x in noise)
+        s = np.sqrt(sm * sm + 0.25 * (sa * sa + sb * sb))
+        noisy = s > 0.0
+        if noisy.any():
+            m3 = mid[:, :3]
+            c = 0.5 * (m3 + mean)
+            half = 0.5 * np.sign(m3 - mean) * np.maximum(np.abs(m3 - mean)
+                                                         - NOISE_SIGMAS * s, 0.0)
+            d = np.where(noisy, np.abs(_encode(c + half, colorspace)
+                                       - _encode(c - half, colorspace)), d)
     return 255.0 * d.max(axis=1)
 
 
@@ -292,19 +329,47 @@ def _transform(points, transform):
     return transform_points(points, transform)
 
 
-class _Verts:
-    """The per-vertex arrays refinement carries, as one dict of equal-length arrays."""
+class _Rows:
+    """Arrays of equal length (a dict by name) that grow by rows: the capacity doubles, so
+    appending a pass's rows copies what is there O(log n) times in all, not every pass."""
+
+    def __init__(self, arrays: dict):
+        self.a = dict(arrays)
+        self.n = len(next(iter(self.a.values())))
+
+    def __len__(self):
+        return self.n
+
+    def __getitem__(self, k):
+        return self.a[k][:self.n]
+
+    def append(self, rec: dict) -> None:
+        end = self.n + len(next(iter(rec.values())))
+        for k, x in self.a.items():
+            if end > len(x):
+                y = np.empty((max(end, 2 * len(x)),) + x.shape[1:], x.dtype)
+                y[:self.n] = x[:self.n]
+                self.a[k] = x = y
+            x[self.n:end] = rec[k]
+        self.n = end
+
+    def final(self, k):
+        """The array ``k`` at its length (copied only where the capacity is larger)."""
+        x = self.a[k]
+        return x if len(x) == self.n else x[:self.n].copy()
+
+
+class _Verts(_Rows):
+    """The per-vertex arrays refinement carries."""
 
     def __init__(self, arrays: dict, linear, categorical):
-        self.a = arrays
+        super().__init__(arrays)
         self.linear = tuple(linear)
         self.categorical = tuple(categorical)
 
-    def __len__(self):
-        return len(self.a["position"])
-
-    def midpoints(self, ea, eb, transform) -> dict:
-        """The attributes of the midpoints of edges ``ea``-``eb`` (no ``gid``, not baked)."""
+    def midpoints(self, ea, eb, transform=None, full: bool = True) -> dict:
+        """The attributes of the midpoints of edges ``ea``-``eb`` (no ``gid``, not baked;
+        ``full``: with their sources and world positions, for new vertices)."""
         a = self.a
         out = {"position": 0.5 * (a["position"][ea] + a["position"][eb])}
         if "normal" in a:
@@ -321,29 +386,72 @@ class _Verts:
             out[k] = 0.5 * (a[k][ea] + a[k][eb])
         for k in self.categorical:
             out[k] = a[k][ea]
-        out["src_i"], out["src_w"] = _merge_sources(a["src_i"][ea], a["src_w"][ea],
-                                                    a["src_i"][eb], a["src_w"][eb])
-        out["world"] = _transform(out["position"], transform)
+        if full:
+            out["src_i"], out["src_w"] = _merge_sources(a["src_i"][ea], a["src_w"][ea],
+                                                        a["src_i"][eb], a["src_w"][eb])
+            out["world"] = _transform(out["position"], transform)
         return out
 
-    def append(self, rec: dict) -> None:
-        for k in self.a:
-            self.a[k] = np.concatenate([self.a[k], rec[k]])
+
+def _geometric_edges(keys, gid, same: bool, world):
+    """The geometric edges of vertex edges ``keys`` ((k,) int64 ``lo << 32 | hi``, sorted,
+    each holding a vertex no older edge has): their keys (gid pairs, sorted), each edge's
+    geometric edge (local index), squared world lengths and copies (vertex edges each).
+    ``same``: no vertex has a copy (gid is the vertex index)."""
+    ea, eb = keys >> 32, keys & _LO32
+    if same:
+        gk, ginv = keys, np.arange(len(keys))
+    else:
+        ga, gb = gid[ea], gid[eb]
+        gk, ginv = np.unique((np.minimum(ga, gb) << 32) | np.maximum(ga, gb),
+                             return_inverse=True)
+        ginv = ginv.reshape(-1)
+    glen = np.zeros(len(gk))
+    glen[ginv] = np.einsum("ij,ij->i", world[ea] - world[eb], world[ea] - world[eb])
+    copies = np.bincount(ginv, minlength=len(gk))
+    return gk, ginv, glen, copies
 
 
-def _closure_py(order, fg, longest, ptr, adj, copies, room, marked, stack):
-    """Mark the edges ``order`` (worst first) and, for every face with a marked edge, its
-    longest edge (repeatedly, so that each face is split through its longest edge first:
-    bounded angles), one candidate at a time, while the new vertices (``copies`` per
-    edge) fit in ``room``; the candidate whose closure would not fit is unmarked again
-    and ends it. Returns (new vertices, candidates taken)."""
+def _longest(fg, glen, gk):
+    """(k,) int64: each face's longest edge (0, 1, 2) from its geometric edges ``fg`` (k,
+    3); lengths within rounding noise of each other tie, and the tie goes to the lower
+    geometric key (so that a scaled or moved copy splits alike)."""
+    fl = glen[fg]
+    tie = np.where(fl >= fl.max(axis=1, keepdims=True) * (1.0 - 1e-9), gk[fg],
+                   np.iinfo(np.int64).max)
+    return np.argmin(tie, axis=1).astype(np.int64)
+
+
+def _closure_py(order, fa, ge, longest, copies, room, marked):
+    """Mark the geometric edges ``order`` (worst first) and, for every face with a marked
+    edge, its longest edge (repeatedly, so that each face is split through its longest
+    edge first: bounded angles), one candidate at a time, while the new vertices
+    (``copies`` per edge) fit in ``room``; the candidate whose closure would not fit is
+    unmarked again and ends it. ``fa``: the faces' vertex edges, ``ge``: their geometric
+    edges. Returns the candidates taken."""
+    G = copies.shape[0]
+    m = fa.shape[0]
+    ptr = np.zeros(G + 1, np.int64)      # the faces of each geometric edge: a counting sort
+    for f in range(m):
+        for j in range(3):
+            ptr[ge[fa[f, j]] + 1] += 1
+    for g in range(G):
+        ptr[g + 1] += ptr[g]
+    fill = ptr[:G].copy()
+    adj = np.empty(3 * m, np.int64)
+    for f in range(m):
+        for j in range(3):
+            g = ge[fa[f, j]]
+            adj[fill[g]] = f
+            fill[g] += 1
+    stack = fill                         # reused: a candidate marks at most G edges
     total = 0
     for k in range(order.shape[0]):
         e0 = order[k]
         if marked[e0]:
             continue
         top = 0
-        done = 0                     # stack[:done]: what this candidate marked
+        done = 0                         # stack[:done]: what this candidate marked
         marked[e0] = True
         stack[top] = e0
         top += 1
@@ -353,7 +461,7 @@ def _closure_py(order, fg, longest, ptr, adj, copies, room, marked, stack):
             done += 1
             for t in range(ptr[e], ptr[e + 1]):
                 f = adj[t]
-                le = fg[f, longest[f]]
+                le = ge[fa[f, longest[f]]]
                 if not marked[le]:
                     marked[le] = True
                     stack[top] = le
@@ -362,125 +470,140 @@ def _closure_py(order, fg, longest, ptr, adj, copies, room, marked, stack):
         if total + added > room:
             for t in range(top):
                 marked[stack[t]] = False
-            return total, k
+            return k
         total += added
-    return total, order.shape[0]
-
-
-def _csr_py(flat, ptr, adj):
-    """The faces of each edge (a counting sort of ``flat``, face order kept)."""
-    fill = ptr[:-1].copy()
-    for t in range(flat.shape[0]):
-        e = flat[t]
-        adj[fill[e]] = t // 3
-        fill[e] += 1
+    return order.shape[0]
 
 
 _closure_kernel = None
-_csr_kernel_c = None
 
 
-def _csr_kernel(flat, ptr, adj):
-    global _csr_kernel_c
-    if _csr_kernel_c is None:
-        import numba
-
-        _csr_kernel_c = numba.njit(cache=True, nogil=True)(_csr_py)
-    _csr_kernel_c(np.ascontiguousarray(flat, np.int64), ptr, adj)
-
-
-def _closure(order, fg, longest, copies, room):
-    """(G,) bool: the edges to split (:func:`_closure_py`, compiled), and the candidates
-    taken (fewer than ``len(order)``: the budget is spent)."""
+def _closure(order, fa, ge, longest, copies, room):
+    """(G,) bool: the geometric edges to split (:func:`_closure_py`, compiled), and the
+    candidates taken (fewer than ``len(order)``: the budget is spent)."""
     global _closure_kernel
     if _closure_kernel is None:
         import numba
 
         _closure_kernel = numba.njit(cache=True, nogil=True)(_closure_py)
-    G = len(copies)
-    flat = fg.reshape(-1)
-    ptr = np.zeros(G + 1, np.int64)
-    np.cumsum(np.bincount(flat, minlength=G), out=ptr[1:])
-    adj = np.empty(len(flat), np.int64)
-    _csr_kernel(flat, ptr, adj)
-    marked = np.zeros(G, np.bool_)
-    stack = np.empty(G, np.int64)
-    _, taken = _closure_kernel(np.ascontiguousarray(order, np.int64),
-                               np.ascontiguousarray(fg, np.int64),
-                               np.ascontiguousarray(longest, np.int64), ptr, adj,
-                               np.ascontiguousarray(copies, np.int64), int(room), marked, stack)
+    marked = np.zeros(len(copies), np.bool_)
+    taken = _closure_kernel(np.ascontiguousarray(order, np.int64), fa, ge, longest,
+                            np.ascontiguousarray(copies, np.int64), int(room), marked)
     return marked, int(taken)
 
 
-def _split_faces_py(F, fa, longest, amid, out, parent):
-    """The loop of :func:`_split_faces`; returns the number of faces written."""
-    k = 0
-    for f in range(F.shape[0]):
+def _split_faces_py(F, fa, longest, amid, nv, ns, E, src):
+    """The loop of :func:`_split_faces`."""
+    m = F.shape[0]
+    k = m
+    for f in range(m):
+        for j in range(3):
+            if amid[fa[f, j]] >= 0:
+                k += 1
+    out = np.empty((k, 3), np.int64)
+    ofa = np.empty((k, 3), np.int64)
+    olong = np.empty(k, np.int64)
+    osrc = np.empty(k, np.int64)
+    iend = np.empty((k - m, 2), np.int64)    # one inner edge per split edge of a face
+    base = E + 2 * ns
+    r = 0
+    t = 0
+    for f in range(m):
         j = longest[f]
         j1 = (j + 1) % 3
         j2 = (j + 2) % 3
         a, b, c = F[f, j], F[f, j1], F[f, j2]
-        M, Q, P = amid[fa[f, j]], amid[fa[f, j1]], amid[fa[f, j2]]
+        eab, ebc, eca = fa[f, j], fa[f, j1], fa[f, j2]
+        M, Q, P = amid[eab], amid[ebc], amid[eca]
         if M < 0:
-            out[k, 0], out[k, 1], out[k, 2] = F[f, 0], F[f, 1], F[f, 2]
-            parent[k] = f
-            k += 1
+            if Q >= 0 or P >= 0:
+                return out, ofa, olong, osrc, iend, f
+            for i in range(3):
+                out[r, i] = F[f, i]
+                ofa[r, i] = fa[f, i]
+            olong[r] = j
+            osrc[r] = src[f]
+            r += 1
             continue
+        r0 = r
+        # the halves of a split edge (x, y) at x: E + 2 s for the lower vertex, + 1 the other
+        am = E + 2 * (M - nv) + (0 if a < b else 1)
+        mb = E + 2 * (M - nv) + (0 if b < a else 1)
+        ic = base + t                    # the inner edge M-c
+        iend[t, 0], iend[t, 1] = c, M
+        t += 1
         if P >= 0:
-            out[k, 0], out[k, 1], out[k, 2] = a, M, P
-            out[k + 1, 0], out[k + 1, 1], out[k + 1, 2] = P, M, c
-            parent[k] = f
-            parent[k + 1] = f
-            k += 2
+            ip = base + t
+            iend[t, 0], iend[t, 1] = min(P, M), max(P, M)
+            t += 1
+            pa = E + 2 * (P - nv) + (0 if a < c else 1)
+            cp = E + 2 * (P - nv) + (0 if c < a else 1)
+            out[r, 0], out[r, 1], out[r, 2] = a, M, P
+            ofa[r, 0], ofa[r, 1], ofa[r, 2] = am, ip, pa
+            out[r + 1, 0], out[r + 1, 1], out[r + 1, 2] = P, M, c
+            ofa[r + 1, 0], ofa[r + 1, 1], ofa[r + 1, 2] = ip, ic, cp
+            r += 2
         else:
-            out[k, 0], out[k, 1], out[k, 2] = a, M, c
-            parent[k] = f
-            k += 1
+            out[r, 0], out[r, 1], out[r, 2] = a, M, c
+            ofa[r, 0], ofa[r, 1], ofa[r, 2] = am, ic, eca
+            r += 1
         if Q >= 0:
-            out[k, 0], out[k, 1], out[k, 2] = M, b, Q
-            out[k + 1, 0], out[k + 1, 1], out[k + 1, 2] = M, Q, c
-            parent[k] = f
-            parent[k + 1] = f
-            k += 2
+            iq = base + t
+            iend[t, 0], iend[t, 1] = min(M, Q), max(M, Q)
+            t += 1
+            bq = E + 2 * (Q - nv) + (0 if b < c else 1)
+            qc = E + 2 * (Q - nv) + (0 if c < b else 1)
+            out[r, 0], out[r, 1], out[r, 2] = M, b, Q
+            ofa[r, 0], ofa[r, 1], ofa[r, 2] = mb, bq, iq
+            out[r + 1, 0], out[r + 1, 1], out[r + 1, 2] = M, Q, c
+            ofa[r + 1, 0], ofa[r + 1, 1], ofa[r + 1, 2] = iq, qc, ic
+            r += 2
         else:
-            out[k, 0], out[k, 1], out[k, 2] = M, b, c
-            parent[k] = f
-            k += 1
-    return k
+            out[r, 0], out[r, 1], out[r, 2] = M, b, c
+            ofa[r, 0], ofa[r, 1], ofa[r, 2] = mb, ebc, ic
+            r += 1
+        for i in range(r0, r):
+            olong[i] = -1                # a new face: its longest edge is measured after
+            osrc[i] = src[f]
+    return out, ofa, olong, osrc, iend, -1
 
 
 _split_kernel = None
 
 
-def _split_faces(F, fa, longest, amid):
-    """The faces after splitting the edges with ``amid >= 0`` (their new vertex), each
-    face through its longest edge ``ab`` (midpoint M) and then, if marked, its other
-    edges (Rivara's 4-triangle longest-edge partition and its 2- and 3-triangle cases):
-    ``(a, M, c), (M, b, c)``, with ``(a, M, c)`` split again into ``(a, M, P), (P, M, c)``
-    at P on ``ca``, and ``(M, b, c)`` into ``(M, b, Q), (M, Q, c)`` at Q on ``bc``.
+def _split_faces(F, fa, longest, amid, nv, ns, E, src):
+    """The faces after splitting the vertex edges with ``amid >= 0`` (their new vertex,
+    numbered from ``nv``; ``ns`` of them), each face through its longest edge ``ab``
+    (midpoint M) and then, if marked, its other edges (Rivara's 4-triangle longest-edge
+    partition and its 2- and 3-triangle cases): ``(a, M, c), (M, b, c)``, with
+    ``(a, M, c)`` split again into ``(a, M, P), (P, M, c)`` at P on ``ca``, and
+    ``(M, b, c)`` into ``(M, b, Q), (M, Q, c)`` at Q on ``bc``.
 
     Returns
     -------
     faces : (m', 3) int64
         Children in place of their parent, in order; the winding is kept.
-    parent : (m',) int64
+    fa : (m', 3) int64
+        Their vertex edges: kept ones by their id, new ones by a temporary id from ``E``:
+        ``E + 2 s`` and ``E + 2 s + 1`` the halves of the ``s``-th split edge (at its lower
+        and higher vertex), ``E + 2 ns + t`` the ``t``-th row of ``inner``.
+    longest : (m', ) int64
+        Kept faces' longest edge; -1 for new faces.
+    source : (m',) int64
+        ``src`` of each face's parent.
+    inner : (t, 2) int64
+        The new edges inside split faces (lower vertex first), in face order.
     """
     global _split_kernel
-    r = np.arange(len(F))
-    j = longest
-    m0 = amid[fa[r, j]] >= 0
-    other = (amid[fa[r, (j + 1) % 3]] >= 0) | (amid[fa[r, (j + 2) % 3]] >= 0)
-    if np.any(other & ~m0):  # pragma: no cover - _closure guarantees it
-        raise AssertionError("a face split without its longest edge")
     if _split_kernel is None:
         import numba
 
         _split_kernel = numba.njit(cache=True, nogil=True)(_split_faces_py)
-    out = np.empty((4 * len(F), 3), np.int64)
-    parent = np.empty(4 * len(F), np.int64)
-    k = _split_kernel(np.ascontiguousarray(F), np.ascontiguousarray(fa),
-                      np.ascontiguousarray(longest, np.int64), amid, out, parent)
-    return out[:k].copy(), parent[:k].copy()
+    out, ofa, olong, osrc, inner, bad = _split_kernel(F, fa, longest, amid, int(nv), int(ns),
+                                                      int(E), src)
+    if bad >= 0:  # pragma: no cover - _closure guarantees it
+        raise AssertionError(f"face {bad} split without its longest edge")
+    return out, ofa, olong, osrc, inner
 
 
 # --------------------------------------------------------------------------- the driver
@@ -522,7 +645,9 @@ def refine_mesh(positions, faces, colors, evaluate, *, normals=None, valid=None,
     categorical : dict name -> (n,) int, optional
         Copied from an endpoint (material group: both endpoints share it).
     baked : dict name -> (n, ...), optional
-        Other baked values of the vertices (layers), carried with ``color``.
+        Other baked values of the vertices (layers), carried with ``color``. A key
+        ``noise`` (n, 3) is the colours' standard errors: the error estimate leaves out
+        what noise can explain (:func:`edge_error`).
     sources : ((n, 3) int64, (n, 3) float64), optional
         The vertices' input sources (default: each vertex itself, weights ``(1, 0, 0)``).
     transform : (4, 4) float64, optional
@@ -580,74 +705,63 @@ def refine_mesh(positions, faces, colors, evaluate, *, normals=None, valid=None,
     scale = float(np.abs(world).max()) if len(world) else 0.0
     short2 = (64.0 * _EPS * scale) ** 2   # edges no longer than rounding noise: never split
     label = f"{name}: " if name else ""
+    # no copies: every vertex is its own geometric vertex (gid == index, kept so by the
+    # splits), and every vertex edge its own geometric edge (the same ids)
+    same = next_gid == n0
 
     passes = []
-    cache_k = np.zeros(0, np.int64)
-    cache = None
     converged = budget = spent = False   # spent: the last split used up the budget
     max_error = float("nan")
     if n0 >= max_vertices:
         log.info(f"{label}refine: the budget max_vertices = {max_vertices:,} is not above the "
                  f"input's {n0:,} vertices; not refined")
         budget = True
-    while not budget and len(F):
-        # ---- the mesh's edges (vertex pairs) and their geometric edges
+    if not budget and len(F):
+        # ---- the tables, made once and extended by each split: the vertex edges (key
+        # ``lo << 32 | hi``, geometric edge, new vertex while being split, the midpoint's
+        # baked values) and the geometric edges (key, squared length, error, copies)
         he = F[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
         lo, hi = np.minimum(he[:, 0], he[:, 1]), np.maximum(he[:, 0], he[:, 1])
         ak, ainv = np.unique((lo << 32) | hi, return_inverse=True)
-        fa = ainv.reshape(-1, 3)
-        ea, eb = ak >> 32, ak & _LO32
-        # ---- measure the edges not measured yet (their midpoints baked)
-        pos = np.searchsorted(cache_k, ak)
-        found = np.zeros(len(ak), bool)
-        if len(cache_k):
-            inb = pos < len(cache_k)
-            found[inb] = cache_k[pos[inb]] == ak[inb]
-        todo = np.flatnonzero(~found)
-        # the cache keeps, per edge, its error and its midpoint's baked values only (the
-        # midpoint's attributes are made again, the same way, when the edge is split)
-        rec = {}
-        if len(todo):
-            mids = V.midpoints(ea[todo], eb[todo], transform)
-            got = evaluate({k: x for k, x in mids.items()
-                            if k not in ("src_i", "src_w", "world")})
-            del mids
-            new = {}
-            for k in bk:
-                if k not in got:
-                    raise ValueError(f"evaluate() did not return {k!r}")
-                new["baked:" + k] = np.asarray(got[k]).astype(bk[k].dtype, copy=False)
-            c = V.a["baked:color"]
-            new["err"] = edge_error(new["baked:color"], c[ea[todo]], c[eb[todo]], colorspace)
-            del got
-        for k in (new if len(todo) else cache):
-            src = new[k] if len(todo) else cache[k]
-            out = np.empty((len(ak),) + src.shape[1:], src.dtype)
-            if len(todo):
-                out[todo] = new[k]
-            if found.any():
-                out[found] = cache[k][pos[found]]
-            rec[k] = out
-        cache_k, cache = ak, rec
-        err = rec["err"]
-        # ---- geometric edges: the copies of one edge are split together
-        if next_gid == len(V):   # no copies: every vertex is its own geometric vertex
-            gk, ginv = ak, np.arange(len(ak))   # (and gid == index, kept so by the splits)
+        fa = ainv.reshape(-1, 3).astype(np.int64)
+        gk, ginv, glen, copies = _geometric_edges(ak, gid, same, world)
+        edges = _Rows({"key": ak, "ge": ginv.astype(np.int64), "mid": np.full(len(ak), -1),
+                       **{"baked:" + k: np.empty((len(ak),) + x.shape[1:], x.dtype)
+                          for k, x in bk.items()}})
+        geo = _Rows({"key": gk, "len": glen, "err": np.zeros(len(gk)), "copies": copies})
+        longest = _longest(ginv[fa], glen, gk)
+    lo_e = lo_g = 0                       # the first edges not measured yet
+    while not budget and len(F):
+        # ---- measure the new edges (bake their midpoints)
+        E, G = len(edges), len(geo)
+        keys = edges["key"][lo_e:]
+        ea, eb = keys >> 32, keys & _LO32
+        mids = V.midpoints(ea, eb, full=False)
+        got = evaluate(mids)
+        del mids
+        for k in bk:
+            if k not in got:
+                raise ValueError(f"evaluate() did not return {k!r}")
+            edges.a["baked:" + k][lo_e:E] = np.asarray(got[k]).astype(bk[k].dtype, copy=False)
+        del got
+        c = V["baked:color"]
+        nz = V.a.get("baked:noise")   # the colours' standard errors, if any
+        mc = edges["baked:color"][lo_e:]
+        err = edge_error(mc, c[ea], c[eb], colorspace,
+                         noise=None if nz is None else
+                         (edges["baked:noise"][lo_e:], nz[ea], nz[eb]))
+        # the copies of a geometric edge are split together: its error is their largest
+        gerr = np.zeros(G - lo_g)
+        gi = edges["ge"][lo_e:] - lo_g
+        if same:
+            gerr[gi] = err
         else:
-            gid = V.a["gid"]
-            ga, gb = gid[ea], gid[eb]
-            gk, ginv = np.unique((np.minimum(ga, gb) << 32) | np.maximum(ga, gb),
-                                 return_inverse=True)
-        G = len(gk)
-        gerr = np.zeros(G)
-        if G == len(ak):
-            gerr[ginv] = err
-        else:
-            np.maximum.at(gerr, ginv, err)
-        w = V.a["world"]
-        glen = np.zeros(G)
-        glen[ginv] = np.einsum("ij,ij->i", w[ea] - w[eb], w[ea] - w[eb])
-        gerr = np.where(glen > short2, gerr, 0.0)
+            np.maximum.at(gerr, gi, err)
+        gerr[geo["len"][lo_g:] <= short2] = 0.0
+        geo["err"][lo_g:] = gerr
+        measured = E - lo_e
+        lo_e, lo_g = E, G
+        gerr = geo["err"]                 # 0 for the edges split already
         max_error = float(gerr.max(initial=0.0))
         cand = np.flatnonzero(gerr > tolerance)
         if not len(cand):
@@ -659,48 +773,75 @@ def refine_mesh(positions, faces, colors, evaluate, *, normals=None, valid=None,
         if len(passes) >= max_passes:
             log.info(f"{label}refine: stopped after {max_passes} passes")
             break
-        fg = ginv[fa]
-        fl = glen[fg]
-        # the longest edge; lengths within rounding noise of each other tie, and the tie
-        # goes to the lower edge id (so that a scaled or moved copy splits alike)
-        tie = np.where(fl >= fl.max(axis=1, keepdims=True) * (1.0 - 1e-9), fg,
-                       np.iinfo(np.int64).max)
-        longest = np.argmin(tie, axis=1)
+        gk = geo["key"]
         order = cand[np.lexsort((gk[cand], -gerr[cand]))]   # worst first
         room = max_vertices - len(V)
-        copies = np.bincount(ginv, minlength=G)   # new vertices per split edge
-        marked, taken = _closure(order, fg, longest, copies, room)
+        ge = edges["ge"]
+        marked, taken = _closure(order, fa, ge, longest, geo["copies"], room)
         if taken < len(order):
             spent = True
             if taken == 0:
                 budget = True
                 break
-        # ---- split
-        split = np.flatnonzero(marked[ginv])
-        amid = np.full(len(ak), -1, np.int64)
-        amid[split] = len(V) + np.arange(len(split))
+        # ---- split: new vertices in the order of their edges' keys, new geometric ids
+        # in the order of the geometric keys
         mg = np.flatnonzero(marked)
-        gnew = np.full(G, -1, np.int64)
-        gnew[mg] = next_gid + np.arange(len(mg))
+        mg = mg[np.argsort(gk[mg], kind="stable")]
+        nv = len(V)
+        if same:
+            split = mg
+            gnew = next_gid + np.arange(len(mg))
+        else:
+            split = np.flatnonzero(marked[ge])
+            split = split[np.argsort(edges["key"][split], kind="stable")]
+            rank = np.empty(G, np.int64)
+            rank[mg] = np.arange(len(mg))
+            gnew = next_gid + rank[ge[split]]
         next_gid += len(mg)
-        mids = V.midpoints(ea[split], eb[split], transform)
-        mids["gid"] = gnew[ginv[split]]
+        ns = len(split)
+        sk = edges["key"][split]
+        sa, sb = sk >> 32, sk & _LO32
+        mids = V.midpoints(sa, sb, transform)
+        mids["gid"] = gnew
         for k in bk:
-            mids["baked:" + k] = rec["baked:" + k][split]
+            mids["baked:" + k] = edges["baked:" + k][split]
         V.append(mids)
-        F, parent = _split_faces(F, fa, longest, amid)
-        face_src = face_src[parent]
-        passes.append({"pass": len(passes) + 1, "measured": int(len(todo)),
+        del mids
+        amid = edges["mid"]
+        amid[split] = nv + np.arange(ns)
+        F, fa, longest, face_src, inner = _split_faces(F, fa, longest, amid, nv, ns, E,
+                                                       face_src)
+        amid[split] = -1
+        geo["err"][mg] = 0.0              # split: no longer an edge of the mesh
+        # ---- the new edges: the halves of the split ones, and the edges inside split faces
+        Ms = nv + np.arange(ns)
+        ends = np.empty((2 * ns + len(inner), 2), np.int64)
+        ends[0:2 * ns:2, 0], ends[1:2 * ns:2, 0] = sa, sb
+        ends[0:2 * ns:2, 1] = ends[1:2 * ns:2, 1] = Ms
+        ends[2 * ns:] = inner
+        nk, ninv = np.unique((ends[:, 0] << 32) | ends[:, 1], return_inverse=True)
+        tmp = fa >= E
+        fa[tmp] = E + ninv.reshape(-1)[fa[tmp] - E]
+        ngk, nginv, nglen, ncopies = _geometric_edges(nk, V["gid"], same, V["world"])
+        edges.append({"key": nk, "ge": G + nginv, "mid": np.full(len(nk), -1),
+                      **{"baked:" + k: np.empty((len(nk),) + x.shape[1:], x.dtype)
+                         for k, x in bk.items()}})
+        geo.append({"key": ngk, "len": nglen, "err": np.zeros(len(ngk)), "copies": ncopies})
+        new = np.flatnonzero(longest < 0)
+        longest[new] = _longest(edges["ge"][fa[new]], geo["len"], geo["key"])
+        passes.append({"pass": len(passes) + 1, "measured": int(measured),
                        "above": int(len(cand)), "max_error": max_error,
                        "split": int(len(mg)), "vertices": len(V), "faces": int(len(F))})
-    a = V.a
-    out_baked = {k[6:]: a[k] for k in a if k.startswith("baked:")}
-    ref = Refinement(sources=a["src_i"], weights=a["src_w"], face_source=face_src,
-                     n_input=n0, passes=tuple(passes), max_error=max_error,
-                     budget_reached=bool(budget), converged=bool(converged))
-    return RefinedMesh(positions=a["position"], faces=F, normals=a.get("normal"),
-                       valid=a.get("valid"), linear={k: a[k] for k in linear},
-                       categorical={k: a[k] for k in categorical}, baked=out_baked,
+    out_baked = {k[6:]: V.final(k) for k in V.a if k.startswith("baked:")}
+    ref = Refinement(sources=V.final("src_i"), weights=V.final("src_w"),
+                     face_source=face_src, n_input=n0, passes=tuple(passes),
+                     max_error=max_error, budget_reached=bool(budget),
+                     converged=bool(converged))
+    return RefinedMesh(positions=V.final("position"), faces=F,
+                       normals=V.final("normal") if "normal" in V.a else None,
+                       valid=V.final("valid") if "valid" in V.a else None,
+                       linear={k: V.final(k) for k in linear},
+                       categorical={k: V.final(k) for k in categorical}, baked=out_baked,
                        refinement=ref)
 
 
@@ -716,7 +857,244 @@ class _PointAttrs:
         self.colors = colors
 
 
-def point_baker(run, states, st):
+@dataclass(frozen=True)
+class NoiseSources:
+    """What of an object's bake is a Monte Carlo estimate (:func:`noise_sources`).
+
+    Attributes
+    ----------
+    lights : tuple of (int, int)
+        The shadowed sphere lights: index in ``scene.lights`` and shadow rays per point.
+    occlusion : int
+        The hemisphere rays of the occlusion ``A`` (0: the object has no ``A``).
+    sky_peak : (3,) float64 or None
+        The largest radiance of the shadowed skies together, per channel (None: none).
+    sky_samples : int
+        The hemisphere rays of the shadowed skies.
+    skies : tuple
+        The shadowed skies.
+    """
+
+    lights: tuple = ()
+    occlusion: int = 0
+    sky_peak: np.ndarray | None = None
+    sky_samples: int = 0
+    skies: tuple = ()
+
+
+def noise_sources(scene, obj) -> NoiseSources | None:
+    """The Monte Carlo estimates in the bake of ``obj`` (a ``SceneObject``): soft shadows
+    of sphere lights (``radius`` and ``samples > 1``), the occlusion ``A`` and the shadowed
+    skies (the hemisphere rays); None when there are none (hard shadows, spot cones and
+    closed-form skies are exact; bounced light at refined vertices is interpolated).
+
+    Examples
+    --------
+    >>> from bake.lights import PointLight
+    >>> from bake.scene import Scene, SceneObject
+    >>> lamp = PointLight(position=(0, 1, 0), shadows=True, radius=0.1, samples=16)
+    >>> obj = SceneObject(name="a", mesh="a.ply")
+    >>> noise_sources(Scene(path="s.toml", lights=(lamp,)), obj).lights
+    ((0, 16),)
+    >>> hard = PointLight(position=(0, 1, 0), shadows=True)
+    >>> noise_sources(Scene(path="s.toml", lights=(hard,)), obj) is None
+    True
+    """
+    from . import pipeline as pl
+
+    lights = []
+    for j, li in enumerate(scene.lights):
+        if li.shadows:
+            s = int(li.ray_params(np.zeros(3), 1.0)[-1])
+            if s > 1:
+                lights.append((j, s))
+    occ, peak, n_sky, skies = 0, None, 0, ()
+    plan = pl.occlusion_plan(scene)
+    if plan is not None:
+        sky, shadowed, samples, _ = plan
+        if scene.occlusion is not None and obj.occlusion:
+            occ = int(samples)
+        if sky is not None:  # the radiance is piecewise linear between these three
+            peak = np.sum([np.max([s.zenith, s.horizon, s.ground], axis=0) for s in shadowed],
+                          axis=0).astype(np.float64)
+            n_sky, skies = int(samples), tuple(shadowed)
+    if not lights and not occ and peak is None:
+        return None
+    return NoiseSources(tuple(lights), occ, peak, n_sky, skies)
+
+
+def _rows(run, st, rows):
+    """A probe :class:`bake.pipeline.ObjectState` of the points ``rows`` of ``st`` (an
+    object's vertices or baked points), everything the shading stage reads copied."""
+    from . import pipeline as pl
+
+    def take(a):
+        return None if a is None else np.array(a[rows])
+
+    geo = st.geo
+    vmap = geo.vertex_map
+    uv = pl._take(st.mesh.uv, vmap)
+    vc = None
+    if st.obj.vertex_colors and st.mesh.colors is not None:
+        vc = pl._take(pl._vertex_colours(st.mesh, run.scene.colorspace), vmap)
+    p = pl.ObjectState(st.index, st.obj)
+    p.mesh = _PointAttrs(take(uv), take(vc))
+    p.geo = pl.ObjectGeometry(geo.vertices[rows], np.zeros((0, 3), np.int64),
+                              geo.normals[rows], geo.valid[rows], None)
+    p.world_positions, p.world_normals = st.world_positions[rows], st.world_normals[rows]
+    p.groups, p.vertex_group = st.groups, take(st.vertex_group)
+    for k in ("visibility", "ambient_occlusion", "shadowed_sky", "indirect"):
+        setattr(p, k, take(getattr(st, k)))
+    return p
+
+
+def _estimates(st, src: NoiseSources) -> list:
+    """The Monte Carlo estimates of ``st``'s points: per estimate ``(key, attribute of the
+    state, column or None, estimate, its standard error bound, lowest, highest)``, the
+    bound for independent rays (:func:`colour_noise`)."""
+    from . import pipeline as pl
+
+    out = []
+    if st.visibility is not None:
+        for j, s in src.lights:
+            v = st.visibility[:, j].astype(np.float64)
+            out.append((f"lights[{j}]", "visibility", j, v,
+                        np.sqrt(np.maximum(v * (1.0 - v), 0.0) / s), 0.0, 1.0))
+    if src.occlusion and st.ambient_occlusion is not None:
+        a = st.ambient_occlusion.astype(np.float64)
+        out.append(("occlusion", "ambient_occlusion", None, a,
+                    np.sqrt(np.maximum(a * (1.0 - a), 0.0) / src.occlusion), 0.0, 1.0))
+    if src.sky_peak is not None and st.shadowed_sky is not None:
+        e = st.shadowed_sky.astype(np.float64)
+        closed = np.zeros_like(e)
+        for sky in src.skies:
+            closed += sky.irradiance(st.world_normals)
+        m = src.sky_peak
+        blocked = np.clip(closed - e, 0.0, m)
+        blocked[~pl._has_normal(st.world_normals)] = 0.0
+        out.append(("sky", "shadowed_sky", None, e,
+                    np.sqrt(np.maximum(blocked * (m - blocked), 0.0) / src.sky_samples),
+                    0.0, np.inf))
+    return out
+
+
+def colour_noise(run, st, src: NoiseSources, gains=None) -> np.ndarray:
+    """(n, 3) float32: the standard error of the baked colours of ``st``'s points (a
+    shaded object's vertices, or a probe of baked points), in the scene's colour space.
+
+    Each estimate is a mean of ``N`` rays' values in ``[0, M]`` (a visible fraction: 0 or
+    1; the skies' blocked light ``mean L (1 - V)``, which the bake subtracts from their
+    closed form: ``0`` to the peak radiance), whose variance is at most ``mu (M - mu)``
+    (the Bhatia-Davis inequality; ``p (1 - p)`` for a fraction), so with independent
+    rays its standard error is at most ``sqrt(mu (M - mu) / N)``. The bake's rays are
+    stratified, which does better: ``gains`` (:func:`noise_gain`, per estimate) scales
+    each bound's variance to what was measured. Each is carried to the colour through
+    the lighting equation: the points shaded again with the estimate one standard error
+    above and below (within its range), half the difference; the estimates' variances
+    add (their rays are independent). Where adaptive sampling stopped early every ray
+    agreed, ``mu (1 - mu) = 0``, and nothing is added; 0 where nothing is noisy.
+    """
+    from . import pipeline as pl
+
+    n = len(st.geo.vertices)
+    var = np.zeros((n, 3))
+    for key, attr, col, q, sd, lo, hi in _estimates(st, src):
+        if gains is not None:
+            sd = sd * math.sqrt(gains.get(key, 1.0))
+        rows = np.flatnonzero((sd > 0).reshape(n, -1).any(axis=1))
+        if not len(rows):
+            continue
+        shaded = []
+        for sign in (1.0, -1.0):
+            p = _rows(run, st, rows)
+            x = np.clip(q[rows] + sign * sd[rows], lo, hi)
+            arr = getattr(p, attr)
+            if col is None:
+                arr = x.astype(arr.dtype)
+            else:
+                arr[:, col] = x
+            setattr(p, attr, arr)
+            with np.errstate(over="ignore", invalid="ignore"):
+                shaded.append(np.asarray(pl.shade_range(run, p)[0][:, :3], np.float64))
+        var[rows] += (0.5 * (shaded[0] - shaded[1])) ** 2
+    out = np.sqrt(var).astype(np.float32)
+    return np.where(np.isfinite(out), out, np.float32(0.0))
+
+
+#: The most vertices :func:`noise_gain` bakes a second time.
+GAIN_SAMPLE = 4096
+#: Fewer noisy vertices than this: :func:`noise_gain` keeps the bound as it is.
+GAIN_MIN = 64
+#: The smallest gain :func:`noise_gain` gives.
+GAIN_FLOOR = 0.01
+
+
+def gain_rows(n: int, noisy, skip=None) -> np.ndarray:
+    """The vertices :func:`noise_gain` bakes again: up to :data:`GAIN_SAMPLE` of the
+    ``noisy`` ones (every k-th, never the first), none of ``skip``.
+
+    Every row returned is larger than its place in the result, so that no vertex is
+    baked again with its own index (its own rays: a point's rays follow its index).
+
+    >>> gain_rows(10, np.ones(10, bool)).tolist()[:3]
+    [1, 2, 3]
+    """
+    ok = np.asarray(noisy, bool).copy()
+    if skip is not None:
+        ok &= ~np.asarray(skip, bool)
+    rows = np.flatnonzero(ok)
+    if len(rows) < 2:
+        return rows[:0]
+    return rows[1::max(1, -(-(len(rows) - 1) // GAIN_SAMPLE))]
+
+
+def noise_gain(first: list, second: list) -> dict:
+    """How much of each estimate's independent-ray bound (:func:`colour_noise`) the
+    bake's rays really have: its stratified rays (Sobol nets, Fibonacci lattices) often
+    do several times better. From two estimates of the same points with other rays
+    (:func:`_estimates` of the vertices and of the same vertices baked again)::
+
+        gain = sum (q1 - q2)² / sum (s1² + s2²)     in [GAIN_FLOOR, 1]
+
+    over the points where either bound is above 0 (1, the bound, with fewer than
+    :data:`GAIN_MIN` of them).
+
+    Returns
+    -------
+    dict key -> float
+        Multiply the bound's variance by it (its standard error by the root).
+
+    Examples
+    --------
+    Estimates whose error is half the bound: a quarter.
+
+    >>> rng = np.random.default_rng(1)
+    >>> bound = np.full(20000, 0.1)
+    >>> q1, q2 = (0.5 + rng.normal(0, 0.05, 20000) for _ in range(2))
+    >>> g = noise_gain([("a", 0, 0, q1, bound, 0, 1)], [("a", 0, 0, q2, bound, 0, 1)])
+    >>> round(g["a"], 2)
+    0.25
+    """
+    by_key = {e[0]: e for e in second}
+    out = {}
+    for key, _, _, q1, s1, _, _ in first:
+        if key not in by_key:
+            continue
+        q2, s2 = by_key[key][3], by_key[key][4]
+        use = (s1 > 0) | (s2 > 0)
+        if use.ndim > 1:
+            use = use.any(axis=1)
+        if use.sum() < GAIN_MIN:
+            out[key] = 1.0
+            continue
+        d = (np.asarray(q1, np.float64) - q2)[use]
+        total = float((np.asarray(s1, np.float64)[use] ** 2 + s2[use] ** 2).sum())
+        out[key] = (1.0 if not total > 0
+                    else float(np.clip(float((d * d).sum()) / total, GAIN_FLOOR, 1.0)))
+    return out
+
+
+def point_baker(run, states, st, gains=None):
     """A function that bakes points of object ``st`` as the bake does its vertices: shadow
     rays (:func:`bake.rays.visibility_all`), hemisphere rays where the scene has them
     (:func:`bake.pipeline.object_occlusion`), then :func:`bake.pipeline.shade_range`,
@@ -727,7 +1105,12 @@ def point_baker(run, states, st):
     callable(points: dict) -> dict
         ``points``: ``position``, ``normal`` (object space, unit or zero), ``valid``, and
         optionally ``uv``, ``vcolor`` (in the scene's colour space) and ``group``;
-        returns ``color`` (k, 4), ``direct`` (k, 3), ``sky`` (k, 3), ``occlusion`` (k,).
+        returns ``color`` (k, 4), ``direct`` (k, 3), ``sky`` (k, 3), ``occlusion`` (k,),
+        ``indirect`` (k, 3) with bounces, and ``noise`` (k, 3), the colours' standard
+        errors (:func:`colour_noise`), where the object's bake has Monte Carlo estimates
+        (:func:`noise_sources`), scaled by ``gains`` (:func:`noise_gain`; read at
+        each call). ``evaluate.trace(points)`` returns the probe state with the rays
+        done and nothing shaded.
     """
     import normals as nrm
 
@@ -740,9 +1123,9 @@ def point_baker(run, states, st):
     hemi = plan is not None and (plan[0] is not None or st.obj.occlusion)
     T = st.obj.transform
     bounced = getattr(st, "indirect", None) is not None
+    noisy = noise_sources(scene, st.obj)
 
-    def evaluate(pts: dict) -> dict:
-        k = len(pts["position"])
+    def trace(pts: dict):
         probe = pl.ObjectState(st.index, st.obj)
         probe.mesh = _PointAttrs(pts.get("uv"), pts.get("vcolor"))
         probe.geo = pl.ObjectGeometry(pts["position"], np.zeros((0, 3), np.int64),
@@ -760,9 +1143,15 @@ def point_baker(run, states, st):
                                               probe.world_normals, lights)
         if hemi:
             pl.object_occlusion(run, sscene, probe, plan)
-        ind = None
         if bounced:  # the bounced irradiance: interpolated along the edges, not gathered
             probe.indirect = np.asarray(pts["indirect"], np.float32)
+        return probe
+
+    def evaluate(pts: dict) -> dict:
+        k = len(pts["position"])
+        probe = trace(pts)
+        ind = None
+        if bounced:
             colors, direct, sky, ind = pl.shade_range(run, probe, with_indirect=True)
         else:
             colors, direct, sky = pl.shade_range(run, probe)[:3]
@@ -775,8 +1164,11 @@ def point_baker(run, states, st):
         if bounced:
             out["indirect"] = (np.zeros((k, 3), np.float32) if ind is None
                                else np.asarray(ind, np.float32))
+        if noisy is not None:
+            out["noise"] = colour_noise(run, probe, noisy, gains)
         return out
 
+    evaluate.trace = trace
     return evaluate
 
 
@@ -808,7 +1200,28 @@ def refine_object(run, states, st) -> None:
     sw = np.zeros((n, 3))
     sw[:, 0] = 1.0
     layers = b.layers
-    bake_points = point_baker(run, states, st)
+    gains = {}
+    bake_points = point_baker(run, states, st, gains)
+    carried = dict(layers)
+    noisy = noise_sources(run.scene, st.obj)
+    if noisy is not None:  # the vertices' colours' standard errors: see edge_error
+        mine = _estimates(st, noisy)
+        wobbly = np.zeros(n, bool)
+        for e in mine:
+            wobbly |= (e[4] > 0).reshape(n, -1).any(axis=1)
+        got = run.contacts.get(id(st))  # contact vertices' rays start elsewhere
+        rows = gain_rows(n, wobbly, None if got is None or got[0] is not st
+                         else got[1].index >= 0)
+        if len(rows):
+            pts = {"position": geo.vertices, "normal": geo.normals, "valid": geo.valid,
+                   **linear, **categorical}
+            again = bake_points.trace({k: v[rows] for k, v in pts.items()})
+            gains.update(noise_gain([e[:3] + (e[3][rows], e[4][rows]) + e[5:] for e in mine],
+                                    _estimates(again, noisy)))
+        log.debug(f"{st.obj.name}: refine: noise gains "
+                  + ", ".join(f"{k} {g:.3f}" for k, g in gains.items())
+                  + f" (of the independent-ray bounds' variances, {len(rows)} vertices)")
+        carried["noise"] = colour_noise(run, st, noisy, gains)
 
     def evaluate(pts):
         out = bake_points(pts)
@@ -820,7 +1233,7 @@ def refine_object(run, states, st) -> None:
     r = refine_mesh(geo.vertices, geo.faces, b.colors, evaluate,
                     normals=geo.normals, valid=geo.valid, linear=linear,
                     categorical=categorical,
-                    baked=dict(layers),
+                    baked=carried,
                     sources=(si, sw), transform=st.obj.transform, tolerance=s.tolerance,
                     max_vertices=s.max_vertices, colorspace=run.scene.colorspace,
                     name=st.obj.name)
