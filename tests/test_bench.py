@@ -286,7 +286,7 @@ def test_vbake_bench_quick_writes_tables_plots_and_json(tmp_path, capsys):
         assert (out / png).stat().st_size > 1000, png
     for heading in ("# vbake bench (quick)", "## 1. Normals", "## 2. Precision", "## 3. Gouraud",
                     "## 4. Shadows", "## 5. The room", "## 6. Occlusion",
-                    "## 7. Indirect light", "## 8. Refinement", "Machine: ", "logical CPUs", "threading layer",
+                    "## 7. Indirect light", "## 8. Refinement", "## 9. End to end", "Machine: ", "logical CPUs", "threading layer",
                     "| package | version |", "| embreex |"):
         assert heading in md, heading
     for cols in ("| weighting |", "/ Open3D |", "| case | vertices | lights | max (steps) |",
@@ -298,7 +298,13 @@ def test_vbake_bench_quick_writes_tables_plots_and_json(tmp_path, capsys):
     assert "**Failed**" not in md
     res = json.loads((out / "bench.json").read_text())
     assert set(res["sections"]) == {"normals", "precision", "gouraud", "shadows", "room",
-                                    "occlusion", "indirect", "refine"}
+                                    "occlusion", "indirect", "refine", "first_run"}
+    # end to end: the whole command costs more than the library's bake and write in a
+    # warm process (the difference is the fixed cost), and the in-process bake is a part
+    # of the bake and write
+    e2e, = res["sections"]["first_run"]["spheres"]
+    assert e2e["command"]["median_s"] > e2e["library"]["bake_write_s"] > e2e["library"]["bake_s"] > 0
+    assert e2e["vertices"] > 15_000 and res["sections"]["first_run"]["room"]["median_s"] > 0
     # indirect: the first bounce's error falls with the samples and has no bias
     rows = [r for r in res["sections"]["indirect"]["error"]["rows"] if not r["adaptive"]]
     assert all(a["rms_rel_error"] > b["rms_rel_error"] for a, b in zip(rows, rows[1:])), rows

@@ -12,6 +12,7 @@ room               5. the room end to end: time and peak memory per stage
 occlusion          6. ambient occlusion: error against samples, adaptive sampling, rays/s
 shading            throughput of the lighting kernel (``python -m bake.bench.shading``)
 end_to_end         the whole ``vbake bake`` command on a 1M-vertex scene
+first_run          9. whole commands vs Blender's whole script; the first run's compile
 surfaces           analytic surfaces with exact normals (shared with the tests)
 common             interleaved timing, the 8-bit error unit, Markdown tables
 runner             :func:`run_bench`: all sections as one Markdown document

@@ -1,6 +1,6 @@
 """``vbake bench``: speed against error, section by section, with the machine it ran on.
 
-:func:`run_bench` runs the seven sections and prints one Markdown document;
+:func:`run_bench` runs the sections and prints one Markdown document;
 with ``out`` it also writes ``bench.md``, ``bench.json`` and the plots (PNG) there.
 
 =====  ===========================================  =================================
@@ -21,6 +21,9 @@ with ``out`` it also writes ``bench.md``, ``bench.json`` and the plots (PNG) the
  8     refine: vertices and bake time for p99 < 1  ``bake/bench/refine.py``
        step, adaptive vs uniform subdivision;
        error per pass on hard light edges
+ 9     first run: whole commands against Blender's  ``bake/bench/first_run.py``
+       whole script, fixed costs, the room's first
+       bake on an empty kernel cache (full run)
 =====  ===========================================  =================================
 
 Every timing is the median of several runs after a warm-up, interleaved with the peer
@@ -35,7 +38,7 @@ Examples
 --------
 >>> from bake.bench import SECTIONS, run_bench
 >>> SECTIONS
-('normals', 'precision', 'gouraud', 'shadows', 'room', 'occlusion', 'indirect', 'refine')
+('normals', 'precision', 'gouraud', 'shadows', 'room', 'occlusion', 'indirect', 'refine', 'first_run')
 
 ``run_bench(quick=True, out="bench_out")`` runs them all (``vbake bench --quick``).
 """
@@ -56,7 +59,7 @@ import numpy as np
 log = logging.getLogger("vbake.bench")
 
 SECTIONS = ("normals", "precision", "gouraud", "shadows", "room", "occlusion", "indirect",
-            "refine")
+            "refine", "first_run")
 QUICK_BUDGET_S = 60.0
 _ROOT = Path(__file__).resolve().parents[2]  # the clone
 
@@ -380,9 +383,20 @@ def section_refine(quick: bool) -> dict:
             "plots": {"refine.png": lambda p: bench_refine.plot(res, p)}}
 
 
+# --------------------------------------------------------------------------- section 9
+def section_first_run(quick: bool) -> dict:
+    from . import first_run as bench_first
+
+    res = bench_first.run(quick=quick)
+    md = ("## 9. End to end: whole commands, fixed costs, the first run\n\n"
+          + bench_first.markdown(res))
+    return {"result": res, "markdown": md, "plots": {}}
+
+
 _RUNNERS = {"normals": section_normals, "precision": section_precision, "gouraud": section_gouraud,
             "shadows": section_shadows, "room": section_room, "occlusion": section_occlusion,
-            "indirect": section_indirect, "refine": section_refine}
+            "indirect": section_indirect, "refine": section_refine,
+            "first_run": section_first_run}
 
 
 # --------------------------------------------------------------------------- the document
