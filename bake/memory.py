@@ -34,19 +34,27 @@ TEXTURE_BYTES_PER_VERTEX = 24
 #: Extra bytes per vertex for each layer kept apart (``layers``): up to three float32
 #: channels in the result (measured: 21 MB for direct, occlusion and sky at 1M vertices).
 LAYER_BYTES_PER_VERTEX = 12
+#: Refinement (``refine``), per vertex of a refined object's output (at most its budget
+#: ``max_vertices``): what is kept of every refined object to the end, and what the one
+#: object being refined needs meanwhile (its edges, the edge cache, the midpoints' bakes).
+#: Fitted to the peaks (VmHWM) of ``vbake bake`` on a sphere and a plane with occlusion,
+#: refined to 400k vertices each (1.16 GB above the plain bake), 200k each (0.59 GB) and
+#: the plane alone to 400k (0.99 GB); the model is within 2% of the three.
+REFINE_KEPT_BYTES_PER_VERTEX, REFINE_BYTES_PER_VERTEX = 410, 2080
 #: The estimate times this must fit in the memory available.
 MEMORY_MARGIN = 1.2
 
 
 def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats=None,
-                    textures=None, flat=None, layers: int = 0, bounces: bool = False) -> int:
+                    textures=None, flat=None, layers: int = 0, bounces: bool = False,
+                    refined=None) -> int:
     """Bytes a bake of meshes with these counts needs, beyond what the process already uses.
 
     The peak of three stages: reading the largest file (while the meshes read before it
     are kept), the ray stage (with ``shadows``: shadow rays, or the hemisphere rays of
     occlusion and a shadowed sky, which need the same BVH and bounded per-thread ray
     buffers; measured 510 MB beyond start-up for either on a 1M-vertex grid) and the rest
-    of the bake.
+    of the bake, or the refinement after it (the ray stage's scene is kept through it).
 
     Parameters
     ----------
@@ -67,6 +75,11 @@ def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats
         Lighting layers kept apart beside the combined colour.
     bounces : bool
         Whether the bake gathers bounced light (its arrays are kept through the ray stage).
+    refined : sequence of int or None, optional
+        Per object: its refinement's vertex budget ``max_vertices`` (None: not refined).
+        A refined object may grow to its budget (a hard edge of light always does), so
+        the budget is counted: the kept output of every refined object, and the work of
+        the largest (objects are refined one at a time).
 
     Returns
     -------
@@ -78,6 +91,11 @@ def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats
     376.0
     >>> estimate_memory([(1_000_000, 2_000_000)], shadows=True, layers=3) / 1e6
     756.0
+
+    Refined to 2 million vertices: the refinement is the peak.
+
+    >>> estimate_memory([(1_000_000, 2_000_000)], shadows=True, refined=[2_000_000]) / 1e6
+    5700.0
     """
     bake_b = shadow_b = kept = 0
     load = []
@@ -100,6 +118,10 @@ def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats
                      + LAYER_BYTES_PER_VERTEX * layers * nv
                      + (BOUNCE_BYTES_PER_VERTEX * nv if bounces else 0))
     peak = max(bake_b, shadow_b if shadows else 0, kept + max(load, default=0))
+    grown = [int(m) for (nv, _), m in zip(counts, refined or ()) if m is not None and m > nv]
+    if grown:
+        peak = max(peak, max(bake_b, shadow_b if shadows else 0)
+                   + REFINE_KEPT_BYTES_PER_VERTEX * sum(grown) + REFINE_BYTES_PER_VERTEX * max(grown))
     return int(peak)
 
 
@@ -148,7 +170,9 @@ def check_memory(scene, counts) -> None:
                         int(m.diffuse_texture is not None) + int(m.specular_texture is not None))
     rays = (any(li.shadows for li in scene.lights + scene.skies)
             or scene.occlusion is not None or scene.bounces > 0)
-    need = estimate_memory(known, n_lights=len(scene.lights), shadows=rays,
+    refined = [o.refine.max_vertices if o.refine is not None and o.refine.enabled else None
+               for o in scene.objects]
+    need = estimate_memory(known, n_lights=len(scene.lights), shadows=rays, refined=refined,
                            layers=len(scene.layers), bounces=scene.bounces > 0,
                            formats=[o.mesh.suffix.lower() for o in scene.objects],
                            textures=textures, flat=[o.normals == "flat" for o in scene.objects])
@@ -157,6 +181,8 @@ def check_memory(scene, counts) -> None:
     if avail is None or need <= avail:
         return
     nv, nf = sum(c[0] for c in known), sum(c[1] for c in known)
-    raise InputError(f"this scene ({nv:,} vertices, {nf:,} triangles) needs about "
+    grow = sum(m for (n, _), m in zip(known, refined) if m is not None and m > n)
+    why = (f", refined up to {grow:,} vertices (lower refine.max_vertices)" if grow else "")
+    raise InputError(f"this scene ({nv:,} vertices, {nf:,} triangles{why}) needs about "
                      f"{need / 1e9:.1f} GB of memory, {max(avail, 0) / 1e9:.1f} GB is available",
                      file=scene.path)

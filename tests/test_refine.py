@@ -618,3 +618,46 @@ def test_noise_free_scene_has_no_noise_sources(scene_dir):
             baked={"noise": np.zeros((len(v), 3), np.float32)})
     assert np.array_equal(a.positions, b.positions) and np.array_equal(a.faces, b.faces)
     assert len(a.refinement.passes) >= 2
+
+
+def test_memory_preflight_counts_the_refined_vertices(tmp_path, monkeypatch):
+    """A 2-triangle mesh refined up to 5 million vertices may need that many (a hard edge
+    of light always reaches the budget): memory that fits the plain bake and the budget's
+    estimate less a byte refuses it before anything is baked, in one line that names the
+    budget; with refine = false, or a budget that fits, it bakes."""
+    import contextlib
+    import io
+
+    import bake.memory as M
+    from cli.main import main
+
+    (tmp_path / "t.obj").write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3\nf 1 3 4\n")
+    big, small = 5_000_000, 400
+    plain = M.estimate_memory([(4, 2)], formats=[".obj"])
+    need = M.estimate_memory([(4, 2)], formats=[".obj"], refined=[big])
+    assert need >= M.REFINE_BYTES_PER_VERTEX * big > 10_000 * plain
+    # the bake's arrays (no rays here), the output kept and the refinement's work
+    assert need == M.BYTES_PER_VERTEX * 4 + M.BYTES_PER_FACE * 2 + (
+        M.REFINE_KEPT_BYTES_PER_VERTEX + M.REFINE_BYTES_PER_VERTEX) * big
+    # a budget at or below the input's vertices adds nothing (it is not refined)
+    assert M.estimate_memory([(4, 2)], formats=[".obj"], refined=[4]) == plain
+    monkeypatch.setattr(M, "available_memory", lambda: int(need * M.MEMORY_MARGIN) - 1)
+
+    def cli(*args):
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            rc = main([str(a) for a in args])
+        return type("R", (), {"returncode": rc, "stderr": err.getvalue()})
+
+    for refine, ok in ((f"refine = {{ max_vertices = {big} }}", False),
+                       (f"refine = {{ max_vertices = {small} }}", True), ("refine = false", True)):
+        (tmp_path / "s.toml").write_text(f'{refine}\n[[objects]]\nmesh = "t.obj"\n')
+        out = tmp_path / "o.ply"
+        r = cli("bake", tmp_path / "s.toml", "-o", out, "-q")
+        if ok:
+            assert r.returncode == 0, r.stderr
+        else:
+            one_line_error(r, "s.toml", "4 vertices", "refined up to 5,000,000 vertices",
+                           "max_vertices", "GB of memory")
+            assert not out.exists()
+        out.unlink(missing_ok=True)
