@@ -576,7 +576,7 @@ def sky_irradiance(scene, st: ObjectState) -> np.ndarray | None:
 
 
 def shade_range(run: BakeRun, st: ObjectState, lo: int = 0, hi: int | None = None,
-                visibility=None, with_indirect: bool = False):
+                visibility=None, with_indirect: bool = False, layers: bool = True):
     """The lighting equation at the object's vertices ``lo:hi`` (default all): material,
     textures and vertex colours sampled at the (possibly split) vertices, visibility
     applied. Each vertex's colour depends on its own inputs only (:func:`bake.shading.shade`
@@ -588,6 +588,8 @@ def shade_range(run: BakeRun, st: ObjectState, lo: int = 0, hi: int | None = Non
         The range's shadow visibility; default ``st.visibility[lo:hi]``.
     with_indirect : bool
         Return the layer ``indirect`` too (a fourth value).
+    layers : bool
+        False: shade the whole equation only, and return None for every layer.
 
     Returns
     -------
@@ -672,6 +674,8 @@ def shade_range(run: BakeRun, st: ObjectState, lo: int = 0, hi: int | None = Non
         return out
 
     colors = shaded("all")
+    if not layers:
+        return (colors, None, None, None) if with_indirect else (colors, None, None)
     indirect = None if ind is None else shaded("indirect")[:, :3]
     if irr is None and ao is None and ind is None:  # the whole equation is the direct layer
         return (colors, None, None, None) if with_indirect else (colors, None, None)

@@ -41,6 +41,10 @@ DEFAULT_TOLERANCE = 1.0
 DEFAULT_MAX_VERTICES = 2_000_000
 #: The most passes (measure, split) one object gets; a safety net, not a setting.
 MAX_PASSES = 64
+#: A pass bakes fewer midpoints than this on one thread: the shading kernel's parallel
+#: launch waits for the other core, which on a loaded machine costs more than a small
+#: bake (BENCHMARKS.md, "Adaptive refinement").
+ONE_THREAD_POINTS = 65_536
 _LO32 = (1 << 32) - 1
 
 
@@ -175,11 +179,10 @@ class RefinedMesh:
 
 
 # --------------------------------------------------------------------------- kernels
-def _merge_sources_py(ia, wa, ib, wb, out_i, out_w):
+def _merge_sources_py(ia, wa, ib, wb, out_i, out_w, idx, w):
     """The midpoint's sources: the union of two vertices' (index, weight) triples with
-    half weights, duplicates summed, zero weights dropped, padded with the first index."""
-    idx = np.empty(6, np.int64)
-    w = np.empty(6)
+    half weights, duplicates summed, zero weights dropped, padded with the first index
+    (``idx``, ``w``: scratch of 6; no array is made inside, which keeps the compile short)."""
     for r in range(ia.shape[0]):
         k = 0
         for s in range(6):
@@ -234,7 +237,8 @@ def _merge_sources(ia, wa, ib, wb):
     out_w = np.empty((len(ia), 3), np.float64)
     if len(ia):
         _merge_kernel(np.ascontiguousarray(ia), np.ascontiguousarray(wa),
-                      np.ascontiguousarray(ib), np.ascontiguousarray(wb), out_i, out_w)
+                      np.ascontiguousarray(ib), np.ascontiguousarray(wb), out_i, out_w,
+                      np.empty(6, np.int64), np.empty(6))
     return out_i, out_w
 
 
@@ -366,31 +370,61 @@ class _Verts(_Rows):
         super().__init__(arrays)
         self.linear = tuple(linear)
         self.categorical = tuple(categorical)
+        self.all_valid = "valid" not in arrays or bool(np.all(arrays["valid"]))
+
+    def append(self, rec: dict) -> None:
+        super().append(rec)
+        if "valid" in rec:
+            self.all_valid = self.all_valid and bool(np.all(rec["valid"]))
 
     def midpoints(self, ea, eb, transform=None, full: bool = True) -> dict:
         """The attributes of the midpoints of edges ``ea``-``eb`` (no ``gid``, not baked;
         ``full``: with their sources and world positions, for new vertices)."""
         a = self.a
-        out = {"position": 0.5 * (a["position"][ea] + a["position"][eb])}
+
+        def take(x, i):
+            return np.take(x, i, axis=0)
+
+        out = {"position": 0.5 * (take(a["position"], ea) + take(a["position"], eb))}
         if "normal" in a:
-            va = a["valid"][ea][:, None]
-            vb = a["valid"][eb][:, None]
-            s = np.where(va, a["normal"][ea], 0.0) + np.where(vb, a["normal"][eb], 0.0)
+            na, nb = take(a["normal"], ea), take(a["normal"], eb)
+            if self.all_valid:
+                s = na + nb
+            else:
+                s = (np.where(take(a["valid"], ea)[:, None], na, 0.0)
+                     + np.where(take(a["valid"], eb)[:, None], nb, 0.0))
             ln = np.linalg.norm(s, axis=1)
             ok = ln > 1e-6          # a sum of two unit vectors: 0 only when they are opposed
-            nrm = np.zeros_like(s)
-            nrm[ok] = s[ok] / ln[ok, None]
+            if ok.all():
+                nrm = s / ln[:, None]
+            else:
+                nrm = np.zeros_like(s)
+                nrm[ok] = s[ok] / ln[ok, None]
             out["normal"] = nrm
             out["valid"] = ok
         for k in self.linear:
-            out[k] = 0.5 * (a[k][ea] + a[k][eb])
+            out[k] = 0.5 * (take(a[k], ea) + take(a[k], eb))
         for k in self.categorical:
-            out[k] = a[k][ea]
+            out[k] = take(a[k], ea)
         if full:
-            out["src_i"], out["src_w"] = _merge_sources(a["src_i"][ea], a["src_w"][ea],
-                                                        a["src_i"][eb], a["src_w"][eb])
+            out["src_i"], out["src_w"] = _merge_sources(take(a["src_i"], ea),
+                                                        take(a["src_w"], ea),
+                                                        take(a["src_i"], eb),
+                                                        take(a["src_w"], eb))
             out["world"] = _transform(out["position"], transform)
         return out
+
+
+def _pass_threads(points: int):
+    """numba's thread count for baking a pass's ``points`` midpoints: one below
+    :data:`ONE_THREAD_POINTS`, else as it is (a context manager)."""
+    from contextlib import nullcontext
+
+    if points >= ONE_THREAD_POINTS:
+        return nullcontext()
+    from normals.threads import numba_threads
+
+    return numba_threads(1)
 
 
 def _geometric_edges(keys, gid, same: bool, world):
@@ -407,7 +441,8 @@ def _geometric_edges(keys, gid, same: bool, world):
                              return_inverse=True)
         ginv = ginv.reshape(-1)
     glen = np.zeros(len(gk))
-    glen[ginv] = np.einsum("ij,ij->i", world[ea] - world[eb], world[ea] - world[eb])
+    d = np.take(world, ea, axis=0) - np.take(world, eb, axis=0)
+    glen[ginv] = np.einsum("ij,ij->i", d, d)
     copies = np.bincount(ginv, minlength=len(gk))
     return gk, ginv, glen, copies
 
@@ -422,30 +457,31 @@ def _longest(fg, glen, gk):
     return np.argmin(tie, axis=1).astype(np.int64)
 
 
-def _closure_py(order, fa, ge, longest, copies, room, marked):
+def _closure_py(order, fa, ge, longest, copies, room, marked, ptr, adj, stack):
     """Mark the geometric edges ``order`` (worst first) and, for every face with a marked
     edge, its longest edge (repeatedly, so that each face is split through its longest
     edge first: bounded angles), one candidate at a time, while the new vertices
     (``copies`` per edge) fit in ``room``; the candidate whose closure would not fit is
     unmarked again and ends it. ``fa``: the faces' vertex edges, ``ge``: their geometric
-    edges. Returns the candidates taken."""
+    edges; ``ptr`` (G + 1, zeros), ``adj`` (3 m) and ``stack`` (G): scratch (no array is
+    made inside: that keeps the compile short). Returns the candidates taken and the
+    marked edges' faces (counted once per edge of a face: the faces a split adds)."""
     G = copies.shape[0]
     m = fa.shape[0]
-    ptr = np.zeros(G + 1, np.int64)      # the faces of each geometric edge: a counting sort
-    for f in range(m):
+    for f in range(m):                   # the faces of each geometric edge: a counting sort
         for j in range(3):
             ptr[ge[fa[f, j]] + 1] += 1
     for g in range(G):
         ptr[g + 1] += ptr[g]
-    fill = ptr[:G].copy()
-    adj = np.empty(3 * m, np.int64)
+    for g in range(G):
+        stack[g] = ptr[g]
     for f in range(m):
         for j in range(3):
             g = ge[fa[f, j]]
-            adj[fill[g]] = f
-            fill[g] += 1
-    stack = fill                         # reused: a candidate marks at most G edges
+            adj[stack[g]] = f
+            stack[g] += 1
     total = 0
+    faces = 0
     for k in range(order.shape[0]):
         e0 = order[k]
         if marked[e0]:
@@ -456,9 +492,11 @@ def _closure_py(order, fa, ge, longest, copies, room, marked):
         stack[top] = e0
         top += 1
         added = copies[e0]
+        nf = 0
         while done < top:
             e = stack[done]
             done += 1
+            nf += ptr[e + 1] - ptr[e]
             for t in range(ptr[e], ptr[e + 1]):
                 f = adj[t]
                 le = ge[fa[f, longest[f]]]
@@ -470,41 +508,37 @@ def _closure_py(order, fa, ge, longest, copies, room, marked):
         if total + added > room:
             for t in range(top):
                 marked[stack[t]] = False
-            return k
+            return k, faces
         total += added
-    return order.shape[0]
+        faces += nf
+    return order.shape[0], faces
 
 
 _closure_kernel = None
 
 
 def _closure(order, fa, ge, longest, copies, room):
-    """(G,) bool: the geometric edges to split (:func:`_closure_py`, compiled), and the
-    candidates taken (fewer than ``len(order)``: the budget is spent)."""
+    """(G,) bool: the geometric edges to split (:func:`_closure_py`, compiled), the
+    candidates taken (fewer than ``len(order)``: the budget is spent) and the faces the
+    split adds."""
     global _closure_kernel
     if _closure_kernel is None:
         import numba
 
         _closure_kernel = numba.njit(cache=True, nogil=True)(_closure_py)
-    marked = np.zeros(len(copies), np.bool_)
-    taken = _closure_kernel(np.ascontiguousarray(order, np.int64), fa, ge, longest,
-                            np.ascontiguousarray(copies, np.int64), int(room), marked)
-    return marked, int(taken)
+    G = len(copies)
+    marked = np.zeros(G, np.bool_)
+    taken, faces = _closure_kernel(np.ascontiguousarray(order, np.int64), fa, ge, longest,
+                                   np.ascontiguousarray(copies, np.int64), int(room), marked,
+                                   np.zeros(G + 1, np.int64), np.empty(3 * len(fa), np.int64),
+                                   np.empty(G, np.int64))
+    return marked, int(taken), int(faces)
 
 
-def _split_faces_py(F, fa, longest, amid, nv, ns, E, src):
-    """The loop of :func:`_split_faces`."""
+def _split_faces_py(F, fa, longest, amid, nv, ns, E, src, out, ofa, olong, osrc, iend):
+    """The loop of :func:`_split_faces`: returns -1, or a face split without its
+    longest edge."""
     m = F.shape[0]
-    k = m
-    for f in range(m):
-        for j in range(3):
-            if amid[fa[f, j]] >= 0:
-                k += 1
-    out = np.empty((k, 3), np.int64)
-    ofa = np.empty((k, 3), np.int64)
-    olong = np.empty(k, np.int64)
-    osrc = np.empty(k, np.int64)
-    iend = np.empty((k - m, 2), np.int64)    # one inner edge per split edge of a face
     base = E + 2 * ns
     r = 0
     t = 0
@@ -517,7 +551,7 @@ def _split_faces_py(F, fa, longest, amid, nv, ns, E, src):
         M, Q, P = amid[eab], amid[ebc], amid[eca]
         if M < 0:
             if Q >= 0 or P >= 0:
-                return out, ofa, olong, osrc, iend, f
+                return f
             for i in range(3):
                 out[r, i] = F[f, i]
                 ofa[r, i] = fa[f, i]
@@ -565,19 +599,19 @@ def _split_faces_py(F, fa, longest, amid, nv, ns, E, src):
         for i in range(r0, r):
             olong[i] = -1                # a new face: its longest edge is measured after
             osrc[i] = src[f]
-    return out, ofa, olong, osrc, iend, -1
+    return -1
 
 
 _split_kernel = None
 
 
-def _split_faces(F, fa, longest, amid, nv, ns, E, src):
+def _split_faces(F, fa, longest, amid, nv, ns, E, src, added):
     """The faces after splitting the vertex edges with ``amid >= 0`` (their new vertex,
-    numbered from ``nv``; ``ns`` of them), each face through its longest edge ``ab``
-    (midpoint M) and then, if marked, its other edges (Rivara's 4-triangle longest-edge
-    partition and its 2- and 3-triangle cases): ``(a, M, c), (M, b, c)``, with
-    ``(a, M, c)`` split again into ``(a, M, P), (P, M, c)`` at P on ``ca``, and
-    ``(M, b, c)`` into ``(M, b, Q), (M, Q, c)`` at Q on ``bc``.
+    numbered from ``nv``; ``ns`` of them; ``added``: the faces this adds), each face
+    through its longest edge ``ab`` (midpoint M) and then, if marked, its other edges
+    (Rivara's 4-triangle longest-edge partition and its 2- and 3-triangle cases):
+    ``(a, M, c), (M, b, c)``, with ``(a, M, c)`` split again into ``(a, M, P), (P, M, c)``
+    at P on ``ca``, and ``(M, b, c)`` into ``(M, b, Q), (M, Q, c)`` at Q on ``bc``.
 
     Returns
     -------
@@ -599,8 +633,12 @@ def _split_faces(F, fa, longest, amid, nv, ns, E, src):
         import numba
 
         _split_kernel = numba.njit(cache=True, nogil=True)(_split_faces_py)
-    out, ofa, olong, osrc, inner, bad = _split_kernel(F, fa, longest, amid, int(nv), int(ns),
-                                                      int(E), src)
+    k = len(F) + added
+    out, ofa = np.empty((k, 3), np.int64), np.empty((k, 3), np.int64)
+    olong, osrc = np.empty(k, np.int64), np.empty(k, np.int64)
+    inner = np.empty((added, 2), np.int64)   # one inner edge per split edge of a face
+    bad = _split_kernel(F, fa, longest, amid, int(nv), int(ns), int(E), src, out, ofa,
+                        olong, osrc, inner)
     if bad >= 0:  # pragma: no cover - _closure guarantees it
         raise AssertionError(f"face {bad} split without its longest edge")
     return out, ofa, olong, osrc, inner
@@ -737,7 +775,8 @@ def refine_mesh(positions, faces, colors, evaluate, *, normals=None, valid=None,
         keys = edges["key"][lo_e:]
         ea, eb = keys >> 32, keys & _LO32
         mids = V.midpoints(ea, eb, full=False)
-        got = evaluate(mids)
+        with _pass_threads(len(ea)):
+            got = evaluate(mids)
         del mids
         for k in bk:
             if k not in got:
@@ -747,7 +786,7 @@ def refine_mesh(positions, faces, colors, evaluate, *, normals=None, valid=None,
         c = V["baked:color"]
         nz = V.a.get("baked:noise")   # the colours' standard errors, if any
         mc = edges["baked:color"][lo_e:]
-        err = edge_error(mc, c[ea], c[eb], colorspace,
+        err = edge_error(mc, np.take(c, ea, axis=0), np.take(c, eb, axis=0), colorspace,
                          noise=None if nz is None else
                          (edges["baked:noise"][lo_e:], nz[ea], nz[eb]))
         # the copies of a geometric edge are split together: its error is their largest
@@ -777,7 +816,7 @@ def refine_mesh(positions, faces, colors, evaluate, *, normals=None, valid=None,
         order = cand[np.lexsort((gk[cand], -gerr[cand]))]   # worst first
         room = max_vertices - len(V)
         ge = edges["ge"]
-        marked, taken = _closure(order, fa, ge, longest, geo["copies"], room)
+        marked, taken, added = _closure(order, fa, ge, longest, geo["copies"], room)
         if taken < len(order):
             spent = True
             if taken == 0:
@@ -810,7 +849,7 @@ def refine_mesh(positions, faces, colors, evaluate, *, normals=None, valid=None,
         amid = edges["mid"]
         amid[split] = nv + np.arange(ns)
         F, fa, longest, face_src, inner = _split_faces(F, fa, longest, amid, nv, ns, E,
-                                                       face_src)
+                                                       face_src, added)
         amid[split] = -1
         geo["err"][mg] = 0.0              # split: no longer an edge of the mesh
         # ---- the new edges: the halves of the split ones, and the edges inside split faces
@@ -1015,7 +1054,8 @@ def colour_noise(run, st, src: NoiseSources, gains=None) -> np.ndarray:
                 arr[:, col] = x
             setattr(p, attr, arr)
             with np.errstate(over="ignore", invalid="ignore"):
-                shaded.append(np.asarray(pl.shade_range(run, p)[0][:, :3], np.float64))
+                shaded.append(np.asarray(pl.shade_range(run, p, layers=False)[0][:, :3],
+                                         np.float64))
         var[rows] += (0.5 * (shaded[0] - shaded[1])) ** 2
     out = np.sqrt(var).astype(np.float32)
     return np.where(np.isfinite(out), out, np.float32(0.0))
@@ -1136,13 +1176,18 @@ def point_baker(run, states, st, gains=None):
         probe.vertex_group = pts.get("group")
         if shadowed or hemi:
             sscene = run.ray_scene(states)
+            # one contact search for both passes; not kept in the run once traced (it
+            # would keep every probe, and its arrays, to the end of the bake)
+            cts = run.ray_contacts(sscene, probe)
         if shadowed:
             from .rays import visibility_all
 
             probe.visibility = visibility_all(sscene, probe.world_positions,
-                                              probe.world_normals, lights)
+                                              probe.world_normals, lights, contacts=cts)
         if hemi:
             pl.object_occlusion(run, sscene, probe, plan)
+        if shadowed or hemi:
+            run.contacts.pop(id(probe), None)
         if bounced:  # the bounced irradiance: interpolated along the edges, not gathered
             probe.indirect = np.asarray(pts["indirect"], np.float32)
         return probe
