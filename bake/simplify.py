@@ -54,10 +54,11 @@ class Simplification:
     faces : (m, 3) int64
         The simplified faces, numbering the kept vertices ``0 .. k-1``.
     max_error : float
-        The largest colour error measured at a removed vertex (8-bit sRGB steps); 0 when
-        none was removed.
+        The largest colour error measured (:func:`simplification_error`: removed vertices
+        and the midpoints of input edges the result lacks; 8-bit sRGB steps); 0 when
+        nothing was removed.
     max_distance : float
-        The largest distance of a removed vertex from the simplified surface (world units).
+        The largest distance of those points from the simplified surface (world units).
     bound : float
         The distance allowed (``silhouette`` times the bounding-box diagonal).
     attempts : tuple of dict
@@ -314,8 +315,10 @@ def _nonmanifold_vertices(F, n) -> np.ndarray:
 
 def simplification_error(world, faces, colors, keep, out_faces, colorspace="linear",
                          normals=None):
-    """Measure a simplification at every removed vertex: the colour the simplified mesh
-    interpolates at the vertex's closest point on it against the vertex's own, and the
+    """Measure a simplification where the input's colours are known: at every removed
+    vertex (its baked colour) and at the midpoint of every input edge the result does
+    not have (the mean of its endpoints' colours: what the input shows there), the
+    colour the simplified mesh interpolates at the point's closest point on it, and the
     distance.
 
     Parameters
@@ -330,43 +333,59 @@ def simplification_error(world, faces, colors, keep, out_faces, colorspace="line
     out_faces : (m', 3) int64
         Numbering ``keep``.
     normals : (n, 3) float64, optional
-        Unit normals of the input (world); a removed vertex whose closest face faces the
-        other way (normal dot < 0) gets an infinite distance.
+        Unit normals of the input (world); a point whose closest face faces the other
+        way (normal dot < 0) gets an infinite distance.
 
     Returns
     -------
-    removed : (r,) int64
+    pairs : (r, 2) int64
+        Each point's input vertices: ``(v, v)`` for a removed vertex, ``(a, b)`` for the
+        midpoint of edge ``a``-``b``.
     error : (r,) float64
         8-bit sRGB steps, the largest over R, G, B.
     distance : (r,) float64
     """
     world = np.asarray(world, np.float64)
-    used = np.zeros(len(world), bool)
-    used[np.asarray(faces, np.int64).ravel()] = True
+    F = np.asarray(faces, np.int64).reshape(-1, 3)
+    n = len(world)
+    used = np.zeros(n, bool)
+    used[F.ravel()] = True
     used[keep] = False
     removed = np.flatnonzero(used)
-    if not len(removed):
-        return removed, np.zeros(0), np.zeros(0)
-    if not len(out_faces):
-        return removed, np.full(len(removed), np.inf), np.full(len(removed), np.inf)
     gf = keep[out_faces]                                  # input numbering
-    f, w, d = nearest_on_mesh(world, gf, world[removed])
+    ek = np.unique(_edge_keys(F, n))
+    ek = ek[~np.isin(ek, _edge_keys(gf, n))]
+    pairs = np.r_[np.c_[removed, removed], np.c_[ek // n, ek % n]].astype(np.int64)
+    if not len(pairs):
+        return pairs, np.zeros(0), np.zeros(0)
+    if not len(out_faces):
+        return pairs, np.full(len(pairs), np.inf), np.full(len(pairs), np.inf)
     c = np.asarray(colors, np.float64)[:, :3]
+    pts = 0.5 * (world[pairs[:, 0]] + world[pairs[:, 1]])
+    own = 0.5 * (c[pairs[:, 0]] + c[pairs[:, 1]])
+    f, w, d = nearest_on_mesh(world, gf, pts)
     interp = np.einsum("ij,ijk->ik", w, c[gf[f]])
-    err = 255.0 * np.abs(_encode(interp, colorspace) - _encode(c[removed], colorspace)).max(1)
+    err = 255.0 * np.abs(_encode(interp, colorspace) - _encode(own, colorspace)).max(1)
     if normals is not None:
         t = world[gf[f]]
         fn = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-        flip = np.einsum("ij,ij->i", fn, np.asarray(normals)[removed]) < 0.0
-        d = np.where(flip, np.inf, d)
-    return removed, err, d
+        nm = np.asarray(normals)[pairs[:, 0]] + np.asarray(normals)[pairs[:, 1]]
+        d = np.where(np.einsum("ij,ij->i", fn, nm) < 0.0, np.inf, d)
+    return pairs, err, d
+
+
+def _edge_keys(F, n) -> np.ndarray:
+    """(3m,) int64: ``lo * n + hi`` of every face's edges."""
+    e = np.sort(F[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    return e[:, 0] * np.int64(n) + e[:, 1]
 
 
 def _collapse(Pd, F, selected, target):
     """pymeshlab's quadric edge collapse of the selected faces, vertices kept where they
     are (``optimalplacement=False``), boundaries (open edges, and so the vertex copies of
-    creases, seams and material boundaries) and topology preserved: (keep, faces) in the
-    input's numbering."""
+    creases, seams and material boundaries) and topology preserved: (source of each
+    output vertex, faces in the input's numbering). No ``autoclean``: it merges vertices
+    at the same position, which would join the copies of a seam."""
     import pymeshlab
 
     ms = pymeshlab.MeshSet()
@@ -377,7 +396,7 @@ def _collapse(Pd, F, selected, target):
     ms.compute_selection_by_condition_per_face(condselect="fq > 0.5")
     ms.meshing_decimation_quadric_edge_collapse(
         targetfacenum=int(target), optimalplacement=False, preserveboundary=True,
-        preservetopology=True, preservenormal=True, autoclean=True, selected=True)
+        preservetopology=True, preservenormal=True, autoclean=False, selected=True)
     o = ms.current_mesh()
     src = np.rint(o.vertex_custom_scalar_attribute_array("vbake_src")).astype(np.int64)
     return src, src[np.asarray(o.face_matrix(), np.int64).reshape(-1, 3)]
@@ -406,12 +425,13 @@ def simplify_mesh(positions, faces, colors, *, tolerance: float = 1.0,
     over R, G, B, one tolerance moving it by the silhouette bound), so that quadric error
     orders collapses by how much light and shape they lose: light that is flat or changes
     linearly first (what interpolation shows exactly), curving light next, hard edges of
-    light last. Every result is then measured at
-    every removed vertex (:func:`simplification_error`): the colour the simplified mesh
-    interpolates at the vertex's closest point on it, against the vertex's own, must be
-    within ``tolerance`` (8-bit steps of the sRGB output, the largest over R, G, B), the
-    distance within ``silhouette`` times the bounding-box diagonal, and the closest face
-    must face the vertex's way. The first collapse goes as far as it can; if it breaks the
+    light last. Every result is then measured (:func:`simplification_error`) at every
+    removed vertex and at the midpoint of every input edge it lacks (where the input
+    shows the mean of the edge's ends): the colour the simplified mesh interpolates at
+    the point's closest point on it must be within ``tolerance`` of the input's (8-bit
+    steps of the sRGB output, the largest over R, G, B), the distance within
+    ``silhouette`` times the bounding-box diagonal, and the closest face must face the
+    point's way. The first collapse goes as far as it can; if it breaks the
     bound, collapses go on from the last result that held (the input at first) towards
     the geometric mean of its face count and the largest count known to break it, until
     the two are within 10 % (at most :data:`_STEPS` more); a count that breaks the bound
@@ -482,9 +502,9 @@ def simplify_mesh(positions, faces, colors, *, tolerance: float = 1.0,
         except pymeshlab.PyMeshLabException as e:   # pragma: no cover - a refused mesh
             log.info(f"{name}: simplify: pymeshlab failed ({e}); kept as it is")
             return None, np.zeros(0, np.int64)
-        keep, of = _canonical(keep0[src], keep0[lf], n)
-        rem, err, dist = simplification_error(W, F, colors, keep, of, colorspace, nrm)
-        bad = rem[~((err <= tolerance) & (dist <= bound))]
+        keep, of = _canonical(keep0[lf].ravel(), keep0[lf], n)
+        pairs, err, dist = simplification_error(W, F, colors, keep, of, colorspace, nrm)
+        bad = np.unique(pairs[~((err <= tolerance) & (dist <= bound))])
         attempts.append({"target": int(target), "faces": len(of), "bad": len(bad)})
         if len(bad):
             return None, bad
