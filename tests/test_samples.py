@@ -336,10 +336,12 @@ def room():
 
     def variant(keep):
         """The scene with only the lights in ``keep`` and no bounce: direct light only
-        (a bounce spreads every light's share over the whole room)."""
+        (a bounce spreads every light's share over the whole room), not refined (the
+        refined floor and walls keep the input's vertices first, with their colours)."""
         s = dataclasses.replace(scene, lights=tuple(li for li in scene.lights if li.name in keep),
                                 skies=tuple(li for li in scene.skies if li.name in keep),
-                                bounces=0)
+                                bounces=0, objects=tuple(dataclasses.replace(o, refine=None)
+                                                         for o in scene.objects))
         res, warnings = _bake_quietly(s)
         assert warnings == []
         return _by_name(res)
@@ -453,14 +455,33 @@ def test_room_light_bounces_onto_the_ceiling_and_under_the_table(room):
     for name, pick in (("walls", lambda p, n: (n[:, 1] < -0.999) & (p[:, 1] > 2.99)),
                        ("table_top", lambda p, n: n[:, 1] < -0.999)):
         o = objs[name]
-        sel = pick(o.world_positions, o.world_normals)
-        assert sel.sum() > 100, name
+        sel = np.flatnonzero(pick(o.world_positions, o.world_normals))
+        sel = sel[sel < len(room["direct"][name].colors)]   # the input's (not refined)
+        assert len(sel) > 100, name
         ind = np.asarray(o.layers["indirect"], dtype=np.float64)[sel]
         assert np.all(np.isfinite(ind)) and ind.min() >= 0, name
         mean = ind.mean(axis=0)
         assert mean.sum() > 0.01 and mean[0] > mean[2], (name, mean)     # warm: red > blue
         gain = _luma(o.colors[sel]) - _luma(room["direct"][name].colors[sel])
         assert np.median(gain) > 0.005, (name, np.median(gain))
+
+
+def test_room_refines_its_floor_and_walls_along_the_light_edges(room):
+    """The floor and walls are refined (their `refine`), the other objects not; the hard
+    edges of light (the sun's patch, the spot's cone, shadows) take the budget, and the
+    flat and the merely noisy light (16-ray soft shadows, occlusion, sky) do not: few of
+    the input's faces are split (without the noise rule, 70% of the floor's and 64% of the
+    walls' were, chasing the noise to the same budget)."""
+    for name, o in room["full"].items():
+        ref = o.refinement
+        if name not in ("floor", "walls"):
+            assert ref is None, name
+            continue
+        assert ref.budget_reached and ref.n_input < 5000 < len(o.positions) <= 20_000
+        children = np.bincount(ref.face_source, minlength=int(ref.face_source.max()) + 1)
+        split = float(np.mean(children > 1))
+        assert split < {"floor": 0.4, "walls": 0.2}[name], (name, split)
+        assert np.isfinite(o.colors).all() and len(o.layers["indirect"]) == len(o.positions)
 
 
 def test_room_teapot_has_a_highlight(room):
