@@ -263,6 +263,107 @@ def test_bad_arguments_raise():
         run(m.vertices, m.faces, step_colours(0), max_vertices=0)
 
 
+def edges_from_scratch(r, ev, colorspace="display"):
+    """Every edge of a refined mesh measured afresh (its midpoint baked again): the
+    errors and squared lengths, one per vertex edge."""
+    he = np.sort(r.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    e = np.unique(he, axis=0)
+    a, b = e[:, 0], e[:, 1]
+    mid = ev({"position": 0.5 * (r.positions[a] + r.positions[b])})["color"]
+    err = edge_error(mid, r.baked["color"][a], r.baked["color"][b], colorspace)
+    return err, ((r.positions[a] - r.positions[b]) ** 2).sum(axis=1)
+
+
+def unwelded(v, f):
+    """Every face with vertices of its own: each edge has two copies (a crease everywhere)."""
+    v = np.asarray(v, float)[np.asarray(f).reshape(-1)]
+    return v, np.arange(len(v)).reshape(-1, 3)
+
+
+@pytest.mark.parametrize("mesh", ["grid", "unwelded", "sphere"])
+@pytest.mark.parametrize("budget", [None, 600])
+def test_the_reported_error_is_every_output_edge_measured_afresh(mesh, budget):
+    # the edge tables are kept from pass to pass (only new edges are measured): at the
+    # end they must hold every edge of the output and nothing else, so the largest error
+    # they report is the largest of the output's edges measured from scratch
+    if mesh == "sphere":
+        m = trimesh.creation.icosphere(2)
+        v, f = m.vertices, m.faces
+    else:
+        v, f = BR.grid(6, size=2.0)
+        v = v[:, [0, 2, 1]]
+        if mesh == "unwelded":
+            v, f = unwelded(v, f)
+    ev = ramp_colours(0.5)
+    r = run(v, f, ev, max_vertices=budget or 10 ** 6)
+    assert len(r.refinement.passes) >= 2
+    if budget is None:
+        assert r.refinement.converged
+    else:
+        assert r.refinement.budget_reached and len(r.positions) <= budget
+    err, _ = edges_from_scratch(r, ev)
+    assert r.refinement.max_error == err.max()
+    if r.refinement.converged:
+        assert err.max() <= 1.0
+    check_on_input(v, f, r)
+
+
+def test_double_sided_faces_split_as_one_side():
+    # the same triangles twice, the second time reversed (a double-sided surface): the
+    # inner edges two faces make alike are one edge, so the result is the one-sided one
+    # with every face twice
+    m = trimesh.creation.icosphere(2)
+    one = run(m.vertices, m.faces, step_colours(0.3), normals=m.vertex_normals,
+              max_vertices=3000)
+    two = run(m.vertices, np.vstack([m.faces, m.faces[:, ::-1]]), step_colours(0.3),
+              normals=m.vertex_normals, max_vertices=3000)
+    k = len(one.faces)
+    assert len(two.faces) == 2 * k and k > 4 * len(m.faces)
+    assert np.array_equal(two.positions, one.positions)
+    assert np.array_equal(two.faces[:k], one.faces)
+    def tris(x):
+        return np.unique(np.sort(x, axis=1), axis=0)
+    assert np.array_equal(tris(two.faces[k:]), tris(one.faces))
+    # the winding stays reversed: each face's normal against the one-sided twin's
+    t1 = trimesh.Trimesh(one.positions, one.faces, process=False)
+    t2 = trimesh.Trimesh(two.positions, two.faces[k:], process=False)
+    assert (np.einsum("ij,ij->i", t2.face_normals, t2.triangles_center) < 0).all()
+    assert (np.einsum("ij,ij->i", t1.face_normals, t1.triangles_center) > 0).all()
+    # the two sides with vertices of their own (copies): split alike, every vertex twice
+    n = len(m.vertices)
+    cp = run(np.vstack([m.vertices, m.vertices]),
+             np.vstack([m.faces, n + m.faces[:, ::-1]]), step_colours(0.3),
+             normals=np.vstack([m.vertex_normals, -m.vertex_normals]), max_vertices=6000)
+    u, cnt = np.unique(cp.positions, axis=0, return_counts=True)
+    assert np.array_equal(u, np.unique(one.positions, axis=0)) and (cnt == 2).all()
+    assert len(cp.faces) == 2 * k
+
+
+def test_small_passes_bake_on_one_thread(monkeypatch):
+    import numba
+
+    import bake.refine as R
+
+    seen = []
+
+    def ev(p):
+        seen.append((len(p["position"]), numba.get_num_threads()))
+        return step_colours(0.3)(p)
+
+    before = numba.get_num_threads()
+    m = trimesh.creation.icosphere(2)
+    run(m.vertices, m.faces, ev, max_vertices=3000)
+    passes = seen[1:]                            # seen[0]: the input's colours, by run()
+    assert len(passes) >= 3 and all(t == 1 for _, t in passes)
+    assert numba.get_num_threads() == before    # and the count is given back
+    monkeypatch.setattr(R, "ONE_THREAD_POINTS", 300)
+    seen.clear()
+    run(m.vertices, m.faces, ev, max_vertices=3000)
+    big = [t for k, t in seen[1:] if k >= 300]
+    small = [t for k, t in seen[1:] if k < 300]
+    assert big and small and all(t == before for t in big) and all(t == 1 for t in small)
+
+
 # --------------------------------------------------------------------------- the bake
 @pytest.fixture(scope="module")
 def scene_dir(tmp_path_factory):
