@@ -22,7 +22,10 @@ Method
 - Time: the bake of the final vertices (uniform: the subdivisions and the bake of all
   vertices; adaptive: the bake of the input vertices and the whole refinement, its
   midpoint bakes included), each the median of interleaved runs after a warm-up,
-  against the same ray scene.
+  against the same ray scene; beside it the adaptive run's time in its bakes (``of which
+  baking``: the input's vertices and the midpoints; the rest is bookkeeping). The thread
+  count is numba's (``NUMBA_NUM_THREADS``); ``refine_mesh`` bakes a pass of fewer than
+  :data:`bake.refine.ONE_THREAD_POINTS` midpoints on one thread.
 - ``passes``: a plane alone under the hard spot edge and the shadowed point light
   behind a ball (hard shadow edge): the p99 and mean error after each refinement pass
   (``max_passes`` = 0, 1, 2, ...) and after each uniform level.
@@ -228,14 +231,26 @@ def compare(run, states, *, levels: int, budgets, rounds: int = 3, colorspace="l
                 Pu, Fu, Nu = _uniform(P, F, N, Lu)
                 ev({"position": Pu, "normal": Nu, "valid": np.ones(len(Pu), bool)})
 
+            baking = []   # per adaptive run: the seconds in its bakes (input and midpoints)
+
             def t_adaptive():
-                c = ev({"position": P, "normal": N, "valid": np.ones(len(P), bool)})["color"]
-                refine_mesh(P, F, c, ev, normals=N, transform=T, tolerance=1.0,
+                spent = [0.0]
+
+                def timed(p):
+                    t = time.perf_counter()
+                    out = ev(p)
+                    spent[0] += time.perf_counter() - t
+                    return out
+
+                c = timed({"position": P, "normal": N, "valid": np.ones(len(P), bool)})["color"]
+                refine_mesh(P, F, c, timed, normals=N, transform=T, tolerance=1.0,
                             max_vertices=Ba, colorspace=colorspace)
+                baking.append(spent[0])
 
             tm = interleaved({"uniform": t_uniform, "adaptive": t_adaptive}, rounds=rounds)
             row["time_uniform_s"] = tm["uniform"]["median"]
             row["time_adaptive_s"] = tm["adaptive"]["median"]
+            row["time_adaptive_baking_s"] = float(np.median(baking[1:] or baking))
             row["vertex_ratio"] = ok_a["vertices"] / ok_u["vertices"]
             row["time_ratio"] = tm["adaptive"]["median"] / tm["uniform"]["median"]
         out["objects"].append(row)
@@ -274,8 +289,13 @@ def run(quick: bool = False) -> dict:
     """The bench (``quick``: smaller meshes and fewer levels)."""
     import bake
 
+    import numba
+
+    from .runner import loadavg
+
     t0 = time.perf_counter()
-    res = {"quick": bool(quick)}
+    res = {"quick": bool(quick), "numba_threads": int(numba.get_num_threads()),
+           "load_start": loadavg()}
     with tempfile.TemporaryDirectory() as d:
         scene = bake.load_scene(write_scene(Path(d) / "sp", sphere_level=1 if quick else 2,
                                             grid_n=6 if quick else 11))
@@ -287,6 +307,7 @@ def run(quick: bool = False) -> dict:
         res["passes"] = passes(run_, [s for s in states if s.obj.name == "plane"],
                                n_passes=3 if quick else 6, levels=2 if quick else 4)
     res["seconds"] = time.perf_counter() - t0
+    res["load_end"] = loadavg()
     return res
 
 
@@ -324,7 +345,14 @@ def markdown(res: dict) -> str:
          "interpolated colour against the exact lighting there (shadow rays and shading at "
          "the point), area-weighted p99 / max in 8-bit steps. Uniform: midpoint "
          "subdivision (`trimesh.remesh.subdivide`); adaptive: `refine_mesh` at tolerance 1 "
-         "with a growing vertex budget. Times: medians of interleaved runs.\n"]
+         "with a growing vertex budget. Times: medians of interleaved runs; `of which "
+         "baking`: the adaptive run's time in its bakes (the input's vertices and the "
+         "midpoints), the rest is bookkeeping.\n"]
+    if res.get("numba_threads"):
+        la = [x for x in (res.get("load_start"), res.get("load_end")) if x]
+        L.append(f"numba threads: {res['numba_threads']}"
+                 + (f"; 1-minute load average {la[0][0]:.1f} at the start, {la[-1][0]:.1f} at "
+                    "the end" if la else "") + ".\n")
     rows = []
     for o in res["compare"]["objects"]:
         u = next((x for x in o["uniform"] if x["p99"] < 1.0), o["uniform"][-1])
@@ -339,10 +367,11 @@ def markdown(res: dict) -> str:
                      fmt(a["vertices"]), f"{a['p99']:.2f} / {a['max']:.1f}",
                      bound(o.get("vertex_ratio"), 3),
                      fmt(o.get("time_uniform_s"), 3), fmt(o.get("time_adaptive_s"), 3),
+                     fmt(o.get("time_adaptive_baking_s"), 3),
                      bound(o.get("time_ratio"), 2)])
     L.append(md_table(["object", "input v", "uniform v", "uniform p99 / max", "adaptive v",
                        "adaptive p99 / max", "v ratio", "uniform s", "adaptive s",
-                       "time ratio"], rows))
+                       "of which baking", "time ratio"], rows))
     L.append("\n`>` / `<`: uniform subdivision had not reached p99 < 1 at its finest level "
              "measured, so it needs more vertices than shown and its time is a lower bound.")
     L.append("\nError after each pass on the plane (hard spot-cone and shadow edges), p99 / "
