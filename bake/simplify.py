@@ -559,8 +559,8 @@ def simplify_object(run, st) -> Simplification:
     ``st.baked`` and the per-vertex fields refinement reads (``vertex_group``,
     ``indirect``) keep the kept vertices only; ``st.geo.vertex_map`` numbers them as the
     mesh file does, so refinement's sources and the output's ``vertex_map`` do too.
-    The ray scene stays the input's (shadows and occlusion of new points are traced
-    against the unsimplified surfaces)."""
+    The world-space fields follow, so that the ray scene refinement builds again
+    (:func:`simplify_states`) holds the simplified surface its new points lie on."""
     from dataclasses import replace
 
     from . import pipeline as pl
@@ -575,10 +575,14 @@ def simplify_object(run, st) -> Simplification:
     vmap = geo.vertex_map if geo.vertex_map is not None else np.arange(len(geo.vertices))
     st.geo = pl.ObjectGeometry(geo.vertices[k], s.faces, geo.normals[k], geo.valid[k],
                                vmap[k])
-    if st.vertex_group is not None:
-        st.vertex_group = st.vertex_group[k]
-    if getattr(st, "indirect", None) is not None:
-        st.indirect = st.indirect[k]
+    import normals as nrm
+
+    for f in ("vertex_group", "indirect", "visibility", "ambient_occlusion", "shadowed_sky",
+              "world_positions", "world_normals"):
+        x = getattr(st, f, None)
+        if x is not None:
+            setattr(st, f, x[k])
+    st.world_faces = nrm.transform_mesh(np.zeros((0, 3)), s.faces, st.obj.transform)[1]
     st.baked = replace(b, positions=b.positions[k], normals=b.normals[k], faces=s.faces,
                        colors=b.colors[k], uv=None if b.uv is None else b.uv[k],
                        vertex_map=vmap[k],
@@ -589,7 +593,8 @@ def simplify_object(run, st) -> Simplification:
 
 def simplify_states(run, states) -> None:
     """Every object whose ``refine`` has ``simplify = true``, in place
-    (:func:`simplify_object`); times go to ``run.timings["simplify"]``."""
+    (:func:`simplify_object`), then the ray scene dropped so that refinement builds it
+    from the simplified surfaces; times go to ``run.timings["simplify"]``."""
     import time
 
     todo = [st for st in states if st.obj.refine is not None and st.obj.refine.enabled
@@ -597,7 +602,18 @@ def simplify_states(run, states) -> None:
     if not todo:
         return
     t0 = time.perf_counter()
+    changed = False
     for k, st in enumerate(todo):
+        n = len(st.geo.vertices)
         simplify_object(run, st)
+        changed |= len(st.geo.vertices) != n
         run.report("simplify", k + 1, len(todo))
+    if changed:
+        # refinement's new vertices lie on the simplified triangles, which on a curved
+        # surface run up to the silhouette bound inside the input's: traced against the
+        # input's surfaces they would shadow themselves. The ray scene (and the contact
+        # origins found in it) is built again from the simplified surfaces.
+        run.shadow_scene = None
+        if isinstance(getattr(run, "contacts", None), dict):
+            run.contacts.clear()
     run.tick("simplify", t0)

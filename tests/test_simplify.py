@@ -301,3 +301,28 @@ def test_bad_simplify_value_is_one_line_error(tmp_path):
     r = vbake("bake", tmp_path / "s.toml", "-o", tmp_path / "o.ply", one_thread=True)
     one_line_error(r, "s.toml", "refine.simplify")
     assert not (tmp_path / "o.ply").exists()
+
+
+def test_refinement_after_simplification_does_not_shadow_itself(tmp_path):
+    """The simplified sphere's chords run up to the silhouette bound inside the input's
+    surface: refinement's new vertices on them, traced against the input's triangles,
+    came out in the sphere's own shadow (1,311 of 10,999 vertices, p99 136 steps, before
+    the ray scene was built again from the simplified surfaces)."""
+    from bake.bench import refine as BR
+    from bake.bench.common import srgb_steps
+
+    p = BR.write_scene(tmp_path, sphere_level=5, grid_n=11,
+                       refine="[refine]\ntolerance = 1.0\nmax_vertices = 11000\n"
+                              "simplify = true\n")
+    res = bake.bake(bake.load_scene(p))
+    run_, states = BR.prepared(bake.load_scene(p))
+    st, o = states[1], res.objects[1]
+    assert o.name == "sphere" and o.refinement.n_input < 10242 < len(o.positions)
+    ev, P, F, N, _ = BR._object_case(run_, states, st)
+    f, w, _ = nearest_on_mesh(P, F, o.positions)          # each vertex on the input
+    q = np.einsum("ij,ijk->ik", w, P[F[f]])
+    n = np.einsum("ij,ijk->ik", w, N[F[f]])
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    exact = ev({"position": q, "normal": n, "valid": np.ones(len(q), bool)})["color"]
+    e = srgb_steps(o.colors, exact)
+    assert e.max() < 10.0 and np.percentile(e, 99) < 1.0, (e.max(), np.percentile(e, 99))
