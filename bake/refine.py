@@ -452,9 +452,12 @@ def _longest(fg, glen, gk):
     3); lengths within rounding noise of each other tie, and the tie goes to the lower
     geometric key (so that a scaled or moved copy splits alike)."""
     fl = glen[fg]
-    tie = np.where(fl >= fl.max(axis=1, keepdims=True) * (1.0 - 1e-9), gk[fg],
-                   np.iinfo(np.int64).max)
-    return np.argmin(tie, axis=1).astype(np.int64)
+    top = np.maximum(np.maximum(fl[:, 0], fl[:, 1]), fl[:, 2])[:, None] * (1.0 - 1e-9)
+    tie = np.where(fl >= top, gk[fg], np.iinfo(np.int64).max)
+    # the first smallest, by columns (argmin along rows of 3 is slow)
+    j = (tie[:, 1] < tie[:, 0]).astype(np.int64)
+    j[tie[:, 2] < np.minimum(tie[:, 0], tie[:, 1])] = 2
+    return j
 
 
 def _closure_py(order, fa, ge, longest, copies, room, marked, ptr, adj, stack):
