@@ -1,7 +1,12 @@
-"""PLY: the reader (trimesh's raw parser) and the binary writer.
+"""PLY: the reader (trimesh's raw parser, or numpy alone for plain binary files) and the
+binary writer.
 
 Reading uses ``trimesh.exchange.ply.load_ply``'s raw element arrays directly, never a
-processed ``trimesh.Trimesh`` (processing merges and deletes vertices). A PLY whose
+processed ``trimesh.Trimesh`` (processing merges and deletes vertices). The common binary
+file -- a ``vertex`` element of scalar properties and a ``face`` element of one index
+list, every face the same size -- is read with ``numpy.frombuffer`` alone
+(:func:`_plain_binary`), sparing the second or so that importing trimesh and scipy costs
+a command; anything else goes to trimesh. A PLY whose
 elements are shorter than its header says is rejected as truncated (trimesh alone returns
 the shorter arrays). Colours ``red green blue [alpha]`` (uchar or ushort: display-referred,
 ``colors_8bit``; floats taken as [0, 1]); per-corner ``texcoord`` lists split vertices. An element ``tristrips`` (a list property
@@ -64,20 +69,11 @@ def read(p: Path, data: bytes) -> dict:
         ``vertices`` (n, 3), ``faces`` (m, 3) int64, and where the file has them
         ``normals`` (n, 3), ``colors`` (n, 3 or 4) with ``colors_8bit``, ``uv`` (n, 2).
     """
-    import io
-
-    from trimesh.exchange.ply import load_ply
-
     if not data.startswith(b"ply"):
         raise InputError("not a PLY file (no 'ply' header)", file=p)
-    try:
-        kw = load_ply(io.BytesIO(data), fix_texture=False)
-    except Exception as e:  # trimesh raises assorted errors for corrupt files
-        msg = " ".join(str(e).split()) or type(e).__name__
-        if "unexpected length" in msg:
-            msg = "the file is truncated or its header is wrong"
-        raise InputError(f"cannot read the PLY: {msg}", file=p) from None
-    el = kw.get("metadata", {}).get("_ply_raw", {})
+    el = _plain_binary(data)
+    if el is None:
+        el = _trimesh_elements(p, data)
     for name, e in el.items():
         d = e.get("data")
         got = None
@@ -190,6 +186,97 @@ def read(p: Path, data: bytes) -> dict:
     if uv_v is not None:
         out["uv"] = uv_v
     return out
+
+
+def _trimesh_elements(p: Path, data: bytes) -> dict:
+    """The raw elements trimesh's parser finds (``{name: {"data", "properties", "length"}}``)."""
+    import io
+
+    from trimesh.exchange.ply import load_ply
+
+    try:
+        kw = load_ply(io.BytesIO(data), fix_texture=False)
+    except Exception as e:  # trimesh raises assorted errors for corrupt files
+        msg = " ".join(str(e).split()) or type(e).__name__
+        if "unexpected length" in msg:
+            msg = "the file is truncated or its header is wrong"
+        raise InputError(f"cannot read the PLY: {msg}", file=p) from None
+    return kw.get("metadata", {}).get("_ply_raw", {})
+
+
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2",
+              "int16": "i2", "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4",
+              "uint": "u4", "uint32": "u4", "float": "f4", "float32": "f4", "double": "f8",
+              "float64": "f8"}
+
+
+def _plain_binary(data: bytes) -> dict | None:
+    r"""The elements of a plain binary PLY, as :func:`_trimesh_elements` gives them, or
+    None for any other file (ASCII, other elements, per-face properties, faces of mixed
+    sizes, a size that does not match the header): those go to trimesh, which also words
+    the errors.
+
+    >>> head = (b"ply\nformat binary_little_endian 1.0\nelement vertex 3\n"
+    ...         b"property float x\nproperty float y\nproperty float z\nelement face 1\n"
+    ...         b"property list uchar int vertex_indices\nend_header\n")
+    >>> body = np.eye(3, dtype="<f4").tobytes() + bytes([3]) + np.arange(3, dtype="<i4").tobytes()
+    >>> el = _plain_binary(head + body)
+    >>> el["face"]["data"]["vertex_indices"].tolist(), el["vertex"]["data"]["y"].tolist()
+    ([[0, 1, 2]], [0.0, 1.0, 0.0])
+    """
+    end = data.find(b"end_header", 0, 1 << 16)
+    if end < 0:
+        return None
+    start = data.find(b"\n", end) + 1
+    if start <= 0:
+        return None
+    order = None
+    elements: list = []
+    try:
+        for line in data[:end].decode("ascii").splitlines()[1:]:
+            w = line.split()
+            if not w or w[0] in ("comment", "obj_info"):
+                continue
+            if w[0] == "format":
+                order = {"binary_little_endian": "<", "binary_big_endian": ">"}.get(w[1])
+            elif w[0] == "element" and len(w) == 3:
+                elements.append((w[1], int(w[2]), []))
+            elif w[0] == "property" and elements:
+                elements[-1][2].append(w[1:])
+            else:
+                return None
+    except (UnicodeDecodeError, ValueError, IndexError):
+        return None
+    if order is None or [e[0] for e in elements] != ["vertex", "face"]:
+        return None
+    (_, nv, vprops), (_, nf, fprops) = elements
+    if any(len(q) != 2 or q[0] not in _PLY_TYPES for q in vprops) or len(fprops) != 1:
+        return None
+    lst = fprops[0]
+    if len(lst) != 4 or lst[0] != "list" or lst[3] not in ("vertex_indices", "vertex_index") \
+            or _PLY_TYPES.get(lst[1]) not in ("u1", "i1") or lst[2] not in _PLY_TYPES \
+            or _PLY_TYPES[lst[2]][0] not in "iu":
+        return None
+    vdt = np.dtype([(q[1], order + _PLY_TYPES[q[0]]) for q in vprops])
+    if len(set(vdt.names)) != len(vprops):
+        return None
+    idt = np.dtype(order + _PLY_TYPES[lst[2]])
+    fstart = start + nv * vdt.itemsize
+    if nf == 0 or len(data) < fstart + 1:
+        return None
+    k = data[fstart]
+    rec = 1 + k * idt.itemsize
+    if k < 3 or len(data) != fstart + nf * rec:
+        return None
+    fdt = np.dtype([("n", "u1"), ("i", idt, (k,))])
+    faces = np.frombuffer(data, fdt, nf, fstart)
+    if np.any(faces["n"] != k):
+        return None
+    verts = np.frombuffer(data, vdt, nv, start)
+    return {"vertex": {"data": verts, "length": nv,
+                       "properties": {q[1]: order + _PLY_TYPES[q[0]] for q in vprops}},
+            "face": {"data": {lst[3]: faces["i"].astype(np.int64)}, "length": nf,
+                     "properties": {lst[3]: idt.str}}}
 
 
 def _tristrips(p: Path, el: dict) -> np.ndarray | None:
