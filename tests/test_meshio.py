@@ -783,3 +783,65 @@ def test_no_vertex_reordering_against_trimesh_default(tmp_path):
     np.testing.assert_array_equal(m.vertices, v)
     np.testing.assert_array_equal(m.faces, [[11, 2, 6], [0, 11, 4], [8, 1, 3]])
     assert os.path.basename(p) == "o.obj"
+
+
+def _binary_ply(order, k, props, seed=1, nv=50, nf=30):
+    rng = np.random.default_rng(seed)
+    e = "<" if order == "binary_little_endian" else ">"
+    head = f"ply\nformat {order} 1.0\ncomment test\nelement vertex {nv}\n"
+    head += "".join(f"property {t} {name}\n" for name, t, _ in props)
+    head += f"element face {nf}\nproperty list uchar int vertex_indices\nend_header\n"
+    v = np.zeros(nv, [(name, e + dt) for name, _, dt in props])
+    for name, _, dt in props:
+        v[name] = rng.integers(0, 200, nv) if dt[0] in "iu" else rng.normal(size=nv)
+    f = np.zeros(nf, [("n", "u1"), ("i", e + "i4", (k,))])
+    f["n"] = k
+    f["i"] = rng.integers(0, nv, (nf, k))
+    return head.encode() + v.tobytes() + f.tobytes()
+
+
+_XYZ = [("x", "float", "f4"), ("y", "float", "f4"), ("z", "float", "f4")]
+
+
+@pytest.mark.parametrize("order, k, props", [
+    ("binary_little_endian", 3, _XYZ),
+    ("binary_big_endian", 3, [("x", "double", "f8"), ("y", "double", "f8"), ("z", "double", "f8"),
+                              ("nx", "float", "f4"), ("ny", "float", "f4"), ("nz", "float", "f4")]),
+    ("binary_little_endian", 4, _XYZ + [("red", "uchar", "u1"), ("green", "uchar", "u1"),
+                                        ("blue", "uchar", "u1"), ("alpha", "uchar", "u1"),
+                                        ("s", "float", "f4"), ("t", "float", "f4")]),
+    ("binary_big_endian", 3, _XYZ + [("red", "ushort", "u2"), ("green", "ushort", "u2"),
+                                     ("blue", "ushort", "u2")]),
+])
+def test_ply_plain_binary_path_gives_trimesh_paths_arrays(order, k, props, monkeypatch):
+    """The numpy-only reader of plain binary PLYs gives the very arrays (values, dtypes,
+    shapes) trimesh's parser gives, both byte orders, normals, 8/16-bit colours, UVs, quads."""
+    from bake.io import ply
+
+    data = _binary_ply(order, k, props)
+    assert ply._plain_binary(data) is not None
+    fast = ply.read(Path("t.ply"), data)
+    monkeypatch.setattr(ply, "_plain_binary", lambda d: None)
+    slow = ply.read(Path("t.ply"), data)
+    assert fast.keys() == slow.keys()
+    for key in fast:
+        a, b = np.asarray(fast[key]), np.asarray(slow[key])
+        assert a.dtype == b.dtype and a.shape == b.shape, key
+        np.testing.assert_array_equal(a, b, err_msg=key)
+
+
+def test_ply_plain_binary_path_leaves_other_files_to_trimesh():
+    """ASCII, mixed face sizes, an extra element, a size that disagrees with the header:
+    not the plain path (trimesh reads them, or words the error)."""
+    from bake.io import ply
+
+    data = _binary_ply("binary_little_endian", 3, _XYZ)
+    assert ply._plain_binary(data[:-1]) is None                     # truncated
+    assert ply._plain_binary(data + b"\0") is None                  # trailing bytes
+    assert ply._plain_binary(data.replace(b"binary_little_endian", b"ascii")) is None
+    head, body = data.split(b"end_header\n")
+    mixed = bytearray(data)
+    mixed[len(head) + 11 + 50 * 12 + 13] = 4                        # the second face says 4
+    assert ply._plain_binary(bytes(mixed)) is None
+    extra = head.replace(b"element face", b"element edge 0\nelement face") + b"end_header\n" + body
+    assert ply._plain_binary(extra) is None
