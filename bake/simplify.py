@@ -498,7 +498,7 @@ def simplify_mesh(positions, faces, colors, *, tolerance: float = 1.0,
         import pymeshlab
 
         try:
-            src, lf = _collapse(Pd[keep0], f0, sel, target)
+            _, lf = _collapse(Pd[keep0], f0, sel, target)
         except pymeshlab.PyMeshLabException as e:   # pragma: no cover - a refused mesh
             log.info(f"{name}: simplify: pymeshlab failed ({e}); kept as it is")
             return None, np.zeros(0, np.int64)

@@ -10,12 +10,12 @@ import hashlib
 import numpy as np
 import pytest
 import trimesh
+from conftest import grid, one_line_error, vbake
 from trimesh.triangles import closest_point, points_to_barycentric
 
 import bake
 from bake.colour import linear_to_srgb
 from bake.simplify import nearest_on_mesh, simplify_mesh
-from conftest import grid, one_line_error, vbake
 
 
 # --------------------------------------------------------------------------- helpers
@@ -65,7 +65,7 @@ def test_nearest_on_mesh_matches_brute_force():
     v, f = np.asarray(m.vertices), np.asarray(m.faces)
     p = rng.normal(size=(300, 3)) * rng.uniform(0.1, 2.0, (300, 1))
     fi, w, d = nearest_on_mesh(v, f, p)
-    bf, bw, bd = brute_nearest(p, v[f])
+    _, _, bd = brute_nearest(p, v[f])
     np.testing.assert_allclose(d, bd, rtol=1e-12, atol=1e-14)
     q = np.einsum("ij,ijk->ik", w, v[f[fi]])
     np.testing.assert_allclose(np.linalg.norm(q - p, axis=1), d, rtol=1e-12, atol=1e-14)
