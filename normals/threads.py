@@ -99,21 +99,28 @@ def _helper():
         return _POOL
 
 
-def run(fn, jobs, nthreads: int) -> list:
-    """``[fn(*job) for job in jobs]``, on the calling thread and, with ``nthreads > 1``,
-    one helper thread (the kernels release the GIL). Each thread claims the next job
-    not yet started; the caller never waits for a job nobody has begun."""
-    jobs = list(jobs)
-    if nthreads <= 1 or len(jobs) <= 1:
-        return [fn(*job) for job in jobs]
+def share_out(work, items, nthreads: int, submit, report=None) -> list:
+    """``[work(x) for x in items]`` on the calling thread and up to ``nthreads - 1``
+    helpers started with ``submit(fn)`` (a pool's ``submit``). Each thread claims the
+    next item not yet started; the caller never waits for a helper that has not begun
+    (it is cancelled). ``report(done_results)``, if given, is called from the calling
+    thread after each item it finishes. The first exception is raised once every running
+    thread has stopped (they take no new item after it). The ray passes share it
+    (:func:`bake.rays.pool.share_out`).
+
+    >>> from concurrent.futures import ThreadPoolExecutor
+    >>> share_out(lambda x: x * x, [1, 2, 3], 2, ThreadPoolExecutor(1).submit)
+    [1, 4, 9]
+    """
+    items = list(items)
     lock = threading.Lock()
     state = {"next": 0, "stop": False}
-    out = [None] * len(jobs)
+    out = [None] * len(items)
 
     def take():
         with lock:
             k = state["next"]
-            if state["stop"] or k >= len(jobs):
+            if state["stop"] or k >= len(items):
                 return -1
             state["next"] = k + 1
             return k
@@ -121,20 +128,35 @@ def run(fn, jobs, nthreads: int) -> list:
     def loop():
         try:
             while (k := take()) >= 0:
-                out[k] = fn(*jobs[k])
+                out[k] = work(items[k])
         except BaseException:
             state["stop"] = True
             raise
 
-    helper = _helper().submit(loop)
+    helpers = [submit(loop) for _ in range(min(nthreads, len(items)) - 1)]
     try:
-        loop()
+        while (k := take()) >= 0:
+            out[k] = work(items[k])
+            if report is not None:
+                report([r for r in out if r is not None])
+    except BaseException:
+        state["stop"] = True
+        raise
     finally:
-        if not helper.cancel():  # not started (the helper busy elsewhere): nothing to wait for
-            helper.exception()  # else wait for its running job, whatever happened here
-    if not helper.cancelled():
-        helper.result()
+        for h in helpers:
+            if not h.cancel():     # not started: nothing to wait for
+                h.exception()      # else wait for it, whatever happened here
+    for h in helpers:
+        if not h.cancelled():
+            h.result()             # raise a helper's exception, if any
     return out
+
+
+def run(fn, jobs, nthreads: int) -> list:
+    """``[fn(*job) for job in jobs]``, on the calling thread and, with ``nthreads > 1``,
+    one helper thread (the kernels release the GIL): :func:`share_out`."""
+    return share_out(lambda job: fn(*job), jobs, min(nthreads, 2),
+                     lambda f: _helper().submit(f))
 
 
 @contextmanager

@@ -10,8 +10,6 @@ and ``nthreads - 1`` kept pool threads, each taking the next item as it finishes
 """
 from __future__ import annotations
 
-import os
-
 __all__ = ["default_threads", "pool", "share_out", "thread_scratch"]
 
 _POOLS: dict = {}
@@ -20,10 +18,10 @@ _TLS = None
 
 
 def default_threads() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
+    """The number of CPUs this process may use."""
+    from normals.threads import usable_cpus
+
+    return usable_cpus()
 
 
 def pool(nthreads: int):
@@ -45,48 +43,17 @@ def pool(nthreads: int):
 def share_out(work, items, nthreads: int, report) -> list:
     """``[work(x) for x in items]`` on ``nthreads`` threads: the calling one and
     ``nthreads - 1`` of the pool, each taking the next item as it finishes one (no
-    thread waits to be woken while another works, and the caller does not idle).
+    thread waits to be woken while another works, and the caller does not idle):
+    :func:`normals.threads.share_out` with this module's pool.
 
     ``report(done_results)`` is called from the calling thread after each item it
     finishes, with the results finished so far. The first exception is raised
     once every thread has stopped (they take no new item after it).
     """
-    import threading
+    from normals.threads import share_out as _share
 
-    lock = threading.Lock()
-    state = {"next": 0, "stop": False}
-    out = [None] * len(items)
-
-    def take():
-        with lock:
-            k = state["next"]
-            if state["stop"] or k >= len(items):
-                return -1
-            state["next"] = k + 1
-            return k
-
-    def loop():
-        try:
-            while (k := take()) >= 0:
-                out[k] = work(items[k])
-        except BaseException:
-            state["stop"] = True
-            raise
-
-    helpers = [pool(nthreads - 1).submit(loop) for _ in range(nthreads - 1)]
-    try:
-        while (k := take()) >= 0:
-            out[k] = work(items[k])
-            report([r for r in out if r is not None])
-    except BaseException:
-        state["stop"] = True
-        raise
-    finally:
-        for h in helpers:
-            h.exception()              # wait for each, whatever happened here
-    for h in helpers:
-        h.result()                     # raise a helper's exception, if any
-    return out
+    submit = pool(nthreads - 1).submit if nthreads > 1 else None
+    return _share(work, items, nthreads, submit, report)
 
 
 def thread_scratch(name: str, rays: int, verts: int, make):
