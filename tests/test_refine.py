@@ -762,3 +762,21 @@ def test_memory_preflight_counts_the_refined_vertices(tmp_path, monkeypatch):
                            "max_vertices", "GB of memory")
             assert not out.exists()
         out.unlink(missing_ok=True)
+
+
+def test_noisy_refinement_same_bytes_with_one_and_two_threads(tmp_path):
+    """The noise estimate (its bounds, the measured gains, the 3-sigma rule) does not
+    depend on the number of threads: a soft-shadowed wall under a hard spot edge refines
+    to the same bytes with one and two."""
+    scene = _wall_scene(tmp_path, "soft", spot=True, budget=1500)
+    code = ("import sys, bake; sys.path.insert(0, 'tests'); import test_refine as T;"
+            f"r = bake.bake(bake.load_scene(r'{scene}'));"
+            "w = type('R', (), {'objects': [o for o in r.objects if o.refinement]});"
+            "print(len(w.objects[0].positions), T._digest(w))")
+    out = []
+    for t in ("1", "2"):
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           cwd=ROOT, env=dict(os.environ, NUMBA_NUM_THREADS=t))
+        assert r.returncode == 0, r.stderr
+        out.append(r.stdout.strip().splitlines()[-1])
+    assert out[0] == out[1]
