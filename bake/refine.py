@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["RefineSettings", "Refinement", "RefinedMesh", "refine_mesh", "refine_states",
+           "refine_result",
            "with_tolerance", "DEFAULT_TOLERANCE", "DEFAULT_MAX_VERTICES", "MAX_PASSES"]
 
 log = logging.getLogger("vbake")
@@ -665,6 +666,11 @@ def refine_mesh(positions, faces, colors, evaluate, *, normals=None, valid=None,
     midpoint becomes the new vertex, already baked. Stops when no edge is above the
     tolerance, or when the budget would be passed: then the worst edges (with what
     their splits need) go first. Deterministic: every choice is by sorted keys.
+
+    The edge tables are made once and extended by each split (only the new edges are
+    measured, only the new faces' longest edges found); a pass of fewer than
+    :data:`ONE_THREAD_POINTS` midpoints is baked with numba on one thread (the same
+    bits: the bake does not depend on the thread count).
 
     Parameters
     ----------
@@ -1330,3 +1336,62 @@ def refine_states(run, states) -> None:
         refine_object(run, states, st)
         run.report("refine", k + 1, len(todo))
     run.tick("refine", t0)
+
+
+def refine_result(scene, result, *, precision: str = "float32", progress=None):
+    """Refine, in this process, the objects of a bake made without refinement elsewhere
+    (``vbake bake --scheduler/--workers``: :func:`bake.split.bake_split`'s result, which
+    is :func:`bake.bake`'s before its stage ``refine``).
+
+    The refinement needs each refined object's per-vertex ray results (shadow
+    visibility, occlusion, the shadowed skies), which the split bake's workers do not
+    send back: they are traced here again for the refined objects' vertices only (the
+    same rays, so the same values), beside the cheap stages (load, normals, materials)
+    and the ray scene of every object; then :func:`refine_states` as :func:`bake.bake`
+    runs it. The result is :func:`bake.bake`'s, byte for byte.
+
+    Returns
+    -------
+    BakeResult
+        ``result`` with its refined objects replaced; ``timings`` gains this process's
+        stages (``refine`` among them).
+    """
+    import time
+    from dataclasses import replace
+
+    from . import pipeline as pl
+
+    todo = [i for i, o in enumerate(scene.objects) if o.refine is not None and o.refine.enabled]
+    if not todo:
+        return result
+    run = pl.BakeRun(scene, precision, progress)
+    states = [pl.ObjectState(i, obj) for i, obj in enumerate(scene.objects)]
+    for stage in pl.STAGES[:3]:  # load, normals, materials
+        stage(run, states)
+    lights = tuple(scene.lights)
+    mine = [states[i] for i in todo]
+    if any(li.shadows for li in lights):
+        from .rays import visibility_all
+
+        sscene = run.ray_scene(states)
+        t0 = time.perf_counter()
+        for st in mine:
+            st.visibility = visibility_all(sscene, st.world_positions, st.world_normals,
+                                           lights, contacts=run.ray_contacts(sscene, st))
+        run.tick("shadows", t0)
+    plan = pl.occlusion_plan(scene)
+    occ = {st.index for st in pl.occlusion_objects(scene, states)}
+    t0 = time.perf_counter()
+    for st in mine:
+        if st.index in occ:
+            pl.object_occlusion(run, run.ray_scene(states), st, plan)
+        st.baked = result.objects[st.index]
+    run.tick("occlusion", t0)
+    refine_states(run, states)
+    objs = list(result.objects)
+    for st in mine:
+        objs[st.index] = st.baked
+    timings = dict(result.timings)
+    for k, v in run.timings.items():
+        timings[k] = timings.get(k, 0.0) + v
+    return replace(result, objects=tuple(objs), timings=timings)

@@ -47,13 +47,6 @@ def cmd_bake(args) -> int:
         check_output_path(out, BAKE_EXTENSIONS,
                           inputs=[args.scene] + [o.mesh for o in scene.objects])
     progress = Progress(args.quiet)
-    if any(o.refine is not None and o.refine.enabled for o in scene.objects) and (
-            getattr(args, "scheduler", None) or getattr(args, "workers", None) is not None):
-        from bake.errors import InputError
-
-        raise InputError("refinement (the scene's refine or --refine) is not done across "
-                         "Dask workers yet; bake without --scheduler/--workers",
-                         key="--scheduler" if args.scheduler else "--workers")
     split = _split_client(args)
     try:
         if split is None:
@@ -63,6 +56,11 @@ def cmd_bake(args) -> int:
 
             result = bake_split(scene, split[0], precision=args.precision, layers=layers,
                                 chunk=args.chunk, progress=progress)
+            if any(o.refine is not None and o.refine.enabled for o in scene.objects):
+                from bake.refine import refine_result  # in this process, after the split
+
+                result = refine_result(scene, result, precision=args.precision,
+                                       progress=progress)
         for out in outs:
             _write(args, scene, result, out)
     finally:

@@ -780,3 +780,21 @@ def test_noisy_refinement_same_bytes_with_one_and_two_threads(tmp_path):
         assert r.returncode == 0, r.stderr
         out.append(r.stdout.strip().splitlines()[-1])
     assert out[0] == out[1]
+
+
+def test_refinement_after_a_split_bake_is_the_same_bytes(tmp_path):
+    """``vbake bake --workers 1`` with refinement (a noisy wall under a hard spot edge, and
+    the bench's hard-shadowed sphere and plane): the split bake, then the refinement in
+    the vbake process, writes the same bytes as ``vbake bake``."""
+    pytest.importorskip("distributed")
+    from cli.main import main
+
+    for name, scene in (("noisy", _wall_scene(tmp_path / "n", "soft", spot=True, budget=900)),
+                        ("hard", BR.write_scene(tmp_path / "h", sphere_level=1, grid_n=6,
+                                                refine="refine = { max_vertices = 600 }\n"))):
+        one, two = tmp_path / f"{name}1.ply", tmp_path / f"{name}2.ply"
+        assert main(["bake", str(scene), "-o", str(one), "-q"]) == 0
+        assert main(["bake", str(scene), "-o", str(two), "-q", "--workers", "1",
+                     "--chunk", "50"]) == 0
+        assert one.read_bytes() == two.read_bytes(), name
+        assert len(trimesh.load(one, process=False).vertices) > 100
