@@ -26,6 +26,8 @@ Method
   baking``: the input's vertices and the midpoints; the rest is bookkeeping). The thread
   count is numba's (``NUMBA_NUM_THREADS``); ``refine_mesh`` bakes a pass of fewer than
   :data:`bake.refine.ONE_THREAD_POINTS` midpoints on one thread.
+- ``threads``: the point bake of 100 to 400,000 points on one numba thread and on two
+  (with ``NUMBA_NUM_THREADS`` >= 2), interleaved: what a pass costs either way.
 - ``passes``: a plane alone under the hard spot edge and the shadowed point light
   behind a ball (hard shadow edge): the p99 and mean error after each refinement pass
   (``max_passes`` = 0, 1, 2, ...) and after each uniform level.
@@ -285,6 +287,35 @@ def passes(run, states, *, n_passes: int, levels: int, colorspace="linear"):
     return rows
 
 
+def threads(run, states, *, sizes, rounds: int = 7) -> list:
+    """The point bake (:func:`bake.refine.point_baker`, the plane's) of ``sizes`` points on
+    one numba thread and on two, interleaved: what a pass of that many midpoints costs
+    either way (:data:`bake.refine.ONE_THREAD_POINTS`). Empty where numba has one thread."""
+    import numba
+
+    from normals.threads import numba_threads
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        return []
+    st = next(s for s in states if s.obj.name == "plane")
+    ev, P, _, _, _ = _object_case(run, states, st)
+    lo, hi = P.min(axis=0), P.max(axis=0)
+    rng = np.random.default_rng(7)
+    fns = {}
+    for k in sizes:
+        p = lo + (hi - lo) * rng.random((k, 3))
+        pts = {"position": p, "normal": np.tile([0.0, 1.0, 0.0], (k, 1)),
+               "valid": np.ones(k, bool)}
+        for t in (1, 2):
+            def f(pts=pts, t=t):
+                with numba_threads(t):
+                    ev(pts)
+            fns[(k, t)] = f
+    tm = interleaved(fns, rounds=rounds)
+    return [{"points": k, "one_s": tm[(k, 1)]["median"], "two_s": tm[(k, 2)]["median"]}
+            for k in sizes]
+
+
 def run(quick: bool = False) -> dict:
     """The bench (``quick``: smaller meshes and fewer levels)."""
     import bake
@@ -306,6 +337,9 @@ def run(quick: bool = False) -> dict:
                                  rounds=1 if quick else 5)
         res["passes"] = passes(run_, [s for s in states if s.obj.name == "plane"],
                                n_passes=3 if quick else 6, levels=2 if quick else 4)
+        res["threads"] = threads(run_, states, sizes=[100, 10_000] if quick else
+                                 [100, 1_000, 10_000, 40_000, 100_000, 400_000],
+                                 rounds=3 if quick else 7)
     res["seconds"] = time.perf_counter() - t0
     res["load_end"] = loadavg()
     return res
@@ -382,6 +416,14 @@ def markdown(res: dict) -> str:
         rows += [[f"uniform level {u['level']}", fmt(u["vertices"]),
                   f"{u['p99']:.2f} / {u['mean']:.3f} / {u['max']:.1f}"] for u in o["uniform"]]
         L.append(md_table([o["object"], "vertices", "p99 / mean / max"], rows))
+    if res.get("threads"):
+        L.append("\nThe point bake of a pass (the plane's) on one numba thread and on two, "
+                 "medians of interleaved runs; `refine_mesh` bakes passes of fewer than "
+                 "`ONE_THREAD_POINTS` midpoints on one:\n")
+        L.append(md_table(["points", "1 thread ms", "2 threads ms", "2 / 1"],
+                          [[fmt(t["points"]), f"{1e3 * t['one_s']:.2f}",
+                            f"{1e3 * t['two_s']:.2f}", f"{t['two_s'] / t['one_s']:.2f}"]
+                           for t in res["threads"]]))
     return "\n".join(L) + "\n"
 
 
