@@ -680,3 +680,60 @@ def test_bad_arguments_raise_value_error(kwargs, match):
     pos, nrm, mat, lights = (args.pop(k) for k in ("positions", "normals", "material", "lights"))
     with pytest.raises(ValueError, match=match):
         shade(pos, nrm, mat, lights, **args)
+
+
+# --------------------------------------------------------------------------------------
+# the kernel compiles only the light-loop variants a call needs (issue 18)
+# --------------------------------------------------------------------------------------
+def test_variant_codes_name_the_loops_the_lights_need():
+    from bake.shading import (_DIRECTIONAL_VARIANTS, _LOCAL_VARIANTS, _light_tables,
+                              _variant_codes)
+
+    def loops(lights, material, viewer=Viewer(), model="blinn-phong"):
+        kind, _, _, lmode, _, h_const = _light_tables(lights, material, np.zeros(3), viewer,
+                                                      np.float64, model)
+        nd = len(_DIRECTIONAL_VARIANTS)
+        return [_DIRECTIONAL_VARIANTS[c] if c < nd else _LOCAL_VARIANTS[c - nd]
+                for c in _variant_codes(kind, lmode, h_const)]
+
+    shiny = Material(specular=WHITE, shininess=8.0)
+    local = Viewer(position=(0.0, 0.0, 5.0))
+    # directional: (SPEC, H_CONST, PHYS); point and spot: (SPOT, SPOT_POW, SPEC, PHYS)
+    assert loops([DirectionalLight(), PointLight(), SpotLight(exponent=2.0)], Material()) == [
+        (0, False, False), (False, False, 0, False), (True, True, 0, False)]
+    assert loops([DirectionalLight(direction=(1, 0, -1)), SpotLight(exponent=0.0)], shiny) == [
+        (1, True, False), (True, False, 1, False)]
+    assert loops([DirectionalLight(), PointLight()], shiny, local, "phong") == [
+        (2, False, False), (False, False, 2, False)]
+    assert loops([DirectionalLight(falloff="gltf"), PointLight(falloff="gltf"),
+                  SpotLight(falloff="gltf", cutoff=40.0)], shiny, local) == [
+        (1, False, True), (False, False, 1, True), (True, False, 1, True)]
+    # glTF's directional light without specular runs OpenGL's diffuse loop (no PHYS term)
+    assert loops([DirectionalLight(falloff="gltf")], Material()) == [(0, False, False)]
+    # every variant is reachable and names distinct loops
+    assert len(set(_DIRECTIONAL_VARIANTS)) == 7 and len(set(_LOCAL_VARIANTS)) == 15
+
+
+def test_a_scene_compiles_only_the_loops_its_lights_use():
+    """One point light without specular: one of the 22 light-loop variants compiled (or
+    loaded from the cache) in a fresh process, the right colour, and a later call
+    without lights served by the same kernel (no second one made)."""
+    import subprocess
+    import sys
+    code = (
+        "import numpy as np\n"
+        "import bake.shading as s\n"
+        "from bake.lights import PointLight\n"
+        "from bake.material import Material\n"
+        "out = s.shade(np.array([[0.0, 0.0, 0.0]]), np.array([[0.0, 0.0, 1.0]]), Material(),\n"
+        "              [PointLight(position=(0.0, 0.0, 2.0), specular=(0.0, 0.0, 0.0))],\n"
+        "              precision='float64')\n"
+        "none = s.shade(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), Material(), [],\n"
+        "               precision='float64')\n"
+        "used = [k for k in range(s._N_VARIANTS) if getattr(s, f'_lv{k}').signatures]\n"
+        "print(used, len(s._KERNELS), repr(float(out[0, 0])), repr(float(none[0, 0])))\n")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=600)
+    assert run.returncode == 0, run.stderr
+    # point light, no spot, no specular, OpenGL falloff: the first point variant (code 7)
+    assert run.stdout.split() == ["[7]", "1", repr(0.2 * 0.2 + 0.8), repr(0.2 * 0.2)]
