@@ -452,9 +452,9 @@ def _longest(fg, glen, gk):
     """(k,) int64: each face's longest edge (0, 1, 2) from its geometric edges ``fg`` (k,
     3); lengths within rounding noise of each other tie, and the tie goes to the lower
     geometric key (so that a scaled or moved copy splits alike)."""
-    fl = glen[fg]
+    fl = np.take(glen, fg)
     top = np.maximum(np.maximum(fl[:, 0], fl[:, 1]), fl[:, 2])[:, None] * (1.0 - 1e-9)
-    tie = np.where(fl >= top, gk[fg], np.iinfo(np.int64).max)
+    tie = np.where(fl >= top, np.take(gk, fg), np.iinfo(np.int64).max)
     # the first smallest, by columns (argmin along rows of 3 is slow)
     j = (tie[:, 1] < tie[:, 0]).astype(np.int64)
     j[tie[:, 2] < np.minimum(tie[:, 0], tie[:, 1])] = 2
@@ -852,7 +852,7 @@ def refine_mesh(positions, faces, colors, evaluate, *, normals=None, valid=None,
         mids = V.midpoints(sa, sb, transform)
         mids["gid"] = gnew
         for k in bk:
-            mids["baked:" + k] = edges["baked:" + k][split]
+            mids["baked:" + k] = np.take(edges["baked:" + k], split, axis=0)
         V.append(mids)
         del mids
         amid = edges["mid"]
@@ -876,7 +876,8 @@ def refine_mesh(positions, faces, colors, evaluate, *, normals=None, valid=None,
                          for k, x in bk.items()}})
         geo.append({"key": ngk, "len": nglen, "err": np.zeros(len(ngk)), "copies": ncopies})
         new = np.flatnonzero(longest < 0)
-        longest[new] = _longest(edges["ge"][fa[new]], geo["len"], geo["key"])
+        longest[new] = _longest(np.take(edges["ge"], np.take(fa, new, axis=0)), geo["len"],
+                                geo["key"])
         passes.append({"pass": len(passes) + 1, "measured": int(measured),
                        "above": int(len(cand)), "max_error": max_error,
                        "split": int(len(mg)), "vertices": len(V), "faces": int(len(F))})
