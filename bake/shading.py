@@ -18,8 +18,11 @@ the same equation; the tests hold the two together. Where the equation has no an
 """
 from __future__ import annotations
 
+import itertools
 import math
+import threading
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 import numba as nb
 import numpy as np
@@ -38,7 +41,7 @@ PRECISIONS = {"float32": np.float32, "float64": np.float64}
 BLOCK = 256
 """Vertices per block: the scratch rows of a block (this long) stay in cache."""
 _RUNS_PER_THREAD = 4
-"""Each thread takes about this many runs of blocks per chunk (load balance on a busy machine)."""
+"""A chunk is cut into this many runs of blocks per thread (load balance on a busy machine)."""
 _STRIDE = BLOCK + 40
 """Scratch row length, padded so that rows do not sit 4 KiB apart (store/load aliasing)."""
 _EPS = float(np.finfo(np.float64).eps)
@@ -616,8 +619,14 @@ def _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, te, ha
 # - :func:`shade` walks the vertices in chunks of ``chunk_size`` (inputs that are not
 #   C-contiguous float64 are converted one chunk at a time, so memory besides the
 #   inputs and the output is bounded by the chunk). The kernel cuts a chunk into
-#   blocks of ``BLOCK`` vertices and hands contiguous runs of blocks to the threads
-#   (``prange``); each run allocates its scratch rows once.
+#   blocks of ``BLOCK`` vertices; the calling thread and pool threads claim contiguous
+#   runs of blocks (:func:`_run`; a plain ``nogil`` kernel per run, not a ``prange``:
+#   a parallel kernel took seconds more to compile); each run allocates its scratch
+#   rows once.
+# - Each light runs the loops of its variant (type, specular mode, constant half
+#   vector, spot exponent, glTF falloff: :func:`_variant_codes`), a function of its own;
+#   a kernel is compiled for the set of variants its calls need (:func:`_kernel_for`),
+#   so a scene compiles only the loops its lights use.
 # - A block copies its positions and normals into structure-of-arrays scratch rows
 #   (cache resident), then, per light, runs two tight loops over its vertices that
 #   LLVM vectorises (branch-free, unit stride, no calls): the first in float64 (the
@@ -656,11 +665,12 @@ def _make_kernel(USED):
     is pruned before typing (``USED`` is a constant of the closure), so its loops are
     never compiled for this kernel. numba caches the closure under the tuple's value.
     """
-    @nb.njit(cache=True, parallel=True, error_model="numpy")
-    def _shade_kernel(pos, nrm, out, F, code, lw, lc, base, sigma, htol2,
+    @nb.njit(cache=True, nogil=True, error_model="numpy")
+    def _shade_kernel(r0, r1, n_run, pos, nrm, out, F, code, lw, lc, base, sigma, htol2,
                       vc, vc_mode, td, has_td, ts, has_ts, te, has_te, mv, has_mv, vis,
-                      has_vis, local_viewer, vpos, vdir, clamp, n_run, irr, has_irr, dsky):
-        """Shade one chunk: ``out[i] = RGBA`` for the vertices ``pos[3i:3i+3], nrm[3i:3i+3]``.
+                      has_vis, local_viewer, vpos, vdir, clamp, irr, has_irr, dsky):
+        """Shade runs ``r0 .. r1-1`` of a chunk cut into ``n_run`` runs of blocks:
+        ``out[i] = RGBA`` for the vertices ``pos[3i:3i+3], nrm[3i:3i+3]`` of those runs.
 
         pos, nrm : (3k,) float64 (flattened (k, 3)); out : (k, 4) F.
         code : (L,) int64 each light's loop variant (:func:`_variant_codes`, all in
@@ -668,19 +678,18 @@ def _make_kernel(USED):
         te : (k, 3) F emission texture when has_te; mv : (k, 6) F per-vertex material
         (occlusion, diffuse scale, specular scale RGB, shininess) when has_mv.
         vis : (L, k) F (transposed), or (1, BLOCK) ones when not has_vis.
-        n_run : how many runs of blocks to hand out to the threads.
+        n_run : how many runs of blocks the chunk is cut into (:func:`_run`).
         irr : (k, 3) F per-vertex irradiance (a sky's) when has_irr; dsky : (3,) F the
         material's diffuse colour it multiplies.
         """
         n = out.shape[0]
         n_light = code.shape[0]
         n_block = (n + BLOCK - 1) // BLOCK
-        # contiguous runs of blocks, one scratch allocation per run (how the blocks are
+        # contiguous runs of blocks, one scratch allocation per call (how the blocks are
         # split between threads does not change any result)
-        n_run = max(1, min(n_block, n_run))
-        for r in nb.prange(n_run):
-            g = np.empty(_G_ROWS * _STRIDE)
-            sc = np.empty(_SC_ROWS * _STRIDE, F)
+        g = np.empty(_G_ROWS * _STRIDE)
+        sc = np.empty(_SC_ROWS * _STRIDE, F)
+        for r in range(r0, r1):
             for b in range(r * n_block // n_run, (r + 1) * n_block // n_run):
                 s0 = b * BLOCK
                 m = min(BLOCK, n - s0)
@@ -958,6 +967,46 @@ def _light_tables(lights, material, ag, viewer, F, specular_model):
     return kind, lw, np.ascontiguousarray(lc.astype(F)), lmode, base.astype(F), h_const
 
 
+_POOLS: dict = {}
+_POOL_LOCK = threading.Lock()
+
+
+def _run(kernel, n, *args):
+    """``kernel`` over a chunk of ``n`` vertices on numba's thread count: the chunk cut into
+    runs of blocks, which the calling thread and ``threads - 1`` pool threads claim one
+    at a time (a busy core's thread leaves its runs to the others).
+
+    A thread pool rather than a ``prange`` kernel: compiling a parallel kernel costs
+    seconds per kernel (issue 18), the pool nothing. Every vertex is its own work, so
+    the bits do not depend on the split.
+    """
+    n_block = (n + BLOCK - 1) // BLOCK
+    nthreads = max(1, min(nb.get_num_threads(), n_block))
+    if nthreads == 1:
+        kernel(0, 1, 1, *args)
+        return
+    n_run = min(n_block, _RUNS_PER_THREAD * nthreads)
+    runs = itertools.count()                # next() is atomic: each run is claimed once
+
+    def work():
+        while (r := next(runs)) < n_run:
+            kernel(r, r + 1, n_run, *args)
+
+    with _POOL_LOCK:
+        pool = _POOLS.get(nthreads - 1)
+        if pool is None:
+            pool = _POOLS[nthreads - 1] = ThreadPoolExecutor(nthreads - 1,
+                                                             thread_name_prefix="vbake-shade")
+    helpers = [pool.submit(work) for _ in range(nthreads - 1)]
+    try:
+        work()
+    finally:
+        for h in helpers:
+            h.exception()                   # wait for each, whatever happened here
+    for h in helpers:
+        h.result()
+
+
 def _chunk(a, s, e, dtype):
     return np.ascontiguousarray(a[s:e], dtype=dtype)
 
@@ -1108,7 +1157,8 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
     for s in range(0, n, chunk_size):
         e = min(n, s + chunk_size)
         vis_t = np.ascontiguousarray(vis[s:e].T, dtype=F) if has_vis else no_shadow
-        kernel(
+        _run(
+            kernel, e - s,
             _chunk(pos, s, e, np.float64).reshape(-1), _chunk(nrm, s, e, np.float64).reshape(-1),
             out[s:e], F, code, lw, lc, base, sigma, htol2,
             dummy if vc is None else _chunk(vc, s, e, F), vc_mode,
@@ -1118,6 +1168,5 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
             dummy_mv if not per_vertex else _mv_chunk(per_vertex, s, e, F, material),
             bool(per_vertex),
             vis_t, has_vis, viewer.is_local, vpos, vdir, bool(clamp),
-            _RUNS_PER_THREAD * nb.get_num_threads(),
             dummy if irr is None else _chunk(irr, s, e, F), irr is not None, dsky)
     return out

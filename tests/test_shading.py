@@ -686,12 +686,11 @@ def test_bad_arguments_raise_value_error(kwargs, match):
 # the kernel compiles only the light-loop variants a call needs (issue 18)
 # --------------------------------------------------------------------------------------
 def test_variant_codes_name_the_loops_the_lights_need():
-    from bake.shading import (_DIRECTIONAL_VARIANTS, _LOCAL_VARIANTS, _light_tables,
-                              _variant_codes)
+    from bake.shading import _DIRECTIONAL_VARIANTS, _LOCAL_VARIANTS, _variant_codes
 
-    def loops(lights, material, viewer=Viewer(), model="blinn-phong"):
-        kind, _, _, lmode, _, h_const = _light_tables(lights, material, np.zeros(3), viewer,
-                                                      np.float64, model)
+    def loops(lights, material, viewer=None, model="blinn-phong"):
+        kind, _, _, lmode, _, h_const = _light_tables(lights, material, np.zeros(3),
+                                                      viewer or Viewer(), np.float64, model)
         nd = len(_DIRECTIONAL_VARIANTS)
         return [_DIRECTIONAL_VARIANTS[c] if c < nd else _LOCAL_VARIANTS[c - nd]
                 for c in _variant_codes(kind, lmode, h_const)]
@@ -714,10 +713,11 @@ def test_variant_codes_name_the_loops_the_lights_need():
     assert len(set(_DIRECTIONAL_VARIANTS)) == 7 and len(set(_LOCAL_VARIANTS)) == 15
 
 
-def test_a_scene_compiles_only_the_loops_its_lights_use():
-    """One point light without specular: one of the 22 light-loop variants compiled (or
-    loaded from the cache) in a fresh process, the right colour, and a later call
+def test_a_scene_compiles_only_the_loops_its_lights_use(tmp_path):
+    """One point light without specular, in a fresh process on an empty numba cache:
+    one of the 22 light-loop variants compiled, the right colour, and a later call
     without lights served by the same kernel (no second one made)."""
+    import os
     import subprocess
     import sys
     code = (
@@ -731,9 +731,11 @@ def test_a_scene_compiles_only_the_loops_its_lights_use():
         "none = s.shade(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), Material(), [],\n"
         "               precision='float64')\n"
         "used = [k for k in range(s._N_VARIANTS) if getattr(s, f'_lv{k}').signatures]\n"
-        "print(used, len(s._KERNELS), repr(float(out[0, 0])), repr(float(none[0, 0])))\n")
+        "print(used, list(s._KERNELS), repr(float(out[0, 0])), repr(float(none[0, 0])))\n")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))   # empty: everything compiles
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=600)
+                         timeout=900, check=False, env=env)
     assert run.returncode == 0, run.stderr
     # point light, no spot, no specular, OpenGL falloff: the first point variant (code 7)
-    assert run.stdout.split() == ["[7]", "1", repr(0.2 * 0.2 + 0.8), repr(0.2 * 0.2)]
+    assert run.stdout.split() == ["[7]", "[(-1,", "7)]", repr(0.2 * 0.2 + 0.8),
+                                  repr(0.2 * 0.2)]
