@@ -269,8 +269,10 @@ def _gather_pass_py(P, Nrm, order, a, b, k0, k1, centre, scale, seed, out_o, out
     j0 = a
     while j0 < b:
         j1 = min(b, j0 + sub)
+        # want and doff as plain bool and int64 (np.bool_, np.int64), not the literals
+        # False and 0: the types occlusion's pass passes, so the setup compiles once
         kv, kr = _setup(P, Nrm, order, j0, j1, k0, k1, centre, scale, seed,
-                        out_o, out_d, out_v, False, dirs, 0, cidx, corr)
+                        out_o, out_d, out_v, np.bool_(False), dirs, np.int64(0), cidx, corr)
         _intersect_rays(fn1, fnw, W, scn, rh, rhu, valid, qargs, out_o, out_d, kr, tfar,
                         prim, uu, vv, tt)
         _shade_hits(prim, uu, vv, out_d, out_v, kv, ns, F, front, B, acc, track, lo, hi)

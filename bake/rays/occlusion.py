@@ -306,7 +306,7 @@ def _pass_py(P, Nrm, order, a, b, k0, k1, centre, scale, seed, out_o, out_d, out
         return -1, -1                  # scratch too small (never, from hemisphere)
     _init_packet(ray, rayu, W, tfar)
     tot_v = 0
-    tot_r = 0
+    tot_r = np.int64(0)                # not the literal 0: the setup compiles for int64 only
     j0 = a
     while j0 < b:
         j1 = min(b, j0 + sub)
