@@ -26,6 +26,12 @@ Method
   baking``: the input's vertices and the midpoints; the rest is bookkeeping). The thread
   count is numba's (``NUMBA_NUM_THREADS``); ``refine_mesh`` bakes a pass of fewer than
   :data:`bake.refine.ONE_THREAD_POINTS` midpoints on one thread.
+- ``room`` (not in the quick run): the same comparison on the room sample's floor and
+  walls (the objects it refines), lit by its *direct light* only
+  (:func:`room_direct_scene`: no occlusion, sky or bounces, the lamp's radius 0, so the
+  exact lighting is deterministic and the error measured is the interpolation's, not
+  Monte Carlo noise); uniform to level 4 or :data:`ROOM_MAX_VERTICES` vertices, budgets
+  ×1.5 from 1.5 × the input's vertices to the same cap, 3 timing rounds.
 - ``threads``: the point bake of 100 to 400,000 points on one numba thread and on two
   (with ``NUMBA_NUM_THREADS`` >= 2), interleaved: what a pass costs either way.
 - ``passes``: a plane alone under the hard spot edge and the shadowed point light
@@ -34,7 +40,7 @@ Method
 
 Usage::
 
-    python -m bake.bench.refine [--quick] [--json out.json]
+    python -m bake.bench.refine [--quick | --room-only] [--json out.json] [--plot out.png]
 """
 from __future__ import annotations
 
@@ -109,6 +115,57 @@ def write_scene(folder, *, scale: float = 1.0, sphere_level: int = 2, grid_n: in
     p = folder / "scene.toml"
     p.write_text(text)
     return p
+
+
+ROOM_OBJECTS = ("floor", "walls")  # the objects the room sample refines
+ROOM_MAX_VERTICES = 1_500_000     # the cap of the room's uniform levels and budgets
+
+
+def room_direct_scene(path=None):
+    """The room sample's *direct light*: its scene with the Monte Carlo parts off.
+
+    The sample (``samples/room/scene.toml``) read and changed in memory (the sample is
+    not touched): no ``[occlusion]``, no bounces, no sky light, the lamp a point light of
+    radius 0 (one hard shadow ray); the sun, the lamp and the spot with their hard
+    shadows, the viewer, every material and texture kept; no object refined. Its exact
+    lighting at a point is deterministic, so an interpolation error measured against it
+    is the interpolation's, not the noise of 16 or 64 rays.
+
+    Examples
+    --------
+    >>> sc = room_direct_scene()
+    >>> sorted(li.name for li in sc.lights), sc.occlusion is None
+    (['lamp', 'spot', 'sun'], True)
+    """
+    import tomllib
+
+    from bake.scene import scene_from_data
+
+    from .room import ROOM
+
+    path = ROOM if path is None else Path(path)
+    data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    data.pop("occlusion", None)
+    data.pop("bounce_samples", None)
+    data["bounces"] = 0
+    data["lights"] = [li for li in data["lights"] if li["type"] != "sky"]
+    for li in data["lights"]:
+        li.pop("radius", None)
+        li.pop("samples", None)
+    for o in data["objects"]:
+        o.pop("refine", None)
+    data.pop("refine", None)
+    return scene_from_data(data, path)
+
+
+def room_budgets(n: int) -> list:
+    """The adaptive budgets tried on a room object of ``n`` input vertices: ×1.5 from
+    1.5 n up to :data:`ROOM_MAX_VERTICES`."""
+    out, b = [], 1.5 * n
+    while b <= ROOM_MAX_VERTICES:
+        out.append(int(b))
+        b *= 1.5
+    return out
 
 
 def prepared(scene):
@@ -191,16 +248,25 @@ def _object_case(run, states, st):
     return ev, g.vertices, g.faces, g.normals, st.obj.transform
 
 
-def compare(run, states, *, levels: int, budgets, rounds: int = 3, colorspace="linear"):
-    """Adaptive against uniform on every object of the prepared scene: per object and in
-    total, the vertices and bake times each needs for p99 < 1 step."""
+def compare(run, states, *, levels: int, budgets, rounds: int = 3, colorspace="linear",
+            only=None, max_vertices: int | None = None):
+    """Adaptive against uniform on every object of the prepared scene (or those named in
+    ``only``): per object, the vertices and bake times each needs for p99 < 1 step.
+
+    ``budgets``: the adaptive vertex budgets to try in turn, or a function of the input's
+    vertex count giving them. Uniform stops at ``levels`` or before a level of more than
+    ``max_vertices`` vertices (a level has about 4 times its predecessor's)."""
     from bake.refine import refine_mesh
 
     out = {"objects": []}
     for st in states:
+        if only is not None and st.obj.name not in only:
+            continue
         ev, P, F, N, T = _object_case(run, states, st)
         uni = []
         for L in range(levels + 1):
+            if L and max_vertices and 4 * uni[-1]["vertices"] > max_vertices:
+                break
             Pu, Fu, Nu = _uniform(P, F, N, L)
             cu = ev({"position": Pu, "normal": Nu, "valid": np.ones(len(Pu), bool)})["color"]
             e = sample_error(Pu, Fu, Nu, cu, ev, T, colorspace=colorspace)
@@ -209,7 +275,7 @@ def compare(run, states, *, levels: int, budgets, rounds: int = 3, colorspace="l
                 break
         ada = []
         c0 = ev({"position": P, "normal": N, "valid": np.ones(len(P), bool)})["color"]
-        for B in budgets:
+        for B in (budgets(len(P)) if callable(budgets) else budgets):
             r = refine_mesh(P, F, c0, ev, normals=N, transform=T, tolerance=1.0,
                             max_vertices=int(B), colorspace=colorspace)
             e = sample_error(r.positions, r.faces, r.normals, r.baked["color"], ev, T,
@@ -316,8 +382,18 @@ def threads(run, states, *, sizes, rounds: int = 7) -> list:
             for k in sizes]
 
 
-def run(quick: bool = False) -> dict:
-    """The bench (``quick``: smaller meshes and fewer levels)."""
+def room(rounds: int = 3) -> dict:
+    """Adaptive against uniform on the room's direct light (:func:`room_direct_scene`),
+    its floor and walls: uniform to level 4 or :data:`ROOM_MAX_VERTICES`, adaptive
+    budgets :func:`room_budgets`."""
+    run_, states = prepared(room_direct_scene())
+    return compare(run_, states, levels=4, budgets=room_budgets, rounds=rounds,
+                   only=ROOM_OBJECTS, max_vertices=ROOM_MAX_VERTICES)
+
+
+def run(quick: bool = False, room_only: bool = False) -> dict:
+    """The bench (``quick``: smaller meshes and fewer levels, and not the room;
+    ``room_only``: the room alone)."""
     import bake
 
     import numba
@@ -327,6 +403,11 @@ def run(quick: bool = False) -> dict:
     t0 = time.perf_counter()
     res = {"quick": bool(quick), "numba_threads": int(numba.get_num_threads()),
            "load_start": loadavg()}
+    if room_only:
+        res["room"] = room()
+        res["seconds"] = time.perf_counter() - t0
+        res["load_end"] = loadavg()
+        return res
     with tempfile.TemporaryDirectory() as d:
         scene = bake.load_scene(write_scene(Path(d) / "sp", sphere_level=1 if quick else 2,
                                             grid_n=6 if quick else 11))
@@ -340,19 +421,24 @@ def run(quick: bool = False) -> dict:
         res["threads"] = threads(run_, states, sizes=[100, 10_000] if quick else
                                  [100, 1_000, 10_000, 40_000, 100_000, 400_000],
                                  rounds=3 if quick else 7)
+    if not quick:
+        res["room"] = room()
     res["seconds"] = time.perf_counter() - t0
     res["load_end"] = loadavg()
     return res
 
 
 def plot(res: dict, path) -> None:
-    """Vertices against the p99 error, adaptive against uniform, one panel per object."""
+    """Vertices against the p99 error, adaptive against uniform, one panel per object
+    (the room's titled ``room: ...``)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    objs = res["compare"]["objects"]
+    objs = list(res.get("compare", {}).get("objects", []))
+    objs += [{**o, "object": "room: " + o["object"]}
+             for o in res.get("room", {}).get("objects", [])]
     fig, axes = plt.subplots(1, len(objs), figsize=(5 * len(objs), 4), squeeze=False)
     for ax, o in zip(axes[0], objs):
         ax.plot([u["vertices"] for u in o["uniform"]], [max(u["p99"], 1e-2) for u in o["uniform"]],
@@ -372,6 +458,32 @@ def plot(res: dict, path) -> None:
     plt.close(fig)
 
 
+def _compare_rows(objects) -> str:
+    """The table of :func:`compare`'s objects."""
+    rows = []
+    for o in objects:
+        u = next((x for x in o["uniform"] if x["p99"] < 1.0), o["uniform"][-1])
+        a = next((x for x in o["adaptive"] if x["p99"] < 1.0), o["adaptive"][-1])
+        more = "" if o.get("uniform_reached", True) else "> "
+
+        def bound(x, nd):
+            return fmt(x, nd) if x is None or not more else "< " + fmt(x, nd)
+        rows.append([o["object"], fmt(o["input_vertices"]),
+                     f"{more}{fmt(u['vertices'])} (level {u['level']})",
+                     f"{u['p99']:.2f} / {u['max']:.1f}",
+                     fmt(a["vertices"]), f"{a['p99']:.2f} / {a['max']:.1f}",
+                     bound(o.get("vertex_ratio"), 3),
+                     fmt(o.get("time_uniform_s"), 3), fmt(o.get("time_adaptive_s"), 3),
+                     fmt(o.get("time_adaptive_baking_s"), 3),
+                     bound(o.get("time_ratio"), 2)])
+    head = ["object", "input v", "uniform v", "uniform p99 / max", "adaptive v",
+            "adaptive p99 / max", "v ratio", "uniform s", "adaptive s", "of which baking",
+            "time ratio"]
+    return (md_table(head, rows) + "\n\n`>` / `<`: uniform subdivision had not reached "
+            "p99 < 1 at its finest level measured, so it needs more vertices than shown and "
+            "its time is a lower bound.")
+
+
 def markdown(res: dict) -> str:
     L = ["## 8. Refinement: vertices where the light needs them\n",
          "Sphere over a plane under a hard-edged spot cone and a shadowed point light "
@@ -387,30 +499,18 @@ def markdown(res: dict) -> str:
         L.append(f"numba threads: {res['numba_threads']}"
                  + (f"; 1-minute load average {la[0][0]:.1f} at the start, {la[-1][0]:.1f} at "
                     "the end" if la else "") + ".\n")
-    rows = []
-    for o in res["compare"]["objects"]:
-        u = next((x for x in o["uniform"] if x["p99"] < 1.0), o["uniform"][-1])
-        a = next((x for x in o["adaptive"] if x["p99"] < 1.0), o["adaptive"][-1])
-        more = "" if o.get("uniform_reached", True) else "> "
-
-        def bound(x, nd):
-            return fmt(x, nd) if x is None or not more else "< " + fmt(x, nd)
-        rows.append([o["object"], fmt(o["input_vertices"]),
-                     f"{more}{fmt(u['vertices'])} (level {u['level']})",
-                     f"{u['p99']:.2f} / {u['max']:.1f}",
-                     fmt(a["vertices"]), f"{a['p99']:.2f} / {a['max']:.1f}",
-                     bound(o.get("vertex_ratio"), 3),
-                     fmt(o.get("time_uniform_s"), 3), fmt(o.get("time_adaptive_s"), 3),
-                     fmt(o.get("time_adaptive_baking_s"), 3),
-                     bound(o.get("time_ratio"), 2)])
-    L.append(md_table(["object", "input v", "uniform v", "uniform p99 / max", "adaptive v",
-                       "adaptive p99 / max", "v ratio", "uniform s", "adaptive s",
-                       "of which baking", "time ratio"], rows))
-    L.append("\n`>` / `<`: uniform subdivision had not reached p99 < 1 at its finest level "
-             "measured, so it needs more vertices than shown and its time is a lower bound.")
-    L.append("\nError after each pass on the plane (hard spot-cone and shadow edges), p99 / "
-             "mean / max steps:\n")
-    for o in res["passes"]:
+    if "compare" in res:
+        L.append(_compare_rows(res["compare"]["objects"]))
+    if "room" in res:
+        L.append("\nThe room's direct light (`samples/room/scene.toml` without occlusion, sky "
+                 "and bounces, the lamp's radius 0: the sun, lamp and spot with hard shadows), "
+                 "its floor and walls; uniform to level 4 or "
+                 f"{ROOM_MAX_VERTICES:,} vertices:\n")
+        L.append(_compare_rows(res["room"]["objects"]))
+    if res.get("passes"):
+        L.append("\nError after each pass on the plane (hard spot-cone and shadow edges), "
+                 "p99 / mean / max steps:\n")
+    for o in res.get("passes", []):
         rows = [[f"pass {a['pass']}", fmt(a["vertices"]),
                  f"{a['p99']:.2f} / {a['mean']:.3f} / {a['max']:.1f}"] for a in o["adaptive"]]
         rows += [[f"uniform level {u['level']}", fmt(u["vertices"]),
@@ -432,8 +532,10 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None)
+    ap.add_argument("--room-only", action="store_true",
+                    help="only the room's direct light (floor and walls)")
     a = ap.parse_args(argv)
-    res = run(quick=a.quick)
+    res = run(quick=a.quick, room_only=a.room_only)
     print(markdown(res))
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=1, default=float))
