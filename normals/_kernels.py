@@ -727,7 +727,10 @@ def crease_fans(fn, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft, p
                 ex_rank = _grown(ex_rank, cap)
                 ex_valid = _grown(ex_valid, cap)
                 bigger = np.empty((cap, 3))
-                bigger[:ne] = ex_n
+                for k in range(ne):  # a loop, not bigger[:ne] = ex_n: see _grown
+                    bigger[k, 0] = ex_n[k, 0]
+                    bigger[k, 1] = ex_n[k, 1]
+                    bigger[k, 2] = ex_n[k, 2]
                 ex_n = bigger
             _normalise_into(acc[r, 0], acc[r, 1], acc[r, 2], acc[r, 3], 0, one_n, one_valid, tol)
             ex_u[ne] = u
@@ -740,8 +743,14 @@ def crease_fans(fn, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft, p
 
 @nb.njit(cache=True)
 def _grown(x, cap):
+    """``x`` (k,) copied into the start of a new (cap,) array of its dtype, ``cap >= k``.
+
+    A loop, not ``y[:k] = x``: a slice assignment makes numba compile its shape-mismatch
+    error path (message formatting, about 3 s on a first run; issue 18).
+    """
     y = np.empty(cap, x.dtype)
-    y[:x.shape[0]] = x
+    for k in range(x.shape[0]):
+        y[k] = x[k]
     return y
 
 

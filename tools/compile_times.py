@@ -24,6 +24,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cache", help="numba cache directory (default: a new empty one)")
     ap.add_argument("--top", type=int, default=25, help="rows of the table (default 25)")
+    ap.add_argument("--callers", action="store_true",
+                    help="name, for each function, the ones whose compile compiled it")
     ap.add_argument("command", nargs=argparse.REMAINDER, help="vbake's arguments, after --")
     args = ap.parse_args(argv)
     cmd = args.command[1:] if args.command[:1] == ["--"] else args.command
@@ -34,12 +36,15 @@ def main(argv=None) -> int:
     from numba.core import event
 
     stats: dict[str, list[float]] = {}   # name: [count, inclusive, own]
+    callers: dict[str, set] = {}          # name: the functions being compiled around it
     stack: list[list] = []               # [name, start, time spent in nested compiles]
 
     class Listener(event.Listener):
         def on_start(self, ev):
             d = ev.data["dispatcher"]
             name = f"{d.py_func.__module__}.{d.py_func.__qualname__}"
+            if stack:
+                callers.setdefault(name, set()).add(stack[-1][0])
             stack.append([name, time.perf_counter(), 0.0])
 
         def on_end(self, ev):
@@ -67,6 +72,8 @@ def main(argv=None) -> int:
     print(f"\n{'own s':>8} {'incl s':>8} {'n':>3}  function (compiled in this run)")
     for name, (cnt, inc, own) in rows[:args.top]:
         print(f"{own:8.2f} {inc:8.2f} {cnt:3d}  {name}")
+        if args.callers and name in callers:
+            print(f"{'':23}from {', '.join(sorted(callers[name]))}")
     if len(rows) > args.top:
         rest = sum(r[1][2] for r in rows[args.top:])
         print(f"{rest:8.2f} {'':8} {'':3}  ({len(rows) - args.top} more)")
