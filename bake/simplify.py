@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .rays.contact import _nearest_py as _tri_nearest_py, nearest_kernel
+
 __all__ = ["SILHOUETTE", "Simplification", "nearest_on_mesh", "simplification_error",
            "simplify_mesh", "simplify_object", "simplify_states"]
 
@@ -78,54 +80,6 @@ class Simplification:
 
 # --------------------------------------------------------------------------- kernels
 # Plain Python here; compiled with numba (cache=True) by _kernels() on first use.
-
-def _tri_nearest_py(V, F, f, px, py, pz):
-    """Squared distance from p to triangle f and the barycentric weights of its closest
-    point (Ericson, "Real-Time Collision Detection" 5.1.5)."""
-    ax_, ay_, az_ = V[F[f, 0], 0], V[F[f, 0], 1], V[F[f, 0], 2]
-    bx, by, bz = V[F[f, 1], 0], V[F[f, 1], 1], V[F[f, 1], 2]
-    cx, cy, cz = V[F[f, 2], 0], V[F[f, 2], 1], V[F[f, 2], 2]
-    abx, aby, abz = bx - ax_, by - ay_, bz - az_
-    acx, acy, acz = cx - ax_, cy - ay_, cz - az_
-    apx, apy, apz = px - ax_, py - ay_, pz - az_
-    d1 = abx * apx + aby * apy + abz * apz
-    d2 = acx * apx + acy * apy + acz * apz
-    u, v, w = 1.0, 0.0, 0.0
-    if not (d1 <= 0.0 and d2 <= 0.0):
-        bpx, bpy, bpz = px - bx, py - by, pz - bz
-        d3 = abx * bpx + aby * bpy + abz * bpz
-        d4 = acx * bpx + acy * bpy + acz * bpz
-        cpx, cpy, cpz = px - cx, py - cy, pz - cz
-        d5 = abx * cpx + aby * cpy + abz * cpz
-        d6 = acx * cpx + acy * cpy + acz * cpz
-        vc = d1 * d4 - d3 * d2
-        vb = d5 * d2 - d1 * d6
-        va = d3 * d6 - d5 * d4
-        if d3 >= 0.0 and d4 <= d3:
-            u, v, w = 0.0, 1.0, 0.0
-        elif d6 >= 0.0 and d5 <= d6:
-            u, v, w = 0.0, 0.0, 1.0
-        elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-            t = d1 / (d1 - d3)
-            u, v, w = 1.0 - t, t, 0.0
-        elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-            t = d2 / (d2 - d6)
-            u, v, w = 1.0 - t, 0.0, t
-        elif va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-            t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-            u, v, w = 0.0, 1.0 - t, t
-        else:
-            den = va + vb + vc
-            if den > 0.0:
-                v = vb / den
-                w = vc / den
-                u = 1.0 - v - w
-    qx = u * ax_ + v * bx + w * cx
-    qy = u * ay_ + v * by + w * cy
-    qz = u * az_ + v * bz + w * cz
-    dx, dy, dz = px - qx, py - qy, pz - qz
-    return dx * dx + dy * dy + dz * dz, u, v, w
-
 
 def _boxes_py(V, F, perm, L, B, lo, hi):
     """Leaf ``j`` (node ``L + j``) holds triangles ``perm[j*B : (j+1)*B]``; node ``i``'s
@@ -201,7 +155,7 @@ def _nearest_py(V, F, perm, lo, hi, L, B, P, face, bary, dist2):
     return 0
 
 
-_tri_nearest = _tri_nearest_py
+_tri_nearest = _tri_nearest_py   # bake.rays.contact's closest point on a triangle
 _box_d2 = _box_d2_py
 _K = None
 
@@ -213,7 +167,7 @@ def _kernels():
         import numba as nb
 
         inline = nb.njit(cache=True, nogil=True, inline="always")
-        _tri_nearest = inline(_tri_nearest_py)
+        _tri_nearest = nearest_kernel()
         _box_d2 = inline(_box_d2_py)
         jit = nb.njit(cache=True, nogil=True)
         _K = (jit(_boxes_py), jit(_nearest_py))

@@ -299,8 +299,11 @@ def _plane_py(V, F, f):
     return True, nx, ny, nz, nx * ax_ + ny * ay_ + nz * az_
 
 
-def _dist2_py(V, F, f, px, py, pz):
-    """Squared distance from p to triangle f (Ericson, "Real-Time Collision Detection" 5.1.5)."""
+def _nearest_py(V, F, f, px, py, pz):
+    """Squared distance from p to triangle f, and the barycentric weights ``(u, v, w)``
+    of its closest point (Ericson, "Real-Time Collision Detection" 5.1.5), in float64
+    whatever ``V``'s type; ``inf`` (weights 1, 0, 0) for a triangle without area. Shared
+    with :mod:`bake.simplify` (:func:`nearest_kernel`)."""
     ax_ = np.float64(V[F[f, 0], 0])
     ay_ = np.float64(V[F[f, 0], 1])
     az_ = np.float64(V[F[f, 0], 2])
@@ -315,6 +318,7 @@ def _dist2_py(V, F, f, px, py, pz):
     apx, apy, apz = px - ax_, py - ay_, pz - az_
     d1 = abx * apx + aby * apy + abz * apz
     d2 = acx * apx + acy * apy + acz * apz
+    u, v, w = 1.0, 0.0, 0.0
     if d1 <= 0.0 and d2 <= 0.0:
         qx, qy, qz = ax_, ay_, az_
     else:
@@ -329,28 +333,54 @@ def _dist2_py(V, F, f, px, py, pz):
         va = d3 * d6 - d5 * d4
         if d3 >= 0.0 and d4 <= d3:
             qx, qy, qz = bx, by, bz
+            u, v = 0.0, 1.0
         elif d6 >= 0.0 and d5 <= d6:
             qx, qy, qz = cx, cy, cz
+            u, w = 0.0, 1.0
         elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-            w = d1 / (d1 - d3)
-            qx, qy, qz = ax_ + w * abx, ay_ + w * aby, az_ + w * abz
+            t = d1 / (d1 - d3)
+            qx, qy, qz = ax_ + t * abx, ay_ + t * aby, az_ + t * abz
+            u, v = 1.0 - t, t
         elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-            w = d2 / (d2 - d6)
-            qx, qy, qz = ax_ + w * acx, ay_ + w * acy, az_ + w * acz
+            t = d2 / (d2 - d6)
+            qx, qy, qz = ax_ + t * acx, ay_ + t * acy, az_ + t * acz
+            u, w = 1.0 - t, t
         elif va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-            w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-            qx, qy, qz = bx + w * (cx - bx), by + w * (cy - by), bz + w * (cz - bz)
+            t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+            qx, qy, qz = bx + t * (cx - bx), by + t * (cy - by), bz + t * (cz - bz)
+            u, v, w = 0.0, 1.0 - t, t
         else:
             den = va + vb + vc
             if not (den != 0.0):
-                return np.inf
+                return np.inf, 1.0, 0.0, 0.0
             v = vb / den
             w = vc / den
+            u = 1.0 - v - w
             qx = ax_ + abx * v + acx * w
             qy = ay_ + aby * v + acy * w
             qz = az_ + abz * v + acz * w
     dx, dy, dz = px - qx, py - qy, pz - qz
-    return dx * dx + dy * dy + dz * dz
+    return dx * dx + dy * dy + dz * dz, u, v, w
+
+
+def _dist2_py(V, F, f, px, py, pz):
+    """Squared distance from p to triangle f (:func:`_nearest_py`)."""
+    return _nearest(V, F, f, px, py, pz)[0]
+
+
+_nearest = _nearest_py
+_NEAREST_JIT = None
+
+
+def nearest_kernel():
+    """:func:`_nearest_py` compiled (inline into its callers), made once."""
+    global _NEAREST_JIT, _nearest
+    if _NEAREST_JIT is None:
+        import numba as nb
+
+        _NEAREST_JIT = nb.njit(cache=True, nogil=True, inline="always")(_nearest_py)
+        _nearest = _NEAREST_JIT
+    return _NEAREST_JIT
 
 
 _plane = _plane_py
@@ -625,6 +655,7 @@ def _kernels():
         _offset = _shadows._offset
         inline = nb.njit(cache=True, nogil=True, inline="always")
         _plane = inline(_plane_py)
+        nearest_kernel()
         _dist2 = nb.njit(cache=True, nogil=True)(_dist2_py)
         _through = nb.njit(cache=True, nogil=True)(_through_py)
         _sides = nb.njit(cache=True, nogil=True)(_sides_py)
