@@ -24,7 +24,7 @@ import threading
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 
-import numba as nb
+from normals.numba_cache import numba as nb
 import numpy as np
 from llvmlite import ir
 from numba.core import types

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
+from .numba_cache import numba as nb
 import numpy as np
 
 WEIGHTINGS = {"uniform": 0, "area": 1, "angle": 2, "max": 3}

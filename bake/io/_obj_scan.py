@@ -15,7 +15,9 @@ line-by-line parser then reads the file and names the line at fault.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from normals.numba_cache import numba as _nb
+
+njit = _nb.njit
 
 # line kinds
 OTHER, V, VT, VN, F, USEMTL, MTLLIB = 0, 1, 2, 3, 4, 5, 6

@@ -378,7 +378,7 @@ def kernels() -> SimpleNamespace:
     ``init_packet`` (inline), ``occluded_raw`` and ``occluded_rays`` (inline)."""
     global _KE, _rtc_occ1, _rtc_occw, _init_packet
     if _KE is None:
-        import numba as nb
+        from normals.numba_cache import numba as nb
 
         _init_packet = nb.njit(cache=True, nogil=True, inline="always")(_init_packet_py)
         _rtc_occ1, _rtc_occw = _make_intrinsics()

@@ -481,7 +481,7 @@ def _kernels():
     ``(setup, reduce, order)`` (``order``: :func:`bake.rays.order._order_py`)."""
     global _K, _offset, _vertex_ray, _faces_light, _contact_ray
     if _K is None:
-        import numba as nb
+        from normals.numba_cache import numba as nb
 
         # compiled first: the kernels call these by their global names
         jit_inline = nb.njit(cache=True, nogil=True, inline="always")
@@ -503,7 +503,7 @@ def _kernels_direct():
     ``(pass, occluded_raw, coherent, keys, compact, radix, pass1)``."""
     global _KD, _setup_k, _rtc_occ1, _rtc_occw, _init_packet, _morton24, _occluded_rays
     if _KD is None:
-        import numba as nb
+        from normals.numba_cache import numba as nb
 
         ek = embree.kernels()
         ok = _order.kernels()
