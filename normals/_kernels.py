@@ -296,34 +296,12 @@ def weld_groups(vertices, cell):
         How many vertices joined an earlier one.
     """
     n = vertices.shape[0]
-    size = 1
-    while size < 2 * n:
-        size *= 2
-    mask = size - 1
-    table = np.full(size, -1, np.int64)
-    keys = np.empty((n, 3), np.int64)
     lo0 = vertices[:, 0].min(); lo1 = vertices[:, 1].min(); lo2 = vertices[:, 2].min()  # noqa: E702
-    group = np.empty(n, np.int64)
+    group = _weld_table(vertices, np.arange(n), cell, lo0, lo1, lo2)
     welded = 0
     for i in range(n):
-        k0 = np.int64(math.floor((vertices[i, 0] - lo0) / cell + 0.5))
-        k1 = np.int64(math.floor((vertices[i, 1] - lo1) / cell + 0.5))
-        k2 = np.int64(math.floor((vertices[i, 2] - lo2) / cell + 0.5))
-        keys[i, 0] = k0; keys[i, 1] = k1; keys[i, 2] = k2  # noqa: E702
-        h = (k0 * 73856093) ^ (k1 * 19349663) ^ (k2 * 83492791)
-        h = (h ^ (h >> 29)) * 0x9E3779B97F4A7C15
-        slot = (h ^ (h >> 32)) & mask
-        while True:
-            j = table[slot]
-            if j < 0:
-                table[slot] = i
-                group[i] = i
-                break
-            if keys[j, 0] == k0 and keys[j, 1] == k1 and keys[j, 2] == k2:
-                group[i] = j
-                welded += 1
-                break
-            slot = (slot + 1) & mask
+        if group[i] != i:
+            welded += 1
     return group, welded
 
 
