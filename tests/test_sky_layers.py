@@ -393,3 +393,92 @@ def test_json_scene(tmp_path):
                              "objects": [{"mesh": "ball.ply", "occlusion": True}]}))
     s = bake.load_scene(p)
     assert s.occlusion.samples == 8 and s.layers == ("occlusion",) and len(s.skies) == 1
+
+
+# --------------------------------------------------------------------------- through the bake
+
+FRAMES = [pytest.param(1.0, 0.0, id="unit"), pytest.param(1e-3, 0.0, id="scale1e-3"),
+          pytest.param(1e3, 0.0, id="scale1e3"), pytest.param(1.0, 1e5, id="moved1e5")]
+
+
+def _transform(s, t):
+    m = np.diag([s, s, s, 1.0])
+    m[:3, 3] = t * np.array([1.0, -0.6, 0.8])
+    return "[" + ", ".join("[" + ", ".join(repr(float(x)) for x in row) + "]" for row in m) + "]"
+
+
+def _well_ply(path: Path, R=1.0, H=2.0, seg=256):
+    """A tube of radius R from z = 0 to H (open top, facing in) on a floor disc facing up,
+    the disc's centre a vertex."""
+    import trimesh
+
+    t = 2 * np.pi * np.arange(seg) / seg
+    ring = np.stack([R * np.cos(t), R * np.sin(t)], axis=1)
+    V = np.concatenate([np.c_[ring, np.zeros(seg)], np.c_[ring, np.full(seg, H)], [[0.0, 0, 0]]])
+    i = np.arange(seg)
+    j = (i + 1) % seg
+    F = np.concatenate([np.stack([i, seg + j, j], 1), np.stack([i, seg + i, seg + j], 1),
+                        np.stack([np.full(seg, 2 * seg), i, j], 1)])
+    trimesh.Trimesh(V, F, process=False).export(path)
+
+
+@pytest.mark.parametrize("s, t", FRAMES)
+def test_shadowed_sky_at_the_bottom_of_a_well(tmp_path, s, t):
+    # The floor's centre sees the sky through the rim's cone, cos α = H / √(R² + H²):
+    # A = R²/(R² + H²), and for a sky linear in t = w·up above the horizon
+    # E = (1/π)∫ L cosθ dω = 2∫_c^1 (h + (z − h) t) t dt = h (1 − c²) + (z − h) (2/3)(1 − c³)
+    # (z = h: the uniform sky, h R²/(R² + H²)); the bake's sky layer is diffuse × E.
+    R, H = 1.0, 2.0
+    _well_ply(tmp_path / "well.ply", R, H)
+    c = H / np.hypot(R, H)
+    obj = f'[[objects]]\nmesh = "well.ply"\ntransform = {_transform(s, t)}\n'
+    for zen, hor in (((0.3, 0.3, 0.3), (0.3, 0.3, 0.3)), ((0.2, 0.4, 0.9), (0.7, 0.6, 0.5))):
+        p = tmp_path / "s.toml"
+        p.write_text('ambient = [0, 0, 0]\nlayers = ["occlusion", "sky"]\n'
+                     '[occlusion]\nsamples = 1024\n'
+                     f'[[lights]]\ntype = "sky"\nzenith = {list(zen)}\nhorizon = {list(hor)}\n'
+                     'ground = [0.4, 0.1, 0.1]\nup = [0, 0, 1]\nshadows = true\n' + obj)
+        o = bake.bake(bake.load_scene(p), precision="float64").objects[0]
+        k = np.flatnonzero(np.all(np.abs(o.positions) < 1e-12, axis=1)
+                           & (o.normals[:, 2] > 0.999))
+        assert len(k) == 1
+        z, h = np.asarray(zen), np.asarray(hor)
+        E = h * (1 - c * c) + (z - h) * (2.0 / 3.0) * (1 - c ** 3)
+        want = E * np.asarray(Material().diffuse[:3])
+        got = np.asarray(o.layers["sky"][k[0]], np.float64)
+        assert np.abs(got - want).max() <= 0.01 * want.min(), (got, want)
+        assert abs(o.layers["occlusion"][k[0]] - R * R / (R * R + H * H)) <= 0.002
+        # the ground is below the floor's horizon: none of it reaches the floor
+        assert np.allclose(o.colors[k[0], :3], got, rtol=1e-6, atol=1e-7)
+
+
+def test_occlusion_multiplies_each_lights_ambient_not_its_direct_light(tmp_path):
+    # a ball on a floor under a directional light with ambient, diffuse and specular:
+    # with [occlusion] the colour loses exactly (1 − A)(global ambient + light's ambient)
+    # × the material's ambient; the direct diffuse and specular are the same
+    import trimesh
+
+    from conftest import grid
+
+    v, f = grid(24, lo=-3.0, hi=3.0)
+    trimesh.Trimesh(v, f, process=False).export(tmp_path / "floor.ply")
+    objs = ('[[objects]]\nmesh = "ball.ply"\ntransform = [[1,0,0,0],[0,1,0,0],[0,0,1,1.06],'
+            '[0,0,0,1]]\n[[objects]]\nmesh = "floor.ply"\n')
+    light = ('[[lights]]\ntype = "directional"\ndirection = [0.3, 0.2, -1]\nshadows = true\n'
+             'ambient = [0.2, 0.1, 0.05]\ndiffuse = [0.3, 0.3, 0.3]\nspecular = [0.2, 0.2, 0.2]\n')
+    head = 'ambient = [0.1, 0.2, 0.3]\nclamp = false\nlayers = ["direct", "occlusion"]\n' + light
+    plain = bake.bake(bake.load_scene(_scene(tmp_path, head + objs, "p.toml")), precision="float64")
+    occ = bake.bake(bake.load_scene(_scene(tmp_path, head + '[occlusion]\nsamples = 64\n' + objs,
+                                           "o.toml")), precision="float64")
+    assert "occlusion" not in plain.timings and "occlusion" in occ.timings
+    amb = (np.array([0.1, 0.2, 0.3]) + [0.2, 0.1, 0.05]) * np.asarray(Material().ambient)
+    for a, b in zip(plain.objects, occ.objects):
+        A = np.asarray(b.layers["occlusion"], np.float64)
+        assert np.all(a.layers["occlusion"] == 1.0)
+        lost = np.asarray(a.colors[:, :3], np.float64) - b.colors[:, :3]
+        assert np.allclose(lost, (1.0 - A)[:, None] * amb, atol=1e-6)
+        # the direct layer is the bake without occlusion, to the last bit
+        assert np.array_equal(b.layers["direct"], a.layers["direct"])
+        assert np.array_equal(a.layers["direct"], np.asarray(a.colors[:, :3], np.float32))
+    A = occ.objects[1].layers["occlusion"]
+    assert A.min() < 0.9 and A.max() == 1.0          # the floor under the ball
