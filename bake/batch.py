@@ -763,10 +763,14 @@ def run_batch(jobs: list[Job], outdir, *, scheduler=None, workers=None, force=Fa
     outdir = Path(outdir)
     if outdir.exists() and not outdir.is_dir():
         raise InputError("is not a directory", file=outdir, key="-o")
-    try:
-        outdir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"cannot create: {e.strerror or e}", file=outdir, key="-o") from None
+
+    def make_outdir():  # only once the batch runs: bad input leaves no OUTDIR behind
+        try:
+            outdir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise InputError(f"cannot create: {e.strerror or e}", file=outdir,
+                             key="-o") from None
+
     if client is None:
         require_dask(load=False)
     template_files = {t: check_template(t) for t in sorted({j.scene for j in jobs})}
@@ -808,12 +812,14 @@ def run_batch(jobs: list[Job], outdir, *, scheduler=None, workers=None, force=Fa
             on_result(r, report, total)
     own = None
     if not todo:
+        make_outdir()
         save_manifest(final=True)
         report.seconds = time.perf_counter() - t0
         return report
     futures = []
     interrupt_after = int(os.environ.get(_INTERRUPT_HOOK, "0") or 0)
     closing = None
+    started = False  # the manifest is written only once OUTDIR is made and jobs run
 
     def spec(j: Job) -> dict:
         return {"key": j.key, "asset": j.asset, "scene": j.scene, "outputs": list(j.outputs),
@@ -858,6 +864,8 @@ def run_batch(jobs: list[Job], outdir, *, scheduler=None, workers=None, force=Fa
                 closing = client
             report.workers = len(client.scheduler_info().get("workers", {}))
             results = on_cluster()
+        make_outdir()
+        started = True
         n_results = 0
         for j, rec in results:
             _finish(rec, j, outdir, assets, fps[j.key], run)
@@ -874,7 +882,8 @@ def run_batch(jobs: list[Job], outdir, *, scheduler=None, workers=None, force=Fa
         for f in futures:
             if not f.done():
                 f.cancel()
-        save_manifest(final=True)
+        if started:
+            save_manifest(final=True)
         if closing is not None:
             closing.close()
         if own is not None:

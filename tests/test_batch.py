@@ -329,3 +329,136 @@ def test_larger_batch_runs_on_worker_processes(tmp_path, monkeypatch):
     for j in jobs:
         for o in j.outputs:
             assert (tmp_path / "a" / o).read_bytes() == (tmp_path / "b" / o).read_bytes()
+
+
+def test_bad_input_writes_nothing(tmp_path, capsys):
+    """A template that does not load, or a scheduler that cannot be reached: one line,
+    status 2, and no OUTDIR made; an existing OUTDIR's manifest is left as it was."""
+    make_assets(tmp_path / "in", n=1, bad=False)
+    tmpl = template(tmp_path)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(TEMPLATE.replace('material = "red"', 'material = "green"'))
+    out = tmp_path / "out"
+    for argv in (["--scene", str(bad)],
+                 ["--scene", str(tmpl), "--scheduler", "nonsense://127.0.0.1:1"]):
+        assert main(["batch", str(tmp_path / "in"), "-o", str(out)] + argv) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("vbake: error: "), err
+        assert not out.exists(), argv
+    assert main(["batch", str(tmp_path / "in"), "--scene", str(tmpl), "-o", str(out),
+                 "-q"]) == 0
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert main(["batch", str(tmp_path / "in"), "--scene", str(tmpl), "-o", str(out),
+                 "--force", "--scheduler", "nonsense://127.0.0.1:1"]) == 2
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_template_without_placeholder_gets_the_asset_added(tmp_path):
+    """No ``mesh = "{asset}"``: the asset is one more object with the default options,
+    after the template's own (here a floor), the same bytes as ``vbake bake`` of that
+    scene."""
+    assets = make_assets(tmp_path / "in", n=1, bad=False)
+    floor = tmp_path / "floor.ply"
+    trimesh.creation.box(extents=(4.0, 0.1, 4.0)).export(floor)
+    head = TEMPLATE.split("[[objects]]")[0]
+    tmpl = tmp_path / "t.toml"
+    tmpl.write_text(head + '[[objects]]\nmesh = "floor.ply"\nmaterial = "blue"\n')
+    out = tmp_path / "out"
+    rep = batch.run_batch(batch.plan_jobs(assets, tmpl, out, formats="ply"), out)
+    assert [r["status"] for r in rep.records] == ["baked"]
+    single = tmp_path / "single.toml"
+    single.write_text(tmpl.read_text() + f'\n[[objects]]\nmesh = "{assets[0].resolve()}"\n')
+    assert main(["bake", str(single), "-o", str(tmp_path / "ref.ply"), "-q"]) == 0
+    assert (out / "ball0.ply").read_bytes() == (tmp_path / "ref.ply").read_bytes()
+    names = [o.name for o in batch.template_scene(tmpl, assets[0]).objects]
+    assert names == ["floor", "ball0"]
+
+
+def test_internal_error_fails_alone_with_status_1(tmp_path, monkeypatch, capsys):
+    """An internal error in one asset's bake: its one line in the summary, the others
+    baked, status 1 (bad input alone gives 2)."""
+    import bake.pipeline
+
+    make_assets(tmp_path / "in", n=3, bad=True)
+    real = bake.pipeline.bake
+
+    def flaky(scene, **kw):
+        if any(Path(o.mesh).stem == "ball2" for o in scene.objects):
+            raise RuntimeError("boom")
+        return real(scene, **kw)
+
+    monkeypatch.setattr(bake.pipeline, "bake", flaky)
+    out = tmp_path / "out"
+    rc = main(["batch", str(tmp_path / "in"), "--scene", str(template(tmp_path)), "-o",
+               str(out), "--json", str(tmp_path / "r.json")])
+    err = capsys.readouterr().err
+    assert rc == 1, err
+    lines = [ln for ln in err.splitlines() if ln.startswith("vbake: error:")]
+    assert len(lines) == 2 and "Traceback" not in err, err
+    assert any("ball2" in ln and "internal error: RuntimeError: boom" in ln for ln in lines)
+    recs = {r["key"]: r["status"] for r in json.loads((tmp_path / "r.json").read_text())
+            ["records"]}
+    assert recs == {"ball0": "baked", "sub/ball1": "baked", "ball2": "error",
+                    "broken": "failed"}
+    assert sorted(p.name for p in out.rglob("*.glb")) == ["ball0.glb", "ball1.glb"]
+
+
+def test_rerun_bakes_what_changed(tmp_path, monkeypatch):
+    """The manifest's up-to-date rule: a changed input, a deleted or altered output, new
+    options, or another vbake version bake again; the rest is skipped."""
+    assets = make_assets(tmp_path / "in", n=3, bad=False)
+    tmpl = template(tmp_path)
+    out = tmp_path / "out"
+
+    def run(formats="glb"):
+        rep = batch.run_batch(batch.plan_jobs([tmp_path / "in"], tmpl, out,
+                                              formats=formats), out)
+        return sorted(r["key"] for r in rep.records if r["status"] == "baked")
+
+    assert run() == ["ball0", "ball2", "sub/ball1"]
+    assert run() == []
+    trimesh.creation.icosphere(subdivisions=2, radius=3.0).export(assets[0])  # ball0.ply
+    (out / "sub/ball1.glb").unlink()
+    assert run() == ["ball0", "sub/ball1"]
+    (out / "ball2.glb").write_bytes(b"glTF clobbered")
+    assert run() == ["ball2"]
+    assert run("glb,ply") == ["ball0", "ball2", "sub/ball1"]
+    monkeypatch.setattr(batch, "_version", lambda: "999.0")
+    assert run("glb,ply") == ["ball0", "ball2", "sub/ball1"]
+    assert run("glb,ply") == []
+
+
+def test_progress_line_on_a_terminal_only_and_summary_table():
+    """The progress line (done, failed, rate, time left) is drawn on a terminal and
+    nowhere else; the table has asset, vertices, seconds, result."""
+    import io
+
+    from cli.commands import _BatchProgress
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    recs = [{"key": "a", "status": "baked", "vertices": 1234, "seconds": 0.5},
+            {"key": "b", "status": "failed", "error": "b.ply: cannot read", "seconds": 0.1},
+            {"key": "c", "status": "skipped", "vertices": 7, "seconds": 0.0}]
+    for stream, drawn in ((Tty(), True), (io.StringIO(), False)):
+        p = _BatchProgress(False, stream=stream)
+        rep = batch.BatchReport()
+        for r in recs[:2]:
+            rep.records.append(r)
+            p(r, rep, 3)
+        text = stream.getvalue()
+        if drawn:
+            assert "batch 1/3 done, 0 failed," in text and "assets/s" in text
+            assert "batch 2/3 done, 1 failed," in text and " s left" in text
+        else:
+            assert text == ""
+    q = Tty()
+    _BatchProgress(True, stream=q)(recs[0], batch.BatchReport(records=recs[:1]), 3)
+    assert q.getvalue() == ""
+    table = batch.summary_table(batch.BatchReport(records=recs)).splitlines()
+    assert table[0].split() == ["asset", "vertices", "seconds", "result"]
+    assert table[1].split() == ["a", "1,234", "0.50", "baked"]
+    assert table[2].split()[:3] == ["b", "0.10", "failed:"] and "cannot read" in table[2]
+    assert table[3].endswith("skipped (up to date)")
