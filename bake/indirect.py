@@ -34,6 +34,8 @@ __all__ = ["bounce", "outgoing"]
 
 log = logging.getLogger("vbake")
 
+_F32_MAX = float(np.finfo(np.float32).max)
+
 
 def outgoing(run, st):
     """What an object's vertices send on: ``(e, rho, e_in)``, each (n, 3) float64.
@@ -86,11 +88,14 @@ def outgoing(run, st):
 
 
 def _finite(a, scene, st) -> None:
-    ok = np.isfinite(a).all(axis=1)
+    """Refuse (InputError) light that float32, in which the bounces carry it, cannot hold."""
+    with np.errstate(invalid="ignore"):
+        ok = (np.isfinite(a) & (np.abs(a) <= _F32_MAX)).all(axis=1)
     if not ok.all():
         raise InputError(f"the light that {int(np.count_nonzero(~ok))} of {len(ok)} vertices "
-                         f"reflect and emit is not finite (a light colour or an emission "
-                         f"too large?)",
+                         f"reflect and emit is not finite in the 32-bit floats that bounces "
+                         f"carry it in (a light colour, a diffuse colour or an emission too "
+                         f"large?)",
                          file=scene.path, key=f"objects[{st.index}]")
 
 
@@ -123,8 +128,10 @@ def bounce(run, states) -> None:
     rho_all = np.empty((n_all, 3), np.float32)
     for j, st in enumerate(states):                # one object's float64 arrays at a time
         e, rho, e_in = outgoing(run, st)
-        b0 = e + rho * e_in
+        with np.errstate(over="ignore", invalid="ignore"):
+            b0 = e + rho * e_in
         _finite(b0, scene, st)
+        _finite(rho, scene, st)
         B0[offs[j]:offs[j + 1]] = b0
         rho_all[offs[j]:offs[j + 1]] = rho
         del e, rho, e_in, b0
@@ -151,8 +158,11 @@ def bounce(run, states) -> None:
                 rays += g.rays
             run.report("indirect", k * len(states) + j + 1, total)
         if k + 1 < N:
-            np.multiply(rho_all, E, out=B)
-            B += B0
+            with np.errstate(over="ignore", invalid="ignore"):
+                np.multiply(rho_all, E, out=B)
+                B += B0
+            for j, st in enumerate(states):
+                _finite(B[offs[j]:offs[j + 1]], scene, st)
     for j, st in enumerate(states):
         st.indirect = E[offs[j]:offs[j + 1]].astype(np.float32)
     m = int(np.count_nonzero(need))

@@ -173,6 +173,100 @@ def test_parallel_squares_view_factor(tmp_path):
     assert not r.objects[1].layers["indirect"].any()      # zero diffuse: no rays, nothing
 
 
+def test_zero_diffuse_traces_no_rays(tmp_path, monkeypatch):
+    """The glowing square (diffuse 0) gets no gathering rays at all, the receiver all of
+    its vertices' (its indirect being 0 would prove nothing: what it faces sends 0)."""
+    import bake.rays.gather as g
+
+    _squares(tmp_path)
+    (tmp_path / "s.toml").write_text(_SQUARES.format(samples=64, emitter="em.ply"))
+    calls = []
+    real = g.gather
+
+    def spy(scene, points, normals, *a, need=None, **k):
+        calls.append((len(points), int(np.count_nonzero(need))))
+        return real(scene, points, normals, *a, need=need, **k)
+
+    monkeypatch.setattr(g, "gather", spy)
+    r = bake.bake(bake.load_scene(tmp_path / "s.toml"))
+    n_rx = len(r.objects[0].positions)
+    assert calls == [(n_rx, n_rx)]
+    assert r.objects[0].layers["indirect"].min() > 0
+
+
+_LIT = """ambient = [0.5, 0.5, 0.5]
+clamp = false
+bounces = 1
+bounce_samples = 4096
+[viewer]
+position = [0, 0, -5]
+[materials.wall]
+ambient = [1, 1, 1]
+diffuse = [0.5, 0.8, 0.9]
+specular = [1, 1, 1]
+shininess = 8
+{texture}
+[materials.rx]
+ambient = [0, 0, 0]
+diffuse = [0.5, 0.25, 1.0]
+[[lights]]
+{light}
+[[objects]]
+mesh = "rx.ply"
+material = "rx"
+[[objects]]
+mesh = "{mesh}"
+material = "wall"
+"""
+
+
+@pytest.mark.parametrize("kind", ["light", "sky", "vertex_colours", "texture"])
+def test_lit_square_sends_on_its_diffuse_light(tmp_path, kind):
+    """The issue's second case, one square lit: a square lit from below (a directional
+    light along +z, or a uniform sky of 1.5, no shadows) sends the receiver under it
+    ρ_wall·E_wall times the view factor (1%): its diffuse colour with its vertex colours
+    and texture, not its highlight (full strength towards the viewer below), its ambient
+    (global 0.5 and the light's own) or its emission."""
+    from PIL import Image
+
+    c = 0.5
+    v = _squares(tmp_path, c)
+    ve = v.copy()
+    ve[:, 2] = c
+    f = grid(21)[1][:, ::-1]                                  # facing down, to the receiver
+    rho = np.array([0.5, 0.8, 0.9])
+    light = 'type = "directional"\ndirection = [0, 0, 1]\ndiffuse = [1.5, 1.5, 1.5]\n' \
+            'ambient = [0.7, 0.7, 0.7]'
+    mesh, texture = "em.ply", ""
+    if kind == "sky":
+        light = 'type = "sky"\nzenith = [1.5, 1.5, 1.5]\nhorizon = [1.5, 1.5, 1.5]\n' \
+                'ground = [1.5, 1.5, 1.5]'
+    elif kind == "vertex_colours":                           # blue off: 8-bit 0 and 255
+        mesh = "vc.ply"
+        trimesh.Trimesh(ve, f, vertex_colors=np.tile([255, 255, 0, 255], (len(ve), 1)),
+                        process=False).export(tmp_path / mesh)
+        rho = rho * [1, 1, 0]
+    elif kind == "texture":                                  # green off
+        mesh, texture = "tex.obj", 'diffuse_texture = "t.png"'
+        Image.fromarray(np.tile(np.array([255, 0, 255], np.uint8), (4, 4, 1))) \
+            .save(tmp_path / "t.png")
+        lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in ve]
+        lines += [f"vt {(x + 1) / 2:.17g} {(y + 1) / 2:.17g}" for x, y, _ in ve]
+        lines += [f"f {a + 1}/{a + 1} {b + 1}/{b + 1} {d + 1}/{d + 1}" for a, b, d in f]
+        (tmp_path / mesh).write_text("\n".join(lines) + "\n")
+        rho = rho * [1, 0, 1]
+    (tmp_path / "s.toml").write_text(_LIT.format(light=light, mesh=mesh, texture=texture))
+    r = bake.bake(bake.load_scene(tmp_path / "s.toml"))
+    wall = r.objects[1]
+    assert wall.colors[:, :3].max() > 2.0                    # its highlight and ambient are there
+    want = _view_factor_square(v[:, 0], v[:, 1], 1.0, c)[:, None] * (
+        np.array([0.5, 0.25, 1.0]) * rho * 1.5)
+    got = r.objects[0].layers["indirect"].astype(np.float64)
+    on = want > 0
+    assert np.abs(got[on] / want[on] - 1).max() < 0.01
+    assert not got[~on].any()
+
+
 def test_back_of_a_surface_is_black(tmp_path):
     """The glowing square turned away: the receiver sees its back, which sends nothing."""
     _squares(tmp_path)
@@ -367,6 +461,26 @@ def test_bad_bounces(tmp_path, line, needles):
     assert r.returncode == 2
     one_line_error(r, "s.toml", *needles)
     assert not (tmp_path / "o.glb").exists()
+
+
+@pytest.mark.parametrize("light,N", [
+    ('[[lights]]\ntype = "point"\nposition = [0, 0, 0]\ndiffuse = [1e300, 1e300, 1e300]\n', 1),
+    ("", 2),      # B0 = 1e30 fits, the second pass's B = 1e30 + 1e20·1e30 does not
+])
+def test_light_too_large_for_the_bounce(tmp_path, light, N):
+    """Light beyond float32 (which the bounces carry) is one line naming the object, exit
+    2, no warning and the earlier output file untouched (was: an overflow warning and an
+    internal error, exit 1)."""
+    _inward_sphere(tmp_path / "in.ply")
+    p = tmp_path / "s.toml"
+    p.write_text(f"ambient = [0, 0, 0]\nbounces = {N}\n[materials.m]\nambient = [0, 0, 0]\n"
+                 f"diffuse = [1e20, 1, 1]\nemission = [1e30, 0, 0]\n{light}"
+                 f'[[objects]]\nmesh = "in.ply"\nmaterial = "m"\n')
+    out = tmp_path / "o.glb"
+    out.write_bytes(b"before")
+    r = vbake("bake", str(p), "-o", str(out))
+    one_line_error(r, "s.toml", "objects[0]", "32-bit")
+    assert out.read_bytes() == b"before"
 
 
 def test_bounces_with_refine_and_refused_by_split(tmp_path):
