@@ -315,6 +315,8 @@ def test_vbake_bench_quick_writes_tables_plots_and_json(tmp_path, capsys):
     for case in res["sections"]["occlusion"]["error"].values():
         assert all(a < b for a, b in zip(case["sobol"][1:], case["random"][1:])), case
         assert case["slope_sobol"] < -0.6 and -0.65 < case["slope_random"] < -0.35, case
+        assert len(case["sobol_seconds"]) == 4 and min(case["sobol_seconds"]) > 0, case
+    assert "| case | N | error (Sobol) | median ms | M rays/s |" in md   # error against time
     assert res["machine"]["cpu_count"] >= 1 and res["machine"]["versions"]["numpy"]
     assert res["errors"] == {}
     prec = res["sections"]["precision"]["errors"]

@@ -296,6 +296,9 @@ def test_layers_in_gltf_and_ply(tmp_path):
     assert_valid(tmp_path / "o.gltf")
     g = read_gltf(tmp_path / "o.glb")
     for pr, o in zip(g.primitives(), r.objects):
+        acc = {a: g.tree["accessors"][pr.attributes[a]] for a in ("_OCCLUSION", "_DIRECT", "_SKY")}
+        assert [(a["type"], a["componentType"]) for a in acc.values()] == \
+            [("SCALAR", 5126), ("VEC3", 5126), ("VEC3", 5126)]   # FLOAT scalar, FLOAT VEC3
         assert np.array_equal(g.accessor(pr.attributes["_OCCLUSION"]).reshape(-1),
                               o.layers["occlusion"])
         assert np.array_equal(g.accessor(pr.attributes["_DIRECT"]), o.layers["direct"])

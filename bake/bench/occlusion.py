@@ -6,7 +6,8 @@ saved by adaptive sampling, and speed against Open3D.
   independent random cosine-weighted directions (the same origins, traced with
   ``ShadowScene.occluded``), on the ``wall`` (floor points at distance 1 from a wall of
   height 1, 200 long: occluded ½(1 − 1/√2)) and the ``well`` (the floor centre of a well of
-  radius 1, depth 2: visible 1/5), and the slope of log error against log N;
+  radius 1, depth 2: visible 1/5), the slope of log error against log N, and the time of
+  the Sobol pass at each N (error against time);
 - ``adaptive``: adaptive sampling against fixed sampling at equal error: the error of
   ``hemisphere(samples=S)`` (adaptive) and its rays, and the rays fixed sampling needs for
   that error (interpolated in log-log between the fixed N); on a floor grid beside the
@@ -164,8 +165,12 @@ def run(quick: bool = False, verbose: bool = True) -> dict:
         lds = [float(np.abs(hemisphere(scene, P, N, samples=n, adaptive=False).visible - exact).mean())
                for n in NS]
         rnd = [float(np.abs(_random_visible(scene, P, N, n) - exact).mean()) for n in NS]
+        # error against time: the whole fixed pass at each N, interleaved medians
+        tn = interleaved({n: (lambda n=n: hemisphere(scene, P, N, samples=n, adaptive=False))
+                          for n in NS}, rounds=3 if quick else 5)
         err[name] = {"vertices": len(P), "exact": exact, "sobol": lds, "random": rnd,
-                     "slope_sobol": _slope(NS, lds), "slope_random": _slope(NS, rnd)}
+                     "slope_sobol": _slope(NS, lds), "slope_random": _slope(NS, rnd),
+                     "sobol_seconds": [tn[n]["median"] for n in NS]}
         if verbose:
             print(f"error {name}: sobol {lds} (slope {err[name]['slope_sobol']:.2f}), "
                   f"random {rnd} (slope {err[name]['slope_random']:.2f})")
@@ -274,6 +279,16 @@ def markdown(res: dict) -> str:
     lines.append(md_table(["case", "directions"] + [f"N={n}" for n in NS] + ["slope"], rows,
                           "ll" + "r" * (len(NS) + 1)))
     lines.append("")
+    lines.append("Error against time: the whole fixed pass (`hemisphere(adaptive=False)`: trace "
+                 "order, set-up, tracing) over the same vertices at each N, interleaved medians:")
+    lines.append("")
+    rows = []
+    for name, e in res["error"].items():
+        for n, er, t in zip(NS, e["sobol"], e["sobol_seconds"]):
+            rows.append([f"{name} ({e['vertices']} vertices)", n, f"{er:.5f}", f"{t * 1e3:.2f}",
+                         f"{e['vertices'] * n / t / 1e6:.2f}"])
+    lines.append(md_table(["case", "N", "error (Sobol)", "median ms", "M rays/s"], rows))
+    lines.append("")
     lines.append("Adaptive sampling (16 rays, then `samples` where they or their trace-order "
                  "neighbours within 8 disagree, or where they all arrive but a triangle reaches "
                  "above the vertex's plane within `distance`) against fixed sampling at equal "
@@ -284,7 +299,7 @@ def markdown(res: dict) -> str:
         for r in c["rows"]:
             rows.append([f"{c['name']} ({c['vertices']:,} vertices)", r["samples"], f"{r['error']:.5f}",
                          fmt(r["fixed_error"], 5), f"{r['rays_per_vertex']:.1f}",
-                         f"{r['fixed_rays_equal_error']:.1f}", f"{100 * r['saved']:.0f}%",
+                         f"{r['fixed_rays_equal_error']:.1f}", f"{round(100 * r['saved'])}%",
                          f"{100 * r['stopped_early']:.0f}%"])
     lines.append(md_table(["case", "samples", "adaptive error", "fixed error (same samples)",
                            "adaptive rays/vertex", "fixed rays/vertex at equal error", "rays saved",
