@@ -269,6 +269,41 @@ def test_light_placed_by_its_world_matrix_and_unscaled_by_it(tmp_path):
     assert bulb.position == (1.0, 0.0, 1.5) and bulb.range == 5.0 and bulb.intensity == 4.0
 
 
+def _scaled_scene(path: Path, kind: str, s: float, off) -> Path:
+    """The plane (13 x 13, 6 units wide) under one light, seen by a perspective camera,
+    every length times ``s`` (the mesh by its node's scale) and every position moved by
+    ``off``; the candela times s² so that the irradiance is the same."""
+    o = np.asarray(off, np.float64)
+    if kind == "point":
+        lights = [{"type": "point", "intensity": 5.0 * s * s, "range": 2.5 * s}]
+        nodes = [light_node(translation=(o + [0.3 * s, 0.0, s]).tolist())]
+    elif kind == "spot":
+        lights = [{"type": "spot", "intensity": 6.0 * s * s,
+                   "spot": {"innerConeAngle": 0.3, "outerConeAngle": 0.9}}]
+        nodes = [light_node(translation=(o + [0.2 * s, 0.0, 1.5 * s]).tolist())]
+    else:
+        lights = [{"type": "directional", "intensity": 2.0}]
+        nodes = [light_node(rotation=[0.0, math.sin(0.3), 0.0, math.cos(0.3)],
+                            translation=o.tolist())]
+    persp = {"type": "perspective", "perspective": {"yfov": 0.8, "znear": 0.1 * s}}
+    return scene_gltf(path, points=plane_points(13, 3.0), lights=lights, light_nodes=nodes,
+                      cameras=[persp], roughness=0.4,
+                      camera_nodes=[{"camera": 0, "translation": (o + [s, s, 2 * s]).tolist()}],
+                      mesh_node={"translation": o.tolist(), "scale": [s, s, s]})
+
+
+@pytest.mark.parametrize("kind", ["point", "spot", "directional"])
+def test_gltf_scene_bakes_alike_at_every_scale_and_far_from_the_origin(tmp_path, kind):
+    """Scaled by 1e-3 and 1e3, moved by 1e5 (and both): the same colours, range window,
+    cone, highlight and all (within a step of COLOR_0's 16 bits)."""
+    _, ref = bake_file(tmp_path, _scaled_scene(tmp_path / "ref.glb", kind, 1.0, [0, 0, 0]))
+    assert np.ptp(ref[:, 0]) > 0.2 and (ref[:, 0] > 0).sum() > 20
+    for s, off in ((1e-3, (0, 0, 0)), (1e3, (0, 0, 0)), (1.0, (1e5, -1e5, 1e5)),
+                   (1e-3, (1e5, 0, 0))):
+        _, got = bake_file(tmp_path, _scaled_scene(tmp_path / "s.glb", kind, s, off))
+        np.testing.assert_allclose(got, ref, rtol=0, atol=2 * Q16, err_msg=f"{s} {off}")
+
+
 def test_shade_matches_the_reference_with_gltf_lights():
     rng = np.random.default_rng(7)
     p = rng.normal(size=(3000, 3)) * 2
@@ -394,6 +429,13 @@ def test_khronos_light_documents_bake_or_are_refused_as_the_validator_says(tmp_p
     if _report_errors(src) == 0:
         assert r.returncode == 0, r.stderr
         assert out.is_file() and read_gltf(out).tree["asset"]["version"] == "2.0"
+        # the validator: no error, and no warning the input did not have already
+        from test_output import validate
+
+        rep = json.loads(Path(str(src) + ".report.json").read_text())["issues"]["messages"]
+        was = {m["code"] for m in rep if m["severity"] <= 1}     # 0: error, 1: warning
+        now = {m["code"] for m in validate(out)["issues"]["messages"] if m["severity"] <= 1}
+        assert now <= was, (now, was)
     else:
         one_line_error(r, src.name, "KHR_lights_punctual")
         assert not out.exists()
@@ -450,6 +492,49 @@ def test_exposure_scales_the_files_emission(tmp_path):
                     'ambient = [0, 0, 0]\n[[objects]]\nmesh = "s.glb"\nmaterial = "glow"\n')
     _, c3 = bake_file(tmp_path, toml)
     np.testing.assert_allclose(c3[:, :3], 0.6, atol=2 * Q16)
+
+
+def _set_material(src: Path, **keys) -> Path:
+    data = src.read_bytes()
+    n = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20:20 + n])
+    doc["materials"][0].update(keys)
+    src.write_bytes(glb_bytes(doc, data[20 + n + 8:]))
+    return src
+
+
+def test_emissive_strength_multiplies_the_emissive_factor(tmp_path):
+    """``KHR_materials_emissive_strength``: emission = emissiveFactor x emissiveStrength
+    (x exposure), beyond the factor's [0, 1]; no light, so the bake is the emission."""
+    src = _set_material(scene_gltf(tmp_path / "s.glb", emissive=(0.1, 0.05, 0.2)),
+                        extensions={"KHR_materials_emissive_strength":
+                                    {"emissiveStrength": 4.0}})
+    _, c = bake_file(tmp_path, src)
+    np.testing.assert_allclose(c[:, :3], np.tile([0.4, 0.2, 0.8], (len(c), 1)), atol=2 * Q16)
+    _, c2 = bake_file(tmp_path, src, "--exposure", "0.5")
+    np.testing.assert_allclose(c2[:, :3], np.tile([0.2, 0.1, 0.4], (len(c), 1)), atol=2 * Q16)
+
+
+@pytest.mark.parametrize("keys,key", [
+    ({"extensions": {"KHR_materials_emissive_strength": {"emissiveStrength": -2.0}}},
+     "materials[0] ('m').extensions.KHR_materials_emissive_strength.emissiveStrength"),
+    ({"extensions": {"KHR_materials_emissive_strength": {"emissiveStrength": "4"}}},
+     "emissiveStrength"),
+    ({"emissiveFactor": [0.5, -0.1, 0.0]}, "materials[0] ('m').emissiveFactor"),
+    ({"emissiveFactor": [0.5, 0.5]}, "emissiveFactor"),
+    ({"pbrMetallicRoughness": {"baseColorFactor": [0.5, 0.5, -0.5, 1.0]}},
+     "pbrMetallicRoughness.baseColorFactor"),
+    ({"pbrMetallicRoughness": {"baseColorFactor": [0.5, 0.5, 1.5, 1.0]}},
+     "baseColorFactor"),
+    ({"pbrMetallicRoughness": {"metallicFactor": "0"}}, "metallicFactor"),
+])
+def test_bad_material_factors_are_one_line_and_write_nothing(tmp_path, keys, key):
+    # a negative emission or colour baked as a clipped, silently wrong picture with exit 0,
+    # a string as an internal error
+    src = _set_material(scene_gltf(tmp_path / "s.glb", emissive=(0.1, 0.1, 0.1)), **keys)
+    out = tmp_path / "o.glb"
+    one_line_error(vbake("bake", src, "-o", out), "s.glb", key)
+    assert not out.exists()
 
 
 def test_exposure_scene_key_and_option(tmp_path):

@@ -232,6 +232,24 @@ def _apply3(a: np.ndarray, m: np.ndarray, t=None) -> np.ndarray:
     return out
 
 
+def _factor(g, obj, key, default, where, hi=None):
+    """``obj[key]``: a number (or a list as long as ``default``) >= 0, and <= ``hi`` where
+    given; ``default`` where absent. A value that is not is refused naming
+    ``where.key`` (one line, not a ValueError from ``float``)."""
+    v = obj.get(key, default) if isinstance(obj, dict) else default
+    many = isinstance(default, tuple)
+    seq = isinstance(v, (list, tuple))
+    items = v if many and seq else [v]
+    ok = (not many or (seq and len(v) == len(default))) and all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+        and x >= 0 and (hi is None or x <= hi) for x in items)
+    if not ok:
+        rng = ">= 0" if hi is None else f"in [0, {hi:g}]"
+        shape = f"{len(default)} numbers" if many else "a number"
+        raise g._bad(f"{where}.{key}: must be {shape} {rng}, not {v!r}")
+    return [float(x) for x in items] if many else float(v)
+
+
 class Gltf:
     """A parsed glTF 2.0 file: its JSON (:attr:`tree`), buffers read on first use.
 
@@ -540,18 +558,19 @@ class Gltf:
         m = mats[i]
         name = m.get("name", f"material{i}")
         pbr = m.get("pbrMetallicRoughness", {})
-        b = [float(x) for x in pbr.get("baseColorFactor", (1.0, 1.0, 1.0, 1.0))]
-        metal = float(pbr.get("metallicFactor", 1.0))
-        rough = float(pbr.get("roughnessFactor", 1.0))
-        vals = b + [metal, rough]
-        if len(b) != 4 or not all(math.isfinite(x) for x in vals):
-            raise self._bad(f"material {name!r}: bad baseColorFactor, metallicFactor or "
-                            f"roughnessFactor")
+        where = f"materials[{i}] ({name!r})"
+        # a negative colour or emission would bake as a silently wrong (clipped) picture
+        b = _factor(self, pbr, "baseColorFactor", (1.0, 1.0, 1.0, 1.0),
+                    f"{where}.pbrMetallicRoughness", hi=1.0)
+        metal = _factor(self, pbr, "metallicFactor", 1.0, f"{where}.pbrMetallicRoughness")
+        rough = _factor(self, pbr, "roughnessFactor", 1.0, f"{where}.pbrMetallicRoughness")
         metal = min(max(metal, 0.0), 1.0)
         rough = min(max(rough, 0.0), 1.0)
-        e = [float(x) for x in m.get("emissiveFactor", (0.0, 0.0, 0.0))]
-        strength = float(m.get("extensions", {}).get("KHR_materials_emissive_strength", {})
-                         .get("emissiveStrength", 1.0))
+        e = _factor(self, m, "emissiveFactor", (0.0, 0.0, 0.0), where)
+        ext = m.get("extensions", {})
+        strength = _factor(self, ext.get("KHR_materials_emissive_strength", {}) if
+                           isinstance(ext, dict) else {}, "emissiveStrength", 1.0,
+                           f"{where}.extensions.KHR_materials_emissive_strength")
         e = [x * strength for x in e]
         if "KHR_materials_unlit" in m.get("extensions", {}):  # no light: base colour as is
             metal, rough, e = 0.0, 1.0, [0.0, 0.0, 0.0]
