@@ -884,6 +884,20 @@ def test_texture_transform_moves_the_uvs_the_textures_are_sampled_at(tmp_path, t
     np.testing.assert_allclose(np.column_stack([plain.uv[:, 0], 1 - plain.uv[:, 1]]), uv)
 
 
+@pytest.mark.parametrize("transform,key", [
+    ({"offset": "x"}, "offset"), ({"scale": [1.0, "a"]}, "scale"),
+    ({"scale": [1.0]}, "scale"), ({"rotation": None}, "rotation"),
+])
+def test_bad_texture_transform_is_one_line_and_writes_nothing(tmp_path, transform, key):
+    # a bad value was read as the identity: the texture silently unmoved, exit 0
+    src = _textured_tri(tmp_path / "t.glb", transform, [[0, 0], [1, 0], [0, 1]])
+    out = tmp_path / "o.glb"
+    one_line_error(vbake("bake", src, "-o", out), "t.glb",
+                   "materials[0].pbrMetallicRoughness.baseColorTexture.extensions."
+                   f"KHR_texture_transform.{key}")
+    assert not out.exists()
+
+
 def test_texture_transforms_that_differ_warn_and_take_the_first(tmp_path, caplog):
     from bake.io import load_mesh
 

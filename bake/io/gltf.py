@@ -695,13 +695,21 @@ class Gltf:
             return None
         m = mats[mi]
         pbr = m.get("pbrMetallicRoughness", {}) or {}
-        infos = [pbr.get("baseColorTexture"), pbr.get("metallicRoughnessTexture"),
-                 m.get("emissiveTexture"), m.get("occlusionTexture")]
-        infos = [i for i in infos if isinstance(i, dict)]
+        named = [("pbrMetallicRoughness.baseColorTexture", pbr.get("baseColorTexture")),
+                 ("pbrMetallicRoughness.metallicRoughnessTexture",
+                  pbr.get("metallicRoughnessTexture")),
+                 ("emissiveTexture", m.get("emissiveTexture")),
+                 ("occlusionTexture", m.get("occlusionTexture"))]
+        named = [(k, i) for k, i in named if isinstance(i, dict)]
+        infos = [i for _, i in named]
         mats3 = []
-        for info in infos:
+        for key, info in named:
             t = (info.get("extensions") or {}).get("KHR_texture_transform")
-            mats3.append(np.eye(3) if not isinstance(t, dict) else _uv_matrix(t))
+            try:
+                mats3.append(np.eye(3) if not isinstance(t, dict) else _uv_matrix(t))
+            except ValueError as err:  # a bad value read as identity moved the texture
+                raise self._bad(f"materials[{mi}].{key}.extensions.KHR_texture_transform."
+                                f"{err}") from None
         if not mats3 or all(np.array_equal(x, np.eye(3)) for x in mats3):
             return None
         if any(not np.array_equal(x, mats3[0]) for x in mats3[1:]):
@@ -907,7 +915,10 @@ def node_matrix(node: dict) -> np.ndarray:
 
 
 def _uv_matrix(t: dict) -> np.ndarray:
-    """(3, 3) float64 of one ``KHR_texture_transform`` object (bad values: identity parts).
+    """(3, 3) float64 of one ``KHR_texture_transform`` object.
+
+    Raises ``ValueError("KEY: ...")`` for an ``offset``, ``scale`` or ``rotation`` that is
+    not finite numbers of the right count.
 
     Examples
     --------
@@ -917,15 +928,19 @@ def _uv_matrix(t: dict) -> np.ndarray:
     """
     def vec(key, default):
         v = t.get(key, default)
-        ok = isinstance(v, list) and len(v) == 2 and all(
+        ok = isinstance(v, (list, tuple)) and len(v) == 2 and all(
             isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
             for x in v)
-        return [float(x) for x in v] if ok else list(default)
+        if not ok:
+            raise ValueError(f"{key}: must be 2 finite numbers, not {v!r}")
+        return [float(x) for x in v]
 
     ox, oy = vec("offset", (0.0, 0.0))
     sx, sy = vec("scale", (1.0, 1.0))
     r = t.get("rotation", 0.0)
-    r = float(r) if isinstance(r, (int, float)) and math.isfinite(r) else 0.0
+    if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r):
+        raise ValueError(f"rotation: must be a finite number, not {r!r}")
+    r = float(r)
     c, s = math.cos(r), math.sin(r)
     tr = np.array([[1.0, 0.0, ox], [0.0, 1.0, oy], [0.0, 0.0, 1.0]])
     rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
