@@ -731,6 +731,44 @@ def test_baked_glb_keeps_the_node_tree_and_bakes_each_instance_in_place(tmp_path
     assert codes <= _validator_issues(src)[2] | {"UNUSED_OBJECT"}   # the replaced material
 
 
+def test_baked_glb_keeps_every_uv_set_and_the_extras(tmp_path):
+    """TEXCOORD_0 and TEXCOORD_1 come out as they went in (the same values, bit for bit),
+    and so do the mesh's, material's and scene's extras and the scene's name, with and
+    without --keep-materials."""
+    src = scene_gltf(tmp_path / "uv.glb", lights=[{"type": "point", "intensity": 2.0}],
+                     light_nodes=[light_node(translation=[0.0, 0.0, 1.0])])
+    data = src.read_bytes()
+    n = struct.unpack_from("<I", data, 12)[0]
+    doc, binary = json.loads(data[20:20 + n]), data[20 + n + 8:]
+    count = doc["accessors"][0]["count"]
+    uvs = np.random.default_rng(3).uniform(0, 1, (2, count, 2)).astype(np.float32)
+    for k, uv in enumerate(uvs):
+        doc["bufferViews"].append({"buffer": 0, "byteOffset": len(binary),
+                                   "byteLength": uv.nbytes})
+        doc["accessors"].append({"bufferView": len(doc["bufferViews"]) - 1,
+                                 "componentType": 5126, "count": count, "type": "VEC2"})
+        doc["meshes"][0]["primitives"][0]["attributes"][f"TEXCOORD_{k}"] = \
+            len(doc["accessors"]) - 1
+        binary += uv.tobytes()
+    doc["buffers"][0]["byteLength"] = len(binary)
+    doc["meshes"][0]["extras"] = {"m": 1}
+    doc["materials"][0]["extras"] = {"q": 2}
+    doc["scenes"][0].update(name="Main", extras={"s": 3})
+    src.write_bytes(glb_bytes(doc, binary))
+    for extra in ((), ("--keep-materials",)):
+        out = tmp_path / "out.glb"
+        r = vbake("bake", src, "-o", out, "-q", *extra, one_thread=True)
+        assert r.returncode == 0, r.stderr
+        g = read_gltf(out)
+        t = g.tree
+        att = t["meshes"][0]["primitives"][0]["attributes"]
+        for k in range(2):
+            np.testing.assert_array_equal(g.accessor(att[f"TEXCOORD_{k}"]), uvs[k])
+        assert "COLOR_0" in att and t["meshes"][0]["extras"] == {"m": 1}
+        assert t["materials"][0]["extras"] == {"q": 2}
+        assert t["scenes"][0] == {"nodes": [0, 1], "name": "Main", "extras": {"s": 3}}
+
+
 def test_keep_materials_keeps_the_pbr_material_under_color_0(tmp_path):
     src = _instanced(tmp_path)
     out = tmp_path / "out.gltf"
