@@ -388,6 +388,22 @@ def test_light_on_a_singular_node_is_refused(tmp_path):
     assert not out.exists()
 
 
+def test_unsupported_required_extension_in_a_scene_is_one_line_and_writes_nothing(tmp_path):
+    src = scene_gltf(tmp_path / "s.glb", lights=[{"type": "point", "intensity": 3.0}],
+                     light_nodes=[light_node(translation=[0, 0, 1])])
+    data = src.read_bytes()
+    n = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20:20 + n])
+    doc["extensionsUsed"] += ["KHR_materials_volume"]
+    doc["extensionsRequired"] = ["KHR_lights_punctual", "KHR_materials_volume"]
+    src.write_bytes(glb_bytes(doc, data[20 + n + 8:]))
+    out = tmp_path / "o.glb"
+    out.write_bytes(b"before")                       # an existing output stays as it was
+    one_line_error(vbake("bake", src, "-o", out, "--keep-materials"), "s.glb",
+                   "KHR_materials_volume", "does not support")
+    assert out.read_bytes() == b"before"
+
+
 @pytest.mark.parametrize("light,key", [
     ({"type": "point", "intensity": -1}, "lights[0].intensity"),
     ({"type": "point", "color": [1, 2, 0]}, "lights[0].color"),
