@@ -596,8 +596,9 @@ class SkyLight:
     up : (3,) float
         The zenith direction (normalised; not zero).
     shadows : bool
-        Occlude the sky by the scene (hemisphere rays; one ray set serves the ambient
-        occlusion too).
+        Occlude the sky by the scene (hemisphere rays, in the directions of the ambient
+        occlusion's; any triangle in a ray's way blocks the sky, unbounded by the
+        occlusion's ``distance``).
 
     Examples
     --------

@@ -501,16 +501,30 @@ def object_occlusion(run: BakeRun, sscene, st: ObjectState, plan, progress=None)
 
     sky, shadowed, samples, distance = plan
     occ = run.scene.occlusion
+    wants_a = occ is not None and st.obj.occlusion
     ok = _has_normal(st.world_normals)
-    res = hemisphere(sscene, st.world_positions, st.world_normals, samples=samples,
-                     distance=distance, sky=sky, need=ok, progress=progress,
-                     contacts=run.ray_contacts(sscene, st))
-    if occ is not None and st.obj.occlusion:
+    contacts = run.ray_contacts(sscene, st)
+
+    def trace(dist, sky_, prog):
+        return hemisphere(sscene, st.world_positions, st.world_normals, samples=samples,
+                          distance=dist, sky=sky_, need=ok, progress=prog, contacts=contacts)
+
+    # The sky is at infinity: any triangle in a ray's way blocks it, however far (a
+    # room's ceiling 3 m up, not only what lies within ``distance``). With a bounded
+    # ``distance`` and a shadowed sky the same directions are traced twice, to
+    # ``distance`` for A and unbounded for the sky; otherwise one pass serves both.
+    if wants_a and sky is not None and np.isfinite(distance):
+        half = None if progress is None else (lambda k: lambda d, t: progress(k * t + d, 2 * t))
+        res = trace(distance, None, None if half is None else half(0))
+        res_sky = trace(np.inf, sky, None if half is None else half(1))
+    else:
+        res = res_sky = trace(distance if wants_a else np.inf, sky, progress)
+    if wants_a:
         a = np.asarray(res.visible, dtype=np.float32).copy()
         a[~ok] = 1.0
         st.ambient_occlusion = a
     if sky is not None:
-        st.shadowed_sky = _shadowed_sky(sscene, st, shadowed, sky, res, ok)
+        st.shadowed_sky = _shadowed_sky(sscene, st, shadowed, sky, res_sky, ok)
 
 
 def stage_occlusion(run: BakeRun, states: list[ObjectState]) -> None:

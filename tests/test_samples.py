@@ -466,6 +466,28 @@ def test_room_light_bounces_onto_the_ceiling_and_under_the_table(room):
         assert np.median(gain) > 0.005, (name, np.median(gain))
 
 
+def test_room_sky_comes_through_the_window_and_the_open_front(room):
+    """The shadowed sky (issue 13): `[occlusion]`'s `distance` (1 m) bounds `A` only, so
+    the ceiling 3 m up still hides the sky: the floor gets a small part of the open sky's
+    light (0.25 of it; 0.84 when the sky's rays stopped at 1 m and came through the
+    ceiling), more beside the window (left wall, x = -2) than at the mirrored place by the
+    right wall (1.33x; 0.97x then), and most towards the open front (z = +2)."""
+    scene = room["scene"]
+    fl = room["direct"]["floor"]
+    diffuse = np.asarray(next(o for o in scene.objects if o.name == "floor").material.diffuse[:3])
+    got = np.asarray(fl.layers["sky"], np.float64)
+    open_sky = room["lights"]["sky"].irradiance(fl.world_normals) * diffuse
+    assert np.isfinite(got).all() and got.min() >= 0.0
+    assert got.sum() < 0.5 * open_sky.sum(), got.sum() / open_sky.sum()
+    p, lum = fl.world_positions, got.sum(axis=1)
+    band = (p[:, 2] > -1.5) & (p[:, 2] < -0.1)            # along the window (z -1.6 to 0)
+    window = lum[band & (p[:, 0] > -1.9) & (p[:, 0] < -1.3)].mean()
+    mirrored = lum[band & (p[:, 0] > 1.3) & (p[:, 0] < 1.9)].mean()
+    assert window > 1.15 * mirrored, (window, mirrored)
+    front, back = lum[p[:, 2] > 1.2].mean(), lum[p[:, 2] < -1.2].mean()
+    assert front > 2.0 * back, (front, back)
+
+
 def test_room_refines_its_floor_and_walls_along_the_light_edges(room):
     """The floor and walls are refined (their `refine`), the other objects not; the hard
     edges of light (the sun's patch, the spot's cone, shadows) take the budget, and the

@@ -435,10 +435,15 @@ def test_shadowed_sky_at_the_bottom_of_a_well(tmp_path, s, t):
     _well_ply(tmp_path / "well.ply", R, H)
     c = H / np.hypot(R, H)
     obj = f'[[objects]]\nmesh = "well.ply"\ntransform = {_transform(s, t)}\n'
-    for zen, hor in (((0.3, 0.3, 0.3), (0.3, 0.3, 0.3)), ((0.2, 0.4, 0.9), (0.7, 0.6, 0.5))):
+    graded = ((0.2, 0.4, 0.9), (0.7, 0.6, 0.5))
+    # with a `distance` shorter than the way to the wall (0.5 R) A is 1, but the sky is
+    # still blocked by the wall: it is at infinity, beyond every triangle
+    for zen, hor, dist in (((0.3, 0.3, 0.3), (0.3, 0.3, 0.3), None), graded + (None,),
+                           graded + (0.5 * R * s,)):
         p = tmp_path / "s.toml"
         p.write_text('ambient = [0, 0, 0]\nlayers = ["occlusion", "sky"]\n'
                      '[occlusion]\nsamples = 1024\n'
+                     + ("" if dist is None else f"distance = {dist!r}\n") +
                      f'[[lights]]\ntype = "sky"\nzenith = {list(zen)}\nhorizon = {list(hor)}\n'
                      'ground = [0.4, 0.1, 0.1]\nup = [0, 0, 1]\nshadows = true\n' + obj)
         o = bake.bake(bake.load_scene(p), precision="float64").objects[0]
@@ -450,7 +455,8 @@ def test_shadowed_sky_at_the_bottom_of_a_well(tmp_path, s, t):
         want = E * np.asarray(Material().diffuse[:3])
         got = np.asarray(o.layers["sky"][k[0]], np.float64)
         assert np.abs(got - want).max() <= 0.01 * want.min(), (got, want)
-        assert abs(o.layers["occlusion"][k[0]] - R * R / (R * R + H * H)) <= 0.002
+        A = 1.0 if dist is not None else R * R / (R * R + H * H)
+        assert abs(o.layers["occlusion"][k[0]] - A) <= 0.002
         # the ground is below the floor's horizon: none of it reaches the floor
         assert np.allclose(o.colors[k[0], :3], got, rtol=1e-6, atol=1e-7)
 
