@@ -200,23 +200,39 @@ def test_range_window_at_several_distances(tmp_path, rng):
     assert np.all(c[d >= rng, 0] == 0.0)
 
 
-def test_spot_cone_falloff_at_several_angles(tmp_path):
+@pytest.mark.parametrize("tilt,rng", [(0.0, None), (20.0, None), (20.0, 2.2)])
+def test_spot_cone_falloff_at_several_angles(tmp_path, tilt, rng):
+    """The cone's clamp(c·scale + offset, 0, 1)², c the cosine to the spot's axis (the
+    node's -Z: straight down, or tilted about +Y so that c is not cos θ), times the range
+    window where there is one."""
     inner, outer, h, intensity = 0.3, 0.9, 1.5, 6.0
+    a = math.radians(tilt)
+    light = {"type": "spot", "intensity": intensity,
+             "spot": {"innerConeAngle": inner, "outerConeAngle": outer}}
+    if rng is not None:
+        light["range"] = rng
     src = scene_gltf(tmp_path / "s.glb", points=plane_points(13, 3.0), base=(1.0, 1.0, 1.0),
-                     lights=[{"type": "spot", "intensity": intensity,
-                              "spot": {"innerConeAngle": inner, "outerConeAngle": outer}}],
-                     # identity rotation: the spot shines along -Z, straight down
-                     light_nodes=[light_node(translation=[0.0, 0.0, h])],
+                     lights=[light],
+                     light_nodes=[light_node(translation=[0.0, 0.0, h],
+                                             rotation=[0.0, math.sin(a / 2), 0.0,
+                                                       math.cos(a / 2)])],
                      cameras=[ORTHO], camera_nodes=[CAM_BELOW])
     p, c = bake_file(tmp_path, src)
-    d = np.linalg.norm(p - [0.0, 0.0, h], axis=1)
-    cd = h / d                                   # cos of the angle to the axis = cos θ here
+    to_p = p - [0.0, 0.0, h]
+    d = np.linalg.norm(to_p, axis=1)
+    cos_t = h / d                                # the light's angle at the plane (normal +z)
+    axis = np.array([-math.sin(a), 0.0, -math.cos(a)])
+    cd = to_p @ axis / d                         # cos of the angle to the spot's axis
     scale = 1.0 / max(0.001, math.cos(inner) - math.cos(outer))
     cone = np.clip(cd * scale - math.cos(outer) * scale, 0.0, 1.0) ** 2
-    want = intensity * cd * cone / (math.pi * d * d)
-    ang = np.arccos(cd)
+    window = 1.0 if rng is None else np.clip(1.0 - (d / rng) ** 4, 0.0, 1.0)
+    want = intensity * cos_t * cone * window / (math.pi * d * d)
+    ang = np.arccos(np.clip(cd, -1, 1))
     assert (ang < inner).any() and (ang > outer).any() and \
         ((ang > inner) & (ang < outer)).sum() >= 8     # inside, outside and on the ramp
+    if rng is not None:
+        assert ((ang < outer) & (d > rng)).any() and ((window > 0) & (window < 0.9)
+                                                      & (cone > 0)).any()
     np.testing.assert_allclose(c[:, 0], want, atol=Q16 + 1e-7)
     assert np.all(c[ang >= outer, 0] == 0.0)
 
