@@ -575,8 +575,14 @@ def with_exposure(scene: "Scene", exposure: float) -> "Scene":
     e = float(exposure)
     if not (math.isfinite(e) and e >= 0.0):
         raise InputError(f"must be a finite number >= 0, not {exposure}", key="--exposure")
-    return replace(scene, exposure=e,
-                   lights=tuple(li.with_exposure(e) for li in scene.lights))
+    lights = []
+    for li in scene.lights:
+        try:
+            lights.append(li.with_exposure(e))
+        except ValueError:  # exposure x intensity overflows (was an internal error)
+            raise InputError(f"{exposure} times the intensity of light {li.name!r} is not "
+                             f"a finite number", key="--exposure") from None
+    return replace(scene, exposure=e, lights=tuple(lights))
 
 
 def _material(r: _Reader, value, name: str, key: str) -> Material:

@@ -433,6 +433,24 @@ def test_bad_light_values_are_refused(tmp_path, light, key):
     assert not out.exists()
 
 
+def test_exposure_times_intensity_overflowing_is_one_line(tmp_path):
+    # 1e308 cd is valid; times an exposure of 10 it is not a number (was an internal
+    # error, exit 1), through --exposure and through a TOML's exposure with lights = "file"
+    src = scene_gltf(tmp_path / "s.glb", lights=[{"type": "point", "intensity": 1e308}],
+                     light_nodes=[light_node(translation=[0.0, 0.0, 1.0])])
+    out = tmp_path / "o.glb"
+    one_line_error(vbake("bake", src, "-o", out, "--exposure", "10"), "--exposure",
+                   "lights[0]", "not a finite number")
+    toml = tmp_path / "t.toml"
+    toml.write_text('exposure = 10\n[[objects]]\nmesh = "s.glb"\nlights = "file"\n')
+    one_line_error(vbake("bake", toml, "-o", out), "s.glb",
+                   "extensions.KHR_lights_punctual.lights[0].intensity", "not a finite number")
+    assert not out.exists()
+    r = vbake("bake", src, "-o", out, "-q", one_thread=True)      # exposure 1: clipped, fine
+    assert r.returncode == 0, r.stderr
+    np.testing.assert_array_equal(baked_colours(out)[1][:, :3], 1.0)
+
+
 def test_unknown_light_type_is_left_out_with_a_warning(tmp_path):
     src = scene_gltf(tmp_path / "s.glb", lights=[{"type": "spherical"}, {"type": "point"}],
                      light_nodes=[light_node(0), light_node(1, translation=[0, 0, 1])])

@@ -198,20 +198,24 @@ def gltf_lights(g, *, exposure: float = 1.0, root=None) -> list:
                   color=tuple(float(x) for x in d.get("color", (1.0, 1.0, 1.0))))
         axis = m3 @ np.array([0.0, 0.0, -1.0])
         axis = tuple(float(x) for x in axis / np.linalg.norm(axis))
-        if kind == "directional":
-            out.append(DirectionalLight(direction=axis, **kw))
-            continue
-        kw["position"] = tuple(float(x) for x in world[:3, 3])
-        kw["range"] = float(d["range"]) if "range" in d else math.inf
-        if kind == "point":
-            out.append(PointLight(**kw))
-        else:
-            s = d["spot"]
-            out.append(SpotLight(direction=axis,
-                                 cutoff=math.degrees(s.get("outerConeAngle", math.pi / 4)),
-                                 inner_cutoff=math.degrees(s.get("innerConeAngle", 0.0)),
-                                 **kw))
+        try:
+            out.append(_make_light(kind, d, axis, world, kw))
+        except ValueError:  # exposure x intensity overflows (was an internal error)
+            raise InputError(f"times the exposure {exposure} is not a finite number",
+                             file=g.p, key=f"{key}.intensity") from None
     return out
+
+
+def _make_light(kind: str, d: dict, axis: tuple, world: np.ndarray, kw: dict):
+    if kind == "directional":
+        return DirectionalLight(direction=axis, **kw)
+    kw = dict(kw, position=tuple(float(x) for x in world[:3, 3]),
+              range=float(d["range"]) if "range" in d else math.inf)
+    if kind == "point":
+        return PointLight(**kw)
+    s = d["spot"]
+    return SpotLight(direction=axis, cutoff=math.degrees(s.get("outerConeAngle", math.pi / 4)),
+                     inner_cutoff=math.degrees(s.get("innerConeAngle", 0.0)), **kw)
 
 
 def _cameras(g) -> list[tuple[int, np.ndarray, int, str]]:
