@@ -1339,7 +1339,8 @@ def refine_states(run, states) -> None:
     run.tick("refine", t0)
 
 
-def refine_result(scene, result, *, precision: str = "float32", progress=None):
+def refine_result(scene, result, *, precision: str = "float32", progress=None,
+                  indirect=None):
     """Refine, in this process, the objects of a bake made without refinement elsewhere
     (``vbake bake --scheduler/--workers``: :func:`bake.split.bake_split`'s result, which
     is :func:`bake.bake`'s before its stage ``refine``).
@@ -1350,6 +1351,13 @@ def refine_result(scene, result, *, precision: str = "float32", progress=None):
     same rays, so the same values), beside the cheap stages (load, normals, materials)
     and the ray scene of every object; then :func:`refine_states` as :func:`bake.bake`
     runs it. The result is :func:`bake.bake`'s, byte for byte.
+
+    Parameters
+    ----------
+    indirect : list of (n, 3) float32, optional
+        With ``bounces > 0``: every object's bounced irradiance (``ObjectState.indirect``,
+        the split bake's bounce task's answer), which refinement interpolates at its new
+        vertices. Without it the bounces are traced again here, over the whole scene.
 
     Returns
     -------
@@ -1388,6 +1396,15 @@ def refine_result(scene, result, *, precision: str = "float32", progress=None):
             pl.object_occlusion(run, run.ray_scene(states), st, plan)
         st.baked = result.objects[st.index]
     run.tick("occlusion", t0)
+    if getattr(scene, "bounces", 0):  # the bounced light, interpolated at new vertices
+        if indirect is None:
+            again = [replace(st) for st in states]
+            pl.stage_shadows(run, again)
+            pl.stage_occlusion(run, again)
+            pl.stage_indirect(run, again)
+            indirect = [st.indirect for st in again]
+        for st in mine:
+            st.indirect = indirect[st.index]
     refine_states(run, states)
     objs = list(result.objects)
     for st in mine:

@@ -22,6 +22,10 @@ workers"). How:
   vertex's neighbours in trace order), so each object that needs hemisphere rays is one
   task, :func:`bake.pipeline.object_occlusion` over the whole object, on one worker; its
   answer goes to the chunks of that object as a Dask dependency.
+- Bounces (``bounces > 0``) gather from every object at once: one task over the whole
+  scene (:func:`_indirect_task`: every vertex's shadows, then
+  :func:`bake.pipeline.stage_indirect`), after the occlusion tasks; its answer goes to
+  every chunk.
 - The client puts the chunks' colours together and finishes each object as the pipeline
   does (:func:`bake.pipeline.finish_object`: the same finiteness checks and messages).
 
@@ -54,12 +58,13 @@ MIN_CHUNK = 4096
 # per worker and one chunk traces at a time (each uses every core through bake.rays' pool)
 _JOBS: OrderedDict = OrderedDict()
 _LOCK = threading.RLock()
-_STATS = {"prepared": 0, "ray_builds": 0, "chunks": 0, "occlusion": 0}
+_STATS = {"prepared": 0, "ray_builds": 0, "chunks": 0, "occlusion": 0, "indirect": 0}
 
 
 def worker_stats() -> dict:
     """This process's counts: jobs ``prepared``, ray structures built (``ray_builds``),
-    ``chunks`` and ``occlusion`` tasks run, and the job ids held (``jobs``)."""
+    ``chunks``, ``occlusion`` and ``indirect`` tasks run, and the job ids held
+    (``jobs``)."""
     return dict(_STATS, jobs=list(_JOBS))
 
 
@@ -84,7 +89,8 @@ def _digest(states) -> str:
 
 
 def _needs_rays(scene) -> bool:
-    return any(li.shadows for li in scene.lights) or scene.needs_hemisphere
+    return any(li.shadows for li in scene.lights) or scene.needs_hemisphere \
+        or bool(getattr(scene, "bounces", 0))
 
 
 class _Quiet:
@@ -150,16 +156,42 @@ def _occlusion_task(spec, k: int):
     return st.ambient_occlusion, st.shadowed_sky, digest
 
 
-def _chunk_task(spec, g0: int, g1: int, occ_objects, occ_results):
+def _indirect_task(spec, occ_objects, occ_results):
+    """The bounces (``bounces > 0``) over the whole scene, on one worker, as the bake's
+    stages make them: every vertex's shadows, the objects' occlusion answers
+    (:func:`_occlusion_task`, one per object in ``occ_objects``), then
+    :func:`bake.pipeline.stage_indirect`. Returns ``{"digest", "indirect": [(n, 3)
+    float32 per object]}``."""
+    from .pipeline import BakeRun, stage_indirect, stage_shadows
+
+    occ = dict(zip(occ_objects, occ_results))
+    with _LOCK:
+        run, states, digest = _prepared(spec)
+        sts = [replace(st) for st in states]  # the cached states stay as prepared
+        for st in sts:
+            if st.index in occ:
+                st.ambient_occlusion, st.shadowed_sky = occ[st.index][:2]
+        own = BakeRun(run.scene, run.precision)  # its own contacts cache, the same BVH
+        own.shadow_scene = run.ray_scene(states)
+        with _Quiet():
+            stage_shadows(own, sts)
+            stage_indirect(own, sts)
+        _STATS["indirect"] += 1
+    return {"digest": digest, "indirect": [st.indirect for st in sts]}
+
+
+def _chunk_task(spec, g0: int, g1: int, occ_objects, occ_results, indirect=None):
     """Shadows and shading of the scene's vertices ``g0:g1`` (in object order).
 
     ``occ_objects[i]`` is an object index and ``occ_results[i]`` its
-    :func:`_occlusion_task` answer. Returns ``{"digest", "pid", "pieces": [(k, lo, hi,
-    colors, direct, sky)]}``.
+    :func:`_occlusion_task` answer; ``indirect`` is :func:`_indirect_task`'s answer
+    (with bounces). Returns ``{"digest", "pid", "pieces": [(k, lo, hi, colors, direct,
+    sky, indirect)]}``.
     """
     from .pipeline import shade_range
 
     occ = dict(zip(occ_objects, occ_results))
+    ind = None if indirect is None else indirect["indirect"]
     pieces = []
     with _LOCK:
         run, states, digest = _prepared(spec)
@@ -180,13 +212,15 @@ def _chunk_task(spec, g0: int, g1: int, occ_objects, occ_results):
                 need[lo:hi] = True  # whole arrays: a vertex's samples keyed by its index
                 vis = visibility_all(run.ray_scene(states), st.world_positions,
                                      st.world_normals, lights, need=need)[lo:hi]
+            view = st
             if st.index in occ:
                 a, s, _ = occ[st.index]
-                view = replace(st, ambient_occlusion=a, shadowed_sky=s)
-            else:
-                view = st
-            colors, direct, sky = shade_range(run, view, lo, hi, visibility=vis)
-            pieces.append((st.index, lo, hi, colors, direct, sky))
+                view = replace(view, ambient_occlusion=a, shadowed_sky=s)
+            if ind is not None:
+                view = replace(view, indirect=ind[st.index])
+            colors, direct, sky, bounced = shade_range(run, view, lo, hi, visibility=vis,
+                                                       with_indirect=True)
+            pieces.append((st.index, lo, hi, colors, direct, sky, bounced))
         _STATS["chunks"] += 1
     return {"digest": digest, "pid": os.getpid(), "pieces": pieces}
 
@@ -221,7 +255,9 @@ def bake_split(scene, client, *, precision: str = "float32", layers=None, chunk=
     Returns
     -------
     BakeResult
-        ``timings`` holds the client's stages and ``split`` (the cluster's part).
+        ``timings`` holds the client's stages and ``split`` (the cluster's part). Objects
+        with ``refine`` are refined at the end in this process
+        (:func:`bake.refine.refine_result`).
 
     Raises
     ------
@@ -237,9 +273,6 @@ def bake_split(scene, client, *, precision: str = "float32", layers=None, chunk=
                            occlusion_objects)
     from .shading import PRECISIONS
 
-    if getattr(scene, "bounces", 0):  # a bounce gathers from every object at once
-        raise InputError("bounces > 0 is not split across workers: bake this scene "
-                         "without --scheduler/--workers", file=scene.path, key="bounces")
     run = BakeRun(scene, precision, progress)
     states = [ObjectState(i, obj) for i, obj in enumerate(scene.objects)]
     for stage in STAGES[:3]:
@@ -263,18 +296,25 @@ def bake_split(scene, client, *, precision: str = "float32", layers=None, chunk=
         [spec_f] = client.scatter([spec], broadcast=True, hash=False)
         occ_f = {k: client.submit(_occlusion_task, spec_f, k, key=f"vbake-occ-{k}-{job}",
                                   pure=False) for k in occ_todo}
+        # a bounce gathers from every object at once: one task over the whole scene,
+        # after the occlusion (the skies' shadowed light bounces too)
+        ind_f = client.submit(_indirect_task, spec_f, occ_todo, [occ_f[k] for k in occ_todo],
+                              key=f"vbake-indirect-{job}", pure=False) \
+            if getattr(scene, "bounces", 0) else None
         starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         bounds = [(a, min(total, a + chunk)) for a in range(0, total, chunk)]
         for g0, g1 in bounds:
             ks = [k for k in occ_todo if starts[k] < g1 and starts[k + 1] > g0]
             futures.append(client.submit(_chunk_task, spec_f, g0, g1, ks,
-                                         [occ_f[k] for k in ks],
+                                         [occ_f[k] for k in ks], ind_f,
                                          key=f"vbake-chunk-{g0}-{job}", pure=False))
-        futures += list(occ_f.values())
+        futures += list(occ_f.values()) + ([ind_f] if ind_f is not None else [])
         F = PRECISIONS[precision]
         colors = [np.empty((n, 4), F) for n in counts]
         direct = [None] * len(states)
         sky = [None] * len(states)
+        bounced = [None] * len(states)
+        bounce_light = None
         occ = {}
         done = 0
         run.report("chunks", 0, len(bounds))
@@ -287,9 +327,12 @@ def bake_split(scene, client, *, precision: str = "float32", layers=None, chunk=
             if isinstance(res, tuple):  # an occlusion task
                 occ[next(k for k, f in occ_f.items() if f.key == fut.key)] = res[:2]
                 got = res[2]
+            elif "indirect" in res:  # the bounces' task (refinement interpolates it)
+                bounce_light = res["indirect"]
+                got = res["digest"]
             else:
                 got = res["digest"]
-                for k, lo, hi, c, d, s in res["pieces"]:
+                for k, lo, hi, c, d, s, b in res["pieces"]:
                     colors[k][lo:hi] = c
                     if d is not None:
                         if direct[k] is None:
@@ -299,6 +342,10 @@ def bake_split(scene, client, *, precision: str = "float32", layers=None, chunk=
                         if sky[k] is None:
                             sky[k] = np.empty((counts[k], 3), s.dtype)
                         sky[k][lo:hi] = s
+                    if b is not None:
+                        if bounced[k] is None:
+                            bounced[k] = np.empty((counts[k], 3), b.dtype)
+                        bounced[k][lo:hi] = b
                 done += 1
                 run.report("chunks", done, len(bounds))
             if got != digest:
@@ -316,5 +363,12 @@ def bake_split(scene, client, *, precision: str = "float32", layers=None, chunk=
     for st in states:
         if st.index in occ:
             st.ambient_occlusion, st.shadowed_sky = occ[st.index]
-        st.baked = finish_object(run, st, colors[st.index], direct[st.index], sky[st.index])
-    return bake_result(run, states, layers)
+        st.baked = finish_object(run, st, colors[st.index], direct[st.index], sky[st.index],
+                                 bounced[st.index])
+    result = bake_result(run, states, layers)
+    if any(o.refine is not None and o.refine.enabled for o in scene.objects):
+        from .refine import refine_result  # in this process, after the split
+
+        result = refine_result(scene, result, precision=precision, progress=progress,
+                               indirect=bounce_light)
+    return result

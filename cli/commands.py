@@ -54,13 +54,9 @@ def cmd_bake(args) -> int:
         else:
             from bake.split import bake_split
 
+            # refined objects are refined by bake_split in this process, after the split
             result = bake_split(scene, split[0], precision=args.precision, layers=layers,
                                 chunk=args.chunk, progress=progress)
-            if any(o.refine is not None and o.refine.enabled for o in scene.objects):
-                from bake.refine import refine_result  # in this process, after the split
-
-                result = refine_result(scene, result, precision=args.precision,
-                                       progress=progress)
         for out in outs:
             _write(args, scene, result, out)
     finally:

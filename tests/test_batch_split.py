@@ -308,3 +308,48 @@ def test_split_bakes_back_to_back_and_after_a_batch(cluster, scenes, tmp_path):
     made = sum(after[w]["prepared"] - before[w]["prepared"] for w in after)
     assert 2 <= made <= 4, made
     assert all(after[w]["jobs"] == [] for w in after)
+
+
+def test_split_with_bounces(cluster, tmp_path):
+    """``bounces > 0`` (was refused): the bounces are one task over the whole scene on one
+    worker, after the objects' occlusion tasks, and the chunks shade with its answer;
+    every array, the ``indirect`` layer included, the same bytes as one process."""
+    _, client = cluster
+    s = _scene(tmp_path, occlusion=True)
+    s.write_text("bounces = 1\nbounce_samples = 16\n" + s.read_text())
+    scene = bake.load_scene(s)
+    assert scene.bounces == 1
+    one = bake.bake(scene)
+    before = client.run(split.worker_stats)
+    two = split.bake_split(scene, client, chunk=700)
+    after = client.run(split.worker_stats)
+    assert sum(after[w]["indirect"] - before[w]["indirect"] for w in after) == 1
+    assert sum(after[w]["chunks"] - before[w]["chunks"] for w in after) == \
+        -(-one.n_vertices // 700)
+    for a, b in zip(one.objects, two.objects):
+        assert a.colors.tobytes() == b.colors.tobytes()
+        for k in ("direct", "occlusion", "sky", "indirect"):
+            assert a.layers[k].tobytes() == b.layers[k].tobytes(), k
+    assert (one.objects[0].layers["indirect"] > 0).any()  # the bounce was traced
+
+
+def test_split_with_bounces_and_refinement(cluster, tmp_path):
+    """A refined floor under bounced light: the client refines after the split, with the
+    bounce task's light interpolated at the new vertices (refinement without it gave new
+    vertices no bounced light: other bytes, exit 0); the same bytes as one process."""
+    _, client = cluster
+    s = _scene(tmp_path)
+    text = s.read_text().replace('mesh = "floor.ply"\n',
+                                 'mesh = "floor.ply"\nrefine = { max_vertices = 5000 }\n')
+    s.write_text("bounces = 1\nbounce_samples = 16\n" + text)
+    scene = bake.load_scene(s)
+    one = bake.bake(scene)
+    two = split.bake_split(scene, client, chunk=900)
+    assert one.objects[0].refinement is not None
+    assert len(one.objects[0].colors) > len(bake.bake(bake.load_scene(_scene(
+        tmp_path / "plain"))).objects[0].colors)
+    for a, b in zip(one.objects, two.objects):
+        assert a.colors.tobytes() == b.colors.tobytes()
+        assert a.positions.tobytes() == b.positions.tobytes()
+        for k in ("direct", "indirect"):
+            assert a.layers[k].tobytes() == b.layers[k].tobytes(), k

@@ -483,9 +483,9 @@ def test_light_too_large_for_the_bounce(tmp_path, light, N):
     assert out.read_bytes() == b"before"
 
 
-def test_bounces_with_refine_and_refused_by_split(tmp_path):
-    """Refinement carries the bounced light to its new vertices (interpolated, bake.refine);
-    a split bake refuses bounces in one line."""
+def test_bounces_with_refine(tmp_path):
+    """Refinement carries the bounced light to its new vertices (interpolated, bake.refine).
+    (A split bake with bounces: tests/test_batch_split.py::test_split_with_bounces.)"""
     _inward_sphere(tmp_path / "in.ply")
     p = _furnace_scene(tmp_path, 0.5, 0.1, 1)
     p.write_text(p.read_text() + "refine = true\n")
@@ -493,10 +493,6 @@ def test_bounces_with_refine_and_refused_by_split(tmp_path):
     o = r.objects[0]
     assert len(o.layers["indirect"]) == len(o.positions)
     assert np.abs(o.colors[:, :3] - 0.15).max() < 1e-3       # E(1 + ρ) everywhere
-    from bake.split import bake_split
-
-    with pytest.raises(InputError, match="not split across workers"):
-        bake_split(bake.load_scene(_furnace_scene(tmp_path, 0.5, 0.1, 1)), client=None)
 
 
 def test_glow_sample_shows_what_it_says():
