@@ -190,7 +190,10 @@ def test_interrupted_batch_resumes_with_only_the_missing(tmp_path, cluster, monk
     assert manifest(out)["run"]["skipped"] == []
 
 
-def test_workers_1_local_cluster_and_jobs_file(tmp_path, capsys):
+def test_workers_1_local_cluster_and_jobs_file(tmp_path, monkeypatch, capsys):
+    """``--workers 1`` on a LocalCluster the command starts and stops (two jobs, past the
+    in-process size here), with a jobs file: the same bytes as ``vbake bake``."""
+    monkeypatch.setattr(batch, "IN_PROCESS_MAX_JOBS", 1)
     assets = make_assets(tmp_path / "in", n=2, bad=False)
     tmpl = template(tmp_path)
     jobs = tmp_path / "jobs.toml"
@@ -210,6 +213,8 @@ def test_workers_1_local_cluster_and_jobs_file(tmp_path, capsys):
     recs = json.loads(report.read_text())["records"]
     assert [(r["key"], r["status"], r["vertices"]) for r in recs] == \
         [("ball0", "baked", 162), ("blue/ball1", "baked", 162)]
+    pids = {r["worker_pid"] for r in recs}
+    assert len(pids) == 1 and os.getpid() not in pids  # one worker process, not this one
 
 
 def test_bad_template_and_bad_override_are_one_line_before_any_cluster(tmp_path, capsys):
