@@ -44,6 +44,7 @@ from .errors import InputError
 
 __all__ = ["PLACEHOLDER", "MANIFEST", "Job", "BatchReport", "expand_inputs", "output_paths",
            "plan_jobs", "read_jobs_file", "template_scene", "check_template", "fingerprint",
+           "referenced_files",
            "run_job", "run_batch", "require_dask", "local_pool", "INSTALL_HINT"]
 
 log = logging.getLogger("vbake")
@@ -415,8 +416,8 @@ def template_scene(template, asset, overrides=None, where=None, data=None):
 
 def check_template(template, overrides=None, where=None) -> list[str]:
     """Validate a template up front (with a one-triangle stand-in for the asset) and
-    return the files it references besides itself (textures, its other objects' meshes),
-    which the manifest hashes with it.
+    return the files it references besides itself (textures, its other objects' meshes
+    and the files those read), which the manifest hashes with it.
 
     Raises
     ------
@@ -430,7 +431,9 @@ def check_template(template, overrides=None, where=None) -> list[str]:
         stand_in = (Path(d) / "asset.obj").resolve()
         stand_in.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
         scene = template_scene(tp, stand_in, overrides, where, data=data)
-        files += [str(o.mesh) for o in scene.objects if Path(o.mesh) != stand_in]
+        for o in scene.objects:
+            if Path(o.mesh) != stand_in:
+                files += [str(o.mesh)] + referenced_files(o.mesh)
     for m in (data.get("materials") or {}).values():
         if isinstance(m, dict):
             for k, v in m.items():
@@ -459,9 +462,85 @@ def _version() -> str:
         return "unknown"
 
 
+def referenced_files(mesh) -> list[str]:
+    """The files a mesh file reads besides itself, as vbake's readers find them: an OBJ's
+    ``mtllib`` libraries and their ``map_Kd`` / ``map_Ks`` textures, a glTF's external
+    buffers and images (``uri`` not ``data:``). Missing ones are listed too (the
+    manifest hashes them as missing). Other formats: none.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> d = pathlib.Path(tempfile.mkdtemp()).resolve()
+    >>> _ = (d / "a.obj").write_text("mtllib a.mtl\\nv 0 0 0\\nv 1 0 0\\nv 0 1 0\\nf 1 2 3\\n")
+    >>> _ = (d / "a.mtl").write_text("newmtl m\\nmap_Kd -s 2 2 1 tex/wood.png\\n")
+    >>> [pathlib.Path(f).relative_to(d).as_posix() for f in referenced_files(d / "a.obj")]
+    ['a.mtl', 'tex/wood.png']
+    """
+    import re
+    import struct
+    import urllib.parse
+
+    p = Path(mesh)
+    ext = p.suffix.lower()
+    out: list[str] = []
+    try:
+        if ext == ".obj":
+            from .io.mtl import _find_mtl, _map_file
+
+            specs, tail = [], b""
+            pat = re.compile(rb"(?m)^[ \t]*mtllib[ \t]+([^\r\n]*)")
+            with open(p, "rb") as f:  # by chunks: an OBJ may be gigabytes
+                for block in iter(lambda: f.read(16 << 20), b""):
+                    block = tail + block
+                    cut = block.rfind(b"\n") + 1
+                    tail = block[cut:]
+                    specs += pat.findall(block[:cut])
+            specs += pat.findall(tail)
+            for spec in specs:
+                for mp in _find_mtl(p, spec.decode("utf-8", "replace").strip()):
+                    out.append(str(mp.resolve()))
+                    if not mp.is_file():
+                        continue
+                    text = mp.read_bytes().decode("utf-8", errors="replace")
+                    for line in text.splitlines():
+                        parts = line.split()
+                        if len(parts) > 1 and parts[0].lower() in ("map_kd", "map_ks"):
+                            fname = _map_file(parts[1:])[0]
+                            if fname:
+                                out.append(str((mp.parent / fname.replace("\\", "/"))
+                                               .resolve()))
+        elif ext in (".gltf", ".glb"):
+            raw = p.read_bytes()
+            if ext == ".glb":
+                n = struct.unpack_from("<I", raw, 12)[0] if len(raw) >= 20 else 0
+                raw = raw[20:20 + n]
+            doc = json.loads(raw.decode("utf-8"))
+            for k in ("buffers", "images"):
+                for item in doc.get(k) or []:
+                    uri = item.get("uri") if isinstance(item, dict) else None
+                    if isinstance(uri, str) and not uri.startswith("data:"):
+                        out.append(str((p.parent / urllib.parse.unquote(uri)).resolve()))
+    except (OSError, ValueError, UnicodeDecodeError, struct.error, AttributeError):
+        pass  # the bake reports what is wrong with the file
+    return sorted(set(out))
+
+
+def _files_sha256(files) -> str:
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f.encode() + b"\0")
+        try:
+            h.update(_sha256(f).encode())
+        except OSError:
+            h.update(b"missing")
+    return h.hexdigest()
+
+
 def fingerprint(job: Job, template_files: dict) -> dict:
-    """What an asset's outputs depend on: hashes of the input file and of the template
-    with the files it references, the vbake version, and the options.
+    """What an asset's outputs depend on: hashes of the input file and of the files it
+    references (:func:`referenced_files`), of the template with the files it references,
+    the vbake version, and the options.
 
     ``template_files`` maps a template to its referenced files (:func:`check_template`).
     An unreadable input gives ``input_sha256`` None (it fails when baked).
@@ -470,15 +549,11 @@ def fingerprint(job: Job, template_files: dict) -> dict:
         ih = _sha256(job.asset)
     except OSError:
         ih = None
-    h = hashlib.sha256()
-    for f in [job.scene] + list(template_files.get(job.scene, ())):
-        h.update(f.encode() + b"\0")
-        try:
-            h.update(_sha256(f).encode())
-        except OSError:
-            h.update(b"missing")
-    return {"input": job.asset, "input_sha256": ih, "scene": job.scene,
-            "scene_sha256": h.hexdigest(), "vbake": _version(),
+    return {"input": job.asset, "input_sha256": ih,
+            "input_files_sha256": _files_sha256(referenced_files(job.asset)),
+            "scene": job.scene,
+            "scene_sha256": _files_sha256([job.scene] + list(template_files.get(job.scene, ()))),
+            "vbake": _version(),
             "options": {"formats": [o.rsplit(".", 1)[1] for o in job.outputs],
                         "precision": job.precision,
                         "object": json.loads(json.dumps(job.overrides, sort_keys=True))}}
@@ -502,7 +577,8 @@ def _load_manifest(outdir: Path) -> dict:
 def _up_to_date(entry, fp: dict, job: Job, outdir: Path) -> bool:
     if not entry or entry.get("status") != "baked" or fp["input_sha256"] is None:
         return False
-    for k in ("input", "input_sha256", "scene", "scene_sha256", "vbake", "options"):
+    for k in ("input", "input_sha256", "input_files_sha256", "scene", "scene_sha256", "vbake",
+              "options"):
         if entry.get(k) != fp[k]:
             return False
     outs = entry.get("outputs") or {}

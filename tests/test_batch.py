@@ -467,3 +467,47 @@ def test_progress_line_on_a_terminal_only_and_summary_table():
     assert table[1].split() == ["a", "1,234", "0.50", "baked"]
     assert table[2].split()[:3] == ["b", "0.10", "failed:"] and "cannot read" in table[2]
     assert table[3].endswith("skipped (up to date)")
+
+
+def test_rerun_bakes_again_when_a_file_the_asset_reads_changes(tmp_path):
+    """The manifest hashes what an asset reads besides itself: an OBJ's MTL and its
+    texture, a glTF's external buffer. Changing one bakes that asset again (it was
+    skipped, keeping the old colours, with exit status 0)."""
+    from PIL import Image
+
+    d = tmp_path / "in"
+    (d / "tex").mkdir(parents=True)
+    (d / "quad.obj").write_text("mtllib quad.mtl\nv -1 0 -1\nv 1 0 -1\nv 1 0 1\nv -1 0 1\n"
+                                "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nusemtl m\n"
+                                "f 1/1 4/4 3/3 2/2\n")
+    (d / "quad.mtl").write_text("newmtl m\nKd 0.8 0.8 0.8\nmap_Kd tex/t.png\n")
+    Image.new("RGB", (2, 2), (200, 100, 50)).save(d / "tex/t.png")
+    ball = trimesh.creation.icosphere(subdivisions=1)
+    ball.export(d / "ball.gltf")  # trimesh writes the buffer beside it
+    bins = sorted(p for p in d.iterdir() if p.suffix == ".bin")
+    assert bins
+    assert batch.referenced_files(d / "quad.obj") == sorted(
+        [str((d / "quad.mtl").resolve()), str((d / "tex/t.png").resolve())])
+    assert batch.referenced_files(d / "ball.gltf") == [str(b.resolve()) for b in bins]
+    tmpl = template(tmp_path)
+    tmpl.write_text(TEMPLATE.replace('material = "red"\n', ""))  # the files' own materials
+    out = tmp_path / "out"
+
+    def run():
+        rep = batch.run_batch(batch.plan_jobs([d], tmpl, out, formats="ply"), out)
+        assert rep.exit_status == 0, rep.records
+        return sorted(r["key"] for r in rep.records if r["status"] == "baked")
+
+    assert run() == ["ball", "quad"]
+    first = (out / "quad.ply").read_bytes()
+    assert run() == []
+    (d / "quad.mtl").write_text("newmtl m\nKd 0.2 0.8 0.2\nmap_Kd tex/t.png\n")
+    assert run() == ["quad"]
+    assert (out / "quad.ply").read_bytes() != first
+    Image.new("RGB", (2, 2), (10, 100, 250)).save(d / "tex/t.png")
+    assert run() == ["quad"]
+    big = max(bins, key=lambda b: b.stat().st_size)
+    data = bytearray(big.read_bytes())
+    data[0] ^= 1  # one number changed a little
+    big.write_bytes(bytes(data))
+    assert run() == ["ball"]
