@@ -531,7 +531,9 @@ def stage_occlusion(run: BakeRun, states: list[ObjectState]) -> None:
     """Hemisphere rays (:func:`bake.rays.occlusion.hemisphere`), only when the scene has an
     ``[occlusion]`` table or a sky with ``shadows = true``: one ray set per vertex gives
     both the occlusion ``A`` (objects with ``occlusion = true``) and the shadowed skies'
-    irradiance (every object). Vertices without a normal are not traced."""
+    irradiance (every object); with a finite ``distance`` its directions are traced twice,
+    bounded for ``A`` and unbounded for the sky (:func:`object_occlusion`). Vertices
+    without a normal are not traced."""
     todo = occlusion_objects(run.scene, states)
     if not todo:
         return
