@@ -80,6 +80,25 @@ def test_furnace_scaled_and_moved(tmp_path, scale, offset):
     assert np.abs(r.objects[0].colors[:, :3] / want - 1).max() < 0.01
 
 
+@pytest.mark.parametrize("scale,offset", [(1.0, 0.0), (1e-3, 0.0), (1e3, 0.0), (1.0, 1e5)])
+def test_furnace_all_256_rays_hit_the_front(scale, offset):
+    """The bake's furnace stops after the first 16 rays (they agree); here all 256 rays of
+    every vertex are traced (adaptive off) and each must meet the sphere's inside: a ray
+    that leaked out or met a back face would bring 0 and pull the mean below 1."""
+    from bake.rays import ShadowScene
+    from bake.rays.gather import face_fronts, gather
+
+    s = trimesh.creation.icosphere(subdivisions=3)
+    V = s.vertices * scale + offset
+    F = np.asarray(s.faces[:, ::-1], np.int64)
+    Nn = -np.asarray(s.vertex_normals)
+    sc = ShadowScene([(V, F)])
+    g = gather(sc, V, Nn, np.ones((len(V), 3), np.float32), F, face_fronts(V, F, Nn),
+               samples=256, adaptive=False)
+    assert set(g.samples_used.tolist()) == {256}
+    assert np.abs(g.irradiance - 1.0).max() < 1e-6
+
+
 def _two_material_sphere(d: Path, rho: float, subdivisions: int = 3):
     """An inward sphere, its faces above z = 0.3 glowing (1, 0.5, 0.25) (OBJ + MTL)."""
     s = trimesh.creation.icosphere(subdivisions=subdivisions)
