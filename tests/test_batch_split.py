@@ -336,7 +336,10 @@ def test_split_with_bounces(cluster, tmp_path):
 def test_split_with_bounces_and_refinement(cluster, tmp_path):
     """A refined floor under bounced light: the client refines after the split, with the
     bounce task's light interpolated at the new vertices (refinement without it gave new
-    vertices no bounced light: other bytes, exit 0); the same bytes as one process."""
+    vertices no bounced light: other bytes, exit 0); the same bytes as one process, and
+    the cheap stages' lines said once (the refinement ran them a second time, loudly)."""
+    import logging
+
     _, client = cluster
     s = _scene(tmp_path)
     text = s.read_text().replace('mesh = "floor.ply"\n',
@@ -344,7 +347,20 @@ def test_split_with_bounces_and_refinement(cluster, tmp_path):
     s.write_text("bounces = 1\nbounce_samples = 16\n" + text)
     scene = bake.load_scene(s)
     one = bake.bake(scene)
-    two = split.bake_split(scene, client, chunk=900)
+    said = []
+    grab = logging.Handler(logging.INFO)
+    grab.emit = lambda r: said.append(r.getMessage())
+    vlog = logging.getLogger("vbake")
+    level = vlog.level
+    vlog.addHandler(grab)
+    vlog.setLevel(logging.INFO)
+    try:
+        two = split.bake_split(scene, client, chunk=900)
+    finally:
+        vlog.removeHandler(grab)
+        vlog.setLevel(level)
+    assert sum("box: split" in m for m in said) == 1, said
+    assert sum("floor: refined" in m for m in said) == 1, said
     assert one.objects[0].refinement is not None
     assert len(one.objects[0].colors) > len(bake.bake(bake.load_scene(_scene(
         tmp_path / "plain"))).objects[0].colors)
