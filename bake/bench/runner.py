@@ -13,8 +13,8 @@ with ``out`` it also writes ``bench.md``, ``bench.json`` and the plots (PNG) the
        false shadows and leaks at scale; soft-      ``bake/bench/shadow_quality.py``
        shadow noise against samples
  5     the room end to end: time, peak memory       ``bake/bench/room.py``
- 6     occlusion: error against samples, adaptive   ``bake/bench/occlusion.py``
-       sampling, hemisphere rays/s vs Open3D
+ 6     occlusion: error against samples and time    ``bake/bench/occlusion.py``
+       adaptive sampling, rays/s vs Open3D
  7     indirect: bounce error against samples and   ``bake/bench/indirect.py``
        time, intersect rays/s vs Open3D, the room
        with one bounce (full run only)
@@ -359,7 +359,7 @@ def section_occlusion(quick: bool) -> dict:
     from . import occlusion as bench_occlusion
 
     res = bench_occlusion.run(quick=quick, verbose=False)
-    md = ("## 6. Occlusion: error against samples, adaptive sampling, rays per second\n\n"
+    md = ("## 6. Occlusion: error against samples and time, adaptive sampling, rays per second\n\n"
           + bench_occlusion.markdown(res))
     return {"result": res, "markdown": md, "plots": {}}
 
