@@ -369,3 +369,18 @@ def test_split_with_bounces_and_refinement(cluster, tmp_path):
         assert a.positions.tobytes() == b.positions.tobytes()
         for k in ("direct", "indirect"):
             assert a.layers[k].tobytes() == b.layers[k].tobytes(), k
+
+
+@pytest.mark.parametrize("argv", [["--workers", "1"], ["--scheduler", "tcp://127.0.0.1:1"]])
+def test_split_without_dask_says_how_to_install(scenes, tmp_path, monkeypatch, capsys, argv):
+    """``vbake bake --workers/--scheduler`` without Dask: one line naming the option and
+    the extra to install, status 2, no output file."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, "distributed", None)
+    out = tmp_path / "x.glb"
+    assert main(["bake", str(scenes["shadows"]), "-o", str(out), "-q"] + argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"vbake: error: {argv[0]}: needs Dask"), err
+    assert "pip install 'vbake[cluster]'" in err
+    assert not out.exists()
