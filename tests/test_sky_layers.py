@@ -491,3 +491,26 @@ def test_occlusion_multiplies_each_lights_ambient_not_its_direct_light(tmp_path)
         assert np.array_equal(a.layers["direct"], np.asarray(a.colors[:, :3], np.float32))
     A = occ.objects[1].layers["occlusion"]
     assert A.min() < 0.9 and A.max() == 1.0          # the floor under the ball
+
+
+def test_bounded_occlusion_and_shadowed_sky_same_bytes_with_one_and_two_threads(tmp_path):
+    # the two passes of a finite distance (A to `distance`, the sky unbounded): the same
+    # file with one numba thread and with two, layers included, and twice in a row
+    import trimesh
+
+    from conftest import grid
+
+    v, f = grid(40, lo=-3.0, hi=3.0)
+    trimesh.Trimesh(v, f, process=False).export(tmp_path / "floor.ply")
+    sc = _scene(tmp_path, 'layers = ["direct", "occlusion", "sky"]\n[occlusion]\nsamples = 64\n'
+                'distance = 0.8\n' + SKY_TOML.replace('up = [0.3, 1.0, -0.2]', 'up = [0, 0, 1]')
+                + 'shadows = true\n[[objects]]\nmesh = "ball.ply"\ntransform = [[1,0,0,0],'
+                '[0,1,0,0],[0,0,1,1.06],[0,0,0,1]]\n[[objects]]\nmesh = "floor.ply"\n')
+    out = []
+    for t, name in (("1", "a.ply"), ("2", "b.ply"), ("2", "c.ply")):
+        r = vbake("bake", sc, "-o", tmp_path / name, "-q", env={"NUMBA_NUM_THREADS": t})
+        assert r.returncode == 0, r.stderr
+        out.append((tmp_path / name).read_bytes())
+    assert out[0] == out[1] == out[2]
+    occ = _read_ply_vertices(tmp_path / "a.ply")["occlusion"]
+    assert occ.min() < 0.9 and occ.max() == 1.0
