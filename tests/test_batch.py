@@ -511,3 +511,41 @@ def test_rerun_bakes_again_when_a_file_the_asset_reads_changes(tmp_path):
     data[0] ^= 1  # one number changed a little
     big.write_bytes(bytes(data))
     assert run() == ["ball"]
+
+
+def test_ctrl_c_then_rerun_bakes_only_the_rest(tmp_path):
+    """A real SIGINT to a ``vbake batch`` process while it bakes its third asset: status
+    130, the two finished assets whole and in the manifest, no temporary file, nothing of
+    the third; the same command again bakes only the rest."""
+    import subprocess
+
+    make_assets(tmp_path / "in", n=4, bad=False)  # ball0, ball2, sub/ball1, sub/ball3
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "cli", "batch", str(tmp_path / "in"), "--scene",
+           str(template(tmp_path)), "-o", str(out), "-q"]
+    env = dict(os.environ, **{batch._SLOW_HOOK: f"ball1:60:{marks}"})
+    p = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (marks / "ball1.pid").exists() and time.monotonic() < deadline \
+                and p.poll() is None:
+            time.sleep(0.05)
+        assert (marks / "ball1.pid").exists(), p.stderr.read() if p.poll() is not None else ""
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, err
+    m = manifest(out)
+    assert sorted(m["run"]["baked"]) == ["ball0", "ball2"]
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*.glb")) == \
+        ["ball0.glb", "ball2.glb"]
+    assert no_temp_files(out)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    run = manifest(out)["run"]
+    assert sorted(run["skipped"]) == ["ball0", "ball2"]
+    assert sorted(run["baked"]) == ["sub/ball1", "sub/ball3"]
