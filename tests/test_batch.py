@@ -104,6 +104,7 @@ def test_corrupt_asset_fails_alone_and_outputs_equal_vbake_bake(tmp_path, cluste
     assert rc == 2
     bad = [ln for ln in err.splitlines() if ln.startswith("vbake: error:")]
     assert len(bad) == 1 and str(assets[-1]) in bad[0], err
+    assert "cannot read the PLY: the vertex element has no property 'y'" in bad[0], err
     assert "Traceback" not in err
     assert "broken" in err and "failed" in err  # in the summary table
     ref = tmp_path / "ref"

@@ -198,7 +198,11 @@ def _trimesh_elements(p: Path, data: bytes) -> dict:
         kw = load_ply(io.BytesIO(data), fix_texture=False)
     except Exception as e:  # trimesh raises assorted errors for corrupt files
         msg = " ".join(str(e).split()) or type(e).__name__
-        if "unexpected length" in msg:
+        if isinstance(e, KeyError) and e.args:  # trimesh looked up what the file lacks
+            what = e.args[0]
+            msg = (f"the vertex element has no property {what!r} (a vertex needs x, y and z)"
+                   if what in ("x", "y", "z") else f"the file has no {what!r}")
+        elif "unexpected length" in msg:
             msg = "the file is truncated or its header is wrong"
         raise InputError(f"cannot read the PLY: {msg}", file=p) from None
     return kw.get("metadata", {}).get("_ply_raw", {})
