@@ -18,8 +18,11 @@ the same equation; the tests hold the two together. Where the equation has no an
 """
 from __future__ import annotations
 
+import itertools
 import math
+import threading
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 from normals.numba_cache import numba as nb
 import numpy as np
@@ -38,7 +41,7 @@ PRECISIONS = {"float32": np.float32, "float64": np.float64}
 BLOCK = 256
 """Vertices per block: the scratch rows of a block (this long) stay in cache."""
 _RUNS_PER_THREAD = 4
-"""Each thread takes about this many runs of blocks per chunk (load balance on a busy machine)."""
+"""A chunk is cut into this many runs of blocks per thread (load balance on a busy machine)."""
 _STRIDE = BLOCK + 40
 """Scratch row length, padded so that rows do not sit 4 KiB apart (store/load aliasing)."""
 _EPS = float(np.finfo(np.float64).eps)
@@ -367,34 +370,6 @@ def _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPEC, H
             sc[_SB + t] += ws * sb * sc[_KSB + t]
 
 
-@nb.njit(cache=True, error_model="numpy")
-def _directional(g, sc, vis, vj, voff, m, F, lw, lc, spec_mode, h_const, sigma, htol2,
-                 phys):
-    """One directional light over a block.
-
-    lw (float64): 0-2 l, 3-5 constant half vector (infinite viewer), 6 its gate.
-    lc (F): 0-2 Ld·d, 3-5 Ls·s.  spec_mode: 0 none, 1 Blinn-Phong, 2 Phong.
-    phys: glTF's model (its specular weight).
-    """
-    if phys and spec_mode != 0:
-        if spec_mode == 1 and h_const:
-            _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, 1, True, True)
-        elif spec_mode == 1:
-            _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, 1, False,
-                               True)
-        else:
-            _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, 2, False,
-                               True)
-    elif spec_mode == 0:
-        _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, 0, False)
-    elif spec_mode == 1 and h_const:
-        _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, 1, True)
-    elif spec_mode == 1:
-        _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, 1, False)
-    else:
-        _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, 2, False)
-
-
 @nb.njit(cache=True, inline="always", error_model="numpy")
 def _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPOT, SPOT_POW, SPEC,
                  PHYS=False):
@@ -492,53 +467,77 @@ def _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPOT, SPOT_PO
             sc[_SB + t] += ws * sb * sc[_KSB + t]
 
 
-@nb.njit(cache=True, error_model="numpy")
-def _local(g, sc, vis, vj, voff, m, F, lw, lc, is_spot, spot_pow, spec_mode, sigma, htol2,
-           phys):
-    """One point or spot light over a block.
+# --------------------------------------------------------------------------------------
+# the light loops' variants: a kernel compiles only the ones its lights need
+# --------------------------------------------------------------------------------------
+#: Directional variants (codes 0-6): ``(SPEC, H_CONST, PHYS)`` of :func:`_directional_loops`.
+_DIRECTIONAL_VARIANTS = ((0, False, False), (1, True, False), (1, False, False),
+                         (2, False, False), (1, True, True), (1, False, True), (2, False, True))
+#: Point and spot variants (codes 7-21): ``(SPOT, SPOT_POW, SPEC, PHYS)`` of
+#: :func:`_local_loops` (glTF's falloff has no spot exponent).
+_LOCAL_VARIANTS = tuple((spot, pw, spec, False) for spot, pw in
+                        ((False, False), (True, False), (True, True)) for spec in (0, 1, 2)) \
+    + tuple((spot, False, spec, True) for spot in (False, True) for spec in (0, 1, 2))
+_N_VARIANTS = len(_DIRECTIONAL_VARIANTS) + len(_LOCAL_VARIANTS)
 
-    lw (float64): 0-2 position, 3 max|position|, 4-6 kc kl kq, 7-9 spot axis,
-    10 cos cutoff, 11 exponent, 12 1/range (0: none), 13-14 the smooth cone's scale and
-    offset (glTF).  lc (F): 0-2 La·a, 3-5 Ld·d, 6-8 Ls·s.  phys: glTF's model.
+
+def _jit_named(fn, name, **options):
+    """``nb.njit(cache=True, **options)(fn)`` with ``fn`` renamed ``name`` first.
+
+    Every closure made by one factory has the same qualified name, and numba's symbol
+    for a compiled function is that name plus a counter of the process that compiled
+    it. Two variants compiled in two processes can so get the same symbol; loaded from
+    the cache into one kernel, the linker keeps one body for both, and a light runs
+    another variant's loops. A name of its own per variant makes every symbol distinct.
     """
-    if phys:
-        if not is_spot:
-            if spec_mode == 0:
-                _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, False, False, 0,
-                             True)
-            elif spec_mode == 1:
-                _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, False, False, 1,
-                             True)
-            else:
-                _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, False, False, 2,
-                             True)
-        elif spec_mode == 0:
-            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, False, 0, True)
-        elif spec_mode == 1:
-            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, False, 1, True)
+    fn.__name__ = fn.__qualname__ = name
+    return nb.njit(cache=True, **options)(fn)
+
+
+def _light_variant(code):
+    """The loops of variant ``code`` for one light over a block, a function of its own.
+
+    Called ``(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2)``: lw (16,) float64 and
+    lc (9,) F are the light's rows of the kernel's tables. Compiled (or loaded from the
+    cache) the first time a kernel that uses it is compiled, so a scene pays only for the
+    variants its lights use.
+    """
+    if code < len(_DIRECTIONAL_VARIANTS):
+        SPEC, H_CONST, PHYS = _DIRECTIONAL_VARIANTS[code]
+
+        def directional(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2):
+            _directional_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPEC, H_CONST,
+                               PHYS)
+        return _jit_named(directional, f"_light_variant_{code}", error_model="numpy")
+    SPOT, SPOT_POW, SPEC, PHYS = _LOCAL_VARIANTS[code - len(_DIRECTIONAL_VARIANTS)]
+
+    def local(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2):
+        _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, SPOT, SPOT_POW, SPEC,
+                     PHYS)
+    return _jit_named(local, f"_light_variant_{code}", error_model="numpy")
+
+
+(_lv0, _lv1, _lv2, _lv3, _lv4, _lv5, _lv6, _lv7, _lv8, _lv9, _lv10, _lv11, _lv12, _lv13,
+ _lv14, _lv15, _lv16, _lv17, _lv18, _lv19, _lv20, _lv21) = (
+    _light_variant(c) for c in range(_N_VARIANTS))
+
+
+def _variant_codes(kind, lmode, h_const):
+    """(L,) int64: each light's loop variant (an index into the variant tables above).
+
+    kind (L,) int64 and lmode (L, 4) int64 as :func:`_light_tables` returns them.
+    """
+    codes = np.empty(len(kind), np.int64)
+    for j in range(len(kind)):
+        spec = int(lmode[j, 0])
+        phys = bool(lmode[j, 3])
+        if kind[j] == LIGHT_DIRECTIONAL:
+            key = (0, False, False) if spec == 0 else (spec, spec == 1 and h_const, phys)
+            codes[j] = _DIRECTIONAL_VARIANTS.index(key)
         else:
-            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, False, 2, True)
-    elif not is_spot:
-        if spec_mode == 0:
-            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, False, False, 0)
-        elif spec_mode == 1:
-            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, False, False, 1)
-        else:
-            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, False, False, 2)
-    elif not spot_pow:
-        if spec_mode == 0:
-            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, False, 0)
-        elif spec_mode == 1:
-            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, False, 1)
-        else:
-            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, False, 2)
-    else:
-        if spec_mode == 0:
-            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, True, 0)
-        elif spec_mode == 1:
-            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, True, 1)
-        else:
-            _local_loops(g, sc, vis, vj, voff, m, F, lw, lc, sigma, htol2, True, True, 2)
+            key = (bool(lmode[j, 1]), bool(lmode[j, 2]) and not phys, spec, phys)
+            codes[j] = len(_DIRECTIONAL_VARIANTS) + _LOCAL_VARIANTS.index(key)
+    return codes
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -631,8 +630,14 @@ def _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, te, ha
 # - :func:`shade` walks the vertices in chunks of ``chunk_size`` (inputs that are not
 #   C-contiguous float64 are converted one chunk at a time, so memory besides the
 #   inputs and the output is bounded by the chunk). The kernel cuts a chunk into
-#   blocks of ``BLOCK`` vertices and hands contiguous runs of blocks to the threads
-#   (``prange``); each run allocates its scratch rows once.
+#   blocks of ``BLOCK`` vertices; the calling thread and pool threads claim contiguous
+#   runs of blocks (:func:`_run`; a plain ``nogil`` kernel per run, not a ``prange``:
+#   a parallel kernel took seconds more to compile); each run allocates its scratch
+#   rows once.
+# - Each light runs the loops of its variant (type, specular mode, constant half
+#   vector, spot exponent, glTF falloff: :func:`_variant_codes`), a function of its own;
+#   a kernel is compiled for the set of variants its calls need (:func:`_kernel_for`),
+#   so a scene compiles only the loops its lights use.
 # - A block copies its positions and normals into structure-of-arrays scratch rows
 #   (cache resident), then, per light, runs two tight loops over its vertices that
 #   LLVM vectorises (branch-free, unit stride, no calls): the first in float64 (the
@@ -664,49 +669,116 @@ def _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, te, ha
 #   result is bit-for-bit the same for any ``chunk_size`` and any number of threads.
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def _shade_kernel(pos, nrm, out, F, kind, lw, lc, lmode, base, sigma, htol2, h_const,
-                  vc, vc_mode, td, has_td, ts, has_ts, te, has_te, mv, has_mv, vis, has_vis,
-                  local_viewer, vpos, vdir, clamp, n_run, irr, has_irr, dsky):
-    """Shade one chunk: ``out[i] = RGBA`` for the vertices ``pos[3i:3i+3], nrm[3i:3i+3]``.
+def _make_kernel(USED):
+    """The kernel for lights of the loop variants in ``USED`` (a tuple of codes, led by -1).
 
-    pos, nrm : (3k,) float64 (flattened (k, 3)); out : (k, 4) F.
-    kind : (L,) int64; lw : (L, 16) float64 geometry; lc : (L, 9) F colours;
-    lmode : (L, 4) int64: spec mode (0 none, 1 Blinn, 2 Phong), is_spot, spot_pow,
-    physical (glTF's falloff).
-    te : (k, 3) F emission texture when has_te; mv : (k, 6) F per-vertex material
-    (occlusion, diffuse scale, specular scale RGB, shininess) when has_mv.
-    vis : (L, k) F (transposed), or (1, BLOCK) ones when not has_vis.
-    n_run : how many runs of blocks to hand out to the threads.
-    irr : (k, 3) F per-vertex irradiance (a sky's) when has_irr; dsky : (3,) F the
-    material's diffuse colour it multiplies.
+    The dispatch below names every variant, but a branch whose code is not in ``USED``
+    is pruned before typing (``USED`` is a constant of the closure), so its loops are
+    never compiled for this kernel. numba caches the closure under the tuple's value.
     """
-    n = out.shape[0]
-    n_light = kind.shape[0]
-    n_block = (n + BLOCK - 1) // BLOCK
-    # contiguous runs of blocks, one scratch allocation per run (how the blocks are split
-    # between threads does not change any result)
-    n_run = max(1, min(n_block, n_run))
-    for r in nb.prange(n_run):
+    def _shade_kernel(r0, r1, n_run, pos, nrm, out, F, code, lw, lc, base, sigma, htol2,
+                      vc, vc_mode, td, has_td, ts, has_ts, te, has_te, mv, has_mv, vis,
+                      has_vis, local_viewer, vpos, vdir, clamp, irr, has_irr, dsky):
+        """Shade runs ``r0 .. r1-1`` of a chunk cut into ``n_run`` runs of blocks:
+        ``out[i] = RGBA`` for the vertices ``pos[3i:3i+3], nrm[3i:3i+3]`` of those runs.
+
+        pos, nrm : (3k,) float64 (flattened (k, 3)); out : (k, 4) F.
+        code : (L,) int64 each light's loop variant (:func:`_variant_codes`, all in
+        ``USED``); lw : (L, 16) float64 geometry; lc : (L, 9) F colours.
+        te : (k, 3) F emission texture when has_te; mv : (k, 6) F per-vertex material
+        (occlusion, diffuse scale, specular scale RGB, shininess) when has_mv.
+        vis : (L, k) F (transposed), or (1, BLOCK) ones when not has_vis.
+        n_run : how many runs of blocks the chunk is cut into (:func:`_run`).
+        irr : (k, 3) F per-vertex irradiance (a sky's) when has_irr; dsky : (3,) F the
+        material's diffuse colour it multiplies.
+        """
+        n = out.shape[0]
+        n_light = code.shape[0]
+        n_block = (n + BLOCK - 1) // BLOCK
+        # contiguous runs of blocks, one scratch allocation per call (how the blocks are
+        # split between threads does not change any result)
         g = np.empty(_G_ROWS * _STRIDE)
         sc = np.empty(_SC_ROWS * _STRIDE, F)
-        for b in range(r * n_block // n_run, (r + 1) * n_block // n_run):
-            s0 = b * BLOCK
-            m = min(BLOCK, n - s0)
-            _prepass(pos, nrm, s0, m, g, sc, F, local_viewer, vpos, vdir, mv, has_mv, sigma)
-            for j in range(n_light):
-                vj = j if has_vis else 0
-                voff = s0 if has_vis else 0
-                if kind[j] == LIGHT_DIRECTIONAL:
-                    _directional(g, sc, vis, vj, voff, m, F, lw[j], lc[j], lmode[j, 0],
-                                 h_const, sigma, htol2, lmode[j, 3] != 0)
-                else:
-                    _local(g, sc, vis, vj, voff, m, F, lw[j], lc[j], lmode[j, 1] != 0,
-                           lmode[j, 2] != 0, lmode[j, 0], sigma, htol2, lmode[j, 3] != 0)
-            if has_irr:
-                _sky(sc, s0, m, irr, dsky)
-            _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, te, has_te,
-                    clamp)
+        for r in range(r0, r1):
+            for b in range(r * n_block // n_run, (r + 1) * n_block // n_run):
+                s0 = b * BLOCK
+                m = min(BLOCK, n - s0)
+                _prepass(pos, nrm, s0, m, g, sc, F, local_viewer, vpos, vdir, mv, has_mv,
+                         sigma)
+                for j in range(n_light):
+                    vj = j if has_vis else 0
+                    voff = s0 if has_vis else 0
+                    c = code[j]
+                    lwj = lw[j]
+                    lcj = lc[j]
+                    if 0 in USED and c == 0:
+                        _lv0(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 1 in USED and c == 1:
+                        _lv1(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 2 in USED and c == 2:
+                        _lv2(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 3 in USED and c == 3:
+                        _lv3(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 4 in USED and c == 4:
+                        _lv4(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 5 in USED and c == 5:
+                        _lv5(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 6 in USED and c == 6:
+                        _lv6(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 7 in USED and c == 7:
+                        _lv7(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 8 in USED and c == 8:
+                        _lv8(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 9 in USED and c == 9:
+                        _lv9(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 10 in USED and c == 10:
+                        _lv10(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 11 in USED and c == 11:
+                        _lv11(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 12 in USED and c == 12:
+                        _lv12(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 13 in USED and c == 13:
+                        _lv13(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 14 in USED and c == 14:
+                        _lv14(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 15 in USED and c == 15:
+                        _lv15(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 16 in USED and c == 16:
+                        _lv16(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 17 in USED and c == 17:
+                        _lv17(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 18 in USED and c == 18:
+                        _lv18(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 19 in USED and c == 19:
+                        _lv19(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 20 in USED and c == 20:
+                        _lv20(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                    elif 21 in USED and c == 21:
+                        _lv21(g, sc, vis, vj, voff, m, F, lwj, lcj, sigma, htol2)
+                if has_irr:
+                    _sky(sc, s0, m, irr, dsky)
+                _finish(out, s0, m, F, sc, base, vc, vc_mode, td, has_td, ts, has_ts, te,
+                        has_te, clamp)
+    return _jit_named(_shade_kernel, "_shade_kernel_" + "_".join(str(c) for c in USED[1:]),
+                      nogil=True, error_model="numpy")
+
+
+_KERNELS: dict = {}
+
+
+def _kernel_for(codes):
+    """A shading kernel for lights of these loop variants ((L,) int64).
+
+    A kernel made in this process for a superset of the variants serves as well (the
+    same loops, so the same bits: a call without lights takes whichever kernel exists);
+    otherwise the one for exactly these variants is made (compiled or loaded).
+    """
+    need = {int(c) for c in codes}
+    fits = [u for u in _KERNELS if need.issubset(u)]
+    if fits:
+        return _KERNELS[min(fits, key=len)]
+    used = (-1,) + tuple(sorted(need))
+    return _KERNELS.setdefault(used, _make_kernel(used))
 
 
 @nb.njit(cache=True)
@@ -906,6 +978,46 @@ def _light_tables(lights, material, ag, viewer, F, specular_model):
     return kind, lw, np.ascontiguousarray(lc.astype(F)), lmode, base.astype(F), h_const
 
 
+_POOLS: dict = {}
+_POOL_LOCK = threading.Lock()
+
+
+def _run(kernel, n, *args):
+    """``kernel`` over a chunk of ``n`` vertices on numba's thread count: the chunk cut into
+    runs of blocks, which the calling thread and ``threads - 1`` pool threads claim one
+    at a time (a busy core's thread leaves its runs to the others).
+
+    A thread pool rather than a ``prange`` kernel: compiling a parallel kernel costs
+    seconds per kernel (issue 18), the pool nothing. Every vertex is its own work, so
+    the bits do not depend on the split.
+    """
+    n_block = (n + BLOCK - 1) // BLOCK
+    nthreads = max(1, min(nb.get_num_threads(), n_block))
+    if nthreads == 1:
+        kernel(0, 1, 1, *args)
+        return
+    n_run = min(n_block, _RUNS_PER_THREAD * nthreads)
+    runs = itertools.count()                # next() is atomic: each run is claimed once
+
+    def work():
+        while (r := next(runs)) < n_run:
+            kernel(r, r + 1, n_run, *args)
+
+    with _POOL_LOCK:
+        pool = _POOLS.get(nthreads - 1)
+        if pool is None:
+            pool = _POOLS[nthreads - 1] = ThreadPoolExecutor(nthreads - 1,
+                                                             thread_name_prefix="vbake-shade")
+    helpers = [pool.submit(work) for _ in range(nthreads - 1)]
+    try:
+        work()
+    finally:
+        for h in helpers:
+            h.exception()                   # wait for each, whatever happened here
+    for h in helpers:
+        h.result()
+
+
 def _chunk(a, s, e, dtype):
     return np.ascontiguousarray(a[s:e], dtype=dtype)
 
@@ -1039,6 +1151,8 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
 
     kind, lw, lc, lmode, base, h_const = _light_tables(lights, material, ag, viewer, F,
                                                        specular_model)
+    code = _variant_codes(kind, lmode, h_const)
+    kernel = _kernel_for(code)
     sigma = F(material.shininess)
     htol2 = _H_TOL2_32 if F is np.float32 else F(_H_TOL2_64)
     vpos = np.zeros(3) if viewer.position is None else np.asarray(viewer.position, np.float64)
@@ -1054,10 +1168,10 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
     for s in range(0, n, chunk_size):
         e = min(n, s + chunk_size)
         vis_t = np.ascontiguousarray(vis[s:e].T, dtype=F) if has_vis else no_shadow
-        _shade_kernel(
+        _run(
+            kernel, e - s,
             _chunk(pos, s, e, np.float64).reshape(-1), _chunk(nrm, s, e, np.float64).reshape(-1),
-            out[s:e], F,
-            kind, lw, lc, lmode, base, sigma, htol2, h_const,
+            out[s:e], F, code, lw, lc, base, sigma, htol2,
             dummy if vc is None else _chunk(vc, s, e, F), vc_mode,
             dummy if td is None else _chunk(td, s, e, F), td is not None,
             dummy if ts is None else _chunk(ts, s, e, F), ts is not None,
@@ -1065,6 +1179,5 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
             dummy_mv if not per_vertex else _mv_chunk(per_vertex, s, e, F, material),
             bool(per_vertex),
             vis_t, has_vis, viewer.is_local, vpos, vdir, bool(clamp),
-            _RUNS_PER_THREAD * nb.get_num_threads(),
             dummy if irr is None else _chunk(irr, s, e, F), irr is not None, dsky)
     return out

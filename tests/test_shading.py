@@ -680,3 +680,112 @@ def test_bad_arguments_raise_value_error(kwargs, match):
     pos, nrm, mat, lights = (args.pop(k) for k in ("positions", "normals", "material", "lights"))
     with pytest.raises(ValueError, match=match):
         shade(pos, nrm, mat, lights, **args)
+
+
+# --------------------------------------------------------------------------------------
+# the kernel compiles only the light-loop variants a call needs (issue 18)
+# --------------------------------------------------------------------------------------
+def test_variant_codes_name_the_loops_the_lights_need():
+    from bake.shading import _DIRECTIONAL_VARIANTS, _LOCAL_VARIANTS, _variant_codes
+
+    def loops(lights, material, viewer=None, model="blinn-phong"):
+        kind, _, _, lmode, _, h_const = _light_tables(lights, material, np.zeros(3),
+                                                      viewer or Viewer(), np.float64, model)
+        nd = len(_DIRECTIONAL_VARIANTS)
+        return [_DIRECTIONAL_VARIANTS[c] if c < nd else _LOCAL_VARIANTS[c - nd]
+                for c in _variant_codes(kind, lmode, h_const)]
+
+    shiny = Material(specular=WHITE, shininess=8.0)
+    local = Viewer(position=(0.0, 0.0, 5.0))
+    # directional: (SPEC, H_CONST, PHYS); point and spot: (SPOT, SPOT_POW, SPEC, PHYS)
+    assert loops([DirectionalLight(), PointLight(), SpotLight(exponent=2.0)], Material()) == [
+        (0, False, False), (False, False, 0, False), (True, True, 0, False)]
+    assert loops([DirectionalLight(direction=(1, 0, -1)), SpotLight(exponent=0.0)], shiny) == [
+        (1, True, False), (True, False, 1, False)]
+    assert loops([DirectionalLight(), PointLight()], shiny, local, "phong") == [
+        (2, False, False), (False, False, 2, False)]
+    assert loops([DirectionalLight(falloff="gltf"), PointLight(falloff="gltf"),
+                  SpotLight(falloff="gltf", cutoff=40.0)], shiny, local) == [
+        (1, False, True), (False, False, 1, True), (True, False, 1, True)]
+    # glTF's directional light without specular runs OpenGL's diffuse loop (no PHYS term)
+    assert loops([DirectionalLight(falloff="gltf")], Material()) == [(0, False, False)]
+    # every variant is reachable and names distinct loops
+    assert len(set(_DIRECTIONAL_VARIANTS)) == 7 and len(set(_LOCAL_VARIANTS)) == 15
+
+
+def test_a_scene_compiles_only_the_loops_its_lights_use(tmp_path):
+    """One point light without specular, in a fresh process on an empty numba cache:
+    one of the 22 light-loop variants compiled, the right colour, and a later call
+    without lights served by the same kernel (no second one made)."""
+    import os
+    import subprocess
+    import sys
+    code = (
+        "import numpy as np\n"
+        "import bake.shading as s\n"
+        "from bake.lights import PointLight\n"
+        "from bake.material import Material\n"
+        "out = s.shade(np.array([[0.0, 0.0, 0.0]]), np.array([[0.0, 0.0, 1.0]]), Material(),\n"
+        "              [PointLight(position=(0.0, 0.0, 2.0), specular=(0.0, 0.0, 0.0))],\n"
+        "              precision='float64')\n"
+        "none = s.shade(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), Material(), [],\n"
+        "               precision='float64')\n"
+        "used = [k for k in range(s._N_VARIANTS) if getattr(s, f'_lv{k}').signatures]\n"
+        "print(used, list(s._KERNELS), repr(float(out[0, 0])), repr(float(none[0, 0])))\n")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))   # empty: everything compiles
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=900, check=False, env=env)
+    assert run.returncode == 0, run.stderr
+    # point light, no spot, no specular, OpenGL falloff: the first point variant (code 7)
+    assert run.stdout.split() == ["[7]", "[(-1,", "7)]", repr(0.2 * 0.2 + 0.8),
+                                  repr(0.2 * 0.2)]
+
+
+def test_variants_compiled_in_separate_processes_keep_their_own_loops(tmp_path):
+    """Four processes each compile one light's loop variant into one empty numba cache;
+    a fifth loads them into one kernel with a fifth variant it compiles itself. Its
+    colours must be those of one process that compiled everything.
+
+    Every variant was a closure of one name, and numba names a compiled function's
+    symbol by its name and a per-process counter: variants compiled in different
+    processes could get the same symbol, the kernel linked one body for both lights,
+    and lights were lit by another variant's loops (0.68 off here, exit status 0)."""
+    import os
+    import subprocess
+    import sys
+    code = (
+        "import sys\n"
+        "import numpy as np\n"
+        "import bake.shading as s\n"
+        "from bake.lights import DirectionalLight, PointLight, SpotLight\n"
+        "from bake.material import Material\n"
+        "L = {'dir': DirectionalLight(direction=(1.0, 0.0, -1.0)),\n"
+        "     'dirgltf': DirectionalLight(direction=(0.0, 1.0, -1.0), falloff='gltf'),\n"
+        "     'point': PointLight(position=(0.3, 0.2, 2.0)),\n"
+        "     'pointgltf': PointLight(position=(0.3, -0.2, 2.0), falloff='gltf'),\n"
+        "     'spot': SpotLight(position=(0.0, 0.0, 2.0), direction=(0.0, 0.0, -1.0),\n"
+        "                       cutoff=60.0, exponent=2.0)}\n"
+        "rng = np.random.default_rng(1)\n"
+        "pos = rng.uniform(-1, 1, (200, 3))\n"
+        "pos[:, 2] = 0.0\n"
+        "nrm = rng.normal(size=(200, 3))\n"
+        "nrm[:, 2] = np.abs(nrm[:, 2]) + 1.0\n"
+        "nrm /= np.linalg.norm(nrm, axis=1)[:, None]\n"
+        "lights = [L[k] for k in sys.argv[1].split(',')]\n"
+        "mat = Material(specular=(1.0, 1.0, 1.0), shininess=8.0)\n"
+        "np.save(sys.argv[2], np.concatenate(\n"
+        "    [s.shade(pos, nrm, mat, lights, precision=p).astype(np.float64)\n"
+        "     for p in ('float32', 'float64')]))\n")
+
+    def run(lights, cache):
+        out = tmp_path / f"{cache}-{lights}.npy"
+        env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / cache))
+        res = subprocess.run([sys.executable, "-c", code, lights, str(out)],
+                             capture_output=True, text=True, timeout=900, check=False, env=env)
+        assert res.returncode == 0, res.stderr
+        return np.load(out)
+
+    for one in ("dir", "dirgltf", "point", "pointgltf"):
+        run(one, "shared")
+    every = "dir,dirgltf,point,pointgltf,spot"
+    np.testing.assert_array_equal(run(every, "shared"), run(every, "alone"))
