@@ -7,6 +7,7 @@ zero leaks. No test is timed (speed: bake/bench/shadows.py).
 from __future__ import annotations
 
 import subprocess
+from pathlib import Path
 import sys
 
 import numpy as np
@@ -645,15 +646,32 @@ def test_backends_and_trace_modes_give_the_same_bytes(li):
     assert got[need].tobytes() == want[need].tobytes() and np.all(got[~need] == 1)
 
 
-@pytest.mark.parametrize("flag", ["0", "1"])
-def test_coherent_query_flag_gives_the_same_bytes(monkeypatch, flag):
-    world, P, N, scene = _soft_scene()
-    sx = ShadowScene(world, backend="embreex")
-    monkeypatch.setenv("VBAKE_SHADOW_COHERENT", flag)
-    for li in BACKEND_LIGHTS:
-        want = visibility(sx, P, N, li)
-        for tr in ("single", "packet8", "packet16"):
-            assert visibility(scene, P, N, li, trace=tr).tobytes() == want.tobytes(), (li, tr)
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_closed_box_hides_the_light_in_every_trace_mode(threads):
+    # The three-lights sample's sphere with the creases sample's closed box around its top,
+    # a point light outside: no vertex inside the box may see the light. With Embree's
+    # COHERENT query flag, 16-wide packets in trace order lit 7 of those vertices (and
+    # 4-wide packets in vertex order 2), with exit status 0; vbake no longer sets it.
+    from bake.io import load_mesh
+
+    root = Path(__file__).resolve().parents[1] / "samples"
+    sphere = load_mesh(root / "three_lights" / "sphere.ply")
+    box = load_mesh(root / "creases" / "box.ply")
+    P = np.asarray(sphere.vertices, np.float64)
+    N, _ = normals.vertex_normals(P, sphere.faces)
+    light = PointLight(position=(0.0, 1.6, 0.6), shadows=True)
+    scene = ShadowScene([(P, sphere.faces), (np.asarray(box.vertices, np.float64), box.faces)])
+    lo, hi = box.vertices.min(axis=0), box.vertices.max(axis=0)
+    inside = np.all((P > lo) & (P < hi), axis=1)
+    facing = np.einsum("ij,ij->i", np.asarray(light.position) - P, N) > 0
+    assert (inside & facing).sum() > 100             # the case is there
+    sx = ShadowScene([(P, sphere.faces), (np.asarray(box.vertices, np.float64), box.faces)],
+                     backend="embreex")
+    want = visibility(sx, P, N, light, threads=threads)
+    assert np.all(want[inside & facing] == 0) and np.any(want[~inside & facing] == 1)
+    for trace in ("single", "packet4", "packet8", "packet16"):
+        got = visibility(scene, P, N, light, trace=trace, threads=threads)
+        assert got.tobytes() == want.tobytes(), trace
 
 
 def test_raw_occluded_agrees_between_backends():

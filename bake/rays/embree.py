@@ -13,9 +13,9 @@ The choice is logged at INFO on this module's logger (``bake.rays.embree``).
 Packets: :data:`TRACE_MODES` names ``rtcOccluded1`` and ``rtcOccluded4/8/16``;
 :func:`auto_trace` picks the default (the widest packet the device runs natively), which
 ``$VBAKE_SHADOW_TRACE`` overrides; :func:`trace_width` resolves a mode, never wider than
-that; :func:`query_args` is the read-only
-``RTCOccludedArguments`` (Embree's ``COHERENT`` flag or not). Nothing here is imported
-or loaded before it is used.
+that; :func:`query_args` is the read-only ``RTCOccludedArguments`` (never Embree's
+``COHERENT`` flag, which loses occluders). Nothing here is imported or loaded before it
+is used.
 """
 from __future__ import annotations
 
@@ -36,13 +36,12 @@ PACKET = 16                               # the widest packet (rtcOccluded16)
 TRACE_MODES = {"single": 1, "packet4": 4, "packet8": 8, "packet16": 16}
 BACKEND_ENV = "VBAKE_SHADOW_BACKEND"      # "embree4" | "embreex" | "auto" (default)
 TRACE_ENV = "VBAKE_SHADOW_TRACE"          # a TRACE_MODES key (default: DEFAULT_TRACE)
-COHERENT_ENV = "VBAKE_SHADOW_COHERENT"    # "auto" (default) | "1" | "0": Embree's COHERENT query flag
 #: Embree's own device configuration (``rtcNewDevice``), e.g. ``max_isa=avx2`` to trace
 #: with the kernels an AVX2-only CPU uses; for tests and diagnosis (default: none).
 DEVICE_CONFIG_ENV = "VBAKE_EMBREE_CONFIG"
 DEFAULT_TRACE = None                      # None: by the CPU (see auto_trace)
 _AUTO_TRACE = None
-_QARGS: dict = {}
+_QARGS: list = []
 
 
 def auto_trace(coherent: bool = True) -> str:
@@ -190,18 +189,23 @@ def _make_intrinsics():
     return occ1, occw
 
 
-def query_args(coherent: bool) -> np.ndarray:
-    """An RTCOccludedArguments (read-only for Embree: shared by every thread):
-    flags (INCOHERENT, or COHERENT = 1 << 16), feature_mask = ALL, no context,
-    filter or callback - what rtcInitOccludedArguments sets, and what NULL means."""
-    a = _QARGS.get(coherent)
-    if a is None:
+def query_args() -> np.ndarray:
+    """An RTCOccludedArguments (read-only for Embree: shared by every thread): flags
+    INCOHERENT, feature_mask = ALL, no context, filter or callback - what
+    rtcInitOccludedArguments sets, and what NULL means.
+
+    Never Embree's ``COHERENT`` flag: with it, 16-wide packets in trace order let light
+    through a closed box onto a sphere inside it (7 of 2,562 vertices lit; 4-wide packets
+    too, on other rays), where single rays and incoherent packets see the box
+    (``tests/test_shadows.py::test_a_closed_box_hides_the_light_in_every_trace_mode``).
+    """
+    if not _QARGS:
         a = aligned(16, np.uint32)                   # 32 bytes used (RTC_MIN_WIDTH 0)
-        a[0] = (1 << 16) if coherent else 0
+        a[0] = 0                                     # RTC_RAY_QUERY_FLAG_INCOHERENT
         a[1] = 0xFFFFFFFF
         a.flags.writeable = False
-        _QARGS[coherent] = a
-    return a
+        _QARGS.append(a)
+    return _QARGS[0]
 
 
 def aligned(n: int, dtype, align: int = 64) -> np.ndarray:
@@ -443,7 +447,7 @@ def occluded(rtc, emb, origins: np.ndarray, directions: np.ndarray, tfar=None) -
         ray = aligned(12, np.float32)
         out = np.zeros(k, np.int32)
         tf = np.float32(np.inf if tfar is None else tfar)
-        raw(rtc.fn_occ1, rtc.scene, o, d, tf, ray, ray.view(np.uint32), query_args(False), out)
+        raw(rtc.fn_occ1, rtc.scene, o, d, tf, ray, ray.view(np.uint32), query_args(), out)
         return out != 0
     dists = None if tfar is None or not np.isfinite(tfar) else np.full(k, tfar, np.float32)
     return emb.run(origins, directions, dists=dists, query="OCCLUDED") != -1

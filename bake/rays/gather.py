@@ -388,7 +388,7 @@ def intersect(scene: ShadowScene, origins, directions, tfar=None, *, threads: in
     W = embree.trace_width(trace, False)
     fns = _entry_points()
     fnw = fns.get(W, 0)
-    qargs = embree.query_args(False)
+    qargs = embree.query_args()
     nthreads = _default_threads() if threads is None else max(1, int(threads))
     per = _RAYS_PER_CHUNK
     bounds = [(a, min(k, a + per)) for a in range(0, k, per)]
@@ -549,7 +549,7 @@ def gather(scene: ShadowScene, points, normals, radiance, faces, fronts, *, samp
         W = embree.trace_width(trace, False)
         fns = _entry_points()
         fn1, fnw = fns[1], fns.get(W, 0)
-        qargs = embree.query_args(False)
+        qargs = embree.query_args()
         scn = rtc.scene
     B0 = min(FIRST_BATCH, S) if adaptive else S
     lo = np.zeros((n, 3), np.float64)

@@ -560,7 +560,7 @@ def hemisphere(scene: ShadowScene, points, normals, *, samples: int, distance: f
     if rtc is not None:
         width = embree.trace_width(trace, False)
         fnw = rtc.fn_occw.get(width, 0)
-        qargs = embree.query_args(False)
+        qargs = embree.query_args()
     else:
         width = 1
     B0 = min(FIRST_BATCH, S) if adaptive else S

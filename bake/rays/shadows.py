@@ -59,8 +59,8 @@ the Embree 4 backend one compiled kernel per chunk makes each vertex's rays
 (``_vertex_ray_py``, the one function every path and backend uses: the same rays, bit
 for bit), traces them on packets of consecutive rays and reduces them to ``vis``, with
 the GIL released. ``ShadowScene(backend=...)`` (default ``$VBAKE_SHADOW_BACKEND`` or
-``"auto"``), ``trace=`` / ``$VBAKE_SHADOW_TRACE`` and ``$VBAKE_SHADOW_COHERENT`` are
-described in :mod:`bake.rays.embree`. Every backend and trace mode gives the same
+``"auto"``) and ``trace=`` / ``$VBAKE_SHADOW_TRACE`` are described in
+:mod:`bake.rays.embree`. Every backend and trace mode gives the same
 ``vis``, byte for byte. Speed: ``bake/bench/shadows.py``.
 
 Examples
@@ -78,7 +78,6 @@ Examples
 from __future__ import annotations
 
 import math
-import os
 import threading
 import time
 from typing import Callable, NamedTuple, Sequence
@@ -837,8 +836,7 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         coherent = True
         width = embree.trace_width(trace, coherent)
         fnw = rtc.fn_occw.get(width, 0)
-        cflag = os.environ.get(embree.COHERENT_ENV, "auto")
-        qargs = embree.query_args(width > 1 and (cflag == "1" or (cflag == "auto" and coherent)))
+        qargs = embree.query_args()
         tf = np.float32(np.inf if kind == LIGHT_DIRECTIONAL else TFAR)
         sub = max(1, _SUB_RAYS // S)
 
