@@ -237,6 +237,29 @@ def test_spot_cone_falloff_at_several_angles(tmp_path, tilt, rng):
     assert np.all(c[ang >= outer, 0] == 0.0)
 
 
+def test_spot_whose_cone_angles_are_one_number_in_degrees_bakes(tmp_path):
+    """innerConeAngle a float step below outerConeAngle is valid glTF; in degrees the two
+    are one number. It bakes as the step the cone's 0.001 floor gives (it was refused,
+    blaming the light's intensity)."""
+    outer = 0.3001
+    inner = math.nextafter(outer, 0.0)
+    assert not math.degrees(inner) < math.degrees(outer)     # the case is there
+    h, intensity = 1.5, 6.0
+    src = scene_gltf(tmp_path / "s.glb", points=plane_points(13, 3.0), base=(1.0, 1.0, 1.0),
+                     lights=[{"type": "spot", "intensity": intensity,
+                              "spot": {"innerConeAngle": inner, "outerConeAngle": outer}}],
+                     light_nodes=[light_node(translation=[0.0, 0.0, h])],
+                     cameras=[ORTHO], camera_nodes=[CAM_BELOW])
+    p, c = bake_file(tmp_path, src)
+    to_p = p - [0.0, 0.0, h]
+    d = np.linalg.norm(to_p, axis=1)
+    cd = h / d
+    cone = np.clip((cd - math.cos(outer)) / 0.001, 0.0, 1.0) ** 2
+    want = intensity * cd * cone / (math.pi * d * d)
+    assert (cone == 1).any() and (cone == 0).any()
+    np.testing.assert_allclose(c[:, 0], want, atol=Q16 + 1e-7)
+
+
 def test_directional_light_is_rho_E_cos_over_pi_along_node_minus_z(tmp_path):
     # rotate the node 60 degrees about +Y: its -Z axis becomes (-sin 60, 0, -cos 60)
     a = math.radians(60.0)
@@ -577,6 +600,11 @@ def test_emissive_strength_multiplies_the_emissive_factor(tmp_path):
     ({"pbrMetallicRoughness": {"baseColorFactor": [0.5, 0.5, 1.5, 1.0]}},
      "baseColorFactor"),
     ({"pbrMetallicRoughness": {"metallicFactor": "0"}}, "metallicFactor"),
+    # a parent that is not an object was read as absent (strength 1, exit 0) or crashed
+    ({"extensions": {"KHR_materials_emissive_strength": 7}},
+     "materials[0] ('m').extensions.KHR_materials_emissive_strength: must be a JSON object"),
+    ({"pbrMetallicRoughness": [0.5]}, "materials[0] ('m').pbrMetallicRoughness: must be"),
+    ({"extensions": [1]}, "materials[0] ('m').extensions: must be a JSON object"),
 ])
 def test_bad_material_factors_are_one_line_and_write_nothing(tmp_path, keys, key):
     # a negative emission or colour baked as a clipped, silently wrong picture with exit 0,

@@ -236,7 +236,9 @@ def _factor(g, obj, key, default, where, hi=None):
     """``obj[key]``: a number (or a list as long as ``default``) >= 0, and <= ``hi`` where
     given; ``default`` where absent. A value that is not is refused naming
     ``where.key`` (one line, not a ValueError from ``float``)."""
-    v = obj.get(key, default) if isinstance(obj, dict) else default
+    if not isinstance(obj, dict):       # a malformed parent is not "absent"
+        raise g._bad(f"{where}: must be a JSON object, not {obj!r}")
+    v = obj.get(key, default)
     many = isinstance(default, tuple)
     seq = isinstance(v, (list, tuple))
     items = v if many and seq else [v]
@@ -556,9 +558,14 @@ class Gltf:
         if not 0 <= i < len(mats):
             raise self._bad(f"material {i} does not exist")
         m = mats[i]
+        if not isinstance(m, dict):
+            raise self._bad(f"materials[{i}]: must be a JSON object, not {m!r}")
         name = m.get("name", f"material{i}")
         pbr = m.get("pbrMetallicRoughness", {})
         where = f"materials[{i}] ({name!r})"
+        ext = m.get("extensions", {})
+        if not isinstance(ext, dict):
+            raise self._bad(f"{where}.extensions: must be a JSON object, not {ext!r}")
         # a negative colour or emission would bake as a silently wrong (clipped) picture
         b = _factor(self, pbr, "baseColorFactor", (1.0, 1.0, 1.0, 1.0),
                     f"{where}.pbrMetallicRoughness", hi=1.0)
@@ -567,9 +574,8 @@ class Gltf:
         metal = min(max(metal, 0.0), 1.0)
         rough = min(max(rough, 0.0), 1.0)
         e = _factor(self, m, "emissiveFactor", (0.0, 0.0, 0.0), where)
-        ext = m.get("extensions", {})
-        strength = _factor(self, ext.get("KHR_materials_emissive_strength", {}) if
-                           isinstance(ext, dict) else {}, "emissiveStrength", 1.0,
+        strength = _factor(self, ext.get("KHR_materials_emissive_strength", {}),
+                           "emissiveStrength", 1.0,
                            f"{where}.extensions.KHR_materials_emissive_strength")
         e = [x * strength for x in e]
         if "KHR_materials_unlit" in m.get("extensions", {}):  # no light: base colour as is
@@ -705,8 +711,11 @@ class Gltf:
         mats3 = []
         for key, info in named:
             t = (info.get("extensions") or {}).get("KHR_texture_transform")
+            if t is not None and not isinstance(t, dict):
+                raise self._bad(f"materials[{mi}].{key}.extensions.KHR_texture_transform: "
+                                f"must be a JSON object, not {t!r}")
             try:
-                mats3.append(np.eye(3) if not isinstance(t, dict) else _uv_matrix(t))
+                mats3.append(np.eye(3) if t is None else _uv_matrix(t))
             except ValueError as err:  # a bad value read as identity moved the texture
                 raise self._bad(f"materials[{mi}].{key}.extensions.KHR_texture_transform."
                                 f"{err}") from None

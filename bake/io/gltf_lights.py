@@ -198,11 +198,15 @@ def gltf_lights(g, *, exposure: float = 1.0, root=None) -> list:
                   color=tuple(float(x) for x in d.get("color", (1.0, 1.0, 1.0))))
         axis = m3 @ np.array([0.0, 0.0, -1.0])
         axis = tuple(float(x) for x in axis / np.linalg.norm(axis))
+        with np.errstate(over="ignore"):
+            scaled = np.float64(kw["intensity"]) * np.float64(exposure)
+        if not np.isfinite(scaled):     # exposure x intensity overflows
+            raise InputError(f"times the exposure {exposure} is not a finite number",
+                             file=g.p, key=f"{key}.intensity")
         try:
             out.append(_make_light(kind, d, axis, world, kw))
-        except ValueError:  # exposure x intensity overflows (was an internal error)
-            raise InputError(f"times the exposure {exposure} is not a finite number",
-                             file=g.p, key=f"{key}.intensity") from None
+        except ValueError as e:         # anything the light itself refuses, under its key
+            raise InputError(str(e), file=g.p, key=key) from None
     return out
 
 
@@ -214,8 +218,14 @@ def _make_light(kind: str, d: dict, axis: tuple, world: np.ndarray, kw: dict):
     if kind == "point":
         return PointLight(**kw)
     s = d["spot"]
-    return SpotLight(direction=axis, cutoff=math.degrees(s.get("outerConeAngle", math.pi / 4)),
-                     inner_cutoff=math.degrees(s.get("innerConeAngle", 0.0)), **kw)
+    outer = float(s.get("outerConeAngle", math.pi / 4))
+    inner = float(s.get("innerConeAngle", 0.0))
+    cutoff, inner_cutoff = math.degrees(outer), math.degrees(inner)
+    if inner < outer and not inner_cutoff < cutoff:
+        # two angles a rounding apart in radians can be one number in degrees; the cone
+        # falloff's denominator has a floor (0.001) anyway, so the step is the same
+        inner_cutoff = math.nextafter(cutoff, 0.0)
+    return SpotLight(direction=axis, cutoff=cutoff, inner_cutoff=inner_cutoff, **kw)
 
 
 def _cameras(g) -> list[tuple[int, np.ndarray, int, str]]:
