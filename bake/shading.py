@@ -18,13 +18,13 @@ the same equation; the tests hold the two together. Where the equation has no an
 """
 from __future__ import annotations
 
-import itertools
 import math
 import threading
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 
 from normals.numba_cache import numba as nb
+from normals.threads import share_out
 import numpy as np
 from llvmlite import ir
 from numba.core import types
@@ -985,7 +985,8 @@ _POOL_LOCK = threading.Lock()
 def _run(kernel, n, *args):
     """``kernel`` over a chunk of ``n`` vertices on numba's thread count: the chunk cut into
     runs of blocks, which the calling thread and ``threads - 1`` pool threads claim one
-    at a time (a busy core's thread leaves its runs to the others).
+    at a time (:func:`normals.threads.share_out`: a busy core's thread leaves its runs to
+    the others, and the caller never waits for a helper that has not begun).
 
     A thread pool rather than a ``prange`` kernel: compiling a parallel kernel costs
     seconds per kernel (issue 18), the pool nothing. Every vertex is its own work, so
@@ -997,25 +998,12 @@ def _run(kernel, n, *args):
         kernel(0, 1, 1, *args)
         return
     n_run = min(n_block, _RUNS_PER_THREAD * nthreads)
-    runs = itertools.count()                # next() is atomic: each run is claimed once
-
-    def work():
-        while (r := next(runs)) < n_run:
-            kernel(r, r + 1, n_run, *args)
-
     with _POOL_LOCK:
         pool = _POOLS.get(nthreads - 1)
         if pool is None:
             pool = _POOLS[nthreads - 1] = ThreadPoolExecutor(nthreads - 1,
                                                              thread_name_prefix="vbake-shade")
-    helpers = [pool.submit(work) for _ in range(nthreads - 1)]
-    try:
-        work()
-    finally:
-        for h in helpers:
-            h.exception()                   # wait for each, whatever happened here
-    for h in helpers:
-        h.result()
+    share_out(lambda r: kernel(r, r + 1, n_run, *args), range(n_run), nthreads, pool.submit)
 
 
 def _chunk(a, s, e, dtype):
