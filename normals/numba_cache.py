@@ -13,6 +13,13 @@ here (``from normals.numba_cache import numba as nb``) so that no kernel is cach
 before. Where ``fcntl`` is missing or numba's cache class is not the one expected, numba
 is left as it is.
 
+Importing this module also imports ``numba.np.arraymath`` with its BLAS probe answered
+without importing SciPy's linear algebra (:func:`defer_blas_import`): numba imports that
+module before its first compile or cache load, and its probe imports
+``scipy.linalg.cython_blas``, that is all of ``scipy.linalg`` (with ``numpy.testing``
+and ``numpy.f2py``), about 0.17 s of CPU in every process that runs a kernel, although
+no vbake kernel calls BLAS. Compiling a kernel that does still imports it then.
+
 >>> from numba.core.caching import IndexDataCacheFile
 >>> installed(), getattr(IndexDataCacheFile.save, "vbake_locked", False)
 (True, True)
@@ -20,10 +27,11 @@ is left as it is.
 from __future__ import annotations
 
 import os
+import sys
 
 import numba
 
-__all__ = ["numba", "install", "installed"]
+__all__ = ["numba", "install", "installed", "defer_blas_import"]
 
 _NEEDED = ("_load_index", "_save_index", "_save_data", "_data_name", "_index_path")
 
@@ -84,4 +92,67 @@ def installed() -> bool:
     return bool(getattr(caching.IndexDataCacheFile.save, "vbake_locked", False))
 
 
+def _cython_blas_present() -> bool:
+    """Whether ``scipy.linalg.cython_blas`` is there to import, found on disk without
+    importing ``scipy.linalg`` (numba has imported ``scipy`` itself already)."""
+    from importlib.machinery import EXTENSION_SUFFIXES
+
+    scipy = sys.modules.get("scipy")
+    if scipy is None:
+        try:
+            import scipy
+        except ImportError:
+            return False
+    for root in getattr(scipy, "__path__", ()):
+        folder = os.path.join(root, "linalg")
+        if any(os.path.isfile(os.path.join(folder, "cython_blas" + s)) for s in EXTENSION_SUFFIXES):
+            return True
+    return False
+
+
+def defer_blas_import() -> bool:
+    """Import ``numba.np.arraymath`` with numba's BLAS probe (``ensure_blas``) answered
+    from the files on disk, not by importing ``scipy.linalg``; True if done here.
+
+    ``arraymath`` asks once, at import, whether BLAS is there (``_HAVE_BLAS``, which
+    chooses how ``np.dot`` of two vectors is compiled); the probe imports
+    ``scipy.linalg.cython_blas``. The stand-in gives the same answer where the module's
+    file is present (numba's own SciPy integer-width check included, where this numba
+    has it), and the real probe is back in place when the import returns: every kernel
+    typed with BLAS calls it then, and numba's C helpers import SciPy's BLAS on their
+    first call. Nothing is done if ``arraymath`` is imported already or this numba has
+    no such probe.
+
+    >>> import sys
+    >>> "numba.np.arraymath" in sys.modules, defer_blas_import()
+    (True, False)
+    """
+    if "numba.np.arraymath" in sys.modules:
+        return False
+    try:
+        from numba.np import linalg
+    except ImportError:  # pragma: no cover - another numba
+        return False
+    real = getattr(linalg, "ensure_blas", None)
+    if real is None:  # pragma: no cover - another numba
+        return False
+    width_check = getattr(linalg, "_check_lapack_int_width", None)
+
+    def ensure_blas():
+        if not _cython_blas_present():
+            raise ImportError("scipy 0.16+ is required for linear algebra")
+        if width_check is not None:
+            width_check()
+
+    linalg.ensure_blas = ensure_blas
+    try:
+        from numba.np import arraymath
+    finally:
+        linalg.ensure_blas = real
+    if getattr(arraymath, "ensure_blas", None) is ensure_blas:  # its own copy of the name
+        arraymath.ensure_blas = real
+    return True
+
+
 install()
+defer_blas_import()

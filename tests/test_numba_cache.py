@@ -76,3 +76,24 @@ def test_processes_saving_at_once_never_swap_overloads(tmp_path):
     for key, name in index.items():
         assert cache.load(key) == ("code",) + key[1:], (key, name)
     assert len(index) == 160 and len(set(index.values())) == 160   # none lost, none shared
+
+
+def test_a_kernel_runs_without_scipy_linalg_and_blas_still_works():
+    # numba's array module probes BLAS at import by importing scipy.linalg (0.17 s of CPU
+    # a process); defer_blas_import answers that probe from the files on disk instead.
+    code = (
+        "import sys\n"
+        "import numpy as np\n"
+        "import normals\n"
+        "from numba.np import arraymath, linalg\n"
+        "n, ok = normals.vertex_normals(np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0]]), [[0, 1, 2]])\n"
+        "print('NORMAL', n[1].tolist(), 'LINALG', 'scipy.linalg' in sys.modules,\n"
+        "      'BLAS', arraymath._HAVE_BLAS, arraymath.ensure_blas is linalg.ensure_blas)\n"
+        "from normals.numba_cache import numba\n"
+        "dot = numba.njit(lambda a, b: np.dot(a, b))\n"   # typed with BLAS: the real probe
+        "print('DOT', dot(np.arange(3.0), np.arange(3.0)), 'scipy.linalg' in sys.modules)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert r.returncode == 0, r.stderr
+    assert "NORMAL [0.0, 0.0, 1.0] LINALG False BLAS True True" in r.stdout
+    assert "DOT 5.0 True" in r.stdout
