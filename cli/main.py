@@ -3,11 +3,17 @@
 Exit status: 0 on success; 2 and one line ``vbake: error: ...`` for bad input
 (:class:`bake.errors.InputError`, argument errors); 1 for an unexpected internal
 error (``--debug`` shows its traceback).
+
+Run as the program (the console script, ``python -m cli``), ``vbake bake`` and ``vbake
+normals`` end the process once every exit handler has run, without the interpreter's
+teardown (:func:`_exit_now`).
 """
 from __future__ import annotations
 
 import argparse
+import atexit
 import logging
+import os
 import sys
 
 from bake.io import BAKE_EXTENSIONS, MESH_EXTENSIONS, NORMALS_EXTENSIONS, one_of
@@ -208,10 +214,63 @@ def _run(args) -> int:
     return getattr(commands, f"cmd_{args.command}")(args)
 
 
+#: Commands whose process ends without the interpreter's teardown (:func:`_exit_now`):
+#: everything they write is closed before they return.
+FAST_EXIT = ("bake", "normals")
+_exit_status: int | None = None
+
+
+def _exit_now() -> None:
+    """Exit handler, registered before any other (so run after them all): end the
+    process with the command's exit status, stdio flushed, without the interpreter's
+    teardown, if the command set one (:data:`FAST_EXIT`).
+
+    The teardown frees every object one by one and collects the cycles among numba's
+    hundred thousand objects: about 0.3 s of CPU and 0.6 s of wall time on a loaded
+    2-core machine after a bake that took 0.9 s of CPU (BENCHMARKS.md, "End to end as
+    a user waits"). Files are closed by then (written through
+    :func:`bake.io.writer.atomic_write`), threads joined and the other exit handlers
+    run (``threading``'s before any, the ones of the libraries imported since in
+    reverse order); an uncaught exception sets no status and leaves the usual exit.
+    """
+    if _exit_status is None:
+        return
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more to say on it
+            pass
+    os._exit(_exit_status)
+
+
 def main(argv=None) -> int:
-    """Entry point of the ``vbake`` console script."""
+    """Entry point of the ``vbake`` console script: the command line ``argv`` (default
+    ``sys.argv[1:]``) run, its exit status returned.
+
+    Called without ``argv`` (as the program), a command of :data:`FAST_EXIT` ends the
+    process quicker after it returns (:func:`_exit_now`); with ``argv`` (in-process,
+    e.g. tests) nothing changes at exit.
+
+    >>> import cli.main
+    >>> cli.main.main(["bake", "no-such-scene.toml", "-o", "out.ply"]), cli.main._exit_status
+    (2, None)
+    """
+    global _exit_status
+    program = argv is None
+    if program:
+        atexit.register(_exit_now)
+    command: list[str] = []
+    status = _main(argv, command)
+    if program and command and command[0] in FAST_EXIT:
+        _exit_status = status
+    return status
+
+
+def _main(argv, command: list) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    command.append(args.command)
     if args.version:
         from importlib.metadata import version
 

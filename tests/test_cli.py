@@ -134,6 +134,38 @@ def test_bake_sample_writes_both_files(tmp_path):
     assert r.returncode == 0 and r.stderr == ""
 
 
+def _with_witness(argv_code: str):
+    """Run ``argv_code`` (ends in a call of cli.main.main) after making an object whose
+    ``__del__`` prints TEARDOWN: only the interpreter's teardown frees it."""
+    code = ("import sys\n"
+            "import cli.main\n"
+            "class Witness:\n"
+            "    def __del__(self):\n"
+            "        print('TEARDOWN', flush=True)\n"
+            "w = Witness()\n" + argv_code)
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=ROOT)
+
+
+def test_bake_as_the_program_exits_with_its_status_and_without_the_teardown(tmp_path):
+    out = tmp_path / "s.ply"
+    r = _with_witness(f"sys.argv = ['vbake', 'bake', {str(SAMPLE)!r}, '-o', {str(out)!r}]\n"
+                      "sys.exit(cli.main.main())\n")
+    assert r.returncode == 0, r.stderr
+    assert "TEARDOWN" not in r.stdout and "baked" in r.stderr   # stderr flushed
+    baked = trimesh.load(out, process=False)
+    assert len(baked.vertices) > 100 and baked.visual.vertex_colors.shape[1] == 4
+    r = _with_witness("sys.argv = ['vbake', 'bake', 'no_such_scene.toml', '-o', 'x.glb']\n"
+                      "sys.exit(cli.main.main())\n")
+    assert r.returncode == 2 and "TEARDOWN" not in r.stdout
+    assert r.stderr.startswith("vbake: error: ") and "no_such_scene.toml" in r.stderr
+    # in-process (argv given) and commands outside FAST_EXIT: the usual exit
+    r = _with_witness("sys.exit(cli.main.main(['bake', 'no_such_scene.toml', '-o', 'x.glb']))\n")
+    assert r.returncode == 2 and "TEARDOWN" in r.stdout
+    r = _with_witness("sys.argv = ['vbake']\nsys.exit(cli.main.main())\n")
+    assert r.returncode == 2 and "TEARDOWN" in r.stdout and "usage: vbake" in r.stdout
+
+
 def test_bake_errors_leave_existing_file_untouched(tmp_path):
     out = tmp_path / "keep.glb"
     out.write_bytes(b"precious")
