@@ -232,8 +232,10 @@ def _exit_now() -> None:
     :func:`bake.io.writer.atomic_write`), threads joined and the other exit handlers
     run (``threading``'s before any, the ones of the libraries imported since in
     reverse order); an uncaught exception sets no status and leaves the usual exit.
+    Handlers registered before :func:`main` would be skipped: logging's is called here,
+    and under coverage.py (which saves its data in one) the usual exit is kept.
     """
-    if _exit_status is None:
+    if _exit_status is None or "coverage" in sys.modules:
         return
     logging.shutdown()
     for stream in (sys.stdout, sys.stderr):
