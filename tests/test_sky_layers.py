@@ -493,9 +493,15 @@ def test_occlusion_multiplies_each_lights_ambient_not_its_direct_light(tmp_path)
     assert A.min() < 0.9 and A.max() == 1.0          # the floor under the ball
 
 
-def test_bounded_occlusion_and_shadowed_sky_same_bytes_with_one_and_two_threads(tmp_path):
+def test_bounded_occlusion_and_shadowed_sky_same_bytes_with_one_and_two_threads(
+        tmp_path, monkeypatch):
     # the two passes of a finite distance (A to `distance`, the sky unbounded): the same
-    # file with one numba thread and with two, layers included, and twice in a row
+    # file with one ray thread and with two (the two-thread bake checked to share its
+    # rays out), layers included, and twice in a row
+    import bake
+    import bake.rays.contact as c
+    import bake.rays.occlusion as o
+
     import trimesh
 
     from conftest import grid
@@ -506,10 +512,21 @@ def test_bounded_occlusion_and_shadowed_sky_same_bytes_with_one_and_two_threads(
                 'distance = 0.8\n' + SKY_TOML.replace('up = [0.3, 1.0, -0.2]', 'up = [0, 0, 1]')
                 + 'shadows = true\n[[objects]]\nmesh = "ball.ply"\ntransform = [[1,0,0,0],'
                 '[0,1,0,0],[0,0,1,1.06],[0,0,0,1]]\n[[objects]]\nmesh = "floor.ply"\n')
+    shared = []
+    real = o._share_out
+
+    def share_out(*a, **k):
+        shared.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(o, "_share_out", share_out)
     out = []
-    for t, name in (("1", "a.ply"), ("2", "b.ply"), ("2", "c.ply")):
-        r = vbake("bake", sc, "-o", tmp_path / name, "-q", env={"NUMBA_NUM_THREADS": t})
-        assert r.returncode == 0, r.stderr
+    for t, name in ((1, "a.ply"), (2, "b.ply"), (2, "c.ply")):
+        monkeypatch.setattr(o, "_default_threads", lambda t=t: t)
+        monkeypatch.setattr(c, "_default_threads", lambda t=t: t)
+        shared.clear()
+        bake.write(bake.bake(bake.load_scene(sc)), tmp_path / name)
+        assert bool(shared) == (t == 2)
         out.append((tmp_path / name).read_bytes())
     assert out[0] == out[1] == out[2]
     occ = _read_ply_vertices(tmp_path / "a.ply")["occlusion"]
