@@ -486,7 +486,7 @@ def referenced_files(mesh) -> list[str]:
     out: list[str] = []
     try:
         if ext == ".obj":
-            from .io.mtl import _find_mtl, _map_file
+            from .io.mtl import _find_mtl, texture_files
 
             specs, tail = [], b""
             pat = re.compile(rb"(?m)^[ \t]*mtllib[ \t]+([^\r\n]*)")
@@ -500,16 +500,7 @@ def referenced_files(mesh) -> list[str]:
             for spec in specs:
                 for mp in _find_mtl(p, spec.decode("utf-8", "replace").strip()):
                     out.append(str(mp.resolve()))
-                    if not mp.is_file():
-                        continue
-                    text = mp.read_bytes().decode("utf-8", errors="replace")
-                    for line in text.splitlines():
-                        parts = line.split()
-                        if len(parts) > 1 and parts[0].lower() in ("map_kd", "map_ks"):
-                            fname = _map_file(parts[1:])[0]
-                            if fname:
-                                out.append(str((mp.parent / fname.replace("\\", "/"))
-                                               .resolve()))
+                    out += [str(t.resolve()) for t in texture_files(mp)]
         elif ext in (".gltf", ".glb"):
             raw = p.read_bytes()
             if ext == ".glb":

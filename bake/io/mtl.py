@@ -108,6 +108,41 @@ def _map_file(args: list[str]) -> tuple[str, list[str]]:
     return " ".join(args[i:]), opts
 
 
+#: The MTL texture maps vbake reads (any case in the file).
+TEXTURE_MAPS = ("map_Kd", "map_Ks")
+
+
+def texture_path(mp: Path, fname: str) -> Path:
+    """Where a ``map_*`` line of the MTL file ``mp`` finds its image ``fname``."""
+    return mp.parent / fname.replace("\\", "/")
+
+
+def texture_files(mp: Path) -> list[Path]:
+    """The images the MTL file ``mp`` makes vbake read (its :data:`TEXTURE_MAPS` lines),
+    found as the reader finds them, without its checks or warnings: for hashing what a
+    bake depends on (``vbake batch``'s manifest). A file that cannot be read gives none.
+
+    >>> import pathlib, tempfile
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> _ = (d / "a.mtl").write_text("newmtl m\\nmap_Kd -s 2 2 1 tex\\\\wood.png\\nmap_Bump b.png\\n")
+    >>> [f.relative_to(d).as_posix() for f in texture_files(d / "a.mtl")]
+    ['tex/wood.png']
+    """
+    try:
+        text = mp.read_bytes().decode("utf-8", errors="replace")
+    except OSError:
+        return []
+    maps = {m.lower() for m in TEXTURE_MAPS}
+    out = []
+    for line in text.splitlines():
+        parts = line.split()
+        if len(parts) > 1 and parts[0].lower() in maps:
+            fname = _map_file(parts[1:])[0]
+            if fname:
+                out.append(texture_path(mp, fname))
+    return out
+
+
 def _parse_mtl(mp: Path) -> dict[str, dict]:
     try:
         text = mp.read_bytes().decode("utf-8", errors="replace")
@@ -142,13 +177,13 @@ def _parse_mtl(mp: Path) -> dict[str, dict]:
             if len(vals) != 1:
                 raise InputError(f"{tag} needs a value", file=mp, key=f"line {line_no}")
             cur[tag] = (vals[0], line_no)
-        elif tag in ("map_Kd", "map_kd", "map_Ks", "map_ks"):
+        elif tag.lower() in {m.lower() for m in TEXTURE_MAPS}:
             fname, opts = _map_file(parts[1:])
             if not fname:
                 raise InputError(f"{parts[0]} names no file", file=mp, key=f"line {line_no}")
             if any(o in ("-o", "-s", "-t") for o in opts):
                 warn(f"{mp}: line {line_no}: texture offset/scale options are ignored")
-            cur["map_Kd" if tag.lower() == "map_kd" else "map_Ks"] = (fname, line_no)
+            cur[next(m for m in TEXTURE_MAPS if m.lower() == tag.lower())] = (fname, line_no)
     return mats
 
 
@@ -171,10 +206,10 @@ def _mtl_to_material(entry: dict, mp: Path, name: str) -> Material:
         specular = (0.0, 0.0, 0.0)  # illum 0/1: no highlights
     shininess = get("Ns", 0.0)
     textures = {}
-    for k in ("map_Kd", "map_Ks"):
+    for k in TEXTURE_MAPS:
         if k in entry:
             fname, line_no = entry[k]
-            tp = mp.parent / fname.replace("\\", "/")
+            tp = texture_path(mp, fname)
             # a texture that cannot be read is deferred (bake.errors.defer): the bake
             # raises it only if the material lights faces
             if not tp.is_file():
