@@ -293,13 +293,15 @@ class BakeRun:
     contacts: dict = field(default_factory=dict)
 
     def ray_scene(self, states):
-        """The one :class:`bake.rays.ShadowScene` over every object, built on first use."""
+        """The one :class:`bake.rays.ShadowScene` over every object, built on first use,
+        with the BVH build quality the rays of :func:`planned_rays` repay."""
         if self.shadow_scene is None:
             from .rays import ShadowScene
 
             t0 = time.perf_counter()
             self.shadow_scene = ShadowScene([(st.world_positions, st.world_faces)
-                                             for st in states])
+                                             for st in states],
+                                            rays=planned_rays(self.scene, states))
             self.tick("bvh", t0)
         return self.shadow_scene
 
@@ -322,6 +324,28 @@ class BakeRun:
     def report(self, stage: str, done: int, total: int) -> None:
         if self.progress:
             self.progress(stage, done, total)
+
+
+def planned_rays(scene, states: list[ObjectState]) -> int:
+    """At most how many rays the shadows, occlusion and indirect stages will trace
+    (adaptive sampling may trace fewer): each shadowed light's samples, the hemisphere's
+    samples (twice where :func:`object_occlusion` traces two passes), ``bounces`` times
+    ``bounce_samples``, per vertex. :meth:`BakeRun.ray_scene` picks the BVH build
+    quality by it (:func:`bake.rays.embree.build_quality`)."""
+    n_all = sum(len(st.world_positions) for st in states)
+    per = sum(int(li.ray_params(np.zeros(3), 1.0)[6]) for li in scene.lights
+              if getattr(li, "shadows", False))
+    rays = per * n_all
+    plan = occlusion_plan(scene)
+    if plan is not None:
+        sky, _, samples, distance = plan
+        occ = scene.occlusion
+        for st in occlusion_objects(scene, states):
+            twice = occ is not None and st.obj.occlusion and sky is not None \
+                and np.isfinite(distance)
+            rays += (2 if twice else 1) * int(samples) * len(st.world_positions)
+    rays += int(getattr(scene, "bounces", 0)) * int(scene.bounce_samples) * n_all
+    return int(rays)
 
 
 def stage_load(run: BakeRun, states: list[ObjectState]) -> None:

@@ -932,3 +932,108 @@ def test_packets_are_never_wider_than_the_kernels_embree_runs(isa, widest):
     assert int(out[0]) == widest
     want = [1, 4, widest, widest]
     assert out[1].strip() == f"{want} packet{widest}".replace("'", "")
+
+
+def test_build_quality_follows_the_rays_per_triangle(monkeypatch):
+    # low while the rays per triangle are at most LOW_QUALITY_RAYS, else high; None (not
+    # known): high; an explicit quality wins; $VBAKE_EMBREE_QUALITY overrides the rule;
+    # the direct binding builds what was asked for
+    import bake.rays.embree as E
+
+    monkeypatch.delenv(E.QUALITY_ENV, raising=False)
+    t = E.LOW_QUALITY_RAYS
+    assert E.build_quality(t * 1000, 1000) == "low"
+    assert E.build_quality(t * 1000 + 1, 1000) == "high"
+    assert E.build_quality(None, 1000) == "high" and E.build_quality(5, 0) == "high"
+    m = rect(-1, 1, -1, 1, 0, 11, 11)                       # 200 triangles
+    assert ShadowScene([m]).quality == "high"
+    lo = ShadowScene([m], rays=200 * t)
+    assert lo.quality == "low" and lo._rtc.quality == "low"
+    assert ShadowScene([m], rays=200 * t + 1)._rtc.quality == "high"
+    assert ShadowScene([m], rays=0, quality="medium")._rtc.quality == "medium"
+    with pytest.raises(ValueError, match="quality"):
+        ShadowScene([m], quality="best")
+    monkeypatch.setenv(E.QUALITY_ENV, "Medium")
+    assert ShadowScene([m], rays=1).quality == ShadowScene([m]).quality == "medium"
+    monkeypatch.setenv(E.QUALITY_ENV, "fast")
+    with pytest.raises(ValueError, match="VBAKE_EMBREE_QUALITY"):
+        ShadowScene([m])
+
+
+def test_the_bake_plans_its_rays_and_picks_the_quality(tmp_path, monkeypatch):
+    # planned_rays: per vertex, each shadowed light's samples (a sphere light's 16, a
+    # point's 1, none for the unshadowed light), the hemisphere's 32 twice (occlusion
+    # with a finite distance and a shadowed sky), bounces times bounce_samples
+    from bake import load_scene
+    from bake.bench.end_to_end import write_ply
+    import bake.rays.embree as E
+    from bake.pipeline import STAGES, BakeRun, ObjectState, planned_rays, stage_normals
+
+    V, F = rect(-1, 1, -1, 1, 0.0, 21, 21)                  # 441 vertices, 800 triangles
+    write_ply(tmp_path / "p.ply", V.astype(np.float32), F.astype(np.int32))
+    base = ('[materials.m]\ndiffuse = [0.5, 0.5, 0.5]\n'
+            '[[objects]]\nmesh = "p.ply"\nmaterial = "m"\n'
+            '[[lights]]\ntype = "point"\nposition = [0, 0, 2]\nshadows = true\n'
+            '[[lights]]\ntype = "point"\nposition = [0, 1, 2]\nshadows = true\n'
+            'radius = 0.2\nsamples = 16\n'
+            '[[lights]]\ntype = "directional"\ndirection = [0, 0, -1]\n')
+    hard = ('[materials.m]\ndiffuse = [0.5, 0.5, 0.5]\n'
+            '[[objects]]\nmesh = "p.ply"\nmaterial = "m"\n'
+            '[[lights]]\ntype = "point"\nposition = [0, 0, 2]\nshadows = true\n'
+            '[[lights]]\ntype = "directional"\ndirection = [0, 0, -1]\n')
+    heavy = ('bounces = 2\nbounce_samples = 8\n' + base +
+             '[[lights]]\ntype = "sky"\nzenith = [1, 1, 1]\nshadows = true\n'
+             '[occlusion]\nsamples = 32\ndistance = 1.0\n')
+
+    def plan(text):
+        (tmp_path / "s.toml").write_text(text)
+        run = BakeRun(load_scene(tmp_path / "s.toml"))
+        states = [ObjectState(i, o) for i, o in enumerate(run.scene.objects)]
+        for stage in STAGES[:STAGES.index(stage_normals) + 1]:
+            stage(run, states)
+        return planned_rays(run.scene, states), run.ray_scene(states)
+
+    monkeypatch.delenv(E.QUALITY_ENV, raising=False)
+    rays, sc = plan(hard)                                   # 0.55 rays per triangle
+    assert rays == 441 and sc.quality == "low" and 441 <= 800 * E.LOW_QUALITY_RAYS
+    rays, sc = plan(base)
+    assert rays == 441 * 17 and sc.quality == "high" and rays > 800 * E.LOW_QUALITY_RAYS
+    rays, sc = plan(heavy)
+    assert rays == 441 * (17 + 2 * 32 + 2 * 8) and sc.quality == "high"
+
+
+@pytest.mark.parametrize("quality", ["low", "medium"])
+def test_every_build_quality_gives_the_same_bytes(quality):
+    # visibility, hemisphere rays and closest hits do not depend on the BVH (robust
+    # mode): each quality's answers are the high build's bytes, and the shadow-terminator
+    # sheet leaks no light
+    from bake.rays import hemisphere
+    from bake.rays.gather import face_fronts, gather
+
+    world, P, N, _ = _soft_scene()
+    sc = ShadowScene(world, quality=quality)
+    high = ShadowScene(world, quality="high")
+    for li in BACKEND_LIGHTS:
+        assert visibility(sc, P, N, li).tobytes() == visibility(high, P, N, li).tobytes()
+    a, b = hemisphere(sc, P, N, samples=64), hemisphere(high, P, N, samples=64)
+    assert np.asarray(a.visible).tobytes() == np.asarray(b.visible).tobytes()
+    assert 0.0 < np.mean(a.visible) < 1.0
+    off = len(world[0][0])
+    F = np.concatenate([world[0][1], world[1][1] + off])
+    B = (0.5 + 0.5 * np.sin(3.0 * P)).astype(np.float32)
+    fr = face_fronts(high.normalise_points(P), F, N)
+    ga = gather(sc, P, N, B, F, fr, samples=32)
+    gb = gather(high, P, N, B, F, fr, samples=32)
+    assert ga.irradiance.tobytes() == gb.irradiance.tobytes() and ga.irradiance.any()
+    plane = rect(-1, 1, -1, 1, 0.0, 101, 101)
+    sheet = rect(-0.5, 0.5, -0.5, 0.5, 2e-4, 51, 51, up=False)
+    wp, Pp, Np, _ = build(Frame(1, 0), [plane, sheet])
+    s2 = ShadowScene(wp, quality=quality)
+    li = PointLight(position=(0.05, -0.02, 0.01), shadows=True)
+    X = plane[0]
+    d, _ = li.ray_to(X)
+    hit = X + d * (2e-4 / d[:, 2])[:, None]
+    inside = facing(Pp, Np, li)[:len(X)] & (np.max(np.abs(hit[:, :2]), axis=1) < 0.5 * (1 - 1e-3))
+    assert inside.sum() > 2000
+    for tr in ("single", "packet8", "packet16"):
+        assert not np.any(visibility(s2, Pp, Np, li, trace=tr)[:len(X)][inside] > 0)

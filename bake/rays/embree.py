@@ -3,7 +3,8 @@
 :func:`build` makes a scene over float32 triangles (already in the caller's normalised
 space) with one of two backends: ``"embree4"`` -- the ``libembree4*.so*`` in
 ``embreex.libs``, loaded with ctypes (:class:`Embree4`, :class:`RTCScene`: robust,
-``RTC_BUILD_QUALITY_HIGH``, shared vertex and index buffers, no copies), whose entry
+a build quality of :data:`BUILD_QUALITIES` (:func:`build_quality` picks it from the rays
+the bake will trace), shared vertex and index buffers, no copies), whose entry
 points compiled kernels call through numba intrinsics that take the function's address
 as an argument (:func:`kernels`; so the kernels hold no run-time constant and numba
 caches them on disk) -- or ``"embreex"``, embreex's own ``EmbreeScene``, the fallback
@@ -25,10 +26,20 @@ from types import SimpleNamespace
 import numpy as np
 
 __all__ = ["build", "occluded", "kernels", "auto_trace", "trace_width", "query_args", "aligned",
-           "Embree4", "RTCScene", "TRACE_MODES", "PACKET", "RTC_SCENE_FLAG_ROBUST"]
+           "build_quality", "Embree4", "RTCScene", "TRACE_MODES", "PACKET", "RTC_SCENE_FLAG_ROBUST",
+           "BUILD_QUALITIES", "LOW_QUALITY_RAYS", "QUALITY_ENV"]
 
 RTC_SCENE_FLAG_ROBUST = 1 << 2           # rtcore_scene.h (Embree 4)
-_RTC_BUILD_QUALITY_HIGH = 2               # rtcore_common.h
+#: Embree's BVH build qualities (``RTC_BUILD_QUALITY_*``, rtcore_common.h): ``"low"`` a
+#: fast two-level build (a looser tree), ``"medium"`` Embree's default (binned SAH),
+#: ``"high"`` with spatial splits. The answers do not depend on it (robust mode: every
+#: quality gives the same bytes); only the build and trace times do.
+BUILD_QUALITIES = {"low": 0, "medium": 1, "high": 2}
+#: :func:`build_quality`'s threshold: at most this many rays per triangle, the ``"low"``
+#: build's shorter commit outweighs its slower traces (measured with
+#: ``python -m bake.bench.build_quality``; BENCHMARKS.md, "4. Shadows").
+LOW_QUALITY_RAYS = 4.0
+QUALITY_ENV = "VBAKE_EMBREE_QUALITY"     # a BUILD_QUALITIES key: overrides build_quality
 _RTC_GEOMETRY_TYPE_TRIANGLE = 0           # rtcore_geometry.h
 _RTC_BUFFER_TYPE_INDEX, _RTC_BUFFER_TYPE_VERTEX = 0, 1   # rtcore_buffer.h
 _RTC_FORMAT_UINT3, _RTC_FORMAT_FLOAT3 = 0x5003, 0x9003   # rtcore_common.h
@@ -42,6 +53,36 @@ DEVICE_CONFIG_ENV = "VBAKE_EMBREE_CONFIG"
 DEFAULT_TRACE = None                      # None: by the CPU (see auto_trace)
 _AUTO_TRACE = None
 _QARGS: list = []
+
+
+def build_quality(rays: float | None, n_triangles: int) -> str:
+    """The BVH build quality for a scene of ``n_triangles`` that will trace about ``rays``
+    rays (None: not known): ``"low"`` where the rays per triangle are at most
+    :data:`LOW_QUALITY_RAYS` (a bake of hard shadows: one ray per vertex and light, about
+    half a ray per triangle), else ``"high"``; ``$VBAKE_EMBREE_QUALITY`` overrides it.
+
+    On 2M triangles (section 9's sphere over a plane, ``python -m bake.bench.build_quality``)
+    the low build takes 0.37 s CPU against 0.99 s high (1.22 s medium: no faster than
+    high there), and its traces 27 ns more CPU per shadow ray, 61-77 ns per hemisphere or
+    gathering ray: the high build repays from about 11 shadow rays, or 4 hemisphere or
+    gathering rays, per triangle. Medium was never the best of the three.
+
+    Examples
+    --------
+    >>> build_quality(2_000_000, 2_000_000), build_quality(10**9, 2_000_000)
+    ('low', 'high')
+    >>> build_quality(None, 100)
+    'high'
+    """
+    env = os.environ.get(QUALITY_ENV)
+    if env:
+        if env.lower() not in BUILD_QUALITIES:
+            raise ValueError(f"${QUALITY_ENV} must be one of {sorted(BUILD_QUALITIES)}, "
+                             f"got {env!r}")
+        return env.lower()
+    if rays is None or n_triangles <= 0:
+        return "high"
+    return "low" if rays <= LOW_QUALITY_RAYS * n_triangles else "high"
 
 
 def auto_trace(coherent: bool = True) -> str:
@@ -287,7 +328,8 @@ class Embree4:
 class RTCScene:
     """An Embree 4 scene over shared float32 vertices / uint32 indices (kept alive here)."""
 
-    def __init__(self, Vn: np.ndarray, F: np.ndarray, robust: bool):
+    def __init__(self, Vn: np.ndarray, F: np.ndarray, robust: bool, quality: str = "high"):
+        q = BUILD_QUALITIES[quality]
         e = Embree4.get()
         lib, dev = e.lib, e.device
         n = len(Vn)
@@ -304,11 +346,12 @@ class RTCScene:
         self.flags = RTC_SCENE_FLAG_ROBUST if robust else 0   # what vbake asks for
         if self.flags:
             lib.rtcSetSceneFlags(sc, self.flags)
-        lib.rtcSetSceneBuildQuality(sc, _RTC_BUILD_QUALITY_HIGH)
+        self.quality = quality
+        lib.rtcSetSceneBuildQuality(sc, q)
         g = lib.rtcNewGeometry(dev, _RTC_GEOMETRY_TYPE_TRIANGLE)
         if not g:
             raise OSError(f"rtcNewGeometry failed (error {lib.rtcGetDeviceError(dev)})")
-        lib.rtcSetGeometryBuildQuality(g, _RTC_BUILD_QUALITY_HIGH)
+        lib.rtcSetGeometryBuildQuality(g, q)
         lib.rtcSetSharedGeometryBuffer(g, _RTC_BUFFER_TYPE_VERTEX, 0, _RTC_FORMAT_FLOAT3,
                                        self.V.ctypes.data, 0, 12, n)
         lib.rtcSetSharedGeometryBuffer(g, _RTC_BUFFER_TYPE_INDEX, 0, _RTC_FORMAT_UINT3,
@@ -393,8 +436,12 @@ def kernels() -> SimpleNamespace:
     return _KE
 
 
-def build(Vn: np.ndarray, F: np.ndarray, *, robust: bool, backend: str | None, log_prefix: str = "rays"):
+def build(Vn: np.ndarray, F: np.ndarray, *, robust: bool, backend: str | None, log_prefix: str = "rays",
+          quality: str = "high"):
     """An Embree scene over the triangles ``F`` of the float32 vertices ``Vn``.
+
+    ``quality``: a :data:`BUILD_QUALITIES` key, the direct binding's BVH build quality
+    (embreex builds with Embree's default, ``"medium"``).
 
     ``backend`` ``"auto"`` (default ``$VBAKE_SHADOW_BACKEND`` or ``"auto"``),
     ``"embree4"`` (raise OSError if the library does not load) or ``"embreex"``.
@@ -405,6 +452,8 @@ def build(Vn: np.ndarray, F: np.ndarray, *, robust: bool, backend: str | None, l
     backend = (backend or os.environ.get(BACKEND_ENV) or "auto").lower()
     if backend not in ("auto", "embree4", "embreex"):
         raise ValueError(f"backend must be 'auto', 'embree4' or 'embreex', got {backend!r}")
+    if quality not in BUILD_QUALITIES:
+        raise ValueError(f"quality must be one of {sorted(BUILD_QUALITIES)}, got {quality!r}")
     if not len(F):
         return None, None, None, None
     if backend in ("auto", "embree4"):
@@ -412,8 +461,9 @@ def build(Vn: np.ndarray, F: np.ndarray, *, robust: bool, backend: str | None, l
 
         log = logging.getLogger(__name__)
         try:
-            rtc = RTCScene(Vn, F, robust)
-            log.info("%s: Embree 4 called directly (%s)", log_prefix, Embree4.get().path)
+            rtc = RTCScene(Vn, F, robust, quality)
+            log.info("%s: Embree 4 called directly (%s), %s build quality", log_prefix,
+                     Embree4.get().path, quality)
             return rtc, None, None, "embree4"
         except OSError as e:
             if backend == "embree4":

@@ -535,6 +535,13 @@ class ShadowScene:
     backend : {"auto", "embree4", "embreex"}, optional
         See :mod:`bake.rays.embree` (default ``$VBAKE_SHADOW_BACKEND`` or ``"auto"``).
         ``"embree4"`` raises OSError if the library does not load.
+    rays : float, optional
+        About how many rays the scene will trace (the bake's stages know): picks the BVH
+        build quality by :func:`bake.rays.embree.build_quality` (``"low"``, the fast
+        build, where a few rays per triangle do not repay a better one). None: ``"high"``.
+    quality : {"low", "medium", "high"}, optional
+        The build quality itself, in place of ``rays``'s. The answers are the same
+        bytes with any quality (robust mode); only the build and trace times differ.
 
     Attributes
     ----------
@@ -545,9 +552,13 @@ class ShadowScene:
     centre : (3,) float64, scale : float
         The normalisation ``q = (p - centre) * scale`` that puts the triangles in [-1, 1].
     n_triangles : int
+    quality : str
+        The BVH build quality asked for (the embreex fallback builds with Embree's default,
+        ``"medium"``).
     """
 
-    def __init__(self, meshes: Sequence, *, robust: bool = True, backend: str | None = None):
+    def __init__(self, meshes: Sequence, *, robust: bool = True, backend: str | None = None,
+                 rays: float | None = None, quality: str | None = None):
         t0 = time.perf_counter()
         verts, faces, off = [], [], 0
         for k, m in enumerate(meshes):
@@ -583,9 +594,11 @@ class ShadowScene:
         self.scale = 1.0 / half
         self.n_triangles = int(len(F))
         self.robust = bool(robust)
+        self.quality = quality or embree.build_quality(rays, self.n_triangles)
         Vn = np.ascontiguousarray((V - centre) * self.scale, dtype=np.float32) if len(F) else None
         self._rtc, self._embree, self._mesh, self.backend = embree.build(
-            Vn, F, robust=self.robust, backend=backend, log_prefix="shadows")
+            Vn, F, robust=self.robust, backend=backend, log_prefix="shadows",
+            quality=self.quality)
         # the traced triangles, for the contact search (bake.rays.contact): the direct
         # binding's own copies where it has them
         if self._rtc is not None:
