@@ -16,6 +16,7 @@ Usage::
 
     python -m bake.bench.build_quality           # 1M vertices, 5 rounds
     python -m bake.bench.build_quality --quick   # 67,555 vertices
+    python -m bake.bench.build_quality --bake    # the whole bake: the rule against high
 """
 from __future__ import annotations
 
@@ -120,5 +121,50 @@ def run(quick: bool = False, rounds: int = 5, stride: int = 8) -> dict:
             "load": os.getloadavg()}
 
 
+_CHILD = ("import bake, json, sys, time; s = bake.load_scene(sys.argv[1]); "
+          "t = time.perf_counter(); r = bake.bake(s); "
+          "print('VBAKE_T', json.dumps(dict(r.timings, total=time.perf_counter() - t)))")
+
+
+def whole_bake(n_vertices: int = 1_000_000, rounds: int = 5) -> dict:
+    """The bake of section 9's scene (hard shadows) with the rule's build against
+    ``$VBAKE_EMBREE_QUALITY=high`` (the build of before), interleaved, after a warm-up:
+    median wall seconds of the command ``python -m cli bake`` and, in a second child,
+    of ``bake.bake`` and its ``bvh`` stage."""
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    from .first_run import sphere_scene
+
+    root = Path(__file__).resolve().parents[2]
+    res = {v: {"command": [], "bvh": [], "bake": []} for v in ("rule", "high")}
+    with tempfile.TemporaryDirectory() as tmp:
+        scene = str(sphere_scene(Path(tmp), n_vertices)["scene"])
+        for r in range(rounds + 1):
+            for v in (("rule", "high") if r % 2 else ("high", "rule")):
+                env = dict(os.environ)
+                env.pop("VBAKE_EMBREE_QUALITY", None)
+                if v == "high":
+                    env["VBAKE_EMBREE_QUALITY"] = "high"
+                t = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "cli", "bake", scene, "-o",
+                                str(Path(tmp) / "out.ply"), "--quiet"], env=env, check=True,
+                               cwd=root)
+                w = time.perf_counter() - t
+                out = subprocess.run([sys.executable, "-c", _CHILD, scene], env=env, cwd=root,
+                                     check=True, capture_output=True, text=True).stdout
+                tm = json.loads(out.split("VBAKE_T ", 1)[1])
+                if r:                                             # round 0: warm-up
+                    res[v]["command"].append(w)
+                    res[v]["bvh"].append(tm["bvh"])
+                    res[v]["bake"].append(tm["total"])
+    return {"median_s": {v: {k: float(np.median(x)) for k, x in d.items()}
+                         for v, d in res.items()}, "rounds": rounds, "load": os.getloadavg()}
+
+
 if __name__ == "__main__":
-    print(json.dumps(run(quick="--quick" in sys.argv), indent=1))
+    if "--bake" in sys.argv:
+        print(json.dumps(whole_bake(67_555 if "--quick" in sys.argv else 1_000_000), indent=1))
+    else:
+        print(json.dumps(run(quick="--quick" in sys.argv), indent=1))
