@@ -331,7 +331,9 @@ def planned_rays(scene, states: list[ObjectState]) -> int:
     (adaptive sampling may trace fewer): each shadowed light's samples, the hemisphere's
     samples (twice where :func:`object_occlusion` traces two passes), ``bounces`` times
     ``bounce_samples``, per vertex. :meth:`BakeRun.ray_scene` picks the BVH build
-    quality by it (:func:`bake.rays.embree.build_quality`)."""
+    quality by it (:func:`bake.rays.embree.build_quality`). The refinement's probes at
+    new vertices are not counted (how many is not known before it runs); they trace on
+    the same scene, and only their speed depends on the quality."""
     n_all = sum(len(st.world_positions) for st in states)
     per = sum(int(li.ray_params(np.zeros(3), 1.0)[6]) for li in scene.lights
               if getattr(li, "shadows", False))
