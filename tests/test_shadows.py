@@ -964,9 +964,9 @@ def test_the_bake_plans_its_rays_and_picks_the_quality(tmp_path, monkeypatch):
     # planned_rays: per vertex, each shadowed light's samples (a sphere light's 16, a
     # point's 1, none for the unshadowed light), the hemisphere's 32 twice (occlusion
     # with a finite distance and a shadowed sky), bounces times bounce_samples
+    import bake.rays.embree as E
     from bake import load_scene
     from bake.bench.end_to_end import write_ply
-    import bake.rays.embree as E
     from bake.pipeline import STAGES, BakeRun, ObjectState, planned_rays, stage_normals
 
     V, F = rect(-1, 1, -1, 1, 0.0, 21, 21)                  # 441 vertices, 800 triangles

@@ -35,7 +35,7 @@ def _meshes(n_vertices: int):
 
     sv, sf = uv_sphere(int(0.6 * n_vertices))
     sv = (sv.astype(np.float64) * 0.5 + np.array([0.0, 0.0, 0.6]))
-    gv, gf = grid(max(2, int(round((0.4 * n_vertices) ** 0.5))))
+    gv, gf = grid(max(2, round((0.4 * n_vertices) ** 0.5)))
     gv = gv.astype(np.float64)
     sn = sv - np.array([0.0, 0.0, 0.6])
     sn /= np.linalg.norm(sn, axis=1)[:, None]
@@ -69,27 +69,25 @@ def run(quick: bool = False, rounds: int = 5, stride: int = 8) -> dict:
     for r in range(rounds):
         order = QUALITIES[r % 3:] + QUALITIES[:r % 3]
         for q in order:
-            def timed(key, fn):
+            def timed(key, fn, *args, q=q, **kw):
                 t0, c0 = time.perf_counter(), time.process_time()
-                out = fn()
+                out = fn(*args, **kw)
                 times[q][key].append(time.perf_counter() - t0)
                 cpu[q][key].append(time.process_time() - c0)
                 return out
 
-            sc = timed("build", lambda: ShadowScene(meshes, quality=q))
+            sc = timed("build", ShadowScene, meshes, quality=q)
             if found is None:      # contact origins do not depend on the BVH: found once
                 found = (contacts(sc, P, N), contacts(sc, Ps, Ns),
                          face_fronts(sc.normalise_points(P), F, N))
             c_all, c_sub, fronts = found
-            res = {"hard": timed("hard", lambda: visibility_all(sc, P, N, [hard],
-                                                                  contacts=c_all)),
-                   "sphere16": timed("sphere16", lambda: visibility_all(sc, Ps, Ns, [soft],
-                                                                          contacts=c_sub))}
+            res = {"hard": timed("hard", visibility_all, sc, P, N, [hard], contacts=c_all),
+                   "sphere16": timed("sphere16", visibility_all, sc, Ps, Ns, [soft],
+                                     contacts=c_sub)}
             rays["hard"], rays["sphere16"] = len(P), 16 * len(Ps)
-            h = timed("ao64", lambda: hemisphere(sc, Ps, Ns, samples=64, contacts=c_sub))
+            h = timed("ao64", hemisphere, sc, Ps, Ns, samples=64, contacts=c_sub)
             res["ao64"], rays["ao64"] = np.asarray(h.visible), int(h.rays)
-            g = timed("bounce64", lambda: gather(sc, Ps, Ns, B, F, fronts, samples=64,
-                                                 contacts=c_sub))
+            g = timed("bounce64", gather, sc, Ps, Ns, B, F, fronts, samples=64, contacts=c_sub)
             res["bounce64"], rays["bounce64"] = np.asarray(g.irradiance), int(g.rays)
             outs.setdefault(q, res)
             same[q] = same[q] and all(res[k].tobytes() == outs[q][k].tobytes() for k in res)
