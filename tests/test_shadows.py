@@ -866,10 +866,11 @@ import numpy as np
 sys.path.insert(0, sys.argv[1])
 from test_shadows import Frame, build, facing, rect
 from bake.lights import DirectionalLight, PointLight
-from bake.rays import visibility
+from bake.rays import ShadowScene, visibility
 plane = rect(-1, 1, -1, 1, 0.0, 101, 101)
 sheet = rect(-0.5, 0.5, -0.5, 0.5, 2e-4, 51, 51, up=False)
 world, P, N, sc = build(Frame(1, 0), [plane, sheet])
+low = ShadowScene(world, quality="low")     # the build a bake of hard shadows gets
 npl, X = len(plane[0]), plane[0]
 h, leaks = hashlib.sha256(), 0
 for li in [PointLight(position=(0.2, 0.1, 0.5), shadows=True),
@@ -878,8 +879,8 @@ for li in [PointLight(position=(0.2, 0.1, 0.5), shadows=True),
     d, tmax = li.ray_to(X)
     hit = X + d * (2e-4 / d[:, 2])[:, None]
     inside = facing(P, N, li)[:npl] & (np.max(np.abs(hit[:, :2]), axis=1) < 0.5 * (1 - 1e-3))
-    for tr in ("single", "packet4", "packet8", "packet16"):
-        v = visibility(sc, P, N, li, trace=tr)
+    for tr, s in [(t, s) for t in ("single", "packet4", "packet8", "packet16") for s in (sc, low)]:
+        v = visibility(s, P, N, li, trace=tr)
         if getattr(li, "radius", 0.0) == 0.0:
             leaks += int(np.count_nonzero(v[:npl][inside] > 0))
         h.update(v.tobytes())
@@ -892,7 +893,8 @@ def test_same_shadows_with_the_kernels_of_an_avx2_or_sse_cpu(isa):
     """Embree picks its traversal kernels by the CPU (AVX-512 here, AVX2 on an AMD EPYC):
     vbake's visibility must not depend on which. Traced with Embree limited to AVX2 and to
     SSE4.2 (``VBAKE_EMBREE_CONFIG=max_isa=...``), the shadow-terminator sheet leaks no
-    light and every visibility value is the same bytes as with the machine's own kernels."""
+    light and every visibility value is the same bytes as with the machine's own kernels,
+    on the high and the low build."""
     import os
     from pathlib import Path
 
