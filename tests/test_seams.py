@@ -301,3 +301,53 @@ def test_back_to_back_sheets_keep_their_origins():
     N = np.concatenate([up, -up])
     assert np.all(contacts(scene, P, N).index == -1)
     assert np.all(hemisphere(scene, P, N, samples=64).visible == 1.0)
+
+
+def _leg_on_floor():
+    fr = Frame(1.0, 0.0, True)
+    fv, ff, fn = _floor()
+    lv, lf, ln, _ = _leg()
+    P = np.concatenate([fr.p(fv), fr.p(lv)])
+    N = fr.n(np.concatenate([fn, ln]))
+    return [(fr.p(fv), ff), (fr.p(lv), lf)], P, N
+
+
+def test_the_tree_is_built_only_for_vertices_the_grid_leaves():
+    """The grid of normal cones is a shortcut: the contacts are the same with the tree's
+    boxes built before the search, built by it, or without the grid at all; a scene
+    without contacts (a ball above a floor) never builds the boxes."""
+    from bake.rays.contact import Tree
+
+    meshes, P, N = _leg_on_floor()
+    lazy = ShadowScene(meshes)
+    c = contacts(lazy, P, N)
+    assert lazy.contact_tree().built and lazy.contact_tree().G > 0
+    assert np.count_nonzero(c.index >= 0) > 40               # the leg's foot and the floor round it
+    eager = ShadowScene(meshes)
+    eager.contact_tree().boxes()
+    t = lazy.contact_tree()
+    nogrid = ShadowScene(meshes)
+    nogrid._tree = Tree(t.V, t.F, t.perm, t.Nt, t.L, np.zeros((1, 4)), 0)
+    for other in (eager, nogrid):
+        c2 = contacts(other, P, N, threads=2)
+        assert np.array_equal(c.index, c2.index) and c.origins.tobytes() == c2.origins.tobytes()
+    fv, ff, fn = _floor()
+    from bake.bench.end_to_end import uv_sphere
+
+    bv, bf = uv_sphere(2000)
+    bv = bv.astype(np.float64) * 0.5 + [0.0, 0.0, 1.0]
+    bn = bv - [0.0, 0.0, 1.0]
+    free = ShadowScene([(fv, ff), (bv, bf)])
+    c3 = contacts(free, np.concatenate([fv, bv]),
+                  np.concatenate([fn, bn / np.linalg.norm(bn, axis=1)[:, None]]))
+    assert np.all(c3.index == -1) and not free.contact_tree().built
+
+
+@pytest.mark.parametrize("top", [3, 2 ** 15, 2 ** 30])
+def test_the_triangle_order_is_a_stable_argsort(top):
+    from bake.rays.contact import _kernels
+
+    keys = np.random.default_rng(top).integers(0, top, 100_003).astype(np.int64)
+    perm = np.empty(len(keys), np.int64)
+    _kernels()[5](keys, perm)
+    assert np.array_equal(perm, np.argsort(keys, kind="stable"))

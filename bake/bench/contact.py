@@ -11,7 +11,10 @@ Medians of ``--reps`` runs per process.
 ``--against DIR`` runs the same timings with the vbake source tree at DIR (e.g. an export
 of the commit before the search: ``git archive <commit> | tar -x -C DIR``) and with this
 one in alternating fresh processes, ``--rounds`` times each, and prints the medians side
-by side. Not in ``vbake bench`` (minutes of CPU).
+by side. Not in ``vbake bench`` (minutes of CPU). ``--against DIR --first-search`` times
+only what a bake's first search costs, its tree included (wall and CPU seconds, one and
+two threads; the 1M sphere over a plane of :mod:`bake.bench.first_run`, per object as
+the bake searches).
 """
 from __future__ import annotations
 
@@ -98,8 +101,39 @@ print(json.dumps(measure({reps})))
 """
 
 
-def _child(root: str, reps: int) -> dict:
-    code = _CHILD.format(root=str(Path(root).resolve()), reps=reps)
+_FIRST = """
+import json, os, sys, time
+sys.path.insert(0, {root!r})
+import numpy as np
+import bake, normals
+assert bake.__file__.startswith({root!r}), bake.__file__
+from bake.bench.first_run import grid, uv_sphere
+from bake.rays import ShadowScene
+from bake.rays.contact import contacts
+sv, sf = uv_sphere(600_000)
+sv = sv.astype(np.float64) * 0.5 + [0.0, 0.0, 0.6]
+meshes = [(sv, sf.astype(np.int64)), tuple(a.astype(t) for a, t in zip(grid(632), (np.float64, np.int64)))]
+pts = [(V, normals.vertex_normals(V, F)[0]) for V, F in meshes]
+sc = ShadowScene(meshes)
+out = {{}}
+for th in (1, 2):
+    for rep in range({reps}):
+        sc._tree = None
+        w, c = time.perf_counter(), time.process_time()
+        found = sum(int(np.count_nonzero(contacts(sc, P, N, threads=th).index >= 0)) for P, N in pts)
+        w, c = time.perf_counter() - w, time.process_time() - c
+        out.setdefault(f"first search, {{th}} thread(s): wall", []).append(w)
+        out.setdefault(f"first search, {{th}} thread(s): CPU", []).append(c)
+out = {{k: float(np.median(v)) for k, v in out.items()}}
+out["contacts found"] = found
+out["triangles"] = sc.n_triangles
+out["loadavg"] = os.getloadavg()[0]
+print(json.dumps(out))
+"""
+
+
+def _child(root: str, reps: int, first: bool = False) -> dict:
+    code = (_FIRST if first else _CHILD).format(root=str(Path(root).resolve()), reps=reps)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return json.loads(r.stdout.strip().splitlines()[-1])
 
@@ -110,6 +144,9 @@ def main(argv=None) -> int:
     ap.add_argument("--against", type=str, default=None, help="another vbake source tree")
     ap.add_argument("--rounds", type=int, default=3, help="alternating processes per tree")
     ap.add_argument("--json", type=str, default=None, help="also write the results here")
+    ap.add_argument("--first-search", action="store_true",
+                    help="with --against: only a scene's first search (its tree included, the "
+                         "search of bake/bench/first_run.py's 1M sphere over a plane)")
     a = ap.parse_args(argv)
     if a.against is None:
         res = measure(a.reps)
@@ -117,8 +154,8 @@ def main(argv=None) -> int:
     else:
         runs = {"before": [], "after": []}
         for _ in range(a.rounds):
-            runs["before"].append(_child(a.against, a.reps))
-            runs["after"].append(_child(str(ROOT), a.reps))
+            runs["before"].append(_child(a.against, a.reps, a.first_search))
+            runs["after"].append(_child(str(ROOT), a.reps, a.first_search))
         res = {k: {key: float(np.median([r[key] for r in v])) for key in v[0]} for k, v in runs.items()}
         res["runs"] = runs
         for key in res["after"]:

@@ -37,11 +37,12 @@ lies a rounding error behind, a filter cannot tell a floor in front of a single-
 wall from one behind it, and the embreex fallback has no filter callbacks. The search is
 a bounding-volume hierarchy over the traced float32 triangles in Morton order,
 :data:`LEAF` a leaf, with each node's normal cone, and a :data:`GRID`³ grid of the same
-cones (:func:`tree`, built once per scene on first use): a vertex whose cell, or else
-whose tree nodes, hold only triangles within 60 degrees of its normal has no contact;
-the others get a float64 point query (numba, on the pass's thread pool). The same
-origins with either backend, on every run and with any number of threads. What it costs:
-BENCHMARKS.md (occlusion section).
+cones (:func:`tree`, built once per scene on first use; the grid first, the nodes' boxes
+and cones only once the grid leaves a vertex unanswered or :func:`anything_above` asks):
+a vertex whose cell, or else whose tree nodes, hold only triangles within 60 degrees of
+its normal has no contact; the others get a float64 point query (numba, on the pass's
+thread pool). The same origins with either backend, on every run and with any number
+of threads. What it costs: BENCHMARKS.md (occlusion section).
 
 >>> import numpy as np
 >>> from bake.rays import ShadowScene
@@ -56,6 +57,7 @@ BENCHMARKS.md (occlusion section).
 from __future__ import annotations
 
 import math
+import threading
 from typing import NamedTuple
 
 import numpy as np
@@ -114,16 +116,38 @@ def _tri_keys_py(V, F, keys):
     return 0
 
 
+def _sort_keys_py(keys, perm):
+    """perm = the order of ``keys`` (30-bit, >= 0), ties by index: ``np.argsort(keys,
+    kind="stable")``, as two stable 15-bit radix passes."""
+    m = keys.shape[0]
+    R = 1 << 15
+    c0 = np.zeros(R + 1, np.int64)
+    c1 = np.zeros(R + 1, np.int64)
+    for t in range(m):
+        c0[(keys[t] & (R - 1)) + 1] += 1
+        c1[(keys[t] >> 15) + 1] += 1
+    for b in range(R):
+        c0[b + 1] += c0[b]
+        c1[b + 1] += c1[b]
+    tmp = np.empty(m, np.int64)
+    hi = np.empty(m, np.int32)
+    for t in range(m):
+        b = keys[t] & (R - 1)
+        tmp[c0[b]] = t
+        hi[c0[b]] = keys[t] >> 15
+        c0[b] += 1
+    for j in range(m):
+        b = hi[j]
+        perm[c1[b]] = tmp[j]
+        c1[b] += 1
+    return 0
+
+
 def _tree_boxes_py(V, F, perm, L, B, lo, hi, Nt, cone):
     """Leaf ``j`` (node ``L + j``) holds triangles ``perm[j*B : (j+1)*B]``; node ``i``'s
     box is the union of nodes ``2i`` and ``2i + 1``'s (an implicit complete binary tree).
-    Nt[t]: sorted triangle t's unit normal (float32; 0 if degenerate)."""
+    Nt[t]: sorted triangle t's unit normal (float32; 0 if degenerate; :func:`_grid_py`)."""
     m = perm.shape[0]
-    for t in range(m):
-        ok, nx, ny, nz, _ = _plane(V, F, perm[t])
-        Nt[t, 0] = np.float32(nx) if ok else np.float32(0.0)
-        Nt[t, 1] = np.float32(ny) if ok else np.float32(0.0)
-        Nt[t, 2] = np.float32(nz) if ok else np.float32(0.0)
     for nd in range(2 * L):
         for ax in range(3):
             lo[nd, ax] = np.inf
@@ -171,13 +195,16 @@ def _tree_boxes_py(V, F, perm, L, B, lo, hi, Nt, cone):
         cone[nd, 2] = az_
     for nd in range(2 * L - 1, 0, -1):   # half-angles bottom up (children before parents)
         a = -1.0
-        if nd >= L:
+        if nd >= L:                      # the largest angle: that of the least n·axis
             t0 = (nd - L) * B
+            dm = 2.0
             for t in range(t0, min(m, t0 + B)):
                 if Nt[t, 0] == 0.0 and Nt[t, 1] == 0.0 and Nt[t, 2] == 0.0:
                     continue
                 d = (cone[nd, 0] * Nt[t, 0] + cone[nd, 1] * Nt[t, 1] + cone[nd, 2] * Nt[t, 2])
-                a = max(a, math.acos(min(1.0, max(-1.0, d))))
+                dm = min(dm, d)
+            if dm < 2.0:
+                a = math.acos(min(1.0, max(-1.0, dm)))
         else:
             for ch in (2 * nd, 2 * nd + 1):
                 if ang[ch] < 0.0:
@@ -206,15 +233,29 @@ def _cell_range_py(lo_, hi_, G):
 _cell_range = _cell_range_py
 
 
-def _grid_py(V, F, perm, Nt, G, cap, acc, grid):
-    """The normal cone of the triangles near each cell of a G^3 grid over [-1, 1]^3 (within
+def _grid_py(V, F, perm, G, cap, Nt, rng, acc, grid):
+    """Nt[t] = sorted triangle ``perm[t]``'s unit normal (float32; 0 if degenerate), and
+    the normal cone of the triangles near each cell of a G^3 grid over [-1, 1]^3 (within
     THROUGH of it; degenerate ones left out): grid[c] = axis and cos(60 deg - half-angle),
     as the tree's nodes (-inf: no triangle, inf: too wide). Returns 0, or -1 if the
-    triangles' boxes cover more than ``cap`` cells in all (then the grid is not used)."""
+    triangles' boxes cover more than ``cap`` cells in all (then the grid is not used).
+    ``rng`` (m, 6) int16 and ``acc`` (G^3, 4) float64: scratch."""
     m = perm.shape[0]
     tot = 0
-    for t in range(m):
+    for c in range(G * G * G):
+        acc[c, 0] = 0.0
+        acc[c, 1] = 0.0
+        acc[c, 2] = 0.0
+        acc[c, 3] = -1.0               # -1: no triangle
+    use = True
+    for t in range(m):                 # the normals, each triangle's cells, their sums
         f = perm[t]
+        ok, nx, ny, nz, _ = _plane(V, F, f)
+        Nt[t, 0] = np.float32(nx) if ok else np.float32(0.0)
+        Nt[t, 1] = np.float32(ny) if ok else np.float32(0.0)
+        Nt[t, 2] = np.float32(nz) if ok else np.float32(0.0)
+        if not use:
+            continue
         x0 = min(V[F[f, 0], 0], min(V[F[f, 1], 0], V[F[f, 2], 0]))
         x1 = max(V[F[f, 0], 0], max(V[F[f, 1], 0], V[F[f, 2], 0]))
         y0 = min(V[F[f, 0], 1], min(V[F[f, 1], 1], V[F[f, 2], 1]))
@@ -226,48 +267,46 @@ def _grid_py(V, F, perm, Nt, G, cap, acc, grid):
         a2, b2 = _cell_range(np.float64(z0), np.float64(z1), G)
         tot += (b0 - a0 + 1) * (b1 - a1 + 1) * (b2 - a2 + 1)
         if tot > cap:
-            return -1
-    for c in range(G * G * G):
-        acc[c, 0] = 0.0
-        acc[c, 1] = 0.0
-        acc[c, 2] = 0.0
-        acc[c, 3] = -1.0               # the half-angle; -1: no triangle
-    for sweep in range(2):             # 0: sum the normals, 1: the largest angle to the axis
-        for t in range(m):
-            if Nt[t, 0] == 0.0 and Nt[t, 1] == 0.0 and Nt[t, 2] == 0.0:
-                continue
-            f = perm[t]
-            x0 = min(V[F[f, 0], 0], min(V[F[f, 1], 0], V[F[f, 2], 0]))
-            x1 = max(V[F[f, 0], 0], max(V[F[f, 1], 0], V[F[f, 2], 0]))
-            y0 = min(V[F[f, 0], 1], min(V[F[f, 1], 1], V[F[f, 2], 1]))
-            y1 = max(V[F[f, 0], 1], max(V[F[f, 1], 1], V[F[f, 2], 1]))
-            z0 = min(V[F[f, 0], 2], min(V[F[f, 1], 2], V[F[f, 2], 2]))
-            z1 = max(V[F[f, 0], 2], max(V[F[f, 1], 2], V[F[f, 2], 2]))
-            a0, b0 = _cell_range(np.float64(x0), np.float64(x1), G)
-            a1, b1 = _cell_range(np.float64(y0), np.float64(y1), G)
-            a2, b2 = _cell_range(np.float64(z0), np.float64(z1), G)
-            for gx in range(a0, b0 + 1):
-                for gy in range(a1, b1 + 1):
-                    for gz in range(a2, b2 + 1):
-                        c = (gx * G + gy) * G + gz
-                        if sweep == 0:
-                            acc[c, 0] += Nt[t, 0]
-                            acc[c, 1] += Nt[t, 1]
-                            acc[c, 2] += Nt[t, 2]
-                            acc[c, 3] = 0.0
-                        else:
-                            d = grid[c, 0] * Nt[t, 0] + grid[c, 1] * Nt[t, 1] + grid[c, 2] * Nt[t, 2]
-                            acc[c, 3] = max(acc[c, 3], math.acos(min(1.0, max(-1.0, d))))
-        if sweep == 0:
-            for c in range(G * G * G):
-                ln = math.sqrt(acc[c, 0] ** 2 + acc[c, 1] ** 2 + acc[c, 2] ** 2)
-                for ax in range(3):
-                    grid[c, ax] = acc[c, ax] / ln if ln > 0.0 else 0.0
-    for c in range(G * G * G):
-        h = acc[c, 3]
-        if h < 0.0:
+            use = False
+            continue
+        rng[t, 0] = a0
+        rng[t, 1] = b0
+        rng[t, 2] = a1
+        rng[t, 3] = b1
+        rng[t, 4] = a2
+        rng[t, 5] = b2
+        if Nt[t, 0] == 0.0 and Nt[t, 1] == 0.0 and Nt[t, 2] == 0.0:
+            continue
+        for gx in range(a0, b0 + 1):
+            for gy in range(a1, b1 + 1):
+                for gz in range(a2, b2 + 1):
+                    c = (gx * G + gy) * G + gz
+                    acc[c, 0] += Nt[t, 0]
+                    acc[c, 1] += Nt[t, 1]
+                    acc[c, 2] += Nt[t, 2]
+                    acc[c, 3] = 0.0
+    if not use:
+        return -1
+    for c in range(G * G * G):         # the axes; acc[:, 0] becomes the least n·axis
+        ln = math.sqrt(acc[c, 0] ** 2 + acc[c, 1] ** 2 + acc[c, 2] ** 2)
+        for ax in range(3):
+            grid[c, ax] = acc[c, ax] / ln if ln > 0.0 else 0.0
+        acc[c, 0] = 2.0
+    for t in range(m):
+        if Nt[t, 0] == 0.0 and Nt[t, 1] == 0.0 and Nt[t, 2] == 0.0:
+            continue
+        for gx in range(np.int64(rng[t, 0]), np.int64(rng[t, 1]) + 1):
+            for gy in range(np.int64(rng[t, 2]), np.int64(rng[t, 3]) + 1):
+                for gz in range(np.int64(rng[t, 4]), np.int64(rng[t, 5]) + 1):
+                    c = (gx * G + gy) * G + gz
+                    d = grid[c, 0] * Nt[t, 0] + grid[c, 1] * Nt[t, 1] + grid[c, 2] * Nt[t, 2]
+                    acc[c, 0] = min(acc[c, 0], d)
+    for c in range(G * G * G):         # the half-angle: the largest angle to the axis
+        if acc[c, 3] < 0.0:
             grid[c, 3] = -np.inf
-        elif h + 1e-6 < math.pi / 3.0:
+            continue
+        h = math.acos(min(1.0, max(-1.0, acc[c, 0])))
+        if h + 1e-6 < math.pi / 3.0:
             grid[c, 3] = math.cos(math.pi / 3.0 - h - 1e-6)
         else:
             grid[c, 3] = np.inf
@@ -475,7 +514,8 @@ _sides = _sides_py
 def _contacts_py(P, Nrm, need, use_need, a, b, centre, scale, V, F, perm, lo, hi, Nt, cone,
                  L, B, grid, G, flag, out):
     """Vertices a..b: flag[i] = 1 and out[i] = the moved float32 origin for a contact
-    vertex (module docstring), else flag[i] = 0. Returns how many are contacts."""
+    vertex (module docstring), else flag[i] = 0; with ``L = 0`` (no tree), flag[i] = 2
+    where the grid does not tell. Returns how many are contacts."""
     stack = np.empty(128, np.int64)
     pl = np.empty((_MAXC, 6), np.float64)
     side = np.empty(_MAXC, np.int64)
@@ -505,6 +545,9 @@ def _contacts_py(P, Nrm, need, use_need, a, b, centre, scale, V, F, perm, lo, hi
             c = (gx * G + gy) * G + gz
             if grid[c, 0] * ux + grid[c, 1] * uy + grid[c, 2] * uz >= grid[c, 3]:
                 continue
+        if L == 0:                             # no tree given: the caller's to answer
+            flag[i] = 2
+            continue
         if _through(V, F, perm, lo, hi, Nt, cone, L, B, px, py, pz, ux, uy, uz, stack, pl,
                     False) == 0:
             continue
@@ -644,7 +687,7 @@ _K = None
 
 def _kernels():
     """Compile (or load from numba's disk cache) the kernels, once:
-    ``(keys, boxes, contacts, above, grid)``."""
+    ``(keys, boxes, contacts, above, grid, sort)``."""
     global _K, _offset, _plane, _dist2, _through, _sides, _cell_range
     if _K is None:
         from normals.numba_cache import numba as nb
@@ -662,50 +705,84 @@ def _kernels():
         jit = nb.njit(cache=True, nogil=True)
         _cell_range = inline(_cell_range_py)
         _K = (jit(_tri_keys_py), jit(_tree_boxes_py), jit(_contacts_py), jit(_above_py),
-              jit(_grid_py))
+              jit(_grid_py), jit(_sort_keys_py))
     return _K
 
 
 # --------------------------------------------------------------------------- API
 
-class Tree(NamedTuple):
-    """The search tree over a scene's float32 normalised triangles (:func:`tree`)."""
-    V: np.ndarray                 # (nv, 3) float32
-    F: np.ndarray                 # (m, 3) int32
-    perm: np.ndarray              # (m,) int64, triangles in Morton order
-    lo: np.ndarray                # (2L, 3) float64 node boxes (node 1 the root)
-    hi: np.ndarray
-    Nt: np.ndarray                # (m, 3) float32 unit normals, in ``perm``'s order
-    cone: np.ndarray              # (2L, 4) float64 normal cones: axis, cos(60 deg - half-angle)
-    L: int                        # leaves (a power of two)
-    grid: np.ndarray              # (G^3, 4) float64: the same cones per cell of a G^3 grid
-    G: int                        # 0: no grid
+class Tree:
+    """The search over a scene's float32 normalised triangles (:func:`tree`): the
+    triangles' order, normals and grid at once; the node boxes and cones (``lo``, ``hi``,
+    ``cone``) built on first use (:meth:`boxes`), once, since the grid answers every vertex
+    of a scene without contacts."""
+
+    def __init__(self, V, F, perm, Nt, L, grid, G):
+        self.V = V                # (nv, 3) float32
+        self.F = F                # (m, 3) int32
+        self.perm = perm          # (m,) int64, triangles in Morton order
+        self.Nt = Nt              # (m, 3) float32 unit normals, in ``perm``'s order
+        self.L = L                # leaves (a power of two)
+        self.grid = grid          # (G^3, 4) float64: the nodes' cones per cell of a G^3 grid
+        self.G = G                # 0: no grid
+        self._boxes = None
+        self._lock = threading.Lock()
+
+    @property
+    def built(self) -> bool:
+        """Whether :meth:`boxes` has run."""
+        return self._boxes is not None
+
+    def boxes(self):
+        """``(lo, hi, cone)``: (2L, 3) float64 node boxes (node 1 the root) and (2L, 4)
+        float64 normal cones (axis, cos(60 deg - half-angle)), built once."""
+        with self._lock:
+            if self._boxes is None:
+                L, m = self.L, len(self.perm)
+                lo = np.empty((2 * L, 3), np.float64)
+                hi = np.empty((2 * L, 3), np.float64)
+                cone = np.empty((2 * L, 4), np.float64)
+                if m:
+                    _kernels()[1](self.V, self.F, self.perm, L, LEAF, lo, hi, self.Nt, cone)
+                self._boxes = (lo, hi, cone)
+        return self._boxes
+
+    @property
+    def lo(self):
+        return self.boxes()[0]
+
+    @property
+    def hi(self):
+        return self.boxes()[1]
+
+    @property
+    def cone(self):
+        return self.boxes()[2]
 
 
 def tree(V: np.ndarray, F: np.ndarray) -> Tree:
     """The search tree over triangles ``F`` of the float32 normalised vertices ``V``:
     triangles sorted by the Morton code of their centroids, :data:`LEAF` a leaf, an
-    implicit complete binary tree of boxes above."""
-    keys_k, boxes_k = _kernels()[:2]
+    implicit complete binary tree of boxes above (built on first use)."""
+    keys_k, _, _, _, grid_k, sort_k = _kernels()
     V = np.ascontiguousarray(V, np.float32)
     F = np.ascontiguousarray(F, np.int32)
     m = len(F)
     keys = np.empty(m, np.int64)
     keys_k(V, F, keys)
-    perm = np.argsort(keys, kind="stable").astype(np.int64)
+    perm = np.empty(m, np.int64)
+    sort_k(keys, perm)
+    del keys
     L = 1
     while L * LEAF < m:
         L *= 2
-    lo = np.empty((2 * L, 3), np.float64)
-    hi = np.empty((2 * L, 3), np.float64)
     Nt = np.empty((m, 3), np.float32)
-    cone = np.empty((2 * L, 4), np.float64)
-    boxes_k(V, F, perm, L, LEAF, lo, hi, Nt, cone)
     G = GRID
     grid = np.empty((G ** 3, 4), np.float64)
-    if _kernels()[4](V, F, perm, Nt, G, 16 * m + G ** 3, np.empty((G ** 3, 4)), grid) < 0:
+    if grid_k(V, F, perm, G, 16 * m + G ** 3, Nt, np.empty((m, 6), np.int16),
+              np.empty((G ** 3, 4)), grid) < 0:
         G, grid = 0, np.zeros((1, 4))
-    return Tree(V, F, perm, lo, hi, Nt, cone, L, grid, G)
+    return Tree(V, F, perm, Nt, L, grid, G)
 
 
 def contacts(scene, points, normals, *, need=None, threads: int | None = None) -> Contacts:
@@ -742,17 +819,29 @@ def contacts(scene, points, normals, *, need=None, threads: int | None = None) -
     sc = float(scene.scale)
     bounds = [(a, min(n, a + _CHUNK)) for a in range(0, n, _CHUNK)]
 
-    def work(ab):
-        return run(P, N, nd, use, ab[0], ab[1], centre, sc, t.V, t.F, t.perm, t.lo, t.hi,
-                   t.Nt, t.cone, t.L, LEAF, t.grid, t.G, flag, out)
+    # the grid alone first (without the tree, L = 0: flag 2 where the grid cannot tell);
+    # the tree's boxes only if it leaves some vertex unanswered
+    lazy = t.G > 0 and not t.built
+    none3, none4 = np.zeros((0, 3)), np.zeros((0, 4))
+
+    def work(ab, tree_too):
+        lo, hi, cone = t.boxes() if tree_too else (none3, none3, none4)
+        return run(P, N, nd, use, ab[0], ab[1], centre, sc, t.V, t.F, t.perm, lo, hi,
+                   t.Nt, cone, t.L if tree_too else 0, LEAF, t.grid, t.G, flag, out)
 
     nthreads = _default_threads() if threads is None else max(1, int(threads))
-    if nthreads == 1 or n < _MIN_THREADED:
-        for ab in bounds:
-            work(ab)
-    else:
-        _share_out(work, bounds, nthreads, lambda rs: None)
-    idx = np.flatnonzero(flag)
+    for tree_too in ((False, True) if lazy else (True,)):
+        if tree_too and lazy:
+            nd, use = flag == 2, True              # the vertices the grid left
+            if not nd.any():
+                break
+            t.boxes()
+        if nthreads == 1 or n < _MIN_THREADED:
+            for ab in bounds:
+                work(ab, tree_too)
+        else:
+            _share_out(lambda ab, tt=tree_too: work(ab, tt), bounds, nthreads, lambda rs: None)
+    idx = np.flatnonzero(flag == 1)
     index[idx] = np.arange(len(idx), dtype=np.int32)
     return Contacts(index, np.ascontiguousarray(out[idx]))
 
@@ -779,8 +868,10 @@ def anything_above(scene, points, normals, idx, distance: float = np.inf,
     d = d if d < 1e30 else np.inf
     bounds = [(a, min(len(idx), a + _CHUNK)) for a in range(0, len(idx), _CHUNK)]
 
+    lo, hi, _ = t.boxes()
+
     def work(ab):
-        return run(t.V, t.F, t.perm, t.lo, t.hi, t.L, LEAF, idx[ab[0]:ab[1]], P, N, centre, sc, d,
+        return run(t.V, t.F, t.perm, lo, hi, t.L, LEAF, idx[ab[0]:ab[1]], P, N, centre, sc, d,
                    out[ab[0]:ab[1]])
 
     nthreads = _default_threads() if threads is None else max(1, int(threads))
