@@ -197,11 +197,29 @@ MAX_COORDINATE = float(np.finfo(np.float32).max)
 MIN_EXTENT = 2.0 ** -100
 
 
+def _column_range(points):
+    """``(points.min(axis=0), points.max(axis=0))`` of (n, 3) ``points`` (NaN where a column
+    has one), 32 rows a reduction: numpy reduces an (n, 3) array down its columns about 5x
+    slower than an (n / 32, 96) one.
+
+    >>> _column_range(np.arange(300.0).reshape(100, 3))
+    (array([0., 1., 2.]), array([297., 298., 299.]))
+    """
+    n = len(points) - len(points) % 32
+    if n == 0:
+        return points.min(axis=0), points.max(axis=0)
+    w = points[:n].reshape(-1, 96)
+    lo, hi = w.min(axis=0).reshape(32, 3).min(axis=0), w.max(axis=0).reshape(32, 3).max(axis=0)
+    if n < len(points):
+        lo, hi = np.minimum(lo, points[n:].min(axis=0)), np.maximum(hi, points[n:].max(axis=0))
+    return lo, hi
+
+
 def _check_extent(points, *, world: bool = False, file, key=None) -> None:
     """Refuse positions that the float32 output files cannot hold (InputError)."""
     if not len(points):
         return
-    lo, hi = points.min(axis=0), points.max(axis=0)
+    lo, hi = _column_range(points)
     big = float(max(np.abs(lo).max(), np.abs(hi).max()))
     if not big <= MAX_COORDINATE:
         raise InputError(f"{'world ' if world else ''}coordinates up to {big:.3g}: beyond the "

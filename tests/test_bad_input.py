@@ -256,6 +256,26 @@ def test_coordinates_beyond_float32_are_refused(d):
     assert (d / "keep.glb").read_bytes() == PRECIOUS
 
 
+@pytest.mark.parametrize("row", [0, 40, 95, 96, 99])
+def test_the_coordinate_check_reads_every_row(row):
+    """The check reduces 32 rows at a time and the rest apart: a coordinate beyond float32,
+    a NaN or a too-small extent is found wherever it is (100 rows: 3 blocks and 4 more)."""
+    from bake.errors import InputError
+    from bake.pipeline import _check_extent
+
+    p = np.random.default_rng(row).random((100, 3))
+    _check_extent(p, file="m.ply")
+    for bad, words in ((-1e39, r"up to 1e\+39"), (np.nan, "up to nan")):
+        q = p.copy()
+        q[row, 2] = bad
+        with pytest.raises(InputError, match=words):
+            _check_extent(q, file="m.ply")
+    q = np.zeros((100, 3))
+    q[row, 1] = 1e-35
+    with pytest.raises(InputError, match="1e-35 across"):
+        _check_extent(q, file="m.ply")
+
+
 def test_vbake_normals_at_any_scale(d):
     """A mesh 1e200 across has normals (written to OBJ, which holds float64 text); PLY's
     32-bit floats cannot hold it: refused, not written as infinity."""
