@@ -109,9 +109,12 @@ def _tri_keys_py(V, F, keys):
         for ax in range(3):
             c = (np.float64(V[F[t, 0], ax]) + np.float64(V[F[t, 1], ax]) +
                  np.float64(V[F[t, 2], ax])) / 3.0
-            g = int(min(max((c + 1.0) * 512.0, 0.0), 1023.0))
-            for b in range(10):
-                code |= ((g >> b) & 1) << (3 * b + ax)
+            g = np.int64(min(max((c + 1.0) * 512.0, 0.0), 1023.0))
+            g = (g | (g << 16)) & 0x30000FF             # bit b of g to bit 3b
+            g = (g | (g << 8)) & 0x300F00F
+            g = (g | (g << 4)) & 0x30C30C3
+            g = (g | (g << 2)) & 0x9249249
+            code |= g << ax
         keys[t] = code
     return 0
 
