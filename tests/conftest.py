@@ -91,3 +91,23 @@ def cluster():
     finally:
         client.close()
         c.close()
+
+
+def ray_threads(monkeypatch, module, threads: int) -> list:
+    """Make the ray pass of ``module`` (``bake.rays.gather`` or ``.occlusion``) and the
+    contact search use ``threads`` threads; return a list that gets an entry each time
+    the pass shares its work out (empty: it ran on one thread)."""
+    import bake.rays.contact as contact
+
+    shared: list = []
+    real = getattr(module, "_real_share_out", module._share_out)   # called again: not a spy's spy
+    monkeypatch.setattr(module, "_real_share_out", real, raising=False)
+
+    def share_out(*a, **k):
+        shared.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(module, "_share_out", share_out)
+    monkeypatch.setattr(module, "_default_threads", lambda: threads)
+    monkeypatch.setattr(contact, "_default_threads", lambda: threads)
+    return shared

@@ -375,26 +375,17 @@ def test_same_bytes_every_run_and_thread_count(tmp_path):
 def test_bake_same_bytes_with_one_and_two_threads(tmp_path, monkeypatch):
     """The whole bake with two bounces, written: the same file with one gathering thread
     and with two (and the two-thread bake really shares its rays out)."""
-    import bake.rays.contact as c
     import bake.rays.gather as g
+    from conftest import ray_threads
 
     _open_box(tmp_path)
     (tmp_path / "s.toml").write_text(
         'ambient = [0, 0, 0]\nbounces = 2\nbounce_samples = 256\nlayers = ["indirect"]\n'
         '[[lights]]\ntype = "point"\nposition = [0.3, -0.2, -0.4]\nshadows = true\n'
         '[[objects]]\nmesh = "box.ply"\n')
-    shared = []
-    real = g._share_out
-
-    def share_out(*a, **k):
-        shared.append(1)
-        return real(*a, **k)
-
-    monkeypatch.setattr(g, "_share_out", share_out)
     outs = []
     for t in (1, 2):
-        monkeypatch.setattr(g, "_default_threads", lambda t=t: t)
-        monkeypatch.setattr(c, "_default_threads", lambda t=t: t)
+        shared = ray_threads(monkeypatch, g, t)
         r = bake.bake(bake.load_scene(tmp_path / "s.toml"))
         assert r.objects[0].layers["indirect"].max() > 0
         bake.write(r, tmp_path / f"t{t}.glb")

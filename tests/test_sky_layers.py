@@ -498,13 +498,11 @@ def test_bounded_occlusion_and_shadowed_sky_same_bytes_with_one_and_two_threads(
     # the two passes of a finite distance (A to `distance`, the sky unbounded): the same
     # file with one ray thread and with two (the two-thread bake checked to share its
     # rays out), layers included, and twice in a row
-    import bake
-    import bake.rays.contact as c
-    import bake.rays.occlusion as o
-
     import trimesh
 
-    from conftest import grid
+    import bake
+    import bake.rays.occlusion as o
+    from conftest import grid, ray_threads
 
     v, f = grid(40, lo=-3.0, hi=3.0)
     trimesh.Trimesh(v, f, process=False).export(tmp_path / "floor.ply")
@@ -512,19 +510,9 @@ def test_bounded_occlusion_and_shadowed_sky_same_bytes_with_one_and_two_threads(
                 'distance = 0.8\n' + SKY_TOML.replace('up = [0.3, 1.0, -0.2]', 'up = [0, 0, 1]')
                 + 'shadows = true\n[[objects]]\nmesh = "ball.ply"\ntransform = [[1,0,0,0],'
                 '[0,1,0,0],[0,0,1,1.06],[0,0,0,1]]\n[[objects]]\nmesh = "floor.ply"\n')
-    shared = []
-    real = o._share_out
-
-    def share_out(*a, **k):
-        shared.append(1)
-        return real(*a, **k)
-
-    monkeypatch.setattr(o, "_share_out", share_out)
     out = []
     for t, name in ((1, "a.ply"), (2, "b.ply"), (2, "c.ply")):
-        monkeypatch.setattr(o, "_default_threads", lambda t=t: t)
-        monkeypatch.setattr(c, "_default_threads", lambda t=t: t)
-        shared.clear()
+        shared = ray_threads(monkeypatch, o, t)
         bake.write(bake.bake(bake.load_scene(sc)), tmp_path / name)
         assert bool(shared) == (t == 2)
         out.append((tmp_path / name).read_bytes())
