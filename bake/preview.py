@@ -723,7 +723,7 @@ def _normal_lines(dm: DisplayMesh):
         return None
     if len(idx) > MAX_GLYPHS:
         step = -(-len(idx) // MAX_GLYPHS)
-        log.info(f"{dm.label}: drawing the normals of every {step}th vertex "
+        log.info(f"{dm.label}: drawing the normals of one vertex in {step} "
                  f"({len(idx[::step]):,} of {len(idx):,})")
         idx = idx[::step]
     lo, hi = dm.positions.min(axis=0), dm.positions.max(axis=0)

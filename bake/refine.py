@@ -1312,8 +1312,10 @@ def refine_object(run, states, st) -> None:
                  f"pass(es); every edge within {tol} (largest {ref.max_error:.2f})")
     elif ref.budget_reached and p:
         log.info(f"{st.obj.name}: refined {n:,} vertices into {len(r.positions):,} in {p} "
-                 f"pass(es) and reached the budget max_vertices = {s.max_vertices:,}; the "
-                 f"largest remaining edge error is {ref.max_error:.2f} steps (tolerance {tol})")
+                 f"pass(es) and stopped at the budget max_vertices = {s.max_vertices:,} with "
+                 f"edges above the tolerance of {tol} left (the largest {ref.max_error:.2f} "
+                 f"steps; across a step in the light, such as a hard shadow's edge, splitting "
+                 f"narrows the jump but never shrinks it)")
     elif p:
         log.info(f"{st.obj.name}: refined {n:,} vertices into {len(r.positions):,} in {p} "
                  f"passes (the most); the largest remaining edge error is "
