@@ -345,9 +345,9 @@ def test_the_tree_is_built_only_for_vertices_the_grid_leaves():
 
 @pytest.mark.parametrize("top", [3, 2 ** 15, 2 ** 30])
 def test_the_triangle_order_is_a_stable_argsort(top):
-    from bake.rays.contact import _kernels
+    from bake.rays import order
 
     keys = np.random.default_rng(top).integers(0, top, 100_003).astype(np.int64)
-    perm = np.empty(len(keys), np.int64)
-    _kernels()[5](keys, perm)
+    perm = np.empty(len(keys), np.int64)     # as contact.tree packs and sorts its codes
+    order.kernels().radix((keys << 32) | np.arange(len(keys)), perm, 32, 4)
     assert np.array_equal(perm, np.argsort(keys, kind="stable"))

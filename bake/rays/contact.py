@@ -62,6 +62,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import order as _order
 from .pool import default_threads as _default_threads
 from .pool import share_out as _share_out
 
@@ -103,7 +104,8 @@ class Contacts(NamedTuple):
 # Plain Python here; compiled with numba (cache=True) by _kernels() on first use.
 
 def _tri_keys_py(V, F, keys):
-    """keys[t] = the 30-bit Morton code of triangle t's centroid (10 bits an axis)."""
+    """keys[t] = the 30-bit Morton code of triangle t's centroid (10 bits an axis), above
+    bit 32, and t below it (for :func:`bake.rays.order._radix_py`)."""
     for t in range(F.shape[0]):
         code = 0
         for ax in range(3):
@@ -115,34 +117,7 @@ def _tri_keys_py(V, F, keys):
             g = (g | (g << 4)) & 0x30C30C3
             g = (g | (g << 2)) & 0x9249249
             code |= g << ax
-        keys[t] = code
-    return 0
-
-
-def _sort_keys_py(keys, perm):
-    """perm = the order of ``keys`` (30-bit, >= 0), ties by index: ``np.argsort(keys,
-    kind="stable")``, as two stable 15-bit radix passes."""
-    m = keys.shape[0]
-    R = 1 << 15
-    c0 = np.zeros(R + 1, np.int64)
-    c1 = np.zeros(R + 1, np.int64)
-    for t in range(m):
-        c0[(keys[t] & (R - 1)) + 1] += 1
-        c1[(keys[t] >> 15) + 1] += 1
-    for b in range(R):
-        c0[b + 1] += c0[b]
-        c1[b + 1] += c1[b]
-    tmp = np.empty(m, np.int64)
-    hi = np.empty(m, np.int32)
-    for t in range(m):
-        b = keys[t] & (R - 1)
-        tmp[c0[b]] = t
-        hi[c0[b]] = keys[t] >> 15
-        c0[b] += 1
-    for j in range(m):
-        b = hi[j]
-        perm[c1[b]] = tmp[j]
-        c1[b] += 1
+        keys[t] = (code << 32) | t
     return 0
 
 
@@ -690,7 +665,7 @@ _K = None
 
 def _kernels():
     """Compile (or load from numba's disk cache) the kernels, once:
-    ``(keys, boxes, contacts, above, grid, sort)``."""
+    ``(keys, boxes, contacts, above, grid)``."""
     global _K, _offset, _plane, _dist2, _through, _sides, _cell_range
     if _K is None:
         from normals.numba_cache import numba as nb
@@ -708,7 +683,7 @@ def _kernels():
         jit = nb.njit(cache=True, nogil=True)
         _cell_range = inline(_cell_range_py)
         _K = (jit(_tri_keys_py), jit(_tree_boxes_py), jit(_contacts_py), jit(_above_py),
-              jit(_grid_py), jit(_sort_keys_py))
+              jit(_grid_py))
     return _K
 
 
@@ -767,14 +742,14 @@ def tree(V: np.ndarray, F: np.ndarray) -> Tree:
     """The search tree over triangles ``F`` of the float32 normalised vertices ``V``:
     triangles sorted by the Morton code of their centroids, :data:`LEAF` a leaf, an
     implicit complete binary tree of boxes above (built on first use)."""
-    keys_k, _, _, _, grid_k, sort_k = _kernels()
+    keys_k, _, _, _, grid_k = _kernels()
     V = np.ascontiguousarray(V, np.float32)
     F = np.ascontiguousarray(F, np.int32)
     m = len(F)
     keys = np.empty(m, np.int64)
     keys_k(V, F, keys)
     perm = np.empty(m, np.int64)
-    sort_k(keys, perm)
+    _order.kernels().radix(keys, perm, 32, 4)    # np.argsort(codes, kind="stable")
     del keys
     L = 1
     while L * LEAF < m:

@@ -156,18 +156,20 @@ def _compact_py(key, a, b, start, packed):
     return p
 
 
-def _radix_py(packed, scratch):
-    """Step 3 of 3: a stable LSD radix sort of ``packed`` by its top 24 bits (the keys),
-    in three passes of 8 bits (256 counts and write streams, which stay in L1). The
-    sorted values end in ``scratch``, reduced to their low 40 bits (the indices)."""
+def _radix_py(packed, scratch, shift=40, passes=3):
+    """Step 3 of 3: a stable LSD radix sort of ``packed`` by its bits from ``shift`` up
+    (the keys; default: the top 24 bits), in ``passes`` passes of 8 bits (256 counts and
+    write streams, which stay in L1). The sorted values end in ``scratch``, reduced to
+    their bits below ``shift`` (the indices). The contact search's triangle order uses it
+    too (``bake.rays.contact``: 30-bit keys above bit 32, four passes)."""
     m = packed.shape[0]
     count = np.empty(256, np.int64)
     src, dst = packed, scratch
-    for p in range(3):
-        shift = 40 + 8 * p
+    for p in range(passes):
+        sh = shift + 8 * p
         count[:] = 0
         for j in range(m):
-            count[(src[j] >> shift) & 255] += 1
+            count[(src[j] >> sh) & 255] += 1
         acc = 0
         for c in range(256):
             t = count[c]
@@ -175,14 +177,14 @@ def _radix_py(packed, scratch):
             acc += t
         for j in range(m):
             x = src[j]
-            c = (x >> shift) & 255
+            c = (x >> sh) & 255
             q = count[c]
             dst[q] = x
             count[c] = q + 1
         src, dst = dst, src
-    low = (1 << 40) - 1
-    for j in range(m):
-        scratch[j] = scratch[j] & low
+    low = (1 << shift) - 1
+    for j in range(m):                 # src holds the sorted values (scratch after an odd
+        scratch[j] = src[j] & low      # number of passes, packed after an even one)
     return 0
 
 
