@@ -358,12 +358,10 @@ def planned_rays(scene, states: list[ObjectState]) -> int:
     rays = per * n_all
     plan = occlusion_plan(scene)
     if plan is not None:
-        sky, _, samples, distance = plan
-        occ = scene.occlusion
+        samples = plan[2]
         for st in occlusion_objects(scene, states):
-            twice = occ is not None and st.obj.occlusion and sky is not None \
-                and np.isfinite(distance)
-            rays += (2 if twice else 1) * int(samples) * len(st.world_positions)
+            rays += (2 if _two_passes(scene, st, plan) else 1) * int(samples) * \
+                len(st.world_positions)
     rays += int(getattr(scene, "bounces", 0)) * int(scene.bounce_samples) * n_all
     return int(rays)
 
@@ -537,6 +535,19 @@ def occlusion_objects(scene, states: list[ObjectState]) -> list[ObjectState]:
     return [st for st in states if plan[0] is not None or st.obj.occlusion]
 
 
+def _wants_occlusion(scene, st: ObjectState) -> bool:
+    """Whether the object receives the occlusion ``A`` (an ``[occlusion]`` table, and the
+    object's ``occlusion`` key not false)."""
+    return scene.occlusion is not None and bool(st.obj.occlusion)
+
+
+def _two_passes(scene, st: ObjectState, plan) -> bool:
+    """Whether :func:`object_occlusion` traces the object's directions twice: ``A`` to a
+    finite ``distance`` and a shadowed sky unbounded."""
+    sky, _, _, distance = plan
+    return _wants_occlusion(scene, st) and sky is not None and bool(np.isfinite(distance))
+
+
 def object_occlusion(run: BakeRun, sscene, st: ObjectState, plan, progress=None) -> None:
     """The occlusion stage for one whole object (its adaptive sampling looks at its
     neighbours in trace order, so an object is never cut): fills ``st.ambient_occlusion``
@@ -544,8 +555,7 @@ def object_occlusion(run: BakeRun, sscene, st: ObjectState, plan, progress=None)
     from .rays.occlusion import hemisphere
 
     sky, shadowed, samples, distance = plan
-    occ = run.scene.occlusion
-    wants_a = occ is not None and st.obj.occlusion
+    wants_a = _wants_occlusion(run.scene, st)
     ok = _has_normal(st.world_normals)
     contacts = run.ray_contacts(sscene, st)
 
@@ -557,7 +567,7 @@ def object_occlusion(run: BakeRun, sscene, st: ObjectState, plan, progress=None)
     # room's ceiling 3 m up, not only what lies within ``distance``). With a bounded
     # ``distance`` and a shadowed sky the same directions are traced twice, to
     # ``distance`` for A and unbounded for the sky; otherwise one pass serves both.
-    if wants_a and sky is not None and np.isfinite(distance):
+    if _two_passes(run.scene, st, plan):
         half = None if progress is None else (lambda k: lambda d, t: progress(k * t + d, 2 * t))
         res = trace(distance, None, None if half is None else half(0))
         res_sky = trace(np.inf, sky, None if half is None else half(1))
