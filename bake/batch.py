@@ -502,11 +502,10 @@ def referenced_files(mesh) -> list[str]:
                     out.append(str(mp.resolve()))
                     out += [str(t.resolve()) for t in texture_files(mp)]
         elif ext in (".gltf", ".glb"):
-            raw = p.read_bytes()
-            if ext == ".glb":
-                n = struct.unpack_from("<I", raw, 12)[0] if len(raw) >= 20 else 0
-                raw = raw[20:20 + n]
-            doc = json.loads(raw.decode("utf-8"))
+            from .io.gltf import json_document
+
+            with open(p, "rb") as f:  # of a GLB only its JSON chunk
+                doc = json_document(f, glb=ext == ".glb") or {}
             for k in ("buffers", "images"):
                 for item in doc.get(k) or []:
                     uri = item.get("uri") if isinstance(item, dict) else None

@@ -1083,15 +1083,22 @@ def counts_gltf(fh, size: int) -> tuple[int, int] | None:
     return _counts(fh, glb=False)
 
 
-def _counts(fh, *, glb: bool) -> tuple[int, int] | None:
+def json_document(fh, *, glb: bool) -> dict | None:
+    """The JSON of a glTF read from the binary file ``fh``: of a GLB only its JSON chunk
+    is read (None if it is not a GLB). Raises what ``json`` and decoding raise."""
     if glb:
         head = fh.read(20)
         if len(head) < 20 or head[:4] != _GLB_MAGIC:
             return None
         clen = struct.unpack_from("<I", head, 12)[0]
-        tree = json.loads(fh.read(clen).decode("utf-8").rstrip(" \x00"))
-    else:
-        tree = json.loads(fh.read().decode("utf-8-sig"))
+        return json.loads(fh.read(clen).decode("utf-8").rstrip(" \x00"))
+    return json.loads(fh.read().decode("utf-8-sig"))
+
+
+def _counts(fh, *, glb: bool) -> tuple[int, int] | None:
+    tree = json_document(fh, glb=glb)
+    if tree is None:
+        return None
     accs = tree.get("accessors", [])
     nv = nf = 0
     for mesh in tree.get("meshes", []):
