@@ -828,6 +828,26 @@ STAGES = (stage_load, stage_normals, stage_materials, stage_shadows, stage_occlu
           stage_indirect, stage_shading, stage_refine)
 
 
+def cheap_stages_quietly(run: BakeRun, states: list[ObjectState]) -> None:
+    """The stages ``load``, ``normals`` and ``materials`` (``STAGES[:3]``) with vbake's
+    log lines below errors and Python's warnings off: a second run of them, whose lines
+    the bake that ran them first has said (a split bake's workers and its refinement)."""
+    import warnings
+
+    log = logging.getLogger("vbake")
+    old = log.level, log.propagate
+    log.setLevel(logging.ERROR)
+    log.propagate = False
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for stage in STAGES[:3]:
+                stage(run, states)
+    finally:
+        log.setLevel(old[0])
+        log.propagate = old[1]
+
+
 def bake(scene, *, precision: str = "float32", progress=None, layers=None) -> BakeResult:
     """Bake a scene: every object's vertex colours under every light.
 

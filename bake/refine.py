@@ -1377,19 +1377,7 @@ def refine_result(scene, result, *, precision: str = "float32", progress=None,
         return result
     run = pl.BakeRun(scene, precision, progress)
     states = [pl.ObjectState(i, obj) for i, obj in enumerate(scene.objects)]
-    import logging
-    import warnings
-
-    vlog = logging.getLogger("vbake")
-    level = vlog.level
-    vlog.setLevel(logging.ERROR)  # the bake that made ``result`` said these stages' lines
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            for stage in pl.STAGES[:3]:  # load, normals, materials
-                stage(run, states)
-    finally:
-        vlog.setLevel(level)
+    pl.cheap_stages_quietly(run, states)  # the bake that made ``result`` said their lines
     lights = tuple(scene.lights)
     mine = [states[i] for i in todo]
     if any(li.shadows for li in lights):

@@ -110,17 +110,12 @@ class _Quiet:
 
 def _prepare(spec):
     """The cheap stages and the ray structure of a job, as the whole bake makes them."""
-    import warnings
-
-    from .pipeline import STAGES, BakeRun, ObjectState
+    from .pipeline import BakeRun, ObjectState, cheap_stages_quietly
 
     scene = spec["scene"]
     run = BakeRun(scene, spec["precision"])
     states = [ObjectState(i, obj) for i, obj in enumerate(scene.objects)]
-    with _Quiet(), warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        for stage in STAGES[:3]:  # load, normals, materials
-            stage(run, states)
+    cheap_stages_quietly(run, states)
     if _needs_rays(scene):
         run.ray_scene(states)
         _STATS["ray_builds"] += 1
