@@ -4,9 +4,11 @@ Exit status: 0 on success; 2 and one line ``vbake: error: ...`` for bad input
 (:class:`bake.errors.InputError`, argument errors); 1 for an unexpected internal
 error (``--debug`` shows its traceback).
 
-Run as the program (the console script, ``python -m cli``), ``vbake bake`` and ``vbake
-normals`` end the process once every exit handler has run, without the interpreter's
-teardown (:func:`_exit_now`).
+Run as the program (the console script, ``python -m cli``), ``vbake`` compiles its kernels
+for the portable CPU target of the kernels compiled in advance where the CPU has it
+(:func:`bake.compile_target.choose`), and ``vbake bake`` and ``vbake normals`` end the
+process once every exit handler has run, without the interpreter's teardown
+(:func:`_exit_now`).
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ import logging
 import os
 import sys
 
+from bake import compile_target
 from bake.io import BAKE_EXTENSIONS, MESH_EXTENSIONS, NORMALS_EXTENSIONS, one_of
 
 WEIGHTINGS = ("uniform", "area", "angle", "max")
@@ -262,6 +265,7 @@ def main(argv=None) -> int:
     program = argv is None
     if program:
         atexit.register(_exit_now)
+        compile_target.choose()         # before numba: the target of the precompiled kernels
     command: list[str] = []
     status = _main(argv, command)
     if program and command and command[0] in FAST_EXIT:

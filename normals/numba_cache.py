@@ -20,6 +20,15 @@ module before its first compile or cache load, and its probe imports
 and ``numpy.f2py``), about 0.17 s of CPU in every process that runs a kernel, although
 no vbake kernel calls BLAS. Compiling a kernel that does still imports it then.
 
+Kernels compiled in advance (:data:`PRECOMPILED`, ``normals/precompiled/``) are the
+second place a kernel is looked up, after numba's own cache and before compiling
+(:func:`install_precompiled`): they are what the bundled samples' commands compile, built
+by ``tools/precompile.py`` for the portable CPU target of :mod:`bake.compile_target`,
+which the ``vbake`` program selects where the CPU has it. numba's index checks the
+numba version, the source file's content hash, the signature, the CPU target and the
+function's bytecode and closure, so a kernel is taken from there only if it is the one
+that would be compiled; nothing is ever written there.
+
 >>> from numba.core.caching import IndexDataCacheFile
 >>> installed(), getattr(IndexDataCacheFile.save, "vbake_locked", False)
 (True, True)
@@ -28,10 +37,19 @@ from __future__ import annotations
 
 import os
 import sys
+from pathlib import Path
 
 import numba
 
-__all__ = ["numba", "install", "installed", "defer_blas_import"]
+__all__ = ["numba", "install", "installed", "defer_blas_import", "install_precompiled",
+           "precompiled_dir", "PRECOMPILED", "ROOT"]
+
+ROOT = Path(__file__).resolve().parents[1]
+"""The folder that holds vbake's packages (``normals``, ``bake``, ``cli``)."""
+PRECOMPILED = ROOT / "normals" / "precompiled"
+"""Kernels compiled in advance, one folder per source folder (relative to :data:`ROOT`)."""
+OFF_ENV = "VBAKE_PRECOMPILED"
+"""``VBAKE_PRECOMPILED=0`` compiles every kernel as if :data:`PRECOMPILED` were empty."""
 
 _NEEDED = ("_load_index", "_save_index", "_save_data", "_data_name", "_index_path")
 
@@ -154,5 +172,90 @@ def defer_blas_import() -> bool:
     return True
 
 
+def precompiled_dir(py_file) -> Path | None:
+    """The folder of :data:`PRECOMPILED` for the kernels of source file ``py_file``, or
+    None if the file is not one of vbake's.
+
+    >>> precompiled_dir(ROOT / "bake" / "rays" / "shadows.py").relative_to(PRECOMPILED).as_posix()
+    'bake/rays'
+    >>> precompiled_dir("/elsewhere/module.py") is None
+    True
+    """
+    try:
+        rel = Path(os.path.realpath(py_file)).parent.relative_to(os.path.realpath(ROOT))
+    except ValueError:
+        return None
+    if not rel.parts or rel.parts[0] not in ("normals", "bake", "cli"):
+        return None
+    return PRECOMPILED.joinpath(*rel.parts)
+
+
+def _precompiled_file(cache):
+    """The read-only ``IndexDataCacheFile`` in :data:`PRECOMPILED` for numba ``Cache``
+    ``cache``, or None (not a vbake function, or nothing precompiled for it); made once
+    per cache object."""
+    got = cache.__dict__.get("_vbake_precompiled", False)
+    if got is not False:
+        return got
+    from numba.core import caching
+
+    got = None
+    folder = precompiled_dir(getattr(cache._impl.locator, "_py_file", None) or "")
+    if folder is not None:
+        base = cache._impl.filename_base
+        if (folder / f"{base}.nbi").is_file():
+            got = caching.IndexDataCacheFile(cache_path=str(folder), filename_base=base,
+                                             source_stamp=cache._cache_file._source_stamp)
+    cache._vbake_precompiled = got
+    return got
+
+
+def _load_or_precompiled(self, sig, target_context):
+    """numba's ``Cache.load_overload``, then, on a miss, the same key in
+    :data:`PRECOMPILED`."""
+    data = _load_overload_numba(self, sig, target_context)
+    if data is not None or not getattr(self, "_enabled", False):
+        return data
+    shipped = _precompiled_file(self)
+    if shipped is None:
+        return None
+    with self._guard_against_spurious_io_errors():
+        key = self._index_key(sig, target_context.codegen())
+        payload = shipped.load(key)
+        if payload is not None:
+            return self._impl.rebuild(target_context, payload)
+    return None
+
+
+_load_or_precompiled.vbake_precompiled = True
+_load_overload_numba = None
+
+
+def install_precompiled() -> bool:
+    """Make numba look in :data:`PRECOMPILED` after its own cache (once); True if it does.
+    ``VBAKE_PRECOMPILED=0`` in the environment leaves numba as it is.
+
+    >>> install_precompiled() == (os.environ.get(OFF_ENV, "1") != "0")
+    True
+    """
+    global _load_overload_numba
+    if os.environ.get(OFF_ENV, "1") == "0":
+        return False
+    try:
+        from numba.core import caching
+        cls = caching.Cache
+        needed = ("_index_key", "_guard_against_spurious_io_errors", "load_overload")
+        if not all(hasattr(cls, a) for a in needed):  # pragma: no cover - another numba
+            return False
+    except ImportError:  # pragma: no cover - no numba
+        return False
+    if getattr(cls.load_overload, "vbake_precompiled", False):
+        return True
+    _load_overload_numba = cls.load_overload
+    cls.load_overload = _load_or_precompiled
+    return True
+
+
 install()
 defer_blas_import()
+install_precompiled()

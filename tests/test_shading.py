@@ -732,7 +732,8 @@ def test_a_scene_compiles_only_the_loops_its_lights_use(tmp_path):
         "               precision='float64')\n"
         "used = [k for k in range(s._N_VARIANTS) if getattr(s, f'_lv{k}').signatures]\n"
         "print(used, list(s._KERNELS), repr(float(out[0, 0])), repr(float(none[0, 0])))\n")
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))   # empty: everything compiles
+    # empty, and nothing precompiled taken: everything compiles
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path), VBAKE_PRECOMPILED="0")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=900, check=False, env=env)
     assert run.returncode == 0, run.stderr
@@ -779,7 +780,7 @@ def test_variants_compiled_in_separate_processes_keep_their_own_loops(tmp_path):
 
     def run(lights, cache):
         out = tmp_path / f"{cache}-{lights}.npy"
-        env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / cache))
+        env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / cache), VBAKE_PRECOMPILED="0")
         res = subprocess.run([sys.executable, "-c", code, lights, str(out)],
                              capture_output=True, text=True, timeout=900, check=False, env=env)
         assert res.returncode == 0, res.stderr

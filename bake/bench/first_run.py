@@ -12,7 +12,9 @@ Issue 18's figures, each a fresh process as a user runs it:
   diffuse bake with 1 sample into a colour attribute, export a PLY) and its bake call
   alone; the ratios Blender / vbake of both.
 - **the room** (``samples/room/scene.toml``): the first bake on an empty numba cache
-  (``NUMBA_CACHE_DIR`` a new folder: every kernel it uses compiled), wall and CPU seconds,
+  (``NUMBA_CACHE_DIR`` a new folder), wall and CPU seconds and the kernels it compiled,
+  as installed (kernels from ``normals/precompiled``) and with those off (every kernel
+  compiled),
   then the cached command (median), and the 1.1M-vertex room (every triangle split into
   49, :func:`bake.bench.room.make_room`) with its peak resident memory per baked vertex.
 
@@ -174,13 +176,22 @@ def blender(paths: dict, out, repeats: int, bpy_python: str) -> dict:
             "runs_s": walls}
 
 
-def first_bake(scene, out) -> dict:
-    """The bake of ``scene`` on an empty numba cache (every kernel it uses compiled)."""
-    with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-        r = _timed(_command(scene, out), env=env)
-        again = _timed(_command(scene, out), env=env)
-    return {"wall_s": r["wall_s"], "cpu_s": r["cpu_s"], "cached_wall_s": again["wall_s"]}
+def first_bake(scene, out, compile_all: bool = True) -> dict:
+    """The bake of ``scene`` on an empty numba cache, as on a fresh install: every kernel
+    loaded from ``normals/precompiled`` or compiled; and, with ``compile_all``, with the
+    precompiled kernels switched off (``VBAKE_PRECOMPILED=0``: every kernel compiled)."""
+    res = {}
+    for key, off in (("", False), ("compiled_", True)) if compile_all else (("", False),):
+        with tempfile.TemporaryDirectory() as cache:
+            env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+            if off:
+                env["VBAKE_PRECOMPILED"] = "0"
+            r = _timed(_command(scene, out), env=env)
+            compiled = sum(1 for _ in Path(cache).rglob("*.nbc"))
+            again = _timed(_command(scene, out), env=env)
+        res.update({f"{key}wall_s": r["wall_s"], f"{key}cpu_s": r["cpu_s"],
+                    f"{key}kernels_compiled": compiled, f"{key}cached_wall_s": again["wall_s"]})
+    return res
 
 
 def run(quick: bool = False, repeats: int | None = None) -> dict:
@@ -228,7 +239,13 @@ def markdown(res: dict) -> str:
     if "room_first" in res:
         f = res["room_first"]
         out += (f"\n\nThe room, first bake on an empty numba cache: {f['wall_s']:.1f} s wall, "
-                f"{f['cpu_s']:.1f} s CPU; the next bake {f['cached_wall_s']:.2f} s.")
+                f"{f['cpu_s']:.1f} s CPU, {f['kernels_compiled']} kernels compiled (the rest "
+                f"precompiled); the next bake {f['cached_wall_s']:.2f} s.")
+        if "compiled_wall_s" in f:
+            out += (f" With the precompiled kernels off (VBAKE_PRECOMPILED=0): "
+                    f"{f['compiled_wall_s']:.1f} s wall, {f['compiled_cpu_s']:.1f} s CPU, "
+                    f"{f['compiled_kernels_compiled']} kernels compiled; the next bake "
+                    f"{f['compiled_cached_wall_s']:.2f} s.")
     out += f"\nThe room, cached, whole command: {res['room']['median_s']:.2f} s (median)."
     if "room_1m" in res:
         m = res["room_1m"]
