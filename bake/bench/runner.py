@@ -117,21 +117,51 @@ def machine_info() -> dict:
         affinity = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover
         affinity = os.cpu_count()
-    return {"cpu_model": _cpu_model(), "cpu_count": os.cpu_count(), "cpus_usable": affinity,
+    return {"cpu_model": _cpu_model(), "vector_extensions": vector_extensions(),
+            "cpu_count": os.cpu_count(), "cpus_usable": affinity,
             "memory_gb": _mem_total_gb(), "platform": platform.platform(),
             "python": platform.python_version(), "versions": versions(),
             "loadavg_start": loadavg(),
             "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds")}
 
 
+_VECTOR = (("avx512f", "AVX-512F"), ("avx512bw", "BW"), ("avx512dq", "DQ"), ("avx512vl", "VL"),
+           ("avx2", "AVX2"), ("fma", "FMA"), ("avx", "AVX"), ("sse4_2", "SSE4.2"))
+
+
+def vector_extensions(flags=None) -> str:
+    """The CPU's vector extensions that matter to compiled kernels, from its flags
+    (``/proc/cpuinfo``); ``"?"`` where they cannot be read.
+
+    >>> vector_extensions({"avx", "avx2", "fma", "sse4_2"})
+    'AVX2, FMA, AVX, SSE4.2'
+    """
+    from ..compile_target import cpu_flags
+
+    flags = cpu_flags() if flags is None else flags
+    found = [name for flag, name in _VECTOR if flag in flags]
+    return ", ".join(found) if found else "?"
+
+
 def _numba_info() -> dict:
     import numba
+    from numba.core import config
 
     try:
         layer = numba.threading_layer()
     except ValueError:   # no parallel function has run yet
         layer = None
-    return {"numba_threads": int(numba.get_num_threads()), "threading_layer": layer}
+    try:
+        import llvmlite.binding as ll
+
+        host = ll.get_host_cpu_name()
+    except Exception:  # pragma: no cover - another llvmlite
+        host = "?"
+    return {"numba_threads": int(numba.get_num_threads()), "threading_layer": layer,
+            "kernel_target": config.CPU_NAME or f"host ({host})"}
+
+
+PORTABLE_NOTE = "x86-64-v3 where the CPU has it, bake/compile_target.py"
 
 
 def machine_line(m: dict) -> str:
@@ -143,9 +173,11 @@ def machine_line(m: dict) -> str:
         if la2:
             load += f", {la2[0]:.2f} at the end (1-minute)"
     mem = f", {m['memory_gb']:.1f} GB" if m.get("memory_gb") else ""
-    return (f"{m['cpu_model']}, {m['cpu_count']} logical CPUs ({m['cpus_usable']} usable){mem}; "
+    return (f"{m['cpu_model']} ({m.get('vector_extensions', '?')}), {m['cpu_count']} logical "
+            f"CPUs ({m['cpus_usable']} usable){mem}; "
             f"{m['platform']}; Python {m['python']}; numba {m.get('numba_threads', '?')} threads, "
-            f"threading layer `{m.get('threading_layer')}`{load}.")
+            f"threading layer `{m.get('threading_layer')}`, in-process kernels compiled for "
+            f"{m.get('kernel_target', '?')} (`vbake` commands: {PORTABLE_NOTE}){load}.")
 
 
 # --------------------------------------------------------------------------- section 1
