@@ -37,9 +37,19 @@ def fan_corners(offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ----------
     offsets : (P + 1,) int64
         Polygon ``j`` has corners ``offsets[j]:offsets[j + 1]`` (at least 3 each).
+
+    Examples
+    --------
+    >>> tri, poly = fan_corners([0, 3, 7])
+    >>> tri.tolist(), poly.tolist()
+    ([[0, 1, 2], [3, 4, 5], [3, 5, 6]], [0, 1, 1])
+    >>> fan_corners([0, 3, 6])[0].tolist()
+    [[0, 1, 2], [3, 4, 5]]
     """
     offsets = np.asarray(offsets, dtype=np.int64)
     k = np.diff(offsets)
+    if len(k) and k.min() == 3 == k.max():           # triangles only: each its own fan
+        return offsets[:-1, None] + np.arange(3), np.arange(len(k))
     nt = k - 2
     poly = np.repeat(np.arange(len(k)), nt)
     first = np.cumsum(nt) - nt                       # first triangle of each polygon
