@@ -24,10 +24,11 @@ Kernels compiled in advance (:data:`PRECOMPILED`, ``normals/precompiled/``) are 
 second place a kernel is looked up, after numba's own cache and before compiling
 (:func:`install_precompiled`): they are what the bundled samples' commands compile, built
 by ``tools/precompile.py`` for the portable CPU target of :mod:`bake.compile_target`,
-which the ``vbake`` program selects where the CPU has it. numba's index checks the
-numba version, the source file's content hash, the signature, the CPU target and the
-function's bytecode and closure, so a kernel is taken from there only if it is the one
-that would be compiled; nothing is ever written there.
+which the ``vbake`` program selects where the CPU has it. They are taken only while all
+of vbake's sources are those they were built from (:func:`precompiled_usable`), and
+numba's index checks the numba version, the source file's content hash, the signature,
+the CPU target and the function's bytecode and closure, so a kernel is taken from there
+only if it is the one that would be compiled; nothing is ever written there.
 
 >>> from numba.core.caching import IndexDataCacheFile
 >>> installed(), getattr(IndexDataCacheFile.save, "vbake_locked", False)
@@ -42,7 +43,7 @@ from pathlib import Path
 import numba
 
 __all__ = ["numba", "install", "installed", "defer_blas_import", "install_precompiled",
-           "precompiled_dir", "PRECOMPILED", "ROOT"]
+           "precompiled_dir", "precompiled_usable", "source_digest", "PRECOMPILED", "ROOT"]
 
 ROOT = Path(__file__).resolve().parents[1]
 """The folder that holds vbake's packages (``normals``, ``bake``, ``cli``)."""
@@ -190,6 +191,49 @@ def precompiled_dir(py_file) -> Path | None:
     return PRECOMPILED.joinpath(*rel.parts)
 
 
+SOURCES = "SOURCES"
+"""The file in :data:`PRECOMPILED` holding :func:`source_digest` of the sources it was built from."""
+
+
+def source_digest() -> str:
+    """A hash of every source file of vbake's packages (``normals``, ``bake`` without its
+    benchmarks, ``cli``): names and contents.
+
+    A kernel's machine code holds more than its own file: the functions it inlines from
+    other files and the module constants it read when it was compiled. numba checks
+    only the kernel's own file, so the precompiled kernels are taken only while every
+    file is as they were built from.
+
+    >>> len(source_digest())
+    64
+    """
+    import hashlib
+
+    h = hashlib.sha256()
+    for pkg in ("normals", "bake", "cli"):
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            rel = path.relative_to(ROOT)
+            if rel.parts[:2] == ("bake", "bench"):
+                continue
+            h.update(rel.as_posix().encode() + b"\0" + hashlib.sha256(path.read_bytes()).digest())
+    return h.hexdigest()
+
+
+_sources_match = None
+
+
+def precompiled_usable() -> bool:
+    """Whether :data:`PRECOMPILED` was built from these very sources (checked once)."""
+    global _sources_match
+    if _sources_match is None:
+        try:
+            built = (PRECOMPILED / SOURCES).read_text(encoding="ascii").strip()
+            _sources_match = built == source_digest()
+        except OSError:
+            _sources_match = False
+    return _sources_match
+
+
 def _precompiled_file(cache):
     """The read-only ``IndexDataCacheFile`` in :data:`PRECOMPILED` for numba ``Cache``
     ``cache``, or None (not a vbake function, or nothing precompiled for it); made once
@@ -200,7 +244,9 @@ def _precompiled_file(cache):
     from numba.core import caching
 
     got = None
-    folder = precompiled_dir(getattr(cache._impl.locator, "_py_file", None) or "")
+    folder = None
+    if precompiled_usable():
+        folder = precompiled_dir(getattr(cache._impl.locator, "_py_file", None) or "")
     if folder is not None:
         base = cache._impl.filename_base
         if (folder / f"{base}.nbi").is_file():

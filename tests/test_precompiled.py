@@ -62,6 +62,29 @@ def test_an_index_is_taken_only_for_its_own_source():
     assert edited._load_index() == {}
 
 
+def test_an_edited_source_tree_takes_no_precompiled_kernel(tmp_path):
+    """A kernel's machine code holds the functions it inlines from other files and the
+    constants it read: one edited file anywhere in the packages, and nothing precompiled
+    is taken, although every kernel's own file is unchanged."""
+    import shutil
+
+    for pkg in ("normals", "bake", "cli"):
+        shutil.copytree(REPO / pkg, tmp_path / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    code = "import normals.numba_cache as c; print(c.precompiled_usable())"
+    env = dict(os.environ, PYTHONPATH=str(tmp_path))
+
+    def usable():
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           env=env, cwd=tmp_path, timeout=300, check=False)
+        assert r.returncode == 0, r.stderr
+        return r.stdout.strip()
+
+    assert usable() == "True"
+    lights = tmp_path / "bake" / "lights.py"              # no kernel of its own
+    lights.write_text(lights.read_text() + "\n# edited\n")
+    assert usable() == "False"
+
+
 def test_precompiled_dir_maps_source_folders():
     P = numba_cache.PRECOMPILED
     assert numba_cache.precompiled_dir(REPO / "normals" / "_kernels.py") == P / "normals"

@@ -4,9 +4,10 @@
 to GLB and PLY, ``vbake normals`` of two sample meshes) as the
 ``vbake`` program, on an empty numba cache, for the portable CPU target
 (:data:`bake.compile_target.PORTABLE`), with the precompiled kernels switched off, and
-keeps what numba wrote, one folder per source folder. Run it after changing a source
-file that holds kernels (``check`` and ``tests/test_precompiled.py`` say which are stale)
-and commit the folder with the change::
+keeps what numba wrote, one folder per source folder, with the hash of the sources it
+was built from (``SOURCES``: the kernels are taken only while every source file is
+unchanged). Run it after changing any source file (``check`` and
+``tests/test_precompiled.py`` fail until then) and commit the folder with the change::
 
     python tools/precompile.py build
     python tools/precompile.py check
@@ -81,7 +82,9 @@ def _scrub(data: bytes, prefixes) -> bytes:
 def build(verbose: bool = True) -> int:
     """Compile :func:`commands`' kernels into :data:`normals.numba_cache.PRECOMPILED`."""
     from bake.compile_target import PORTABLE
-    from normals.numba_cache import PRECOMPILED
+    from normals.numba_cache import PRECOMPILED, SOURCES, source_digest
+
+    digest = source_digest()
 
     with tempfile.TemporaryDirectory(prefix="vbake-precompile-") as tmp:
         tmp = Path(tmp)
@@ -121,6 +124,11 @@ def build(verbose: bool = True) -> int:
                     continue
                 n += 1
                 size += (dest / f.name).stat().st_size
+        if source_digest() != digest:
+            print("precompile: a source file changed during the build; build again", file=sys.stderr)
+            shutil.rmtree(PRECOMPILED)
+            return 1
+        (PRECOMPILED / SOURCES).write_text(digest + "\n", encoding="ascii")
         left = [f for f in PRECOMPILED.rglob("*.nb?")
                 if any(p.encode() in f.read_bytes() for p in prefixes)]
         if left:
@@ -133,12 +141,19 @@ def build(verbose: bool = True) -> int:
 
 
 def stale() -> list:
-    """Every index in ``PRECOMPILED`` that numba would not take, with why: ``[(path,
-    reason)]``, empty when all are fresh (same numba, source file unchanged)."""
+    """What makes ``PRECOMPILED`` unusable, with why: ``[(path, reason)]``, empty when it
+    is fresh (built from these sources, every index taken by this numba)."""
     import numba
-    from normals.numba_cache import PRECOMPILED
+    from normals.numba_cache import PRECOMPILED, SOURCES, source_digest
 
     bad = []
+    try:
+        built = (PRECOMPILED / SOURCES).read_text(encoding="ascii").strip()
+    except OSError:
+        built = None
+    if built != source_digest():
+        bad.append((PRECOMPILED / SOURCES, "vbake's sources are not those the kernels were "
+                    "built from (a kernel inlines other files' functions and constants)"))
     for index in sorted(PRECOMPILED.rglob("*.nbi")):
         rel = index.parent.relative_to(PRECOMPILED)
         source = ROOT / rel / (index.name.split(".", 1)[0] + ".py")
