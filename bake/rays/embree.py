@@ -26,10 +26,16 @@ from types import SimpleNamespace
 import numpy as np
 
 __all__ = ["build", "occluded", "kernels", "auto_trace", "trace_width", "query_args", "aligned",
-           "build_quality", "Embree4", "RTCScene", "TRACE_MODES", "PACKET", "RTC_SCENE_FLAG_ROBUST",
-           "BUILD_QUALITIES", "LOW_QUALITY_RAYS", "QUALITY_ENV"]
+           "build_quality", "geometry_buffers", "Embree4", "RTCScene", "TRACE_MODES", "PACKET",
+           "RTC_SCENE_FLAG_ROBUST", "RTC_SCENE_FLAG_COMPACT", "BUILD_QUALITIES", "LOW_QUALITY_RAYS", "QUALITY_ENV"]
 
 RTC_SCENE_FLAG_ROBUST = 1 << 2           # rtcore_scene.h (Embree 4)
+#: rtcore_scene.h: a BVH of indexed triangles (read from the shared vertex buffer), not of
+#: copies of their corners (``build(compact=True)``): on the 1.1M-vertex room (2.2M
+#: triangles) Embree's build peaks at 58 MB above its buffers rather than 194, and keeps
+#: 58 MB rather than 127. Occlusion answers are the same bytes (robust mode); closest hits
+#: are not always (a ray through a shared edge may report the other triangle).
+RTC_SCENE_FLAG_COMPACT = 1 << 1
 #: Embree's BVH build qualities (``RTC_BUILD_QUALITY_*``, rtcore_common.h): ``"low"`` a
 #: fast two-level build (a looser tree), ``"medium"`` Embree's default (binned SAH),
 #: ``"high"`` with spatial splits. The answers do not depend on it (robust mode: every
@@ -325,17 +331,36 @@ class Embree4:
         return cls._lib
 
 
+def geometry_buffers(n_vertices: int, n_triangles: int):
+    """Empty buffers for :func:`build` to share with Embree without a copy: vertices
+    ``(n_vertices, 3)`` float32 (the first rows of a buffer padded by one zero row, as
+    :class:`RTCScene` needs) and triangles ``(n_triangles, 3)`` uint32.
+
+    >>> V, F = geometry_buffers(3, 1)
+    >>> V.shape, V.base.shape, F.dtype.name
+    ((3, 3), (4, 3), 'uint32')
+    """
+    pad = np.zeros((n_vertices + 1, 3), np.float32)
+    return pad[:n_vertices], np.empty((n_triangles, 3), np.uint32)
+
+
 class RTCScene:
     """An Embree 4 scene over shared float32 vertices / uint32 indices (kept alive here)."""
 
-    def __init__(self, Vn: np.ndarray, F: np.ndarray, robust: bool, quality: str = "high"):
+    def __init__(self, Vn: np.ndarray, F: np.ndarray, robust: bool, quality: str = "high",
+                 compact: bool = False):
         q = BUILD_QUALITIES[quality]
         e = Embree4.get()
         lib, dev = e.lib, e.device
         n = len(Vn)
         # padded by one row: Embree reads the last vertex with a 16-byte load
-        self.V = np.zeros((n + 1, 3), np.float32)
-        self.V[:n] = Vn
+        pad = Vn.base
+        if (isinstance(pad, np.ndarray) and pad.dtype == np.float32 and pad.shape == (n + 1, 3)
+                and pad.flags.c_contiguous and Vn.ctypes.data == pad.ctypes.data):
+            self.V = pad          # geometry_buffers' padded buffer, shared as it is
+        else:
+            self.V = np.zeros((n + 1, 3), np.float32)
+            self.V[:n] = Vn
         self.F = np.ascontiguousarray(F, dtype=np.uint32)
         self._lib = lib
         self.scene = None
@@ -343,7 +368,8 @@ class RTCScene:
         if not sc:
             raise OSError(f"rtcNewScene failed (error {lib.rtcGetDeviceError(dev)})")
         self.scene = sc
-        self.flags = RTC_SCENE_FLAG_ROBUST if robust else 0   # what vbake asks for
+        self.flags = ((RTC_SCENE_FLAG_ROBUST if robust else 0)     # what vbake asks for
+                      | (RTC_SCENE_FLAG_COMPACT if compact else 0))
         if self.flags:
             lib.rtcSetSceneFlags(sc, self.flags)
         self.quality = quality
@@ -437,11 +463,12 @@ def kernels() -> SimpleNamespace:
 
 
 def build(Vn: np.ndarray, F: np.ndarray, *, robust: bool, backend: str | None, log_prefix: str = "rays",
-          quality: str = "high"):
+          quality: str = "high", compact: bool = False):
     """An Embree scene over the triangles ``F`` of the float32 vertices ``Vn``.
 
     ``quality``: a :data:`BUILD_QUALITIES` key, the direct binding's BVH build quality
-    (embreex builds with Embree's default, ``"medium"``).
+    (embreex builds with Embree's default, ``"medium"``). ``compact``: the direct binding's
+    :data:`RTC_SCENE_FLAG_COMPACT` (embreex ignores it).
 
     ``backend`` ``"auto"`` (default ``$VBAKE_SHADOW_BACKEND`` or ``"auto"``),
     ``"embree4"`` (raise OSError if the library does not load) or ``"embreex"``.
@@ -461,9 +488,9 @@ def build(Vn: np.ndarray, F: np.ndarray, *, robust: bool, backend: str | None, l
 
         log = logging.getLogger(__name__)
         try:
-            rtc = RTCScene(Vn, F, robust, quality)
-            log.info("%s: Embree 4 called directly (%s), %s build quality", log_prefix,
-                     Embree4.get().path, quality)
+            rtc = RTCScene(Vn, F, robust, quality, compact)
+            log.info("%s: Embree 4 called directly (%s), %s build quality%s", log_prefix,
+                     Embree4.get().path, quality, ", compact" if compact else "")
             return rtc, None, None, "embree4"
         except OSError as e:
             if backend == "embree4":
@@ -473,7 +500,8 @@ def build(Vn: np.ndarray, F: np.ndarray, *, robust: bool, backend: str | None, l
 
     # plain C-contiguous arrays (embreex copies element by element)
     Vn = np.ascontiguousarray(Vn, dtype=np.float32)
-    Fi = np.ascontiguousarray(F, dtype=np.int32)
+    Fi = (F.view(np.int32) if F.dtype == np.uint32 and F.flags.c_contiguous
+          else np.ascontiguousarray(F, dtype=np.int32))
     sc = rtcore_scene.EmbreeScene(robust=robust)
     mesh = mesh_construction.TriangleMesh(sc, Vn, Fi)  # keep the geometry's owner
     # commit now (run() commits on first use; not from several threads at once)

@@ -114,6 +114,7 @@ _MIN_RAYS_PER_CHUNK = 8192        # at least (unless the pass is smaller)
 _MIN_RAYS_THREADED = 65536        # smaller passes run on the calling thread
 _MIN_CHUNKS = 64                  # chunks per pass (load balance, progress)
 _SUB_RAYS = 512                   # rays set up at a time inside a chunk (stay in L1/L2)
+_NORMALISE_ROWS = 1 << 18         # vertices (triangles) normalised (offset) at a time
 _SEED = 0x5DEECE66D               # the sphere lights' per-vertex sample rotation
 
 
@@ -542,11 +543,20 @@ class ShadowScene:
     quality : {"low", "medium", "high"}, optional
         The build quality itself, in place of ``rays``'s. The answers are the same
         bytes with any quality (robust mode); only the build and trace times differ.
+    compact : bool
+        Embree's compact BVH (:data:`bake.rays.embree.RTC_SCENE_FLAG_COMPACT`): a third
+        of Embree's memory and a faster build, the same occlusion answers (shadows,
+        hemispheres), but traces 1.25-1.5x slower (BENCHMARKS.md, "5. The room"), and
+        closest hits (:func:`bake.rays.gather.intersect`) may differ where a ray meets a
+        shared edge. Default False (the bake does not use it).
+    defer : bool
+        Build Embree's BVH on first use (:meth:`commit`), not now. Default False.
 
     Attributes
     ----------
     build_seconds : float
-        Wall time to normalise, copy and commit the geometry (the BVH build).
+        Wall time to normalise and copy the geometry and commit it (the BVH build; with
+        ``defer``, the commit's share only once it has run).
     backend : str or None
         ``"embree4"`` or ``"embreex"`` (None for a scene without triangles).
     centre : (3,) float64, scale : float
@@ -555,12 +565,16 @@ class ShadowScene:
     quality : str
         The BVH build quality asked for (the embreex fallback builds with Embree's default,
         ``"medium"``).
+    compact : bool
     """
 
     def __init__(self, meshes: Sequence, *, robust: bool = True, backend: str | None = None,
-                 rays: float | None = None, quality: str | None = None):
+                 rays: float | None = None, quality: str | None = None, compact: bool = False,
+                 defer: bool = False):
         t0 = time.perf_counter()
-        verts, faces, off = [], [], 0
+        checked, n_all, m_all = [], 0, 0
+        lo = np.full(3, np.inf)
+        hi = np.full(3, -np.inf)
         for k, m in enumerate(meshes):
             v, f = m
             v = np.asarray(v, dtype=np.float64)
@@ -575,15 +589,15 @@ class ShadowScene:
                 raise ValueError(f"mesh {k}: vertices must be finite")
             if len(f) and (f.min() < 0 or f.max() >= len(v)):
                 raise ValueError(f"mesh {k}: face index out of range")
-            verts.append(v)
-            faces.append(f.astype(np.int64) + off)
-            off += len(v)
-        V = np.concatenate(verts) if verts else np.zeros((0, 3))
-        F = np.concatenate(faces) if faces else np.zeros((0, 3), np.int64)
-        if len(V) >= 2**31:
+            if len(v):
+                lo = np.minimum(lo, v.min(axis=0))
+                hi = np.maximum(hi, v.max(axis=0))
+            checked.append((v, f))
+            n_all += len(v)
+            m_all += len(f)
+        if n_all >= 2**31:
             raise ValueError("too many vertices for Embree (2**31)")
-        if len(V):
-            lo, hi = V.min(axis=0), V.max(axis=0)
+        if n_all:
             centre = 0.5 * (lo + hi)
             half = float(0.5 * np.max(hi - lo))
         else:
@@ -592,22 +606,76 @@ class ShadowScene:
             half = 1.0
         self.centre = centre
         self.scale = 1.0 / half
-        self.n_triangles = int(len(F))
+        self.n_triangles = int(m_all)
         self.robust = bool(robust)
         self.quality = quality or embree.build_quality(rays, self.n_triangles)
-        Vn = np.ascontiguousarray((V - centre) * self.scale, dtype=np.float32) if len(F) else None
-        self._rtc, self._embree, self._mesh, self.backend = embree.build(
-            Vn, F, robust=self.robust, backend=backend, log_prefix="shadows",
-            quality=self.quality)
-        # the traced triangles, for the contact search (bake.rays.contact): the direct
-        # binding's own copies where it has them
-        if self._rtc is not None:
-            self._tri = (self._rtc.V[:len(Vn)], self._rtc.F.view(np.int32))
-        else:
-            self._tri = (Vn, F.astype(np.int32)) if len(F) else None
+        self.compact = bool(compact)
+        Vn, F = None, np.zeros((0, 3), np.uint32)
+        if m_all:
+            # the normalised float32 vertices and uint32 triangles, written once, object by
+            # object, into the buffers Embree shares (no float64 or int64 copy of the whole
+            # scene: the peak of a large bake is here)
+            Vn, F = embree.geometry_buffers(n_all, m_all)
+            vo = fo = 0
+            for v, f in checked:
+                for a in range(0, len(v), _NORMALISE_ROWS):
+                    b = min(len(v), a + _NORMALISE_ROWS)
+                    Vn[vo + a:vo + b] = (v[a:b] - centre) * self.scale
+                for a in range(0, len(f), _NORMALISE_ROWS):
+                    b = min(len(f), a + _NORMALISE_ROWS)
+                    F[fo + a:fo + b] = f[a:b].astype(np.int64) + vo
+                vo += len(v)
+                fo += len(f)
+        del checked
+        self._buffers = (Vn, F)
+        self._backend_asked = backend
+        self._built = None
+        self._build_lock = threading.Lock()
+        # the traced triangles, for the contact search (bake.rays.contact): the buffers
+        # Embree shares
+        self._tri = (Vn, F.view(np.int32)) if m_all else None
         self._tree = None
         self._tree_lock = threading.Lock()
         self.build_seconds = time.perf_counter() - t0
+        if not defer:
+            self.commit()
+
+    def commit(self):
+        """Build Embree's BVH over the scene's buffers, once (at construction, or on first
+        use with ``defer``: a bake finds its contacts first, then frees their search tree
+        before Embree's build, so the two never take memory at once).
+        Returns ``(rtc, embreex_scene, embreex_mesh, backend)`` of
+        :func:`bake.rays.embree.build`."""
+        with self._build_lock:
+            if self._built is None:
+                t0 = time.perf_counter()
+                Vn, F = self._buffers
+                self._built = embree.build(Vn, F, robust=self.robust, backend=self._backend_asked,
+                                           log_prefix="shadows", quality=self.quality,
+                                           compact=self.compact)
+                self.build_seconds += time.perf_counter() - t0
+        return self._built
+
+    @property
+    def _rtc(self):
+        return self.commit()[0]
+
+    @property
+    def _embree(self):
+        return self.commit()[1]
+
+    @property
+    def _mesh(self):
+        return self.commit()[2]
+
+    @property
+    def backend(self):
+        return self.commit()[3]
+
+    def drop_contact_tree(self) -> None:
+        """Free the contact search's tree (:meth:`contact_tree` builds it again if asked)."""
+        with self._tree_lock:
+            self._tree = None
 
     def contact_tree(self):
         """The search tree of :mod:`bake.rays.contact` over the traced triangles (built on
