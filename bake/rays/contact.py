@@ -712,13 +712,15 @@ class Tree:
         return self._boxes is not None
 
     def boxes(self):
-        """``(lo, hi, cone)``: (2L, 3) float64 node boxes (node 1 the root) and (2L, 4)
-        float64 normal cones (axis, cos(60 deg - half-angle)), built once."""
+        """``(lo, hi, cone)``: (2L, 3) float32 node boxes (node 1 the root; the least
+        and greatest float32 corner coordinates below, so exact in float32, and compared
+        in float64) and (2L, 4) float64 normal cones (axis, cos(60 deg - half-angle)),
+        built once."""
         with self._lock:
             if self._boxes is None:
                 L, m = self.L, len(self.perm)
-                lo = np.empty((2 * L, 3), np.float64)
-                hi = np.empty((2 * L, 3), np.float64)
+                lo = np.empty((2 * L, 3), np.float32)
+                hi = np.empty((2 * L, 3), np.float32)
                 cone = np.empty((2 * L, 4), np.float64)
                 if m:
                     _kernels()[1](self.V, self.F, self.perm, L, LEAF, lo, hi, self.Nt, cone)
@@ -800,7 +802,7 @@ def contacts(scene, points, normals, *, need=None, threads: int | None = None) -
     # the grid alone first (without the tree, L = 0: flag 2 where the grid cannot tell);
     # the tree's boxes only if it leaves some vertex unanswered
     lazy = t.G > 0 and not t.built
-    none3, none4 = np.zeros((0, 3)), np.zeros((0, 4))
+    none3, none4 = np.zeros((0, 3), np.float32), np.zeros((0, 4))
 
     def work(ab, tree_too):
         lo, hi, cone = t.boxes() if tree_too else (none3, none3, none4)
