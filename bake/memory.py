@@ -16,16 +16,27 @@ from .io import READERS
 # within 3 % of the measured peaks, over by up to 8 %), and of reading OBJ, OFF, STL and
 # GLB files of 640 thousand and 2.6 million vertices alone.
 
-#: The bake without shadows (normals, world-space copies, colours, the writers).
+#: The bake without shadows (normals, world-space copies, colours, the writers). Measured
+#: again for issue 18 (in a process after a warm-up bake, BENCHMARKS.md "Peak memory of the
+#: 1.1M-vertex room"), where the writers' stage is the peak: the model is 0.87-0.92x of the grids' peaks
+#: from 90k to 1M vertices (the writers' temporaries), 1.02x at 4M, 0.97-1.06x of the soups.
 BYTES_PER_VERTEX, BYTES_PER_FACE = 280, 48
-#: The shadow stage, where it is the peak (Embree's BVH and the ray set-up).
-SHADOW_BYTES_PER_VERTEX, SHADOW_BYTES_PER_FACE = 240, 170
+#: The ray stage, where it is the peak: the bake's arrays, Embree's shared float32 and
+#: uint32 buffers, and the larger of Embree's BVH build and the contact search's tree
+#: (a bake that searches the tree only in the shadow stage frees it before the build).
+#: Fitted to the peak RSS of the ray stage (VmHWM from the end of the normals to the
+#: shading) of the bake above with shadows: 1,071 MB on the 4M-vertex grid, 284 MB on the
+#: 2.15M-vertex soup (the model 1.19x and 1.21x of them); the 1.1M-vertex room of
+#: section 5 (crease splits, world copies, a high-quality build: 428 MB) gets 0.84x of
+#: its ray stage, its writers' stage (BYTES_PER_VERTEX) being the larger estimate.
+SHADOW_BYTES_PER_VERTEX, SHADOW_BYTES_PER_FACE = 120, 95
 #: The bounce stage's arrays (the light each vertex sends on, the gathered light, the
 #: faces' fronts): 130-230 MB measured at 1.1M vertices (the room, one bounce).
 BOUNCE_BYTES_PER_VERTEX = 210
-#: The contact search's tree (bake.rays.contact), kept beside Embree's in the ray stage:
-#: 132 MB for 2M triangles.
-CONTACT_BYTES_PER_FACE = 70
+#: The contact search's tree (bake.rays.contact) where it is kept beside Embree's BVH (a
+#: stage after the shadows searches it: occlusion, a shadowed sky, bounces, refinement):
+#: 170 MB for 2.2M triangles (float32 node boxes, float64 normal cones, 2^21 nodes).
+CONTACT_BYTES_PER_FACE = 80
 #: Reading a mesh file: text formats (OBJ, OFF) per line, binary ones per vertex/triangle.
 TEXT_LOAD_BYTES_PER_LINE = 800
 BINARY_LOAD_BYTES_PER_VERTEX, BINARY_LOAD_BYTES_PER_FACE = 120, 80
@@ -47,7 +58,7 @@ MEMORY_MARGIN = 1.2
 
 def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats=None,
                     textures=None, flat=None, layers: int = 0, bounces: bool = False,
-                    refined=None) -> int:
+                    refined=None, searches: bool = True) -> int:
     """Bytes a bake of meshes with these counts needs, beyond what the process already uses.
 
     The peak of three stages: reading the largest file (while the meshes read before it
@@ -75,6 +86,10 @@ def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats
         Lighting layers kept apart beside the combined colour.
     bounces : bool
         Whether the bake gathers bounced light (its arrays are kept through the ray stage).
+    searches : bool
+        Whether the contact search's tree is kept beside Embree's BVH (a stage after the
+        shadows searches it: occlusion, a shadowed sky, bounces, refinement); False for a
+        bake whose rays are shadow rays only. Default True.
     refined : sequence of int or None, optional
         Per object: its refinement's vertex budget ``max_vertices`` (None: not refined).
         A refined object may grow to its budget (a hard edge of light always does), so
@@ -90,12 +105,12 @@ def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats
     >>> estimate_memory([(1_000_000, 2_000_000)]) / 1e6
     376.0
     >>> estimate_memory([(1_000_000, 2_000_000)], shadows=True, layers=3) / 1e6
-    756.0
+    506.0
 
     Refined to 2 million vertices: the refinement is the peak.
 
     >>> estimate_memory([(1_000_000, 2_000_000)], shadows=True, refined=[2_000_000]) / 1e6
-    5700.0
+    5450.0
     """
     bake_b = shadow_b = kept = 0
     load = []
@@ -114,7 +129,7 @@ def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats
         vis = 4 * n_lights * nv if shadows else 0  # float32 per vertex and light, to the end
         bake_b += BYTES_PER_VERTEX * nv + BYTES_PER_FACE * nf + extra + vis
         shadow_b += (SHADOW_BYTES_PER_VERTEX * nv + vis
-                     + (SHADOW_BYTES_PER_FACE + CONTACT_BYTES_PER_FACE) * nf
+                     + (SHADOW_BYTES_PER_FACE + (CONTACT_BYTES_PER_FACE if searches else 0)) * nf
                      + LAYER_BYTES_PER_VERTEX * layers * nv
                      + (BOUNCE_BYTES_PER_VERTEX * nv if bounces else 0))
     peak = max(bake_b, shadow_b if shadows else 0, kept + max(load, default=0))
@@ -123,6 +138,32 @@ def estimate_memory(counts, *, n_lights: int = 0, shadows: bool = False, formats
         peak = max(peak, max(bake_b, shadow_b if shadows else 0)
                    + REFINE_KEPT_BYTES_PER_VERTEX * sum(grown) + REFINE_BYTES_PER_VERTEX * max(grown))
     return int(peak)
+
+
+_TRIM = []
+
+
+def release_freed() -> None:
+    """Hand the C heap's free pages back to the system (glibc's ``malloc_trim(0)``).
+
+    Arrays under glibc's mmap threshold (which grows, up to 32 MB, as larger ones are
+    freed) and the readers' and kernels' temporaries are carved from the heap, and freed
+    heap pages stay resident until trimmed: 35-70 MB on the 1.1M-vertex room after its
+    normals. A no-op where the C library has no ``malloc_trim``.
+
+    >>> release_freed()
+    """
+    if not _TRIM:
+        try:
+            import ctypes
+
+            fn = ctypes.CDLL(None).malloc_trim
+            fn.argtypes, fn.restype = [ctypes.c_size_t], ctypes.c_int
+        except (OSError, AttributeError):
+            fn = None
+        _TRIM.append(fn)
+    if _TRIM[0] is not None:
+        _TRIM[0](0)
 
 
 def available_memory() -> int | None:
@@ -172,8 +213,11 @@ def check_memory(scene, counts) -> None:
             or scene.occlusion is not None or scene.bounces > 0)
     refined = [o.refine.max_vertices if o.refine is not None and o.refine.enabled else None
                for o in scene.objects]
+    searches = (scene.needs_hemisphere or scene.bounces > 0
+                or any(m is not None for m in refined))
     need = estimate_memory(known, n_lights=len(scene.lights), shadows=rays, refined=refined,
                            layers=len(scene.layers), bounces=scene.bounces > 0,
+                           searches=searches,
                            formats=[o.mesh.suffix.lower() for o in scene.objects],
                            textures=textures, flat=[o.normals == "flat" for o in scene.objects])
     need = need * MEMORY_MARGIN

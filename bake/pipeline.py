@@ -19,7 +19,7 @@ import normals as nrm
 
 from .errors import InputError
 from .groups import resolve as resolve_groups
-from .memory import check_memory
+from .memory import check_memory, release_freed
 from .result import BakedObject, BakeResult
 
 log = logging.getLogger("vbake")
@@ -254,12 +254,14 @@ class ObjectState:
         Its place in ``scene.objects`` (messages name it ``objects[index]``).
     obj : SceneObject
     mesh : MeshData or None
-        The mesh file as read (stage ``load``).
+        The mesh file as read (stage ``load``); from the stage ``normals`` on, without
+        its vertices, faces and normals (0 rows, None: ``geo`` has the geometry).
     geo : ObjectGeometry or None
         Object-space vertices, faces and normals (stage ``normals``).
     world_positions, world_normals : (n, 3) float64 or None
     world_faces : (m, 3) int64 or None
-        The same in world space (stage ``normals``).
+        The same in world space (stage ``normals``): ``geo``'s own arrays under the
+        identity transform (read only, as every stage treats them).
     visibility : (n, L) float32 or None
         Shadow visibility per vertex and light (stage ``shadows``); None without a
         shadowed light.
@@ -310,18 +312,27 @@ class BakeRun:
     shadow_scene: object = None
     contacts: dict = field(default_factory=dict)
 
-    def ray_scene(self, states):
+    def ray_scene(self, states, defer: bool = False):
         """The one :class:`bake.rays.ShadowScene` over every object, built on first use,
-        with the BVH build quality the rays of :func:`planned_rays` repay."""
+        with the BVH build quality the rays of :func:`planned_rays` repay; with ``defer``
+        its Embree BVH is built by :meth:`commit_rays` (or on first use)."""
         if self.shadow_scene is None:
             from .rays import ShadowScene
 
             t0 = time.perf_counter()
             self.shadow_scene = ShadowScene([(st.world_positions, st.world_faces)
                                              for st in states],
-                                            rays=planned_rays(self.scene, states))
+                                            rays=planned_rays(self.scene, states),
+                                            defer=defer)
+            release_freed()
             self.tick("bvh", t0)
         return self.shadow_scene
+
+    def commit_rays(self) -> None:
+        """Build the ray scene's Embree BVH now (:meth:`bake.rays.ShadowScene.commit`)."""
+        t0 = time.perf_counter()
+        self.shadow_scene.commit()
+        self.tick("bvh", t0)
 
     def ray_contacts(self, sscene, st):
         """Object ``st``'s contact vertices and their ray origins
@@ -389,9 +400,11 @@ def stage_load(run: BakeRun, states: list[ObjectState]) -> None:
 
 
 def stage_normals(run: BakeRun, states: list[ObjectState]) -> None:
-    """Normals in object space (file, smooth, creased or flat), then world-space copies."""
+    """Normals in object space (file, smooth, creased or flat), then the world-space
+    arrays; the mesh as read keeps its UVs, colours and materials only."""
     for st in states:
         obj, mesh = st.obj, st.mesh
+        computes = mode_computes_normals(obj.normals, mesh.normals)
         t0 = time.perf_counter()
         geo = object_normals(mesh.vertices, mesh.faces, mode=obj.normals,
                              file_normals=mesh.normals, weighting=obj.weighting,
@@ -402,12 +415,14 @@ def stage_normals(run: BakeRun, states: list[ObjectState]) -> None:
                      f"(creases or flat normals); the output has the vertex map")
         _report_invalid(obj.mesh, geo)
         st.geo = geo
-        st.world_positions = nrm.transform_points(geo.vertices, obj.transform)
+        # the file's geometry is geo's from here on: only its UVs, colours and
+        # materials are kept
+        st.mesh = dataclasses.replace(mesh, vertices=_NO_ROWS, faces=_NO_FACES, normals=None)
+        del mesh
+        _world_geometry(st)
         _check_extent(st.world_positions, world=True, file=run.scene.path,
                       key=f"objects[{st.index}].transform")
-        st.world_normals = nrm.transform_normals(geo.normals, obj.transform)
-        st.world_faces = nrm.transform_mesh(np.zeros((0, 3)), geo.faces, obj.transform)[1]
-        if not obj.fix_winding and mode_computes_normals(obj.normals, mesh.normals) \
+        if not obj.fix_winding and computes \
                 and nrm.inside_out(st.world_positions, st.world_faces) \
                 and not _lit_from_inside(run.scene.lights, st):
             log.warning(f"{obj.mesh}: the mesh is closed and wound inside out (its faces point "
@@ -416,6 +431,24 @@ def stage_normals(run: BakeRun, states: list[ObjectState]) -> None:
         run.tick("normals", t0)
         run.report("normals", st.index + 1, len(states))
     nrm.release_workspace()  # the normals' kept buffers are not needed by the lighting
+    release_freed()          # nor the readers' and the normals' freed temporaries
+
+
+_NO_ROWS = np.zeros((0, 3))
+_NO_FACES = np.zeros((0, 3), np.int64)
+
+
+def _world_geometry(st: ObjectState) -> None:
+    """``st.world_positions``, ``world_normals`` and ``world_faces`` from ``st.geo`` and
+    the object's transform: ``geo``'s own arrays, not copies, under the identity (nothing
+    writes into them)."""
+    geo, T = st.geo, st.obj.transform
+    if np.array_equal(np.asarray(T, dtype=np.float64), np.eye(4)):
+        st.world_positions, st.world_normals = geo.vertices, geo.normals
+    else:
+        st.world_positions = nrm.transform_points(geo.vertices, T)
+        st.world_normals = nrm.transform_normals(geo.normals, T)
+    st.world_faces = nrm.transform_mesh(_NO_ROWS, geo.faces, T)[1]
 
 
 def mode_computes_normals(mode: str, file_normals) -> bool:
@@ -481,11 +514,15 @@ def stage_materials(run: BakeRun, states: list[ObjectState]) -> None:
             log.info(f"{st.obj.name}: split {len(geo.vertices)} vertices into {len(src)} "
                      f"along the boundaries between its materials; the output has the "
                      f"vertex map")
+            shared = st.world_positions is geo.vertices   # the identity (_world_geometry)
             st.geo = ObjectGeometry(geo.vertices[src], faces, geo.normals[src],
                                     geo.valid[src], vmap)
-            st.world_positions = st.world_positions[src]
-            st.world_normals = st.world_normals[src]
-            st.world_faces = nrm.transform_mesh(np.zeros((0, 3)), faces, st.obj.transform)[1]
+            if shared:
+                st.world_positions, st.world_normals = st.geo.vertices, st.geo.normals
+            else:
+                st.world_positions = st.world_positions[src]
+                st.world_normals = st.world_normals[src]
+            st.world_faces = nrm.transform_mesh(_NO_ROWS, faces, st.obj.transform)[1]
         run.tick("normals", t0)
 
 
@@ -496,13 +533,28 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
         return
     from .rays import visibility_all
 
-    sscene = run.ray_scene(states)
+    # every object's contacts first, then (where no later stage searches again) their
+    # search tree freed before Embree's BVH is built: the two never take memory at once
+    sscene = run.ray_scene(states, defer=True)
+    t0 = time.perf_counter()
+    found = [run.ray_contacts(sscene, st) for st in states]
+    if not _searches_later(run.scene, states):
+        sscene.drop_contact_tree()
+    run.tick("shadows", t0)
+    run.commit_rays()
     t0 = time.perf_counter()
     cb = (lambda d, t: run.report("shadows", d, t)) if run.progress else None
-    for st in states:
+    for st, c in zip(states, found):
         st.visibility = visibility_all(sscene, st.world_positions, st.world_normals, lights,
-                                       progress=cb, contacts=run.ray_contacts(sscene, st))
+                                       progress=cb, contacts=c)
     run.tick("shadows", t0)
+
+
+def _searches_later(scene, states: list[ObjectState]) -> bool:
+    """Whether a stage after the shadows searches the contact tree again: the occlusion
+    stage (adaptive sampling), the bounces and the refinement (new points' contacts)."""
+    return bool(occlusion_objects(scene, states) or getattr(scene, "bounces", 0)
+                or _refines(states))
 
 
 def _has_normal(normals) -> np.ndarray:
@@ -793,13 +845,18 @@ def stage_shading(run: BakeRun, states: list[ObjectState]) -> None:
     run.tick("shading", t0)
 
 
+def _refines(states: list[ObjectState]) -> bool:
+    """Whether the stage ``refine`` has an object to refine (it traces on the ray scene)."""
+    return any(st.obj.refine is not None and st.obj.refine.enabled for st in states)
+
+
 def stage_refine(run: BakeRun, states: list[ObjectState]) -> None:
     """Refinement (``refine`` in the scene or ``--refine``; :mod:`bake.refine`): split the
     edges of the shaded objects where interpolation strays from the lighting, bake the
     new vertices with the stages above, replace ``st.baked``. Objects with
     ``refine.simplify`` are first simplified where the light is flat
     (:func:`bake.simplify.simplify_states`). Nothing without it."""
-    if not any(st.obj.refine is not None and st.obj.refine.enabled for st in states):
+    if not _refines(states):
         return
     from .refine import refine_states
 

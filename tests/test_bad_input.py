@@ -961,7 +961,15 @@ def test_memory_estimate_grows_with_what_the_bake_keeps():
     base = estimate_memory([(10 ** 6, 2 * 10 ** 6)])
     assert 300e6 < base < 400e6
     assert estimate_memory([(10 ** 6, 2 * 10 ** 6)] * 2) == 2 * base
-    assert estimate_memory([(10 ** 6, 2 * 10 ** 6)], shadows=True, n_lights=2) > 1.4 * base
+    # the ray stage's buffers, BVH and visibility, and the contact tree where a later
+    # stage keeps it beside the BVH
+    rays2 = estimate_memory([(10 ** 6, 2 * 10 ** 6)], shadows=True, n_lights=2)
+    shadows_only = estimate_memory([(10 ** 6, 2 * 10 ** 6)], shadows=True, n_lights=2,
+                                   searches=False)
+    # by hand: 120 B a vertex, 4 per vertex and light, 95 + 80 a triangle
+    assert rays2 == 120e6 + 8e6 + 175 * 2e6
+    # without the tree the ray stage (318 MB) is below the rest of the bake: that is the peak
+    assert shadows_only == base + 8e6 and rays2 > 1.2 * base
     assert estimate_memory([(10 ** 6, 2 * 10 ** 6)], shadows=True, n_lights=1000) > 4e9
     # OBJ and OFF are parsed as text: reading them is the peak
     assert estimate_memory([(10 ** 6, 2 * 10 ** 6)], formats=[".obj"]) > 2e9
