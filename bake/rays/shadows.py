@@ -656,21 +656,11 @@ class ShadowScene:
                 self.build_seconds += time.perf_counter() - t0
         return self._built
 
-    @property
-    def _rtc(self):
-        return self.commit()[0]
-
-    @property
-    def _embree(self):
-        return self.commit()[1]
-
-    @property
-    def _mesh(self):
-        return self.commit()[2]
-
-    @property
-    def backend(self):
-        return self.commit()[3]
+    # the committed scene's parts (commit() on first use)
+    _rtc = property(lambda self: self.commit()[0])
+    _embree = property(lambda self: self.commit()[1])
+    _mesh = property(lambda self: self.commit()[2])
+    backend = property(lambda self: self.commit()[3])
 
     def drop_contact_tree(self) -> None:
         """Free the contact search's tree (:meth:`contact_tree` builds it again if asked)."""
