@@ -410,19 +410,39 @@ def bucket_count_range(faces, ids, f0, f1, cnt):
 
 
 @nb.njit(cache=True, nogil=True)
-def bucket_fill_range(faces, ids, f0, f1, cursor, rec):
-    """The corners of faces ``f0:f1`` into their buckets: row ``cursor[a]`` (advanced)
-    of ``rec`` gets ``(3 f + k, vertex, next welded vertex, previous welded vertex)``
-    for the corner ``k`` of face ``f`` at welded vertex ``a``."""
+def bucket_fill_range(vertices, faces, ids, mode, f0, f1, cursor, rec, recf, fo, acc):
+    """The corners of faces ``f0:f1`` into their buckets, and their weighted normals
+    summed by vertex, as the faces are read in order.
+
+    Row ``cursor[a]`` (advanced) of ``rec`` gets ``(3 f + k, vertex, next welded vertex,
+    previous welded vertex)`` for the corner ``k`` of face ``f`` at welded vertex ``a``,
+    and columns ``fo : fo + 3`` of the same row of ``recf`` (a float32 view of ``rec``'s
+    memory) the face's unit normal rounded to float32, for the fan pass's angle test
+    (decisive only far from the threshold: see :func:`_soft_pair32`). Row ``u`` of
+    ``acc`` (n, 4), zeroed, gets ``w_k n_f`` and ``w_k`` (:func:`_corner_weights`, on the
+    scaled ``vertices``) added for every corner at input vertex ``u``, in corner order:
+    the sums of a vertex whose corners form one group, in the order the fan pass would
+    add them."""
     for f in range(f0, f1):
         i0 = faces[f, 0]; i1 = faces[f, 1]; i2 = faces[f, 2]  # noqa: E702
+        nx, ny, nz, w0, w1, w2, ok = _corner_weights(
+            vertices[i0, 0], vertices[i0, 1], vertices[i0, 2],
+            vertices[i1, 0], vertices[i1, 1], vertices[i1, 2],
+            vertices[i2, 0], vertices[i2, 1], vertices[i2, 2], mode)
+        acc[i0, 0] += w0 * nx; acc[i0, 1] += w0 * ny; acc[i0, 2] += w0 * nz; acc[i0, 3] += w0  # noqa: E702,E501
+        acc[i1, 0] += w1 * nx; acc[i1, 1] += w1 * ny; acc[i1, 2] += w1 * nz; acc[i1, 3] += w1  # noqa: E702,E501
+        acc[i2, 0] += w2 * nx; acc[i2, 1] += w2 * ny; acc[i2, 2] += w2 * nz; acc[i2, 3] += w2  # noqa: E702,E501
+        fx = np.float32(nx); fy = np.float32(ny); fz = np.float32(nz)  # noqa: E702
         a0 = ids[i0]; a1 = ids[i1]; a2 = ids[i2]  # noqa: E702
         r = cursor[a0]; cursor[a0] = r + 1  # noqa: E702
         rec[r, 0] = 3 * f; rec[r, 1] = i0; rec[r, 2] = a1; rec[r, 3] = a2  # noqa: E702
+        recf[r, fo] = fx; recf[r, fo + 1] = fy; recf[r, fo + 2] = fz  # noqa: E702
         r = cursor[a1]; cursor[a1] = r + 1  # noqa: E702
         rec[r, 0] = 3 * f + 1; rec[r, 1] = i1; rec[r, 2] = a2; rec[r, 3] = a0  # noqa: E702
+        recf[r, fo] = fx; recf[r, fo + 1] = fy; recf[r, fo + 2] = fz  # noqa: E702
         r = cursor[a2]; cursor[a2] = r + 1  # noqa: E702
         rec[r, 0] = 3 * f + 2; rec[r, 1] = i2; rec[r, 2] = a0; rec[r, 3] = a1  # noqa: E702
+        recf[r, fo] = fx; recf[r, fo + 1] = fy; recf[r, fo + 2] = fz  # noqa: E702
 
 
 @nb.njit(cache=True, inline="always")
@@ -464,16 +484,14 @@ def _soft_pair(x1, y1, z1, x2, y2, z2, all_soft, t_deg, ct, st, band):
 
 
 @nb.njit(cache=True, inline="always")
-def _fan(a, r0, d, fn, m, rec, all_soft, t_deg, ct, st, band, keys, key_soft, pend, npend,
+def _fan(a, r0, d, m, rec, all_soft, t_deg, ct, st, band, keys, key_soft, pend, npend,
          nxs, nys, nzs, par, seen, rank, nxa, pva):
-    """The corners of bucket ``a`` (rows ``r0 : r0 + d`` of ``rec``): union their soft
-    edges, and give each corner the rank of its (input vertex, smoothing group) among
-    that vertex's groups (by first corner). Returns (hard edges counted here, npend);
-    ``par[j]`` ends as the first corner of ``j``'s component, ``seen[j]`` True where
-    ``j`` is the first corner of its group."""
+    """The corners of bucket ``a`` (rows ``r0 : r0 + d`` of ``rec``; their faces' normals
+    in ``nxs, nys, nzs``): union their soft edges, and give each corner the rank of its
+    (input vertex, smoothing group) among that vertex's groups (by first corner). Returns
+    (hard edges counted here, npend); ``par[j]`` ends as the first corner of ``j``'s
+    component, ``seen[j]`` True where ``j`` is the first corner of its group."""
     for j in range(d):
-        f = rec[r0 + j, 0] // 3
-        nxs[j] = fn[f, 0]; nys[j] = fn[f, 1]; nzs[j] = fn[f, 2]  # noqa: E702
         par[j] = j
         seen[j] = False
     for j in range(d):
@@ -573,47 +591,95 @@ def _fan(a, r0, d, fn, m, rec, all_soft, t_deg, ct, st, band, keys, key_soft, pe
     return hard, npend
 
 
+SOFT32_MARGIN = 1e-6
+"""How far (in ``sin(angle - threshold)``) the angle test on float32 normals must be from
+the threshold to decide: rounding unit normals to float32 moves each by at most
+``2**-24`` (6e-8) of its length, the test's terms by at most 1.2e-7 each, and so
+``cos t · s - sin t · c`` by at most 1.7e-7."""
+
+
 @nb.njit(cache=True, inline="always")
-def _closed_soft_fan(a, r0, d, fn, rec, all_soft, t_deg, ct, st, band, nxs, nys, nzs, par):
+def _soft_pair32(x1, y1, z1, x2, y2, z2, all_soft, ct, st, band32):
+    """True when :func:`_soft_pair` on the exact normals is sure to say 1 (soft), from
+    their float32 roundings: both faces non-degenerate (a unit normal never rounds to
+    zero, a degenerate face's is exactly zero) and either ``all_soft`` or the angle
+    below the threshold by more than ``band32`` (``band`` + :data:`SOFT32_MARGIN`).
+    Without branches. False decides nothing: the caller then tests the exact normals."""
+    nd = ((x1 != 0.0) | (y1 != 0.0) | (z1 != 0.0)) & ((x2 != 0.0) | (y2 != 0.0) | (z2 != 0.0))
+    c = x1 * x2 + y1 * y2 + z1 * z2
+    cx = y1 * z2 - z1 * y2
+    cy = z1 * x2 - x1 * z2
+    cz = x1 * y2 - y1 * x2
+    s = math.sqrt(cx * cx + cy * cy + cz * cz)
+    return nd & (all_soft | (ct * s - st * c < -band32))
+
+
+@nb.njit(cache=True, inline="always")
+def _closed_soft_fan(a, r0, d, rec, recf, fo, all_soft, ct, st, band32, par, pva):
     """True when the corners of bucket ``a`` all belong to one input vertex and close into
     one fan whose every edge is shared by exactly two faces, run in opposite directions,
-    and soft: then they form one group. Gathers the face normals into ``nxs, nys, nzs``.
+    and surely soft (:func:`_soft_pair32`): then they form one group.
 
     Each corner's outgoing edge (to its next vertex ``b``) must meet exactly one corner
-    coming in from ``b``: the first match of every corner, taken over all of them, must
-    hit each corner once (a bit mask), which rules out repeated and unmatched edges.
+    coming in from ``b``, those partners must hit each corner once (a bit mask: no
+    repeated or unmatched edge), and following them from one corner must visit all
+    (one fan, not two fans that touch at the vertex). Counts and masks rather than
+    searches that stop at the first match: the mispredicted branch that ends a search
+    costs more than the comparisons it saves. ``pva`` (at least ``d`` rounded up to 8
+    entries) holds the previous vertices, padded with -1, so that the inner loop has a
+    whole number of 8-wide steps.
     """
     u0 = rec[r0, 1]
+    dd = (d + 7) & ~7
+    for j in range(d):
+        pva[j] = rec[r0 + j, 3]
+    for j in range(d, dd):
+        pva[j] = -1
+    bad = False
     used = np.uint64(0)
     for j in range(d):
         b = rec[r0 + j, 2]
-        if rec[r0 + j, 1] != u0 or b == a:
-            return False
-        i = 0
-        while i < d and rec[r0 + i, 3] != b:
-            i += 1
-        if i == d:
-            return False
-        bit = np.uint64(1) << np.uint64(i)
-        if used & bit:
-            return False
-        used |= bit
-        par[j] = i
-        f = rec[r0 + j, 0] // 3
-        nxs[j] = fn[f, 0]; nys[j] = fn[f, 1]; nzs[j] = fn[f, 2]  # noqa: E702
+        hits = 0
+        at = 0
+        for i in range(dd):
+            e = np.int64(pva[i] == b)
+            hits += e
+            at += i * e
+        at &= 63
+        bad |= (rec[r0 + j, 1] != u0) | (b == a) | (hits != 1)
+        used |= np.uint64(1) << np.uint64(at)
+        par[j] = at
+    full = ~np.uint64(0) if d == 64 else (np.uint64(1) << np.uint64(d)) - np.uint64(1)
+    if bad or used != full:
+        return False
+    j = par[0]
+    steps = 1
+    while j != 0:
+        j = par[j]
+        steps += 1
+    if steps != d:
+        return False
+    soft = True
     for j in range(d):
         i = par[j]
-        if _soft_pair(nxs[j], nys[j], nzs[j], nxs[i], nys[i], nzs[i], all_soft, t_deg, ct, st,
-                      band) != 1:
-            return False
-    return True
+        soft &= _soft_pair32(np.float64(recf[r0 + j, fo]), np.float64(recf[r0 + j, fo + 1]),
+                             np.float64(recf[r0 + j, fo + 2]), np.float64(recf[r0 + i, fo]),
+                             np.float64(recf[r0 + i, fo + 1]), np.float64(recf[r0 + i, fo + 2]),
+                             all_soft, ct, st, band32)
+    return soft
 
 
 @nb.njit(cache=True, nogil=True)
-def crease_fans(fn, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft, pend,
-                cancel_factor, cnt, rank_out, prov_n, prov_valid):
-    """Buckets ``a0:a1`` of :func:`normals.split_creases`, in one pass (``fn``: the
-    (m, 6) rows of :func:`corner_weights_kernel`).
+def crease_fans(vertices, faces, mode, start, rec, recf, fo, acc, a0, a1, all_soft, t_deg,
+                band, keys, key_soft, pend, cancel_factor, cnt, rank_out, prov_n, prov_valid):
+    """Buckets ``a0:a1`` of :func:`normals.split_creases`, in one pass (``rec``, ``recf``,
+    ``fo``, ``acc``: from :func:`bucket_fill_range`; ``vertices``, ``faces``, ``mode`` as
+    given to it).
+
+    A bucket whose corners close into one surely soft fan (:func:`_closed_soft_fan`) is
+    one group, its sums those of ``acc``. Any other bucket's faces' normals and weights
+    are computed again from ``vertices`` (the same bits as the fill's) and its edges
+    tested exactly.
 
     Each input vertex ``u`` gets ``cnt[u]`` groups; each corner ``c`` its group's rank
     ``rank_out[c]`` among them (by first corner; ``rank_out`` comes zeroed and only
@@ -631,7 +697,7 @@ def crease_fans(fn, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft, p
     ex_valid : (e,) bool
         The other groups: input vertex, rank, normal, validity.
     """
-    m = fn.shape[0]
+    m = rec.shape[0] // 3
     dmax = 1
     for a in range(a0, a1):
         dmax = max(dmax, start[a + 1] - start[a])
@@ -641,9 +707,10 @@ def crease_fans(fn, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft, p
     par = np.empty(dmax, np.int64)
     rank = np.empty(dmax, np.int64)
     seen = np.empty(dmax, np.bool_)
-    acc = np.empty((dmax, 4))
+    gacc = np.empty((dmax, 4))
+    wts = np.empty(dmax)
     nxa = np.empty(dmax, np.int64)
-    pva = np.empty(dmax, np.int64)
+    pva = np.empty(max(dmax, 64) + 8, np.int64)
     cap = 64
     ex_u = np.empty(cap, np.int64)
     ex_rank = np.empty(cap, np.int64)
@@ -656,6 +723,7 @@ def crease_fans(fn, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft, p
     ct = math.cos(tr)
     st = math.sin(tr)
     tol = cancel_factor * EPS
+    band32 = band + SOFT32_MARGIN
     hard = 0
     npend = 0
     for a in range(a0, a1):
@@ -663,29 +731,35 @@ def crease_fans(fn, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft, p
         d = start[a + 1] - r0
         if d == 0:
             continue
-        if d <= 64 and _closed_soft_fan(a, r0, d, fn, rec, all_soft, t_deg, ct, st, band,
-                                        nxs, nys, nzs, par):
+        if d <= 64 and _closed_soft_fan(a, r0, d, rec, recf, fo, all_soft, ct, st, band32,
+                                        par, pva):
             # the common case: one vertex, one group (rank 0: rank_out is left alone)
-            x = 0.0; y = 0.0; z = 0.0; ws = 0.0  # noqa: E702
-            for j in range(d):
-                c = rec[r0 + j, 0]
-                wj = fn[c // 3, 3 + c - 3 * (c // 3)]
-                x += wj * nxs[j]; y += wj * nys[j]; z += wj * nzs[j]; ws += wj  # noqa: E702
             u = rec[r0, 1]
             cnt[u] = 1
-            _normalise_into(x, y, z, ws, u, prov_n, prov_valid, tol)
+            _normalise_into(acc[u, 0], acc[u, 1], acc[u, 2], acc[u, 3], u, prov_n, prov_valid,
+                            tol)
             continue
-        h, npend = _fan(a, r0, d, fn, m, rec, all_soft, t_deg, ct, st, band, keys, key_soft,
+        for j in range(d):
+            c = rec[r0 + j, 0]
+            f = c // 3
+            i0 = faces[f, 0]; i1 = faces[f, 1]; i2 = faces[f, 2]  # noqa: E702
+            nx, ny, nz, w0, w1, w2, ok = _corner_weights(
+                vertices[i0, 0], vertices[i0, 1], vertices[i0, 2],
+                vertices[i1, 0], vertices[i1, 1], vertices[i1, 2],
+                vertices[i2, 0], vertices[i2, 1], vertices[i2, 2], mode)
+            nxs[j] = nx; nys[j] = ny; nzs[j] = nz  # noqa: E702
+            k = c - 3 * f
+            wts[j] = w0 if k == 0 else (w1 if k == 1 else w2)
+        h, npend = _fan(a, r0, d, m, rec, all_soft, t_deg, ct, st, band, keys, key_soft,
                         pend, npend, nxs, nys, nzs, par, seen, rank, nxa, pva)
         hard += h
         for j in range(d):  # component sums in corner order, from zero (as bincount)
             r = par[j]
             if r == j:
-                acc[j, 0] = 0.0; acc[j, 1] = 0.0; acc[j, 2] = 0.0; acc[j, 3] = 0.0  # noqa: E702
-            c = rec[r0 + j, 0]
-            wj = fn[c // 3, 3 + c - 3 * (c // 3)]
-            acc[r, 0] += wj * nxs[j]; acc[r, 1] += wj * nys[j]; acc[r, 2] += wj * nzs[j]  # noqa: E702
-            acc[r, 3] += wj
+                gacc[j, 0] = 0.0; gacc[j, 1] = 0.0; gacc[j, 2] = 0.0; gacc[j, 3] = 0.0  # noqa: E702
+            wj = wts[j]
+            gacc[r, 0] += wj * nxs[j]; gacc[r, 1] += wj * nys[j]  # noqa: E702
+            gacc[r, 2] += wj * nzs[j]; gacc[r, 3] += wj  # noqa: E702
         for j in range(d):
             u = rec[r0 + j, 1]
             rk = rank[j]
@@ -696,8 +770,8 @@ def crease_fans(fn, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft, p
             cnt[u] = rk + 1
             r = par[j]
             if rk == 0:
-                _normalise_into(acc[r, 0], acc[r, 1], acc[r, 2], acc[r, 3], u, prov_n, prov_valid,
-                                tol)
+                _normalise_into(gacc[r, 0], gacc[r, 1], gacc[r, 2], gacc[r, 3], u, prov_n,
+                                prov_valid, tol)
                 continue
             if ne == cap:
                 cap *= 2
@@ -710,7 +784,7 @@ def crease_fans(fn, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft, p
                     bigger[k, 1] = ex_n[k, 1]
                     bigger[k, 2] = ex_n[k, 2]
                 ex_n = bigger
-            _normalise_into(acc[r, 0], acc[r, 1], acc[r, 2], acc[r, 3], 0, one_n, one_valid, tol)
+            _normalise_into(gacc[r, 0], gacc[r, 1], gacc[r, 2], gacc[r, 3], 0, one_n, one_valid, tol)
             ex_u[ne] = u
             ex_rank[ne] = rk
             ex_n[ne, 0] = one_n[0, 0]; ex_n[ne, 1] = one_n[0, 1]; ex_n[ne, 2] = one_n[0, 2]  # noqa: E702

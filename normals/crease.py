@@ -82,10 +82,9 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     if m == 0:
         return SplitMesh(v.copy(), f, np.zeros((n, 3)), np.zeros(n, bool), np.arange(n), 0)
     nt = T.threads_for("crease", m)
-    with T.numba_threads(T.threads_for("face_normals", m)):
-        fn = K.corner_weights_kernel(kernel_scale(v)[0], f, K.WEIGHTINGS[weighting])
+    vs, mode = kernel_scale(v)[0], K.WEIGHTINGS[weighting]
     ids = _weld_ids(v, weld_tolerance) if (weld and n > 1) else np.arange(n)
-    start, rec = _buckets(f, ids, nt)
+    start, rec, recf, fo, acc = _buckets(vs, f, ids, mode, nt)
     # with two threads, the buckets in 4 parts of about equal corner counts (any split
     # gives the same bits)
     cuts = np.searchsorted(start, np.arange(1, 4) * (start[-1] // 4)) if nt > 1 else []
@@ -102,8 +101,9 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     prov_valid = np.empty(n, np.bool_)
 
     def fans(a0, a1, pend):
-        return K.crease_fans(fn, start, rec, a0, a1, all_soft, t_deg, band, keys, key_soft,
-                             pend, CANCEL_FACTOR, cnt, rank, prov_n, prov_valid)
+        return K.crease_fans(vs, f, mode, start, rec, recf, fo, acc, a0, a1, all_soft, t_deg,
+                             band, keys, key_soft, pend, CANCEL_FACTOR, cnt, rank, prov_n,
+                             prov_valid)
     pends = [np.zeros((64, 2), np.int64) for _ in parts]
     res = T.run(fans, [(a0, a1, p) for (a0, a1), p in zip(parts, pends)], nt)
     if any(r[1] for r in res):
@@ -114,7 +114,7 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
             rank[:] = 0
             res = T.run(fans, [(a0, a1, p) for (a0, a1), p in zip(parts, pends)], nt)
         pairs = np.unique(np.concatenate([p[:r[1]] for r, p in zip(res, pends)]), axis=0)
-        keys, key_soft = _exact_soft(fn, pairs, t_deg)
+        keys, key_soft = _exact_soft(vs, f, mode, pairs, t_deg)
         cnt[:] = 0
         rank[:] = 0
         res = T.run(fans, [(a0, a1, pends[0][:0]) for a0, a1 in parts], nt)
@@ -137,11 +137,18 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     return SplitMesh(out_v, rank.reshape(m, 3), out_n, out_valid, out_vmap, n_hard)
 
 
-def _buckets(f, ids, nt):
+def _buckets(vs, f, ids, mode, nt):
     """Every corner listed under its welded vertex (a counting sort, so in corner order
-    within each): ``start`` (n + 1,) int64 and ``rec`` (3m, 4) int32 rows ``(3 f + k,
-    vertex, next welded vertex, previous welded vertex)``. With two threads, counted and
-    filled in two halves of the faces (the same rows either way)."""
+    within each), by :func:`_kernels.bucket_fill_range` on the scaled vertices ``vs``:
+    ``start`` (n + 1,) int64; ``rec`` (3m, 8) int32 rows ``(3 f + k, vertex, next welded
+    vertex, previous welded vertex, -, -, -, -)``, 64-byte aligned, with ``recf`` its
+    float32 view holding the face normal in columns ``fo : fo + 3``; ``acc`` (n, 4)
+    float64, every vertex's sum of weighted normals and weights. With two threads,
+    counted in two halves of the faces; the fill runs on one (its sums are in corner
+    order).
+
+    32 bytes a corner and 32 a vertex: the face normals (float64) and weights, 48 bytes
+    a face, are not kept; the fan pass computes them again for the corners it needs."""
     n, m = len(ids), len(f)
     halves = [(0, m // 2), (m // 2, m)] if nt > 1 else [(0, m)]
     cnts = [np.zeros(n, np.int64) for _ in halves]
@@ -149,13 +156,23 @@ def _buckets(f, ids, nt):
     tot = cnts[0] if len(cnts) == 1 else cnts[0] + cnts[1]
     start = np.zeros(n + 1, np.int64)
     np.cumsum(tot, out=start[1:])
-    cursors = [start[:-1].copy()]
-    if len(cnts) == 2:
-        cursors.append(cursors[0] + cnts[0])
-    rec = np.empty((3 * m, 4), np.int32 if max(n, 3 * m) < 2 ** 31 else np.int64)
-    T.run(K.bucket_fill_range, [(f, ids, f0, f1, c, rec) for (f0, f1), c in zip(halves, cursors)],
-          nt)
-    return start, rec
+    del cnts, tot
+    wide = max(n, 3 * m) >= 2 ** 31
+    rec = _aligned((3 * m, 8), np.int64 if wide else np.int32, zero=False)
+    recf = rec.view(np.float32)
+    acc = _aligned((n, 4), np.float64, zero=True)
+    fo = 8 if wide else 4
+    K.bucket_fill_range(vs, f, ids, mode, 0, m, start[:-1].copy(), rec, recf, fo, acc)
+    return start, rec, recf, fo, acc
+
+
+def _aligned(shape, dtype, zero):
+    """An array starting on a 64-byte boundary (numpy's large ones start 16 bytes in), so
+    that 32-byte rows never straddle two cache lines."""
+    nbytes = int(np.prod(shape)) * np.dtype(dtype).itemsize
+    raw = (np.zeros if zero else np.empty)(nbytes + 64, np.uint8)
+    a = (-raw.ctypes.data) % 64
+    return raw[a:a + nbytes].view(dtype).reshape(shape)
 
 
 def _weld_ids(v, tolerance):
@@ -169,14 +186,17 @@ def _weld_ids(v, tolerance):
     return K.weld_groups_sparse(v, tolerance * diag)
 
 
-def _exact_soft(fn, pairs, t_deg):
-    """The soft test of the reference (numpy) implementation on face pairs ``(lo, hi)``:
-    sorted keys ``lo * m + hi`` and the decisions."""
-    nf, ng = fn[pairs[:, 0], :3], fn[pairs[:, 1], :3]
+def _exact_soft(vs, f, mode, pairs, t_deg):
+    """The soft test of the reference (numpy) implementation on face pairs ``(lo, hi)``
+    of faces ``f`` (normals from the scaled vertices ``vs``, as in the fill): sorted keys
+    ``lo * m + hi`` and the decisions."""
+    with T.numba_threads(T.threads_for("face_normals", len(pairs))):
+        nf = K.corner_weights_kernel(vs, f[pairs[:, 0]], mode)[:, :3]
+        ng = K.corner_weights_kernel(vs, f[pairs[:, 1]], mode)[:, :3]
     cosang = np.einsum("ij,ij->i", nf, ng)
     sinang = np.linalg.norm(np.cross(nf, ng), axis=1)
     angle = np.degrees(np.arctan2(sinang, cosang))
-    keys = pairs[:, 0] * len(fn) + pairs[:, 1]
+    keys = pairs[:, 0] * len(f) + pairs[:, 1]
     order = np.argsort(keys)
     return keys[order], (angle <= t_deg)[order]
 

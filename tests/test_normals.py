@@ -737,6 +737,32 @@ def _assert_same_split(s, ref):
     assert s.n_hard_edges == ref[5]
 
 
+def _pinched_pyramids(k=6):
+    """Two closed hexagonal pyramids apex to apex: around the shared apex the corners
+    close into two fans, each edge shared by two faces, so two groups, not one."""
+    ang = np.linspace(0.0, 2.0 * np.pi, k, endpoint=False)
+    ring = np.c_[np.cos(ang), np.sin(ang), np.zeros(k)]
+    v = np.vstack([[0.0, 0, 0], ring + [0, 0, 1], ring + [0, 0, -1], [0, 0, 1], [0, 0, -1]])
+    f = []
+    for i in range(k):
+        a, b = 1 + i, 1 + (i + 1) % k
+        f += [[0, b, a], [1 + 2 * k, a, b], [0, a + k, b + k], [2 + 2 * k, b + k, a + k]]
+    return v, np.array(f)
+
+
+def test_split_creases_two_fans_at_one_vertex_are_two_groups():
+    v, f = _pinched_pyramids()
+    for angle in (180.0, 60.0):
+        s = normals.split_creases(v, f, angle)
+        apex = s.normals[s.vertex_map == 0]
+        assert len(apex) == 2 and s.valid[s.vertex_map == 0].all()
+        # the upper pyramid's sides (its faces come first) look down at the apex, the
+        # lower one's up; with one group the two would cancel
+        assert np.array_equal(np.sign(apex[:, 2]), [-1.0, 1.0])
+        assert np.abs(apex[:, 2]).min() > 0.99
+        _assert_same_split(s, _reference_split_creases(v, f, angle))
+
+
 def _crease_hard_cases():
     """(name, vertices, faces): welds, seams, flips, fins, repeated indices, duplicates."""
     import trimesh
@@ -760,6 +786,7 @@ def _crease_hard_cases():
         ("zero-area face and unused vertex", np.vstack([iv, mid, [[9.0, 9, 9]]]),
          np.vstack([jf, [[jf[0, 0], len(iv), jf[0, 1]]]])),
         ("doubled closed mesh", np.vstack([iv, iv]), np.vstack([jf, jf + len(iv)])),
+        ("two closed fans at one vertex", *_pinched_pyramids()),
     ]
     for t in range(6):  # random meshes on a coarse grid: many shared positions and edges
         pts = rng.integers(0, 5, (40, 3)).astype(float)
