@@ -670,21 +670,22 @@ def _closed_soft_fan(a, r0, d, rec, recf, fo, all_soft, ct, st, band32, par, pva
 
 
 @nb.njit(cache=True, nogil=True)
-def crease_fans(vertices, faces, mode, start, rec, recf, fo, acc, a0, a1, all_soft, t_deg,
+def crease_fans(vertices, faces, mode, start, rec, recf, fo, a0, a1, all_soft, t_deg,
                 band, keys, key_soft, pend, cancel_factor, cnt, rank_out, prov_n, prov_valid):
     """Buckets ``a0:a1`` of :func:`normals.split_creases`, in one pass (``rec``, ``recf``,
-    ``fo``, ``acc``: from :func:`bucket_fill_range`; ``vertices``, ``faces``, ``mode`` as
-    given to it).
+    ``fo``: from :func:`bucket_fill_range`; ``vertices``, ``faces``, ``mode`` as given to
+    it).
 
     A bucket whose corners close into one surely soft fan (:func:`_closed_soft_fan`) is
-    one group, its sums those of ``acc``. Any other bucket's faces' normals and weights
+    one group, whose sums are the fill's ``acc`` row. Any other bucket's faces' normals and weights
     are computed again from ``vertices`` (the same bits as the fill's) and its edges
     tested exactly.
 
-    Each input vertex ``u`` gets ``cnt[u]`` groups; each corner ``c`` its group's rank
-    ``rank_out[c]`` among them (by first corner; ``rank_out`` comes zeroed and only
-    the others are written). The normal of each vertex's first group
-    goes to row ``u`` of ``prov_n``, ``prov_valid``; those of the others are returned.
+    Each input vertex ``u`` gets ``cnt[u]`` groups (-1: one, whose sums are ``acc[u]``);
+    each corner ``c`` its group's rank ``rank_out[c]`` among them (by first corner;
+    ``rank_out`` comes zeroed and only the others are written). The normal of each other
+    vertex's first group goes to row ``u`` of ``prov_n``, ``prov_valid``; those of the
+    others are returned.
 
     Returns
     -------
@@ -733,11 +734,9 @@ def crease_fans(vertices, faces, mode, start, rec, recf, fo, acc, a0, a1, all_so
             continue
         if d <= 64 and _closed_soft_fan(a, r0, d, rec, recf, fo, all_soft, ct, st, band32,
                                         par, pva):
-            # the common case: one vertex, one group (rank 0: rank_out is left alone)
-            u = rec[r0, 1]
-            cnt[u] = 1
-            _normalise_into(acc[u, 0], acc[u, 1], acc[u, 2], acc[u, 3], u, prov_n, prov_valid,
-                            tol)
+            # the common case: one vertex, one group (rank 0: rank_out is left alone), its
+            # normal that of acc (crease_rows normalises it: -1 says so)
+            cnt[rec[r0, 1]] = -1
             continue
         for j in range(d):
             c = rec[r0 + j, 0]
@@ -808,7 +807,8 @@ def _grown(x, cap):
 
 @nb.njit(cache=True, nogil=True)
 def crease_offsets(cnt):
-    """First new vertex of each input vertex (an unused one keeps one), and the total."""
+    """First new vertex of each input vertex (an unused one keeps one; ``cnt`` -1 is one
+    group), and the total."""
     n = cnt.shape[0]
     off = np.empty(n, np.int64)
     k = 0
@@ -819,14 +819,19 @@ def crease_offsets(cnt):
 
 
 @nb.njit(cache=True, nogil=True)
-def crease_rows(cnt, off, vertices, prov_n, prov_valid, u0, u1, out_v, out_n, out_valid,
-                out_vmap):
-    """Rows of the new vertices of input vertices ``u0:u1`` (first groups, and the one row
-    of an unused vertex: zero normal, invalid); positions and input vertex of all."""
+def crease_rows(cnt, off, vertices, acc, prov_n, prov_valid, cancel_factor, u0, u1, out_v,
+                out_n, out_valid, out_vmap):
+    """Rows of the new vertices of input vertices ``u0:u1``: first groups (normalised from
+    ``acc`` where ``cnt`` is -1, else from ``prov_n``), the one row of an unused vertex
+    (zero normal, invalid); positions and input vertex of all. ``out_n`` may be
+    ``prov_n`` itself (no vertex split)."""
+    tol = cancel_factor * EPS
     for u in range(u0, u1):
         i = off[u]
         c = cnt[u]
-        if c == 0:
+        if c == -1:
+            _normalise_into(acc[u, 0], acc[u, 1], acc[u, 2], acc[u, 3], i, out_n, out_valid, tol)
+        elif c == 0:
             out_valid[i] = False
             out_n[i, 0] = 0.0; out_n[i, 1] = 0.0; out_n[i, 2] = 0.0  # noqa: E702
         else:
@@ -846,11 +851,12 @@ def crease_extras(off, ex_u, ex_rank, ex_n, ex_valid, out_n, out_valid):
 
 
 @nb.njit(cache=True, nogil=True)
-def crease_faces(faces, off, c0, c1, out):
-    """``out[c] = off[vertex of corner c] + out[c]`` (the rank) for corners ``c0:c1``."""
-    for c in range(c0, c1):
-        f = c // 3
-        out[c] += off[faces[f, c - 3 * f]]
+def crease_faces(faces, off, f0, f1, out):
+    """``out[3 f + k] += off[faces[f, k]]`` (``out`` holds the ranks) for faces ``f0:f1``."""
+    for f in range(f0, f1):
+        out[3 * f] += off[faces[f, 0]]
+        out[3 * f + 1] += off[faces[f, 1]]
+        out[3 * f + 2] += off[faces[f, 2]]
 
 
 @nb.njit(cache=True, nogil=True)

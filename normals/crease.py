@@ -101,7 +101,7 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     prov_valid = np.empty(n, np.bool_)
 
     def fans(a0, a1, pend):
-        return K.crease_fans(vs, f, mode, start, rec, recf, fo, acc, a0, a1, all_soft, t_deg,
+        return K.crease_fans(vs, f, mode, start, rec, recf, fo, a0, a1, all_soft, t_deg,
                              band, keys, key_soft, pend, CANCEL_FACTOR, cnt, rank, prov_n,
                              prov_valid)
     pends = [np.zeros((64, 2), np.int64) for _ in parts]
@@ -125,13 +125,14 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     out_valid = prov_valid if k == n else np.empty(k, np.bool_)
     out_vmap = np.empty(k, np.int64)
     rows = np.linspace(0, n, 5 if nt > 1 else 2).astype(np.int64)
-    T.run(K.crease_rows, [(cnt, off, v, prov_n, prov_valid, u0, u1, out_v, out_n, out_valid,
-                           out_vmap) for u0, u1 in zip(rows[:-1], rows[1:])], nt)
+    T.run(K.crease_rows, [(cnt, off, v, acc, prov_n, prov_valid, CANCEL_FACTOR, u0, u1, out_v,
+                           out_n, out_valid, out_vmap) for u0, u1 in zip(rows[:-1], rows[1:])],
+          nt)
     for r in res:
         K.crease_extras(off, r[2], r[3], r[4], r[5], out_n, out_valid)
     if k > n:
-        cs = np.linspace(0, 3 * m, 5 if nt > 1 else 2).astype(np.int64)
-        T.run(K.crease_faces, [(f, off, c0, c1, rank) for c0, c1 in zip(cs[:-1], cs[1:])], nt)
+        fs = np.linspace(0, m, 5 if nt > 1 else 2).astype(np.int64)
+        T.run(K.crease_faces, [(f, off, f0, f1, rank) for f0, f1 in zip(fs[:-1], fs[1:])], nt)
     else:
         rank = f.reshape(-1).copy()
     return SplitMesh(out_v, rank.reshape(m, 3), out_n, out_valid, out_vmap, n_hard)
