@@ -652,6 +652,41 @@ def _closed_soft_fan(a, r0, d, rec, recf, fo, all_soft, ct, st, band32, par, pva
     full = ~np.uint64(0) if d == 64 else (np.uint64(1) << np.uint64(d)) - np.uint64(1)
     if bad or used != full:
         return False
+    return _one_soft_cycle(r0, d, recf, fo, all_soft, ct, st, band32, par)
+
+
+_LOWEST_BIT = np.array([(i & -i).bit_length() - 1 if i else 0 for i in range(256)], np.int64)
+"""Position of the lowest set bit of each byte."""
+
+
+@nb.njit(cache=True, inline="always")
+def _closed_soft_fan8(a, r0, d, rec, recf, fo, all_soft, ct, st, band32, par, pv8):
+    """:func:`_closed_soft_fan` for ``d <= 8`` (most vertices): the previous vertices in
+    one 8-wide step of 32-bit lanes (``pv8`` (8,) int32, padded with -1), each corner's
+    matches a bit mask. A function of its own: with both in one, the common case ran 1.6
+    times as long."""
+    u0 = rec[r0, 1]
+    for j in range(8):
+        pv8[j] = rec[r0 + j, 3] if j < d else -1
+    bad = False
+    used = 0
+    for j in range(d):
+        b = rec[r0 + j, 2]
+        msk = 0
+        for i in range(8):
+            msk |= np.int64(pv8[i] == b) << i
+        bad |= (rec[r0 + j, 1] != u0) | (b == a) | (msk == 0) | ((msk & (msk - 1)) != 0)
+        used |= msk
+        par[j] = _LOWEST_BIT[msk & 255]
+    if bad or used != (1 << d) - 1:
+        return False
+    return _one_soft_cycle(r0, d, recf, fo, all_soft, ct, st, band32, par)
+
+
+@nb.njit(cache=True, inline="always")
+def _one_soft_cycle(r0, d, recf, fo, all_soft, ct, st, band32, par):
+    """The rest of :func:`_closed_soft_fan`, once the partners ``par`` pair every corner:
+    one cycle through all of them, and every edge surely soft."""
     j = par[0]
     steps = 1
     while j != 0:
@@ -667,6 +702,42 @@ def _closed_soft_fan(a, r0, d, rec, recf, fo, all_soft, ct, st, band32, par, pva
                              np.float64(recf[r0 + i, fo + 1]), np.float64(recf[r0 + i, fo + 2]),
                              all_soft, ct, st, band32)
     return soft
+
+
+@nb.njit(cache=True, nogil=True)
+def _closed_fans(start, rec, recf, fo, a0, a1, all_soft, ct, st, band32, cnt):
+    """The first part of :func:`crease_fans`: ``cnt[u] = -1`` for the vertex of every
+    bucket of ``a0:a1`` that is one closed soft fan; returns the other non-empty buckets.
+    A loop of its own that only stores each test's answer (a loop that branched on it,
+    inside the general one, took about 1.3 times as long)."""
+    par = np.empty(64, np.int64)
+    pva = np.empty(72, np.int64)
+    pv8 = np.empty(8, np.int32)
+    one = np.empty(a1 - a0, np.bool_)
+    for a in range(a0, a1):
+        r0 = start[a]
+        d = start[a + 1] - r0
+        if d <= 8:
+            one[a - a0] = d > 0 and _closed_soft_fan8(a, r0, d, rec, recf, fo, all_soft, ct, st,
+                                                      band32, par, pv8)
+        else:
+            one[a - a0] = d <= 64 and _closed_soft_fan(a, r0, d, rec, recf, fo, all_soft, ct,
+                                                       st, band32, par, pva)
+    k = 0
+    for a in range(a0, a1):
+        if one[a - a0]:
+            # one vertex, one group (rank 0: rank_out is left alone), its normal that of
+            # the fill's sums (crease_rows normalises them: -1 says so)
+            cnt[rec[start[a], 1]] = -1
+        elif start[a + 1] > start[a]:
+            k += 1
+    others = np.empty(k, np.int64)
+    k = 0
+    for a in range(a0, a1):
+        if not one[a - a0] and start[a + 1] > start[a]:
+            others[k] = a
+            k += 1
+    return others
 
 
 @nb.njit(cache=True, nogil=True)
@@ -711,7 +782,7 @@ def crease_fans(vertices, faces, mode, start, rec, recf, fo, a0, a1, all_soft, t
     gacc = np.empty((dmax, 4))
     wts = np.empty(dmax)
     nxa = np.empty(dmax, np.int64)
-    pva = np.empty(max(dmax, 64) + 8, np.int64)
+    pva = np.empty(dmax, np.int64)
     cap = 64
     ex_u = np.empty(cap, np.int64)
     ex_rank = np.empty(cap, np.int64)
@@ -727,17 +798,10 @@ def crease_fans(vertices, faces, mode, start, rec, recf, fo, a0, a1, all_soft, t
     band32 = band + SOFT32_MARGIN
     hard = 0
     npend = 0
-    for a in range(a0, a1):
+    others = _closed_fans(start, rec, recf, fo, a0, a1, all_soft, ct, st, band32, cnt)
+    for a in others:
         r0 = start[a]
         d = start[a + 1] - r0
-        if d == 0:
-            continue
-        if d <= 64 and _closed_soft_fan(a, r0, d, rec, recf, fo, all_soft, ct, st, band32,
-                                        par, pva):
-            # the common case: one vertex, one group (rank 0: rank_out is left alone), its
-            # normal that of acc (crease_rows normalises it: -1 says so)
-            cnt[rec[r0, 1]] = -1
-            continue
         for j in range(d):
             c = rec[r0 + j, 0]
             f = c // 3
@@ -879,14 +943,15 @@ def weld_groups_sparse(vertices, cell):
     once = np.zeros(bits // 64, np.uint64)
     twice = np.zeros(bits // 64, np.uint64)
     hsh = np.empty(n, np.uint64)
-    for i in range(n):
+    for i in range(n):  # no memory but hsh: vectorised (the divisions are most of it)
         k0 = np.int64(math.floor((vertices[i, 0] - lo0) / cell + 0.5))
         k1 = np.int64(math.floor((vertices[i, 1] - lo1) / cell + 0.5))
         k2 = np.int64(math.floor((vertices[i, 2] - lo2) / cell + 0.5))
         h = np.uint64((k0 * 73856093) ^ (k1 * 19349663) ^ (k2 * 83492791))
         h = (h ^ (h >> np.uint64(29))) * np.uint64(0x9E3779B97F4A7C15)
-        h = (h ^ (h >> np.uint64(32))) & mask
-        hsh[i] = h
+        hsh[i] = (h ^ (h >> np.uint64(32))) & mask
+    for i in range(n):
+        h = hsh[i]
         word = h >> np.uint64(6)
         bit = np.uint64(1) << (h & np.uint64(63))
         if once[word] & bit:
