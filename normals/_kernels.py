@@ -924,10 +924,11 @@ def crease_faces(faces, off, f0, f1, out):
 
 
 @nb.njit(cache=True, nogil=True)
-def weld_groups_sparse(vertices, cell):
+def weld_groups_sparse(vertices, cell, lo0, lo1, lo2):
     """:func:`weld_groups` (the same groups, the same grid) in two passes: a bitmap of the
     cells' hashes first finds the vertices whose hash another vertex shares (everyone
-    sharing a cell does), and only those go through the hash table.
+    sharing a cell does), and only those go through the hash table. ``lo0, lo1, lo2``:
+    the vertices' smallest coordinates (:func:`axis_bounds`), the grid's origin.
 
     Returns ``group`` (n,) int64: the first vertex of each vertex's cell.
     """
@@ -935,7 +936,6 @@ def weld_groups_sparse(vertices, cell):
     group = np.arange(n)
     if n < 2:
         return group
-    lo0 = vertices[:, 0].min(); lo1 = vertices[:, 1].min(); lo2 = vertices[:, 2].min()  # noqa: E702
     bits = 64
     while bits < 8 * n:
         bits *= 2
@@ -1013,15 +1013,18 @@ def _weld_table(vertices, members, cell, lo0, lo1, lo2):
 
 
 @nb.njit(cache=True, nogil=True)
-def axis_extents(vertices):
-    """``vertices.max(axis=0) - vertices.min(axis=0)`` in one pass, (3,) float64."""
-    ext = np.empty(3)
-    for c in range(3):
-        lo = vertices[0, c]
-        hi = lo
-        for i in range(1, vertices.shape[0]):
-            x = vertices[i, c]
-            lo = min(lo, x)
-            hi = max(hi, x)
-        ext[c] = hi - lo
-    return ext
+def axis_bounds(vertices):
+    """``vertices.min(axis=0)`` and ``vertices.max(axis=0)`` in one pass over the rows,
+    (2, 3) float64 (finite vertices, n > 0)."""
+    out = np.empty((2, 3))
+    lo0 = hi0 = vertices[0, 0]
+    lo1 = hi1 = vertices[0, 1]
+    lo2 = hi2 = vertices[0, 2]
+    for i in range(1, vertices.shape[0]):
+        x = vertices[i, 0]; y = vertices[i, 1]; z = vertices[i, 2]  # noqa: E702
+        lo0 = min(lo0, x); hi0 = max(hi0, x)  # noqa: E702
+        lo1 = min(lo1, y); hi1 = max(hi1, y)  # noqa: E702
+        lo2 = min(lo2, z); hi2 = max(hi2, z)  # noqa: E702
+    out[0, 0] = lo0; out[0, 1] = lo1; out[0, 2] = lo2  # noqa: E702
+    out[1, 0] = hi0; out[1, 1] = hi1; out[1, 2] = hi2  # noqa: E702
+    return out

@@ -82,8 +82,11 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     if m == 0:
         return SplitMesh(v.copy(), f, np.zeros((n, 3)), np.zeros(n, bool), np.arange(n), 0)
     nt = T.threads_for("crease", m)
-    vs, mode = kernel_scale(v)[0], K.WEIGHTINGS[weighting]
-    ids = _weld_ids(v, weld_tolerance) if (weld and n > 1) else np.arange(n)
+    bounds = K.axis_bounds(v)  # v is finite (check_mesh): one pass for the scale and the weld
+    with np.errstate(over="ignore", invalid="ignore"):
+        ext = bounds[1] - bounds[0]
+    vs, mode = kernel_scale(v, float(ext.max()))[0], K.WEIGHTINGS[weighting]
+    ids = _weld_ids(v, weld_tolerance, bounds) if (weld and n > 1) else np.arange(n)
     start, rec, recf, fo, acc = _buckets(vs, f, ids, mode, nt)
     # with two threads, the buckets in 4 parts of about equal corner counts (any split
     # gives the same bits)
@@ -176,15 +179,18 @@ def _aligned(shape, dtype, zero):
     return raw[a:a + nbytes].view(dtype).reshape(shape)
 
 
-def _weld_ids(v, tolerance):
-    """``weld_groups(v, tolerance)[0]``, by :func:`_kernels.weld_groups_sparse`."""
+def _weld_ids(v, tolerance, bounds=None):
+    """``weld_groups(v, tolerance)[0]``, by :func:`_kernels.weld_groups_sparse`
+    (``bounds``: :func:`_kernels.axis_bounds` of ``v``, if known)."""
+    if bounds is None:
+        bounds = K.axis_bounds(v)
     with np.errstate(over="ignore", invalid="ignore"):
-        ext = K.axis_extents(v)
+        ext = bounds[1] - bounds[0]
         big = float(np.max(ext))
         diag = big * float(np.linalg.norm(ext / big)) if big > 0 and np.isfinite(big) else big
     if not diag > 0.0:
         return np.zeros(len(v), np.int64)
-    return K.weld_groups_sparse(v, tolerance * diag)
+    return K.weld_groups_sparse(v, tolerance * diag, bounds[0, 0], bounds[0, 1], bounds[0, 2])
 
 
 def _exact_soft(vs, f, mode, pairs, t_deg):

@@ -74,7 +74,7 @@ def check_mesh(vertices, faces):
     return v, f
 
 
-def kernel_scale(v: np.ndarray) -> tuple[np.ndarray, int]:
+def kernel_scale(v: np.ndarray, size: float | None = None) -> tuple[np.ndarray, int]:
     """``v · 2**-k`` for the kernels, with ``k`` bringing the bounding box's size near 1.
 
     The kernels multiply four coordinates (``|e1 × e2|²``, ``|e1|² |e2|²``), which overflow
@@ -87,6 +87,8 @@ def kernel_scale(v: np.ndarray) -> tuple[np.ndarray, int]:
     Parameters
     ----------
     v : (n, 3) float64
+    size : float, optional
+        The largest side of the bounding box of the finite vertices, if known.
 
     Returns
     -------
@@ -95,8 +97,9 @@ def kernel_scale(v: np.ndarray) -> tuple[np.ndarray, int]:
     """
     if len(v) == 0:
         return v, 0
-    with np.errstate(over="ignore", invalid="ignore"):
-        size = float(K.extent(v))
+    if size is None:
+        with np.errstate(over="ignore", invalid="ignore"):
+            size = float(K.extent(v))
     if not (size > 0.0 and np.isfinite(size)):
         return v, 0
     k = int(np.frexp(size)[1])
