@@ -122,6 +122,8 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
         rank[:] = 0
         res = T.run(fans, [(a0, a1, pends[0][:0]) for a0, a1 in parts], nt)
     n_hard = int(sum(r[0] for r in res))
+    # the corner rows (96 bytes a face) are done with: freed before the outputs are made
+    rec = recf = start = ids = None
     off, k = K.crease_offsets(cnt)
     out_v = np.empty((k, 3))
     out_n = prov_n if k == n else np.empty((k, 3))
