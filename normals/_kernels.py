@@ -402,11 +402,17 @@ def closed_surface_sums(vertices, faces, cx, cy, cz):
 
 @nb.njit(cache=True, nogil=True)
 def bucket_count_range(faces, ids, f0, f1, cnt):
-    """``cnt[ids[v]] += 1`` for every corner ``v`` of faces ``f0:f1``."""
+    """``cnt[ids[v]] += 1`` for every corner ``v`` of faces ``f0:f1``. Indices are
+    checked here: returns the first face with one out of range (and stops), else -1."""
+    n = ids.shape[0]
     for f in range(f0, f1):
-        cnt[ids[faces[f, 0]]] += 1
-        cnt[ids[faces[f, 1]]] += 1
-        cnt[ids[faces[f, 2]]] += 1
+        i0 = faces[f, 0]; i1 = faces[f, 1]; i2 = faces[f, 2]  # noqa: E702
+        if i0 < 0 or i1 < 0 or i2 < 0 or i0 >= n or i1 >= n or i2 >= n:
+            return f
+        cnt[ids[i0]] += 1
+        cnt[ids[i1]] += 1
+        cnt[ids[i2]] += 1
+    return -1
 
 
 @nb.njit(cache=True, nogil=True)
@@ -1015,16 +1021,19 @@ def _weld_table(vertices, members, cell, lo0, lo1, lo2):
 @nb.njit(cache=True, nogil=True)
 def axis_bounds(vertices):
     """``vertices.min(axis=0)`` and ``vertices.max(axis=0)`` in one pass over the rows,
-    (2, 3) float64 (finite vertices, n > 0)."""
+    (2, 3) float64 (n > 0), and how many rows have a non-finite coordinate (the bounds
+    mean nothing unless none)."""
     out = np.empty((2, 3))
     lo0 = hi0 = vertices[0, 0]
     lo1 = hi1 = vertices[0, 1]
     lo2 = hi2 = vertices[0, 2]
-    for i in range(1, vertices.shape[0]):
+    bad = 0
+    for i in range(vertices.shape[0]):
         x = vertices[i, 0]; y = vertices[i, 1]; z = vertices[i, 2]  # noqa: E702
+        bad += not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z))
         lo0 = min(lo0, x); hi0 = max(hi0, x)  # noqa: E702
         lo1 = min(lo1, y); hi1 = max(hi1, y)  # noqa: E702
         lo2 = min(lo2, z); hi2 = max(hi2, z)  # noqa: E702
     out[0, 0] = lo0; out[0, 1] = lo1; out[0, 2] = lo2  # noqa: E702
     out[1, 0] = hi0; out[1, 1] = hi1; out[1, 2] = hi2  # noqa: E702
-    return out
+    return out, bad

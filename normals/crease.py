@@ -7,8 +7,8 @@ import numpy as np
 
 from . import _kernels as K
 from . import threads as T
-from .vertex import (CANCEL_FACTOR, DEFAULT_WEIGHTING, DEFAULT_WELD_TOLERANCE, check_mesh,
-                     kernel_scale)
+from .vertex import (CANCEL_FACTOR, DEFAULT_WEIGHTING, DEFAULT_WELD_TOLERANCE, _as_arrays,
+                     check_mesh, kernel_scale)
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,12 +77,18 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
         raise ValueError("crease_angle must be in [0, 180] degrees")
     if weighting not in K.WEIGHTINGS:
         raise ValueError(f"weighting must be one of {sorted(K.WEIGHTINGS)}, got {weighting!r}")
-    v, f = check_mesh(vertices, faces)
+    # check_mesh's checks that need a pass over the data are made in passes made anyway
+    # (the bounding box, the counting); check_mesh itself raises on a failure
+    v, f = _as_arrays(vertices, faces)
     n, m = len(v), len(f)
-    if m == 0:
+    if m == 0 or n == 0:
+        v, f = check_mesh(v, f)
         return SplitMesh(v.copy(), f, np.zeros((n, 3)), np.zeros(n, bool), np.arange(n), 0)
+    f = np.ascontiguousarray(f, dtype=np.int64)
+    bounds, n_nonfinite = K.axis_bounds(v)  # one pass for the scale and the weld
+    if n_nonfinite:
+        check_mesh(v, f)
     nt = T.threads_for("crease", m)
-    bounds = K.axis_bounds(v)  # v is finite (check_mesh): one pass for the scale and the weld
     with np.errstate(over="ignore", invalid="ignore"):
         ext = bounds[1] - bounds[0]
     vs, mode = kernel_scale(v, float(ext.max()))[0], K.WEIGHTINGS[weighting]
@@ -158,7 +164,10 @@ def _buckets(vs, f, ids, mode, nt):
     n, m = len(ids), len(f)
     halves = [(0, m // 2), (m // 2, m)] if nt > 1 else [(0, m)]
     cnts = [np.zeros(n, np.int64) for _ in halves]
-    T.run(K.bucket_count_range, [(f, ids, f0, f1, c) for (f0, f1), c in zip(halves, cnts)], nt)
+    bad = T.run(K.bucket_count_range, [(f, ids, f0, f1, c) for (f0, f1), c in zip(halves, cnts)],
+                nt)
+    if max(bad) >= 0:
+        check_mesh(vs, f)  # raises: an index out of range
     tot = cnts[0] if len(cnts) == 1 else cnts[0] + cnts[1]
     start = np.zeros(n + 1, np.int64)
     np.cumsum(tot, out=start[1:])
@@ -185,7 +194,7 @@ def _weld_ids(v, tolerance, bounds=None):
     """``weld_groups(v, tolerance)[0]``, by :func:`_kernels.weld_groups_sparse`
     (``bounds``: :func:`_kernels.axis_bounds` of ``v``, if known)."""
     if bounds is None:
-        bounds = K.axis_bounds(v)
+        bounds = K.axis_bounds(v)[0]
     with np.errstate(over="ignore", invalid="ignore"):
         ext = bounds[1] - bounds[0]
         big = float(np.max(ext))
