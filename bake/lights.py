@@ -247,6 +247,10 @@ class PointLight(_LightBase):
         Radius of the sphere light for soft shadows (0: a point).
     samples : int
         Shadow rays per vertex for a sphere light.
+    adaptive : bool
+        A sphere light's adaptive sampling (:mod:`bake.rays.shadows`): a few rays per
+        vertex first, the rest only where they, or the mesh neighbours', disagree.
+        False: ``samples`` rays at every vertex.
     range : float
         ``falloff = "gltf"`` only: the distance where glTF's window
         ``clamp(1 - (d/range)^4, 0, 1)`` reaches 0 (``inf``: no window).
@@ -263,10 +267,11 @@ class PointLight(_LightBase):
     radius: float = 0.0
     samples: int = 1
     range: float = math.inf
+    adaptive: bool = True
 
     type_name = "point"
     kind_id = LIGHT_POINT
-    scene_keys = ("position", "attenuation", "radius", "samples", "range")
+    scene_keys = ("position", "attenuation", "radius", "samples", "adaptive", "range")
 
     def __post_init__(self):
         self._check_colours()
@@ -284,6 +289,9 @@ class PointLight(_LightBase):
         if not float(self.range) > 0.0:  # NaN too
             raise ValueError("range must be > 0 (inf: no range window)")
         object.__setattr__(self, "range", float(self.range))
+        if not isinstance(self.adaptive, (bool, np.bool_)):
+            raise ValueError("adaptive must be True or False")
+        object.__setattr__(self, "adaptive", bool(self.adaptive))
 
     @classmethod
     def _read_point(cls, r, t: dict, key: str, kw: dict) -> dict:
@@ -309,6 +317,8 @@ class PointLight(_LightBase):
             if kw["samples"] > MAX_SAMPLES:
                 raise r.err(k("samples"), f"must be <= {MAX_SAMPLES} (shadow rays per vertex), "
                                           f"not {t['samples']}")
+        if "adaptive" in t:
+            kw["adaptive"] = r.boolean(t["adaptive"], k("adaptive"))
         if (kw.get("radius", 0.0) > 0 or kw.get("samples", 1) > 1) and not kw.get("shadows"):
             warn(f"{r.path}: {key}: radius and samples only matter with shadows = true")
         if "range" in t:

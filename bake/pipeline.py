@@ -546,7 +546,7 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
     cb = (lambda d, t: run.report("shadows", d, t)) if run.progress else None
     for st, c in zip(states, found):
         st.visibility = visibility_all(sscene, st.world_positions, st.world_normals, lights,
-                                       progress=cb, contacts=c)
+                                       progress=cb, contacts=c, faces=st.world_faces)
     run.tick("shadows", t0)
 
 

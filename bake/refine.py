@@ -1387,7 +1387,8 @@ def refine_result(scene, result, *, precision: str = "float32", progress=None,
         t0 = time.perf_counter()
         for st in mine:
             st.visibility = visibility_all(sscene, st.world_positions, st.world_normals,
-                                           lights, contacts=run.ray_contacts(sscene, st))
+                                           lights, contacts=run.ray_contacts(sscene, st),
+                                           faces=st.world_faces)
         run.tick("shadows", t0)
     plan = pl.occlusion_plan(scene)
     occ = {st.index for st in pl.occlusion_objects(scene, states)}

@@ -206,7 +206,8 @@ def _chunk_task(spec, g0: int, g1: int, occ_objects, occ_results, indirect=None)
                 need = np.zeros(n, bool)
                 need[lo:hi] = True  # whole arrays: a vertex's samples keyed by its index
                 vis = visibility_all(run.ray_scene(states), st.world_positions,
-                                     st.world_normals, lights, need=need)[lo:hi]
+                                     st.world_normals, lights, need=need,
+                                     faces=st.world_faces)[lo:hi]
             view = st
             if st.index in occ:
                 a, s, _ = occ[st.index]

@@ -33,6 +33,21 @@ Rays
 Each light gives its parameters through its ``ray_params`` (:mod:`bake.lights`); the
 kernels branch on its kind number.
 
+Adaptive soft shadows
+---------------------
+With the mesh's triangles (``faces=``) and the light's ``adaptive`` (the default), a
+sphere light with more than :data:`FIRST_BATCH` samples traces, first, a batch of
+:data:`FIRST_BATCH` of each vertex's ``samples`` rays: one from each of as many equal runs
+of the sample numbers, each farthest from those taken (``_first_batch``), so the batch
+spans the whole sphere. A vertex whose batch all arrives (or is all blocked) stops at
+``vis`` 1 (or 0) if every traced vertex within :data:`RINGS` edges of it agrees the same
+way; every other vertex traces the rest of its rays and gets the fraction of all
+``samples``: the same rays, so the same float32 as without adaptive sampling. The
+decision looks at mesh neighbours only (a vertex's answer depends on its ``RINGS + 1``
+rings, which the first batch covers whatever ``need`` asks for), never at the trace
+order, the chunks or the threads: the same bytes every run and with a split bake.
+Measured (rays and error at equal ``samples``): ``bake/bench/shadow_quality.py``.
+
 Robustness
 ----------
 The rays have ``tnear = 0`` and Embree reports the hit on the ray's own triangle, so
@@ -97,7 +112,7 @@ from .pool import thread_scratch as _thread_scratch
 
 __all__ = [
     "ShadowScene", "visibility", "visibility_all", "shadow_rays", "ShadowRays",
-    "STOP", "TFAR", "ORIGIN_INT_SCALE", "ORIGIN_FLOAT_SCALE", "ORIGIN_THRESHOLD",
+    "STOP", "TFAR", "FIRST_BATCH", "RINGS", "ORIGIN_INT_SCALE", "ORIGIN_FLOAT_SCALE", "ORIGIN_THRESHOLD",
 ]
 
 # Wächter & Binder's constants, applied in the [-1, 1] normalised scene.
@@ -116,6 +131,8 @@ _MIN_CHUNKS = 64                  # chunks per pass (load balance, progress)
 _SUB_RAYS = 512                   # rays set up at a time inside a chunk (stay in L1/L2)
 _NORMALISE_ROWS = 1 << 18         # vertices (triangles) normalised (offset) at a time
 _SEED = 0x5DEECE66D               # the sphere lights' per-vertex sample rotation
+FIRST_BATCH = 8                   # a sphere light's rays per vertex before adaptive sampling decides
+RINGS = 2                         # ... stopping only if every vertex this many edges away agrees
 
 
 # --------------------------------------------------------------------------- kernels
@@ -224,7 +241,7 @@ def _faces_light_py(P, Nrm, i, kind, lx, ly, lz):
 _faces_light = _faces_light_py
 
 
-def _setup_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
+def _setup_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples, ks,
               centre, scale, seed, out_o, out_d, out_v, cidx, corr):
     """Rays for vertices ``order[a:b]``. Returns (vertices with rays, rays).
 
@@ -233,7 +250,10 @@ def _setup_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
         vertex order itself (vertices ``a:b``).
     lw : (3,) world light vector (``l`` for directional, position otherwise).
     tn : (3,) the light's position in the normalised scene.
-    out_o, out_d : (cap * samples, 3) float32; out_v : (cap,) int64.
+    ks : (q,) int64, the sample numbers (of ``0 .. samples-1``) to set up for a sphere
+        light, in this order: ``arange(samples)`` for all of them; adaptive sampling's
+        two passes give the first batch and the rest (``_first_batch``).
+    out_o, out_d : (cap * len(ks), 3) float32; out_v : (cap,) int64.
     cidx, corr : the contact vertices' origins (:class:`bake.rays.contact.Contacts`).
     """
     kv = 0
@@ -299,7 +319,8 @@ def _setup_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
         z = z ^ (z >> np.uint64(31))
         r1 = np.float64(z >> np.uint64(40)) * (1.0 / 16777216.0)
         r2 = np.float64((z >> np.uint64(8)) & np.uint64(0xFFFFFF)) * (1.0 / 16777216.0)
-        for k in range(samples):
+        for q in range(ks.shape[0]):
+            k = ks[q]
             # a rank-1 (Fibonacci) lattice in [0, 1)^2, rotated
             u = (k + 0.5) * inv_s + r1
             u -= math.floor(u)
@@ -328,15 +349,29 @@ def _setup_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
     return kv, kr
 
 
-def _reduce_py(res, vidx, kv, samples, vis):
-    """vis[vidx[j]] = fraction of rays j*samples .. (j+1)*samples-1 not occluded."""
+def _reduce_py(res, vidx, kv, nq, samples, vis, cnt):
+    """c = the rays of j*nq .. (j+1)*nq-1 not occluded (``res == -1``): vis[vidx[j]] =
+    c / samples, or with a ``cnt`` (adaptive sampling's passes), cnt[vidx[j]] += c (from
+    -1: not traced yet)."""
     for j in range(kv):
         c = 0
-        for k in range(samples):
-            if res[j * samples + k] == -1:
+        for k in range(nq):
+            if res[j * nq + k] == -1:
                 c += 1
-        vis[vidx[j]] = np.float32(c / samples)
+        _put(vidx[j], c, samples, vis, cnt)
     return 0
+
+
+def _put_py(v, c, samples, vis, cnt):
+    """Vertex ``v``'s ``c`` arriving rays: ``vis[v] = c / samples`` (all its rays), or
+    added to ``cnt[v]`` (-1: none yet) where ``cnt`` is given (not empty)."""
+    if cnt.shape[0] > 0:
+        cnt[v] = c if cnt[v] < 0 else cnt[v] + c
+    else:
+        vis[v] = np.float32(c / samples)
+
+
+_put = _put_py
 
 
 _morton24 = _morton24_py          # the compiled Morton code, by this global name (order.kernels)
@@ -347,12 +382,14 @@ _occluded_rays = None             # embree.kernels().occluded_rays
 _setup_k = _setup_py              # the compiled set-up, by this global name
 
 
-def _pass_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
+def _pass_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples, ks,
              centre, scale, seed, out_o, out_d, out_v, occ, fn1, fnw, scn, tfar, width,
-             ray, rayu, valid, qargs, vis, cidx, corr):
-    """Set up, trace (Embree 4 direct) and reduce vertices ``order[a:b]`` into ``vis``.
+             ray, rayu, valid, qargs, vis, cnt, cidx, corr):
+    """Set up, trace (Embree 4 direct) and reduce vertices ``order[a:b]`` into ``vis``
+    (or, with a ``cnt``, their arriving rays into ``cnt``: ``_put_py``).
 
-    out_o, out_d : (sub * samples, 3) float32, out_v : (sub,) int64, occ : (sub * samples,) int32
+    ks : (q,) int64 the sample numbers to trace (``_setup_py``).
+    out_o, out_d : (sub * q, 3) float32, out_v : (sub,) int64, occ : (sub * q,) int32
     scratch. width : 1 (``fn1`` = rtcOccluded1 per ray) or 4, 8, 16 (``fnw`` =
     rtcOccluded<width> on packets of consecutive rays). ray / rayu : one RTCRay
     (RTCRay<width>, SoA) as float32 / uint32 views of the same aligned memory;
@@ -360,8 +397,9 @@ def _pass_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
     """
     sub = out_v.shape[0]
     W = width
-    if out_o.shape[0] < sub * samples or out_d.shape[0] < sub * samples or \
-            occ.shape[0] < sub * samples or ray.shape[0] < 12 * W or \
+    nq = ks.shape[0]
+    if out_o.shape[0] < sub * nq or out_d.shape[0] < sub * nq or \
+            occ.shape[0] < sub * nq or ray.shape[0] < 12 * W or \
             rayu.shape[0] < ray.shape[0] or valid.shape[0] < W:
         return -1, -1                  # scratch too small (never, from visibility)
     _init_packet(ray, rayu, W, tfar)
@@ -371,15 +409,15 @@ def _pass_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples,
     while j0 < b:
         j1 = min(b, j0 + sub)
         kv, kr = _setup_k(P, Nrm, order, j0, j1, kind, lw, tn, axis, cos_cut, radius, samples,
-                          centre, scale, seed, out_o, out_d, out_v, cidx, corr)
+                          ks, centre, scale, seed, out_o, out_d, out_v, cidx, corr)
         _occluded_rays(fn1, fnw, W, scn, ray, valid, qargs, out_o, out_d, kr, tfar, occ)
         # reduce (as _reduce_py: the fraction of a vertex's rays that arrive)
         for j in range(kv):
             c = 0
-            for k in range(samples):
-                if occ[j * samples + k] == 0:
+            for k in range(nq):
+                if occ[j * nq + k] == 0:
                     c += 1
-            vis[out_v[j]] = np.float32(c / samples)
+            _put(out_v[j], c, samples, vis, cnt)
         tot_v += kv
         tot_r += kr
         j0 = j1
@@ -479,7 +517,7 @@ _K = None
 def _kernels():
     """Compile (or load from numba's disk cache) the set-up kernels, once:
     ``(setup, reduce, order)`` (``order``: :func:`bake.rays.order._order_py`)."""
-    global _K, _offset, _vertex_ray, _faces_light, _contact_ray
+    global _K, _offset, _vertex_ray, _faces_light, _contact_ray, _put
     if _K is None:
         from normals.numba_cache import numba as nb
 
@@ -489,6 +527,7 @@ def _kernels():
         _faces_light = jit_inline(_faces_light_py)
         _vertex_ray = jit_inline(_vertex_ray_py)
         _contact_ray = jit_inline(_contact_ray_py)
+        _put = jit_inline(_put_py)
         setup = nb.njit(cache=True, nogil=True)(_setup_py)
         reduce = nb.njit(cache=True, nogil=True)(_reduce_py)
         _K = (setup, reduce, _order.kernels().order)
@@ -777,7 +816,7 @@ def shadow_rays(scene: ShadowScene, points, normals, light, *, need=None,
     o = np.empty((m * S, 3), np.float32)
     d = np.empty((m * S, 3), np.float32)
     v = np.empty(m, np.int64)
-    kv, kr = setup(P, N, idx, 0, m, kind, lw, tn, axis, cos_cut, radius, S,
+    kv, kr = setup(P, N, idx, 0, m, kind, lw, tn, axis, cos_cut, radius, S, np.arange(S, dtype=np.int64),
                    scene.centre, scene.scale, _SEED, o, d, v, cidx, corr)
     return ShadowRays(o[:kr].copy(), d[:kr].copy(), math.inf if kind == LIGHT_DIRECTIONAL else TFAR,
                       v[:kv].copy(), S)
@@ -826,7 +865,7 @@ def _direct_buffers(rays: int, verts: int):
 def visibility(scene: ShadowScene, points, normals, light, *, need=None,
                progress: Callable[[int, int], None] | None = None,
                threads: int | None = None, stats: dict | None = None,
-               trace: str | None = None, contacts=None) -> np.ndarray:
+               trace: str | None = None, contacts=None, faces=None) -> np.ndarray:
     """Fraction of ``light`` that reaches each vertex.
 
     Parameters
@@ -848,7 +887,8 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         does not depend on it.
     stats : dict, optional
         Filled with ``rays``, ``vertices`` (traced), ``samples``, ``chunks``,
-        ``seconds`` for this call.
+        ``seconds`` for this call, and ``refined``: the vertices of a sphere light's
+        adaptive sampling that went on past the first batch (-1 without it).
     trace : {"single", "packet4", "packet8", "packet16"}, optional
         With the Embree 4 backend: ``rtcOccluded1`` per ray or ``rtcOccluded<N>``
         on packets of N consecutive rays in trace order (default
@@ -859,6 +899,11 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         (:func:`bake.rays.contact.contacts`, with a ``need`` that covers this one);
         default: found here (one point query per vertex). Pass them to share one
         search between passes over the same points.
+    faces : (m, 3) int, optional
+        The mesh's triangles over these points: the neighbours of a sphere light's
+        adaptive sampling (module docstring, "Adaptive soft shadows"), which applies
+        only with them and the light's ``adaptive``; without them every vertex traces
+        all ``samples`` rays.
 
     Returns
     -------
@@ -870,7 +915,7 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
     n = len(P)
     vis = np.ones(n, np.float32)
     kind, lw, tn, axis, cos_cut, radius, S = _light_params(scene, light)
-    info = {"rays": 0, "vertices": 0, "samples": S, "chunks": 0, "seconds": 0.0}
+    info = {"rays": 0, "vertices": 0, "samples": S, "chunks": 0, "seconds": 0.0, "refined": -1}
     if (scene._embree is None and scene._rtc is None) or n == 0:
         if progress is not None:
             m = int(np.count_nonzero(nd)) if use else n
@@ -879,26 +924,193 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
             info["seconds"] = time.perf_counter() - t0
             stats.update(info)
         return vis
-    setup, reduce, order_k = _kernels()
+    F = _check_faces(faces, n)
+    adaptive = (F is not None and S > FIRST_BATCH and kind != LIGHT_DIRECTIONAL
+                and bool(getattr(light, "adaptive", False)))
     nthreads = _default_threads() if threads is None else max(1, int(threads))
     cidx, corr = _contact_arrays(scene, P, N, need, contacts, nthreads)
+    m_all = int(np.count_nonzero(nd)) if use else n
+    last = [-1]
+
+    def report(done):                  # progress in vertices considered (m_all in all)
+        if progress is not None and done != last[0]:
+            last[0] = done
+            progress(min(int(done), m_all), m_all)
+
+    report(0)
+    if not adaptive:
+        order, m_tr, ks = None, None, np.arange(S, dtype=np.int64)
+        got = _trace(scene, P, N, nd, use, kind, lw, tn, axis, cos_cut, radius, S, ks, None,
+                     None, vis, None, cidx, corr, nthreads, trace,
+                     lambda d, m: report(d * m_all // max(m, 1)))
+    else:
+        first = _first_batch(S)
+        rest = np.setdiff1d(np.arange(S, dtype=np.int64), first)
+        cnt = np.full(n, -1, np.int32)
+        # the first batch at every vertex whose answer can reach a needed one
+        nd1 = _dilate(nd, F, RINGS + 1) if use else nd
+        w1 = len(first) / S
+
+        def rep1(d, m):
+            report(d * m_all * w1 / max(m, 1))
+
+        got = _trace(scene, P, N, nd1, use, kind, lw, tn, axis, cos_cut, radius, S, first, None,
+                     None, vis, cnt, cidx, corr, nthreads, trace, rep1)
+        order1 = got[3]
+        refine = _disagree(cnt, len(first), F, RINGS)
+        if use:
+            refine &= nd
+        o1 = order1 if len(order1) else np.arange(n, dtype=np.int64)
+        o2 = np.ascontiguousarray(o1[refine[o1]], dtype=np.int64)
+        info["refined"] = len(o2)
+        # the order keeps its coherence: a subsequence of the first pass's
+
+        def rep2(d, m):
+            report(m_all * w1 + d * m_all * (1 - w1) / max(m, 1))
+
+        got2 = (0, 0, 0, None)
+        if len(o2):
+            got2 = _trace(scene, P, N, nd, use, kind, lw, tn, axis, cos_cut, radius, S, rest, o2,
+                          len(o2), vis, cnt, cidx, corr, nthreads, trace, rep2)
+        t = cnt >= 0
+        if use:
+            t &= nd
+        c = cnt[t]
+        # traced in full: the fraction of all S rays, as without adaptive sampling (the same
+        # float32); stopped after the first batch: 0 or 1, which is what c / S would be
+        full = refine[t]
+        vis[t] = np.where(full, (c / S).astype(np.float32),
+                          np.float32(1.0) * (c > 0)).astype(np.float32)
+        got = (got[0] + got2[0], got[1], got[2] + got2[2], None)
+    report(m_all)
+    info["chunks"], info["vertices"], info["rays"] = int(got[0]), int(got[1]), int(got[2])
+    info["seconds"] = time.perf_counter() - t0
+    if stats is not None:
+        stats.update(info)
+    return vis
+
+
+def _check_faces(faces, n):
+    """``faces`` as (m, 3) int64 C-contiguous indices below ``n``, or None."""
+    if faces is None:
+        return None
+    F = np.asarray(faces)
+    if F.size == 0:
+        return np.zeros((0, 3), np.int64)
+    if F.ndim != 2 or F.shape[1] != 3 or not np.issubdtype(F.dtype, np.integer):
+        raise ValueError(f"faces must be (m, 3) integers, got {F.shape} {F.dtype}")
+    if F.min() < 0 or F.max() >= n:
+        raise ValueError(f"faces index beyond the {n} points")
+    return np.ascontiguousarray(F, np.int64)
+
+
+def _dilate(flag, F, rings: int):
+    """``flag`` (n,) bool grown by ``rings`` steps along the triangles ``F``: a vertex is
+    set if one within ``rings`` edges of it is."""
+    out = np.array(flag, dtype=bool)
+    for _ in range(rings):
+        hit = out[F].any(axis=1)
+        if not hit.any():
+            break
+        out[F[hit].ravel()] = True
+    return out
+
+
+def _disagree(cnt, k: int, F, rings: int):
+    """The vertices that go on past the first batch: (n,) bool.
+
+    ``cnt`` (n,) int32: each vertex's arriving rays of its first ``k`` (-1: no rays).
+    A traced vertex goes on if its rays disagree (0 < cnt < k), or a triangle joins two
+    traced vertices that disagree (all blocked against all open, or either mixed) -- or
+    it lies within ``rings`` edges of such a vertex.
+    """
+    traced = cnt >= 0
+    s = np.where(cnt <= 0, 0, np.where(cnt >= k, 1, 2)).astype(np.int8)
+    s[~traced] = -1
+    bad = s == 2
+    if len(F):
+        sf = s[F]
+        tf = sf >= 0
+        hi = np.where(tf, sf, -1).max(axis=1)
+        lo = np.where(tf, sf, 3).min(axis=1)
+        split = hi > lo                # two traced corners that differ (or one mixed)
+        if split.any():
+            bad[F[split].ravel()] = True
+        bad = _dilate(bad, F, rings)
+    return bad & traced
+
+
+def _first_batch(samples: int, k: int | None = None) -> np.ndarray:
+    """The sample numbers a sphere light traces first: (k,) int64, sorted, of
+    ``0 .. samples-1``.
+
+    The vertex's rays are a rank-1 lattice (``_setup_py``: ``u = (j + 1/2) / samples``
+    the solid angle from the centre of the cone out, ``v = j * golden`` the turn around
+    it, both rotated per vertex, mod 1). The batch takes one sample from each of ``k``
+    equal runs of ``j`` (so it is stratified in ``u``), each the one farthest on the torus
+    from those already taken (from ``j = 0``; the first of equals), so it is spread over
+    the whole sphere, whatever the rotation.
+
+    Examples
+    --------
+    >>> _first_batch(16, 4).tolist()
+    [0, 7, 8, 14]
+    """
+    k = FIRST_BATCH if k is None else int(k)
+    key = (int(samples), k)
+    got = _FIRST.get(key)
+    if got is None:
+        k = min(k, samples)
+        j = np.arange(samples, dtype=np.float64)
+        u = (j + 0.5) / samples
+        v = (j * 0.6180339887498949) % 1.0
+        d2 = np.full(samples, np.inf)
+        run = (np.arange(k + 1) * samples) // k      # the runs: run[s] .. run[s+1]-1
+        pick = [0]
+        for r in range(1, k):
+            du = np.abs(u - u[pick[-1]])
+            dv = np.abs(v - v[pick[-1]])
+            d2 = np.minimum(d2, np.minimum(du, 1.0 - du) ** 2 + np.minimum(dv, 1.0 - dv) ** 2)
+            pick.append(int(run[r] + np.argmax(d2[run[r]:run[r + 1]])))
+        got = np.array(pick, np.int64)
+        got.flags.writeable = False
+        _FIRST[key] = got
+    return got
+
+
+_FIRST: dict = {}
+
+
+def _trace(scene, P, N, nd, use, kind, lw, tn, axis, cos_cut, radius, S, ks, order, m_tr,
+           vis, cnt, cidx, corr, nthreads, trace, report):
+    """One pass: samples ``ks`` of every vertex to trace (``order[:m_tr]``, or the trace
+    order of ``nd`` where ``order`` is None) into ``vis`` (all ``S`` samples) or ``cnt``.
+
+    ``report(done, m_tr)`` as vertices finish. Returns (chunks, vertices traced, rays,
+    the order traced: empty for the vertex order).
+    """
+    setup, reduce, order_k = _kernels()
+    n = len(P)
+    nq = len(ks)
+    cnt_k = np.zeros(0, np.int32) if cnt is None else cnt
     rtc = scene._rtc
-    if rtc is not None:
+    if order is None and rtc is not None:
         # only the vertices that face the light go into the trace order (a mask made in
         # vertex order, with the set-up's own test): the same subsequence of it
-        passk = _kernels_direct()[0]
-        order, m_tr, m_all, kept = _trace_order(P, N, nd, use, kind, lw, scene.centre, scene.scale,
-                                                nthreads if n >= _MIN_RAYS_THREADED else 1)
-    else:
+        order, m_tr = _trace_order(P, N, nd, use, kind, lw, scene.centre, scene.scale,
+                                   nthreads if n >= _MIN_RAYS_THREADED else 1)[:2]
+    elif order is None:
         order = order_k(P, nd, use, scene.centre, scene.scale, _ORDER_BITS, _SPREAD)
-        m_tr = m_all = len(order)
-    # m_tr: vertices in the trace order (<= m_all; ``order`` is empty for the vertex order)
-    lo = max(64, _MIN_RAYS_PER_CHUNK // S)
-    hi = max(lo, _RAYS_PER_CHUNK // S)
+        m_tr = len(order)
+    if rtc is not None:
+        passk = _kernels_direct()[0]
+    # m_tr: vertices in the trace order (``order`` is empty for the vertex order)
+    lo = max(64, _MIN_RAYS_PER_CHUNK // nq)
+    hi = max(lo, _RAYS_PER_CHUNK // nq)
     per = max(1, min(max(-(-m_tr // _MIN_CHUNKS), lo), hi))   # vertices per chunk
     bounds = [(a, min(m_tr, a + per)) for a in range(0, m_tr, per)]
     emb = scene._embree
-    tfar1 = np.full(per * S, TFAR, np.float32) if kind != LIGHT_DIRECTIONAL else None
+    tfar1 = np.full(per * nq, TFAR, np.float32) if kind != LIGHT_DIRECTIONAL else None
     centre = np.ascontiguousarray(scene.centre, np.float64)
     sc = scene.scale
     if rtc is not None:
@@ -909,13 +1121,13 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         fnw = rtc.fn_occw.get(width, 0)
         qargs = embree.query_args()
         tf = np.float32(np.inf if kind == LIGHT_DIRECTIONAL else TFAR)
-        sub = max(1, _SUB_RAYS // S)
+        sub = max(1, _SUB_RAYS // nq)
 
         pass1 = _kernels_direct()[6]
 
         def work_direct(ab):
             a, b = ab
-            o, d, vi, occ, ray, valid = _direct_buffers(sub * S, sub)
+            o, d, vi, occ, ray, valid = _direct_buffers(sub * nq, sub)
             if S == 1:                 # hard shadows: set up straight into the packet
                 kv, kr = pass1(P, N, order, a, b, kind, lw, tn, axis, cos_cut, centre, sc,
                                rtc.fn_occ1, fnw, rtc.scene, tf, width, ray, ray.view(np.uint32),
@@ -923,12 +1135,12 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
                 if kv < 0:
                     raise RuntimeError("shadows: scratch buffers too small")
                 return b - a, kv, kr
-            # exact sizes: the kernel sets up len(vi) vertices (len(vi) * S rays) at a time
-            o, d, vi, occ = o[:sub * S], d[:sub * S], vi[:sub], occ[:sub * S]
-            kv, kr = passk(P, N, order, a, b, kind, lw, tn, axis, cos_cut, radius, S,
+            # exact sizes: the kernel sets up len(vi) vertices (len(vi) * nq rays) at a time
+            o, d, vi, occ = o[:sub * nq], d[:sub * nq], vi[:sub], occ[:sub * nq]
+            kv, kr = passk(P, N, order, a, b, kind, lw, tn, axis, cos_cut, radius, S, ks,
                            centre, sc, _SEED, o, d, vi, occ, rtc.fn_occ1, fnw,
                            rtc.scene, tf, width, ray, ray.view(np.uint32), valid, qargs, vis,
-                           cidx, corr)
+                           cnt_k, cidx, corr)
             if kv < 0:
                 raise RuntimeError("shadows: scratch buffers too small")
             return b - a, kv, kr
@@ -936,55 +1148,39 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
     def work(ab):
         a, b = ab
         m = b - a
-        o, d, vi = _buffers(per * S, per)
-        kv, kr = setup(P, N, order, a, b, kind, lw, tn, axis, cos_cut, radius, S,
+        o, d, vi = _buffers(per * nq, per)
+        kv, kr = setup(P, N, order, a, b, kind, lw, tn, axis, cos_cut, radius, S, ks,
                        centre, sc, _SEED, o, d, vi, cidx, corr)
         if kr:
             res = emb.run(o[:kr], d[:kr], dists=None if tfar1 is None else tfar1[:kr],
                           query="OCCLUDED")
-            reduce(res, vi, kv, S, vis)
+            reduce(res, vi, kv, nq, S, vis, cnt_k)
         return m, kv, kr
 
     if rtc is not None:
         work = work_direct   # noqa: F811
-    last = [-1]
-
-    def report(done):                  # progress in vertices considered (m_all in all)
-        if progress is not None and done != last[0]:
-            last[0] = done
-            progress(done if m_tr == m_all else done * m_all // m_tr, m_all)
 
     done = 0
-    if progress is not None:
-        progress(0, m_all)
-    if nthreads == 1 or len(bounds) == 1 or m_tr * S < _MIN_RAYS_THREADED:
+    if nthreads == 1 or len(bounds) == 1 or m_tr * nq < _MIN_RAYS_THREADED:
         results = []
         for ab in bounds:
             r = work(ab)
             results.append(r)
             done += r[0]
-            report(done)
+            report(done, m_tr)
     else:
-        results = _share_out(work, bounds, nthreads, lambda rs: report(sum(r[0] for r in rs)))
-        report(m_tr)                   # the helpers' last items
-    if m_tr == 0 and m_all > 0 and progress is not None:
-        progress(m_all, m_all)
-    info["vertices"] = int(sum(r[1] for r in results))
-    info["rays"] = int(sum(r[2] for r in results))
-    info["chunks"] = len(bounds)
-    info["seconds"] = time.perf_counter() - t0
-    if stats is not None:
-        stats.update(info)
-    return vis
+        results = _share_out(work, bounds, nthreads, lambda rs: report(sum(r[0] for r in rs), m_tr))
+    return (len(bounds), sum(r[1] for r in results), sum(r[2] for r in results), order)
 
 
 def visibility_all(scene: ShadowScene, points, normals, lights, *, need=None,
                    progress: Callable[[int, int], None] | None = None,
                    threads: int | None = None, stats: list | None = None,
-                   contacts=None) -> np.ndarray:
+                   contacts=None, faces=None) -> np.ndarray:
     """``vis`` for several lights: (n, L) float32; a column of ones where ``shadows`` is off.
 
-    ``progress(done, total)`` counts vertices over all shadowed lights;
+    ``faces`` (m, 3): the mesh's triangles, for the sphere lights' adaptive sampling
+    (:func:`visibility`). ``progress(done, total)`` counts vertices over all shadowed lights;
     ``stats``, if given, is a list that receives one dict per light (empty for
     lights without shadows).
     """
@@ -1003,7 +1199,7 @@ def visibility_all(scene: ShadowScene, points, normals, lights, *, need=None,
         if getattr(li, "shadows", False):
             cb = None if progress is None else (lambda d, t, b=base: progress(b + d, total))
             out[:, i] = visibility(scene, P, normals, li, need=need, progress=cb,
-                                   threads=threads, stats=st, contacts=contacts)
+                                   threads=threads, stats=st, contacts=contacts, faces=faces)
             base += m
         if stats is not None:
             stats.append(st)
