@@ -14,7 +14,7 @@ from bake.lights import PointLight, SpotLight
 from bake.rays import ShadowScene, shadow_rays, visibility, visibility_all
 from bake.rays import shadows as sh
 from conftest import one_line_error, vbake
-from test_shadows import FRAMES, Frame, _penumbra_reference, build, rect
+from test_shadows import FRAMES, Frame, _penumbra_reference, build, icosphere, rect
 
 K = sh.FIRST_BATCH
 
@@ -140,11 +140,35 @@ def test_thin_occluder_missed_by_the_first_rays_is_found_by_the_neighbour_rule()
     # without the neighbours (each vertex judged by its own batch) they would stay lit
     own = sh._disagree
     try:
-        sh._disagree = lambda cnt, k, F, rings: (cnt > 0) & (cnt < k)
+        sh._disagree = lambda cnt, k, *rest: (cnt > 0) & (cnt < k)
         alone = visibility(scene, P, N, soft(fr, S), faces=F)
     finally:
         sh._disagree = own
     assert np.all(alone[missed] == 1.0) and np.all(fixed[missed] < 1.0)
+
+
+@pytest.mark.parametrize("s,t", FRAMES)
+def test_a_sphere_lit_by_a_sphere_light_keeps_its_terminator(s, t):
+    # near the terminator part of the light is below a vertex's tangent plane, hidden by
+    # its own sphere: a sliver the first batch can miss at every vertex around it
+    fr = Frame(s, t)
+    world, P, N, scene = build(fr, [icosphere(3)])
+    F = stacked_faces(world)
+    L = replace(fr.light(PointLight(position=(0.0, 0.0, 3.0), radius=0.3, samples=64,
+                                    shadows=True)), adaptive=True)
+    fixed = reference(scene, P, N, replace(L, adaptive=False))
+    st = {}
+    vis = visibility(scene, P, N, L, faces=F, stats=st)
+    assert np.array_equal(vis, fixed)
+    assert np.count_nonzero((fixed > 0) & (fixed < 1)) <= st["refined"] < 0.6 * st["vertices"]
+    if s == 1 and t == 0:              # and without the tangent-plane rule it would not
+        own = sh._straddles
+        try:
+            sh._straddles = lambda P, N, c, r: np.zeros(len(P), bool)
+            alone = visibility(scene, P, N, L, faces=F)
+        finally:
+            sh._straddles = own
+        assert np.count_nonzero(alone != fixed) > 0
 
 
 # --------------------------------------------------------------------------- the same bytes

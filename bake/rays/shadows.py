@@ -41,7 +41,8 @@ sphere light with more than :data:`FIRST_BATCH` samples traces, first, a batch o
 of the sample numbers, each farthest from those taken (``_first_batch``), so the batch
 spans the whole sphere. A vertex whose batch all arrives (or is all blocked) stops at
 ``vis`` 1 (or 0) if every traced vertex within :data:`RINGS` edges of it agrees the same
-way; every other vertex traces the rest of its rays and gets the fraction of all
+way and the sphere lies wholly above its tangent plane (else its own surface may hide a
+sliver of it); every other vertex traces the rest of its rays and gets the fraction of all
 ``samples``: the same rays, so the same float32 as without adaptive sampling. The
 decision looks at mesh neighbours only (a vertex's answer depends on its ``RINGS + 1``
 rings, which the first batch covers whatever ``need`` asks for), never at the trace
@@ -957,7 +958,7 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         got = _trace(scene, P, N, nd1, use, kind, lw, tn, axis, cos_cut, radius, S, first, None,
                      None, vis, cnt, cidx, corr, nthreads, trace, rep1)
         order1 = got[3]
-        refine = _disagree(cnt, len(first), F, RINGS)
+        refine = _disagree(cnt, len(first), F, RINGS, _straddles(P, N, lw, radius / scene.scale))
         if use:
             refine &= nd
         o1 = order1 if len(order1) else np.arange(n, dtype=np.int64)
@@ -1016,18 +1017,34 @@ def _dilate(flag, F, rings: int):
     return out
 
 
-def _disagree(cnt, k: int, F, rings: int):
+def _straddles(P, N, position, radius: float):
+    """(n,) bool: the sphere light (world ``position``, ``radius``) reaches below vertex
+    i's tangent plane, ``dot(n, position - p) <= radius`` (the cone of directions to the
+    sphere crosses the plane): there the surface itself may hide part of the light."""
+    out = np.empty(len(P), bool)
+    c = np.asarray(position, np.float64)
+    for a in range(0, len(P), 1 << 16):
+        b = min(len(P), a + (1 << 16))
+        out[a:b] = np.einsum("ij,ij->i", N[a:b], c[None, :] - P[a:b]) <= radius
+    return out
+
+
+def _disagree(cnt, k: int, F, rings: int, straddle=None):
     """The vertices that go on past the first batch: (n,) bool.
 
     ``cnt`` (n,) int32: each vertex's arriving rays of its first ``k`` (-1: no rays).
     A traced vertex goes on if its rays disagree (0 < cnt < k), or a triangle joins two
-    traced vertices that disagree (all blocked against all open, or either mixed) -- or
-    it lies within ``rings`` edges of such a vertex.
+    traced vertices that disagree (all blocked against all open, or either mixed), or the
+    light straddles its tangent plane (``straddle``, :func:`_straddles`: near a shadow
+    terminator, where its own surface may hide a sliver of the light that its first rays
+    miss) -- or it lies within ``rings`` edges of such a vertex.
     """
     traced = cnt >= 0
     s = np.where(cnt <= 0, 0, np.where(cnt >= k, 1, 2)).astype(np.int8)
     s[~traced] = -1
     bad = s == 2
+    if straddle is not None:
+        bad |= straddle & traced
     if len(F):
         sf = s[F]
         tf = sf >= 0
