@@ -300,3 +300,131 @@ def _noise_plot(noise: dict, path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
+
+
+def _room_arrays():
+    """The sample room's objects as baked: (points, normals, faces) per object, its
+    ShadowScene and its sphere light (the lamp)."""
+    from pathlib import Path
+
+    from .. import pipeline as pl
+    from ..scene import load_scene
+
+    path = Path(__file__).resolve().parents[2] / "samples" / "room" / "scene.toml"
+    scene = load_scene(path)
+    run = pl.BakeRun(scene, "float32", None)
+    states = [pl.ObjectState(i, obj) for i, obj in enumerate(scene.objects)]
+    pl.cheap_stages_quietly(run, states)
+    lamp = next(li for li in scene.lights if getattr(li, "radius", 0) > 0 and li.samples > 1)
+    objs = [(st.world_positions, st.world_normals, st.world_faces) for st in states]
+    return objs, run.ray_scene(states), lamp
+
+
+def soft_adaptive(quick: bool = False, samples=(16, 64), reference: int = 1024,
+                  rounds: int | None = None) -> dict:
+    """Adaptive against fixed sphere-light sampling at equal ``samples``: rays traced,
+    error against a ``reference``-sample fixed pass, and time (interleaved medians).
+
+    Cases: ``sphere over plane`` (the :func:`soft_noise` scene: a plane ``[-2, 2]²`` under
+    a sphere of radius 0.5 at height 1, a sphere light of radius 0.25 at height 3) and
+    ``room`` (``samples/room``: every object, its lamp, a 2 cm sphere light inside a
+    shade). The error is over every vertex the light faces: the mean and max
+    ``|vis - vis_ref|``, and over the penumbra (``0 < vis_ref < 1``) the mean.
+    """
+    import dataclasses
+
+    import normals
+    from bake.lights import PointLight
+    from bake.rays import ShadowScene, visibility
+
+    from .common import interleaved
+
+    rounds = rounds or (3 if quick else 5)
+    cases = {}
+    plane = _grid(-2, 2, 81 if quick else 161, 0.0)
+    sph = _ico(3 if quick else 4, 0.5, (0.0, 0.0, 1.0))
+    meshes = [plane, sph]
+    P = np.concatenate([m[0] for m in meshes])
+    N = np.concatenate([normals.vertex_normals(*m)[0] for m in meshes])
+    F = np.concatenate([plane[1], sph[1] + len(plane[0])])
+    cases["sphere over plane"] = ([(P, N, F)], ShadowScene(meshes),
+                                  PointLight(position=(0.0, 0.0, 3.0), radius=0.25, samples=16,
+                                             shadows=True))
+    if not quick:
+        cases["room"] = _room_arrays()
+    out = {"cases": {}, "reference_samples": reference, "rounds": rounds}
+    for name, (objs, sc, light) in cases.items():
+        def bake(S, adaptive, st=None):
+            li = dataclasses.replace(light, samples=S, adaptive=adaptive)
+            vs, rays, ref = [], 0, 0
+            for P_, N_, F_ in objs:
+                s = {}
+                vs.append(visibility(sc, P_, N_, li, faces=F_, stats=s))
+                rays += s["rays"]
+                ref += max(0, s.get("refined", 0))
+            if st is not None:
+                st.update(rays=rays, refined=ref)
+            return np.concatenate(vs)
+
+        ref = bake(reference, False).astype(np.float64)
+        facing = np.concatenate([_facing(P_, N_, light) for P_, N_, _ in objs])
+        pen = facing & (ref > 0) & (ref < 1)
+        rows = []
+        fns = {}
+        for S in samples:
+            for ad in (False, True):
+                st = {}
+                v = bake(S, ad, st).astype(np.float64)
+                e = np.abs(v - ref)
+                rows.append({"samples": S, "adaptive": ad, "rays": st["rays"],
+                             "refined": st["refined"] if ad else None,
+                             "err_mean": float(e[facing].mean()), "err_max": float(e[facing].max()),
+                             "err_penumbra": float(e[pen].mean()) if pen.any() else 0.0,
+                             "rmse": float(np.sqrt((e[facing] ** 2).mean()))})
+                fns[(S, ad)] = (lambda S=S, ad=ad: bake(S, ad))
+        t = interleaved({f"{S}{'a' if ad else 'f'}": f for (S, ad), f in fns.items()}, rounds)
+        for r in rows:
+            r["seconds"] = t[f"{r['samples']}{'a' if r['adaptive'] else 'f'}"]["median"]
+        out["cases"][name] = {"vertices": int(sum(len(o[0]) for o in objs)),
+                              "facing": int(facing.sum()), "penumbra": int(pen.sum()), "rows": rows}
+    return out
+
+
+def soft_adaptive_md(res: dict) -> str:
+    """The table of :func:`soft_adaptive` (Markdown)."""
+    from .common import md_table
+
+    L = [f"Adaptive against fixed sphere-light sampling at equal `samples` (`soft_adaptive` in "
+         f"`bake/bench/shadow_quality.py`): rays traced, `|vis − vis_ref|` against a fixed "
+         f"{res['reference_samples']}-sample pass over the vertices the light faces (and over "
+         f"its penumbra), one pass's time (median of {res['rounds']} interleaved rounds).\n"]
+    for name, c in res["cases"].items():
+        L.append(f"**{name}**: {c['vertices']:,} vertices, {c['facing']:,} facing the light, "
+                 f"{c['penumbra']:,} in its penumbra.\n")
+        rows = []
+        by = {(r["samples"], r["adaptive"]): r for r in c["rows"]}
+        for r in c["rows"]:
+            f = by[(r["samples"], False)]
+            rows.append([r["samples"], "adaptive" if r["adaptive"] else "fixed", f"{r['rays']:,}",
+                         f"{r['rays'] / f['rays']:.3f}", "–" if r["refined"] is None else
+                         f"{r['refined']:,}", f"{r['err_mean']:.5f}", f"{r['err_penumbra']:.4f}",
+                         f"{r['rmse']:.4f}", f"{r['err_max']:.3f}", f"{1e3 * r['seconds']:.1f}",
+                         f"{r['seconds'] / f['seconds']:.2f}"])
+        L.append(md_table(["samples", "sampling", "rays", "rays / fixed", "vertices refined",
+                           "mean |Δ|", "mean |Δ| penumbra", "RMS Δ", "max |Δ|", "ms", "time / fixed"],
+                          rows, "lllrrrrrrrr"))
+        L.append("")
+    return "\n".join(L) + "\n"
+
+
+if __name__ == "__main__":  # python -m bake.bench.shadow_quality [--quick]: the adaptive table
+    import json
+    import sys
+
+    from .runner import machine_info, machine_line
+
+    res = soft_adaptive(quick="--quick" in sys.argv)
+    res["machine"] = machine_info()
+    print(machine_line(res["machine"]))
+    print(soft_adaptive_md(res))
+    print(json.dumps(res, default=str))
