@@ -388,8 +388,10 @@ KEYS = (
                               ("objects", [{"mesh": "tri.obj"}]))]
     + [("viewer", "position", [0, 0, 3]), ("viewer", "direction", [0, 0, 1])]
     + [(f"lights:{base['type']}", k, v) for base, extra in (
-        (SUN, {}), (POINT, {"attenuation": [1, 0, 0.1], "radius": 0.1, "samples": 2}),
-        (SPOT, {"attenuation": [1, 0, 0.1], "radius": 0.1, "samples": 2, "exponent": 3}))
+        (SUN, {}), (POINT, {"attenuation": [1, 0, 0.1], "radius": 0.1, "samples": 2,
+                            "adaptive": False}),
+        (SPOT, {"attenuation": [1, 0, 0.1], "radius": 0.1, "samples": 2, "exponent": 3,
+                "adaptive": True}))
        for k, v in list(base.items()) + [("name", "l"), ("ambient", [0, 0, 0]),
                                          ("diffuse", [1, 1, 1]), ("specular", [1, 1, 1]),
                                          ("shadows", True)] + list(extra.items())]
