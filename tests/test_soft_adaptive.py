@@ -266,3 +266,27 @@ def test_adaptive_key_in_a_scene(tmp_path):
     for extra, want in (("", True), ("adaptive = false", False), ("adaptive = true", True)):
         (tmp_path / "scene.toml").write_text(SCENE.format(extra=extra))
         assert load_scene(tmp_path / "scene.toml").lights[0].adaptive is want
+
+
+def test_the_decision_kernel_matches_a_plain_numpy_one():
+    rng = np.random.default_rng(5)
+    V, F = rect(0, 1, 0, 1, 0, 40, 30)
+    n = len(V)
+    for trial in range(4):
+        cnt = rng.choice([-1, 0, K, 3], size=n, p=[0.1, 0.45, 0.44, 0.01]).astype(np.int32)
+        straddle = rng.random(n) < 0.005
+        s = np.where(cnt <= 0, 0, np.where(cnt >= K, 1, 2))
+        bad = (s == 2) | straddle
+        bad &= cnt >= 0
+        for f in F:                     # a triangle with two traced corners that differ
+            t = [s[v] for v in f if cnt[v] >= 0]
+            if t and max(t) > min(t):
+                bad[f] = True
+        for _ in range(trial):          # trial rings
+            nxt = bad.copy()
+            for f in F:
+                if bad[f].any():
+                    nxt[f] = True
+            bad = nxt
+        bad &= cnt >= 0
+        assert np.array_equal(sh._disagree(cnt, K, F, trial, straddle), bad), trial

@@ -1008,13 +1008,10 @@ def _check_faces(faces, n):
 def _dilate(flag, F, rings: int):
     """``flag`` (n,) bool grown by ``rings`` steps along the triangles ``F``: a vertex is
     set if one within ``rings`` edges of it is."""
-    out = np.array(flag, dtype=bool)
-    for _ in range(rings):
-        hit = out[F].any(axis=1)
-        if not hit.any():
-            break
-        out[F[hit].ravel()] = True
-    return out
+    out = np.ascontiguousarray(flag, dtype=np.uint8).copy()
+    if rings > 0 and len(F):
+        _decide_kernels()[1](out, F, rings, np.empty_like(out))
+    return out.view(bool)
 
 
 def _straddles(P, N, position, radius: float):
@@ -1037,24 +1034,78 @@ def _disagree(cnt, k: int, F, rings: int, straddle=None):
     traced vertices that disagree (all blocked against all open, or either mixed), or the
     light straddles its tangent plane (``straddle``, :func:`_straddles`: near a shadow
     terminator, where its own surface may hide a sliver of the light that its first rays
-    miss) -- or it lies within ``rings`` edges of such a vertex.
+    miss) -- or it lies within ``rings`` edges of such a vertex (``_decide_py``).
     """
-    traced = cnt >= 0
-    s = np.where(cnt <= 0, 0, np.where(cnt >= k, 1, 2)).astype(np.int8)
-    s[~traced] = -1
-    bad = s == 2
-    if straddle is not None:
-        bad |= straddle & traced
-    if len(F):
-        sf = s[F]
-        tf = sf >= 0
-        hi = np.where(tf, sf, -1).max(axis=1)
-        lo = np.where(tf, sf, 3).min(axis=1)
-        split = hi > lo                # two traced corners that differ (or one mixed)
-        if split.any():
-            bad[F[split].ravel()] = True
-        bad = _dilate(bad, F, rings)
-    return bad & traced
+    cnt = np.ascontiguousarray(cnt, np.int32)
+    st = np.zeros(len(cnt), np.uint8) if straddle is None else \
+        np.ascontiguousarray(straddle, dtype=np.uint8)
+    out = np.empty(len(cnt), np.uint8)
+    F = np.ascontiguousarray(F, np.int64).reshape(-1, 3)
+    _decide_kernels()[0](cnt, k, F, st, rings, out, np.empty_like(out))
+    return out.view(bool)
+
+
+def _state_py(c, k):
+    """A traced vertex's first batch: 0 all blocked, 1 all arrive, 2 mixed."""
+    return 0 if c <= 0 else (1 if c >= k else 2)
+
+
+def _grow_py(out, F, rings, tmp):
+    """``out`` (n,) uint8 grown in place by ``rings`` steps along the triangles ``F`` (each
+    step from a copy, ``tmp``: exactly one ring a step, whatever the face order)."""
+    for _ in range(rings):
+        tmp[:] = out
+        for f in range(F.shape[0]):
+            a = F[f, 0]
+            b = F[f, 1]
+            c = F[f, 2]
+            if tmp[a] | tmp[b] | tmp[c]:
+                out[a] = 1
+                out[b] = 1
+                out[c] = 1
+    return 0
+
+
+def _decide_py(cnt, k, F, straddle, rings, out, tmp):
+    """``_disagree`` on arrays: out[i] = 1 where traced vertex i goes on, else 0."""
+    n = cnt.shape[0]
+    for i in range(n):
+        c = cnt[i]
+        out[i] = 1 if c >= 0 and ((c > 0 and c < k) or straddle[i] != 0) else 0
+    for f in range(F.shape[0]):
+        lo = 3
+        hi = -1
+        for j in range(3):
+            c = cnt[F[f, j]]
+            if c >= 0:
+                s = _state(c, k)
+                lo = min(lo, s)
+                hi = max(hi, s)
+        if hi > lo:                    # two traced corners that differ (or one mixed)
+            for j in range(3):
+                out[F[f, j]] = 1
+    _grow(out, F, rings, tmp)
+    for i in range(n):
+        if cnt[i] < 0:
+            out[i] = 0
+    return 0
+
+
+_state = _state_py
+_grow = _grow_py
+_KA = None
+
+
+def _decide_kernels():
+    """``(decide, grow)`` compiled (or loaded from numba's cache), once."""
+    global _KA, _state, _grow
+    if _KA is None:
+        from normals.numba_cache import numba as nb
+
+        _state = nb.njit(cache=True, nogil=True, inline="always")(_state_py)
+        _grow = nb.njit(cache=True, nogil=True)(_grow_py)
+        _KA = (nb.njit(cache=True, nogil=True)(_decide_py), _grow)
+    return _KA
 
 
 def _first_batch(samples: int, k: int | None = None) -> np.ndarray:
