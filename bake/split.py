@@ -16,7 +16,8 @@ workers"). How:
   span several). Its worker traces the shadow rays of those vertices only (the ``need``
   mask of :func:`bake.rays.visibility_all` over the object's whole arrays, so a sphere
   light's per-vertex samples are keyed by the vertex's index in its object, as in the
-  whole bake) and shades them (:func:`bake.pipeline.shade_range`: each vertex's colour
+  whole bake, and its adaptive sampling traces the first batch of the mesh neighbours
+  beyond the chunk that its decision looks at) and shades them (:func:`bake.pipeline.shade_range`: each vertex's colour
   depends on its own inputs only).
 - Ambient occlusion and shadowed skies are not per vertex (adaptive sampling looks at a
   vertex's neighbours in trace order), so each object that needs hemisphere rays is one
