@@ -302,15 +302,15 @@ def _noise_plot(noise: dict, path) -> None:
     plt.close(fig)
 
 
-def _room_arrays():
-    """The sample room's objects as baked: (points, normals, faces) per object, its
-    ShadowScene and its sphere light (the lamp)."""
-    from pathlib import Path
-
+def _room_arrays(k: int = 1, tmp=None):
+    """The sample room's objects as baked (every triangle split into ``k²``,
+    :func:`bake.bench.room.make_room`, in directory ``tmp``): (points, normals, faces) per
+    object, its ShadowScene and its sphere light (the lamp)."""
     from .. import pipeline as pl
     from ..scene import load_scene
+    from .room import ROOM, make_room
 
-    path = Path(__file__).resolve().parents[2] / "samples" / "room" / "scene.toml"
+    path = ROOM if k == 1 else make_room(k, tmp)["scene"]
     scene = load_scene(path)
     run = pl.BakeRun(scene, "float32", None)
     states = [pl.ObjectState(i, obj) for i, obj in enumerate(scene.objects)]
@@ -321,16 +321,21 @@ def _room_arrays():
 
 
 def soft_adaptive(quick: bool = False, samples=(16, 64), reference: int = 1024,
-                  rounds: int | None = None) -> dict:
+                  rounds: int | None = None, room_k: int = 7) -> dict:
     """Adaptive against fixed sphere-light sampling at equal ``samples``: rays traced,
     error against a ``reference``-sample fixed pass, and time (interleaved medians).
 
     Cases: ``sphere over plane`` (the :func:`soft_noise` scene: a plane ``[-2, 2]²`` under
-    a sphere of radius 0.5 at height 1, a sphere light of radius 0.25 at height 3) and
+    a sphere of radius 0.5 at height 1, a sphere light of radius 0.25 at height 3),
     ``room`` (``samples/room``: every object, its lamp, a 2 cm sphere light inside a
-    shade). The error is over every vertex the light faces: the mean and max
-    ``|vis - vis_ref|``, and over the penumbra (``0 < vis_ref < 1``) the mean.
+    shade) and, unless ``quick`` or ``room_k`` is 0, the room with every triangle split
+    into ``room_k²`` (without the reference: rays, time and the difference from fixed).
+    The error is over every vertex the light faces: the mean and max ``|vis - vis_ref|``,
+    and over the penumbra (``0 < vis_ref < 1``) the mean; ``differ`` counts the vertices
+    where adaptive and fixed sampling at the same ``samples`` give different ``vis``.
     """
+    import tempfile
+
     import dataclasses
 
     import normals
@@ -352,8 +357,15 @@ def soft_adaptive(quick: bool = False, samples=(16, 64), reference: int = 1024,
                                              shadows=True))
     if not quick:
         cases["room"] = _room_arrays()
+    tmp = tempfile.TemporaryDirectory()
+    if not quick and room_k > 1:
+        cases[f"room, k = {room_k}"] = None      # made when its turn comes (memory)
     out = {"cases": {}, "reference_samples": reference, "rounds": rounds}
-    for name, (objs, sc, light) in cases.items():
+    for name in list(cases):
+        if cases[name] is None:
+            cases[name] = _room_arrays(room_k, tmp.name)
+        objs, sc, light = cases.pop(name)
+        with_ref = not name.startswith("room, k")
         def bake(S, adaptive, st=None):
             li = dataclasses.replace(light, samples=S, adaptive=adaptive)
             vs, rays, ref = [], 0, 0
@@ -366,27 +378,35 @@ def soft_adaptive(quick: bool = False, samples=(16, 64), reference: int = 1024,
                 st.update(rays=rays, refined=ref)
             return np.concatenate(vs)
 
-        ref = bake(reference, False).astype(np.float64)
         facing = np.concatenate([_facing(P_, N_, light) for P_, N_, _ in objs])
-        pen = facing & (ref > 0) & (ref < 1)
+        ref = bake(reference, False).astype(np.float64) if with_ref else None
+        pen = facing & (ref > 0) & (ref < 1) if with_ref else facing & False
         rows = []
         fns = {}
         for S in samples:
+            fixed = None
             for ad in (False, True):
                 st = {}
                 v = bake(S, ad, st).astype(np.float64)
-                e = np.abs(v - ref)
-                rows.append({"samples": S, "adaptive": ad, "rays": st["rays"],
-                             "refined": st["refined"] if ad else None,
-                             "err_mean": float(e[facing].mean()), "err_max": float(e[facing].max()),
-                             "err_penumbra": float(e[pen].mean()) if pen.any() else 0.0,
-                             "rmse": float(np.sqrt((e[facing] ** 2).mean()))})
+                fixed = v if not ad else fixed
+                row = {"samples": S, "adaptive": ad, "rays": st["rays"],
+                       "refined": st["refined"] if ad else None,
+                       "differ": int(np.count_nonzero(v != fixed)),
+                       "differ_max": float(np.abs(v - fixed).max(initial=0.0))}
+                if with_ref:
+                    e = np.abs(v - ref)
+                    row.update(err_mean=float(e[facing].mean()), err_max=float(e[facing].max()),
+                               err_penumbra=float(e[pen].mean()) if pen.any() else 0.0,
+                               rmse=float(np.sqrt((e[facing] ** 2).mean())))
+                rows.append(row)
                 fns[(S, ad)] = (lambda S=S, ad=ad: bake(S, ad))
         t = interleaved({f"{S}{'a' if ad else 'f'}": f for (S, ad), f in fns.items()}, rounds)
         for r in rows:
             r["seconds"] = t[f"{r['samples']}{'a' if r['adaptive'] else 'f'}"]["median"]
         out["cases"][name] = {"vertices": int(sum(len(o[0]) for o in objs)),
                               "facing": int(facing.sum()), "penumbra": int(pen.sum()), "rows": rows}
+        del objs, sc, fns
+    tmp.cleanup()
     return out
 
 
@@ -399,20 +419,22 @@ def soft_adaptive_md(res: dict) -> str:
          f"{res['reference_samples']}-sample pass over the vertices the light faces (and over "
          f"its penumbra), one pass's time (median of {res['rounds']} interleaved rounds).\n"]
     for name, c in res["cases"].items():
-        L.append(f"**{name}**: {c['vertices']:,} vertices, {c['facing']:,} facing the light, "
-                 f"{c['penumbra']:,} in its penumbra.\n")
+        L.append(f"**{name}**: {c['vertices']:,} vertices, {c['facing']:,} facing the light"
+                 + (f", {c['penumbra']:,} in its penumbra" if c["penumbra"] else "") + ".\n")
         rows = []
         by = {(r["samples"], r["adaptive"]): r for r in c["rows"]}
         for r in c["rows"]:
             f = by[(r["samples"], False)]
+            err = ([f"{r['err_mean']:.5f}", f"{r['err_penumbra']:.4f}", f"{r['rmse']:.4f}",
+                    f"{r['err_max']:.3f}"] if "err_mean" in r else ["–"] * 4)
             rows.append([r["samples"], "adaptive" if r["adaptive"] else "fixed", f"{r['rays']:,}",
                          f"{r['rays'] / f['rays']:.3f}", "–" if r["refined"] is None else
-                         f"{r['refined']:,}", f"{r['err_mean']:.5f}", f"{r['err_penumbra']:.4f}",
-                         f"{r['rmse']:.4f}", f"{r['err_max']:.3f}", f"{1e3 * r['seconds']:.1f}",
-                         f"{r['seconds'] / f['seconds']:.2f}"])
+                         f"{r['refined']:,}", *err,
+                         "–" if not r["adaptive"] else f"{r['differ']:,} ({r['differ_max']:.3f})",
+                         f"{1e3 * r['seconds']:.1f}", f"{r['seconds'] / f['seconds']:.2f}"])
         L.append(md_table(["samples", "sampling", "rays", "rays / fixed", "vertices refined",
-                           "mean |Δ|", "mean |Δ| penumbra", "RMS Δ", "max |Δ|", "ms", "time / fixed"],
-                          rows, "lllrrrrrrrr"))
+                           "mean |Δ|", "mean |Δ| penumbra", "RMS Δ", "max |Δ|",
+                           "≠ fixed (max)", "ms", "time / fixed"], rows, "lllrrrrrrrrr"))
         L.append("")
     return "\n".join(L) + "\n"
 
