@@ -265,11 +265,14 @@ def _load_or_precompiled(self, sig, target_context):
     shipped = _precompiled_file(self)
     if shipped is None:
         return None
-    with self._guard_against_spurious_io_errors():
-        key = self._index_key(sig, target_context.codegen())
-        payload = shipped.load(key)
-        if payload is not None:
-            return self._impl.rebuild(target_context, payload)
+    try:
+        with self._guard_against_spurious_io_errors():
+            key = self._index_key(sig, target_context.codegen())
+            payload = shipped.load(key)
+            if payload is not None:
+                return self._impl.rebuild(target_context, payload)
+    except Exception:       # a damaged or foreign file there: compile, as without it
+        self._vbake_precompiled = None
     return None
 
 

@@ -85,6 +85,29 @@ def test_an_edited_source_tree_takes_no_precompiled_kernel(tmp_path):
     assert usable() == "False"
 
 
+@pytest.mark.skipif(not compile_target.has_portable(compile_target.cpu_flags()),
+                    reason="this CPU lacks x86-64-v3: its code cannot run here")
+def test_a_damaged_precompiled_kernel_is_compiled_instead(tmp_path):
+    """Every data file in normals/precompiled cut short (a broken checkout): the kernel
+    that would have been taken is compiled, with the right answer, and no error."""
+    import shutil
+
+    for pkg in ("normals", "bake", "cli"):
+        shutil.copytree(REPO / pkg, tmp_path / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    for f in (tmp_path / "normals" / "precompiled").rglob("*.nbc"):
+        f.write_bytes(f.read_bytes()[:100])
+    code = ("import numpy as np, normals, normals.numba_cache as c\n"
+            "v = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0], [0., 0, 0]])\n"
+            "print(c.precompiled_usable(), normals.weld_groups(v)[0].tolist())\n")
+    env = dict(os.environ, PYTHONPATH=str(tmp_path), NUMBA_CPU_NAME=compile_target.PORTABLE,
+               NUMBA_CPU_FEATURES="", NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env=env, cwd=tmp_path, timeout=600, check=False)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split(maxsplit=1) == ["True", "[0, 1, 2, 0]\n"]
+    assert any((tmp_path / "cache").rglob("*.weld_groups-*.nbc"))       # compiled, not taken
+
+
 def test_precompiled_dir_maps_source_folders():
     P = numba_cache.PRECOMPILED
     assert numba_cache.precompiled_dir(REPO / "normals" / "_kernels.py") == P / "normals"
