@@ -14,7 +14,7 @@ from bake.lights import PointLight, SpotLight
 from bake.rays import ShadowScene, shadow_rays, visibility, visibility_all
 from bake.rays import shadows as sh
 from conftest import one_line_error, vbake
-from test_shadows import FRAMES, Frame, _penumbra_reference, build, icosphere, rect
+from test_shadows import FRAMES, Frame, _penumbra_reference, box, build, icosphere, rect
 
 K = sh.FIRST_BATCH
 
@@ -213,6 +213,37 @@ def test_same_bytes_with_threads_need_and_backends():
                              radius=0.3, samples=16, shadows=True))
     assert np.array_equal(visibility_all(scene, P, N, [spot], faces=F, threads=1)[:, 0],
                           visibility_all(scene, P, N, [spot], faces=F, threads=2)[:, 0])
+
+
+def test_a_chunk_traces_its_neighbours_first_rays_from_their_contact_origins(monkeypatch):
+    """A split bake's chunk traces the first batch 3 edges beyond what it needs; those
+    vertices' rays must leave from the same origins as in the whole bake, contact
+    vertices (a box's foot on the floor) included, or the chunk decides on other counts.
+    (Found by review: the ring's contacts were not searched, and 21 foot vertices whose 8
+    first rays all arrived in the whole bake saw none arrive in the chunk.)"""
+    fr = Frame(1, 0)
+    ground = rect(-1, 1, -1, 1, 0.0, 81, 81)
+    world, P, N, scene = build(fr, [ground, box((-0.2, -0.2, 0.0), (0.2, 0.2, 0.4))])
+    F = stacked_faces(world)
+    L = PointLight(position=(2.0, 0.1, 1.0), radius=0.1, samples=32, shadows=True)
+    seen = []
+    real = sh._disagree
+
+    def spy(cnt, *a):
+        seen.append(cnt.copy())
+        return real(cnt, *a)
+
+    monkeypatch.setattr(sh, "_disagree", spy)
+    whole = visibility(scene, P, N, L, faces=F)
+    need = np.zeros(len(P), bool)
+    need[:len(ground[0])] = P[:len(ground[0]), 0] > 0.205          # the floor right of the box
+    ring = sh._dilate(need, F, sh.RINGS + 1) & ~need
+    foot = ring & (sh._contact_arrays(scene, P, N, None, None, 1)[0] >= 0)
+    assert foot.sum() >= 10                                        # the case is there
+    for part in (visibility(scene, P, N, L, faces=F, need=need),
+                 visibility_all(scene, P, N, [L], need=need, faces=F)[:, 0]):
+        assert np.array_equal(seen[-1][ring], seen[0][ring])
+        assert np.array_equal(part[need], whole[need])
 
 
 def test_bad_faces_are_refused():

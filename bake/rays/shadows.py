@@ -897,7 +897,8 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         16 with AVX-512, 8 with AVX2). The result does not depend on it.
     contacts : bake.rays.contact.Contacts, optional
         The contact vertices' origins of these points and normals
-        (:func:`bake.rays.contact.contacts`, with a ``need`` that covers this one);
+        (:func:`bake.rays.contact.contacts`, with a ``need`` that covers this one and,
+        for adaptive sampling, the vertices within three edges of it);
         default: found here (one point query per vertex). Pass them to share one
         search between passes over the same points.
     faces : (m, 3) int, optional
@@ -929,7 +930,10 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
     adaptive = (F is not None and S > FIRST_BATCH and kind != LIGHT_DIRECTIONAL
                 and bool(getattr(light, "adaptive", False)))
     nthreads = _default_threads() if threads is None else max(1, int(threads))
-    cidx, corr = _contact_arrays(scene, P, N, need, contacts, nthreads)
+    # the first batch is traced beyond ``need`` (its neighbours' answers decide): their
+    # contact origins too, or a chunk's decision would see other counts than the whole's
+    nd1 = _dilate(nd, F, RINGS + 1) if adaptive and use else nd
+    cidx, corr = _contact_arrays(scene, P, N, nd1 if use else None, contacts, nthreads)
     m_all = int(np.count_nonzero(nd)) if use else n
     last = [-1]
 
@@ -948,8 +952,7 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         first = _first_batch(S)
         rest = np.setdiff1d(np.arange(S, dtype=np.int64), first)
         cnt = np.full(n, -1, np.int32)
-        # the first batch at every vertex whose answer can reach a needed one
-        nd1 = _dilate(nd, F, RINGS + 1) if use else nd
+        # the first batch at every vertex whose answer can reach a needed one (nd1)
         w1 = len(first) / S
 
         def rep1(d, m):
@@ -1260,7 +1263,13 @@ def visibility_all(scene: ShadowScene, points, normals, lights, *, need=None,
     if total and contacts is None:     # one contact search for every light
         from .contact import contacts as _find
 
-        contacts = _find(scene, P, normals, need=need, threads=threads)
+        near = need
+        if need is not None and faces is not None and any(
+                getattr(li, "shadows", False) and getattr(li, "adaptive", False)
+                and getattr(li, "samples", 1) > FIRST_BATCH for li in lights):
+            # adaptive sampling traces its first batch beyond ``need`` (visibility)
+            near = _dilate(np.asarray(need, bool), _check_faces(faces, n), RINGS + 1)
+        contacts = _find(scene, P, normals, need=near, threads=threads)
     base = 0
     for i, li in enumerate(lights):
         st = {}
