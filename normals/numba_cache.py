@@ -43,7 +43,8 @@ from pathlib import Path
 import numba
 
 __all__ = ["numba", "install", "installed", "defer_blas_import", "install_precompiled",
-           "precompiled_dir", "precompiled_usable", "source_digest", "PRECOMPILED", "ROOT"]
+           "precompiled_dir", "precompiled_usable", "source_digest", "build_stamp",
+           "install_temp_locator", "PRECOMPILED", "ROOT"]
 
 ROOT = Path(__file__).resolve().parents[1]
 """The folder that holds vbake's packages (``normals``, ``bake``, ``cli``)."""
@@ -219,17 +220,39 @@ def source_digest() -> str:
     return h.hexdigest()
 
 
+def build_stamp() -> str:
+    """What :data:`PRECOMPILED` must have been built from: :func:`source_digest`, and the
+    versions and settings that change numba's machine code but not its cache key
+    (llvmlite's and numpy's major.minor: numba's lowering branches on numpy's; Intel's SVML
+    maths library, optimisation level, bounds checks, debug info).
+
+    >>> build_stamp().splitlines()[1].startswith("numba ")
+    True
+    """
+    import llvmlite
+    import numpy
+    from numba.core import config
+
+    def mm(version):
+        return ".".join(version.split(".")[:2])
+
+    return (f"{source_digest()}\nnumba {numba.__version__} llvmlite {mm(llvmlite.__version__)} "
+            f"numpy {mm(numpy.__version__)} svml {bool(config.USING_SVML)} opt {int(config.OPT)} "
+            f"boundscheck {config.BOUNDSCHECK} debuginfo {bool(config.DEBUGINFO_DEFAULT)}")
+
+
 _sources_match = None
 
 
 def precompiled_usable() -> bool:
-    """Whether :data:`PRECOMPILED` was built from these very sources (checked once)."""
+    """Whether :data:`PRECOMPILED` was built from these very sources, with these
+    versions and settings (:func:`build_stamp`; checked once)."""
     global _sources_match
     if _sources_match is None:
         try:
             built = (PRECOMPILED / SOURCES).read_text(encoding="ascii").strip()
-            _sources_match = built == source_digest()
-        except OSError:
+            _sources_match = built == build_stamp()
+        except (OSError, ValueError):          # missing, unreadable, not ASCII
             _sources_match = False
     return _sources_match
 
@@ -244,14 +267,17 @@ def _precompiled_file(cache):
     from numba.core import caching
 
     got = None
-    folder = None
-    if precompiled_usable():
-        folder = precompiled_dir(getattr(cache._impl.locator, "_py_file", None) or "")
-    if folder is not None:
-        base = cache._impl.filename_base
-        if (folder / f"{base}.nbi").is_file():
-            got = caching.IndexDataCacheFile(cache_path=str(folder), filename_base=base,
-                                             source_stamp=cache._cache_file._source_stamp)
+    try:
+        folder = None
+        if precompiled_usable():
+            folder = precompiled_dir(getattr(cache._impl.locator, "_py_file", None) or "")
+        if folder is not None:
+            base = cache._impl.filename_base
+            if (folder / f"{base}.nbi").is_file():
+                got = caching.IndexDataCacheFile(cache_path=str(folder), filename_base=base,
+                                                 source_stamp=cache._cache_file._source_stamp)
+    except Exception:       # anything unexpected there: compile, as without the folder
+        got = None
     cache._vbake_precompiled = got
     return got
 
@@ -305,6 +331,42 @@ def install_precompiled() -> bool:
     return True
 
 
+def install_temp_locator() -> bool:
+    """Give numba a last place to cache in, a folder of this user's in the temporary
+    directory (``vbake-numba-<uid>``), after its own (beside the sources, a user-wide
+    one): numba refuses to define a cached kernel where none of its places is writable
+    (a read-only install and no writable home), even when every kernel is precompiled.
+    True if it is in place.
+
+    >>> install_temp_locator()
+    True
+    """
+    import tempfile
+
+    try:
+        from numba.core import caching
+        base_cls = caching.UserWideCacheLocator
+        classes = caching.CacheImpl._locator_classes
+    except (ImportError, AttributeError):  # pragma: no cover - another numba
+        return False
+    if any(getattr(c, "vbake_temp", False) for c in classes):
+        return True
+
+    class TempCacheLocator(base_cls):
+        vbake_temp = True
+
+        def __init__(self, py_func, py_file):
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
+            uid = os.getuid() if hasattr(os, "getuid") else "user"
+            root = os.path.join(tempfile.gettempdir(), f"vbake-numba-{uid}")
+            self._cache_path = os.path.join(root, self.get_suitable_cache_subpath(py_file))
+
+    classes.append(TempCacheLocator)
+    return True
+
+
 install()
 defer_blas_import()
 install_precompiled()
+install_temp_locator()

@@ -108,6 +108,44 @@ def test_a_damaged_precompiled_kernel_is_compiled_instead(tmp_path):
     assert any((tmp_path / "cache").rglob("*.weld_groups-*.nbc"))       # compiled, not taken
 
 
+def test_a_foreign_or_damaged_stamp_takes_nothing(tmp_path, monkeypatch):
+    """SOURCES that is not ASCII, names other versions or settings, or is missing: the
+    folder is not used, and nothing raises."""
+    stamp = numba_cache.build_stamp()
+    digest, settings = stamp.split("\n")
+    monkeypatch.setattr(numba_cache, "PRECOMPILED", tmp_path)
+    for content in (stamp.encode(), b"\xff\xfe" + stamp.encode(), digest.encode(),
+                    (digest + "\n" + settings.replace("numba ", "numba 0.0.")).encode(),
+                    (digest + "\n" + settings.replace("svml False", "svml True")).encode(),
+                    None):
+        f = tmp_path / numba_cache.SOURCES
+        if content is None:
+            f.unlink()
+        else:
+            f.write_bytes(content)
+        monkeypatch.setattr(numba_cache, "_sources_match", None)
+        assert numba_cache.precompiled_usable() is (content == stamp.encode()), content
+
+
+def test_numba_has_a_last_writable_place_to_cache():
+    """Where the sources and the home are read-only numba refuses to define a cached
+    kernel at all: the last locator is a folder of this user's in the temp directory."""
+    import tempfile
+
+    from numba.core import caching
+
+    last = caching.CacheImpl._locator_classes[-1]
+    assert getattr(last, "vbake_temp", False)
+
+    def f():
+        return 1
+
+    loc = last.from_function(f, __file__)
+    assert loc is not None
+    assert Path(loc.get_cache_path()).is_relative_to(tempfile.gettempdir())
+    assert numba_cache.install_temp_locator() and caching.CacheImpl._locator_classes.count(last) == 1
+
+
 def test_precompiled_dir_maps_source_folders():
     P = numba_cache.PRECOMPILED
     assert numba_cache.precompiled_dir(REPO / "normals" / "_kernels.py") == P / "normals"
@@ -180,3 +218,27 @@ def test_the_rooms_first_bake_compiles_nothing(tmp_path):
     lib = tmp_path / "library.glb"
     bake.write(bake.bake(bake.load_scene(ROOM)), lib)
     assert out.read_bytes() == lib.read_bytes()
+
+
+@pytest.mark.skipif(not compile_target.has_portable(compile_target.cpu_flags()),
+                    reason="this CPU lacks x86-64-v3: the program compiles for the host")
+def test_a_split_bakes_workers_take_the_precompiled_kernels_too(tmp_path):
+    """``vbake bake --workers 2`` on an empty numba cache: the local cluster's worker
+    processes inherit the program's target, so they compile nothing either, and bake the
+    bytes of the single process."""
+    pytest.importorskip("dask.distributed")
+    scene = REPO / "samples" / "three_lights" / "scene.toml"
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES", "VBAKE_PRECOMPILED",
+                        "VBAKE_PORTABLE_KERNELS")}
+    env["NUMBA_CACHE_DIR"] = str(tmp_path / "cache")
+    outs = []
+    for extra in (["--workers", "2"], []):
+        out = tmp_path / f"three{len(extra)}.glb"
+        r = subprocess.run([sys.executable, "-m", "cli", "bake", str(scene), "-o", str(out), "-q",
+                            *extra], capture_output=True, text=True, env=env, cwd=REPO,
+                           timeout=900, check=False)
+        assert r.returncode == 0, r.stderr
+        outs.append(out.read_bytes())
+    assert sorted(p.name for p in (tmp_path / "cache").rglob("*.nbc")) == []
+    assert outs[0] == outs[1]

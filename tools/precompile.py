@@ -81,17 +81,25 @@ def _scrub(data: bytes, prefixes) -> bytes:
 
 def build(verbose: bool = True) -> int:
     """Compile :func:`commands`' kernels into :data:`normals.numba_cache.PRECOMPILED`."""
-    from bake.compile_target import PORTABLE
-    from normals.numba_cache import PRECOMPILED, SOURCES, source_digest
+    from numba.core import config
 
-    digest = source_digest()
+    from bake.compile_target import PORTABLE
+    from normals.numba_cache import PRECOMPILED, SOURCES, build_stamp
+
+    if config.USING_SVML:
+        print("precompile: numba uses Intel's SVML here, whose results differ in their last "
+              "bits from those without it: build where it is not installed", file=sys.stderr)
+        return 1
+    digest = build_stamp()
 
     with tempfile.TemporaryDirectory(prefix="vbake-precompile-") as tmp:
         tmp = Path(tmp)
         cache, out = tmp / "cache", tmp / "out"
         out.mkdir()
-        env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), NUMBA_CPU_NAME=PORTABLE,
-                   NUMBA_CPU_FEATURES="", VBAKE_PRECOMPILED="0", PYTHONPATH=str(ROOT))
+        env = {k: v for k, v in os.environ.items()     # numba's defaults, not this shell's
+               if not k.startswith(("NUMBA_", "VBAKE_"))}
+        env.update(NUMBA_CACHE_DIR=str(cache), NUMBA_CPU_NAME=PORTABLE, NUMBA_CPU_FEATURES="",
+                   VBAKE_PRECOMPILED="0", PYTHONPATH=str(ROOT))
         t0 = time.perf_counter()
         for cmd in commands(out):
             t = time.perf_counter()
@@ -124,7 +132,7 @@ def build(verbose: bool = True) -> int:
                     continue
                 n += 1
                 size += (dest / f.name).stat().st_size
-        if source_digest() != digest:
+        if build_stamp() != digest:
             print("precompile: a source file changed during the build; build again", file=sys.stderr)
             shutil.rmtree(PRECOMPILED)
             return 1
@@ -144,16 +152,20 @@ def stale() -> list:
     """What makes ``PRECOMPILED`` unusable, with why: ``[(path, reason)]``, empty when it
     is fresh (built from these sources, every index taken by this numba)."""
     import numba
-    from normals.numba_cache import PRECOMPILED, SOURCES, source_digest
+    from normals.numba_cache import PRECOMPILED, SOURCES, build_stamp
 
     bad = []
     try:
-        built = (PRECOMPILED / SOURCES).read_text(encoding="ascii").strip()
-    except OSError:
-        built = None
-    if built != source_digest():
+        built = (PRECOMPILED / SOURCES).read_text(encoding="ascii").strip().splitlines()
+    except (OSError, ValueError):
+        built = []
+    now = build_stamp().splitlines()
+    if built[:1] != now[:1] or not built:
         bad.append((PRECOMPILED / SOURCES, "vbake's sources are not those the kernels were "
                     "built from (a kernel inlines other files' functions and constants)"))
+    elif built[1:] != now[1:]:
+        bad.append((PRECOMPILED / SOURCES, f"built with {' '.join(built[1:])}; here: "
+                    f"{' '.join(now[1:])}"))
     for index in sorted(PRECOMPILED.rglob("*.nbi")):
         rel = index.parent.relative_to(PRECOMPILED)
         source = ROOT / rel / (index.name.split(".", 1)[0] + ".py")
