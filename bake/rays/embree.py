@@ -111,15 +111,9 @@ def auto_trace(coherent: bool = True) -> str:
 
 def _cpu_width() -> int:
     """The widest packet the CPU's flags (``/proc/cpuinfo``) suggest."""
-    flags = set()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    flags = set(line.split(":", 1)[1].split())
-                    break
-    except OSError:  # pragma: no cover - not Linux
-        pass
+    from ..compile_target import cpu_flags
+
+    flags = cpu_flags()
     return 16 if "avx512f" in flags else 8 if "avx2" in flags else 4
 
 
