@@ -193,7 +193,7 @@ def precompiled_dir(py_file) -> Path | None:
 
 
 SOURCES = "SOURCES"
-"""The file in :data:`PRECOMPILED` holding :func:`source_digest` of the sources it was built from."""
+"""The file in :data:`PRECOMPILED` holding the :func:`build_stamp` it was built with."""
 
 
 def source_digest() -> str:
@@ -292,11 +292,9 @@ def _load_or_precompiled(self, sig, target_context):
     if shipped is None:
         return None
     try:
-        with self._guard_against_spurious_io_errors():
-            key = self._index_key(sig, target_context.codegen())
-            payload = shipped.load(key)
-            if payload is not None:
-                return self._impl.rebuild(target_context, payload)
+        payload = shipped.load(self._index_key(sig, target_context.codegen()))
+        if payload is not None:
+            return self._impl.rebuild(target_context, payload)
     except Exception:       # a damaged or foreign file there: compile, as without it
         self._vbake_precompiled = None
     return None
@@ -319,7 +317,7 @@ def install_precompiled() -> bool:
     try:
         from numba.core import caching
         cls = caching.Cache
-        needed = ("_index_key", "_guard_against_spurious_io_errors", "load_overload")
+        needed = ("_index_key", "load_overload")
         if not all(hasattr(cls, a) for a in needed):  # pragma: no cover - another numba
             return False
     except ImportError:  # pragma: no cover - no numba
