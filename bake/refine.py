@@ -231,7 +231,7 @@ def _merge_sources(ia, wa, ib, wb):
     """(k, 3) int64, (k, 3) float64: :func:`_merge_sources_py` compiled (numba, cached)."""
     global _merge_kernel
     if _merge_kernel is None:
-        from normals.numba_cache import numba
+        from normals.jit import nb as numba
 
         _merge_kernel = numba.njit(cache=True, nogil=True)(_merge_sources_py)
     out_i = np.empty((len(ia), 3), np.int64)
@@ -527,7 +527,7 @@ def _closure(order, fa, ge, longest, copies, room):
     split adds."""
     global _closure_kernel
     if _closure_kernel is None:
-        from normals.numba_cache import numba
+        from normals.jit import nb as numba
 
         _closure_kernel = numba.njit(cache=True, nogil=True)(_closure_py)
     G = len(copies)
@@ -634,7 +634,7 @@ def _split_faces(F, fa, longest, amid, nv, ns, E, src, added):
     """
     global _split_kernel
     if _split_kernel is None:
-        from normals.numba_cache import numba
+        from normals.jit import nb as numba
 
         _split_kernel = numba.njit(cache=True, nogil=True)(_split_faces_py)
     k = len(F) + added

@@ -23,12 +23,11 @@ import threading
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 
-from normals.numba_cache import numba as nb
+from normals import jit
+from normals.jit import intrinsic, nb
 from normals.threads import share_out
 import numpy as np
 from llvmlite import ir
-from numba.core import types
-from numba.extending import intrinsic
 
 from .lights import KERNEL_LIGHT_TYPES, LIGHT_DIRECTIONAL, LIGHT_SPOT, Viewer, pack_lights
 from .material import Material
@@ -75,6 +74,8 @@ def _frexp(typingctx, x):
 
     From the bits (a few integer instructions that vectorise); ``x`` must be normal.
     """
+    from numba.core import types
+
     if not isinstance(x, types.Float):
         return None
     W = x.bitwidth
@@ -101,6 +102,8 @@ def _frexp(typingctx, x):
 @intrinsic
 def _exp2i(typingctx, k):
     """``2^k`` for an integral float ``k`` in its type's normal exponent range (from the bits)."""
+    from numba.core import types
+
     if not isinstance(k, types.Float):
         return None
     W = k.bitwidth
@@ -118,6 +121,8 @@ def _exp2i(typingctx, k):
 @intrinsic
 def _is_float64(typingctx, x):
     """True for a float64 argument: a constant, so LLVM keeps only one branch."""
+    from numba.core import types
+
     if not isinstance(x, types.Float):
         return None
 
@@ -764,6 +769,10 @@ def _make_kernel(USED):
 
 
 _KERNELS: dict = {}
+_EVERY = (-1,) + tuple(range(_N_VARIANTS))
+"""The variants of the kernel compiled ahead of time for any lights (:mod:`normals.jit`);
+made only while numba is not imported, kept apart from ``_KERNELS`` (never compiled)."""
+_EVERY_KERNEL: list = []
 
 
 def _kernel_for(codes):
@@ -1140,7 +1149,11 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
     kind, lw, lc, lmode, base, h_const = _light_tables(lights, material, ag, viewer, F,
                                                        specular_model)
     code = _variant_codes(kind, lmode, h_const)
-    kernel = _kernel_for(code)
+    kernels = (_kernel_for(code),)
+    if jit.ACTIVE and not jit.materialised():   # the kernel of every variant, compiled ahead
+        if not _EVERY_KERNEL:
+            _EVERY_KERNEL.append(_make_kernel(_EVERY))
+        kernels += (_EVERY_KERNEL[0],)
     sigma = F(material.shininess)
     htol2 = _H_TOL2_32 if F is np.float32 else F(_H_TOL2_64)
     vpos = np.zeros(3) if viewer.position is None else np.asarray(viewer.position, np.float64)
@@ -1156,8 +1169,7 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
     for s in range(0, n, chunk_size):
         e = min(n, s + chunk_size)
         vis_t = np.ascontiguousarray(vis[s:e].T, dtype=F) if has_vis else no_shadow
-        _run(
-            kernel, e - s,
+        args = (
             _chunk(pos, s, e, np.float64).reshape(-1), _chunk(nrm, s, e, np.float64).reshape(-1),
             out[s:e], F, code, lw, lc, base, sigma, htol2,
             dummy if vc is None else _chunk(vc, s, e, F), vc_mode,
@@ -1168,4 +1180,5 @@ def shade(positions, normals, material: Material, lights: Sequence, *,
             bool(per_vertex),
             vis_t, has_vis, viewer.is_local, vpos, vdir, bool(clamp),
             dummy if irr is None else _chunk(irr, s, e, F), irr is not None, dsky)
+        _run(jit.first_compiled(kernels, (0, 1, 1) + args), e - s, *args)
     return out

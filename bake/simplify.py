@@ -164,7 +164,7 @@ def _kernels():
     """Compile (or load from numba's disk cache) the kernels, once: ``(boxes, nearest)``."""
     global _K, _tri_nearest, _box_d2
     if _K is None:
-        from normals.numba_cache import numba as nb
+        from normals.jit import nb
 
         inline = nb.njit(cache=True, nogil=True, inline="always")
         _tri_nearest = nearest_kernel()

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-from .numba_cache import numba as nb
+from .jit import nb
 import numpy as np
 
 WEIGHTINGS = {"uniform": 0, "area": 1, "angle": 2, "max": 3}
@@ -305,13 +305,16 @@ def weld_groups(vertices, cell):
     return group, welded
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, nogil=True)
 def face_normals_kernel(vertices, faces):
-    """Unit face normals (zero for degenerate faces) and twice the areas."""
+    """Unit face normals (zero for degenerate faces) and twice the areas.
+
+    One thread: two were never faster on the machines measured (BENCHMARKS.md, the
+    thread rule), and a serial kernel is compiled ahead of time (:mod:`normals.jit`)."""
     m = faces.shape[0]
     out = np.zeros((m, 3))
     dbl_area = np.zeros(m)
-    for f in nb.prange(m):
+    for f in range(m):
         i0 = faces[f, 0]; i1 = faces[f, 1]; i2 = faces[f, 2]  # noqa: E702
         nx, ny, nz, w0, w1, w2, ok = _corner_weights(
             vertices[i0, 0], vertices[i0, 1], vertices[i0, 2],
@@ -323,14 +326,15 @@ def face_normals_kernel(vertices, faces):
     return out, dbl_area
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, nogil=True)
 def corner_weights_kernel(vertices, faces, mode):
     """Unit face normals and per-corner weights, one row per face: (m, 6) float64
     ``(nx, ny, nz, w0, w1, w2)``, zero for a degenerate face (one row, one cache access
-    for split_creases, which reads both together)."""
+    for split_creases, which reads both together); one thread, as
+    :func:`face_normals_kernel`."""
     m = faces.shape[0]
     nw = np.zeros((m, 6))
-    for f in nb.prange(m):
+    for f in range(m):
         i0 = faces[f, 0]; i1 = faces[f, 1]; i2 = faces[f, 2]  # noqa: E702
         nx, ny, nz, w0, w1, w2, ok = _corner_weights(
             vertices[i0, 0], vertices[i0, 1], vertices[i0, 2],

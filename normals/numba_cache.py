@@ -8,9 +8,8 @@ then maps one overload to the other's machine code: wrong colours, exit status 0
 every later run. :func:`install` replaces that method with one that does the same under
 an exclusive ``flock`` on ``<index>.lock`` beside the index, and writes the data before
 the index entry that names it (so a reader never finds an entry whose file is missing
-or stale). Importing this module installs it; vbake's kernel modules import numba from
-here (``from normals.numba_cache import numba as nb``) so that no kernel is cached
-before. Where ``fcntl`` is missing or numba's cache class is not the one expected, numba
+or stale). Importing this module installs it; vbake's kernel modules get numba through
+:mod:`normals.jit`, which imports this module before it makes any numba kernel. Where ``fcntl`` is missing or numba's cache class is not the one expected, numba
 is left as it is.
 
 Importing this module also imports ``numba.np.arraymath`` with its BLAS probe answered
@@ -41,6 +40,8 @@ import sys
 from pathlib import Path
 
 import numba
+
+from .jit import source_digest
 
 __all__ = ["numba", "install", "installed", "defer_blas_import", "install_precompiled",
            "precompiled_dir", "precompiled_usable", "source_digest", "build_stamp",
@@ -194,30 +195,6 @@ def precompiled_dir(py_file) -> Path | None:
 
 SOURCES = "SOURCES"
 """The file in :data:`PRECOMPILED` holding the :func:`build_stamp` it was built with."""
-
-
-def source_digest() -> str:
-    """A hash of every source file of vbake's packages (``normals``, ``bake`` without its
-    benchmarks, ``cli``): names and contents.
-
-    A kernel's machine code holds more than its own file: the functions it inlines from
-    other files and the module constants it read when it was compiled. numba checks
-    only the kernel's own file, so the precompiled kernels are taken only while every
-    file is as they were built from.
-
-    >>> len(source_digest())
-    64
-    """
-    import hashlib
-
-    h = hashlib.sha256()
-    for pkg in ("normals", "bake", "cli"):
-        for path in sorted((ROOT / pkg).rglob("*.py")):
-            rel = path.relative_to(ROOT)
-            if rel.parts[:2] == ("bake", "bench"):
-                continue
-            h.update(rel.as_posix().encode() + b"\0" + hashlib.sha256(path.read_bytes()).digest())
-    return h.hexdigest()
 
 
 def build_stamp() -> str:

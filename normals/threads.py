@@ -22,6 +22,7 @@ Every part writes its own outputs, so the bits never depend on the thread count.
 from __future__ import annotations
 
 import os
+import sys
 import threading
 from contextlib import contextmanager
 
@@ -161,9 +162,12 @@ def run(fn, jobs, nthreads: int) -> list:
 
 @contextmanager
 def numba_threads(n: int):
-    """numba's thread count for the parallel kernels called inside (this thread only)."""
-    import numba
-
+    """numba's thread count for the parallel kernels called inside (this thread only);
+    nothing where numba is not imported (no kernel of vbake's is parallel now)."""
+    numba = sys.modules.get("numba")
+    if numba is None or not hasattr(numba, "set_num_threads"):
+        yield
+        return
     old = numba.get_num_threads()
     numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
     try:

@@ -148,6 +148,125 @@ def build(verbose: bool = True) -> int:
     return 0
 
 
+def _aot_child(folder: str) -> int:
+    """In a child process (numba's target :data:`PORTABLE`, the kernels of
+    ``normals/precompiled``): run :func:`commands` in this process, then compile every
+    signature of every vbake kernel they called into one extension module in ``folder``
+    (``manifest.json`` beside it: kernel id, argument type keys, entry name)."""
+    import gc
+    import json
+
+    from cli.main import main as vbake
+    from normals.jit import MODULE_NAME, kernel_id, type_key_of_numba_type
+
+    from bake import shading
+
+    folder = Path(folder)
+    for cmd in commands(folder / "out"):
+        if vbake(cmd):
+            print(f"precompile: failed: vbake {' '.join(cmd)}", file=sys.stderr)
+            return 1
+    import numba.pycc.compiler as pycc_compiler
+    from numba.core.registry import CPUDispatcher
+    from numba.pycc import CC
+
+    from bake.compile_target import PORTABLE
+
+    kernels = {}
+    for obj in gc.get_objects():
+        if type(obj) is CPUDispatcher and obj.py_func.__module__.split(".")[0] in (
+                "normals", "bake", "cli") and not obj.targetoptions.get("parallel"):
+            ident = kernel_id(obj.py_func, obj.targetoptions)
+            if ident is not None and obj.signatures:
+                kernels.setdefault(ident, []).append(obj)
+    entries = {ident: [(d, sig, d.overloads[sig].signature) for d in ds for sig in d.signatures]
+               for ident, ds in kernels.items()}
+    # the shading kernel of every light variant (it serves any lights, bake.shading), for
+    # the arguments the samples' shading kernels were called with (the same parameters
+    # and result)
+    every = shading._make_kernel(shading._EVERY)
+    entries[kernel_id(every.py_func, every.targetoptions)] = [
+        (every, sig, full) for ident, es in entries.items()
+        if ident.startswith("bake.shading:_shade_kernel_") for _, sig, full in es]
+    cc = CC(MODULE_NAME)
+    cc.output_dir = str(folder)
+    cc.target_cpu = PORTABLE
+    manifest, options, n = {}, {}, 0
+    for ident in sorted(entries):
+        seen = set()
+        for d, sig, full in entries[ident]:
+            key = tuple(type_key_of_numba_type(t) for t in sig)
+            if key in seen or any(k is None for k in key) or (
+                    d.py_func in options and options[d.py_func].targetoptions != d.targetoptions):
+                continue                   # (one function under two sets of flags: the first)
+            seen.add(key)
+            name = f"k{n}"
+            n += 1
+            cc.export(name, full)(d.py_func)
+            options[d.py_func] = d
+            manifest.setdefault(ident, []).append([key, name])
+    real_compile = pycc_compiler.compile_extra
+
+    def compile_extra(typingctx, targetctx, func, args, return_type, flags, locals, **kw):
+        d = options.get(func)
+        if d is not None:                      # the kernel's own nogil, error model...
+            flags = flags.copy()
+            d.targetdescr.options.parse_as_flags(flags, d.targetoptions)
+            flags.no_compile = True
+        return real_compile(typingctx, targetctx, func, args, return_type, flags, locals, **kw)
+
+    pycc_compiler.compile_extra = compile_extra
+    cc.compile()
+    (folder / "manifest.json").write_text(json.dumps(manifest, indent=0, sort_keys=True),
+                                          encoding="utf-8")
+    print(f"{n} entries of {len(manifest)} kernels compiled ahead of time")
+    return 0
+
+
+def build_aot(verbose: bool = True) -> int:
+    """Compile the kernels :func:`commands` call into :data:`normals.jit.AOT` (after
+    :func:`build`: the child loads the kernels from ``normals/precompiled``)."""
+    from bake.compile_target import PORTABLE
+    from normals.jit import AOT, MODULE_NAME, aot_stamp
+
+    stamp = aot_stamp()
+    if AOT.exists():
+        shutil.rmtree(AOT)                       # never taken by the child below
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="vbake-aot-") as tmp:
+        tmp = Path(tmp)
+        (tmp / "out").mkdir()
+        env = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "VBAKE_"))}
+        env.update(NUMBA_CACHE_DIR=str(tmp / "cache"), NUMBA_CPU_NAME=PORTABLE,
+                   NUMBA_CPU_FEATURES="", PYTHONPATH=str(ROOT))
+        r = subprocess.run([sys.executable, str(Path(__file__).resolve()), "aot-child", str(tmp)],
+                           env=env, cwd=tmp)
+        if r.returncode:
+            print("precompile: the ahead-of-time build failed", file=sys.stderr)
+            return 1
+        if aot_stamp() != stamp:
+            print("precompile: a source file changed during the build; build again", file=sys.stderr)
+            return 1
+        import sysconfig
+        prefixes = sorted({str(ROOT) + os.sep, sys.prefix + os.sep,
+                           sysconfig.get_paths()["purelib"] + os.sep, str(tmp) + os.sep},
+                          key=len, reverse=True)
+        AOT.mkdir(parents=True)
+        for f in tmp.iterdir():
+            if f.name.startswith(MODULE_NAME) or f.name == "manifest.json":
+                data = f.read_bytes()
+                for prefix in prefixes:              # same length: no offset moves
+                    raw = prefix.encode()
+                    data = data.replace(raw, b"." * (len(raw) - 1) + b"/")
+                (AOT / f.name).write_bytes(data)
+        (AOT / "SOURCES").write_text(stamp + "\n", encoding="ascii")
+    if verbose:
+        size = sum(f.stat().st_size for f in AOT.iterdir())
+        print(f"{len(list(AOT.iterdir()))} files, {size / 2**20:.1f} MiB in "
+              f"{AOT.relative_to(ROOT)} ({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
 def stale() -> list:
     """What makes ``PRECOMPILED`` unusable, with why: ``[(path, reason)]``, empty when it
     is fresh (built from these sources, every index taken by this numba)."""
@@ -185,10 +304,15 @@ def stale() -> list:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("action", choices=("build", "check"))
+    ap.add_argument("action", choices=("build", "build-aot", "check", "aot-child"))
+    ap.add_argument("folder", nargs="?")
     args = ap.parse_args(argv)
+    if args.action == "aot-child":
+        return _aot_child(args.folder)
     if args.action == "build":
-        return build()
+        return build() or build_aot()
+    if args.action == "build-aot":
+        return build_aot()
     bad = stale()
     for index, why in bad:
         print(f"stale: {index.relative_to(ROOT)}: {why}")

@@ -15,7 +15,7 @@ line-by-line parser then reads the file and names the line at fault.
 from __future__ import annotations
 
 import numpy as np
-from normals.numba_cache import numba as _nb
+from normals.jit import nb as _nb
 
 njit = _nb.njit
 

@@ -393,7 +393,7 @@ def nearest_kernel():
     """:func:`_nearest_py` compiled (inline into its callers), made once."""
     global _NEAREST_JIT, _nearest
     if _NEAREST_JIT is None:
-        from normals.numba_cache import numba as nb
+        from normals.jit import nb
 
         _NEAREST_JIT = nb.njit(cache=True, nogil=True, inline="always")(_nearest_py)
         _nearest = _NEAREST_JIT
@@ -668,7 +668,7 @@ def _kernels():
     ``(keys, boxes, contacts, above, grid)``."""
     global _K, _offset, _plane, _dist2, _through, _sides, _cell_range
     if _K is None:
-        from normals.numba_cache import numba as nb
+        from normals.jit import nb
 
         from . import shadows as _shadows
 

@@ -190,8 +190,8 @@ def _occluded_raw_py(fn1, scn, o, d, tfar, ray, rayu, qargs, out):
 def _make_intrinsics():
     """numba intrinsics calling an Embree entry point given as an integer address."""
     from llvmlite import ir
-    from numba.core import types
-    from numba.extending import intrinsic
+
+    from normals.jit import intrinsic
 
     i8p = ir.IntType(8).as_pointer()
 
@@ -201,6 +201,8 @@ def _make_intrinsics():
     @intrinsic
     def occ1(typingctx, fn, scn, ray, qargs):
         """rtcOccluded1(scene, &ray, &args)"""
+        from numba.core import types
+
         sig = types.void(fn, scn, ray, qargs)
 
         def codegen(context, builder, signature, args):
@@ -215,6 +217,8 @@ def _make_intrinsics():
     @intrinsic
     def occw(typingctx, fn, valid, scn, ray, qargs):
         """rtcOccluded4/8/16(valid, scene, &rayN, &args) (the same signature)"""
+        from numba.core import types
+
         sig = types.void(fn, valid, scn, ray, qargs)
 
         def codegen(context, builder, signature, args):
@@ -445,7 +449,7 @@ def kernels() -> SimpleNamespace:
     ``init_packet`` (inline), ``occluded_raw`` and ``occluded_rays`` (inline)."""
     global _KE, _rtc_occ1, _rtc_occw, _init_packet
     if _KE is None:
-        from normals.numba_cache import numba as nb
+        from normals.jit import nb
 
         _init_packet = nb.njit(cache=True, nogil=True, inline="always")(_init_packet_py)
         _rtc_occ1, _rtc_occw = _make_intrinsics()

@@ -291,7 +291,7 @@ def _kernels():
     ``(intersect_chunk, shade_hits, gather_pass)``."""
     global _K, _init_rayhit, _rtc1, _rtcw, _intersect_rays, _shade_hits, _setup
     if _K is None:
-        from normals.numba_cache import numba as nb
+        from normals.jit import nb
 
         ek = embree.kernels()
         _rtc1, _rtcw = ek.occ1, ek.occw

@@ -352,7 +352,7 @@ def _kernels():
     global _K, _rev32, _lk, _sobol2, _seeds, _offset, _valid, _morton24
     global _setup_k, _setup_c, _reduce_k, _init_packet, _occluded_rays
     if _K is None:
-        from normals.numba_cache import numba as nb
+        from normals.jit import nb
 
         _shadows._kernels()
         _offset = _shadows._offset     # the shadow rays' compiled offset, reused

@@ -198,7 +198,7 @@ def kernels() -> SimpleNamespace:
     ``cell_code`` (the last two inline, for other kernels to call)."""
     global _K, _cell_code, _coherent, _spread8, _morton24
     if _K is None:
-        from normals.numba_cache import numba as nb
+        from normals.jit import nb
 
         # compiled first: the kernels call these by their global names
         jit_inline = nb.njit(cache=True, nogil=True, inline="always")

@@ -520,7 +520,7 @@ def _kernels():
     ``(setup, reduce, order)`` (``order``: :func:`bake.rays.order._order_py`)."""
     global _K, _offset, _vertex_ray, _faces_light, _contact_ray, _put
     if _K is None:
-        from normals.numba_cache import numba as nb
+        from normals.jit import nb
 
         # compiled first: the kernels call these by their global names
         jit_inline = nb.njit(cache=True, nogil=True, inline="always")
@@ -543,7 +543,7 @@ def _kernels_direct():
     ``(pass, occluded_raw, coherent, keys, compact, radix, pass1)``."""
     global _KD, _setup_k, _rtc_occ1, _rtc_occw, _init_packet, _morton24, _occluded_rays
     if _KD is None:
-        from normals.numba_cache import numba as nb
+        from normals.jit import nb
 
         ek = embree.kernels()
         ok = _order.kernels()
@@ -1103,7 +1103,7 @@ def _decide_kernels():
     """``(decide, grow)`` compiled (or loaded from numba's cache), once."""
     global _KA, _state, _grow
     if _KA is None:
-        from normals.numba_cache import numba as nb
+        from normals.jit import nb
 
         _state = nb.njit(cache=True, nogil=True, inline="always")(_state_py)
         _grow = nb.njit(cache=True, nogil=True)(_grow_py)

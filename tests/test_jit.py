@@ -1,0 +1,175 @@
+"""Kernels compiled ahead of time (normals/aot, normals.jit): the argument types that
+pick an entry are numba's own, the module is taken only where it was built for, a
+process that needs nothing else never imports numba, and results are the same bytes."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from normals import jit
+
+REPO = Path(__file__).resolve().parents[1]
+ROOM = REPO / "samples" / "room" / "scene.toml"
+
+
+def _values():
+    a = np.arange(24, dtype=np.float64).reshape(4, 6)
+    ro = a.copy()
+    ro.flags.writeable = False
+    vals = [a, a.T, a[:, ::2], a[::2], a[1], ro, ro[:, 1:3], np.zeros((2, 3, 4), np.float32),
+            np.zeros(0), np.zeros((0, 3), np.int64), np.array(3.0), np.zeros(5, np.uint32),
+            np.zeros(4, np.int32), np.zeros(3, np.bool_), np.zeros((3, 3), np.uint8, order="F"),
+            np.zeros((3, 1)), np.zeros((1, 3)).T,
+            1.5, 0, -7, 2 ** 31, 2 ** 62, -(2 ** 63) + 1, 2 ** 63, 2 ** 64 - 1, True, False,
+            np.float32(2.5), np.float64(1), np.int32(-3), np.uint64(5), np.int64(9), np.bool_(True),
+            np.uint8(1), (1.0, 2.0), (1, 2.0), (a, 3), (), ((1.0, 2), (a, False)), None,
+            np.float32, np.float64, np.int64, np.uint8, np.bool_]
+    return vals
+
+
+@pytest.mark.parametrize("value", _values(), ids=lambda v: type(v).__name__)
+def test_type_key_is_the_type_numba_gives(value):
+    """An entry is called without any check of its arguments, so the key of a value must
+    be that of the type numba's dispatcher would give it, for every kind vbake passes."""
+    import numba
+
+    want = jit.type_key_of_numba_type(numba.typeof(value, numba.core.typing.typeof.Purpose.argument))
+    assert want is not None
+    assert jit.type_key(value) == want
+
+
+@pytest.mark.parametrize("value", [
+    [1.0, 2.0], {"a": 1}, "text", 1 + 2j, np.zeros(3, np.complex128), np.zeros(3, ">f8"),
+    np.zeros(3, dtype=[("x", "<f4"), ("y", "<i4")]), np.zeros(2, object),
+    np.ma.masked_array(np.zeros(3)), np.zeros(3).view(np.recarray), 2 ** 64, -(2 ** 63) - 1,
+    (1.0, [2.0]), np.complex64, object(), len,
+], ids=lambda v: type(v).__name__)
+def test_values_it_is_not_sure_of_have_no_key(value):
+    """Anything else goes to numba (None: never an entry)."""
+    assert jit.type_key(value) is None
+
+
+def test_an_unaligned_array_has_no_key():
+    raw = np.zeros(8 * 4 + 1, np.uint8)[1:]
+    a = raw.view(np.float64)
+    assert not a.flags.aligned
+    assert jit.type_key(a) is None
+
+
+def test_the_compiled_module_is_fresh():
+    """Built from these sources and versions: a source edit without ``python
+    tools/precompile.py build`` fails here (and the module is then not taken)."""
+    built = (jit.AOT / "SOURCES").read_text(encoding="ascii").strip()
+    assert built == jit.aot_stamp(), "stale: run python tools/precompile.py build"
+    manifest = json.loads((jit.AOT / "manifest.json").read_text(encoding="utf-8"))
+    idents = set(manifest)
+    for want in ("normals._kernels:accumulate_range", "bake.rays.shadows:", "bake.shading:_shade_kernel_",
+                 "bake.rays.contact:", "bake.rays.order:"):
+        assert any(i.startswith(want) for i in idents), want
+    every = "_".join(str(c) for c in range(22))
+    assert any(f"_shade_kernel_{every}[" in i for i in idents)      # serves any lights
+
+
+@pytest.mark.parametrize("env", [
+    {"VBAKE_AOT": "0"}, {"VBAKE_PRECOMPILED": "0"}, {"VBAKE_PORTABLE_KERNELS": "0"},
+    {"NUMBA_OPT": "2"}, {"NUMBA_BOUNDSCHECK": "1"}, {"NUMBA_DISABLE_JIT": "1"},
+    {"NUMBA_CPU_NAME": "host"}, {"NUMBA_CPU_NAME": "x86-64-v3", "NUMBA_CPU_FEATURES": "+avx512f"},
+    {"NUMBA_CPU_FEATURES": "+avx2"},
+])
+def test_settings_that_change_machine_code_turn_it_off(env):
+    assert jit.aot_usable(env) is False
+
+
+def test_the_portable_targets_own_setting_keeps_it(monkeypatch):
+    monkeypatch.setattr(jit, "_target_ok", jit._target_ok)
+    env = {"NUMBA_CPU_NAME": "x86-64-v3", "NUMBA_CPU_FEATURES": ""}
+    from bake import compile_target
+
+    monkeypatch.setattr(compile_target, "cpu_flags", lambda: set(compile_target.V3_FLAGS))
+    assert jit._target_ok(env) and jit._target_ok({})
+    monkeypatch.setattr(compile_target, "cpu_flags", lambda: set(compile_target.V3_FLAGS) - {"fma"})
+    assert not jit._target_ok({})                # a CPU without FMA never runs it
+
+
+def test_a_stale_or_missing_module_is_not_taken(tmp_path, monkeypatch):
+    (tmp_path / "SOURCES").write_text(jit.aot_stamp().replace("numba ", "numba 0", 1) + "\n",
+                                      encoding="ascii")
+    monkeypatch.setattr(jit, "AOT", tmp_path)
+    assert jit.aot_usable({}) is False
+    monkeypatch.setattr(jit, "AOT", tmp_path / "missing")
+    assert jit.aot_usable({}) is False
+
+
+def test_a_damaged_module_gives_no_entries(tmp_path, monkeypatch):
+    """A module that does not load: every kernel through numba, nothing raised."""
+    (tmp_path / "manifest.json").write_text('{"x:y[]()": [[[["s", "<f8"]], "k0"]]}', encoding="utf-8")
+    from importlib.machinery import EXTENSION_SUFFIXES
+
+    (tmp_path / (jit.MODULE_NAME + EXTENSION_SUFFIXES[0])).write_bytes(b"\x7fELF garbage")
+    monkeypatch.setattr(jit, "AOT", tmp_path)
+    monkeypatch.setattr(jit, "_MANIFEST", None)
+    monkeypatch.setattr(jit, "_MODULE", None)
+    assert jit._entries("x:y[]()") == {}
+
+
+needs_aot = pytest.mark.skipif(not jit.aot_usable(), reason="the compiled module is not usable here")
+
+
+def _env(tmp_path, **extra):
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "VBAKE_"))}
+    env.update(NUMBA_CACHE_DIR=str(tmp_path / "cache"), PYTHONPATH=str(REPO), **extra)
+    return env
+
+
+@needs_aot
+def test_the_rooms_bake_never_imports_numba_and_gives_the_same_bytes(tmp_path):
+    """The room (creases, soft and hard shadows, contacts, glTF) from the compiled module
+    alone, against the same command through numba (the kernels of normals/precompiled)."""
+    probe = ("import sys, runpy; sys.argv = ['vbake'] + sys.argv[1:]\n"
+             "from cli.main import main\n"
+             "from bake import compile_target; compile_target.choose()\n"
+             "status = main(sys.argv[1:])\n"
+             "print('numba' in sys.modules, status)\n")
+    out = []
+    for name, extra in (("aot", {}), ("jit", {"VBAKE_AOT": "0"})):
+        glb = tmp_path / f"{name}.glb"
+        r = subprocess.run([sys.executable, "-c", probe, "bake", str(ROOM), "-o", str(glb), "-q"],
+                           env=_env(tmp_path, **extra), capture_output=True, text=True, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        out.append((r.stdout.split(), glb.read_bytes()))
+    (aot_flags, aot_bytes), (jit_flags, jit_bytes) = out
+    assert aot_flags == ["False", "0"]            # numba never imported
+    assert jit_flags == ["True", "0"]
+    assert aot_bytes == jit_bytes
+
+
+@needs_aot
+def test_a_call_without_an_entry_goes_to_numba_and_the_rest_still_work(tmp_path):
+    """A kernel called with types nothing was compiled for imports numba, makes every
+    kernel numba's (the stand-ins replaced where numba looks), and the bytes stay."""
+    script = (
+        "import sys, numpy as np\n"
+        "import normals, trimesh\n"
+        "from normals import jit, _kernels as K\n"
+        "m = trimesh.creation.icosphere(3)\n"
+        "v, f = np.asarray(m.vertices), np.asarray(m.faces)\n"
+        "a = normals.vertex_normals(v, f)\n"
+        "s = normals.split_creases(v, f, 30.0).normals\n"
+        "assert 'numba' not in sys.modules and not jit.materialised()\n"
+        "e = K.extent(v.astype(np.float32))\n"          # float32: no entry
+        "assert 'numba' in sys.modules and jit.materialised()\n"
+        "assert type(K.extent).__name__ == 'CPUDispatcher'\n"
+        "assert abs(e - np.ptp(v, axis=0).max()) < 1e-6\n"
+        "b = normals.vertex_normals(v, f)\n"
+        "t = normals.split_creases(v, f, 30.0).normals\n"
+        "print(np.array_equal(a, b), np.array_equal(s, t))\n")
+    r = subprocess.run([sys.executable, "-c", script], env=_env(tmp_path), capture_output=True,
+                       text=True, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["True", "True"]
