@@ -322,8 +322,12 @@ def weld_groups(vertices, tolerance: float = DEFAULT_WELD_TOLERANCE, *, scale_fr
     if len(v) == 0:
         return np.zeros(0, np.int64), 0
     ref = v if scale_from is None else np.asarray(scale_from, dtype=np.float64)
+    box, bad = K.axis_bounds(ref) if ref.ndim == 2 and ref.shape[1] == 3 and len(ref) \
+        else (None, 1)
     with np.errstate(over="ignore", invalid="ignore"):
-        ext = ref.max(axis=0) - ref.min(axis=0)
+        # one pass over the rows (numpy's ref.max(axis=0) is 10x slower); numpy's where a
+        # coordinate is not finite (its NaN rules)
+        ext = box[1] - box[0] if not bad else ref.max(axis=0) - ref.min(axis=0)
         big = float(np.max(ext))
         # scaled by the largest side first, so that a huge box does not overflow the norm
         diag = big * float(np.linalg.norm(ext / big)) if big > 0 and np.isfinite(big) else big
