@@ -537,17 +537,53 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
     # search tree freed before Embree's BVH is built: the two never take memory at once
     sscene = run.ray_scene(states, defer=True)
     t0 = time.perf_counter()
+    build = _build_aside(sscene)
     found = [run.ray_contacts(sscene, st) for st in states]
     if not _searches_later(run.scene, states):
         sscene.drop_contact_tree()
     run.tick("shadows", t0)
-    run.commit_rays()
+    if build is not None:
+        t0 = time.perf_counter()
+        build.join()
+        run.tick("bvh", t0)        # the build's time beyond the contacts' (they overlap)
+    run.commit_rays()              # raises what the build raised, or builds it now
     t0 = time.perf_counter()
     cb = (lambda d, t: run.report("shadows", d, t)) if run.progress else None
     for st, c in zip(states, found):
         st.visibility = visibility_all(sscene, st.world_positions, st.world_normals, lights,
                                        progress=cb, contacts=c, faces=st.world_faces)
     run.tick("shadows", t0)
+
+
+#: The most triangles whose BVH :func:`stage_shadows` builds while it finds the contacts.
+BUILD_ASIDE_TRIANGLES = 1 << 20
+
+
+def _build_aside(sscene):
+    """Start Embree's BVH build (``sscene.commit``) on a thread of its own, so that it runs
+    while this thread finds the contacts (both release the GIL), and return the thread;
+    None (the build runs later, on this thread) with one usable CPU, or for more than
+    :data:`BUILD_ASIDE_TRIANGLES` triangles: there the contact search's tree (about 28
+    bytes a triangle) would add to the build's peak memory, which the sequential order
+    keeps apart (on section 9's 1M-vertex sphere over a plane, 494 MB against 551 MB).
+    A failed build is raised by the next ``commit`` on this thread (the build lock keeps
+    it to one)."""
+    import threading
+
+    from .rays.pool import default_threads
+
+    if not 0 < sscene.n_triangles <= BUILD_ASIDE_TRIANGLES or default_threads() < 2:
+        return None
+
+    def build():
+        try:
+            sscene.commit()
+        except Exception:  # noqa: BLE001 - commit_rays raises it on the bake's thread
+            pass
+
+    th = threading.Thread(target=build, name="vbake-bvh", daemon=True)
+    th.start()
+    return th
 
 
 def _searches_later(scene, states: list[ObjectState]) -> bool:
