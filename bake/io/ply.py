@@ -137,6 +137,11 @@ def read(p: Path, data: bytes) -> dict:
         k = idx.shape[1]
         if k < 3:
             raise InputError("faces have fewer than 3 vertices", file=p)
+        if k == 3 and texc is None and strips is None:
+            out["faces"] = idx.astype(np.int64, copy=False)   # triangles: their own fans
+            if uv_v is not None:
+                out["uv"] = uv_v
+            return out
         corners = idx.astype(np.int64).reshape(-1)
         offsets = np.arange(len(idx) + 1, dtype=np.int64) * k
         polys = None
