@@ -130,7 +130,6 @@ _MIN_RAYS_PER_CHUNK = 8192        # at least (unless the pass is smaller)
 _MIN_RAYS_THREADED = 65536        # smaller passes run on the calling thread
 _MIN_CHUNKS = 64                  # chunks per pass (load balance, progress)
 _SUB_RAYS = 512                   # rays set up at a time inside a chunk (stay in L1/L2)
-_NORMALISE_ROWS = 1 << 18         # vertices (triangles) normalised (offset) at a time
 _SEED = 0x5DEECE66D               # the sphere lights' per-vertex sample rotation
 FIRST_BATCH = 8                   # a sphere light's rays per vertex before adaptive sampling decides
 RINGS = 2                         # ... stopping only if every vertex this many edges away agrees
@@ -512,6 +511,37 @@ def _keys_py(P, Nrm, need, use_need, kind, lw, centre, scale, a, b, key, chk):
     return lit
 
 
+def _geometry_py(v, f, centre, scale, vo, Vn, F):
+    """One object's rows of the Embree buffers, in one pass: ``Vn = float32((v - centre) *
+    scale)`` (float64 arithmetic, rounded once, as numpy's ``(v - centre) * scale``
+    assigned into float32) and ``F = f + vo`` (uint32)."""
+    c0 = centre[0]
+    c1 = centre[1]
+    c2 = centre[2]
+    for i in range(v.shape[0]):
+        Vn[i, 0] = np.float32((v[i, 0] - c0) * scale)
+        Vn[i, 1] = np.float32((v[i, 1] - c1) * scale)
+        Vn[i, 2] = np.float32((v[i, 2] - c2) * scale)
+    for t in range(f.shape[0]):
+        F[t, 0] = np.uint32(f[t, 0] + vo)
+        F[t, 1] = np.uint32(f[t, 1] + vo)
+        F[t, 2] = np.uint32(f[t, 2] + vo)
+    return 0
+
+
+_KG = None
+
+
+def _geometry_kernel():
+    """``_geometry_py`` compiled (or loaded from numba's cache), once."""
+    global _KG
+    if _KG is None:
+        from normals.numba_cache import numba as nb
+
+        _KG = nb.njit(cache=True, nogil=True)(_geometry_py)
+    return _KG
+
+
 _K = None
 
 
@@ -662,13 +692,12 @@ class ShadowScene:
             # scene: the peak of a large bake is here)
             Vn, F = embree.geometry_buffers(n_all, m_all)
             vo = fo = 0
+            put = _geometry_kernel()
             for v, f in checked:
-                for a in range(0, len(v), _NORMALISE_ROWS):
-                    b = min(len(v), a + _NORMALISE_ROWS)
-                    Vn[vo + a:vo + b] = (v[a:b] - centre) * self.scale
-                for a in range(0, len(f), _NORMALISE_ROWS):
-                    b = min(len(f), a + _NORMALISE_ROWS)
-                    F[fo + a:fo + b] = f[a:b].astype(np.int64) + vo
+                if len(v):
+                    fi = f if f.dtype in (np.int32, np.int64) else f.astype(np.int64)
+                    put(v, fi, centre, float(self.scale), vo, Vn[vo:vo + len(v)],
+                        F[fo:fo + len(f)])
                 vo += len(v)
                 fo += len(f)
         del checked
