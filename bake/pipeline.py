@@ -234,9 +234,9 @@ def _check_extent(points, *, world: bool = False, file, key=None) -> None:
 
 def _check_colours(colors, scene, k: int, precision: str) -> None:
     """Every output colour is finite; a bake that overflowed is refused (InputError)."""
-    ok = np.isfinite(colors).all(axis=1)
-    if ok.all():
+    if np.isfinite(colors).all():  # one flat pass (a reduction along rows of 4 is slower)
         return
+    ok = np.isfinite(colors).all(axis=1)
     bad = int(np.count_nonzero(~ok))
     hint = "; precision float64 may hold it" if precision == "float32" else ""
     raise InputError(f"the lighting of {bad} of {len(ok)} vertices is not finite in {precision} "
@@ -415,13 +415,16 @@ def stage_normals(run: BakeRun, states: list[ObjectState]) -> None:
                      f"(creases or flat normals); the output has the vertex map")
         _report_invalid(obj.mesh, geo)
         st.geo = geo
+        checked = mesh.vertices    # by stage_load's _check_extent
         # the file's geometry is geo's from here on: only its UVs, colours and
         # materials are kept
         st.mesh = dataclasses.replace(mesh, vertices=_NO_ROWS, faces=_NO_FACES, normals=None)
         del mesh
         _world_geometry(st)
-        _check_extent(st.world_positions, world=True, file=run.scene.path,
-                      key=f"objects[{st.index}].transform")
+        if st.world_positions is not checked:   # the file's own positions (identity): done
+            _check_extent(st.world_positions, world=True, file=run.scene.path,
+                          key=f"objects[{st.index}].transform")
+        del checked
         if not obj.fix_winding and computes \
                 and nrm.inside_out(st.world_positions, st.world_faces) \
                 and not _lit_from_inside(run.scene.lights, st):
