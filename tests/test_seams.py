@@ -327,7 +327,7 @@ def test_the_tree_is_built_only_for_vertices_the_grid_leaves():
     eager.contact_tree().boxes()
     t = lazy.contact_tree()
     nogrid = ShadowScene(meshes)
-    nogrid._tree = Tree(t.V, t.F, t.perm, t.Nt, t.L, np.zeros((1, 4)), 0)
+    nogrid._tree = Tree(t.V, t.F, t.perm, t.Nt, t.L, np.zeros((1, 4)), np.zeros(1, np.int32), 0)
     for other in (eager, nogrid):
         c2 = contacts(other, P, N, threads=2)
         assert np.array_equal(c.index, c2.index) and c.origins.tobytes() == c2.origins.tobytes()

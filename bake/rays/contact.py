@@ -211,28 +211,28 @@ def _cell_range_py(lo_, hi_, G):
 _cell_range = _cell_range_py
 
 
-def _grid_py(V, F, perm, G, cap, Nt, rng, acc, grid):
+def _grid_py(V, F, perm, G, cap, Nt, rng, cell):
     """Nt[t] = sorted triangle ``perm[t]``'s unit normal (float32; 0 if degenerate), and
     the normal cone of the triangles near each cell of a G^3 grid over [-1, 1]^3 (within
-    THROUGH of it; degenerate ones left out): grid[c] = axis and cos(60 deg - half-angle),
-    as the tree's nodes (-inf: no triangle, inf: too wide). Returns 0, or -1 if the
-    triangles' boxes cover more than ``cap`` cells in all (then the grid is not used).
-    ``rng`` (m, 6) int16 and ``acc`` (G^3, 4) float64: scratch."""
+    THROUGH of it; degenerate ones left out), for the cells that have one: ``cell[c]`` is
+    cell c's row of the returned (k, 4) float64 ``grid`` (-1: no triangle), which holds
+    the axis and cos(60 deg - half-angle), as the tree's nodes (inf: too wide). Returns
+    ``(0, grid)``, or ``(-1, grid)`` if the triangles' boxes cover more than ``cap``
+    cells in all (then the grid is not used). ``rng`` (m, 6) int16: scratch. Only the
+    cells with a triangle get a row (a surface meets few of the G^3), so the fixed cost
+    is one int32 a cell; every row's sums run in triangle order, as over a dense grid."""
     m = perm.shape[0]
     tot = 0
     for c in range(G * G * G):
-        acc[c, 0] = 0.0
-        acc[c, 1] = 0.0
-        acc[c, 2] = 0.0
-        acc[c, 3] = -1.0               # -1: no triangle
-    use = True
-    for t in range(m):                 # the normals, each triangle's cells, their sums
+        cell[c] = -1                   # -1: no triangle
+    k = 0
+    for t in range(m):                 # the normals, each triangle's cells, their rows
         f = perm[t]
         ok, nx, ny, nz, _ = _plane(V, F, f)
         Nt[t, 0] = np.float32(nx) if ok else np.float32(0.0)
         Nt[t, 1] = np.float32(ny) if ok else np.float32(0.0)
         Nt[t, 2] = np.float32(nz) if ok else np.float32(0.0)
-        if not use:
+        if tot > cap:
             continue
         x0 = min(V[F[f, 0], 0], min(V[F[f, 1], 0], V[F[f, 2], 0]))
         x1 = max(V[F[f, 0], 0], max(V[F[f, 1], 0], V[F[f, 2], 0]))
@@ -245,7 +245,6 @@ def _grid_py(V, F, perm, G, cap, Nt, rng, acc, grid):
         a2, b2 = _cell_range(np.float64(z0), np.float64(z1), G)
         tot += (b0 - a0 + 1) * (b1 - a1 + 1) * (b2 - a2 + 1)
         if tot > cap:
-            use = False
             continue
         rng[t, 0] = a0
         rng[t, 1] = b0
@@ -259,36 +258,43 @@ def _grid_py(V, F, perm, G, cap, Nt, rng, acc, grid):
             for gy in range(a1, b1 + 1):
                 for gz in range(a2, b2 + 1):
                     c = (gx * G + gy) * G + gz
-                    acc[c, 0] += Nt[t, 0]
-                    acc[c, 1] += Nt[t, 1]
-                    acc[c, 2] += Nt[t, 2]
-                    acc[c, 3] = 0.0
-    if not use:
-        return -1
-    for c in range(G * G * G):         # the axes; acc[:, 0] becomes the least n·axis
-        ln = math.sqrt(acc[c, 0] ** 2 + acc[c, 1] ** 2 + acc[c, 2] ** 2)
+                    if cell[c] < 0:
+                        cell[c] = k
+                        k += 1
+    grid = np.zeros((k, 4), np.float64)
+    if tot > cap:
+        return -1, grid
+    for t in range(m):                 # the sums of the normals, in triangle order
+        if Nt[t, 0] == 0.0 and Nt[t, 1] == 0.0 and Nt[t, 2] == 0.0:
+            continue
+        for gx in range(np.int64(rng[t, 0]), np.int64(rng[t, 1]) + 1):
+            for gy in range(np.int64(rng[t, 2]), np.int64(rng[t, 3]) + 1):
+                for gz in range(np.int64(rng[t, 4]), np.int64(rng[t, 5]) + 1):
+                    r = cell[(gx * G + gy) * G + gz]
+                    grid[r, 0] += Nt[t, 0]
+                    grid[r, 1] += Nt[t, 1]
+                    grid[r, 2] += Nt[t, 2]
+    least = np.full(k, 2.0)            # the least n·axis of each row
+    for r in range(k):                 # the axes
+        ln = math.sqrt(grid[r, 0] ** 2 + grid[r, 1] ** 2 + grid[r, 2] ** 2)
         for ax in range(3):
-            grid[c, ax] = acc[c, ax] / ln if ln > 0.0 else 0.0
-        acc[c, 0] = 2.0
+            grid[r, ax] = grid[r, ax] / ln if ln > 0.0 else 0.0
     for t in range(m):
         if Nt[t, 0] == 0.0 and Nt[t, 1] == 0.0 and Nt[t, 2] == 0.0:
             continue
         for gx in range(np.int64(rng[t, 0]), np.int64(rng[t, 1]) + 1):
             for gy in range(np.int64(rng[t, 2]), np.int64(rng[t, 3]) + 1):
                 for gz in range(np.int64(rng[t, 4]), np.int64(rng[t, 5]) + 1):
-                    c = (gx * G + gy) * G + gz
-                    d = grid[c, 0] * Nt[t, 0] + grid[c, 1] * Nt[t, 1] + grid[c, 2] * Nt[t, 2]
-                    acc[c, 0] = min(acc[c, 0], d)
-    for c in range(G * G * G):         # the half-angle: the largest angle to the axis
-        if acc[c, 3] < 0.0:
-            grid[c, 3] = -np.inf
-            continue
-        h = math.acos(min(1.0, max(-1.0, acc[c, 0])))
+                    r = cell[(gx * G + gy) * G + gz]
+                    d = grid[r, 0] * Nt[t, 0] + grid[r, 1] * Nt[t, 1] + grid[r, 2] * Nt[t, 2]
+                    least[r] = min(least[r], d)
+    for r in range(k):                 # the half-angle: the largest angle to the axis
+        h = math.acos(min(1.0, max(-1.0, least[r])))
         if h + 1e-6 < math.pi / 3.0:
-            grid[c, 3] = math.cos(math.pi / 3.0 - h - 1e-6)
+            grid[r, 3] = math.cos(math.pi / 3.0 - h - 1e-6)
         else:
-            grid[c, 3] = np.inf
-    return 0
+            grid[r, 3] = np.inf
+    return 0, grid
 
 
 def _plane_py(V, F, f):
@@ -490,7 +496,7 @@ _sides = _sides_py
 
 
 def _contacts_py(P, Nrm, need, use_need, a, b, centre, scale, V, F, perm, lo, hi, Nt, cone,
-                 L, B, grid, G, flag, out):
+                 L, B, grid, cell, G, flag, out):
     """Vertices a..b: flag[i] = 1 and out[i] = the moved float32 origin for a contact
     vertex (module docstring), else flag[i] = 0; with ``L = 0`` (no tree), flag[i] = 2
     where the grid does not tell. Returns how many are contacts."""
@@ -520,9 +526,9 @@ def _contacts_py(P, Nrm, need, use_need, a, b, centre, scale, V, F, perm, lo, hi
             gx = int(min(max((px + 1.0) * (0.5 * G), 0.0), G - 1.0))
             gy = int(min(max((py + 1.0) * (0.5 * G), 0.0), G - 1.0))
             gz = int(min(max((pz + 1.0) * (0.5 * G), 0.0), G - 1.0))
-            c = (gx * G + gy) * G + gz
-            if grid[c, 0] * ux + grid[c, 1] * uy + grid[c, 2] * uz >= grid[c, 3]:
-                continue
+            r = cell[(gx * G + gy) * G + gz]
+            if r < 0 or grid[r, 0] * ux + grid[r, 1] * uy + grid[r, 2] * uz >= grid[r, 3]:
+                continue                       # (r < 0: no triangle near the cell)
         if L == 0:                             # no tree given: the caller's to answer
             flag[i] = 2
             continue
@@ -695,13 +701,14 @@ class Tree:
     ``cone``) built on first use (:meth:`boxes`), once, since the grid answers every vertex
     of a scene without contacts."""
 
-    def __init__(self, V, F, perm, Nt, L, grid, G):
+    def __init__(self, V, F, perm, Nt, L, grid, cell, G):
         self.V = V                # (nv, 3) float32
         self.F = F                # (m, 3) int32
         self.perm = perm          # (m,) int64, triangles in Morton order
         self.Nt = Nt              # (m, 3) float32 unit normals, in ``perm``'s order
         self.L = L                # leaves (a power of two)
-        self.grid = grid          # (G^3, 4) float64: the nodes' cones per cell of a G^3 grid
+        self.grid = grid          # (k, 4) float64: the nodes' cones of the cells with a triangle
+        self.cell = cell          # (G^3,) int32: each cell's row of ``grid`` (-1: none)
         self.G = G                # 0: no grid
         self._boxes = None
         self._lock = threading.Lock()
@@ -758,11 +765,11 @@ def tree(V: np.ndarray, F: np.ndarray) -> Tree:
         L *= 2
     Nt = np.empty((m, 3), np.float32)
     G = GRID
-    grid = np.empty((G ** 3, 4), np.float64)
-    if grid_k(V, F, perm, G, 16 * m + G ** 3, Nt, np.empty((m, 6), np.int16),
-              np.empty((G ** 3, 4)), grid) < 0:
-        G, grid = 0, np.zeros((1, 4))
-    return Tree(V, F, perm, Nt, L, grid, G)
+    cell = np.empty(G ** 3, np.int32)
+    ok, grid = grid_k(V, F, perm, G, 16 * m + G ** 3, Nt, np.empty((m, 6), np.int16), cell)
+    if ok < 0:
+        G, grid, cell = 0, np.zeros((1, 4)), np.zeros(1, np.int32)
+    return Tree(V, F, perm, Nt, L, grid, cell, G)
 
 
 def contacts(scene, points, normals, *, need=None, threads: int | None = None) -> Contacts:
@@ -807,7 +814,7 @@ def contacts(scene, points, normals, *, need=None, threads: int | None = None) -
     def work(ab, tree_too):
         lo, hi, cone = t.boxes() if tree_too else (none3, none3, none4)
         return run(P, N, nd, use, ab[0], ab[1], centre, sc, t.V, t.F, t.perm, lo, hi,
-                   t.Nt, cone, t.L if tree_too else 0, LEAF, t.grid, t.G, flag, out)
+                   t.Nt, cone, t.L if tree_too else 0, LEAF, t.grid, t.cell, t.G, flag, out)
 
     nthreads = _default_threads() if threads is None else max(1, int(threads))
     for tree_too in ((False, True) if lazy else (True,)):
