@@ -537,7 +537,8 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
     from .rays import visibility_all
 
     # every object's contacts first, then (where no later stage searches again) their
-    # search tree freed before Embree's BVH is built: the two never take memory at once
+    # search tree freed before Embree's BVH is built: the two never take memory at once,
+    # except in a small scene, whose BVH is built meanwhile on a thread (_build_aside)
     sscene = run.ray_scene(states, defer=True)
     t0 = time.perf_counter()
     build = _build_aside(sscene)

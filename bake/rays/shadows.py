@@ -717,7 +717,8 @@ class ShadowScene:
     def commit(self):
         """Build Embree's BVH over the scene's buffers, once (at construction, or on first
         use with ``defer``: a bake finds its contacts first, then frees their search tree
-        before Embree's build, so the two never take memory at once).
+        before Embree's build, so the two never take memory at once; in a small scene it
+        builds while the contacts are found, :func:`bake.pipeline._build_aside`).
         Returns ``(rtc, embreex_scene, embreex_mesh, backend)`` of
         :func:`bake.rays.embree.build`."""
         with self._build_lock:
