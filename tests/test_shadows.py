@@ -1039,3 +1039,40 @@ def test_every_build_quality_gives_the_same_bytes(quality):
     assert inside.sum() > 2000
     for tr in ("single", "packet8", "packet16"):
         assert not np.any(visibility(s2, Pp, Np, li, trace=tr)[:len(X)][inside] > 0)
+
+
+def test_bvh_built_beside_the_contact_search_gives_the_same_bake(monkeypatch):
+    """stage_shadows builds a small scene's BVH on a thread while it finds the contacts
+    (pipeline._build_aside): the same colours as the sequential order, and a build that
+    fails there is raised on the bake's thread."""
+    import bake
+    import bake.pipeline as pl
+    from bake.rays import embree
+
+    root = Path(__file__).resolve().parents[1]
+    scene = bake.load_scene(root / "samples" / "three_lights" / "scene.toml")
+    import threading
+
+    where = []
+    real = embree.build
+
+    def build(*a, **k):
+        where.append(threading.current_thread().name)
+        return real(*a, **k)
+
+    monkeypatch.setattr(embree, "build", build)
+    beside = bake.bake(scene)
+    monkeypatch.setattr(pl, "BUILD_ASIDE_TRIANGLES", 0)
+    alone = bake.bake(scene)
+    two = normals.threads.usable_cpus() >= 2
+    assert where == (["vbake-bvh", "MainThread"] if two else ["MainThread"] * 2)
+    assert [o.colors.tobytes() for o in beside.objects] == \
+        [o.colors.tobytes() for o in alone.objects]
+
+    def broken(*a, **k):
+        raise OSError("no BVH")
+
+    monkeypatch.setattr(pl, "BUILD_ASIDE_TRIANGLES", 1 << 20)
+    monkeypatch.setattr(embree, "build", broken)
+    with pytest.raises(OSError, match="no BVH"):
+        bake.bake(scene)
