@@ -173,3 +173,23 @@ def test_a_call_without_an_entry_goes_to_numba_and_the_rest_still_work(tmp_path)
                        text=True, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["True", "True"]
+
+
+def test_kernel_modules_take_numba_only_through_jit():
+    """A module that imports numba itself (or numba_cache's) imports it in every bake."""
+    import re
+
+    direct = re.compile(r"^\s*(import numba\b|from numba[. ]|from normals\.numba_cache import numba\b"
+                        r"|from \.numba_cache import numba\b)")
+    allowed = {"normals/jit.py", "normals/numba_cache.py"}
+    found = []
+    for pkg in ("normals", "bake", "cli"):
+        for path in sorted((REPO / pkg).rglob("*.py")):
+            rel = path.relative_to(REPO).as_posix()
+            if rel in allowed or rel.startswith("bake/bench/"):
+                continue
+            lines = path.read_text(encoding="utf-8").splitlines()
+            for i, line in enumerate(lines):
+                if direct.match(line) and "numba.core import types" not in line:
+                    found.append(f"{rel}:{i + 1}: {line.strip()}")
+    assert found == []

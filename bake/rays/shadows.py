@@ -536,7 +536,7 @@ def _geometry_kernel():
     """``_geometry_py`` compiled (or loaded from numba's cache), once."""
     global _KG
     if _KG is None:
-        from normals.numba_cache import numba as nb
+        from normals.jit import nb
 
         _KG = nb.njit(cache=True, nogil=True)(_geometry_py)
     return _KG
