@@ -406,33 +406,94 @@ def closed_surface_sums(vertices, faces, cx, cy, cz):
 
 @nb.njit(cache=True, nogil=True)
 def bucket_count_range(faces, ids, f0, f1, cnt):
-    """``cnt[ids[v]] += 1`` for every corner ``v`` of faces ``f0:f1``. Indices are
-    checked here: returns the first face with one out of range (and stops), else -1."""
-    n = ids.shape[0]
+    """``cnt[ids[v]] += 1`` for every corner ``v`` of faces ``f0:f1`` (``ids`` empty: the
+    identity; ``cnt`` (n,)). Indices are checked here: returns the first face with one
+    out of range (and stops), else -1."""
+    n = cnt.shape[0]
+    ident = ids.shape[0] == 0
     for f in range(f0, f1):
         i0 = faces[f, 0]; i1 = faces[f, 1]; i2 = faces[f, 2]  # noqa: E702
         if i0 < 0 or i1 < 0 or i2 < 0 or i0 >= n or i1 >= n or i2 >= n:
             return f
-        cnt[ids[i0]] += 1
-        cnt[ids[i1]] += 1
-        cnt[ids[i2]] += 1
+        if ident:
+            cnt[i0] += 1
+            cnt[i1] += 1
+            cnt[i2] += 1
+        else:
+            cnt[ids[i0]] += 1
+            cnt[ids[i1]] += 1
+            cnt[ids[i2]] += 1
     return -1
 
 
+OCT_DEGENERATE = -(2 ** 31)
+"""The normal code of a degenerate face (:func:`_oct_code`): no unit vector gets it."""
+
+OCT_ERROR = 18 ** 0.5 / 65535
+"""Bound on the angle (radians) between a unit vector and :func:`_oct_decode` of its
+:func:`_oct_code`: rounding moves each octahedral coordinate by at most ``1/65535``, so
+the point on the octahedron by at most ``sqrt(6)/65535``, which is at least ``1/sqrt(3)``
+from the origin (6.5e-5; the largest error over 4e7 random vectors, 6.45e-5)."""
+
+
+@nb.njit(cache=True, inline="always")
+def _oct_code(nx, ny, nz, ok):
+    """A unit vector in 32 bits: its octahedral coordinates (the vector over its L1 norm,
+    the lower half folded over the upper), each rounded to 16 bits, as
+    ``(qx - 32768) * 65536 + qy``. :data:`OCT_DEGENERATE` where ``ok`` is False. The corner
+    ``qx = qy = 0`` (that code) and ``qx = qy = 65535`` both decode to (0, 0, -1): the
+    first is given up for the second."""
+    if not ok:
+        return np.int64(OCT_DEGENERATE)
+    s = abs(nx) + abs(ny) + abs(nz)
+    x = nx / s
+    y = ny / s
+    # the lower half folded over the upper without branches (the signs are random)
+    neg = nz < 0.0
+    fx = math.copysign(1.0 - abs(y), x)
+    fy = math.copysign(1.0 - abs(x), y)
+    x = fx if neg else x
+    y = fy if neg else y
+    qx = min(max(np.int64(math.floor((x + 1.0) * 32767.5 + 0.5)), 0), 65535)
+    qy = min(max(np.int64(math.floor((y + 1.0) * 32767.5 + 0.5)), 0), 65535)
+    if qx == 0 and qy == 0:
+        qx = 65535
+        qy = 65535
+    return (qx - 32768) * 65536 + qy
+
+
+@nb.njit(cache=True, inline="always")
+def _oct_decode(code):
+    """The point on the octahedron ``|x| + |y| + |z| = 1`` of an :func:`_oct_code` (not
+    :data:`OCT_DEGENERATE`): its direction is within :data:`OCT_ERROR` of the one
+    encoded, its length between ``1/sqrt(3)`` and 1."""
+    c = np.int64(code)
+    x = np.float64((c >> 16) + 32768) * (1.0 / 32767.5) - 1.0
+    y = np.float64(c & 65535) * (1.0 / 32767.5) - 1.0
+    z = 1.0 - abs(x) - abs(y)
+    # the lower half unfolded without branches (the signs are random: a mispredicted
+    # branch costs more than this): t = max(-z, 0) exactly; x is never 0 (qx != 32767.5)
+    t = 0.5 * (abs(z) - z)
+    x = x - math.copysign(t, x)
+    y = y - math.copysign(t, y)
+    return x, y, z
+
+
 @nb.njit(cache=True, nogil=True)
-def bucket_fill_range(vertices, faces, ids, mode, f0, f1, cursor, rec, recf, fo, acc):
+def bucket_fill_range(vertices, faces, ids, mode, f0, f1, cursor, rec, acc):
     """The corners of faces ``f0:f1`` into their buckets, and their weighted normals
     summed by vertex, as the faces are read in order.
 
-    Row ``cursor[a]`` (advanced) of ``rec`` gets ``(3 f + k, vertex, next welded vertex,
-    previous welded vertex)`` for the corner ``k`` of face ``f`` at welded vertex ``a``,
-    and columns ``fo : fo + 3`` of the same row of ``recf`` (a float32 view of ``rec``'s
-    memory) the face's unit normal rounded to float32, for the fan pass's angle test
-    (decisive only far from the threshold: see :func:`_soft_pair32`). Row ``u`` of
-    ``acc`` (n, 4), zeroed, gets ``w_k n_f`` and ``w_k`` (:func:`_corner_weights`, on the
-    scaled ``vertices``) added for every corner at input vertex ``u``, in corner order:
-    the sums of a vertex whose corners form one group, in the order the fan pass would
-    add them."""
+    Row ``cursor[a]`` (advanced) of ``rec`` (16 bytes) gets ``(3 f + k, next welded
+    vertex, previous welded vertex, code)`` for the corner ``k`` of face ``f`` at welded
+    vertex ``a``, with ``code`` the face's unit normal in 32 bits (:func:`_oct_code`) for
+    the fan pass's angle test (decisive only far from the threshold: see
+    :func:`_soft_code_pair`). ``ids`` empty: every vertex is its own welded vertex. Row
+    ``u`` of ``acc`` (n, 4), zeroed, gets ``w_k n_f`` and ``w_k`` (:func:`_corner_weights`,
+    on the scaled ``vertices``) added for every corner at input vertex ``u``, in corner
+    order: the sums of a vertex whose corners form one group, in the order the fan pass
+    would add them."""
+    ident = ids.shape[0] == 0
     for f in range(f0, f1):
         i0 = faces[f, 0]; i1 = faces[f, 1]; i2 = faces[f, 2]  # noqa: E702
         nx, ny, nz, w0, w1, w2, ok = _corner_weights(
@@ -442,17 +503,32 @@ def bucket_fill_range(vertices, faces, ids, mode, f0, f1, cursor, rec, recf, fo,
         acc[i0, 0] += w0 * nx; acc[i0, 1] += w0 * ny; acc[i0, 2] += w0 * nz; acc[i0, 3] += w0  # noqa: E702,E501
         acc[i1, 0] += w1 * nx; acc[i1, 1] += w1 * ny; acc[i1, 2] += w1 * nz; acc[i1, 3] += w1  # noqa: E702,E501
         acc[i2, 0] += w2 * nx; acc[i2, 1] += w2 * ny; acc[i2, 2] += w2 * nz; acc[i2, 3] += w2  # noqa: E702,E501
-        fx = np.float32(nx); fy = np.float32(ny); fz = np.float32(nz)  # noqa: E702
-        a0 = ids[i0]; a1 = ids[i1]; a2 = ids[i2]  # noqa: E702
+        code = _oct_code(nx, ny, nz, ok)
+        if ident:
+            a0 = i0; a1 = i1; a2 = i2  # noqa: E702
+        else:
+            a0 = ids[i0]; a1 = ids[i1]; a2 = ids[i2]  # noqa: E702
         r = cursor[a0]; cursor[a0] = r + 1  # noqa: E702
-        rec[r, 0] = 3 * f; rec[r, 1] = i0; rec[r, 2] = a1; rec[r, 3] = a2  # noqa: E702
-        recf[r, fo] = fx; recf[r, fo + 1] = fy; recf[r, fo + 2] = fz  # noqa: E702
+        rec[r, 0] = 3 * f; rec[r, 1] = a1; rec[r, 2] = a2; rec[r, 3] = code  # noqa: E702
         r = cursor[a1]; cursor[a1] = r + 1  # noqa: E702
-        rec[r, 0] = 3 * f + 1; rec[r, 1] = i1; rec[r, 2] = a2; rec[r, 3] = a0  # noqa: E702
-        recf[r, fo] = fx; recf[r, fo + 1] = fy; recf[r, fo + 2] = fz  # noqa: E702
+        rec[r, 0] = 3 * f + 1; rec[r, 1] = a2; rec[r, 2] = a0; rec[r, 3] = code  # noqa: E702
         r = cursor[a2]; cursor[a2] = r + 1  # noqa: E702
-        rec[r, 0] = 3 * f + 2; rec[r, 1] = i2; rec[r, 2] = a0; rec[r, 3] = a1  # noqa: E702
-        recf[r, fo] = fx; recf[r, fo + 1] = fy; recf[r, fo + 2] = fz  # noqa: E702
+        rec[r, 0] = 3 * f + 2; rec[r, 1] = a0; rec[r, 2] = a1; rec[r, 3] = code  # noqa: E702
+
+
+@nb.njit(cache=True, nogil=True)
+def weld_shared(ids):
+    """``multi`` (n,) bool: the welded vertices (the first of each group, ``ids[a] == a``)
+    that another input vertex joined, and how many joined one."""
+    n = ids.shape[0]
+    multi = np.zeros(n, np.bool_)
+    k = 0
+    for i in range(n):
+        a = ids[i]
+        if a != i:
+            multi[a] = True
+            k += 1
+    return multi, k
 
 
 @nb.njit(cache=True, inline="always")
@@ -495,18 +571,19 @@ def _soft_pair(x1, y1, z1, x2, y2, z2, all_soft, t_deg, ct, st, band):
 
 @nb.njit(cache=True, inline="always")
 def _fan(a, r0, d, m, rec, all_soft, t_deg, ct, st, band, keys, key_soft, pend, npend,
-         nxs, nys, nzs, par, seen, rank, nxa, pva):
+         nxs, nys, nzs, par, seen, rank, nxa, pva, uva):
     """The corners of bucket ``a`` (rows ``r0 : r0 + d`` of ``rec``; their faces' normals
-    in ``nxs, nys, nzs``): union their soft edges, and give each corner the rank of its
-    (input vertex, smoothing group) among that vertex's groups (by first corner). Returns
-    (hard edges counted here, npend); ``par[j]`` ends as the first corner of ``j``'s
-    component, ``seen[j]`` True where ``j`` is the first corner of its group."""
+    in ``nxs, nys, nzs``, their input vertices in ``uva``): union their soft edges, and
+    give each corner the rank of its (input vertex, smoothing group) among that vertex's
+    groups (by first corner). Returns (hard edges counted here, npend); ``par[j]`` ends
+    as the first corner of ``j``'s component, ``seen[j]`` True where ``j`` is the first
+    corner of its group."""
     for j in range(d):
         par[j] = j
         seen[j] = False
     for j in range(d):
-        nxa[j] = rec[r0 + j, 2]
-        pva[j] = rec[r0 + j, 3]
+        nxa[j] = rec[r0 + j, 1]
+        pva[j] = rec[r0 + j, 2]
     hard = 0
     for j in range(d):
         b = nxa[j]
@@ -558,21 +635,21 @@ def _fan(a, r0, d, m, rec, all_soft, t_deg, ct, st, band, keys, key_soft, pend, 
         elif before == 0 and a < b:  # both faces run the edge the same way
             hard += 1
     for j in range(d):  # edges met only as incoming (both faces the same way round)
-        b = rec[r0 + j, 3]
+        b = pva[j]
         if b == a or seen[j]:
             continue
         n_in = 0; first = True  # noqa: E702
         for i in range(d):
-            if rec[r0 + i, 3] == b:
+            if pva[i] == b:
                 n_in += 1
                 if i < j:
                     first = False
         if n_in == 2 and first and a < b:
             hard += 1
-    u0 = rec[r0, 1]
+    u0 = uva[0]
     one = True
     for j in range(1, d):
-        if rec[r0 + j, 1] != u0:
+        if uva[j] != u0:
             one = False
             break
     ncomp = 0
@@ -589,9 +666,9 @@ def _fan(a, r0, d, m, rec, all_soft, t_deg, ct, st, band, keys, key_soft, pend, 
         else:
             g = -1
             top = -1
-            u = rec[r0 + j, 1]
+            u = uva[j]
             for i in range(j):
-                if rec[r0 + i, 1] == u:
+                if uva[i] == u:
                     if par[i] == r:
                         g = rank[i]
                         break
@@ -601,34 +678,87 @@ def _fan(a, r0, d, m, rec, all_soft, t_deg, ct, st, band, keys, key_soft, pend, 
     return hard, npend
 
 
-SOFT32_MARGIN = 1e-6
-"""How far (in ``sin(angle - threshold)``) the angle test on float32 normals must be from
-the threshold to decide: rounding unit normals to float32 moves each by at most
-``2**-24`` (6e-8) of its length, the test's terms by at most 1.2e-7 each, and so
-``cos t · s - sin t · c`` by at most 1.7e-7."""
+CODE_MARGIN = 1e-3
+"""How far (radians, and in ``sin(angle - threshold)``) the angle tests on the normal
+codes must be from the threshold to decide. Each decoded normal is within
+:data:`OCT_ERROR` (6.5e-5) of the exact one, so the angle between two within 1.3e-4 of
+the exact angle, and ``sin(angle - t)`` moves by no more than that; the exact test's
+own rounding is about 1e-15."""
+
+OCT_LIPSCHITZ = 3.0
+"""The angle between the unit vectors of two octahedral points is at most this times
+their distance in octahedral coordinates: the map to the octahedron is continuous and
+piecewise linear with gradient norm at most ``sqrt(3)`` (columns ``(1, 0, ±1)``,
+``(0, 1, ±1)``), and the octahedron is at least ``1/sqrt(3)`` from the origin."""
+
+
+def code_spread_limit(t_deg, band):
+    """The largest squared spread ``rx**2 + ry**2`` (in 16-bit steps) of the codes of a
+    fan's faces for which :func:`_codes_soft` calls every edge soft without decoding
+    them, -1 for none: every angle between two of the fan's normals is then at most
+    ``OCT_LIPSCHITZ * spread / 32767.5 + 2 OCT_ERROR``, which must stay below the
+    threshold by :data:`CODE_MARGIN`; and ``sin t`` above ``band +`` the margin (near 180
+    degrees an angle near zero would otherwise be within ``band`` too)."""
+    tr = math.radians(t_deg)
+    room = tr - CODE_MARGIN - 2.0 * OCT_ERROR
+    if room <= 0.0 or math.sin(tr) <= band + CODE_MARGIN:
+        return -1
+    return int(math.floor((room * 32767.5 / OCT_LIPSCHITZ) ** 2))
 
 
 @nb.njit(cache=True, inline="always")
-def _soft_pair32(x1, y1, z1, x2, y2, z2, all_soft, ct, st, band32):
+def _soft_code_pair(x1, y1, z1, x2, y2, z2, all_soft, ct, st, band_code):
     """True when :func:`_soft_pair` on the exact normals is sure to say 1 (soft), from
-    their float32 roundings: both faces non-degenerate (a unit normal never rounds to
-    zero, a degenerate face's is exactly zero) and either ``all_soft`` or the angle
-    below the threshold by more than ``band32`` (``band`` + :data:`SOFT32_MARGIN`).
+    the decoded normals (:func:`_oct_decode`, not normalised) of two non-degenerate faces:
+    either ``all_soft`` or the angle below the threshold by more than ``band_code``
+    (``band`` + :data:`CODE_MARGIN`). ``ct * s - st * c`` is ``sin(angle - t)`` times the
+    two lengths, at most 1: below ``-band_code`` it says that ``sin(angle - t)`` is too.
     Without branches. False decides nothing: the caller then tests the exact normals."""
-    nd = ((x1 != 0.0) | (y1 != 0.0) | (z1 != 0.0)) & ((x2 != 0.0) | (y2 != 0.0) | (z2 != 0.0))
     c = x1 * x2 + y1 * y2 + z1 * z2
     cx = y1 * z2 - z1 * y2
     cy = z1 * x2 - x1 * z2
     cz = x1 * y2 - y1 * x2
     s = math.sqrt(cx * cx + cy * cy + cz * cz)
-    return nd & (all_soft | (ct * s - st * c < -band32))
+    return all_soft | (ct * s - st * c < -band_code)
 
 
 @nb.njit(cache=True, inline="always")
-def _closed_soft_fan(a, r0, d, rec, recf, fo, all_soft, ct, st, band32, par, pva):
-    """True when the corners of bucket ``a`` all belong to one input vertex and close into
-    one fan whose every edge is shared by exactly two faces, run in opposite directions,
-    and surely soft (:func:`_soft_pair32`): then they form one group.
+def _codes_soft(r0, d, rec, all_soft, ct, st, band_code, par, spread2):
+    """Are all edges ``(j, par[j])`` of the fan in rows ``r0 : r0 + d`` surely soft, from
+    the faces' normal codes? No degenerate face, and then either ``all_soft``, or the
+    codes' spread (the sides of their bounding box in the octahedral square, integers)
+    within ``spread2`` (:func:`code_spread_limit`: every angle in the fan surely below
+    the threshold; no decoding), or each edge's decoded pair :func:`_soft_code_pair`."""
+    nd = True
+    c0 = np.int64(rec[r0, 3])
+    lox = hix = c0 >> 16
+    loy = hiy = c0 & 65535
+    for j in range(d):
+        c = np.int64(rec[r0 + j, 3])
+        nd &= c != OCT_DEGENERATE
+        qx = c >> 16
+        qy = c & 65535
+        lox = min(lox, qx); hix = max(hix, qx)  # noqa: E702
+        loy = min(loy, qy); hiy = max(hiy, qy)  # noqa: E702
+    if not nd:
+        return False
+    rx = hix - lox
+    ry = hiy - loy
+    if all_soft or rx * rx + ry * ry <= spread2:
+        return True
+    soft = True
+    for j in range(d):
+        x1, y1, z1 = _oct_decode(rec[r0 + j, 3])
+        x2, y2, z2 = _oct_decode(rec[r0 + par[j], 3])
+        soft &= _soft_code_pair(x1, y1, z1, x2, y2, z2, all_soft, ct, st, band_code)
+    return soft
+
+
+@nb.njit(cache=True, inline="always")
+def _closed_soft_fan(a, r0, d, rec, all_soft, ct, st, band_code, spread2, par, pva):
+    """True when the corners of bucket ``a`` (one input vertex: the caller knows) close
+    into one fan whose every edge is shared by exactly two faces, run in opposite
+    directions, and surely soft (:func:`_codes_soft`): then they form one group.
 
     Each corner's outgoing edge (to its next vertex ``b``) must meet exactly one corner
     coming in from ``b``, those partners must hit each corner once (a bit mask: no
@@ -639,16 +769,15 @@ def _closed_soft_fan(a, r0, d, rec, recf, fo, all_soft, ct, st, band32, par, pva
     entries) holds the previous vertices, padded with -1, so that the inner loop has a
     whole number of 8-wide steps.
     """
-    u0 = rec[r0, 1]
     dd = (d + 7) & ~7
     for j in range(d):
-        pva[j] = rec[r0 + j, 3]
+        pva[j] = rec[r0 + j, 2]
     for j in range(d, dd):
         pva[j] = -1
     bad = False
     used = np.uint64(0)
     for j in range(d):
-        b = rec[r0 + j, 2]
+        b = rec[r0 + j, 1]
         hits = 0
         at = 0
         for i in range(dd):
@@ -656,13 +785,13 @@ def _closed_soft_fan(a, r0, d, rec, recf, fo, all_soft, ct, st, band32, par, pva
             hits += e
             at += i * e
         at &= 63
-        bad |= (rec[r0 + j, 1] != u0) | (b == a) | (hits != 1)
+        bad |= (b == a) | (hits != 1)
         used |= np.uint64(1) << np.uint64(at)
         par[j] = at
     full = ~np.uint64(0) if d == 64 else (np.uint64(1) << np.uint64(d)) - np.uint64(1)
     if bad or used != full:
         return False
-    return _one_soft_cycle(r0, d, recf, fo, all_soft, ct, st, band32, par)
+    return _one_soft_cycle(r0, d, rec, all_soft, ct, st, band_code, spread2, par)
 
 
 _LOWEST_BIT = np.array([(i & -i).bit_length() - 1 if i else 0 for i in range(256)], np.int64)
@@ -670,33 +799,32 @@ _LOWEST_BIT = np.array([(i & -i).bit_length() - 1 if i else 0 for i in range(256
 
 
 @nb.njit(cache=True, inline="always")
-def _closed_soft_fan8(a, r0, d, rec, recf, fo, all_soft, ct, st, band32, par, pv8):
+def _closed_soft_fan8(a, r0, d, rec, all_soft, ct, st, band_code, spread2, par, pv8):
     """:func:`_closed_soft_fan` for ``d <= 8`` (most vertices): the previous vertices in
-    one 8-wide step of 32-bit lanes (``pv8`` (8,) int32, padded with -1), each corner's
-    matches a bit mask. A function of its own: with both in one, the common case ran 1.6
-    times as long."""
-    u0 = rec[r0, 1]
+    one 8-wide step of 32-bit lanes (``pv8`` (8,) of ``rec``'s type, padded with -1),
+    each corner's matches a bit mask. A function of its own: with both in one, the common
+    case ran 1.6 times as long."""
     for j in range(8):
-        pv8[j] = rec[r0 + j, 3] if j < d else -1
+        pv8[j] = rec[r0 + j, 2] if j < d else -1
     bad = False
     used = 0
     for j in range(d):
-        b = rec[r0 + j, 2]
+        b = rec[r0 + j, 1]
         msk = 0
         for i in range(8):
             msk |= np.int64(pv8[i] == b) << i
-        bad |= (rec[r0 + j, 1] != u0) | (b == a) | (msk == 0) | ((msk & (msk - 1)) != 0)
+        bad |= (b == a) | (msk == 0) | ((msk & (msk - 1)) != 0)
         used |= msk
         par[j] = _LOWEST_BIT[msk & 255]
     if bad or used != (1 << d) - 1:
         return False
-    return _one_soft_cycle(r0, d, recf, fo, all_soft, ct, st, band32, par)
+    return _one_soft_cycle(r0, d, rec, all_soft, ct, st, band_code, spread2, par)
 
 
 @nb.njit(cache=True, inline="always")
-def _one_soft_cycle(r0, d, recf, fo, all_soft, ct, st, band32, par):
+def _one_soft_cycle(r0, d, rec, all_soft, ct, st, band_code, spread2, par):
     """The rest of :func:`_closed_soft_fan`, once the partners ``par`` pair every corner:
-    one cycle through all of them, and every edge surely soft."""
+    one cycle through all of them, and every edge surely soft (:func:`_codes_soft`)."""
     j = par[0]
     steps = 1
     while j != 0:
@@ -704,41 +832,38 @@ def _one_soft_cycle(r0, d, recf, fo, all_soft, ct, st, band32, par):
         steps += 1
     if steps != d:
         return False
-    soft = True
-    for j in range(d):
-        i = par[j]
-        soft &= _soft_pair32(np.float64(recf[r0 + j, fo]), np.float64(recf[r0 + j, fo + 1]),
-                             np.float64(recf[r0 + j, fo + 2]), np.float64(recf[r0 + i, fo]),
-                             np.float64(recf[r0 + i, fo + 1]), np.float64(recf[r0 + i, fo + 2]),
-                             all_soft, ct, st, band32)
-    return soft
+    return _codes_soft(r0, d, rec, all_soft, ct, st, band_code, par, spread2)
 
 
 @nb.njit(cache=True, nogil=True)
-def _closed_fans(start, rec, recf, fo, a0, a1, all_soft, ct, st, band32, cnt):
-    """The first part of :func:`crease_fans`: ``cnt[u] = -1`` for the vertex of every
-    bucket of ``a0:a1`` that is one closed soft fan; returns the other non-empty buckets.
+def _closed_fans(start, rec, multi, a0, a1, all_soft, ct, st, band_code, spread2, cnt):
+    """The first part of :func:`crease_fans`: ``cnt[a] = -1`` for the vertex of every
+    bucket ``a`` of ``a0:a1`` that holds one input vertex (``multi[a]`` False, or
+    ``multi`` empty) and is one closed soft fan; returns the other non-empty buckets.
     A loop of its own that only stores each test's answer (a loop that branched on it,
     inside the general one, took about 1.3 times as long)."""
     par = np.empty(64, np.int64)
     pva = np.empty(72, np.int64)
-    pv8 = np.empty(8, np.int32)
+    pv8 = np.empty(8, rec.dtype)  # 32-bit lanes but where the ids need 64 bits
     one = np.empty(a1 - a0, np.bool_)
+    anyone = multi.shape[0] == 0
     for a in range(a0, a1):
         r0 = start[a]
         d = start[a + 1] - r0
+        single = anyone or not multi[a]
         if d <= 8:
-            one[a - a0] = d > 0 and _closed_soft_fan8(a, r0, d, rec, recf, fo, all_soft, ct, st,
-                                                      band32, par, pv8)
+            one[a - a0] = single and d > 0 and _closed_soft_fan8(
+                a, r0, d, rec, all_soft, ct, st, band_code, spread2, par, pv8)
         else:
-            one[a - a0] = d <= 64 and _closed_soft_fan(a, r0, d, rec, recf, fo, all_soft, ct,
-                                                       st, band32, par, pva)
+            one[a - a0] = single and d <= 64 and _closed_soft_fan(
+                a, r0, d, rec, all_soft, ct, st, band_code, spread2, par, pva)
     k = 0
     for a in range(a0, a1):
         if one[a - a0]:
-            # one vertex, one group (rank 0: rank_out is left alone), its normal that of
-            # the fill's sums (crease_rows normalises them: -1 says so)
-            cnt[rec[start[a], 1]] = -1
+            # one vertex (the bucket's own: a vertex that no other joined is its group's
+            # first), one group (rank 0: rank_out is left alone), its normal that of the
+            # fill's sums (crease_rows normalises them: -1 says so)
+            cnt[a] = -1
         elif start[a + 1] > start[a]:
             k += 1
     others = np.empty(k, np.int64)
@@ -751,11 +876,12 @@ def _closed_fans(start, rec, recf, fo, a0, a1, all_soft, ct, st, band32, cnt):
 
 
 @nb.njit(cache=True, nogil=True)
-def crease_fans(vertices, faces, mode, start, rec, recf, fo, a0, a1, all_soft, t_deg,
-                band, keys, key_soft, pend, cancel_factor, cnt, rank_out, prov_n, prov_valid):
-    """Buckets ``a0:a1`` of :func:`normals.split_creases`, in one pass (``rec``, ``recf``,
-    ``fo``: from :func:`bucket_fill_range`; ``vertices``, ``faces``, ``mode`` as given to
-    it).
+def crease_fans(vertices, faces, mode, start, rec, multi, a0, a1, all_soft, t_deg,
+                band, spread2, keys, key_soft, pend, cancel_factor, cnt, rank_out, prov_n,
+                prov_valid):
+    """Buckets ``a0:a1`` of :func:`normals.split_creases`, in one pass (``rec``: from
+    :func:`bucket_fill_range`; ``multi``: from :func:`weld_shared`, or empty where no
+    vertex was welded to another; ``vertices``, ``faces``, ``mode`` as given to it).
 
     A bucket whose corners close into one surely soft fan (:func:`_closed_soft_fan`) is
     one group, whose sums are the fill's ``acc`` row. Any other bucket's faces' normals and weights
@@ -793,6 +919,7 @@ def crease_fans(vertices, faces, mode, start, rec, recf, fo, a0, a1, all_soft, t
     wts = np.empty(dmax)
     nxa = np.empty(dmax, np.int64)
     pva = np.empty(dmax, np.int64)
+    uva = np.empty(dmax, np.int64)
     cap = 64
     ex_u = np.empty(cap, np.int64)
     ex_rank = np.empty(cap, np.int64)
@@ -805,10 +932,10 @@ def crease_fans(vertices, faces, mode, start, rec, recf, fo, a0, a1, all_soft, t
     ct = math.cos(tr)
     st = math.sin(tr)
     tol = cancel_factor * EPS
-    band32 = band + SOFT32_MARGIN
+    band_code = band + CODE_MARGIN
     hard = 0
     npend = 0
-    others = _closed_fans(start, rec, recf, fo, a0, a1, all_soft, ct, st, band32, cnt)
+    others = _closed_fans(start, rec, multi, a0, a1, all_soft, ct, st, band_code, spread2, cnt)
     for a in others:
         r0 = start[a]
         d = start[a + 1] - r0
@@ -823,8 +950,9 @@ def crease_fans(vertices, faces, mode, start, rec, recf, fo, a0, a1, all_soft, t
             nxs[j] = nx; nys[j] = ny; nzs[j] = nz  # noqa: E702
             k = c - 3 * f
             wts[j] = w0 if k == 0 else (w1 if k == 1 else w2)
+            uva[j] = i0 if k == 0 else (i1 if k == 1 else i2)
         h, npend = _fan(a, r0, d, m, rec, all_soft, t_deg, ct, st, band, keys, key_soft,
-                        pend, npend, nxs, nys, nzs, par, seen, rank, nxa, pva)
+                        pend, npend, nxs, nys, nzs, par, seen, rank, nxa, pva, uva)
         hard += h
         for j in range(d):  # component sums in corner order, from zero (as bincount)
             r = par[j]
@@ -834,7 +962,7 @@ def crease_fans(vertices, faces, mode, start, rec, recf, fo, a0, a1, all_soft, t
             gacc[r, 0] += wj * nxs[j]; gacc[r, 1] += wj * nys[j]  # noqa: E702
             gacc[r, 2] += wj * nzs[j]; gacc[r, 3] += wj  # noqa: E702
         for j in range(d):
-            u = rec[r0 + j, 1]
+            u = uva[j]
             rk = rank[j]
             if rk:
                 rank_out[rec[r0 + j, 0]] = rk

@@ -92,8 +92,14 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     with np.errstate(over="ignore", invalid="ignore"):
         ext = bounds[1] - bounds[0]
     vs, mode = kernel_scale(v, float(ext.max()))[0], K.WEIGHTINGS[weighting]
-    ids = _weld_ids(v, weld_tolerance, bounds) if (weld and n > 1) else np.arange(n)
-    start, rec, recf, fo, acc = _buckets(vs, f, ids, mode, nt)
+    ids = _weld_ids(v, weld_tolerance, bounds) if (weld and n > 1) else None
+    multi = np.zeros(0, np.bool_)
+    if ids is not None:
+        multi, n_joined = K.weld_shared(ids)
+        if n_joined == 0:  # every vertex its own: the kernels skip the look-ups
+            multi = np.zeros(0, np.bool_)
+            ids = None
+    start, rec, acc = _buckets(vs, f, np.zeros(0, np.int64) if ids is None else ids, n, mode, nt)
     # with two threads, the buckets in 4 parts of about equal corner counts (any split
     # gives the same bits)
     cuts = np.searchsorted(start, np.arange(1, 4) * (start[-1] // 4)) if nt > 1 else []
@@ -103,6 +109,7 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     t_deg = float(crease_angle)
     # beyond rounding of the angle test's terms (unit normals, cos and sin of the threshold)
     band = 1e-9 * np.radians(t_deg) + 1e-13
+    spread2 = K.code_spread_limit(t_deg, band)
     keys, key_soft = np.zeros(0, np.int64), np.zeros(0, np.bool_)
     cnt = np.zeros(n, np.int64)
     rank = np.zeros(3 * m, np.int64)  # becomes the new faces
@@ -110,9 +117,9 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     prov_valid = np.empty(n, np.bool_)
 
     def fans(a0, a1, pend):
-        return K.crease_fans(vs, f, mode, start, rec, recf, fo, a0, a1, all_soft, t_deg,
-                             band, keys, key_soft, pend, CANCEL_FACTOR, cnt, rank, prov_n,
-                             prov_valid)
+        return K.crease_fans(vs, f, mode, start, rec, multi, a0, a1, all_soft, t_deg,
+                             band, spread2, keys, key_soft, pend, CANCEL_FACTOR, cnt, rank,
+                             prov_n, prov_valid)
     pends = [np.zeros((64, 2), np.int64) for _ in parts]
     res = T.run(fans, [(a0, a1, p) for (a0, a1), p in zip(parts, pends)], nt)
     if any(r[1] for r in res):
@@ -128,8 +135,8 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
         rank[:] = 0
         res = T.run(fans, [(a0, a1, pends[0][:0]) for a0, a1 in parts], nt)
     n_hard = int(sum(r[0] for r in res))
-    # the corner rows (96 bytes a face) are done with: freed before the outputs are made
-    rec = recf = start = ids = None
+    # the corner rows (48 bytes a face) are done with: freed before the outputs are made
+    rec = start = ids = multi = None
     off, k = K.crease_offsets(cnt)
     out_v = np.empty((k, 3))
     out_n = prov_n if k == n else np.empty((k, 3))
@@ -149,19 +156,20 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     return SplitMesh(out_v, rank.reshape(m, 3), out_n, out_valid, out_vmap, n_hard)
 
 
-def _buckets(vs, f, ids, mode, nt):
+def _buckets(vs, f, ids, n, mode, nt):
     """Every corner listed under its welded vertex (a counting sort, so in corner order
-    within each), by :func:`_kernels.bucket_fill_range` on the scaled vertices ``vs``:
-    ``start`` (n + 1,) int64; ``rec`` (3m, 8) int32 rows ``(3 f + k, vertex, next welded
-    vertex, previous welded vertex, -, -, -, -)``, 64-byte aligned, with ``recf`` its
-    float32 view holding the face normal in columns ``fo : fo + 3``; ``acc`` (n, 4)
+    within each), by :func:`_kernels.bucket_fill_range` on the scaled vertices ``vs``
+    (``ids`` the welded vertex of each of the ``n`` vertices, or empty: each its own):
+    ``start`` (n + 1,) int64; ``rec`` (3m, 4) int32 rows ``(3 f + k, next welded vertex,
+    previous welded vertex, face normal code)``, 64-byte aligned; ``acc`` (n, 4)
     float64, every vertex's sum of weighted normals and weights. With two threads,
     counted in two halves of the faces; the fill runs on one (its sums are in corner
     order).
 
-    32 bytes a corner and 32 a vertex: the face normals (float64) and weights, 48 bytes
-    a face, are not kept; the fan pass computes them again for the corners it needs."""
-    n, m = len(ids), len(f)
+    16 bytes a corner and 32 a vertex: the face normals (float64) and weights, 48 bytes
+    a face, are not kept; the fan pass computes them again for the corners it needs, and
+    the input vertex of a corner from the faces."""
+    m = len(f)
     halves = [(0, m // 2), (m // 2, m)] if nt > 1 else [(0, m)]
     cnts = [np.zeros(n, np.int64) for _ in halves]
     bad = T.run(K.bucket_count_range, [(f, ids, f0, f1, c) for (f0, f1), c in zip(halves, cnts)],
@@ -173,17 +181,15 @@ def _buckets(vs, f, ids, mode, nt):
     np.cumsum(tot, out=start[1:])
     del cnts, tot
     wide = max(n, 3 * m) >= 2 ** 31
-    rec = _aligned((3 * m, 8), np.int64 if wide else np.int32, zero=False)
-    recf = rec.view(np.float32)
+    rec = _aligned((3 * m, 4), np.int64 if wide else np.int32, zero=False)
     acc = _aligned((n, 4), np.float64, zero=True)
-    fo = 8 if wide else 4
-    K.bucket_fill_range(vs, f, ids, mode, 0, m, start[:-1].copy(), rec, recf, fo, acc)
-    return start, rec, recf, fo, acc
+    K.bucket_fill_range(vs, f, ids, mode, 0, m, start[:-1].copy(), rec, acc)
+    return start, rec, acc
 
 
 def _aligned(shape, dtype, zero):
     """An array starting on a 64-byte boundary (numpy's large ones start 16 bytes in), so
-    that 32-byte rows never straddle two cache lines."""
+    that 16- and 32-byte rows never straddle two cache lines."""
     nbytes = int(np.prod(shape)) * np.dtype(dtype).itemsize
     raw = (np.zeros if zero else np.empty)(nbytes + 64, np.uint8)
     a = (-raw.ctypes.data) % 64

@@ -818,6 +818,73 @@ def test_split_creases_threshold_edges_decided_as_the_reference():
     _assert_same_split(normals.split_creases(v, f, 60.0), _reference_split_creases(v, f, 60.0))
 
 
+def test_normal_codes_round_trip_within_their_bound():
+    """The fill's 32-bit normal codes (octahedral, 16 bits a coordinate): every unit
+    vector decodes within OCT_ERROR of itself (random ones, the axes, both poles, the
+    folds of the lower half, signed zeros), a degenerate face's code is none of theirs,
+    and two codes' vectors are no further apart than OCT_LIPSCHITZ times their distance
+    in the octahedral square (the bound the fan pass's spread test rests on)."""
+    from normals import _kernels as K
+
+    rng = np.random.default_rng(3)
+    n = rng.normal(size=(200_000, 3))
+    n[::4, 2] *= 1e-7  # near the equator, where the lower half folds
+    n[1::4, :2] *= 1e-7  # near the poles
+    n = np.vstack([n, np.eye(3), -np.eye(3), [[-0.0, 0.0, -1.0], [0.0, -0.0, 1.0],
+                                             [1.0, -1.0, -1e-300], [-1.0, 1.0, 0.0]]])
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    codes = np.array([K._oct_code(*u, True) for u in n])
+    assert K.OCT_DEGENERATE not in codes and K._oct_code(0.0, 0.0, 0.0, False) == K.OCT_DEGENERATE
+    d = np.array([K._oct_decode(c) for c in codes])
+    oct_l1 = np.abs(d).sum(axis=1)
+    assert np.allclose(oct_l1, 1.0, rtol=0, atol=1e-15)  # points of the octahedron
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    err = np.arctan2(np.linalg.norm(np.cross(n, d), axis=1), np.einsum("ij,ij->i", n, d))
+    assert err.max() <= K.OCT_ERROR and err.max() > 0.5 * K.OCT_ERROR  # the bound is near-tight
+    q = np.c_[codes >> 16, codes & 65535].astype(float)
+    i, j = rng.integers(0, len(n), (2, 100_000))
+    j[::2] = (i[::2] + 1) % len(n)
+    ang = np.arctan2(np.linalg.norm(np.cross(d[i], d[j]), axis=1),
+                     np.einsum("ij,ij->i", d[i], d[j]))
+    dist = np.linalg.norm(q[i] - q[j], axis=1) / 32767.5
+    assert np.all(ang <= K.OCT_LIPSCHITZ * dist + 1e-12)
+
+
+def _pyramid(k, h, rot):
+    """A closed k-gonal pyramid (apex 0, height h, base centre last), rotated by rot."""
+    ang = np.linspace(0.0, 2.0 * np.pi, k, endpoint=False)
+    v = np.vstack([[0.0, 0, h], np.c_[np.cos(ang), np.sin(ang), np.zeros(k)], [0.0, 0, 0]])
+    f = [[0, 1 + i, 1 + (i + 1) % k] for i in range(k)]
+    f += [[k + 1, 1 + (i + 1) % k, 1 + i] for i in range(k)]
+    return v @ rot.T, np.array(f)
+
+
+def test_split_creases_apex_fans_near_the_threshold_as_the_reference():
+    """Around a pyramid's apex the corners close into one fan whose edges all meet at
+    the same angle: just below it (within the fan pass's margin, and far) every side
+    keeps its own normal, just above the apex is one vertex, and the result is the
+    reference's bit for bit, for fans pointing every way (the codes' folds). With three
+    sides every two faces are neighbours, so the fan pass's spread test (all pairs) is
+    decisive there: made 16 times as loose in squared spread, it joins the sides below
+    the threshold."""
+    rng = np.random.default_rng(5)
+    for t in range(60):
+        k = 3 if t % 3 else int(rng.integers(4, 13))
+        h = float(rng.uniform(0.05, 3.0)) * (-1) ** t
+        rot, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        v, f = _pyramid(k, h, rot)
+        e = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])[:k]
+        e /= np.linalg.norm(e, axis=1)[:, None]
+        side = np.degrees(np.arccos(np.clip(e[0] @ e[1], -1, 1)))  # between neighbouring sides
+        for delta in (-1.0, -0.1, -1e-3, -1e-5, 1e-5, 1e-3, 0.1, 1.0):
+            a = side + delta
+            if not 0.0 < a < 180.0:
+                continue
+            s = normals.split_creases(v, f, a)
+            assert (s.vertex_map == 0).sum() == (1 if delta > 0 else k)
+            _assert_same_split(s, _reference_split_creases(v, f, a))
+
+
 def test_split_creases_same_bits_on_one_and_two_threads(monkeypatch):
     """With VBAKE_THREADS=2 the buckets are shared between two threads: the bytes
     must be the same as on one, and the reference's."""
