@@ -135,13 +135,20 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
         rank[:] = 0
         res = T.run(fans, [(a0, a1, pends[0][:0]) for a0, a1 in parts], nt)
     n_hard = int(sum(r[0] for r in res))
-    # the corner rows (48 bytes a face) are done with: freed before the outputs are made
+    # the corner rows (48 bytes a face) are done with. Where no vertex was split their
+    # memory, already paged in, holds the new faces, vertices and map (fresh pages cost
+    # the kernel's clearing, about as much again as writing them); else it is freed
+    # before the outputs are made
+    split = int(cnt.max()) > 1
+    pool = _Pool(np.zeros(0, np.uint8) if split else rec)
     rec = start = ids = multi = None
     off, k = K.crease_offsets(cnt)
-    out_v = np.empty((k, 3))
+    faces_out = pool.take((m, 3), np.int64) if k == n else None
+    out_v = pool.take((k, 3), np.float64)
     out_n = prov_n if k == n else np.empty((k, 3))
     out_valid = prov_valid if k == n else np.empty(k, np.bool_)
-    out_vmap = np.empty(k, np.int64)
+    out_vmap = pool.take(k, np.int64)
+    pool = None
     rows = np.linspace(0, n, 5 if nt > 1 else 2).astype(np.int64)
     T.run(K.crease_rows, [(cnt, off, v, acc, prov_n, prov_valid, CANCEL_FACTOR, u0, u1, out_v,
                            out_n, out_valid, out_vmap) for u0, u1 in zip(rows[:-1], rows[1:])],
@@ -152,8 +159,29 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
         fs = np.linspace(0, m, 5 if nt > 1 else 2).astype(np.int64)
         T.run(K.crease_faces, [(f, off, f0, f1, rank) for f0, f1 in zip(fs[:-1], fs[1:])], nt)
     else:
-        rank = f.reshape(-1).copy()
+        np.copyto(faces_out, f)
+        rank = faces_out
     return SplitMesh(out_v, rank.reshape(m, 3), out_n, out_valid, out_vmap, n_hard)
+
+
+class _Pool:
+    """Arrays carved, 64-byte aligned, out of the memory of ``buf`` (C-contiguous), each
+    a view of it; :meth:`take` allocates a new array once it is used up. The views
+    keep the whole buffer alive: the corner rows' 48 bytes a face hold the new faces
+    (24 a face) and the vertices and their map (32 a vertex, about 16 a face), about as
+    much as these would take on their own."""
+
+    def __init__(self, buf):
+        self.raw = buf.reshape(-1).view(np.uint8)
+        self.at = (-self.raw.ctypes.data) % 64
+
+    def take(self, shape, dtype):
+        nbytes = int(np.prod(shape)) * np.dtype(dtype).itemsize
+        if self.at + nbytes > len(self.raw):
+            return np.empty(shape, dtype)
+        a = self.raw[self.at:self.at + nbytes].view(dtype).reshape(shape)
+        self.at += nbytes + (-nbytes) % 64
+        return a
 
 
 def _buckets(vs, f, ids, n, mode, nt):

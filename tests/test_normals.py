@@ -885,6 +885,26 @@ def test_split_creases_apex_fans_near_the_threshold_as_the_reference():
             _assert_same_split(s, _reference_split_creases(v, f, a))
 
 
+def test_split_creases_outputs_share_no_memory():
+    """Where no vertex is split the outputs are carved out of the corner rows' memory:
+    each must still be an array of its own (no two overlap, none is the input), split
+    or not."""
+    import itertools
+    import trimesh
+
+    ico = trimesh.creation.icosphere(3)
+    v, f = np.asarray(ico.vertices), np.asarray(ico.faces, np.int64)
+    for angle in (60.0, 5.0):  # no vertex split; every vertex split
+        s = normals.split_creases(v, f, angle)
+        assert (len(s.vertices) == len(v)) == (angle == 60.0)
+        outs = [s.vertices, s.faces, s.normals, s.valid, s.vertex_map]
+        for a, b in itertools.combinations(outs + [v, f], 2):
+            assert not np.shares_memory(a, b)
+        s.faces[:] = -1
+        s.vertex_map[:] = -1
+        ref = _reference_split_creases(v, f, angle)
+        assert np.array_equal(s.vertices, ref[0]) and np.array_equal(s.normals, ref[2])
+
 def test_split_creases_same_bits_on_one_and_two_threads(monkeypatch):
     """With VBAKE_THREADS=2 the buckets are shared between two threads: the bytes
     must be the same as on one, and the reference's."""
