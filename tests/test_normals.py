@@ -905,6 +905,21 @@ def test_split_creases_outputs_share_no_memory():
         ref = _reference_split_creases(v, f, angle)
         assert np.array_equal(s.vertices, ref[0]) and np.array_equal(s.normals, ref[2])
 
+@pytest.mark.parametrize("scale, shift", [(1e-3, 0.0), (1e3, 0.0), (1.0, 1e5)])
+def test_split_creases_at_other_scales_and_far_from_the_origin(scale, shift):
+    """Scaled by 1e-3 or 1e3, or moved 1e5 away: the same groups as at size 1, and the
+    reference's bits (the normal codes are of unit normals: no scale enters them)."""
+    s = S.jitter(S.uv_sphere(24, 48, seam=True), seed=9)
+    v, f = s.vertices, s.faces
+    base = normals.split_creases(v, f, 8.0)
+    assert len(base.vertices) > len(v) and base.n_hard_edges > 0  # some creases
+    w = v * scale + shift
+    got = normals.split_creases(w, f, 8.0)
+    assert np.array_equal(got.vertex_map, base.vertex_map)
+    assert np.array_equal(got.faces, base.faces) and got.n_hard_edges == base.n_hard_edges
+    assert np.abs(got.normals - base.normals).max() < 1e-6
+    _assert_same_split(got, _reference_split_creases(w, f, 8.0))
+
 def test_split_creases_same_bits_on_one_and_two_threads(monkeypatch):
     """With VBAKE_THREADS=2 the buckets are shared between two threads: the bytes
     must be the same as on one, and the reference's."""
