@@ -746,11 +746,19 @@ def _codes_soft(r0, d, rec, all_soft, ct, st, band_code, par, spread2):
     ry = hiy - loy
     if all_soft or rx * rx + ry * ry <= spread2:
         return True
+    return _code_pairs_soft(r0, d, rec, ct, st, band_code, par)
+
+
+@nb.njit(cache=True, nogil=True)
+def _code_pairs_soft(r0, d, rec, ct, st, band_code, par):
+    """The last test of :func:`_codes_soft` (not ``all_soft``): each edge's decoded pair.
+    Not inlined: few fans get here, and compiled once it is not compiled into both
+    closed-fan tests (2 s of a first run's compiling)."""
     soft = True
     for j in range(d):
         x1, y1, z1 = _oct_decode(rec[r0 + j, 3])
         x2, y2, z2 = _oct_decode(rec[r0 + par[j], 3])
-        soft &= _soft_code_pair(x1, y1, z1, x2, y2, z2, all_soft, ct, st, band_code)
+        soft &= _soft_code_pair(x1, y1, z1, x2, y2, z2, False, ct, st, band_code)
     return soft
 
 
