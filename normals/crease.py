@@ -190,8 +190,8 @@ def _buckets(vs, f, ids, n, mode, nt):
     (``ids`` the welded vertex of each of the ``n`` vertices, or empty: each its own):
     ``start`` (n + 1,) int64; ``rec`` (3m, 4) int32 rows ``(3 f + k, next welded vertex,
     previous welded vertex, face normal code)`` (int64 where ``n`` or ``3m`` reaches
-    2**31: the kernels compare the ids in ``rec``'s own type), 64-byte aligned; ``acc`` (n, 4)
-    float64, every vertex's sum of weighted normals and weights. With two threads,
+    2**31: the kernels compare the ids in ``rec``'s own type), 64-byte aligned; ``acc``
+    (n, 4) float64, every vertex's sum of weighted normals and weights. With two threads,
     counted in two halves of the faces; the fill runs on one (its sums are in corner
     order).
 
