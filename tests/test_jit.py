@@ -168,7 +168,8 @@ def test_a_call_without_an_entry_goes_to_numba_and_the_rest_still_work(tmp_path)
         "assert abs(e - np.ptp(v, axis=0).max()) < 1e-6\n"
         "b = normals.vertex_normals(v, f)\n"
         "t = normals.split_creases(v, f, 30.0).normals\n"
-        "print(np.array_equal(a, b), np.array_equal(s, t))\n")
+        "same = all(np.array_equal(x, y) for x, y in zip(a, b))\n"
+        "print(len(a) == len(b) and same, np.array_equal(s, t))\n")
     r = subprocess.run([sys.executable, "-c", script], env=_env(tmp_path), capture_output=True,
                        text=True, cwd=tmp_path)
     assert r.returncode == 0, r.stderr

@@ -100,7 +100,8 @@ def test_a_damaged_precompiled_kernel_is_compiled_instead(tmp_path):
             "v = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0], [0., 0, 0]])\n"
             "print(c.precompiled_usable(), normals.weld_groups(v)[0].tolist())\n")
     env = dict(os.environ, PYTHONPATH=str(tmp_path), NUMBA_CPU_NAME=compile_target.PORTABLE,
-               NUMBA_CPU_FEATURES="", NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+               NUMBA_CPU_FEATURES="", NUMBA_CACHE_DIR=str(tmp_path / "cache"),
+               VBAKE_AOT="0")                # numba's kernels, not normals/aot's
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        env=env, cwd=tmp_path, timeout=600, check=False)
     assert r.returncode == 0, r.stderr
