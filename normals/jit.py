@@ -110,6 +110,8 @@ def _target_ok(environ) -> bool:
 
     if any(k in environ for k in _NUMBA_SETTINGS) or environ.get(compile_target.OFF_ENV, "1") == "0":
         return False
+    if os.path.isfile(".numba_config.yaml"):     # numba's settings file (read from the cwd)
+        return False
     name = environ.get("NUMBA_CPU_NAME")
     if name is not None and (name != compile_target.PORTABLE
                              or environ.get("NUMBA_CPU_FEATURES", "") != ""):
@@ -187,10 +189,14 @@ def type_key_of_numba_type(ty):
     >>> from numba import types
     >>> type_key_of_numba_type(types.Array(types.float32, 2, "F", readonly=True))
     ('a', '<f4', 2, 'F', True)
+    >>> type_key_of_numba_type(types.literal(3)) is None     # a kernel's constant argument
+    True
     """
     from numba.core import types
     from numba.np.numpy_support import as_dtype
 
+    if isinstance(ty, (types.Literal, types.StarArgTuple, types.StarArgUniTuple)):
+        return None         # a constant compiled in, or a kernel's *args: never from a call
     if isinstance(ty, types.Array):
         if not ty.aligned or not isinstance(ty.dtype, (types.Boolean, types.Integer, types.Float)):
             return None
@@ -287,7 +293,18 @@ def _entries(ident):
 def _fits(run, built) -> bool:
     """Whether arguments of type key ``run`` may be given to an entry compiled for
     ``built``: the same, but a writable array where a read-only one is expected (the
-    same memory layout and machine code; read-only only forbids writes when typing)."""
+    same memory layout and machine code; read-only only forbids writes when typing; a
+    view of such an argument returned would come back read-only, and no vbake kernel
+    returns one).
+
+    >>> a, ro = ("a", "<f8", 2, "C", False), ("a", "<f8", 2, "C", True)
+    >>> _fits((a, ("s", "<i8")), (ro, ("s", "<i8"))), _fits((ro,), (a,))
+    (True, False)
+    >>> _fits((("a", "<f4", 2, "C", False),), (ro,)), _fits((("a", "<f8", 2, "A", False),), (ro,))
+    (False, False)
+    >>> _fits((("t", (a, a)),), (("t", (ro, a)),))
+    True
+    """
     if run == built:
         return True
     if type(run) is not tuple or type(built) is not tuple or len(run) != len(built) or not run:
@@ -423,6 +440,11 @@ class _Numba:
         numba = sys.modules.get("numba")
         if numba is not None and hasattr(numba, "get_num_threads"):
             return numba.get_num_threads()
+        from .threads import capped
+
+        cap = capped()                           # normals.threads.numba_threads, inside
+        if cap is not None:
+            return cap
         value = os.environ.get("NUMBA_NUM_THREADS")      # numba's own default
         if value:
             return int(value)
@@ -436,7 +458,7 @@ class _Numba:
 def _njit(fn, options):
     with _LOCK:
         if _NUMBA is not None:                # numba is here: as without this module
-            _unlazy(fn)
+            _unlazy(fn, _REAL)
             return _NUMBA.njit(**options)(fn)
         k = LazyKernel(fn, options)
         _KERNELS.append(k)
@@ -454,32 +476,61 @@ def _intrinsic_lazy(fn):
         return li
 
 
-def _real(value):
-    if isinstance(value, LazyKernel):
-        return value.dispatcher
-    if isinstance(value, _LazyIntrinsic):
-        return value.real
-    if value is _SHIM and _NUMBA is not None:
-        return _NUMBA
+def _real(value, real: dict):
+    """``value``'s numba counterpart (``real``: id of a stand-in -> numba's), or itself."""
+    if isinstance(value, (LazyKernel, _LazyIntrinsic)):
+        return real.get(id(value), value)
+    if value is _SHIM:
+        return real.get(id(_SHIM), value)
     return value
 
 
-def _unlazy(fn):
-    """Put the dispatchers and intrinsics in place of the stand-ins in ``fn``'s closure."""
+def _unlazy(fn, real: dict):
+    """Put numba's kernels and intrinsics in place of the stand-ins in ``fn``'s closure."""
     for cell in getattr(fn, "__closure__", None) or ():
         try:
             value = cell.cell_contents
         except ValueError:
             continue
-        real = _real(value)
-        if real is not value:
-            cell.cell_contents = real
+        new = _real(value, real)
+        if new is not value:
+            cell.cell_contents = new
+
+
+def _patch_dict(d: dict, real: dict):
+    """Stand-ins in ``d``'s values, and one level into the containers among them
+    (a ``SimpleNamespace``, dict, list or tuple of kernels), replaced by numba's."""
+    import types as pytypes
+
+    for key, value in list(d.items()):
+        new = _real(value, real)
+        if new is value:
+            if isinstance(value, pytypes.SimpleNamespace):
+                _patch_dict(vars(value), real)
+                continue
+            if type(value) is dict:
+                for k2, v2 in list(value.items()):
+                    r2 = _real(v2, real)
+                    if r2 is not v2:
+                        value[k2] = r2
+                continue
+            if type(value) is list:
+                value[:] = [_real(v, real) for v in value]
+                continue
+            if type(value) is tuple:
+                items = tuple(_real(v, real) for v in value)
+                if any(a is not b for a, b in zip(items, value)):
+                    new = items
+        if new is not value:
+            d[key] = new
 
 
 def materialise():
     """Import numba (with :mod:`normals.numba_cache`), make every kernel and intrinsic
-    defined so far numba's, and put them in place of their stand-ins in the globals of
-    vbake's modules and in the kernels' closures; returns numba. Done once."""
+    defined so far numba's, put them in place of their stand-ins in the globals of
+    vbake's modules (and one level into containers there) and in the kernels' closures,
+    then hand them to the stand-ins; returns numba. Done once; another thread that
+    calls a kernel meanwhile takes its compiled entry or waits here."""
     global _NUMBA
     with _LOCK:
         if _NUMBA is not None:
@@ -487,25 +538,32 @@ def materialise():
         from .numba_cache import numba
         from numba.extending import intrinsic as real_intrinsic
 
+        real = {id(_SHIM): numba}
         for li in _INTRINSICS:
-            li.real = real_intrinsic(li.fn)
+            real[id(li)] = real_intrinsic(li.fn)
         for k in _KERNELS:
-            k.dispatcher = numba.njit(**k.options)(k.py_func)
-        _NUMBA = numba
+            real[id(k)] = numba.njit(**k.options)(k.py_func)
         owners = {k.py_func.__module__ for k in _KERNELS} | {li.fn.__module__ for li in _INTRINSICS}
         for name, module in list(sys.modules.items()):
-            if module is None or not (name in owners or name.split(".")[0] in ("normals", "bake", "cli")):
+            if module is None or name == __name__ or not (
+                    name in owners or name.split(".")[0] in ("normals", "bake", "cli")):
                 continue
             d = getattr(module, "__dict__", None)
-            if d is None:
-                continue
-            for key, value in list(d.items()):
-                real = _real(value)
-                if real is not value:
-                    d[key] = real
+            if d is not None:
+                _patch_dict(d, real)
         for k in _KERNELS:
-            _unlazy(k.py_func)
+            _unlazy(k.py_func, real)
+        for li in _INTRINSICS:                 # published only now that nothing is left
+            li.real = real[id(li)]
+        for k in _KERNELS:
+            k.dispatcher = real[id(k)]
+        _REAL.update(real)
+        globals()["nb"] = numba                # for modules that import it from now on
+        _NUMBA = numba
         return numba
+
+
+_REAL: dict = {}
 
 
 ACTIVE = aot_usable()

@@ -160,13 +160,35 @@ def run(fn, jobs, nthreads: int) -> list:
                      lambda f: _helper().submit(f))
 
 
+_CAP = threading.local()
+
+
+def capped() -> int | None:
+    """The thread count :func:`numba_threads` set on this thread while numba is not
+    imported, or None outside it.
+
+    >>> with numba_threads(1):
+    ...     inside = capped()
+    >>> inside in (1, None), capped()
+    (True, None)
+    """
+    return getattr(_CAP, "n", None)
+
+
 @contextmanager
 def numba_threads(n: int):
-    """numba's thread count for the parallel kernels called inside (this thread only);
-    nothing where numba is not imported (no kernel of vbake's is parallel now)."""
+    """numba's thread count for the kernels called inside (this thread only): what
+    ``numba.get_num_threads()`` answers there, and so how many threads shading's pool
+    uses. Where numba is not imported (kernels compiled ahead, :mod:`normals.jit`), the
+    count is kept here (:func:`capped`) and numba is not imported for it."""
     numba = sys.modules.get("numba")
     if numba is None or not hasattr(numba, "set_num_threads"):
-        yield
+        old = getattr(_CAP, "n", None)
+        _CAP.n = max(1, n)
+        try:
+            yield
+        finally:
+            _CAP.n = old
         return
     old = numba.get_num_threads()
     numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))

@@ -76,25 +76,63 @@ def test_the_compiled_module_is_fresh():
     assert any(f"_shade_kernel_{every}[" in i for i in idents)      # serves any lights
 
 
+@pytest.fixture
+def v3_cpu(monkeypatch, tmp_path):
+    """A CPU with every feature of the portable target, in a folder without numba's
+    settings file."""
+    from bake import compile_target
+
+    monkeypatch.setattr(compile_target, "cpu_flags", lambda: set(compile_target.V3_FLAGS))
+    monkeypatch.chdir(tmp_path)
+    return compile_target
+
+
 @pytest.mark.parametrize("env", [
-    {"VBAKE_AOT": "0"}, {"VBAKE_PRECOMPILED": "0"}, {"VBAKE_PORTABLE_KERNELS": "0"},
+    {"VBAKE_PORTABLE_KERNELS": "0"},
     {"NUMBA_OPT": "2"}, {"NUMBA_BOUNDSCHECK": "1"}, {"NUMBA_DISABLE_JIT": "1"},
     {"NUMBA_CPU_NAME": "host"}, {"NUMBA_CPU_NAME": "x86-64-v3", "NUMBA_CPU_FEATURES": "+avx512f"},
     {"NUMBA_CPU_FEATURES": "+avx2"},
 ])
-def test_settings_that_change_machine_code_turn_it_off(env):
+def test_settings_that_change_machine_code_turn_it_off(env, v3_cpu):
+    assert jit._target_ok({}) is True
+    assert jit._target_ok(env) is False
+
+
+@pytest.mark.parametrize("env", [{"VBAKE_AOT": "0"}, {"VBAKE_PRECOMPILED": "0"}])
+def test_the_switches_turn_it_off(env, v3_cpu, monkeypatch):
+    monkeypatch.setattr(jit, "aot_stamp", lambda: (jit.AOT / "SOURCES").read_text("ascii").strip())
+    if not (jit.AOT / "SOURCES").is_file():
+        pytest.skip("no normals/aot here")
+    assert jit.aot_usable({}) is True
     assert jit.aot_usable(env) is False
 
 
-def test_the_portable_targets_own_setting_keeps_it(monkeypatch):
-    monkeypatch.setattr(jit, "_target_ok", jit._target_ok)
-    env = {"NUMBA_CPU_NAME": "x86-64-v3", "NUMBA_CPU_FEATURES": ""}
-    from bake import compile_target
-
-    monkeypatch.setattr(compile_target, "cpu_flags", lambda: set(compile_target.V3_FLAGS))
-    assert jit._target_ok(env) and jit._target_ok({})
-    monkeypatch.setattr(compile_target, "cpu_flags", lambda: set(compile_target.V3_FLAGS) - {"fma"})
+def test_the_portable_targets_own_setting_keeps_it(v3_cpu, monkeypatch):
+    assert jit._target_ok({"NUMBA_CPU_NAME": "x86-64-v3", "NUMBA_CPU_FEATURES": ""})
+    monkeypatch.setattr(v3_cpu, "cpu_flags", lambda: set(v3_cpu.V3_FLAGS) - {"fma"})
     assert not jit._target_ok({})                # a CPU without FMA never runs it
+
+
+def test_numbas_settings_file_turns_it_off(v3_cpu, tmp_path):
+    (tmp_path / ".numba_config.yaml").write_text("opt: 0\n", encoding="ascii")
+    assert jit._target_ok({}) is False
+
+
+def test_a_constant_or_star_argument_is_never_an_entry():
+    """A kernel called from another with a constant is compiled for that constant: such a
+    signature must never be called from Python with another value."""
+    from numba.core import types
+
+    assert jit.type_key_of_numba_type(types.literal(3)) is None
+    assert jit.type_key_of_numba_type(types.literal(False)) is None
+    assert jit.type_key_of_numba_type(types.Tuple((types.float64, types.literal(1)))) is None
+    assert jit.type_key_of_numba_type(types.StarArgTuple((types.float64, types.int64))) is None
+    assert jit.type_key_of_numba_type(types.Omitted(40)) == ("o", "40")
+    manifest = json.loads((jit.AOT / "manifest.json").read_text(encoding="utf-8")) \
+        if (jit.AOT / "manifest.json").is_file() else {}
+    for entries in manifest.values():
+        for key, _ in entries:
+            assert None not in key
 
 
 def test_a_stale_or_missing_module_is_not_taken(tmp_path, monkeypatch):
@@ -194,3 +232,77 @@ def test_kernel_modules_take_numba_only_through_jit():
                 if direct.match(line) and "numba.core import types" not in line:
                     found.append(f"{rel}:{i + 1}: {line.strip()}")
     assert found == []
+
+
+LIGHTS = """
+[[lights]]
+type = "spot"
+position = [0.5, -1.0, 2.5]
+direction = [-0.2, 0.4, -1.0]
+cutoff = 35.0
+exponent = 12.0
+attenuation = [1.0, 0.1, 0.02]
+shadows = true
+[[lights]]
+type = "directional"
+direction = [0.3, 0.2, -1.0]
+specular = [1.0, 0.9, 0.8]
+"""
+
+
+@needs_aot
+def test_lights_no_sample_has_take_the_kernel_of_every_variant(tmp_path):
+    """A point, a spot with an exponent and a directional light over specular materials,
+    a set no sample bakes: the shading kernel of every variant, compiled ahead, numba
+    never imported, the same bytes as numba's kernel made for exactly these lights."""
+    from bake.bench.first_run import sphere_scene
+
+    paths = sphere_scene(tmp_path / "s", 3000)
+    scene = paths["scene"]
+    text = scene.read_text(encoding="utf-8").replace("specular = [0, 0, 0]",
+                                                      "specular = [0.5, 0.5, 0.5]\nshininess = 30.0")
+    scene.write_text(text + LIGHTS, encoding="utf-8")
+    probe = ("import sys\nfrom cli.main import main\n"
+             "from bake import compile_target; compile_target.choose()\n"
+             "status = main(sys.argv[1:])\nprint('numba' in sys.modules, status)\n")
+    got = []
+    for name, extra in (("aot", {}), ("jit", {"VBAKE_AOT": "0"})):
+        out = tmp_path / f"{name}.ply"
+        r = subprocess.run([sys.executable, "-c", probe, "bake", str(scene), "-o", str(out), "-q"],
+                           env=_env(tmp_path, **extra), capture_output=True, text=True, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        got.append((r.stdout.split(), out.read_bytes()))
+    assert got[0][0] == ["False", "0"] and got[1][0] == ["True", "0"]
+    assert got[0][1] == got[1][1]
+
+
+@needs_aot
+def test_after_numba_is_imported_no_stand_in_is_left(tmp_path):
+    """A shadowed bake from the compiled module, then a call that imports numba: no
+    stand-in is left in vbake's module globals or the containers in them (where a kernel
+    compiled later would find it), and the same bake gives the same colours."""
+    script = (
+        "import sys, types, numpy as np\n"
+        "import bake\n"
+        "from normals import jit, _kernels as K\n"
+        "from bake.bench.first_run import sphere_scene\n"
+        "p = sphere_scene(__import__('pathlib').Path('s'), 3000)\n"
+        "a = bake.bake(bake.load_scene(p['scene']))\n"
+        "assert 'numba' not in sys.modules\n"
+        "K.extent(np.zeros((3, 3), np.float32))\n"
+        "lazy = (jit.LazyKernel, jit._LazyIntrinsic, jit._Numba)\n"
+        "left = []\n"
+        "for name, m in list(sys.modules.items()):\n"
+        "    if m is None or name == 'normals.jit' or name.split('.')[0] not in ('normals', 'bake', 'cli'):\n"
+        "        continue\n"
+        "    for k, v in vars(m).items():\n"
+        "        vals = [v] + (list(vars(v).values()) if isinstance(v, types.SimpleNamespace) else\n"
+        "                      list(v.values()) if type(v) is dict else list(v) if type(v) in (list, tuple) else [])\n"
+        "        left += [f'{name}.{k}' for x in vals if isinstance(x, lazy)]\n"
+        "b = bake.bake(bake.load_scene(p['scene']))\n"
+        "same = all(np.array_equal(x.colors, y.colors) for x, y in zip(a.objects, b.objects))\n"
+        "print(left, same)\n")
+    r = subprocess.run([sys.executable, "-c", script], env=_env(tmp_path), capture_output=True,
+                       text=True, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["[]", "True"]

@@ -174,8 +174,9 @@ def _aot_child(folder: str) -> int:
 
     kernels = {}
     for obj in gc.get_objects():
-        if type(obj) is CPUDispatcher and obj.py_func.__module__.split(".")[0] in (
-                "normals", "bake", "cli") and not obj.targetoptions.get("parallel"):
+        mod = obj.py_func.__module__ if type(obj) is CPUDispatcher else ""
+        if (mod.split(".")[0] in ("normals", "bake", "cli") and not mod.startswith("bake.bench")
+                and not obj.targetoptions.get("parallel")):
             ident = kernel_id(obj.py_func, obj.targetoptions)
             if ident is not None and obj.signatures:
                 kernels.setdefault(ident, []).append(obj)
@@ -229,6 +230,12 @@ def build_aot(verbose: bool = True) -> int:
     from bake.compile_target import PORTABLE
     from normals.jit import AOT, MODULE_NAME, aot_stamp
 
+    from numba.core import config
+
+    if config.USING_SVML:
+        print("precompile: numba uses Intel's SVML here: build where it is not installed",
+              file=sys.stderr)
+        return 1
     stamp = aot_stamp()
     if AOT.exists():
         shutil.rmtree(AOT)                       # never taken by the child below
