@@ -830,6 +830,45 @@ def _closed_soft_fan8(a, r0, d, rec, all_soft, ct, st, band_code, spread2, par, 
 
 
 @nb.njit(cache=True, inline="always")
+def _match6(b, p0, p1, p2, p3, p4, p5):
+    """Bit ``i`` set where ``pi == b``."""
+    return (np.int64(p0 == b) | (np.int64(p1 == b) << 1) | (np.int64(p2 == b) << 2)
+            | (np.int64(p3 == b) << 3) | (np.int64(p4 == b) << 4) | (np.int64(p5 == b) << 5))
+
+
+@nb.njit(cache=True, inline="always")
+def _one_bit(msk):
+    """Exactly one bit of ``msk`` set."""
+    return (msk != 0) & ((msk & (msk - 1)) == 0)
+
+
+@nb.njit(cache=True, inline="always")
+def _closed_soft_fan6(a, r0, rec, all_soft, ct, st, band_code, spread2, par):
+    """:func:`_closed_soft_fan8` for ``d == 6`` (nearly every vertex of a subdivided
+    mesh), the same test written out: the twelve ids in registers and no loop, so the
+    36 compares need no array and no trip count (1.3-1.5 times as fast as the 8-wide
+    loop on this case)."""
+    p0 = rec[r0, 2]; p1 = rec[r0 + 1, 2]; p2 = rec[r0 + 2, 2]  # noqa: E702
+    p3 = rec[r0 + 3, 2]; p4 = rec[r0 + 4, 2]; p5 = rec[r0 + 5, 2]  # noqa: E702
+    b0 = rec[r0, 1]; b1 = rec[r0 + 1, 1]; b2 = rec[r0 + 2, 1]  # noqa: E702
+    b3 = rec[r0 + 3, 1]; b4 = rec[r0 + 4, 1]; b5 = rec[r0 + 5, 1]  # noqa: E702
+    m0 = _match6(b0, p0, p1, p2, p3, p4, p5)
+    m1 = _match6(b1, p0, p1, p2, p3, p4, p5)
+    m2 = _match6(b2, p0, p1, p2, p3, p4, p5)
+    m3 = _match6(b3, p0, p1, p2, p3, p4, p5)
+    m4 = _match6(b4, p0, p1, p2, p3, p4, p5)
+    m5 = _match6(b5, p0, p1, p2, p3, p4, p5)
+    ok = (_one_bit(m0) & _one_bit(m1) & _one_bit(m2) & _one_bit(m3) & _one_bit(m4)
+          & _one_bit(m5) & ((m0 | m1 | m2 | m3 | m4 | m5) == 63)
+          & (b0 != a) & (b1 != a) & (b2 != a) & (b3 != a) & (b4 != a) & (b5 != a))
+    if not ok:
+        return False
+    par[0] = _LOWEST_BIT[m0]; par[1] = _LOWEST_BIT[m1]; par[2] = _LOWEST_BIT[m2]  # noqa: E702
+    par[3] = _LOWEST_BIT[m3]; par[4] = _LOWEST_BIT[m4]; par[5] = _LOWEST_BIT[m5]  # noqa: E702
+    return _one_soft_cycle(r0, 6, rec, all_soft, ct, st, band_code, spread2, par)
+
+
+@nb.njit(cache=True, inline="always")
 def _one_soft_cycle(r0, d, rec, all_soft, ct, st, band_code, spread2, par):
     """The rest of :func:`_closed_soft_fan`, once the partners ``par`` pair every corner:
     one cycle through all of them, and every edge surely soft (:func:`_codes_soft`)."""
@@ -859,7 +898,10 @@ def _closed_fans(start, rec, multi, a0, a1, all_soft, ct, st, band_code, spread2
         r0 = start[a]
         d = start[a + 1] - r0
         single = anyone or not multi[a]
-        if d <= 8:
+        if d == 6:
+            one[a - a0] = single and _closed_soft_fan6(
+                a, r0, rec, all_soft, ct, st, band_code, spread2, par)
+        elif d <= 8:
             one[a - a0] = single and d > 0 and _closed_soft_fan8(
                 a, r0, d, rec, all_soft, ct, st, band_code, spread2, par, pv8)
         else:

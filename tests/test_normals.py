@@ -751,8 +751,11 @@ def _pinched_pyramids(k=6):
 
 
 def test_split_creases_two_fans_at_one_vertex_are_two_groups():
-    v, f = _pinched_pyramids()
-    for angle in (180.0, 60.0):
+    # three sides each: six corners at the apex, which the fan pass tests written out
+    # (two cycles of three, every edge matched once; neighbouring sides about 101
+    # degrees apart); six sides: twelve, the loop
+    for k, angle in ((3, 180.0), (3, 150.0), (6, 180.0), (6, 60.0)):
+        v, f = _pinched_pyramids(k)
         s = normals.split_creases(v, f, angle)
         apex = s.normals[s.vertex_map == 0]
         assert len(apex) == 2 and s.valid[s.vertex_map == 0].all()
