@@ -324,7 +324,8 @@ class BakeRun:
                                              for st in states],
                                             rays=planned_rays(self.scene, states),
                                             defer=defer)
-            release_freed()
+            if self.shadow_scene.n_triangles > TRIM_AFTER_RAY_SCENE_TRIANGLES:
+                release_freed()
             self.tick("bvh", t0)
         return self.shadow_scene
 
@@ -558,6 +559,14 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
                                        progress=cb, contacts=c, faces=st.world_faces)
     run.tick("shadows", t0)
 
+
+#: Above this many triangles :meth:`BakeRun.ray_scene` hands the heap's freed pages back
+#: (:func:`bake.memory.release_freed`) after building the ray scene. Below it the normals
+#: stage has just trimmed, the ray scene's freed temporaries are a few MB that the contact
+#: tree and the later arrays reuse, and the trim (its walk of the heap and the pages
+#: faulted in again) cost the bake thread 9 ms of 75 ms on section 9's 68k sphere over a
+#: plane (134k triangles) for no lower peak RSS (BENCHMARKS.md section 9).
+TRIM_AFTER_RAY_SCENE_TRIANGLES = 1 << 18
 
 #: The most triangles whose BVH :func:`stage_shadows` builds while it finds the contacts.
 BUILD_ASIDE_TRIANGLES = 1 << 20
