@@ -84,7 +84,7 @@ def test_a_kernel_runs_without_scipy_linalg_and_blas_still_works():
     code = (
         "import sys\n"
         "import numpy as np\n"
-        "import normals\n"
+        "import normals, normals.numba_cache\n"   # numba as vbake imports it (normals.jit)
         "from numba.np import arraymath, linalg\n"
         "n, ok = normals.vertex_normals(np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0]]), [[0, 1, 2]])\n"
         "print('NORMAL', n[1].tolist(), 'LINALG', 'scipy.linalg' in sys.modules,\n"
