@@ -165,23 +165,37 @@ def _env(tmp_path, **extra):
     return env
 
 
+def _run(tmp_path, script) -> list:
+    """``script`` in a fresh Python (vbake's environment, an empty numba cache): its words."""
+    r = subprocess.run([sys.executable, "-c", script], env=_env(tmp_path), capture_output=True,
+                       text=True, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    return r.stdout.split()
+
+
+PROBE = ("import sys\nfrom cli.main import main\n"
+         "from bake import compile_target; compile_target.choose()\n"
+         "status = main(sys.argv[1:])\nprint('numba' in sys.modules, status)\n")
+
+
+def _bake_both(tmp_path, scene, suffix):
+    """``vbake bake scene`` with the compiled module and with ``VBAKE_AOT=0`` (numba):
+    [(numba imported, exit status), output bytes] for each."""
+    got = []
+    for name, extra in (("aot", {}), ("jit", {"VBAKE_AOT": "0"})):
+        out = tmp_path / f"{name}{suffix}"
+        r = subprocess.run([sys.executable, "-c", PROBE, "bake", str(scene), "-o", str(out), "-q"],
+                           env=_env(tmp_path, **extra), capture_output=True, text=True, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        got.append((r.stdout.split(), out.read_bytes()))
+    return got
+
+
 @needs_aot
 def test_the_rooms_bake_never_imports_numba_and_gives_the_same_bytes(tmp_path):
     """The room (creases, soft and hard shadows, contacts, glTF) from the compiled module
     alone, against the same command through numba (the kernels of normals/precompiled)."""
-    probe = ("import sys, runpy; sys.argv = ['vbake'] + sys.argv[1:]\n"
-             "from cli.main import main\n"
-             "from bake import compile_target; compile_target.choose()\n"
-             "status = main(sys.argv[1:])\n"
-             "print('numba' in sys.modules, status)\n")
-    out = []
-    for name, extra in (("aot", {}), ("jit", {"VBAKE_AOT": "0"})):
-        glb = tmp_path / f"{name}.glb"
-        r = subprocess.run([sys.executable, "-c", probe, "bake", str(ROOM), "-o", str(glb), "-q"],
-                           env=_env(tmp_path, **extra), capture_output=True, text=True, cwd=tmp_path)
-        assert r.returncode == 0, r.stderr
-        out.append((r.stdout.split(), glb.read_bytes()))
-    (aot_flags, aot_bytes), (jit_flags, jit_bytes) = out
+    (aot_flags, aot_bytes), (jit_flags, jit_bytes) = _bake_both(tmp_path, ROOM, ".glb")
     assert aot_flags == ["False", "0"]            # numba never imported
     assert jit_flags == ["True", "0"]
     assert aot_bytes == jit_bytes
@@ -208,10 +222,7 @@ def test_a_call_without_an_entry_goes_to_numba_and_the_rest_still_work(tmp_path)
         "t = normals.split_creases(v, f, 30.0).normals\n"
         "same = all(np.array_equal(x, y) for x, y in zip(a, b))\n"
         "print(len(a) == len(b) and same, np.array_equal(s, t))\n")
-    r = subprocess.run([sys.executable, "-c", script], env=_env(tmp_path), capture_output=True,
-                       text=True, cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.split() == ["True", "True"]
+    assert _run(tmp_path, script) == ["True", "True"]
 
 
 def test_kernel_modules_take_numba_only_through_jit():
@@ -262,16 +273,7 @@ def test_lights_no_sample_has_take_the_kernel_of_every_variant(tmp_path):
     text = scene.read_text(encoding="utf-8").replace("specular = [0, 0, 0]",
                                                       "specular = [0.5, 0.5, 0.5]\nshininess = 30.0")
     scene.write_text(text + LIGHTS, encoding="utf-8")
-    probe = ("import sys\nfrom cli.main import main\n"
-             "from bake import compile_target; compile_target.choose()\n"
-             "status = main(sys.argv[1:])\nprint('numba' in sys.modules, status)\n")
-    got = []
-    for name, extra in (("aot", {}), ("jit", {"VBAKE_AOT": "0"})):
-        out = tmp_path / f"{name}.ply"
-        r = subprocess.run([sys.executable, "-c", probe, "bake", str(scene), "-o", str(out), "-q"],
-                           env=_env(tmp_path, **extra), capture_output=True, text=True, cwd=tmp_path)
-        assert r.returncode == 0, r.stderr
-        got.append((r.stdout.split(), out.read_bytes()))
+    got = _bake_both(tmp_path, scene, ".ply")
     assert got[0][0] == ["False", "0"] and got[1][0] == ["True", "0"]
     assert got[0][1] == got[1][1]
 
@@ -302,7 +304,4 @@ def test_after_numba_is_imported_no_stand_in_is_left(tmp_path):
         "b = bake.bake(bake.load_scene(p['scene']))\n"
         "same = all(np.array_equal(x.colors, y.colors) for x, y in zip(a.objects, b.objects))\n"
         "print(left, same)\n")
-    r = subprocess.run([sys.executable, "-c", script], env=_env(tmp_path), capture_output=True,
-                       text=True, cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.split() == ["[]", "True"]
+    assert _run(tmp_path, script) == ["[]", "True"]
