@@ -353,30 +353,37 @@ class LazyKernel:
         self.__doc__ = py_func.__doc__
         self.__module__ = py_func.__module__
 
+    def entry(self, args):
+        """The compiled entry for positional arguments ``args`` and how many omitted
+        defaults to pad it with, or None (no entry, or numba has taken over)."""
+        if self.dispatcher is not None:
+            return None
+        table = self._aot
+        if table is None:
+            table = self._aot = _entries(self.ident)
+        if not table:
+            return None
+        key = tuple(type_key(a) for a in args)
+        missing = self._nparams - len(args)
+        if 0 < missing <= len(self._defaults):        # numba's omitted(default) arguments
+            key += tuple(("o", repr(v)) for v in self._defaults[-missing:])
+        else:
+            missing = 0
+        fn = table[key] if key in table else _relaxed(table, key)
+        return None if fn is None else (fn, missing)
+
     def __call__(self, *args, **kwargs):
-        d = self.dispatcher
-        if d is None:
-            table = self._aot
-            if table is None:
-                table = self._aot = _entries(self.ident)
-            if table and not kwargs:
-                key = tuple(type_key(a) for a in args)
-                missing = self._nparams - len(args)
-                if 0 < missing <= len(self._defaults):    # numba's omitted(default) arguments
-                    key += tuple(("o", repr(v)) for v in self._defaults[-missing:])
-                    fn = table[key] if key in table else _relaxed(table, key)
-                    if fn is not None:
-                        return fn(*args, *([None] * missing))
-                else:
-                    fn = table[key] if key in table else _relaxed(table, key)
-                    if fn is not None:
-                        return fn(*args)
+        if self.dispatcher is None:
+            got = None if kwargs else self.entry(args)
+            if got is not None:
+                fn, missing = got
+                return fn(*args, *([None] * missing))
             materialise()
-            d = self.dispatcher
-        return d(*args, **kwargs)
+        return self.dispatcher(*args, **kwargs)
 
     def __getattr__(self, name):
-        if name.startswith("__") or name in ("dispatcher", "_aot", "py_func", "options", "ident"):
+        if name.startswith("__") or name in ("dispatcher", "_aot", "py_func", "options", "ident",
+                                             "_nparams", "_defaults"):
             raise AttributeError(name)
         materialise()
         return getattr(self.dispatcher, name)
@@ -398,13 +405,8 @@ def first_compiled(kernels, args):
     be taken compiled where the one made for the case at hand is not, and numba is not
     imported; where neither is, the one for the case is compiled, not the larger."""
     for k in kernels:
-        if type(k) is LazyKernel and k.dispatcher is None:
-            table = k._aot
-            if table is None:
-                table = k._aot = _entries(k.ident)
-            key = tuple(type_key(a) for a in args)
-            if table and (table[key] if key in table else _relaxed(table, key)) is not None:
-                return k
+        if type(k) is LazyKernel and k.entry(args) is not None:
+            return k
     return kernels[0]
 
 
