@@ -60,6 +60,25 @@ def _source_folders() -> dict:
     return found
 
 
+def _machine_paths(tmp) -> list:
+    """This machine's paths a build may leave in its files (the checkout, the Python, its
+    packages, the build's temporary folder), longest first."""
+    import sysconfig
+
+    return sorted({str(ROOT) + os.sep, sys.prefix + os.sep,
+                   sysconfig.get_paths()["purelib"] + os.sep, str(tmp) + os.sep},
+                  key=len, reverse=True)
+
+
+def _blank_paths(data: bytes, prefixes) -> bytes:
+    """``data`` with each of ``prefixes`` overwritten by dots of the same length (no offset
+    or length in machine code or a pickle moves)."""
+    for prefix in prefixes:
+        raw = prefix.encode()
+        data = data.replace(raw, b"." * (len(raw) - 1) + b"/")
+    return data
+
+
 def _scrub(data: bytes, prefixes) -> bytes:
     """A kernel's data file without this machine's paths: numba's type annotation (the
     annotated source, for ``inspect_types``; not needed to run) emptied, and each
@@ -73,10 +92,7 @@ def _scrub(data: bytes, prefixes) -> bytes:
     parts = pickle.loads(data)
     if isinstance(parts, tuple) and len(parts) == 9 and isinstance(parts[6], str):
         data = serialize.dumps(parts[:6] + ("",) + parts[7:])
-    for prefix in prefixes:
-        raw = prefix.encode()
-        data = data.replace(raw, b"." * (len(raw) - 1) + b"/")
-    return data
+    return _blank_paths(data, prefixes)
 
 
 def build(verbose: bool = True) -> int:
@@ -110,10 +126,7 @@ def build(verbose: bool = True) -> int:
             if verbose:
                 print(f"{time.perf_counter() - t:7.1f} s  vbake {' '.join(cmd[:2])}")
         folders = _source_folders()
-        import sysconfig
-        prefixes = sorted({str(ROOT) + os.sep, sys.prefix + os.sep,
-                           sysconfig.get_paths()["purelib"] + os.sep, str(tmp) + os.sep},
-                          key=len, reverse=True)
+        prefixes = _machine_paths(tmp)
         if PRECOMPILED.exists():
             shutil.rmtree(PRECOMPILED)
         n = size = 0
@@ -254,18 +267,11 @@ def build_aot(verbose: bool = True) -> int:
         if aot_stamp() != stamp:
             print("precompile: a source file changed during the build; build again", file=sys.stderr)
             return 1
-        import sysconfig
-        prefixes = sorted({str(ROOT) + os.sep, sys.prefix + os.sep,
-                           sysconfig.get_paths()["purelib"] + os.sep, str(tmp) + os.sep},
-                          key=len, reverse=True)
+        prefixes = _machine_paths(tmp)
         AOT.mkdir(parents=True)
         for f in tmp.iterdir():
             if f.name.startswith(MODULE_NAME) or f.name == "manifest.json":
-                data = f.read_bytes()
-                for prefix in prefixes:              # same length: no offset moves
-                    raw = prefix.encode()
-                    data = data.replace(raw, b"." * (len(raw) - 1) + b"/")
-                (AOT / f.name).write_bytes(data)
+                (AOT / f.name).write_bytes(_blank_paths(f.read_bytes(), prefixes))
         (AOT / "SOURCES").write_text(stamp + "\n", encoding="ascii")
     if verbose:
         size = sum(f.stat().st_size for f in AOT.iterdir())
