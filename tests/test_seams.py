@@ -327,7 +327,7 @@ def test_the_tree_is_built_only_for_vertices_the_grid_leaves():
     eager.contact_tree().boxes()
     t = lazy.contact_tree()
     nogrid = ShadowScene(meshes)
-    nogrid._tree = Tree(t.V, t.F, t.perm, t.Nt, t.L, np.zeros((1, 4)), np.zeros(1, np.int32), 0)
+    nogrid._tree = Tree(t.V, t.F, t.normals, np.zeros((1, 4)), np.zeros(1, np.int32), 0)
     for other in (eager, nogrid):
         c2 = contacts(other, P, N, threads=2)
         assert np.array_equal(c.index, c2.index) and c.origins.tobytes() == c2.origins.tobytes()
@@ -341,6 +341,40 @@ def test_the_tree_is_built_only_for_vertices_the_grid_leaves():
     c3 = contacts(free, np.concatenate([fv, bv]),
                   np.concatenate([fn, bn / np.linalg.norm(bn, axis=1)[:, None]]))
     assert np.all(c3.index == -1) and not free.contact_tree().built
+
+
+def test_the_grid_cones_hold_every_triangle_near_their_cells_for_any_thread_count():
+    """The grid of normal cones (built in the triangles' own order, in fixed chunks): the
+    same bytes on 1 and 2 threads and over several chunks, and every non-degenerate
+    triangle near a cell has its normal inside the cell's cone (the cone's half-angle h
+    from grid[:, 3] = cos(60 deg - h - 1e-6)), so a vertex the grid passes has no contact."""
+    from bake.bench.end_to_end import uv_sphere
+    from bake.rays import contact as C
+
+    meshes, _, _ = _leg_on_floor()
+    bv, bf = uv_sphere(150_000)                   # 300k triangles: 5 chunks of the grid
+    meshes = list(meshes) + [(bv.astype(np.float64) * 0.3 + [0.5, 0.5, 0.4], bf)]
+    V, F = ShadowScene(meshes, defer=True)._tri
+    one, two = C.tree(V, F, threads=1), C.tree(V, F, threads=2)
+    assert len(F) > 4 * C._GRID_CHUNK and one.G == C.GRID
+    for a, b in ((one.grid, two.grid), (one.cell, two.cell), (one.normals, two.normals)):
+        assert a.tobytes() == b.tobytes()
+    G, n = one.G, one.normals.astype(np.float64)
+    lo = np.min(V[F].astype(np.float64), axis=1)
+    hi = np.max(V[F].astype(np.float64), axis=1)
+    cells = lambda x: np.clip(((x + 1.0) * (0.5 * G)).astype(int), 0, G - 1)
+    a, b = cells(lo - C.THROUGH), cells(hi + C.THROUGH)
+    ok = np.abs(n).sum(axis=1) > 0
+    rows = one.cell[(a[:, 0] * G + a[:, 1]) * G + a[:, 2]]     # each triangle's first cell
+    assert np.all(rows[ok] >= 0)
+    axis, c = one.grid[rows[ok], :3], one.grid[rows[ok], 3]
+    ln = np.linalg.norm(axis, axis=1)
+    assert np.all(np.isclose(ln, 1.0) | ((ln == 0) & np.isinf(c)))  # 0: the normals cancel
+    h = np.where(np.isfinite(c), np.pi / 3 - np.arccos(np.minimum(c, 1.0)) - 1e-6, np.pi)
+    ang = np.arccos(np.clip(np.einsum("ij,ij->i", axis, n[ok]), -1.0, 1.0))
+    assert np.all(ang <= h + 1e-9)
+    assert np.count_nonzero(np.isfinite(c)) > 0.5 * len(c)   # the ball's cells are narrow
+    assert not one.built and not two.built                    # no Morton order yet
 
 
 @pytest.mark.parametrize("top", [3, 2 ** 15, 2 ** 30])

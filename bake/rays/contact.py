@@ -211,90 +211,88 @@ def _cell_range_py(lo_, hi_, G):
 _cell_range = _cell_range_py
 
 
-def _grid_py(V, F, perm, G, cap, Nt, rng, cell):
-    """Nt[t] = sorted triangle ``perm[t]``'s unit normal (float32; 0 if degenerate), and
-    the normal cone of the triangles near each cell of a G^3 grid over [-1, 1]^3 (within
-    THROUGH of it; degenerate ones left out), for the cells that have one: ``cell[c]`` is
-    cell c's row of the returned (k, 4) float64 ``grid`` (-1: no triangle), which holds
-    the axis and cos(60 deg - half-angle), as the tree's nodes (inf: too wide). Returns
-    ``(0, grid)``, or ``(-1, grid)`` if the triangles' boxes cover more than ``cap``
-    cells in all (then the grid is not used). ``rng`` (m, 6) int16: scratch. Only the
-    cells with a triangle get a row (a surface meets few of the G^3), so the fixed cost
-    is one int32 a cell; every row's sums run in triangle order, as over a dense grid."""
-    m = perm.shape[0]
+def _grid_tris_py(V, F, a, b, G, Nt, rng):
+    """Triangles a..b: Nt[t] = triangle t's unit normal (float32; 0 if degenerate) and
+    rng[t] = the cells (0..G-1 on each axis: x0, x1, y0, y1, z0, z1) its box, widened by
+    THROUGH, overlaps. Returns how many cells their boxes cover."""
     tot = 0
-    for c in range(G * G * G):
-        cell[c] = -1                   # -1: no triangle
-    k = 0
-    for t in range(m):                 # the normals, each triangle's cells, their rows
-        f = perm[t]
-        ok, nx, ny, nz, _ = _plane(V, F, f)
+    for t in range(a, b):
+        ok, nx, ny, nz, _ = _plane(V, F, t)
         Nt[t, 0] = np.float32(nx) if ok else np.float32(0.0)
         Nt[t, 1] = np.float32(ny) if ok else np.float32(0.0)
         Nt[t, 2] = np.float32(nz) if ok else np.float32(0.0)
-        if tot > cap:
-            continue
-        x0 = min(V[F[f, 0], 0], min(V[F[f, 1], 0], V[F[f, 2], 0]))
-        x1 = max(V[F[f, 0], 0], max(V[F[f, 1], 0], V[F[f, 2], 0]))
-        y0 = min(V[F[f, 0], 1], min(V[F[f, 1], 1], V[F[f, 2], 1]))
-        y1 = max(V[F[f, 0], 1], max(V[F[f, 1], 1], V[F[f, 2], 1]))
-        z0 = min(V[F[f, 0], 2], min(V[F[f, 1], 2], V[F[f, 2], 2]))
-        z1 = max(V[F[f, 0], 2], max(V[F[f, 1], 2], V[F[f, 2], 2]))
+        x0 = min(V[F[t, 0], 0], min(V[F[t, 1], 0], V[F[t, 2], 0]))
+        x1 = max(V[F[t, 0], 0], max(V[F[t, 1], 0], V[F[t, 2], 0]))
+        y0 = min(V[F[t, 0], 1], min(V[F[t, 1], 1], V[F[t, 2], 1]))
+        y1 = max(V[F[t, 0], 1], max(V[F[t, 1], 1], V[F[t, 2], 1]))
+        z0 = min(V[F[t, 0], 2], min(V[F[t, 1], 2], V[F[t, 2], 2]))
+        z1 = max(V[F[t, 0], 2], max(V[F[t, 1], 2], V[F[t, 2], 2]))
         a0, b0 = _cell_range(np.float64(x0), np.float64(x1), G)
         a1, b1 = _cell_range(np.float64(y0), np.float64(y1), G)
         a2, b2 = _cell_range(np.float64(z0), np.float64(z1), G)
         tot += (b0 - a0 + 1) * (b1 - a1 + 1) * (b2 - a2 + 1)
-        if tot > cap:
-            continue
         rng[t, 0] = a0
         rng[t, 1] = b0
         rng[t, 2] = a1
         rng[t, 3] = b1
         rng[t, 4] = a2
         rng[t, 5] = b2
+    return tot
+
+
+def _grid_rows_py(Nt, rng, G, cell):
+    """cell[c] = cell c's row (-1: no triangle of non-zero normal near it), rows numbered
+    as the triangles first reach the cells. Returns the number of rows."""
+    for c in range(G * G * G):
+        cell[c] = -1
+    k = 0
+    for t in range(Nt.shape[0]):
         if Nt[t, 0] == 0.0 and Nt[t, 1] == 0.0 and Nt[t, 2] == 0.0:
             continue
-        for gx in range(a0, b0 + 1):
-            for gy in range(a1, b1 + 1):
-                for gz in range(a2, b2 + 1):
+        for gx in range(np.int64(rng[t, 0]), np.int64(rng[t, 1]) + 1):
+            for gy in range(np.int64(rng[t, 2]), np.int64(rng[t, 3]) + 1):
+                for gz in range(np.int64(rng[t, 4]), np.int64(rng[t, 5]) + 1):
                     c = (gx * G + gy) * G + gz
                     if cell[c] < 0:
                         cell[c] = k
                         k += 1
-    grid = np.zeros((k, 4), np.float64)
-    if tot > cap:
-        return -1, grid
-    for t in range(m):                 # the sums of the normals, in triangle order
-        if Nt[t, 0] == 0.0 and Nt[t, 1] == 0.0 and Nt[t, 2] == 0.0:
+    return k
+
+
+def _grid_acc_py(Nt, rng, G, cell, a, b, axes, acc):
+    """Triangles a..b into their cells' rows: without ``axes`` (an empty array) the sums
+    of their normals (acc (k, 3), added to); with it (k, 4: each row's unit axis) the
+    least n·axis (acc[:, 0], lowered)."""
+    least = axes.shape[0] > 0
+    for t in range(a, b):
+        n0 = Nt[t, 0]
+        n1 = Nt[t, 1]
+        n2 = Nt[t, 2]
+        if n0 == 0.0 and n1 == 0.0 and n2 == 0.0:
             continue
         for gx in range(np.int64(rng[t, 0]), np.int64(rng[t, 1]) + 1):
             for gy in range(np.int64(rng[t, 2]), np.int64(rng[t, 3]) + 1):
                 for gz in range(np.int64(rng[t, 4]), np.int64(rng[t, 5]) + 1):
                     r = cell[(gx * G + gy) * G + gz]
-                    grid[r, 0] += Nt[t, 0]
-                    grid[r, 1] += Nt[t, 1]
-                    grid[r, 2] += Nt[t, 2]
-    least = np.full(k, 2.0)            # the least n·axis of each row
-    for r in range(k):                 # the axes
-        ln = math.sqrt(grid[r, 0] ** 2 + grid[r, 1] ** 2 + grid[r, 2] ** 2)
-        for ax in range(3):
-            grid[r, ax] = grid[r, ax] / ln if ln > 0.0 else 0.0
-    for t in range(m):
-        if Nt[t, 0] == 0.0 and Nt[t, 1] == 0.0 and Nt[t, 2] == 0.0:
-            continue
-        for gx in range(np.int64(rng[t, 0]), np.int64(rng[t, 1]) + 1):
-            for gy in range(np.int64(rng[t, 2]), np.int64(rng[t, 3]) + 1):
-                for gz in range(np.int64(rng[t, 4]), np.int64(rng[t, 5]) + 1):
-                    r = cell[(gx * G + gy) * G + gz]
-                    d = grid[r, 0] * Nt[t, 0] + grid[r, 1] * Nt[t, 1] + grid[r, 2] * Nt[t, 2]
-                    least[r] = min(least[r], d)
-    for r in range(k):                 # the half-angle: the largest angle to the axis
+                    if least:
+                        d = axes[r, 0] * n0 + axes[r, 1] * n1 + axes[r, 2] * n2
+                        acc[r, 0] = min(acc[r, 0], d)
+                    else:
+                        acc[r, 0] += n0
+                        acc[r, 1] += n1
+                        acc[r, 2] += n2
+    return 0
+
+
+def _grid_cones_py(grid, least):
+    """grid[:, 3] from each row's least n·axis: cos(60 deg - half-angle), inf if too wide."""
+    for r in range(grid.shape[0]):
         h = math.acos(min(1.0, max(-1.0, least[r])))
         if h + 1e-6 < math.pi / 3.0:
             grid[r, 3] = math.cos(math.pi / 3.0 - h - 1e-6)
         else:
             grid[r, 3] = np.inf
-    return 0, grid
+    return 0
 
 
 def _plane_py(V, F, f):
@@ -671,7 +669,7 @@ _K = None
 
 def _kernels():
     """Compile (or load from numba's disk cache) the kernels, once:
-    ``(keys, boxes, contacts, above, grid)``."""
+    ``(keys, boxes, contacts, above, grid_tris, grid_rows, grid_acc, grid_cones)``."""
     global _K, _offset, _plane, _dist2, _through, _sides, _cell_range
     if _K is None:
         from normals.jit import nb
@@ -689,27 +687,30 @@ def _kernels():
         jit = nb.njit(cache=True, nogil=True)
         _cell_range = inline(_cell_range_py)
         _K = (jit(_tri_keys_py), jit(_tree_boxes_py), jit(_contacts_py), jit(_above_py),
-              jit(_grid_py))
+              jit(_grid_tris_py), jit(_grid_rows_py), jit(_grid_acc_py), jit(_grid_cones_py))
     return _K
 
 
 # --------------------------------------------------------------------------- API
 
 class Tree:
-    """The search over a scene's float32 normalised triangles (:func:`tree`): the
-    triangles' order, normals and grid at once; the node boxes and cones (``lo``, ``hi``,
-    ``cone``) built on first use (:meth:`boxes`), once, since the grid answers every vertex
-    of a scene without contacts."""
+    """The search over a scene's float32 normalised triangles (:func:`tree`): the grid of
+    normal cones at once; the triangles' Morton order and, over it, the node boxes and
+    cones (``perm``, ``Nt``, ``lo``, ``hi``, ``cone``) built on first use
+    (:meth:`boxes`), once, since the grid answers every vertex of a scene without
+    contacts."""
 
-    def __init__(self, V, F, perm, Nt, L, grid, cell, G):
+    def __init__(self, V, F, normals, grid, cell, G):
         self.V = V                # (nv, 3) float32
         self.F = F                # (m, 3) int32
-        self.perm = perm          # (m,) int64, triangles in Morton order
-        self.Nt = Nt              # (m, 3) float32 unit normals, in ``perm``'s order
-        self.L = L                # leaves (a power of two)
-        self.grid = grid          # (k, 4) float64: the nodes' cones of the cells with a triangle
+        self.normals = normals    # (m, 3) float32 unit normals, in F's order (0: degenerate)
+        self.grid = grid          # (k, 4) float64: the cones of the cells with a triangle
         self.cell = cell          # (G^3,) int32: each cell's row of ``grid`` (-1: none)
         self.G = G                # 0: no grid
+        L = 1
+        while L * LEAF < len(F):
+            L *= 2
+        self.L = L                # leaves (a power of two)
         self._boxes = None
         self._lock = threading.Lock()
 
@@ -722,17 +723,38 @@ class Tree:
         """``(lo, hi, cone)``: (2L, 3) float32 node boxes (node 1 the root; the least
         and greatest float32 corner coordinates below, so exact in float32, and compared
         in float64) and (2L, 4) float64 normal cones (axis, cos(60 deg - half-angle)),
-        built once."""
+        over the triangles sorted by the Morton code of their centroids (``perm``), built
+        once."""
+        return self._built()[:3]
+
+    def _built(self):
         with self._lock:
             if self._boxes is None:
-                L, m = self.L, len(self.perm)
+                ks = _kernels()
+                L, m = self.L, len(self.F)
+                keys = np.empty(m, np.int64)
+                ks[0](self.V, self.F, keys)
+                perm = np.empty(m, np.int64)
+                _order.kernels().radix(keys, perm, 32, 4)   # np.argsort(codes, kind="stable")
+                del keys
+                Nt = self.normals[perm]
                 lo = np.empty((2 * L, 3), np.float32)
                 hi = np.empty((2 * L, 3), np.float32)
                 cone = np.empty((2 * L, 4), np.float64)
                 if m:
-                    _kernels()[1](self.V, self.F, self.perm, L, LEAF, lo, hi, self.Nt, cone)
-                self._boxes = (lo, hi, cone)
+                    ks[1](self.V, self.F, perm, L, LEAF, lo, hi, Nt, cone)
+                self._boxes = (lo, hi, cone, perm, Nt)
         return self._boxes
+
+    @property
+    def perm(self):
+        """(m,) int64: the triangles in Morton order (the leaves' order)."""
+        return self._built()[3]
+
+    @property
+    def Nt(self):
+        """(m, 3) float32: ``normals`` in ``perm``'s order."""
+        return self._built()[4]
 
     @property
     def lo(self):
@@ -747,29 +769,62 @@ class Tree:
         return self.boxes()[2]
 
 
-def tree(V: np.ndarray, F: np.ndarray) -> Tree:
-    """The search tree over triangles ``F`` of the float32 normalised vertices ``V``:
-    triangles sorted by the Morton code of their centroids, :data:`LEAF` a leaf, an
-    implicit complete binary tree of boxes above (built on first use)."""
-    keys_k, _, _, _, grid_k = _kernels()
+#: Triangles per chunk of the grid's passes, at least; at most :data:`_GRID_CHUNKS` chunks
+#: (fixed by the triangle count, so the grid's sums do not depend on the thread count).
+_GRID_CHUNK = 1 << 16
+_GRID_CHUNKS = 8
+
+
+def _grid(V, F, G: int, threads: int | None):
+    """The grid of normal cones over triangles ``F`` of ``V`` (see :class:`Tree`):
+    ``(normals, grid, cell, G)``, with ``G = 0`` (and no grid) if the triangles' boxes
+    cover more than ``16 m + G^3`` cells. Every pass over the triangles runs on the
+    ray code's threads, in fixed chunks whose sums are added in chunk order."""
+    ks = _kernels()
+    tris, rows, acc, cones = ks[4], ks[5], ks[6], ks[7]
+    m = len(F)
+    normals = np.empty((m, 3), np.float32)
+    rng = np.empty((m, 6), np.int16)
+    size = max(_GRID_CHUNK, -(-m // _GRID_CHUNKS))
+    bounds = [(a, min(m, a + size)) for a in range(0, m, size)]
+    nthreads = _default_threads() if threads is None else max(1, int(threads))
+
+    def each(work):                    # work(chunk's number, (a, b))
+        items = list(enumerate(bounds))
+        if nthreads == 1 or len(items) < 2:
+            return [work(*it) for it in items]
+        return _share_out(lambda it: work(*it), items, nthreads, lambda rs: None)
+
+    tot = sum(each(lambda j, ab: tris(V, F, ab[0], ab[1], G, normals, rng)))
+    if tot > 16 * m + G ** 3:
+        return normals, np.zeros((1, 4)), np.zeros(1, np.int32), 0
+    cell = np.empty(G ** 3, np.int32)
+    k = rows(normals, rng, G, cell)
+    none = np.zeros((0, 4))
+    parts = [np.zeros((k, 3)) for _ in bounds]
+    each(lambda j, ab: acc(normals, rng, G, cell, ab[0], ab[1], none, parts[j]))
+    grid = np.zeros((k, 4))
+    s = grid[:, :3]
+    for p in parts:                    # in chunk order
+        s += p
+    del parts
+    ln = np.sqrt(np.einsum("ij,ij->i", s, s))
+    np.divide(s, ln[:, None], out=s, where=ln[:, None] > 0.0)
+    lows = [np.full((k, 1), 2.0) for _ in bounds]
+    each(lambda j, ab: acc(normals, rng, G, cell, ab[0], ab[1], grid, lows[j]))
+    least = np.minimum.reduce([x[:, 0] for x in lows]) if lows else np.zeros(0)
+    cones(grid, np.ascontiguousarray(least))
+    return normals, grid, cell, G
+
+
+def tree(V: np.ndarray, F: np.ndarray, threads: int | None = None) -> Tree:
+    """The search over triangles ``F`` of the float32 normalised vertices ``V``: the grid
+    of normal cones now, the tree (triangles sorted by the Morton code of their centroids,
+    :data:`LEAF` a leaf, an implicit complete binary tree of boxes above) on first use."""
     V = np.ascontiguousarray(V, np.float32)
     F = np.ascontiguousarray(F, np.int32)
-    m = len(F)
-    keys = np.empty(m, np.int64)
-    keys_k(V, F, keys)
-    perm = np.empty(m, np.int64)
-    _order.kernels().radix(keys, perm, 32, 4)    # np.argsort(codes, kind="stable")
-    del keys
-    L = 1
-    while L * LEAF < m:
-        L *= 2
-    Nt = np.empty((m, 3), np.float32)
-    G = GRID
-    cell = np.empty(G ** 3, np.int32)
-    ok, grid = grid_k(V, F, perm, G, 16 * m + G ** 3, Nt, np.empty((m, 6), np.int16), cell)
-    if ok < 0:
-        G, grid, cell = 0, np.zeros((1, 4)), np.zeros(1, np.int32)
-    return Tree(V, F, perm, Nt, L, grid, cell, G)
+    normals, grid, cell, G = _grid(V, F, GRID, threads)
+    return Tree(V, F, normals, grid, cell, G)
 
 
 def contacts(scene, points, normals, *, need=None, threads: int | None = None) -> Contacts:
@@ -810,11 +865,13 @@ def contacts(scene, points, normals, *, need=None, threads: int | None = None) -
     # the tree's boxes only if it leaves some vertex unanswered
     lazy = t.G > 0 and not t.built
     none3, none4 = np.zeros((0, 3), np.float32), np.zeros((0, 4))
+    no_perm = np.zeros(0, np.int64)
 
     def work(ab, tree_too):
         lo, hi, cone = t.boxes() if tree_too else (none3, none3, none4)
-        return run(P, N, nd, use, ab[0], ab[1], centre, sc, t.V, t.F, t.perm, lo, hi,
-                   t.Nt, cone, t.L if tree_too else 0, LEAF, t.grid, t.cell, t.G, flag, out)
+        perm, Nt = (t.perm, t.Nt) if tree_too else (no_perm, none3)
+        return run(P, N, nd, use, ab[0], ab[1], centre, sc, t.V, t.F, perm, lo, hi,
+                   Nt, cone, t.L if tree_too else 0, LEAF, t.grid, t.cell, t.G, flag, out)
 
     nthreads = _default_threads() if threads is None else max(1, int(threads))
     for tree_too in ((False, True) if lazy else (True,)):
