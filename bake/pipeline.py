@@ -546,6 +546,8 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
     found = [run.ray_contacts(sscene, st) for st in states]
     if not _searches_later(run.scene, states):
         sscene.drop_contact_tree()
+        if build is None and sscene.n_triangles > TRIM_AFTER_RAY_SCENE_TRIANGLES:
+            release_freed()    # the tree's pages, before Embree's build takes its own
     run.tick("shadows", t0)
     if build is not None:
         t0 = time.perf_counter()
@@ -929,9 +931,23 @@ def stage_indirect(run: BakeRun, states: list[ObjectState]) -> None:
     run.tick("indirect", t0)
 
 
+def stage_release_rays(run: BakeRun, states: list[ObjectState]) -> None:
+    """Free the ray scene (Embree's BVH and its buffers, the contact search and origins)
+    once no later stage traces, before the shading: unless refinement will (it bakes its
+    new vertices on the same scene). On the 1.1M-vertex room of BENCHMARKS.md section 9
+    that is 166 MB, which the shading's arrays and the file's rows used to add to."""
+    if run.shadow_scene is None or _refines(states):
+        return
+    big = run.shadow_scene.n_triangles > TRIM_AFTER_RAY_SCENE_TRIANGLES
+    run.shadow_scene = None
+    run.contacts.clear()
+    if big:
+        release_freed()
+
+
 #: The bake's stages in order; each takes (run, states) and fills in the states' fields.
 STAGES = (stage_load, stage_normals, stage_materials, stage_shadows, stage_occlusion,
-          stage_indirect, stage_shading, stage_refine)
+          stage_indirect, stage_release_rays, stage_shading, stage_refine)
 
 
 def cheap_stages_quietly(run: BakeRun, states: list[ObjectState]) -> None:
