@@ -1209,32 +1209,80 @@ def _validator_trs_error(m: np.ndarray) -> float:
     return abs(norm(rec) - norm(b))
 
 
+#: Rows converted at a time when the buffer is written: every conversion goes through one
+#: small reused array instead of a temporary (and a bytes copy) as long as the data.
+_ROWS = 1 << 16
+
+
 class _Buffer:
-    """One glTF binary buffer with one tightly packed bufferView per accessor."""
+    """One glTF binary buffer with one tightly packed bufferView per accessor.
+
+    Nothing is converted or copied when an accessor is added: :meth:`write` converts each
+    source array to its little-endian component type ``_ROWS`` rows at a time and writes
+    those rows, so the binary chunk is never held in memory as a whole.
+    """
 
     def __init__(self):
-        self.data = bytearray()
+        self.size = 0
+        self.parts: list = []            # (offset, array, dtype, convert or None)
         self.views: list[dict] = []
         self.accessors: list[dict] = []
 
-    def add(self, array: np.ndarray, component: int, kind: str, target: int, *,
-            normalized: bool = False, minmax: bool = False) -> int:
-        self.data += b"\0" * (-len(self.data) % 4)
-        raw = np.ascontiguousarray(array).astype(array.dtype.newbyteorder("<"), copy=False)
-        offset = len(self.data)
-        self.data += raw.tobytes()
-        self.views.append({"buffer": 0, "byteOffset": offset, "byteLength": raw.nbytes,
+    def add(self, array: np.ndarray, dtype, component: int, kind: str, target: int, *,
+            normalized: bool = False, minmax=None, convert=None, count=None) -> int:
+        """Add an accessor of ``array``'s rows as ``dtype``: cast, or ``convert(s, e,
+        out)`` filling ``out`` (a ``dtype`` array) from rows ``s:e``; ``minmax`` the
+        accessor's (min, max) lists; ``count`` where it is not ``len(array)``."""
+        self.size += -self.size % 4
+        dt = np.dtype(dtype).newbyteorder("<")
+        width = int(np.prod(array.shape[1:], dtype=np.int64))
+        nbytes = len(array) * width * dt.itemsize
+        self.parts.append((self.size, array, dt, convert))
+        self.views.append({"buffer": 0, "byteOffset": self.size, "byteLength": nbytes,
                            "target": target})
+        self.size += nbytes
         acc = {"bufferView": len(self.views) - 1, "componentType": component,
-               "count": int(len(array)), "type": kind}
+               "count": int(len(array) if count is None else count), "type": kind}
         if normalized:
             acc["normalized"] = True
-        if minmax:
-            # float32 values are exact in JSON's doubles, so min/max match the data
-            acc["min"] = [float(x) for x in raw.min(axis=0)]
-            acc["max"] = [float(x) for x in raw.max(axis=0)]
+        if minmax is not None:
+            acc["min"], acc["max"] = minmax
         self.accessors.append(acc)
         return len(self.accessors) - 1
+
+    def __len__(self) -> int:
+        return self.size + -self.size % 4
+
+    def write(self, f) -> None:
+        """Write the buffer (padded to 4 bytes) to the open binary file ``f``."""
+        at = 0
+        chunk = np.empty(0, np.uint8)
+        for offset, array, dt, convert in self.parts:
+            f.write(b"\0" * (offset - at))
+            shape = array.shape[1:]
+            row = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
+            if convert is None and array.dtype == dt and array.flags.c_contiguous:
+                f.write(memoryview(array).cast("B"))
+            else:
+                if chunk.nbytes < min(len(array), _ROWS) * row:
+                    chunk = np.empty(min(len(array), _ROWS) * row, np.uint8)
+                for s in range(0, len(array), _ROWS):
+                    e = min(len(array), s + _ROWS)
+                    out = chunk[:(e - s) * row].view(dt).reshape((e - s,) + shape)
+                    if convert is None:
+                        np.copyto(out, array[s:e], casting="unsafe")
+                    else:
+                        convert(s, e, out)
+                    f.write(memoryview(out).cast("B"))
+            at = offset + len(array) * row
+        f.write(b"\0" * (len(self) - at))
+
+    def bytes(self) -> bytes:
+        import io
+
+        f = io.BytesIO()
+        self.write(f)
+        return f.getvalue()
 
 
 def _generator() -> str:
@@ -1246,20 +1294,114 @@ def _generator() -> str:
         return "vbake"
 
 
-def _gltf_normals(o, nrm: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """float32 unit normals with :data:`FALLBACK_NORMAL` where there is none."""
-    out = np.where(valid[:, None], nrm, np.asarray(FALLBACK_NORMAL)).astype(np.float32)
-    length = np.sqrt(np.einsum("ij,ij->i", out, out, dtype=np.float32))
-    out /= length[:, None]
-    n_fallback = int(np.count_nonzero(~valid))
+def _gltf_normals(o, nrm: np.ndarray, valid: np.ndarray):
+    """The converter (for :meth:`_Buffer.add`) to float32 unit normals with
+    :data:`FALLBACK_NORMAL` where there is none: cast, the fallback put in, divided by
+    the float32 length (``einsum``), as for the whole array at once."""
+    n_fallback = len(valid) - int(np.count_nonzero(valid))
     if n_fallback:
         log.debug("object %r: %d vertices without a normal get %s in glTF",
                   o.name, n_fallback, FALLBACK_NORMAL)
-    return out
+
+    def convert(s, e, out):
+        np.copyto(out, nrm[s:e], casting="unsafe")
+        if n_fallback:
+            v = valid[s:e]
+            out[~v] = np.asarray(FALLBACK_NORMAL, np.float32)
+        length = np.sqrt(np.einsum("ij,ij->i", out, out, dtype=np.float32))
+        out /= length[:, None]
+    return convert
+
+
+def _uv_convert(uv: np.ndarray):
+    """The converter to glTF's float32 ``(s, 1 - t)``."""
+    def convert(s, e, out):
+        out[:, 0] = uv[s:e, 0]
+        out[:, 1] = 1.0 - uv[s:e, 1]
+    return convert
+
+
+def _colour_convert(rgba: np.ndarray, space: str):
+    """The converter to linear unorm16 RGBA (``display`` colours sRGB-decoded), in float64
+    as for the whole array at once."""
+    def convert(s, e, out):
+        c = rgba[s:e].astype(np.float64)
+        if space == "display":
+            c[:, :3] = srgb_to_linear(c[:, :3])
+        out[...] = to_unorm16(c)
+    return convert
+
+
+def _bounds(pos: np.ndarray) -> tuple[list, list]:
+    """The float32 ``pos``'s per-column (min, max) as floats, as numpy's ``min(axis=0)`` /
+    ``max(axis=0)`` of ``pos.astype(np.float32)`` give them (a kernel pass; numpy itself
+    where a column's extreme is a zero and it holds zeros of both signs)."""
+    mn, mx, ambiguous = _kernels().bounds32(pos)
+    if ambiguous:
+        raw = pos.astype(np.float32)
+        mn, mx = raw.min(axis=0), raw.max(axis=0)
+    # float32 values are exact in JSON's doubles, so min/max match the data
+    return [float(x) for x in mn], [float(x) for x in mx]
+
+
+_K = None
+
+
+def _kernels():
+    """The writer's numba kernels (compiled, or loaded from numba's cache, on first use)."""
+    global _K
+    if _K is None:
+        from types import SimpleNamespace
+
+        from normals.jit import nb
+
+        jit = nb.njit(cache=True, nogil=True)
+        _K = SimpleNamespace(bounds32=jit(_bounds32_py), translucent=jit(_translucent_py))
+    return _K
+
+
+def _bounds32_py(pos):
+    """Per-column min and max of ``pos`` (n >= 1, 3) rounded to float32, and whether a
+    column's extreme is a zero while the column has zeros of both signs (where which zero
+    numpy's reduction keeps is its own business)."""
+    mn = np.empty(3, np.float32)
+    mx = np.empty(3, np.float32)
+    pz = np.zeros(3, np.bool_)
+    nz = np.zeros(3, np.bool_)
+    for j in range(3):
+        mn[j] = np.float32(pos[0, j])
+        mx[j] = mn[j]
+    for i in range(pos.shape[0]):
+        for j in range(3):
+            v = np.float32(pos[i, j])
+            if v < mn[j]:
+                mn[j] = v
+            if v > mx[j]:
+                mx[j] = v
+            if v == 0.0:
+                if np.signbit(v):
+                    nz[j] = True
+                else:
+                    pz[j] = True
+    ambiguous = False
+    for j in range(3):
+        if pz[j] and nz[j] and (mn[j] == 0.0 or mx[j] == 0.0):
+            ambiguous = True
+    return mn, mx, ambiguous
+
+
+def _translucent_py(rgba):
+    """Whether an alpha of ``rgba`` (n, 4) quantises to less than 65535 in unorm16."""
+    for i in range(rgba.shape[0]):
+        a = min(max(np.float64(rgba[i, 3]), 0.0), 1.0) * 65535.0
+        if np.rint(a) < 65535.0:
+            return True
+    return False
 
 
 def _gltf_document(objs: list, space: str, *, colours: bool):
-    """The glTF JSON (a dict) and its binary buffer (bytes, length a multiple of 4)."""
+    """The glTF JSON (a dict) and its binary buffer (a :class:`_Buffer`, length a
+    multiple of 4, converted and written by its ``write``)."""
     buf = _Buffer()
     meshes, nodes, materials = [], [], []
     material_index: dict[str, int] = {}
@@ -1293,34 +1435,30 @@ def _gltf_document(objs: list, space: str, *, colours: bool):
             pos, nrm, faces = world(o)
             valid = None if nrm is None else np.linalg.norm(nrm, axis=1) > 0.5
 
-        attributes = {"POSITION": buf.add(pos.astype(np.float32), _FLOAT, "VEC3",
-                                          _ARRAY_BUFFER, minmax=True)}
+        attributes = {"POSITION": buf.add(pos, "f4", _FLOAT, "VEC3", _ARRAY_BUFFER,
+                                          minmax=_bounds(pos))}
         if nrm is not None:
-            attributes["NORMAL"] = buf.add(_gltf_normals(o, nrm, valid), _FLOAT, "VEC3",
-                                           _ARRAY_BUFFER)
+            attributes["NORMAL"] = buf.add(nrm, "f4", _FLOAT, "VEC3", _ARRAY_BUFFER,
+                                           convert=_gltf_normals(o, nrm, valid))
         if o.uv is not None:
-            st = np.column_stack([o.uv[:, 0], 1.0 - o.uv[:, 1]]).astype(np.float32)
-            attributes["TEXCOORD_0"] = buf.add(st, _FLOAT, "VEC2", _ARRAY_BUFFER)
+            attributes["TEXCOORD_0"] = buf.add(o.uv, "f4", _FLOAT, "VEC2", _ARRAY_BUFFER,
+                                               convert=_uv_convert(o.uv))
         prim: dict = {"attributes": attributes}
         if colours:
-            rgba = o.rgba.copy()
-            if space == "display":
-                rgba[:, :3] = srgb_to_linear(rgba[:, :3])
-            q = to_unorm16(rgba)
-            attributes["COLOR_0"] = buf.add(q, _USHORT, "VEC4", _ARRAY_BUFFER,
-                                            normalized=True)
-            prim["material"] = material(bool((q[:, 3] < 65535).any()))
+            attributes["COLOR_0"] = buf.add(o.rgba, "u2", _USHORT, "VEC4", _ARRAY_BUFFER,
+                                            normalized=True,
+                                            convert=_colour_convert(o.rgba, space))
+            prim["material"] = material(bool(_kernels().translucent(o.rgba)))
             for lname, a in getattr(o, "layers", {}).items():
                 # application-specific attributes: an underscore and the name in capitals
                 attributes["_" + lname.upper()] = buf.add(
-                    np.ascontiguousarray(a, np.float32), _FLOAT,
-                    "SCALAR" if a.ndim == 1 else "VEC3", _ARRAY_BUFFER)
+                    a, "f4", _FLOAT, "SCALAR" if a.ndim == 1 else "VEC3", _ARRAY_BUFFER)
         if len(faces):
             # 65535 is the primitive-restart value of UNSIGNED_SHORT: not an index
             small = len(pos) <= 65535
-            idx = faces.reshape(-1).astype(np.uint16 if small else np.uint32)
-            prim["indices"] = buf.add(idx, _USHORT if small else _UINT, "SCALAR",
-                                      _ELEMENT_ARRAY_BUFFER)
+            prim["indices"] = buf.add(faces, "u2" if small else "u4",
+                                      _USHORT if small else _UINT, "SCALAR",
+                                      _ELEMENT_ARRAY_BUFFER, count=3 * len(faces))
         else:
             prim["mode"] = 0  # POINTS: an object with vertices but no faces
         node["mesh"] = len(meshes)
@@ -1338,11 +1476,10 @@ def _gltf_document(objs: list, space: str, *, colours: bool):
     if materials:
         doc["materials"] = materials
     if buf.accessors:
-        buf.data += b"\0" * (-len(buf.data) % 4)
         doc["accessors"] = buf.accessors
         doc["bufferViews"] = buf.views
-        doc["buffers"] = [{"byteLength": len(buf.data)}]
-    return doc, bytes(buf.data)
+        doc["buffers"] = [{"byteLength": len(buf)}]
+    return doc, buf
 
 
 def _serialise_gltf(f, doc: dict, binary: bytes, *, glb: bool) -> None:
@@ -1362,6 +1499,8 @@ def _serialise_gltf(f, doc: dict, binary: bytes, *, glb: bool) -> None:
                 f.write(binary)
     else:
         if binary:
+            if hasattr(binary, "write"):
+                binary = binary.bytes()
             doc = dict(doc)
             doc["buffers"] = [{"byteLength": len(binary),
                                "uri": "data:application/octet-stream;base64,"

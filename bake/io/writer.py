@@ -315,7 +315,7 @@ class Prepared:
     normals: np.ndarray | None      # (n, 3) float64 unit, zero where valid is False
     valid: np.ndarray | None        # (n,) bool
     uv: np.ndarray | None           # (n, 2) float64
-    rgba: np.ndarray | None         # (n, 4) float64, in the result's colour space
+    rgba: np.ndarray | None         # (n, 4) float32 or float64, the result's colour space
     transform: np.ndarray           # (4, 4) float64
     layers: dict = field(default_factory=dict)  # name -> (n,) or (n, 3) float32, linear
 
@@ -347,7 +347,8 @@ def prepare(obj: BakedObject, index: int, need_colours: bool = True) -> Prepared
     if p.ndim != 2 or p.shape[1] != 3:
         raise ValueError(f"{where}: positions must be (n, 3), got {p.shape}")
     n = len(p)
-    if not np.all(np.isfinite(p)):
+    k = _kernels()
+    if not k.finite(p):
         raise ValueError(f"{where}: non-finite positions")
     f = np.asarray(obj.faces)
     if f.size == 0:
@@ -355,7 +356,9 @@ def prepare(obj: BakedObject, index: int, need_colours: bool = True) -> Prepared
     if f.ndim != 2 or f.shape[1] != 3 or not np.issubdtype(f.dtype, np.integer):
         raise ValueError(f"{where}: faces must be (m, 3) integers, got {f.shape} {f.dtype}")
     f = f.astype(np.int64, copy=False)
-    if len(f) and (f.min() < 0 or f.max() >= n):
+    if len(f):
+        lo, hi = k.index_range(f)
+    if len(f) and (lo < 0 or hi >= n):
         raise ValueError(f"{where}: face index out of range [0, {n})")
 
     nrm = valid = None
@@ -363,15 +366,14 @@ def prepare(obj: BakedObject, index: int, need_colours: bool = True) -> Prepared
         nrm = np.asarray(obj.normals, dtype=np.float64)
         if nrm.shape != (n, 3):
             raise ValueError(f"{where}: normals must be ({n}, 3), got {nrm.shape}")
-        with np.errstate(invalid="ignore", over="ignore"):
-            length = np.linalg.norm(nrm, axis=1)
-        valid = np.isfinite(length) & (length > _MIN_NORMAL)
+        nv = np.zeros(0, bool)
         if obj.normal_valid is not None:
             nv = np.asarray(obj.normal_valid, dtype=bool).reshape(-1)
             if nv.shape != (n,):
                 raise ValueError(f"{where}: normal_valid must be ({n},), got {nv.shape}")
-            valid &= nv
-        nrm = np.where(valid[:, None], nrm / np.where(valid, length, 1.0)[:, None], 0.0)
+        # |n| as np.linalg.norm sums it, valid where finite and > _MIN_NORMAL (and
+        # normal_valid), n / |n| there and 0 elsewhere: one pass, no temporaries
+        nrm, valid = k.unit_normals(nrm, nv, obj.normal_valid is not None, _MIN_NORMAL)
 
     uv = None
     if obj.uv is not None:
@@ -383,13 +385,15 @@ def prepare(obj: BakedObject, index: int, need_colours: bool = True) -> Prepared
 
     rgba = None
     if need_colours:
-        c = np.asarray(obj.colors, dtype=np.float64)
+        c = np.asarray(obj.colors)
+        if c.dtype not in (np.float32, np.float64):  # float32 stays: no copy to read it
+            c = c.astype(np.float64)
         if c.shape == (n, 3):
             c = np.concatenate([c, np.ones((n, 1))], axis=1)
         if c.shape != (n, 4):
             raise ValueError(f"{where}: colors must be ({n}, 4), got {c.shape}")
-        if not np.all(np.isfinite(c)):
-            bad = int(np.count_nonzero(~np.all(np.isfinite(c), axis=1)))
+        bad = int(k.rgba_scan(c)[0])
+        if bad:
             raise ValueError(f"{where}: {bad} non-finite vertex colours (a bug in the bake)")
         rgba = c
 
@@ -399,6 +403,95 @@ def prepare(obj: BakedObject, index: int, need_colours: bool = True) -> Prepared
     if not np.array_equal(m[3], [0.0, 0.0, 0.0, 1.0]):
         raise ValueError(f"{where}: transform must be affine (last row 0, 0, 0, 1)")
     return Prepared(name, p, f, nrm, valid, uv, rgba, m)
+
+
+_K = None
+
+
+def _kernels():
+    """The writer's numba kernels (compiled, or loaded from numba's cache, on first use):
+    one pass each where numpy takes several and their temporaries."""
+    global _K
+    if _K is None:
+        from types import SimpleNamespace
+
+        from normals.jit import nb
+
+        jit = nb.njit(cache=True, nogil=True)
+        _K = SimpleNamespace(finite=jit(_finite_py), index_range=jit(_index_range_py),
+                             unit_normals=jit(_unit_normals_py), rgba_scan=jit(_rgba_scan_py))
+    return _K
+
+
+def _finite_py(a):
+    """Whether every value of the 2-D float array ``a`` is finite."""
+    n, k = a.shape
+    for i in range(n):
+        for j in range(k):
+            v = a[i, j]
+            if not (v - v == 0.0):  # inf - inf and nan - nan are nan
+                return False
+    return True
+
+
+def _index_range_py(f):
+    """(min, max) of the 2-D integer array ``f`` (not empty)."""
+    lo = f[0, 0]
+    hi = lo
+    n, k = f.shape
+    for i in range(n):
+        for j in range(k):
+            v = f[i, j]
+            if v < lo:
+                lo = v
+            if v > hi:
+                hi = v
+    return lo, hi
+
+
+def _unit_normals_py(nrm, nv, use_nv, min_length):
+    """(n, 3) float64 unit normals, zero where not valid, and (n,) valid: what
+    ``np.linalg.norm`` (squares summed left to right, then the root), the tests and the
+    division of :func:`prepare` give, in one pass."""
+    n = nrm.shape[0]
+    out = np.empty((n, 3))
+    valid = np.empty(n, np.bool_)
+    for i in range(n):
+        x, y, z = nrm[i, 0], nrm[i, 1], nrm[i, 2]
+        length = np.sqrt((x * x + y * y) + z * z)
+        ok = np.isfinite(length) and length > min_length
+        if use_nv:
+            ok = ok and nv[i]
+        valid[i] = ok
+        if ok:
+            out[i, 0] = x / length
+            out[i, 1] = y / length
+            out[i, 2] = z / length
+        else:
+            out[i, 0] = 0.0
+            out[i, 1] = 0.0
+            out[i, 2] = 0.0
+    return out, valid
+
+
+def _rgba_scan_py(c):
+    """(rows with a non-finite value, rows with a value outside [0, 1]) of ``c`` (n, 4)."""
+    bad = 0
+    out = 0
+    for i in range(c.shape[0]):
+        finite = True
+        inside = True
+        for j in range(c.shape[1]):
+            v = np.float64(c[i, j])
+            if not (v - v == 0.0):
+                finite = False
+            elif v < 0.0 or v > 1.0:
+                inside = False
+        if not finite:
+            bad += 1
+        elif not inside:
+            out += 1
+    return bad, out
 
 
 def _layers(obj: BakedObject, index: int, names, space: str) -> dict:
@@ -449,10 +542,11 @@ def _clip_colours(objs: list[Prepared], quiet: bool) -> int:
     for o in objs:
         if o.rgba is None:
             continue
-        out = np.any((o.rgba < 0.0) | (o.rgba > 1.0), axis=1)
-        clipped += int(np.count_nonzero(out))
+        out = int(_kernels().rgba_scan(o.rgba)[1])
+        clipped += out
         total += len(o.rgba)
-        o.rgba = np.clip(o.rgba, 0.0, 1.0)
+        if out:  # else the caller's array as it is (the writers only read it)
+            o.rgba = np.clip(o.rgba.astype(np.float64), 0.0, 1.0)
     if clipped:
         (log.debug if quiet else log.info)(
             "clipped the colours of %d of %d vertices to [0, 1]", clipped, total)
