@@ -10,6 +10,7 @@ from __future__ import annotations
 import base64
 import json
 import logging
+import math
 import os
 import shutil
 import stat
@@ -858,3 +859,94 @@ def test_check_output_path(tmp_path):
     with pytest.raises(InputError, match="does not exist"):
         check_output_path(tmp_path / "no" / "o.ply", (".ply",))
     assert mesh.read_bytes() == b"ply"
+
+
+# --------------------------------------------------------------------------- streamed buffers
+
+
+@pytest.mark.parametrize("ext", [".glb", ".gltf", ".ply"])
+def test_chunked_writing_is_the_whole_array_conversion(tmp_path, monkeypatch, ext):
+    # the writers convert 65536 rows at a time; 7 rows at a time (chunks ending inside
+    # every object, the faces and the layers) must give the same bytes
+    res = _multi()
+    write(res, tmp_path / f"big{ext}")
+    monkeypatch.setattr(io_gltf, "_ROWS", 7)
+    from bake.io import ply as io_ply
+
+    monkeypatch.setattr(io_ply, "_ROWS", 7)
+    write(res, tmp_path / f"small{ext}")
+    assert (tmp_path / f"small{ext}").read_bytes() == (tmp_path / f"big{ext}").read_bytes()
+
+
+def test_glb_data_is_numpy_s_conversion_of_each_array(tmp_path, monkeypatch):
+    # every accessor holds exactly what converting the whole array at once gives
+    monkeypatch.setattr(io_gltf, "_ROWS", 5)
+    o = _obj("o", invalid=4, alpha=0.25)
+    write(BakeResult(objects=(o,)), tmp_path / "o.glb")
+    doc, binary = read_glb(tmp_path / "o.glb")
+    att = doc["meshes"][0]["primitives"][0]["attributes"]
+    pos = accessor(doc, binary, att["POSITION"])
+    np.testing.assert_array_equal(pos, o.positions.astype(np.float32))
+    nrm = accessor(doc, binary, att["NORMAL"])
+    np.testing.assert_array_equal(nrm[:4], np.tile(np.float32(FALLBACK_NORMAL), (4, 1)))
+    want = (o.normals[4:] / np.linalg.norm(o.normals[4:], axis=1)[:, None]).astype(np.float32)
+    want /= np.sqrt(np.einsum("ij,ij->i", want, want))[:, None]
+    np.testing.assert_array_equal(nrm[4:], want)
+    np.testing.assert_array_equal(accessor(doc, binary, att["TEXCOORD_0"]),
+                                  np.column_stack([o.uv[:, 0], 1 - o.uv[:, 1]]).astype(np.float32))
+    raw = np.frombuffer(binary, "<u2", len(o.colors) * 4,
+                        doc["bufferViews"][att["COLOR_0"]]["byteOffset"]).reshape(-1, 4)
+    np.testing.assert_array_equal(raw, np.rint(o.colors.astype(np.float64) * 65535))
+    assert raw[0, 3] == 16384  # 0.25 * 65535 = 16383.75
+    idx = doc["meshes"][0]["primitives"][0]["indices"]
+    np.testing.assert_array_equal(accessor(doc, binary, idx), o.faces.reshape(-1))
+    assert doc["materials"][0]["alphaMode"] == "BLEND"
+
+
+def test_glb_bounds_keep_numpy_s_signed_zeros(tmp_path):
+    # a column whose extreme is zero: -0.0 and 0.0 both present (numpy's reduction
+    # decides), only -0.0 (min and max -0.0), only 0.0 (0.0)
+    v, f = _grid(4, 4)
+    v = v.copy()
+    v[:, 0] = -v[:, 0]           # x in [-1, 0]: max is a zero, both signs present
+    v[0, 0] = 0.0
+    v[1, 0] = -0.0
+    v[:, 2] = -0.0               # z: only -0.0
+    o = BakedObject("g", positions=v, normals=np.tile([0.0, 0, 1], (len(v), 1)), faces=f,
+                    colors=np.ones((len(v), 4)))
+    write(BakeResult(objects=(o,)), tmp_path / "g.glb")
+    doc, _ = read_glb(tmp_path / "g.glb")
+    acc = doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"]]
+    raw = v.astype(np.float32)
+    assert acc["min"] == [float(x) for x in raw.min(axis=0)]
+    assert acc["max"] == [float(x) for x in raw.max(axis=0)]
+    assert [math.copysign(1, x) for x in acc["min"][2:] + acc["max"][2:]] == [-1, -1]
+    assert acc["min"][:2] == [-1.0, 0.0] and acc["max"][1] == 1.0
+    assert "alphaMode" not in doc["materials"][0]   # every alpha 1: opaque
+
+
+def test_prepare_normals_in_one_pass(tmp_path):
+    # n / |n| with |n| summed as np.linalg.norm does; zero, too short, non-finite and
+    # normal_valid False give (0, 0, 0) and valid False
+    nrm = np.array([[3.0, 4.0, 12.0], [0.0, 0.0, 0.0], [1e-7, 0.0, 0.0], [np.inf, 0, 0],
+                    [np.nan, 1, 0], [0.0, 2.0, 0.0], [1e200, 1e200, 0.0], [0.1, 0.2, 0.3]])
+    nv = np.array([True, True, True, True, True, False, True, True])
+    o = BakedObject("n", positions=np.zeros((8, 3)), normals=nrm, faces=np.zeros((0, 3), int),
+                    colors=np.ones((8, 4)), normal_valid=nv)
+    p = io_writer.prepare(o, 0)
+    assert p.valid.tolist() == [True, False, False, False, False, False, False, True]
+    np.testing.assert_array_equal(p.normals[0], [3 / 13, 4 / 13, 12 / 13])
+    np.testing.assert_array_equal(p.normals[1:7], 0.0)
+    np.testing.assert_array_equal(p.normals[7], nrm[7] / np.linalg.norm(nrm[7]))
+
+
+def test_colours_of_the_caller_are_not_changed(tmp_path):
+    o = _obj("c")
+    colors = o.colors.copy()
+    colors[:5, 0] = 1.5          # to be clipped in the file, not in the caller's array
+    o = BakedObject("c", positions=o.positions, normals=o.normals, faces=o.faces,
+                    colors=colors)
+    keep = colors.copy()
+    for ext in (".glb", ".ply"):
+        assert write(BakeResult(objects=(o,), clamp=False), tmp_path / f"c{ext}").n_clipped == 5
+    np.testing.assert_array_equal(colors, keep)

@@ -83,11 +83,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..colour import srgb_to_linear, to_unorm16
+from ..colour import srgb_to_linear
 from ..errors import InputError, defer, warn
 from ..material import Material, MetallicRoughness, Texture
 from .mesh import read_file
 from .writer import atomic_write, world
+from .writer import _kernels as writer_kernels
 
 __all__ = ["Gltf", "Primitive", "read_gltf", "glb_bytes", "read", "counts_glb",
            "counts_gltf", "save_glb", "save_gltf", "FALLBACK_NORMAL"]
@@ -1294,20 +1295,25 @@ def _generator() -> str:
         return "vbake"
 
 
-def _gltf_normals(o, nrm: np.ndarray, valid: np.ndarray):
+def _gltf_normals(o, nrm: np.ndarray, valid: np.ndarray, *, raw: bool):
     """The converter (for :meth:`_Buffer.add`) to float32 unit normals with
-    :data:`FALLBACK_NORMAL` where there is none: cast, the fallback put in, divided by
-    the float32 length (``einsum``), as for the whole array at once."""
+    :data:`FALLBACK_NORMAL` where there is none: the float64 unit normals (``nrm / |nrm|``
+    when ``raw``, else ``nrm`` as it is) cast, the fallback put in, divided by the float32
+    length (``einsum``), as for the whole array at once."""
     n_fallback = len(valid) - int(np.count_nonzero(valid))
     if n_fallback:
         log.debug("object %r: %d vertices without a normal get %s in glTF",
                   o.name, n_fallback, FALLBACK_NORMAL)
+    fallback = np.asarray(FALLBACK_NORMAL, np.float32)
+    unit_rows = writer_kernels().unit_rows
 
     def convert(s, e, out):
-        np.copyto(out, nrm[s:e], casting="unsafe")
-        if n_fallback:
-            v = valid[s:e]
-            out[~v] = np.asarray(FALLBACK_NORMAL, np.float32)
+        if raw:
+            unit_rows(nrm, valid, s, fallback, out)
+        else:
+            np.copyto(out, nrm[s:e], casting="unsafe")
+            if n_fallback:
+                out[~valid[s:e]] = fallback
         length = np.sqrt(np.einsum("ij,ij->i", out, out, dtype=np.float32))
         out /= length[:, None]
     return convert
@@ -1324,11 +1330,14 @@ def _uv_convert(uv: np.ndarray):
 def _colour_convert(rgba: np.ndarray, space: str):
     """The converter to linear unorm16 RGBA (``display`` colours sRGB-decoded), in float64
     as for the whole array at once."""
+    unorm = writer_kernels().unorm
+
     def convert(s, e, out):
-        c = rgba[s:e].astype(np.float64)
+        c = rgba[s:e]
         if space == "display":
+            c = c.astype(np.float64)
             c[:, :3] = srgb_to_linear(c[:, :3])
-        out[...] = to_unorm16(c)
+        unorm(c, 65535.0, out)   # to_unorm16's values, without its three temporaries
     return convert
 
 
@@ -1366,37 +1375,33 @@ def _bounds32_py(pos):
     numpy's reduction keeps is its own business)."""
     mn = np.empty(3, np.float32)
     mx = np.empty(3, np.float32)
-    pz = np.zeros(3, np.bool_)
-    nz = np.zeros(3, np.bool_)
-    for j in range(3):
-        mn[j] = np.float32(pos[0, j])
-        mx[j] = mn[j]
-    for i in range(pos.shape[0]):
-        for j in range(3):
-            v = np.float32(pos[i, j])
-            if v < mn[j]:
-                mn[j] = v
-            if v > mx[j]:
-                mx[j] = v
-            if v == 0.0:
-                if np.signbit(v):
-                    nz[j] = True
-                else:
-                    pz[j] = True
     ambiguous = False
     for j in range(3):
-        if pz[j] and nz[j] and (mn[j] == 0.0 or mx[j] == 0.0):
-            ambiguous = True
+        lo = np.float32(pos[0, j])
+        hi = lo
+        pz = False
+        nz = False
+        for i in range(pos.shape[0]):
+            v = np.float32(pos[i, j])
+            lo = min(lo, v)
+            hi = max(hi, v)
+            zero = v == 0.0
+            neg = np.signbit(v)
+            nz |= zero & neg
+            pz |= zero & (not neg)
+        mn[j] = lo
+        mx[j] = hi
+        ambiguous |= pz & nz & ((lo == 0.0) | (hi == 0.0))
     return mn, mx, ambiguous
 
 
 def _translucent_py(rgba):
     """Whether an alpha of ``rgba`` (n, 4) quantises to less than 65535 in unorm16."""
+    n = 0
     for i in range(rgba.shape[0]):
         a = min(max(np.float64(rgba[i, 3]), 0.0), 1.0) * 65535.0
-        if np.rint(a) < 65535.0:
-            return True
-    return False
+        n += np.rint(a) < 65535.0
+    return n > 0
 
 
 def _gltf_document(objs: list, space: str, *, colours: bool):
@@ -1425,8 +1430,9 @@ def _gltf_document(objs: list, space: str, *, colours: bool):
         nodes.append(node)
         if len(o.positions) == 0:
             continue
-        if _is_trs(o.transform):
-            pos, nrm, faces, valid = o.positions, o.normals, o.faces, o.valid
+        raw = _is_trs(o.transform)
+        if raw:
+            pos, nrm, faces, valid = o.positions, o.raw_normals, o.faces, o.valid
             if not np.array_equal(o.transform, np.eye(4)):
                 node["matrix"] = [float(x) for x in o.transform.T.reshape(-1)]  # column-major
         else:
@@ -1439,7 +1445,7 @@ def _gltf_document(objs: list, space: str, *, colours: bool):
                                           minmax=_bounds(pos))}
         if nrm is not None:
             attributes["NORMAL"] = buf.add(nrm, "f4", _FLOAT, "VEC3", _ARRAY_BUFFER,
-                                           convert=_gltf_normals(o, nrm, valid))
+                                           convert=_gltf_normals(o, nrm, valid, raw=raw))
         if o.uv is not None:
             attributes["TEXCOORD_0"] = buf.add(o.uv, "f4", _FLOAT, "VEC2", _ARRAY_BUFFER,
                                                convert=_uv_convert(o.uv))

@@ -33,10 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..colour import linear_to_srgb, to_unorm8
+from ..colour import linear_to_srgb
 from ..errors import InputError
 from .mesh import info, split_corners
 from .polygons import triangulate
+from .writer import _kernels as writer_kernels
 from .writer import atomic_write, world
 
 __all__ = ["read", "counts", "save"]
@@ -372,7 +373,7 @@ _ROWS = 1 << 16
 def _ply_scene(objs: list, space: str, *, colours: bool):
     """The PLY header (bytes) and its body: a function ``body(f)`` that writes the vertex
     and face records to the open binary file ``f``."""
-    has_normals = any(o.normals is not None for o in objs)
+    has_normals = any(o.raw_normals is not None for o in objs)
     has_uv = any(o.uv is not None for o in objs)
     if has_uv and not all(o.uv is not None for o in objs):
         log.info("PLY: objects without UVs get (0, 0): %s",
@@ -401,7 +402,10 @@ def _ply_scene(objs: list, space: str, *, colours: bool):
         vert = np.zeros(min(n_total, _ROWS), vdt)
         worlds = []
         for o in objs:  # the vertices, object by object (each one's world arrays at a time)
-            pos, nrm, faces = world(o)
+            if np.array_equal(o.transform, np.eye(4)):  # unit normals made chunk by chunk
+                pos, nrm, faces = o.positions, None, o.faces
+            else:
+                pos, nrm, faces = world(o)
             worlds.append(faces)
             for s in range(0, len(pos), _ROWS):
                 e = min(len(pos), s + _ROWS)
@@ -440,7 +444,11 @@ def _vertex_records(v, o, pos, nrm, s, e, space, colours, has_normals, has_uv) -
     """Fill the records ``v`` with the vertices ``s:e`` of the object ``o`` (world-space
     ``pos`` and ``nrm``); each value as for the whole array at once."""
     v["x"], v["y"], v["z"] = pos[s:e].T
-    if nrm is not None:
+    if nrm is None and o.raw_normals is not None and np.array_equal(o.transform, np.eye(4)):
+        nrm = np.empty((e - s, 3), np.float32)
+        writer_kernels().unit_rows(o.raw_normals, o.valid, s, np.zeros(3), nrm)
+        v["nx"], v["ny"], v["nz"] = nrm.T
+    elif nrm is not None:
         v["nx"], v["ny"], v["nz"] = nrm[s:e].T
     elif has_normals:
         v["nx"] = v["ny"] = v["nz"] = 0.0
@@ -453,9 +461,11 @@ def _vertex_records(v, o, pos, nrm, s, e, space, colours, has_normals, has_uv) -
         rgb = rgba[:, :3]
         if space == "linear":
             rgb = linear_to_srgb(rgb)
-        q = to_unorm8(rgb)
-        v["red"], v["green"], v["blue"] = q.T
-        v["alpha"] = to_unorm8(rgba[:, 3])
+        q = np.empty((e - s, 4), np.uint8)
+        unorm = writer_kernels().unorm  # to_unorm8's values, without its temporaries
+        unorm(rgb, 255.0, q[:, :3])
+        unorm(rgba[:, 3:], 255.0, q[:, 3:])
+        v["red"], v["green"], v["blue"], v["alpha"] = q.T
         for lname, a in o.layers.items():
             if a.ndim == 1:
                 v[lname] = a[s:e]

@@ -312,12 +312,24 @@ class Prepared:
     name: str
     positions: np.ndarray           # (n, 3) float64, object space
     faces: np.ndarray               # (m, 3) int64
-    normals: np.ndarray | None      # (n, 3) float64 unit, zero where valid is False
+    raw_normals: np.ndarray | None  # (n, 3) float64 as given (see normals)
     valid: np.ndarray | None        # (n,) bool
     uv: np.ndarray | None           # (n, 2) float64
     rgba: np.ndarray | None         # (n, 4) float32 or float64, the result's colour space
     transform: np.ndarray           # (4, 4) float64
     layers: dict = field(default_factory=dict)  # name -> (n,) or (n, 3) float32, linear
+    n_outside: int = 0              # vertices with a colour channel outside [0, 1]
+    _unit: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def normals(self) -> np.ndarray | None:
+        """(n, 3) float64 unit normals, zero where ``valid`` is False (made on first use:
+        the glTF and PLY writers convert ``raw_normals`` rows in chunks instead)."""
+        if self.raw_normals is not None and self._unit is None:
+            n = len(self.raw_normals)
+            self._unit = np.empty((n, 3))
+            _kernels().unit_rows(self.raw_normals, self.valid, 0, np.zeros(3), self._unit)
+        return self._unit
 
 
 def prepare(obj: BakedObject, index: int, need_colours: bool = True) -> Prepared:
@@ -357,7 +369,7 @@ def prepare(obj: BakedObject, index: int, need_colours: bool = True) -> Prepared
         raise ValueError(f"{where}: faces must be (m, 3) integers, got {f.shape} {f.dtype}")
     f = f.astype(np.int64, copy=False)
     if len(f):
-        lo, hi = k.index_range(f)
+        lo, hi = k.index_range(np.ascontiguousarray(f))
     if len(f) and (lo < 0 or hi >= n):
         raise ValueError(f"{where}: face index out of range [0, {n})")
 
@@ -372,8 +384,8 @@ def prepare(obj: BakedObject, index: int, need_colours: bool = True) -> Prepared
             if nv.shape != (n,):
                 raise ValueError(f"{where}: normal_valid must be ({n},), got {nv.shape}")
         # |n| as np.linalg.norm sums it, valid where finite and > _MIN_NORMAL (and
-        # normal_valid), n / |n| there and 0 elsewhere: one pass, no temporaries
-        nrm, valid = k.unit_normals(nrm, nv, obj.normal_valid is not None, _MIN_NORMAL)
+        # normal_valid); n / |n| there and 0 elsewhere when Prepared.normals is asked for
+        valid = k.valid_normals(nrm, nv, obj.normal_valid is not None, _MIN_NORMAL)
 
     uv = None
     if obj.uv is not None:
@@ -392,7 +404,7 @@ def prepare(obj: BakedObject, index: int, need_colours: bool = True) -> Prepared
             c = np.concatenate([c, np.ones((n, 1))], axis=1)
         if c.shape != (n, 4):
             raise ValueError(f"{where}: colors must be ({n}, 4), got {c.shape}")
-        bad = int(k.rgba_scan(c)[0])
+        bad, outside = k.rgba_scan(c)
         if bad:
             raise ValueError(f"{where}: {bad} non-finite vertex colours (a bug in the bake)")
         rgba = c
@@ -402,7 +414,8 @@ def prepare(obj: BakedObject, index: int, need_colours: bool = True) -> Prepared
         raise ValueError(f"{where}: transform must be a finite 4x4 matrix")
     if not np.array_equal(m[3], [0.0, 0.0, 0.0, 1.0]):
         raise ValueError(f"{where}: transform must be affine (last row 0, 0, 0, 1)")
-    return Prepared(name, p, f, nrm, valid, uv, rgba, m)
+    return Prepared(name, p, f, nrm, valid, uv, rgba, m,
+                    n_outside=int(outside) if need_colours else 0)
 
 
 _K = None
@@ -419,7 +432,9 @@ def _kernels():
 
         jit = nb.njit(cache=True, nogil=True)
         _K = SimpleNamespace(finite=jit(_finite_py), index_range=jit(_index_range_py),
-                             unit_normals=jit(_unit_normals_py), rgba_scan=jit(_rgba_scan_py))
+                             valid_normals=jit(_valid_normals_py), unit_rows=jit(_unit_rows_py),
+                             rgba_scan=jit(_rgba_scan_py),
+                             unorm=jit(_unorm_py))
     return _K
 
 
@@ -435,43 +450,55 @@ def _finite_py(a):
 
 
 def _index_range_py(f):
-    """(min, max) of the 2-D integer array ``f`` (not empty)."""
-    lo = f[0, 0]
+    """(min, max) of the 2-D C-contiguous integer array ``f`` (not empty)."""
+    a = f.reshape(-1)
+    lo = a[0]
     hi = lo
-    n, k = f.shape
-    for i in range(n):
-        for j in range(k):
-            v = f[i, j]
-            if v < lo:
-                lo = v
-            if v > hi:
-                hi = v
+    for i in range(a.size):
+        lo = min(lo, a[i])
+        hi = max(hi, a[i])
     return lo, hi
 
 
-def _unit_normals_py(nrm, nv, use_nv, min_length):
-    """(n, 3) float64 unit normals, zero where not valid, and (n,) valid: what
-    ``np.linalg.norm`` (squares summed left to right, then the root), the tests and the
-    division of :func:`prepare` give, in one pass."""
+def _valid_normals_py(nrm, nv, use_nv, min_length):
+    """(n,) bool: where ``|n|`` (``np.linalg.norm``'s sum: the squares left to right, then
+    the root) is finite and above ``min_length``, and ``nv`` where ``use_nv``."""
     n = nrm.shape[0]
-    out = np.empty((n, 3))
     valid = np.empty(n, np.bool_)
     for i in range(n):
         x, y, z = nrm[i, 0], nrm[i, 1], nrm[i, 2]
         length = np.sqrt((x * x + y * y) + z * z)
-        ok = np.isfinite(length) and length > min_length
+        ok = (length - length == 0.0) & (length > min_length)
         if use_nv:
-            ok = ok and nv[i]
+            ok = ok & nv[i]
         valid[i] = ok
-        if ok:
+    return valid
+
+
+def _unit_rows_py(nrm, valid, s, fallback, out):
+    """``out[i] = nrm[s + i] / |nrm[s + i]|`` (as :func:`_valid_normals_py` sums it)
+    where valid, else ``fallback``; ``out`` (k, 3) of any float type (a cast of the
+    float64 quotient, as numpy's ``astype``)."""
+    for i in range(out.shape[0]):
+        r = s + i
+        if valid[r]:
+            x, y, z = nrm[r, 0], nrm[r, 1], nrm[r, 2]
+            length = np.sqrt((x * x + y * y) + z * z)
             out[i, 0] = x / length
             out[i, 1] = y / length
             out[i, 2] = z / length
         else:
-            out[i, 0] = 0.0
-            out[i, 1] = 0.0
-            out[i, 2] = 0.0
-    return out, valid
+            out[i, 0] = fallback[0]
+            out[i, 1] = fallback[1]
+            out[i, 2] = fallback[2]
+
+
+def _unorm_py(c, top, out):
+    """``out[...] = rint(clip(c, 0, 1) * top)`` (``c`` (n, k) float, ``out`` (n, k)
+    unsigned): :func:`bake.colour.to_unorm16` (``top`` 65535) and ``to_unorm8`` (255)."""
+    for i in range(c.shape[0]):
+        for j in range(c.shape[1]):
+            out[i, j] = np.rint(min(max(np.float64(c[i, j]), 0.0), 1.0) * top)
 
 
 def _rgba_scan_py(c):
@@ -542,7 +569,7 @@ def _clip_colours(objs: list[Prepared], quiet: bool) -> int:
     for o in objs:
         if o.rgba is None:
             continue
-        out = int(_kernels().rgba_scan(o.rgba)[1])
+        out = o.n_outside
         clipped += out
         total += len(o.rgba)
         if out:  # else the caller's array as it is (the writers only read it)
