@@ -370,8 +370,8 @@ def prepare(obj: BakedObject, index: int, need_colours: bool = True) -> Prepared
     f = f.astype(np.int64, copy=False)
     if len(f):
         lo, hi = k.index_range(np.ascontiguousarray(f))
-    if len(f) and (lo < 0 or hi >= n):
-        raise ValueError(f"{where}: face index out of range [0, {n})")
+        if lo < 0 or hi >= n:
+            raise ValueError(f"{where}: face index out of range [0, {n})")
 
     nrm = valid = None
     if obj.normals is not None:
@@ -444,7 +444,7 @@ def _finite_py(a):
     for i in range(n):
         for j in range(k):
             v = a[i, j]
-            if not (v - v == 0.0):  # inf - inf and nan - nan are nan
+            if v - v != 0.0:  # inf - inf and nan - nan are nan
                 return False
     return True
 
@@ -510,7 +510,7 @@ def _rgba_scan_py(c):
         inside = True
         for j in range(c.shape[1]):
             v = np.float64(c[i, j])
-            if not (v - v == 0.0):
+            if v - v != 0.0:
                 finite = False
             elif v < 0.0 or v > 1.0:
                 inside = False
