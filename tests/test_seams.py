@@ -327,7 +327,10 @@ def test_the_tree_is_built_only_for_vertices_the_grid_leaves():
     eager.contact_tree().boxes()
     t = lazy.contact_tree()
     nogrid = ShadowScene(meshes)
-    nogrid._tree = Tree(t.V, t.F, t.normals, np.zeros((1, 4)), np.zeros(1, np.int32), 0)
+    assert t.normals is None                                  # only the sorted copy is kept
+    unsorted = np.empty_like(t.Nt)
+    unsorted[t.perm] = t.Nt
+    nogrid._tree = Tree(t.V, t.F, unsorted, np.zeros((1, 4)), np.zeros(1, np.int32), 0)
     for other in (eager, nogrid):
         c2 = contacts(other, P, N, threads=2)
         assert np.array_equal(c.index, c2.index) and c.origins.tobytes() == c2.origins.tobytes()
@@ -343,7 +346,7 @@ def test_the_tree_is_built_only_for_vertices_the_grid_leaves():
     assert np.all(c3.index == -1) and not free.contact_tree().built
 
 
-def test_the_grid_cones_hold_every_triangle_near_their_cells_for_any_thread_count():
+def test_the_grid_cones_hold_every_triangle_near_their_cells_for_any_thread_count(monkeypatch):
     """The grid of normal cones (built in the triangles' own order, in fixed chunks): the
     same bytes on 1 and 2 threads and over several chunks, and every non-degenerate
     triangle near a cell has its normal inside the cell's cone (the cone's half-angle h
@@ -375,6 +378,10 @@ def test_the_grid_cones_hold_every_triangle_near_their_cells_for_any_thread_coun
     assert np.all(ang <= h + 1e-9)
     assert np.count_nonzero(np.isfinite(c)) > 0.5 * len(c)   # the ball's cells are narrow
     assert not one.built and not two.built                    # no Morton order yet
+    monkeypatch.setattr(C, "_GRID_PART_BYTES", 1)             # the sums in one chunk
+    single = C.tree(V, F, threads=2)
+    assert np.array_equal(single.cell, one.cell)
+    assert np.allclose(single.grid, one.grid, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("top", [3, 2 ** 15, 2 ** 30])

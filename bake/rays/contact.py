@@ -121,10 +121,11 @@ def _tri_keys_py(V, F, keys):
     return 0
 
 
-def _tree_boxes_py(V, F, perm, L, B, lo, hi, Nt, cone):
+def _tree_boxes_py(V, F, perm, L, B, lo, hi, Nt, cone, ang):
     """Leaf ``j`` (node ``L + j``) holds triangles ``perm[j*B : (j+1)*B]``; node ``i``'s
     box is the union of nodes ``2i`` and ``2i + 1``'s (an implicit complete binary tree).
-    Nt[t]: sorted triangle t's unit normal (float32; 0 if degenerate; :func:`_grid_py`)."""
+    Nt[t]: sorted triangle t's unit normal (float32; 0 if degenerate). ``ang`` (>= 2L,)
+    float64: scratch (each node's half-angle)."""
     m = perm.shape[0]
     for nd in range(2 * L):
         for ax in range(3):
@@ -147,7 +148,8 @@ def _tree_boxes_py(V, F, perm, L, B, lo, hi, Nt, cone):
     # normal cones: axis (cone[:, :3]) and half-angle (ang) of every node's triangles'
     # normals (degenerate ones left out); cone[:, 3] = cos(60 deg - half-angle), so that
     # n·axis >= cone[:, 3] means every triangle below is within 60 degrees of n
-    ang = np.full(2 * L, -1.0)         # -1: no triangle
+    for nd in range(2 * L):
+        ang[nd] = -1.0                 # -1: no triangle
     for nd in range(2 * L):
         cone[nd, 0] = 0.0
         cone[nd, 1] = 0.0
@@ -703,7 +705,8 @@ class Tree:
     def __init__(self, V, F, normals, grid, cell, G):
         self.V = V                # (nv, 3) float32
         self.F = F                # (m, 3) int32
-        self.normals = normals    # (m, 3) float32 unit normals, in F's order (0: degenerate)
+        self.normals = normals    # (m, 3) float32 unit normals, in F's order (0: degenerate;
+                                  # None once ``Nt``, the same in ``perm``'s order, is made)
         self.grid = grid          # (k, 4) float64: the cones of the cells with a triangle
         self.cell = cell          # (G^3,) int32: each cell's row of ``grid`` (-1: none)
         self.G = G                # 0: no grid
@@ -736,13 +739,17 @@ class Tree:
                 ks[0](self.V, self.F, keys)
                 perm = np.empty(m, np.int64)
                 _order.kernels().radix(keys, perm, 32, 4)   # np.argsort(codes, kind="stable")
+                # the codes are spent: their memory is the boxes' scratch (2L <= m for m >= 4)
+                ang = keys.view(np.float64) if m >= 2 * L else np.empty(2 * L)
                 del keys
                 Nt = self.normals[perm]
+                self.normals = None    # the grid is built: only the sorted copy is used
                 lo = np.empty((2 * L, 3), np.float32)
                 hi = np.empty((2 * L, 3), np.float32)
                 cone = np.empty((2 * L, 4), np.float64)
                 if m:
-                    ks[1](self.V, self.F, perm, L, LEAF, lo, hi, Nt, cone)
+                    ks[1](self.V, self.F, perm, L, LEAF, lo, hi, Nt, cone, ang)
+                del ang
                 self._boxes = (lo, hi, cone, perm, Nt)
         return self._boxes
 
@@ -773,13 +780,17 @@ class Tree:
 #: (fixed by the triangle count, so the grid's sums do not depend on the thread count).
 _GRID_CHUNK = 1 << 16
 _GRID_CHUNKS = 8
+#: At most this many bytes of the sums' per-chunk rows (a scene whose triangles fill many
+#: cells gets fewer, longer chunks for the sums; the count follows m and the rows alone).
+_GRID_PART_BYTES = 16 << 20
 
 
 def _grid(V, F, G: int, threads: int | None):
     """The grid of normal cones over triangles ``F`` of ``V`` (see :class:`Tree`):
     ``(normals, grid, cell, G)``, with ``G = 0`` (and no grid) if the triangles' boxes
     cover more than ``16 m + G^3`` cells. Every pass over the triangles runs on the
-    ray code's threads, in fixed chunks whose sums are added in chunk order."""
+    ray code's threads, in chunks fixed by the triangle and row counts, whose sums are
+    added in chunk order."""
     ks = _kernels()
     tris, rows, acc, cones = ks[4], ks[5], ks[6], ks[7]
     m = len(F)
@@ -789,7 +800,7 @@ def _grid(V, F, G: int, threads: int | None):
     bounds = [(a, min(m, a + size)) for a in range(0, m, size)]
     nthreads = _default_threads() if threads is None else max(1, int(threads))
 
-    def each(work):                    # work(chunk's number, (a, b))
+    def each(work, bounds=bounds):     # work(chunk's number, (a, b))
         items = list(enumerate(bounds))
         if nthreads == 1 or len(items) < 2:
             return [work(*it) for it in items]
@@ -801,8 +812,11 @@ def _grid(V, F, G: int, threads: int | None):
     cell = np.empty(G ** 3, np.int32)
     k = rows(normals, rng, G, cell)
     none = np.zeros((0, 4))
-    parts = [np.zeros((k, 3)) for _ in bounds]
-    each(lambda j, ab: acc(normals, rng, G, cell, ab[0], ab[1], none, parts[j]))
+    n_parts = max(1, min(len(bounds), _GRID_PART_BYTES // max(1, 32 * k)))
+    size = -(-m // n_parts)
+    sums = [(a, min(m, a + size)) for a in range(0, m, size)]
+    parts = [np.zeros((k, 3)) for _ in sums]
+    each(lambda j, ab: acc(normals, rng, G, cell, ab[0], ab[1], none, parts[j]), sums)
     grid = np.zeros((k, 4))
     s = grid[:, :3]
     for p in parts:                    # in chunk order
@@ -810,8 +824,8 @@ def _grid(V, F, G: int, threads: int | None):
     del parts
     ln = np.sqrt(np.einsum("ij,ij->i", s, s))
     np.divide(s, ln[:, None], out=s, where=ln[:, None] > 0.0)
-    lows = [np.full((k, 1), 2.0) for _ in bounds]
-    each(lambda j, ab: acc(normals, rng, G, cell, ab[0], ab[1], grid, lows[j]))
+    lows = [np.full((k, 1), 2.0) for _ in sums]
+    each(lambda j, ab: acc(normals, rng, G, cell, ab[0], ab[1], grid, lows[j]), sums)
     least = np.minimum.reduce([x[:, 0] for x in lows]) if lows else np.zeros(0)
     cones(grid, np.ascontiguousarray(least))
     return normals, grid, cell, G
