@@ -865,7 +865,8 @@ def contacts(scene, points, normals, *, need=None, threads: int | None = None) -
     P, N, nd, use = _check_inputs(points, normals, need)
     n = len(P)
     index = np.full(n, -1, np.int32)
-    t = scene.contact_tree()
+    nthreads = _default_threads() if threads is None else max(1, int(threads))
+    t = scene.contact_tree(nthreads)
     if t is None or n == 0:
         return Contacts(index, np.zeros((0, 3), np.float32))
     run = _kernels()[2]
@@ -887,7 +888,6 @@ def contacts(scene, points, normals, *, need=None, threads: int | None = None) -
         return run(P, N, nd, use, ab[0], ab[1], centre, sc, t.V, t.F, perm, lo, hi,
                    Nt, cone, t.L if tree_too else 0, LEAF, t.grid, t.cell, t.G, flag, out)
 
-    nthreads = _default_threads() if threads is None else max(1, int(threads))
     for tree_too in ((False, True) if lazy else (True,)):
         if tree_too and lazy:
             nd, use = flag == 2, True              # the vertices the grid left
@@ -914,7 +914,8 @@ def anything_above(scene, points, normals, idx, distance: float = np.inf,
     ``idx``."""
     idx = np.ascontiguousarray(idx, np.int64)
     out = np.zeros(len(idx), np.int8)
-    t = scene.contact_tree()
+    nthreads = _default_threads() if threads is None else max(1, int(threads))
+    t = scene.contact_tree(nthreads)
     if t is None or len(idx) == 0:
         return out.astype(bool)
     P = np.ascontiguousarray(points, np.float64)
@@ -932,7 +933,6 @@ def anything_above(scene, points, normals, idx, distance: float = np.inf,
         return run(t.V, t.F, t.perm, lo, hi, t.L, LEAF, idx[ab[0]:ab[1]], P, N, centre, sc, d,
                    out[ab[0]:ab[1]])
 
-    nthreads = _default_threads() if threads is None else max(1, int(threads))
     if nthreads == 1 or len(idx) < _MIN_THREADED:
         for ab in bounds:
             work(ab)

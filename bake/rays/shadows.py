@@ -742,9 +742,10 @@ class ShadowScene:
         with self._tree_lock:
             self._tree = None
 
-    def contact_tree(self):
+    def contact_tree(self, threads: int | None = None):
         """The search tree of :mod:`bake.rays.contact` over the traced triangles (built on
-        first use, once), or None for a scene without triangles."""
+        first use, once, on ``threads`` threads: default the CPUs this process may use),
+        or None for a scene without triangles."""
         if self._tri is None:
             return None
         with self._tree_lock:
@@ -752,7 +753,7 @@ class ShadowScene:
                 from .contact import tree
 
                 t0 = time.perf_counter()
-                self._tree = tree(*self._tri)
+                self._tree = tree(*self._tri, threads=threads)
                 self.tree_seconds = time.perf_counter() - t0
         return self._tree
 
