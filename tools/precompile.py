@@ -42,6 +42,12 @@ def commands(out: Path) -> list:
                  "--crease-angle", "30", "-q"])
     cmds.append(["normals", str(SAMPLES / "three_lights" / "sphere.ply"),
                  "-o", str(out / "normals.glb"), "-q"])
+    cmds.append(["normals", str(SAMPLES / "three_lights" / "sphere.ply"),
+                 "-o", str(out / "normals.obj"), "-q"])
+    # float64 shading, and the writers' checks on float64 colours (as `write_arrays` gets)
+    cmds.append(["bake", str(SAMPLES / "three_lights" / "scene.toml"), "--precision", "float64",
+                 "-o", str(out / "three_lights_f64.glb"), "-o", str(out / "three_lights_f64.ply"),
+                 "-q"])
     return cmds
 
 
