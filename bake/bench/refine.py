@@ -169,13 +169,15 @@ def room_budgets(n: int) -> list:
 
 
 def prepared(scene):
-    """``(run, states)``: the scene baked up to (and with) the shading stage, not refined."""
+    """``(run, states)``: the scene baked up to (and with) the shading stage, not refined;
+    the ray scene and the contact origins kept for the refinement to come (the bake frees
+    them before the shading where the scene refines nothing, ``stage_release_rays``)."""
     from bake import pipeline as pl
 
     run = pl.BakeRun(scene)
     states = [pl.ObjectState(i, o) for i, o in enumerate(scene.objects)]
     for stage in pl.STAGES:
-        if stage.__name__ != "stage_refine":
+        if stage.__name__ not in ("stage_refine", "stage_release_rays"):
             stage(run, states)
     return run, states
 
