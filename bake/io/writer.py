@@ -359,8 +359,10 @@ def prepare(obj: BakedObject, index: int, need_colours: bool = True) -> Prepared
     if p.ndim != 2 or p.shape[1] != 3:
         raise ValueError(f"{where}: positions must be (n, 3), got {p.shape}")
     n = len(p)
+    from normals._kernels import axis_bounds
+
     k = _kernels()
-    if not k.finite(p):
+    if n and axis_bounds(p)[1]:                  # rows with a non-finite coordinate
         raise ValueError(f"{where}: non-finite positions")
     f = np.asarray(obj.faces)
     if f.size == 0:
@@ -431,22 +433,11 @@ def _kernels():
         from normals.jit import nb
 
         jit = nb.njit(cache=True, nogil=True)
-        _K = SimpleNamespace(finite=jit(_finite_py), index_range=jit(_index_range_py),
+        _K = SimpleNamespace(index_range=jit(_index_range_py),
                              valid_normals=jit(_valid_normals_py), unit_rows=jit(_unit_rows_py),
                              rgba_scan=jit(_rgba_scan_py),
                              unorm=jit(_unorm_py))
     return _K
-
-
-def _finite_py(a):
-    """Whether every value of the 2-D float array ``a`` is finite."""
-    n, k = a.shape
-    for i in range(n):
-        for j in range(k):
-            v = a[i, j]
-            if v - v != 0.0:  # inf - inf and nan - nan are nan
-                return False
-    return True
 
 
 def _index_range_py(f):
