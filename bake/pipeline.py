@@ -324,8 +324,7 @@ class BakeRun:
                                              for st in states],
                                             rays=planned_rays(self.scene, states),
                                             defer=defer)
-            if self.shadow_scene.n_triangles > TRIM_AFTER_RAY_SCENE_TRIANGLES:
-                release_freed()
+            _trim_if_large(self.shadow_scene.n_triangles)
             self.tick("bvh", t0)
         return self.shadow_scene
 
@@ -546,8 +545,8 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
     found = [run.ray_contacts(sscene, st) for st in states]
     if not _searches_later(run.scene, states):
         sscene.drop_contact_tree()
-        if build is None and sscene.n_triangles > TRIM_AFTER_RAY_SCENE_TRIANGLES:
-            release_freed()    # the tree's pages, before Embree's build takes its own
+        if build is None:
+            _trim_if_large(sscene.n_triangles)   # the tree's pages, before Embree's build
     run.tick("shadows", t0)
     if build is not None:
         t0 = time.perf_counter()
@@ -569,6 +568,14 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
 #: faulted in again) cost the bake thread 9 ms of 75 ms on section 9's 68k sphere over a
 #: plane (134k triangles) for no lower peak RSS (BENCHMARKS.md section 9).
 TRIM_AFTER_RAY_SCENE_TRIANGLES = 1 << 18
+
+
+def _trim_if_large(n_triangles: int) -> None:
+    """:func:`bake.memory.release_freed` after a ray-scene step of a scene of more than
+    :data:`TRIM_AFTER_RAY_SCENE_TRIANGLES` triangles (below it the trim costs more than
+    it frees)."""
+    if n_triangles > TRIM_AFTER_RAY_SCENE_TRIANGLES:
+        release_freed()
 
 #: The most triangles whose BVH :func:`stage_shadows` builds while it finds the contacts.
 BUILD_ASIDE_TRIANGLES = 1 << 20
@@ -938,11 +945,10 @@ def stage_release_rays(run: BakeRun, states: list[ObjectState]) -> None:
     that is 166 MB, which the shading's arrays and the file's rows used to add to."""
     if run.shadow_scene is None or _refines(states):
         return
-    big = run.shadow_scene.n_triangles > TRIM_AFTER_RAY_SCENE_TRIANGLES
+    m = run.shadow_scene.n_triangles
     run.shadow_scene = None
     run.contacts.clear()
-    if big:
-        release_freed()
+    _trim_if_large(m)
 
 
 #: The bake's stages in order; each takes (run, states) and fills in the states' fields.
