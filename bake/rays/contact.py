@@ -698,7 +698,7 @@ def _kernels():
 class Tree:
     """The search over a scene's float32 normalised triangles (:func:`tree`): the grid of
     normal cones at once; the triangles' Morton order and, over it, the node boxes and
-    cones (``perm``, ``Nt``, ``lo``, ``hi``, ``cone``) built on first use
+    cones (``perm``, ``Nt``, and ``lo``, ``hi``, ``cone`` from :meth:`boxes`) built on first use
     (:meth:`boxes`), once, since the grid answers every vertex of a scene without
     contacts."""
 
@@ -762,18 +762,6 @@ class Tree:
     def Nt(self):
         """(m, 3) float32: ``normals`` in ``perm``'s order."""
         return self._built()[4]
-
-    @property
-    def lo(self):
-        return self.boxes()[0]
-
-    @property
-    def hi(self):
-        return self.boxes()[1]
-
-    @property
-    def cone(self):
-        return self.boxes()[2]
 
 
 #: Triangles per chunk of the grid's passes, at least; at most :data:`_GRID_CHUNKS` chunks
