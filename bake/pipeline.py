@@ -198,21 +198,20 @@ MIN_EXTENT = 2.0 ** -100
 
 
 def _column_range(points):
-    """``(points.min(axis=0), points.max(axis=0))`` of (n, 3) ``points`` (NaN where a column
-    has one), 32 rows a reduction: numpy reduces an (n, 3) array down its columns about 5x
-    slower than an (n / 32, 96) one.
+    """``(points.min(axis=0), points.max(axis=0))`` of (n, 3) float64 ``points`` (n > 0;
+    NaN where a column has one): one pass (:func:`normals._kernels.axis_bounds`), numpy's
+    own only where a coordinate is not finite.
 
     >>> _column_range(np.arange(300.0).reshape(100, 3))
     (array([0., 1., 2.]), array([297., 298., 299.]))
     """
-    n = len(points) - len(points) % 32
-    if n == 0:
-        return points.min(axis=0), points.max(axis=0)
-    w = points[:n].reshape(-1, 96)
-    lo, hi = w.min(axis=0).reshape(32, 3).min(axis=0), w.max(axis=0).reshape(32, 3).max(axis=0)
-    if n < len(points):
-        lo, hi = np.minimum(lo, points[n:].min(axis=0)), np.maximum(hi, points[n:].max(axis=0))
-    return lo, hi
+    from normals._kernels import axis_bounds
+
+    p = np.ascontiguousarray(points, np.float64)
+    box, bad = axis_bounds(p)
+    if bad:
+        return p.min(axis=0), p.max(axis=0)
+    return box[0], box[1]
 
 
 def _check_extent(points, *, world: bool = False, file, key=None) -> None:

@@ -1219,3 +1219,16 @@ def axis_bounds(vertices):
     out[0, 0] = lo0; out[0, 1] = lo1; out[0, 2] = lo2  # noqa: E702
     out[1, 0] = hi0; out[1, 1] = hi1; out[1, 2] = hi2  # noqa: E702
     return out, bad
+
+
+@nb.njit(cache=True, nogil=True)
+def index_range(f):
+    """``(f.min(), f.max())`` of the C-contiguous integer array ``f`` (not empty) in one
+    pass: the range check of a face array, which numpy makes in two."""
+    a = f.reshape(-1)
+    lo = a[0]
+    hi = lo
+    for i in range(a.size):
+        lo = min(lo, a[i])
+        hi = max(hi, a[i])
+    return lo, hi

@@ -61,12 +61,11 @@ def check_mesh(vertices, faces):
         if not np.all(np.mod(f, 1) == 0):
             raise ValueError("face indices must be whole numbers")
     f = np.ascontiguousarray(f, dtype=np.int64)
-    bad = ~np.isfinite(v)
-    if bad.any():
-        i = int(np.argwhere(bad.any(axis=1))[0, 0])
+    if len(v) and K.axis_bounds(v)[1]:    # one pass (numpy: a mask and its reduction)
+        i = int(np.argwhere((~np.isfinite(v)).any(axis=1))[0, 0])
         raise ValueError(f"vertex {i} has a non-finite coordinate ({v[i].tolist()})")
     if f.size:
-        lo, hi = int(f.min()), int(f.max())
+        lo, hi = (int(x) for x in K.index_range(f))
         if lo < 0:
             raise ValueError(f"faces hold a negative index ({lo})")
         if hi >= len(v):

@@ -193,8 +193,11 @@ def inside_out(vertices, faces) -> bool:
     v, f = check_mesh(vertices, faces)
     if len(f) < 4:
         return False
-    v = kernel_scale(v)[0]
-    c = v.mean(axis=0)
+    # the box's centre as the corners' origin (the sums' rounding noise stays relative
+    # to the mesh's size): the scale and the centre from one pass over the vertices
+    lo, hi = K.axis_bounds(v)[0]
+    v, k = kernel_scale(v, float(np.max(hi - lo)))
+    c = np.ldexp(0.5 * lo + 0.5 * hi, -k)
     vol, vol_abs, ax, ay, az, area_abs = K.closed_surface_sums(v, f, c[0], c[1], c[2])
     # negative beyond the rounding noise of the sum; a closed surface's vector area
     # vanishes (a loose filter: the report below decides)

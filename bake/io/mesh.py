@@ -228,8 +228,10 @@ def finish(p: Path, raw: dict) -> MeshData:
     f = np.zeros((0, 3), np.int64) if f is None or len(f) == 0 else np.asarray(f)
     if len(v) == 0:
         raise InputError("the mesh has no vertices", file=p)
-    bad = ~np.isfinite(v)
-    if bad.any():
+    from normals._kernels import axis_bounds, index_range
+
+    if axis_bounds(v)[1]:                 # the finite check in one pass
+        bad = ~np.isfinite(v)
         i = int(np.flatnonzero(bad.any(axis=1))[0])
         what = "a NaN" if np.isnan(v[i]).any() else "an infinite"
         count = int(bad.any(axis=1).sum())
@@ -242,11 +244,12 @@ def finish(p: Path, raw: dict) -> MeshData:
         raise InputError("faces are not triangles", file=p)
     if not np.issubdtype(f.dtype, np.integer):
         raise InputError("face indices are not integers", file=p)
-    f = f.astype(np.int64, copy=False)
-    if f.min() < 0:
+    f = np.ascontiguousarray(f, dtype=np.int64)
+    f_lo, f_hi = index_range(f)           # one pass for both ends
+    if f_lo < 0:
         j = int(np.flatnonzero((f < 0).any(axis=1))[0])
         raise InputError(f"face {j} (counting from 0) has a negative vertex index", file=p)
-    if f.max() >= len(v):
+    if f_hi >= len(v):
         j = int(np.flatnonzero((f >= len(v)).any(axis=1))[0])
         raise InputError(f"face {j} (counting from 0) references vertex {int(f[j].max())}, "
                          f"but there are only {len(v)} vertices", file=p)

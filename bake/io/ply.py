@@ -93,7 +93,10 @@ def read(p: Path, data: bytes) -> dict:
         if c not in vd:
             raise InputError(f"vertex element has no '{c}' property", file=p)
     n = len(vd["x"])
-    out: dict = {"vertices": np.column_stack([vd[c] for c in "xyz"]).astype(np.float64)}
+    xyz = np.empty((n, 3))                # each column converted straight into its place
+    for j, c in enumerate("xyz"):
+        xyz[:, j] = vd[c]
+    out: dict = {"vertices": xyz}
     if all(c in vd for c in ("nx", "ny", "nz")):
         out["normals"] = np.column_stack([vd[c] for c in ("nx", "ny", "nz")])
     for names in (("red", "green", "blue", "alpha"),

@@ -359,7 +359,7 @@ def prepare(obj: BakedObject, index: int, need_colours: bool = True) -> Prepared
     if p.ndim != 2 or p.shape[1] != 3:
         raise ValueError(f"{where}: positions must be (n, 3), got {p.shape}")
     n = len(p)
-    from normals._kernels import axis_bounds
+    from normals._kernels import axis_bounds, index_range
 
     k = _kernels()
     if n and axis_bounds(p)[1]:                  # rows with a non-finite coordinate
@@ -371,7 +371,7 @@ def prepare(obj: BakedObject, index: int, need_colours: bool = True) -> Prepared
         raise ValueError(f"{where}: faces must be (m, 3) integers, got {f.shape} {f.dtype}")
     f = f.astype(np.int64, copy=False)
     if len(f):
-        lo, hi = k.index_range(np.ascontiguousarray(f))
+        lo, hi = index_range(np.ascontiguousarray(f))
         if lo < 0 or hi >= n:
             raise ValueError(f"{where}: face index out of range [0, {n})")
 
@@ -433,22 +433,10 @@ def _kernels():
         from normals.jit import nb
 
         jit = nb.njit(cache=True, nogil=True)
-        _K = SimpleNamespace(index_range=jit(_index_range_py),
-                             valid_normals=jit(_valid_normals_py), unit_rows=jit(_unit_rows_py),
+        _K = SimpleNamespace(valid_normals=jit(_valid_normals_py), unit_rows=jit(_unit_rows_py),
                              rgba_scan=jit(_rgba_scan_py),
                              unorm=jit(_unorm_py))
     return _K
-
-
-def _index_range_py(f):
-    """(min, max) of the 2-D C-contiguous integer array ``f`` (not empty)."""
-    a = f.reshape(-1)
-    lo = a[0]
-    hi = lo
-    for i in range(a.size):
-        lo = min(lo, a[i])
-        hi = max(hi, a[i])
-    return lo, hi
 
 
 def _valid_normals_py(nrm, nv, use_nv, min_length):

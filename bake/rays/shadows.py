@@ -641,7 +641,7 @@ class ShadowScene:
     def __init__(self, meshes: Sequence, *, robust: bool = True, backend: str | None = None,
                  rays: float | None = None, quality: str | None = None, compact: bool = False,
                  defer: bool = False):
-        from normals._kernels import axis_bounds
+        from normals._kernels import axis_bounds, index_range
 
         t0 = time.perf_counter()
         checked, n_all, m_all = [], 0, 0
@@ -665,8 +665,11 @@ class ShadowScene:
                     raise ValueError(f"mesh {k}: vertices must be finite")
                 lo = np.minimum(lo, box[0])
                 hi = np.maximum(hi, box[1])
-            if len(f) and (f.min() < 0 or f.max() >= len(v)):
-                raise ValueError(f"mesh {k}: face index out of range")
+            if len(f):
+                f = np.ascontiguousarray(f)
+                f_lo, f_hi = index_range(f)       # one pass for both ends
+                if f_lo < 0 or f_hi >= len(v):
+                    raise ValueError(f"mesh {k}: face index out of range")
             checked.append((v, f))
             n_all += len(v)
             m_all += len(f)
@@ -1039,9 +1042,13 @@ def _check_faces(faces, n):
         return np.zeros((0, 3), np.int64)
     if F.ndim != 2 or F.shape[1] != 3 or not np.issubdtype(F.dtype, np.integer):
         raise ValueError(f"faces must be (m, 3) integers, got {F.shape} {F.dtype}")
-    if F.min() < 0 or F.max() >= n:
+    from normals._kernels import index_range
+
+    F = np.ascontiguousarray(F, np.int64)
+    lo, hi = index_range(F)                       # one pass for both ends
+    if lo < 0 or hi >= n:
         raise ValueError(f"faces index beyond the {n} points")
-    return np.ascontiguousarray(F, np.int64)
+    return F
 
 
 def _dilate(flag, F, rings: int):
