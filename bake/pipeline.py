@@ -20,7 +20,7 @@ import normals as nrm
 from .errors import InputError
 from .groups import resolve as resolve_groups
 from .memory import check_memory, release_freed
-from .result import BakedObject, BakeResult
+from .result import BakedObject, BakeResult, Layers
 
 log = logging.getLogger("vbake")
 
@@ -871,10 +871,10 @@ def finish_object(run: BakeRun, st: ObjectState, colors, direct=None, sky=None,
     _check_colours(colors, scene, st.index, run.precision)
     n = len(geo.vertices)
     ao = st.ambient_occlusion
-    if direct is None:  # the whole equation is the direct layer
-        layers = {"direct": colors[:, :3].astype(np.float32),
-                  "occlusion": np.ones(n, np.float32),
-                  "sky": np.zeros((n, 3), np.float32)}
+    if direct is None:  # the whole equation is the direct layer: made if a writer asks
+        layers = {"direct": lambda: colors[:, :3].astype(np.float32),
+                  "occlusion": lambda: np.ones(n, np.float32),
+                  "sky": lambda: np.zeros((n, 3), np.float32)}
     else:
         _check_colours(direct, scene, st.index, run.precision)
         sky = np.zeros((n, 3), np.float32) if sky is None else sky
@@ -882,13 +882,17 @@ def finish_object(run: BakeRun, st: ObjectState, colors, direct=None, sky=None,
                   "occlusion": (np.ones(n, np.float32) if ao is None
                                 else np.asarray(ao, np.float32)),
                   "sky": np.asarray(sky, np.float32)}
-    layers["indirect"] = (np.zeros((n, 3), np.float32) if indirect is None
-                          else np.asarray(indirect, np.float32))
+        layers = {k: (lambda v=v: v) for k, v in layers.items()}
+    if indirect is None:
+        layers["indirect"] = lambda: np.zeros((n, 3), np.float32)
+    else:
+        ind = np.asarray(indirect, np.float32)
+        layers["indirect"] = lambda: ind
     return BakedObject(
         name=obj.name, positions=geo.vertices, normals=geo.normals, faces=geo.faces,
         colors=colors, transform=np.asarray(obj.transform, dtype=np.float64),
         uv=_take(st.mesh.uv, geo.vertex_map), vertex_map=geo.vertex_map,
-        normal_valid=geo.valid, layers=layers)
+        normal_valid=geo.valid, layers=Layers(layers))
 
 
 def stage_shading(run: BakeRun, states: list[ObjectState]) -> None:

@@ -1,9 +1,54 @@
 """What a bake returns: per object, the arrays a writer or a viewer needs."""
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
+
+
+class Layers(Mapping):
+    """A baked object's layers (:attr:`BakedObject.layers`), each array made on first use.
+
+    A read-only mapping of name to array whose values come from functions called once, on
+    first access: a bake writes few of its layers, or none, so those it does not write
+    cost neither time nor memory. It pickles as a plain ``dict`` (every layer made).
+
+    Parameters
+    ----------
+    makers : dict of str to callable
+        Each layer's name and the function of no argument that makes it.
+
+    Examples
+    --------
+    >>> calls = []
+    >>> lay = Layers({"occlusion": lambda: calls.append(1) or np.ones(2, np.float32)})
+    >>> list(lay), calls
+    (['occlusion'], [])
+    >>> lay["occlusion"].tolist(), lay["occlusion"] is lay["occlusion"], calls
+    ([1.0, 1.0], True, [1])
+    """
+
+    def __init__(self, makers):
+        self._makers = dict(makers)
+        self._made = {}
+
+    def __getitem__(self, name):
+        if name not in self._made:
+            self._made[name] = self._makers[name]()
+        return self._made[name]
+
+    def __iter__(self):
+        return iter(self._makers)
+
+    def __len__(self):
+        return len(self._makers)
+
+    def __reduce__(self):
+        return dict, (dict(self.items()),)
+
+    def __repr__(self):
+        return f"Layers({list(self._makers)})"
 
 
 @dataclass(frozen=True, eq=False)
@@ -30,7 +75,7 @@ class BakedObject:
         None when the output has the input's vertices in the input's order.
     normal_valid : (n,) bool or None
         False where the normal had no answer (zero normal: ambient and emission only).
-    layers : dict[str, ndarray]
+    layers : Mapping[str, ndarray]
         The bake's terms apart (``docs/lighting.md``, "Layers"): ``direct`` (n, 3) float32,
         the colour without the sky and without ambient occlusion; ``occlusion`` (n,)
         float32, the occlusion factor ``A`` (1 where none was traced); ``sky`` (n, 3)
