@@ -281,15 +281,57 @@ def _plain_binary(data: bytes) -> dict | None:
     rec = 1 + k * idt.itemsize
     if k < 3 or len(data) != fstart + nf * rec:
         return None
-    fdt = np.dtype([("n", "u1"), ("i", idt, (k,))])
-    faces = np.frombuffer(data, fdt, nf, fstart)
-    if np.any(faces["n"] != k):
-        return None
+    if idt.str in ("<i4", "<u4") and k < 128:
+        # the usual faces (32-bit little-endian indices): counts checked and indices
+        # widened in one pass over the bytes (numpy: a strided cast and a compare)
+        idx = np.empty((nf, k), np.int64)
+        if _kernels().list_faces(np.frombuffer(data, np.uint8), fstart, k, idt.str == "<i4",
+                                 idx) >= 0:
+            return None
+    else:
+        faces = np.frombuffer(data, np.dtype([("n", "u1"), ("i", idt, (k,))]), nf, fstart)
+        if np.any(faces["n"] != k):
+            return None
+        idx = faces["i"].astype(np.int64)
     verts = np.frombuffer(data, vdt, nv, start)
     return {"vertex": {"data": verts, "length": nv,
                        "properties": {q[1]: order + _PLY_TYPES[q[0]] for q in vprops}},
-            "face": {"data": {lst[3]: faces["i"].astype(np.int64)}, "length": nf,
+            "face": {"data": {lst[3]: idx}, "length": nf,
                      "properties": {lst[3]: idt.str}}}
+
+
+_K = None
+
+
+def _kernels():
+    """The reader's numba kernels (compiled, or loaded from numba's cache, on first use)."""
+    global _K
+    if _K is None:
+        from types import SimpleNamespace
+
+        from normals.jit import nb
+
+        _K = SimpleNamespace(list_faces=nb.njit(cache=True, nogil=True)(_list_faces_py))
+    return _K
+
+
+def _list_faces_py(buf, start, k, signed, out):
+    """Rows ``out`` (nf, k) int64 of a PLY face list from ``buf[start:]``: each a count
+    byte then ``k`` 32-bit little-endian indices (``signed``: int, else uint). Returns
+    the first face whose count is not ``k``, or -1."""
+    rec = 1 + 4 * k
+    for t in range(out.shape[0]):
+        p = start + t * rec
+        if buf[p] != k:
+            return t
+        for j in range(k):
+            q = p + 1 + 4 * j
+            v = (np.int64(buf[q]) | (np.int64(buf[q + 1]) << 8) | (np.int64(buf[q + 2]) << 16)
+                 | (np.int64(buf[q + 3]) << 24))
+            if signed and v >= 2147483648:
+                v -= 4294967296
+            out[t, j] = v
+    return -1
 
 
 def _tristrips(p: Path, el: dict) -> np.ndarray | None:
