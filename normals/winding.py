@@ -8,7 +8,7 @@ import numpy as np
 
 from . import _kernels as K
 from .topology import edge_pairs
-from .vertex import check_mesh, kernel_scale, weld_groups
+from .vertex import _as_arrays, check_mesh, kernel_scale, weld_groups
 
 EPS = float(np.finfo(np.float64).eps)
 
@@ -167,7 +167,7 @@ def inside_out(vertices, faces) -> bool:
 
     Such a mesh's faces, and so its smooth normals, point into it: seen from outside, it
     bakes dark. Two O(m) tests come first, so that an ordinary mesh costs a few array
-    passes: the signed volume about the centroid must be negative beyond rounding, and the
+    passes: the signed volume about the bounding box's centre must be negative beyond rounding, and the
     vector area (zero for any closed surface) small. Only a mesh that passes both gets the
     full :func:`winding_report`, which must find every patch closed, no face against its
     neighbours and a patch inside out.
@@ -190,12 +190,19 @@ def inside_out(vertices, faces) -> bool:
     >>> inside_out(box.vertices, box.faces[1:, ::-1])   # open: not a closed surface
     False
     """
-    v, f = check_mesh(vertices, faces)
+    v, f = _as_arrays(vertices, faces)
+    if len(f) == 0:
+        return False
+    # check_mesh's checks, the scale and the box's centre (the corners' origin: the sums'
+    # rounding noise stays relative to the mesh's size) from one pass over the vertices
+    # and one over the faces; check_mesh words the error
+    box, bad = K.axis_bounds(v) if len(v) else (None, 1)
+    f_lo, f_hi = K.index_range(f)
+    if bad or f_lo < 0 or f_hi >= len(v):
+        check_mesh(v, f)
     if len(f) < 4:
         return False
-    # the box's centre as the corners' origin (the sums' rounding noise stays relative
-    # to the mesh's size): the scale and the centre from one pass over the vertices
-    lo, hi = K.axis_bounds(v)[0]
+    lo, hi = box
     v, k = kernel_scale(v, float(np.max(hi - lo)))
     c = np.ldexp(0.5 * lo + 0.5 * hi, -k)
     vol, vol_abs, ax, ay, az, area_abs = K.closed_surface_sums(v, f, c[0], c[1], c[2])
