@@ -362,6 +362,8 @@ def test_the_grid_cones_hold_every_triangle_near_their_cells_for_any_thread_coun
     assert len(F) > 4 * C._GRID_CHUNK and one.G == C.GRID
     for a, b in ((one.grid, two.grid), (one.cell, two.cell), (one.normals, two.normals)):
         assert a.tobytes() == b.tobytes()
+    used = one.cell[one.cell >= 0]                             # rows in cell order
+    assert len(used) == len(one.grid) and np.array_equal(used, np.arange(len(used)))
     G, n = one.G, one.normals.astype(np.float64)
     lo = np.min(V[F].astype(np.float64), axis=1)
     hi = np.max(V[F].astype(np.float64), axis=1)

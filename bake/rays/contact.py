@@ -242,22 +242,28 @@ def _grid_tris_py(V, F, a, b, G, Nt, rng):
     return tot
 
 
-def _grid_rows_py(Nt, rng, G, cell):
-    """cell[c] = cell c's row (-1: no triangle of non-zero normal near it), rows numbered
-    as the triangles first reach the cells. Returns the number of rows."""
-    for c in range(G * G * G):
-        cell[c] = -1
-    k = 0
-    for t in range(Nt.shape[0]):
+def _grid_mark_py(Nt, rng, a, b, G, cell):
+    """cell[c] = 0 for every cell c that a triangle of a..b of non-zero normal reaches
+    (the others are left as they are: -1 from the caller). Chunks of triangles may mark
+    at once: each writes the same value."""
+    for t in range(a, b):
         if Nt[t, 0] == 0.0 and Nt[t, 1] == 0.0 and Nt[t, 2] == 0.0:
             continue
         for gx in range(np.int64(rng[t, 0]), np.int64(rng[t, 1]) + 1):
             for gy in range(np.int64(rng[t, 2]), np.int64(rng[t, 3]) + 1):
                 for gz in range(np.int64(rng[t, 4]), np.int64(rng[t, 5]) + 1):
-                    c = (gx * G + gy) * G + gz
-                    if cell[c] < 0:
-                        cell[c] = k
-                        k += 1
+                    cell[(gx * G + gy) * G + gz] = 0
+
+
+def _grid_rows_py(cell):
+    """The marked cells (0, :func:`_grid_mark_py`) numbered in cell order: cell[c] =
+    cell c's row (-1: no triangle of non-zero normal near it). Returns the number of
+    rows."""
+    k = 0
+    for c in range(cell.shape[0]):
+        if cell[c] == 0:
+            cell[c] = k
+            k += 1
     return k
 
 
@@ -671,7 +677,8 @@ _K = None
 
 def _kernels():
     """Compile (or load from numba's disk cache) the kernels, once:
-    ``(keys, boxes, contacts, above, grid_tris, grid_rows, grid_acc, grid_cones)``."""
+    ``(keys, boxes, contacts, above, grid_tris, grid_rows, grid_acc, grid_cones,
+    grid_mark)``."""
     global _K, _offset, _plane, _dist2, _through, _sides, _cell_range
     if _K is None:
         from normals.jit import nb
@@ -689,7 +696,8 @@ def _kernels():
         jit = nb.njit(cache=True, nogil=True)
         _cell_range = inline(_cell_range_py)
         _K = (jit(_tri_keys_py), jit(_tree_boxes_py), jit(_contacts_py), jit(_above_py),
-              jit(_grid_tris_py), jit(_grid_rows_py), jit(_grid_acc_py), jit(_grid_cones_py))
+              jit(_grid_tris_py), jit(_grid_rows_py), jit(_grid_acc_py), jit(_grid_cones_py),
+              jit(_grid_mark_py))
     return _K
 
 
@@ -780,7 +788,7 @@ def _grid(V, F, G: int, threads: int | None):
     ray code's threads, in chunks fixed by the triangle and row counts, whose sums are
     added in chunk order."""
     ks = _kernels()
-    tris, rows, acc, cones = ks[4], ks[5], ks[6], ks[7]
+    tris, rows, acc, cones, mark = ks[4], ks[5], ks[6], ks[7], ks[8]
     m = len(F)
     normals = np.empty((m, 3), np.float32)
     rng = np.empty((m, 6), np.int16)
@@ -797,8 +805,9 @@ def _grid(V, F, G: int, threads: int | None):
     tot = sum(each(lambda j, ab: tris(V, F, ab[0], ab[1], G, normals, rng)))
     if tot > 16 * m + G ** 3:
         return normals, np.zeros((1, 4)), np.zeros(1, np.int32), 0
-    cell = np.empty(G ** 3, np.int32)
-    k = rows(normals, rng, G, cell)
+    cell = np.full(G ** 3, -1, np.int32)
+    each(lambda j, ab: mark(normals, rng, ab[0], ab[1], G, cell))
+    k = rows(cell)            # in cell order: the same cones, whatever marked them
     none = np.zeros((0, 4))
     n_parts = max(1, min(len(bounds), _GRID_PART_BYTES // max(1, 32 * k)))
     size = -(-m // n_parts)
