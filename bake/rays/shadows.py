@@ -965,9 +965,9 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
             info["seconds"] = time.perf_counter() - t0
             stats.update(info)
         return vis
-    F = _check_faces(faces, n)
-    adaptive = (F is not None and S > FIRST_BATCH and kind != LIGHT_DIRECTIONAL
+    adaptive = (faces is not None and S > FIRST_BATCH and kind != LIGHT_DIRECTIONAL
                 and bool(getattr(light, "adaptive", False)))
+    F = _check_faces(faces, n) if adaptive else None   # only adaptive sampling reads them
     nthreads = _default_threads() if threads is None else max(1, int(threads))
     # the first batch is traced beyond ``need`` (its neighbours' answers decide): their
     # contact origins too, or a chunk's decision would see other counts than the whole's
