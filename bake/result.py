@@ -11,8 +11,11 @@ class Layers(Mapping):
     """A baked object's layers (:attr:`BakedObject.layers`), each array made on first use.
 
     A read-only mapping of name to array whose values come from functions called once, on
-    first access: a bake writes few of its layers, or none, so those it does not write
-    cost neither time nor memory. It pickles as a plain ``dict`` (every layer made).
+    first access: a bake writes few of its layers, or none, and those that are a copy or a
+    constant (a bake without sky, occlusion or bounces: ``direct`` is the colours' RGB,
+    the others ones and zeros) cost neither time nor memory until read. Such a ``direct``
+    is made from the object's ``colors`` when first read, so it follows a change made to
+    them in place before then. It pickles as a plain ``dict`` (every layer made).
 
     Parameters
     ----------
@@ -23,8 +26,8 @@ class Layers(Mapping):
     --------
     >>> calls = []
     >>> lay = Layers({"occlusion": lambda: calls.append(1) or np.ones(2, np.float32)})
-    >>> list(lay), calls
-    (['occlusion'], [])
+    >>> list(lay), "occlusion" in lay, calls
+    (['occlusion'], True, [])
     >>> lay["occlusion"].tolist(), lay["occlusion"] is lay["occlusion"], calls
     ([1.0, 1.0], True, [1])
     """
@@ -37,6 +40,9 @@ class Layers(Mapping):
         if name not in self._made:
             self._made[name] = self._makers[name]()
         return self._made[name]
+
+    def __contains__(self, name):          # without making the layer
+        return name in self._makers
 
     def __iter__(self):
         return iter(self._makers)
@@ -76,7 +82,8 @@ class BakedObject:
     normal_valid : (n,) bool or None
         False where the normal had no answer (zero normal: ambient and emission only).
     layers : Mapping[str, ndarray]
-        The bake's terms apart (``docs/lighting.md``, "Layers"): ``direct`` (n, 3) float32,
+        The bake's terms apart (``docs/lighting.md``, "Layers"; a bake's is a
+        :class:`Layers`, each array made when first read): ``direct`` (n, 3) float32,
         the colour without the sky and without ambient occlusion; ``occlusion`` (n,)
         float32, the occlusion factor ``A`` (1 where none was traced); ``sky`` (n, 3)
         float32, the colour the skies alone give (0 without a sky). Empty for objects a
@@ -96,7 +103,7 @@ class BakedObject:
     uv: np.ndarray | None = None
     vertex_map: np.ndarray | None = None
     normal_valid: np.ndarray | None = None
-    layers: dict = field(default_factory=dict)
+    layers: Mapping = field(default_factory=dict)
     refinement: object = None
 
     @property

@@ -191,13 +191,12 @@ def inside_out(vertices, faces) -> bool:
     False
     """
     v, f = _as_arrays(vertices, faces)
-    if len(f) == 0:
-        return False
+    f = f.astype(np.int64, copy=False)    # the kernels' one integer type
     # check_mesh's checks, the scale and the box's centre (the corners' origin: the sums'
     # rounding noise stays relative to the mesh's size) from one pass over the vertices
     # and one over the faces; check_mesh words the error
-    box, bad = K.axis_bounds(v) if len(v) else (None, 1)
-    f_lo, f_hi = K.index_range(f)
+    box, bad = K.axis_bounds(v) if len(v) else (None, 0)
+    f_lo, f_hi = K.index_range(f) if len(f) else (0, -1)
     if bad or f_lo < 0 or f_hi >= len(v):
         check_mesh(v, f)
     if len(f) < 4:

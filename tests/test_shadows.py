@@ -1076,3 +1076,31 @@ def test_bvh_built_beside_the_contact_search_gives_the_same_bake(monkeypatch):
     monkeypatch.setattr(embree, "build", broken)
     with pytest.raises(OSError, match="no BVH"):
         bake.bake(scene)
+
+
+def test_bad_faces_are_refused_by_the_scene_and_by_visibility():
+    """ShadowScene refuses an index out of range and takes faces of any integer type or
+    byte order; visibility refuses faces that are not integer triangles whatever the
+    light, and indices out of range where adaptive sampling reads them."""
+    import trimesh
+
+    box = trimesh.creation.box()
+    V, F = np.asarray(box.vertices), np.asarray(box.faces)
+    with pytest.raises(ValueError, match="face index out of range"):
+        ShadowScene([(V, np.vstack([F, [[0, 1, 99]]]))])
+    native = ShadowScene([(V, F)])
+    P = np.array([[0.0, 0.0, 2.0], [2.0, 0.0, 0.0]])
+    N = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    hard = PointLight(position=(0.0, 0.0, 5.0), shadows=True)
+    want = visibility(native, P, N, hard)
+    for dt in (">i4", "<u4", np.int16):
+        sc = ShadowScene([(V, F.astype(dt))])
+        assert np.array_equal(visibility(sc, P, N, hard), want), dt
+    soft = PointLight(position=(0.0, 0.0, 5.0), radius=0.5, samples=16, shadows=True)
+    tri = np.array([[0, 1, 1]])
+    for light in (hard, soft):
+        with pytest.raises(ValueError, match="faces must be"):
+            visibility(native, P, N, light, faces=tri.astype(float))
+    with pytest.raises(ValueError, match="faces index beyond the 2 points"):
+        visibility(native, P, N, soft, faces=[[0, 1, 99]])
+    assert visibility(native, P, N, hard, faces=[[0, 1, 99]]).shape == (2,)  # not read

@@ -666,7 +666,7 @@ class ShadowScene:
                 lo = np.minimum(lo, box[0])
                 hi = np.maximum(hi, box[1])
             if len(f):
-                f = np.ascontiguousarray(f)
+                f = np.ascontiguousarray(f, np.int64)   # any integer type or byte order
                 f_lo, f_hi = index_range(f)       # one pass for both ends
                 if f_lo < 0 or f_hi >= len(v):
                     raise ValueError(f"mesh {k}: face index out of range")
@@ -944,7 +944,8 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         The mesh's triangles over these points: the neighbours of a sphere light's
         adaptive sampling (module docstring, "Adaptive soft shadows"), which applies
         only with them and the light's ``adaptive``; without them every vertex traces
-        all ``samples`` rays.
+        all ``samples`` rays. Their shape and type are always checked, their indices'
+        range where adaptive sampling reads them.
 
     Returns
     -------
@@ -967,7 +968,8 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         return vis
     adaptive = (faces is not None and S > FIRST_BATCH and kind != LIGHT_DIRECTIONAL
                 and bool(getattr(light, "adaptive", False)))
-    F = _check_faces(faces, n) if adaptive else None   # only adaptive sampling reads them
+    # only adaptive sampling reads the faces: their range is scanned only for it
+    F = _check_faces(faces, n, scan=adaptive)
     nthreads = _default_threads() if threads is None else max(1, int(threads))
     # the first batch is traced beyond ``need`` (its neighbours' answers decide): their
     # contact origins too, or a chunk's decision would see other counts than the whole's
@@ -1033,8 +1035,9 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
     return vis
 
 
-def _check_faces(faces, n):
-    """``faces`` as (m, 3) int64 C-contiguous indices below ``n``, or None."""
+def _check_faces(faces, n, scan: bool = True):
+    """``faces`` as (m, 3) int64 C-contiguous indices below ``n``, or None; with ``scan``
+    False only their shape and type are checked (for a caller that does not read them)."""
     if faces is None:
         return None
     F = np.asarray(faces)
@@ -1042,6 +1045,8 @@ def _check_faces(faces, n):
         return np.zeros((0, 3), np.int64)
     if F.ndim != 2 or F.shape[1] != 3 or not np.issubdtype(F.dtype, np.integer):
         raise ValueError(f"faces must be (m, 3) integers, got {F.shape} {F.dtype}")
+    if not scan:
+        return F
     from normals._kernels import index_range
 
     F = np.ascontiguousarray(F, np.int64)
