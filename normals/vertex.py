@@ -49,6 +49,14 @@ def check_mesh(vertices, faces):
     >>> v.dtype, f.dtype
     (dtype('float64'), dtype('int64'))
     """
+    v, f = _converted(vertices, faces)
+    _checked_bounds(v, f)
+    return v, f
+
+
+def _converted(vertices, faces):
+    """:func:`check_mesh`'s shape and type checks: float64 vertices and int64 faces,
+    C-contiguous (copied only where needed)."""
     v = np.ascontiguousarray(vertices, dtype=np.float64)
     if v.ndim != 2 or v.shape[1] != 3:
         raise ValueError(f"vertices must have shape (n, 3), got {v.shape}")
@@ -60,8 +68,15 @@ def check_mesh(vertices, faces):
     if f.size and not np.issubdtype(f.dtype, np.integer):
         if not np.all(np.mod(f, 1) == 0):
             raise ValueError("face indices must be whole numbers")
-    f = np.ascontiguousarray(f, dtype=np.int64)
-    if len(v) and K.axis_bounds(v)[1]:    # one pass (numpy: a mask and its reduction)
+    return v, np.ascontiguousarray(f, dtype=np.int64)
+
+
+def _checked_bounds(v, f):
+    """:func:`check_mesh`'s value checks on :func:`_converted` arrays, one pass over the
+    vertices and one over the faces; returns the vertices' bounds, (2, 3) float64 (None
+    without vertices), for a caller that needs them too."""
+    box, bad = K.axis_bounds(v) if len(v) else (None, 0)   # numpy: a mask and a reduction
+    if bad:
         i = int(np.argwhere((~np.isfinite(v)).any(axis=1))[0, 0])
         raise ValueError(f"vertex {i} has a non-finite coordinate ({v[i].tolist()})")
     if f.size:
@@ -70,7 +85,7 @@ def check_mesh(vertices, faces):
             raise ValueError(f"faces hold a negative index ({lo})")
         if hi >= len(v):
             raise ValueError(f"faces index vertex {hi} but there are only {len(v)} vertices")
-    return v, f
+    return box
 
 
 def kernel_scale(v: np.ndarray, size: float | None = None) -> tuple[np.ndarray, int]:

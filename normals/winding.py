@@ -8,7 +8,7 @@ import numpy as np
 
 from . import _kernels as K
 from .topology import edge_pairs
-from .vertex import _as_arrays, check_mesh, kernel_scale, weld_groups
+from .vertex import _checked_bounds, _converted, check_mesh, kernel_scale, weld_groups
 
 EPS = float(np.finfo(np.float64).eps)
 
@@ -190,15 +190,10 @@ def inside_out(vertices, faces) -> bool:
     >>> inside_out(box.vertices, box.faces[1:, ::-1])   # open: not a closed surface
     False
     """
-    v, f = _as_arrays(vertices, faces)
-    f = f.astype(np.int64, copy=False)    # the kernels' one integer type
-    # check_mesh's checks, the scale and the box's centre (the corners' origin: the sums'
-    # rounding noise stays relative to the mesh's size) from one pass over the vertices
-    # and one over the faces; check_mesh words the error
-    box, bad = K.axis_bounds(v) if len(v) else (None, 0)
-    f_lo, f_hi = K.index_range(f) if len(f) else (0, -1)
-    if bad or f_lo < 0 or f_hi >= len(v):
-        check_mesh(v, f)
+    # check_mesh's checks; their pass over the vertices also gives the scale and the box's
+    # centre (the corners' origin: the sums' rounding noise stays relative to the size)
+    v, f = _converted(vertices, faces)
+    box = _checked_bounds(v, f)
     if len(f) < 4:
         return False
     lo, hi = box
