@@ -394,3 +394,33 @@ def test_the_triangle_order_is_a_stable_argsort(top):
     perm = np.empty(len(keys), np.int64)     # as contact.tree packs and sorts its codes
     order.kernels().radix((keys << 32) | np.arange(len(keys)), perm, 32, 4)
     assert np.array_equal(perm, np.argsort(keys, kind="stable"))
+
+
+def test_the_leaf_size_does_not_change_the_contacts():
+    """The contact tree takes LEAF to 2 LEAF triangles a leaf (half the node boxes and
+    cones of LEAF a leaf, the peak of a large bake): the same contact origins, byte for
+    byte, and the same answers of anything_above, as the tree of LEAF a leaf."""
+    from bake.rays.contact import LEAF, anything_above
+
+    meshes, P, N = _leg_on_floor()
+    a, b = ShadowScene(meshes), ShadowScene(meshes)
+    ta, tb = a.contact_tree(), b.contact_tree()
+    m = len(ta.F)
+    assert LEAF < ta.B <= 2 * LEAF and ta.L * ta.B >= m > (ta.L // 2) * 2 * LEAF
+    assert ta.L & (ta.L - 1) == 0
+    L = 1
+    while L * LEAF < m:           # the tree of LEAF a leaf: twice the leaves
+        L *= 2
+    tb.L, tb.B = L, LEAF
+    assert L == 2 * ta.L
+    ca, cb = contacts(a, P, N), contacts(b, P, N)
+    assert a.contact_tree().boxes()[0].shape == (2 * ta.L, 3)
+    assert b.contact_tree().boxes()[0].shape == (4 * ta.L, 3)
+    assert np.count_nonzero(ca.index >= 0) > 40
+    assert ca.index.tobytes() == cb.index.tobytes()
+    assert ca.origins.tobytes() == cb.origins.tobytes()
+    idx = np.arange(len(P))
+    for d in (0.05, np.inf):
+        above = anything_above(a, P, N, idx, d)
+        assert 0 < np.count_nonzero(above) < len(P)
+        assert np.array_equal(above, anything_above(b, P, N, idx, d))

@@ -36,11 +36,11 @@ triangle's front): no filter brings back the rays that miss a wall the float32 o
 lies a rounding error behind, a filter cannot tell a floor in front of a single-sided
 wall from one behind it, and the embreex fallback has no filter callbacks. The search is
 a bounding-volume hierarchy over the traced float32 triangles in Morton order,
-:data:`LEAF` a leaf, with each node's normal cone, and a :data:`GRID`³ grid of the same
-cones (:func:`tree`, built once per scene on first use; the grid first, the nodes' boxes
-and cones only once the grid leaves a vertex unanswered or :func:`anything_above` asks):
-a vertex whose cell, or else whose tree nodes, hold only triangles within 60 degrees of
-its normal has no contact; the others get a float64 point query (numba, on the pass's
+:data:`LEAF` to twice as many a leaf, with each node's normal cone, and a
+:data:`GRID`³ grid of the same cones (:func:`tree`, built once per scene on first use;
+the grid first, the nodes' boxes and cones only once the grid leaves a vertex unanswered
+or :func:`anything_above` asks): a vertex whose cell, or else whose tree nodes, hold
+only triangles within 60 degrees of its normal has no contact; the others get a float64 point query (numba, on the pass's
 thread pool). The same origins with either backend, on every run and with any number
 of threads. What it costs: BENCHMARKS.md (occlusion section).
 
@@ -79,7 +79,7 @@ AHEAD = 2.0 ** -18
 #: A triangle through a vertex whose normal is within 60 degrees of the vertex's normal is
 #: the vertex's own surface (or alike); the others are contacts.
 OWN = 0.5
-LEAF = 4                          # triangles per leaf of the search tree
+LEAF = 4                          # triangles per leaf of the search tree, at least (Tree.B)
 GRID = 64                         # cells per axis of the grid of normal cones (a first look)
 _MAXC = 32                        # triangles through one vertex, at most (more: usual origin)
 _SWEEPS = 8
@@ -719,9 +719,12 @@ class Tree:
         self.cell = cell          # (G^3,) int32: each cell's row of ``grid`` (-1: none)
         self.G = G                # 0: no grid
         L = 1
-        while L * LEAF < len(F):
+        while 2 * L * LEAF < len(F):
             L *= 2
         self.L = L                # leaves (a power of two)
+        # triangles a leaf: LEAF to 2 LEAF (the fewest leaves that keep them so, for half
+        # the node boxes and cones of LEAF a leaf; the same answers, in the same order)
+        self.B = max(1, -(-len(F) // L))
         self._boxes = None
         self._lock = threading.Lock()
 
@@ -756,7 +759,7 @@ class Tree:
                 hi = np.empty((2 * L, 3), np.float32)
                 cone = np.empty((2 * L, 4), np.float64)
                 if m:
-                    ks[1](self.V, self.F, perm, L, LEAF, lo, hi, Nt, cone, ang)
+                    ks[1](self.V, self.F, perm, L, self.B, lo, hi, Nt, cone, ang)
                 del ang
                 self._boxes = (lo, hi, cone, perm, Nt)
         return self._boxes
@@ -831,7 +834,8 @@ def _grid(V, F, G: int, threads: int | None):
 def tree(V: np.ndarray, F: np.ndarray, threads: int | None = None) -> Tree:
     """The search over triangles ``F`` of the float32 normalised vertices ``V``: the grid
     of normal cones now, the tree (triangles sorted by the Morton code of their centroids,
-    :data:`LEAF` a leaf, an implicit complete binary tree of boxes above) on first use."""
+    :data:`LEAF` to ``2 LEAF`` a leaf, an implicit complete binary tree of boxes above) on
+    first use."""
     V = np.ascontiguousarray(V, np.float32)
     F = np.ascontiguousarray(F, np.int32)
     normals, grid, cell, G = _grid(V, F, GRID, threads)
@@ -883,7 +887,7 @@ def contacts(scene, points, normals, *, need=None, threads: int | None = None) -
         lo, hi, cone = t.boxes() if tree_too else (none3, none3, none4)
         perm, Nt = (t.perm, t.Nt) if tree_too else (no_perm, none3)
         return run(P, N, nd, use, ab[0], ab[1], centre, sc, t.V, t.F, perm, lo, hi,
-                   Nt, cone, t.L if tree_too else 0, LEAF, t.grid, t.cell, t.G, flag, out)
+                   Nt, cone, t.L if tree_too else 0, t.B, t.grid, t.cell, t.G, flag, out)
 
     for tree_too in ((False, True) if lazy else (True,)):
         if tree_too and lazy:
@@ -927,7 +931,7 @@ def anything_above(scene, points, normals, idx, distance: float = np.inf,
     lo, hi, _ = t.boxes()
 
     def work(ab):
-        return run(t.V, t.F, t.perm, lo, hi, t.L, LEAF, idx[ab[0]:ab[1]], P, N, centre, sc, d,
+        return run(t.V, t.F, t.perm, lo, hi, t.L, t.B, idx[ab[0]:ab[1]], P, N, centre, sc, d,
                    out[ab[0]:ab[1]])
 
     if nthreads == 1 or len(idx) < _MIN_THREADED:
