@@ -260,7 +260,15 @@ class ObjectState:
     world_positions, world_normals : (n, 3) float64 or None
     world_faces : (m, 3) int64 or None
         The same in world space (stage ``normals``): ``geo``'s own arrays under the
-        identity transform (read only, as every stage treats them).
+        identity transform (read only, as every stage treats them). From the shadows'
+        BVH build to :func:`stage_release_rays` ``world_faces`` and ``geo.faces`` may be
+        None (``faces_in_rays``), and a transformed object's world positions and normals
+        are None during the build (:func:`stage_shadows`).
+    faces_in_rays : bool
+        Its faces are held only by the ray scene (:meth:`ObjectState.ray_faces`).
+    world_from_geo : bool
+        ``world_positions`` and ``world_normals`` are ``geo``'s transformed
+        (:func:`_world_geometry`), so the same call makes them again, the same bytes.
     visibility : (n, L) float32 or None
         Shadow visibility per vertex and light (stage ``shadows``); None without a
         shadowed light.
@@ -297,6 +305,8 @@ class ObjectState:
     shadowed_sky: np.ndarray | None = None
     indirect: np.ndarray | None = None
     baked: BakedObject | None = None
+    faces_in_rays: bool = False
+    world_from_geo: bool = False
 
 
 @dataclass(eq=False)
@@ -444,13 +454,20 @@ def _world_geometry(st: ObjectState) -> None:
     """``st.world_positions``, ``world_normals`` and ``world_faces`` from ``st.geo`` and
     the object's transform: ``geo``'s own arrays, not copies, under the identity (nothing
     writes into them)."""
+    _world_points(st)
+    st.world_faces = nrm.transform_mesh(_NO_ROWS, st.geo.faces, st.obj.transform)[1]
+
+
+def _world_points(st: ObjectState) -> None:
+    """``st.world_positions`` and ``world_normals`` of :func:`_world_geometry`."""
     geo, T = st.geo, st.obj.transform
     if np.array_equal(np.asarray(T, dtype=np.float64), np.eye(4)):
         st.world_positions, st.world_normals = geo.vertices, geo.normals
+        st.world_from_geo = False
     else:
         st.world_positions = nrm.transform_points(geo.vertices, T)
         st.world_normals = nrm.transform_normals(geo.normals, T)
-    st.world_faces = nrm.transform_mesh(_NO_ROWS, geo.faces, T)[1]
+        st.world_from_geo = True
 
 
 def mode_computes_normals(mode: str, file_normals) -> bool:
@@ -521,9 +538,10 @@ def stage_materials(run: BakeRun, states: list[ObjectState]) -> None:
                                     geo.valid[src], vmap)
             if shared:
                 st.world_positions, st.world_normals = st.geo.vertices, st.geo.normals
-            else:
+            else:   # the rows of the arrays made before: not transform(geo) bit for bit
                 st.world_positions = st.world_positions[src]
                 st.world_normals = st.world_normals[src]
+                st.world_from_geo = False
             st.world_faces = nrm.transform_mesh(_NO_ROWS, faces, st.obj.transform)[1]
         run.tick("normals", t0)
 
@@ -533,31 +551,85 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
     lights = tuple(run.scene.lights)
     if not any(li.shadows for li in lights):
         return
-    from .rays import visibility_all
+    from .rays import reads_faces, visibility_all
 
-    # every object's contacts first, then (where no later stage searches again) their
-    # search tree freed before Embree's BVH is built: the two never take memory at once,
-    # except in a small scene, whose BVH is built meanwhile on a thread (_build_aside)
+    # where no later stage searches again: the int64 faces dropped (_faces_to_rays), every
+    # object's contacts found, then their search tree freed before Embree's BVH is built:
+    # the two never take memory at once, except in a small scene, whose BVH is built
+    # meanwhile on a thread (_build_aside). A BVH built on this thread is built without
+    # the world positions and normals that _world_points makes again
     sscene = run.ray_scene(states, defer=True)
+    later = _searches_later(run.scene, states)
+    if not later:
+        _faces_to_rays(states)
     t0 = time.perf_counter()
     build = _build_aside(sscene)
     found = [run.ray_contacts(sscene, st) for st in states]
-    if not _searches_later(run.scene, states):
+    if not later:
         sscene.drop_contact_tree()
-        if build is None:
-            _trim_if_large(sscene.n_triangles)   # the tree's pages, before Embree's build
     run.tick("shadows", t0)
     if build is not None:
         t0 = time.perf_counter()
         build.join()
         run.tick("bvh", t0)        # the build's time beyond the contacts' (they overlap)
-    run.commit_rays()              # raises what the build raised, or builds it now
+        run.commit_rays()          # raises what the build raised
+    else:
+        remade = [] if sscene.committed else _drop_world_points(states)
+        _trim_if_large(sscene.n_triangles)   # the freed pages, before Embree's build
+        run.commit_rays()
+        t0 = time.perf_counter()
+        for st in remade:
+            _world_points(st)
+        run.tick("bvh", t0)
     t0 = time.perf_counter()
     cb = (lambda d, t: run.report("shadows", d, t)) if run.progress else None
-    for st, c in zip(states, found):
+    reads = any(li.shadows and reads_faces(li) for li in lights)
+    for k, (st, c) in enumerate(zip(states, found)):
+        faces = st.world_faces
+        if st.faces_in_rays and reads:        # made for this object's call only
+            faces = sscene.mesh_faces(k)
         st.visibility = visibility_all(sscene, st.world_positions, st.world_normals, lights,
-                                       progress=cb, contacts=c, faces=st.world_faces)
+                                       progress=cb, contacts=c, faces=faces)
+        del faces
     run.tick("shadows", t0)
+
+
+def _faces_to_rays(states: list[ObjectState]) -> None:
+    """Drop every object's int64 faces (``geo.faces``, ``world_faces``: 24 bytes a
+    triangle) until :func:`stage_release_rays`: the ray scene's uint32 triangles hold
+    them, which :meth:`bake.rays.ShadowScene.mesh_faces` gives back. Only where no stage
+    before then reads them but the shadows' (:func:`_searches_later`). On the 1.1M-vertex
+    room (BENCHMARKS.md, "Peak memory") 53 MB less at Embree's build, the bake's peak."""
+    for st in states:
+        st.world_faces = None
+        st.geo = dataclasses.replace(st.geo, faces=None)
+        st.faces_in_rays = True
+
+
+def _faces_from_rays(sscene, states: list[ObjectState]) -> None:
+    """The faces :func:`_faces_to_rays` dropped, from ``sscene`` (the ray scene over
+    ``states``, in order): the same numbers, and ``geo.faces`` is ``world_faces`` or,
+    under a mirroring transform, its rows reversed (:func:`normals.transform_mesh`)."""
+    for k, st in enumerate(states):
+        if not st.faces_in_rays:
+            continue
+        w = sscene.mesh_faces(k)
+        mirrored = np.linalg.det(np.asarray(st.obj.transform, np.float64)[:3, :3]) < 0
+        st.world_faces = w
+        st.geo = dataclasses.replace(st.geo, faces=np.ascontiguousarray(w[:, ::-1])
+                                     if mirrored else w)
+        st.faces_in_rays = False
+
+
+def _drop_world_points(states: list[ObjectState]) -> list[ObjectState]:
+    """Drop the world positions and normals that :func:`_world_points` makes again, the
+    same bytes (``world_from_geo``: a transformed object's, 48 bytes a vertex), for
+    Embree's build on this thread; returns their states. The contacts, found before,
+    hold what the rays need of them."""
+    out = [st for st in states if st.world_from_geo]
+    for st in out:
+        st.world_positions = st.world_normals = None
+    return out
 
 
 #: Above this many triangles :meth:`BakeRun.ray_scene` hands the heap's freed pages back
@@ -948,10 +1020,12 @@ def stage_release_rays(run: BakeRun, states: list[ObjectState]) -> None:
     that is 166 MB, which the shading's arrays and the file's rows used to add to."""
     if run.shadow_scene is None or _refines(states):
         return
-    m = run.shadow_scene.n_triangles
-    run.shadow_scene = None
+    sscene, run.shadow_scene = run.shadow_scene, None
+    m = sscene.n_triangles
     run.contacts.clear()
+    sscene.release()        # Embree's BVH freed before the faces are made again
     _trim_if_large(m)
+    _faces_from_rays(sscene, states)
 
 
 #: The bake's stages in order; each takes (run, states) and fills in the states' fields.

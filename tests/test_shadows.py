@@ -1104,3 +1104,127 @@ def test_bad_faces_are_refused_by_the_scene_and_by_visibility():
     with pytest.raises(ValueError, match="faces index beyond the 2 points"):
         visibility(native, P, N, soft, faces=[[0, 1, 99]])
     assert visibility(native, P, N, hard, faces=[[0, 1, 99]]).shape == (2,)  # not read
+
+
+def _faces_scene(d: Path) -> Path:
+    """A floor, a mirrored box and a turned, scaled ball, a shadowed sphere light and a
+    shadowed point light: the objects and transforms :func:`bake.pipeline.stage_shadows`
+    treats apart (the identity, a mirror, a turn)."""
+    import trimesh
+
+    from conftest import grid
+
+    fv, ff = grid(24, lo=-2.0, hi=2.0)
+    trimesh.Trimesh(fv, ff, process=False).export(d / "floor.ply")
+    box = trimesh.creation.box((0.6, 0.6, 0.6))
+    box = box.subdivide().subdivide()
+    trimesh.Trimesh(box.vertices, box.faces, process=False).export(d / "box.ply")
+    ball = trimesh.creation.icosphere(3, 0.4)
+    trimesh.Trimesh(ball.vertices, ball.faces, process=False).export(d / "ball.ply")
+    (d / "scene.toml").write_text("""
+[[lights]]
+type = "point"
+position = [0.3, 0.2, 3.0]
+radius = 0.4
+samples = 16
+shadows = true
+
+[[lights]]
+type = "point"
+position = [-1.5, 1.0, 2.5]
+shadows = true
+
+[[objects]]
+mesh = "floor.ply"
+
+[[objects]]
+mesh = "box.ply"
+crease_angle = 40.0
+transform = [[-1, 0, 0, 0.7], [0, 1, 0, 0.2], [0, 0, 1, 0.3], [0, 0, 0, 1]]
+
+[[objects]]
+mesh = "ball.ply"
+transform = [[0, -1.2, 0, -0.6], [1.2, 0, 0, -0.4], [0, 0, 1.2, 0.5], [0, 0, 0, 1]]
+""")
+    return d / "scene.toml"
+
+
+def test_the_ray_stages_hold_the_faces_once_and_give_them_back(monkeypatch, tmp_path):
+    """Where no later stage searches, the shadows stage drops every object's int64 faces
+    (the ray scene's uint32 triangles hold them) and, for a BVH built on the bake's
+    thread, the transformed objects' world positions and normals during the build; the
+    faces come back once Embree's BVH is freed, reversed again under the mirror. The same
+    bytes as keeping them all, and the sphere light still samples adaptively."""
+    import bake
+    import bake.pipeline as pl
+    import bake.rays as br
+
+    scene = bake.load_scene(_faces_scene(tmp_path))
+    seen = {"held": [], "world": [], "faces": []}
+    real_to, real_vis, real_commit = pl._faces_to_rays, br.visibility_all, ShadowScene.commit
+
+    def to_rays(states):
+        seen["states"] = states
+        real_to(states)
+
+    def vis(*a, faces=None, **k):
+        sts = seen.get("states", ())
+        seen["held"].append([(st.world_faces, st.geo.faces) for st in sts])
+        seen["faces"].append(None if faces is None else (faces.dtype.name, faces.shape))
+        return real_vis(*a, faces=faces, **k)
+
+    def commit(self):
+        if not self.committed:
+            seen["world"].append([st.world_positions is None for st in seen.get("states", ())])
+        return real_commit(self)
+
+    monkeypatch.setattr(pl, "_faces_to_rays", to_rays)
+    monkeypatch.setattr(br, "visibility_all", vis)
+    monkeypatch.setattr(ShadowScene, "commit", commit)
+    monkeypatch.setattr(pl, "BUILD_ASIDE_TRIANGLES", 0)      # built on the bake's thread
+    parked = bake.bake(scene)
+    assert seen["world"] == [[False, True, True]]            # the transformed ones, dropped
+    assert all(w is None and g is None for held in seen["held"] for w, g in held)
+    sizes = [len(o.faces) for o in parked.objects]
+    assert seen["faces"] == [("int64", (m, 3)) for m in sizes]
+    sts = seen["states"]
+    assert all(not st.faces_in_rays for st in sts)
+    assert sts[1].world_faces.tolist() == sts[1].geo.faces[:, ::-1].tolist()
+    assert sts[2].world_faces is sts[2].geo.faces and sts[0].world_faces is sts[0].geo.faces
+
+    monkeypatch.setattr(pl, "_faces_to_rays", lambda states: None)
+    monkeypatch.setattr(pl, "_drop_world_points", lambda states: [])
+    kept = bake.bake(scene)
+    monkeypatch.setattr(pl, "_faces_to_rays", real_to)
+    monkeypatch.undo()
+    aside = bake.bake(scene)                                 # the default path, as it is
+    for other in (kept, aside):
+        for a, b in zip(parked.objects, other.objects):
+            for f in ("colors", "faces", "positions", "normals"):
+                x, y = getattr(a, f), getattr(b, f)
+                assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), (a.name, f)
+    # the soft light's penumbra: some vertices between 0 and 1 (adaptive sampling's faces)
+    c = parked.objects[0].colors[:, 0]
+    assert np.count_nonzero((c > c.min() + 0.02) & (c < c.max() - 0.02)) > 20
+
+
+def test_a_released_ray_scene_keeps_only_its_triangles():
+    """ShadowScene.release frees Embree's BVH and the contact tree: queries raise after
+    it, and mesh_faces still gives every mesh's faces as they were given."""
+    import trimesh
+
+    box = trimesh.creation.box()
+    V, F = np.asarray(box.vertices), np.asarray(box.faces)
+    sc = ShadowScene([(V, F), (V + 3.0, F[:, ::-1].astype(np.int32))])
+    o = sc.normalise_points(np.zeros((1, 3))).astype(np.float32)    # the first box's centre
+    d = np.array([[0.0, 0.0, 1.0]], np.float32)
+    assert sc.occluded(o, d).tolist() == [True]
+    sc.contact_tree()
+    sc.release()
+    for k, want in enumerate((F, F[:, ::-1])):
+        got = sc.mesh_faces(k)
+        assert got.dtype == np.int64 and np.array_equal(got, want)
+    with pytest.raises(RuntimeError, match="released"):
+        sc.occluded(o, d)
+    with pytest.raises(RuntimeError, match="released"):
+        sc.contact_tree()

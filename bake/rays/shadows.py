@@ -112,7 +112,7 @@ from .pool import share_out as _share_out
 from .pool import thread_scratch as _thread_scratch
 
 __all__ = [
-    "ShadowScene", "visibility", "visibility_all", "shadow_rays", "ShadowRays",
+    "ShadowScene", "visibility", "visibility_all", "shadow_rays", "ShadowRays", "reads_faces",
     "STOP", "TFAR", "FIRST_BATCH", "RINGS", "ORIGIN_INT_SCALE", "ORIGIN_FLOAT_SCALE", "ORIGIN_THRESHOLD",
 ]
 
@@ -133,6 +133,19 @@ _SUB_RAYS = 512                   # rays set up at a time inside a chunk (stay i
 _SEED = 0x5DEECE66D               # the sphere lights' per-vertex sample rotation
 FIRST_BATCH = 8                   # a sphere light's rays per vertex before adaptive sampling decides
 RINGS = 2                         # ... stopping only if every vertex this many edges away agrees
+
+
+def reads_faces(light) -> bool:
+    """Whether :func:`visibility` reads the mesh's faces for ``light``: a sphere light's
+    adaptive sampling (``adaptive`` on, more than :data:`FIRST_BATCH` samples).
+
+    >>> from bake.lights import PointLight
+    >>> reads_faces(PointLight(radius=0.1, samples=16)), reads_faces(PointLight())
+    (True, False)
+    """
+    kind, *_, samples = light.ray_params(np.zeros(3), 1.0)
+    return (int(samples) > FIRST_BATCH and int(kind) != LIGHT_DIRECTIONAL
+            and bool(getattr(light, "adaptive", False)))
 
 
 # --------------------------------------------------------------------------- kernels
@@ -689,20 +702,24 @@ class ShadowScene:
         self.quality = quality or embree.build_quality(rays, self.n_triangles)
         self.compact = bool(compact)
         Vn, F = None, np.zeros((0, 3), np.uint32)
+        # each mesh's first vertex and first triangle in the buffers (mesh_faces)
+        self._spans = []
+        vo = fo = 0
+        for v, f in checked:
+            self._spans.append((vo, fo, len(f)))
+            vo += len(v)
+            fo += len(f)
         if m_all:
             # the normalised float32 vertices and uint32 triangles, written once, object by
             # object, into the buffers Embree shares (no float64 or int64 copy of the whole
             # scene: the peak of a large bake is here)
             Vn, F = embree.geometry_buffers(n_all, m_all)
-            vo = fo = 0
             put = _geometry_kernel()
-            for v, f in checked:
+            for (v, f), (vo, fo, m) in zip(checked, self._spans):
                 if len(v):
                     fi = f if f.dtype in (np.int32, np.int64) else f.astype(np.int64)
                     put(v, fi, centre, float(self.scale), vo, Vn[vo:vo + len(v)],
-                        F[fo:fo + len(f)])
-                vo += len(v)
-                fo += len(f)
+                        F[fo:fo + m])
         del checked
         self._buffers = (Vn, F)
         self._backend_asked = backend
@@ -713,9 +730,39 @@ class ShadowScene:
         self._tri = (Vn, F.view(np.int32)) if m_all else None
         self._tree = None
         self._tree_lock = threading.Lock()
+        self._released = False
         self.build_seconds = time.perf_counter() - t0
         if not defer:
             self.commit()
+
+    def mesh_faces(self, k: int) -> np.ndarray:
+        """Mesh ``k``'s faces as given: (m, 3) int64, made anew from the uint32 triangles
+        Embree shares (which hold them plus the mesh's first vertex: the same numbers).
+        A bake can so drop its own int64 faces while the ray scene holds them
+        (:func:`bake.pipeline.stage_shadows`); also after :meth:`release`.
+
+        >>> s = ShadowScene([(np.eye(3), [[0, 1, 2]]), (np.eye(3), [[2, 1, 0]])])
+        >>> s.mesh_faces(1).tolist(), s.mesh_faces(1).dtype.name
+        ([[2, 1, 0]], 'int64')
+        """
+        vo, fo, m = self._spans[k]
+        out = np.empty((m, 3), np.int64)
+        if m:
+            np.subtract(self._buffers[1][fo:fo + m], np.int64(vo), out=out, dtype=np.int64,
+                        casting="unsafe")
+        return out
+
+    def release(self) -> None:
+        """Free Embree's BVH, the vertex buffer and the contact search's tree now: only
+        the triangles stay (:meth:`mesh_faces`); a ray query after this raises
+        RuntimeError."""
+        with self._build_lock:
+            self._released = True
+            self._built = None
+            self._buffers = (None, self._buffers[1])
+        with self._tree_lock:
+            self._tree = None
+            self._tri = None
 
     def commit(self):
         """Build Embree's BVH over the scene's buffers, once (at construction, or on first
@@ -725,6 +772,8 @@ class ShadowScene:
         Returns ``(rtc, embreex_scene, embreex_mesh, backend)`` of
         :func:`bake.rays.embree.build`."""
         with self._build_lock:
+            if self._released:
+                raise RuntimeError("the ray scene was released")
             if self._built is None:
                 t0 = time.perf_counter()
                 Vn, F = self._buffers
@@ -733,6 +782,9 @@ class ShadowScene:
                                            compact=self.compact)
                 self.build_seconds += time.perf_counter() - t0
         return self._built
+
+    committed = property(lambda self: self._built is not None,
+                         doc="Whether Embree's BVH is built (:meth:`commit`).")
 
     # the committed scene's parts (commit() on first use)
     _rtc = property(lambda self: self.commit()[0])
@@ -749,6 +801,8 @@ class ShadowScene:
         """The search tree of :mod:`bake.rays.contact` over the traced triangles (built on
         first use, once, on ``threads`` threads: default the CPUs this process may use),
         or None for a scene without triangles."""
+        if self._released:
+            raise RuntimeError("the ray scene was released")
         if self._tri is None:
             return None
         with self._tree_lock:
@@ -966,8 +1020,7 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
             info["seconds"] = time.perf_counter() - t0
             stats.update(info)
         return vis
-    adaptive = (faces is not None and S > FIRST_BATCH and kind != LIGHT_DIRECTIONAL
-                and bool(getattr(light, "adaptive", False)))
+    adaptive = faces is not None and reads_faces(light)
     # only adaptive sampling reads the faces: their range is scanned only for it
     F = _check_faces(faces, n, scan=adaptive)
     nthreads = _default_threads() if threads is None else max(1, int(threads))
@@ -1313,8 +1366,7 @@ def visibility_all(scene: ShadowScene, points, normals, lights, *, need=None,
 
         near = need
         if need is not None and faces is not None and any(
-                getattr(li, "shadows", False) and getattr(li, "adaptive", False)
-                and getattr(li, "samples", 1) > FIRST_BATCH for li in lights):
+                getattr(li, "shadows", False) and reads_faces(li) for li in lights):
             # adaptive sampling traces its first batch beyond ``need`` (visibility)
             near = _dilate(np.asarray(need, bool), _check_faces(faces, n), RINGS + 1)
         contacts = _find(scene, P, normals, need=near, threads=threads)
