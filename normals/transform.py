@@ -116,9 +116,10 @@ def transform_normals(normals, matrix) -> np.ndarray:
         return nrm.copy()
     out = nrm @ normal_matrix(m).T
     length = np.linalg.norm(out, axis=1)
-    ok = length > 0.0
-    out[ok] /= length[ok, None]
-    out[~ok] = 0.0
+    ok = (length > 0.0)[:, None]
+    # in place, row by row (a boolean index's gather and scatter took 5x as long)
+    np.divide(out, length[:, None], out=out, where=ok)
+    np.copyto(out, 0.0, where=~ok)
     return out
 
 

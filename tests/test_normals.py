@@ -1103,6 +1103,19 @@ def test_normal_matrix_and_helpers():
     assert np.allclose(normals.normal_matrix(m), np.linalg.inv(m[:3, :3]).T)
     assert np.array_equal(normals.transform_normals([[0.0, 0, 0], [0, 0, 1]], m)[0], [0.0, 0, 0])
     assert normals.transform_normals([[1.0, 1.0, 0.0]], np.eye(4)).tolist() == [[1.0, 1.0, 0.0]]
+    # each row n M^-1 divided by its np.linalg.norm, bit for bit; zero, underflowing and
+    # NaN rows give zero
+    rng = np.random.default_rng(5)
+    n = rng.normal(size=(1000, 3))
+    n[:3] = [[0.0, 0.0, 0.0], [1e-200, 0.0, 0.0], [np.nan, 0.0, 1.0]]
+    with np.errstate(invalid="ignore"):
+        want = n @ normals.normal_matrix(m).T
+        ln = np.linalg.norm(want, axis=1)
+        want = want / np.where(ln > 0.0, ln, 1.0)[:, None]
+        want[~(ln > 0.0)] = 0.0
+        got = normals.transform_normals(n, m)
+    assert got.tobytes() == want.tobytes()
+    assert np.array_equal(got[:3], np.zeros((3, 3)))
     p = np.array([[1.0, 2, 3]])
     assert np.allclose(normals.transform_points(p, m), p @ m[:3, :3].T + m[:3, 3])
     assert not normals.is_singular(np.diag([1e-9, 1e-9, 1e-9, 1.0]))
