@@ -261,9 +261,10 @@ class ObjectState:
     world_faces : (m, 3) int64 or None
         The same in world space (stage ``normals``): ``geo``'s own arrays under the
         identity transform (read only, as every stage treats them). From the shadows'
-        BVH build to :func:`stage_release_rays` ``world_faces`` and ``geo.faces`` may be
-        None (``faces_in_rays``), and a transformed object's world positions and normals
-        are None during the build (:func:`stage_shadows`).
+        contact search to :func:`stage_release_rays` (or the shading, where a caller
+        keeps the ray scene) ``world_faces`` and ``geo.faces`` may be None
+        (``faces_in_rays``); during a BVH build on the bake's thread, so may the world
+        positions and normals of an object with ``world_from_geo`` (:func:`stage_shadows`).
     faces_in_rays : bool
         Its faces are held only by the ray scene (:meth:`ObjectState.ray_faces`).
     world_from_geo : bool
@@ -971,6 +972,8 @@ def stage_shading(run: BakeRun, states: list[ObjectState]) -> None:
     """The lighting equation at every vertex (:func:`shade_range`), every colour finite
     (:func:`finish_object`). With a sky or ambient occlusion, the layers ``direct`` and
     ``sky`` are shaded apart too."""
+    if run.shadow_scene is not None:    # a caller that keeps the ray scene (no release)
+        _faces_from_rays(run.shadow_scene, states)
     t0 = time.perf_counter()
     for st in states:
         st.baked = finish_object(run, st, *shade_range(run, st, with_indirect=True))

@@ -537,6 +537,7 @@ def simplify_object(run, st) -> Simplification:
         if x is not None:
             setattr(st, f, x[k])
     st.world_faces = nrm.transform_mesh(np.zeros((0, 3)), s.faces, st.obj.transform)[1]
+    st.world_from_geo = False     # rows of the world arrays, not transform(geo) bit for bit
     st.baked = replace(b, positions=b.positions[k], normals=b.normals[k], faces=s.faces,
                        colors=b.colors[k], uv=None if b.uv is None else b.uv[k],
                        vertex_map=vmap[k],

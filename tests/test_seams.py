@@ -396,23 +396,34 @@ def test_the_triangle_order_is_a_stable_argsort(top):
     assert np.array_equal(perm, np.argsort(keys, kind="stable"))
 
 
+def _tree_of_leaf(scene):
+    """Give ``scene``'s contact tree (its boxes not built yet) LEAF triangles a leaf, the
+    layout before the leaves took LEAF to 2 LEAF."""
+    from bake.rays.contact import LEAF
+
+    t = scene.contact_tree()
+    assert not t.built
+    L = 1
+    while L * LEAF < len(t.F):
+        L *= 2
+    t.L, t.B = L, LEAF
+    return t
+
+
 def test_the_leaf_size_does_not_change_the_contacts():
     """The contact tree takes LEAF to 2 LEAF triangles a leaf (half the node boxes and
     cones of LEAF a leaf, the peak of a large bake): the same contact origins, byte for
-    byte, and the same answers of anything_above, as the tree of LEAF a leaf."""
+    byte, as the tree of LEAF a leaf, and on this scene (no give-up) the same answers of
+    anything_above."""
     from bake.rays.contact import LEAF, anything_above
 
     meshes, P, N = _leg_on_floor()
     a, b = ShadowScene(meshes), ShadowScene(meshes)
-    ta, tb = a.contact_tree(), b.contact_tree()
+    ta = a.contact_tree()
     m = len(ta.F)
     assert LEAF < ta.B <= 2 * LEAF and ta.L * ta.B >= m > (ta.L // 2) * 2 * LEAF
     assert ta.L & (ta.L - 1) == 0
-    L = 1
-    while L * LEAF < m:           # the tree of LEAF a leaf: twice the leaves
-        L *= 2
-    tb.L, tb.B = L, LEAF
-    assert L == 2 * ta.L
+    assert _tree_of_leaf(b).L == 2 * ta.L      # twice the leaves
     ca, cb = contacts(a, P, N), contacts(b, P, N)
     assert a.contact_tree().boxes()[0].shape == (2 * ta.L, 3)
     assert b.contact_tree().boxes()[0].shape == (4 * ta.L, 3)
@@ -424,3 +435,34 @@ def test_the_leaf_size_does_not_change_the_contacts():
         above = anything_above(a, P, N, idx, d)
         assert 0 < np.count_nonzero(above) < len(P)
         assert np.array_equal(above, anything_above(b, P, N, idx, d))
+
+
+def test_the_leaf_size_changes_how_many_hemisphere_rays_not_what_they_find():
+    """anything_above gives up after _MAX_LEAVES leaves (a "maybe": the vertex traces all
+    its rays), so with larger leaves it gives up at other vertices of a finely curved
+    surface: another count of rays, but the same visible fractions and sky light, byte
+    for byte (where it says "nothing above", every ray would arrive)."""
+    import trimesh
+
+    from bake.rays import hemisphere
+
+    class Sky:
+        def radiance(self, w):
+            return np.c_[0.2 + 0.5 * w[:, 2] ** 2, 0.4 + 0.1 * w[:, 0], 0.8 + 0 * w[:, 1]]
+
+    ball = trimesh.creation.icosphere(4)
+    P = np.asarray(ball.vertices, np.float64)
+    N = np.asarray(ball.vertex_normals, np.float64)
+    fv, ff, _ = _floor(n=21, lo=-3.0, hi=3.0)
+    meshes = [(P, np.asarray(ball.faces)), (fv - [0.0, 0.0, 1.5], ff)]
+    runs = []
+    for old in (False, True):
+        sc = ShadowScene(meshes)
+        if old:
+            _tree_of_leaf(sc)
+        runs.append(hemisphere(sc, P, N, samples=64, sky=Sky()))
+    new, old = runs
+    assert not np.array_equal(new.samples_used, old.samples_used)
+    assert new.visible.tobytes() == old.visible.tobytes()
+    assert new.sky.tobytes() == old.sky.tobytes()
+    assert 0.0 < new.visible.min() < 0.999 and new.visible.max() == 1.0

@@ -1192,13 +1192,24 @@ def test_the_ray_stages_hold_the_faces_once_and_give_them_back(monkeypatch, tmp_
     assert sts[1].world_faces.tolist() == sts[1].geo.faces[:, ::-1].tolist()
     assert sts[2].world_faces is sts[2].geo.faces and sts[0].world_faces is sts[0].geo.faces
 
-    monkeypatch.setattr(pl, "_faces_to_rays", lambda states: None)
+    monkeypatch.setattr(pl, "_faces_to_rays", lambda states: seen.__setitem__("kept", states))
     monkeypatch.setattr(pl, "_drop_world_points", lambda states: [])
     kept = bake.bake(scene)
+    for a, b in zip(sts, seen["kept"]):                      # the world arrays made again
+        for f in ("world_positions", "world_normals", "world_faces"):
+            x, y = getattr(a, f), getattr(b, f)
+            assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), (a.index, f)
     monkeypatch.setattr(pl, "_faces_to_rays", real_to)
     monkeypatch.undo()
     aside = bake.bake(scene)                                 # the default path, as it is
-    for other in (kept, aside):
+    # a caller that keeps the ray scene (no stage_release_rays): the shading has the faces
+    run = pl.BakeRun(scene)
+    states = [pl.ObjectState(i, o) for i, o in enumerate(scene.objects)]
+    for stage in pl.STAGES:
+        if stage is not pl.stage_release_rays:
+            stage(run, states)
+    assert run.shadow_scene is not None
+    for other in (kept, aside, pl.bake_result(run, states)):
         for a, b in zip(parked.objects, other.objects):
             for f in ("colors", "faces", "positions", "normals"):
                 x, y = getattr(a, f), getattr(b, f)

@@ -722,8 +722,10 @@ class Tree:
         while 2 * L * LEAF < len(F):
             L *= 2
         self.L = L                # leaves (a power of two)
-        # triangles a leaf: LEAF to 2 LEAF (the fewest leaves that keep them so, for half
-        # the node boxes and cones of LEAF a leaf; the same answers, in the same order)
+        # triangles a leaf: LEAF to 2 LEAF (the fewest leaves that keep them so: half the
+        # node boxes and cones of LEAF a leaf). The searches find the same triangles in
+        # the same order; only anything_above's give-up rule, which counts leaves, gives
+        # up at other vertices (a "maybe": it changes how many rays, not what they find)
         self.B = max(1, -(-len(F) // L))
         self._boxes = None
         self._lock = threading.Lock()

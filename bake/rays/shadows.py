@@ -801,18 +801,18 @@ class ShadowScene:
         """The search tree of :mod:`bake.rays.contact` over the traced triangles (built on
         first use, once, on ``threads`` threads: default the CPUs this process may use),
         or None for a scene without triangles."""
-        if self._released:
-            raise RuntimeError("the ray scene was released")
-        if self._tri is None:
-            return None
         with self._tree_lock:
+            if self._released:
+                raise RuntimeError("the ray scene was released")
+            if self._tri is None:
+                return None
             if self._tree is None:
                 from .contact import tree
 
                 t0 = time.perf_counter()
                 self._tree = tree(*self._tri, threads=threads)
                 self.tree_seconds = time.perf_counter() - t0
-        return self._tree
+            return self._tree
 
     def normalise_points(self, p: np.ndarray) -> np.ndarray:
         """(k, 3) float64 world -> the normalised scene (float64)."""
