@@ -266,7 +266,8 @@ class ObjectState:
         (``faces_in_rays``); during a BVH build on the bake's thread, so may the world
         positions and normals of an object with ``world_from_geo`` (:func:`stage_shadows`).
     faces_in_rays : bool
-        Its faces are held only by the ray scene (:meth:`ObjectState.ray_faces`).
+        Its faces are held only by the ray scene (:meth:`bake.rays.ShadowScene.mesh_faces`;
+        :func:`_faces_from_rays` puts them back).
     world_from_geo : bool
         ``world_positions`` and ``world_normals`` are ``geo``'s transformed
         (:func:`_world_geometry`), so the same call makes them again, the same bytes.
@@ -609,16 +610,15 @@ def _faces_to_rays(states: list[ObjectState]) -> None:
 
 def _faces_from_rays(sscene, states: list[ObjectState]) -> None:
     """The faces :func:`_faces_to_rays` dropped, from ``sscene`` (the ray scene over
-    ``states``, in order): the same numbers, and ``geo.faces`` is ``world_faces`` or,
-    under a mirroring transform, its rows reversed (:func:`normals.transform_mesh`)."""
+    ``states``, in order): the same numbers; ``geo.faces`` is ``world_faces`` through
+    :func:`normals.transform_mesh` again (the same array, or under a mirroring transform
+    its rows reversed back)."""
     for k, st in enumerate(states):
         if not st.faces_in_rays:
             continue
-        w = sscene.mesh_faces(k)
-        mirrored = np.linalg.det(np.asarray(st.obj.transform, np.float64)[:3, :3]) < 0
-        st.world_faces = w
-        st.geo = dataclasses.replace(st.geo, faces=np.ascontiguousarray(w[:, ::-1])
-                                     if mirrored else w)
+        st.world_faces = sscene.mesh_faces(k)
+        st.geo = dataclasses.replace(
+            st.geo, faces=nrm.transform_mesh(_NO_ROWS, st.world_faces, st.obj.transform)[1])
         st.faces_in_rays = False
 
 

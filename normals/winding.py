@@ -167,8 +167,8 @@ def inside_out(vertices, faces) -> bool:
 
     Such a mesh's faces, and so its smooth normals, point into it: seen from outside, it
     bakes dark. Two O(m) tests come first, so that an ordinary mesh costs a few array
-    passes: the signed volume about the bounding box's centre must be negative beyond rounding, and the
-    vector area (zero for any closed surface) small. Only a mesh that passes both gets the
+    passes: the signed volume about the bounding box's centre must be negative beyond
+    rounding, and the vector area (zero for any closed surface) small. Only a mesh that passes both gets the
     full :func:`winding_report`, which must find every patch closed, no face against its
     neighbours and a patch inside out.
 

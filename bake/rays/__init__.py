@@ -19,5 +19,5 @@ from .occlusion import HemisphereResult, hemisphere, hemisphere_rays
 from .shadows import (ShadowRays, ShadowScene, reads_faces, shadow_rays, visibility,
                       visibility_all)
 
-__all__ = ["ShadowScene", "ShadowRays", "visibility", "visibility_all", "shadow_rays", "reads_faces",
-           "HemisphereResult", "hemisphere", "hemisphere_rays", "Contacts", "contacts"]
+__all__ = ["ShadowScene", "ShadowRays", "visibility", "visibility_all", "shadow_rays",
+           "reads_faces", "HemisphereResult", "hemisphere", "hemisphere_rays", "Contacts", "contacts"]

@@ -40,8 +40,8 @@ a bounding-volume hierarchy over the traced float32 triangles in Morton order,
 :data:`GRID`³ grid of the same cones (:func:`tree`, built once per scene on first use;
 the grid first, the nodes' boxes and cones only once the grid leaves a vertex unanswered
 or :func:`anything_above` asks): a vertex whose cell, or else whose tree nodes, hold
-only triangles within 60 degrees of its normal has no contact; the others get a float64 point query (numba, on the pass's
-thread pool). The same origins with either backend, on every run and with any number
+only triangles within 60 degrees of its normal has no contact; the others get a float64
+point query (numba, on the pass's thread pool). The same origins with either backend, on every run and with any number
 of threads. What it costs: BENCHMARKS.md (occlusion section).
 
 >>> import numpy as np

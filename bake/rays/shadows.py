@@ -112,7 +112,8 @@ from .pool import share_out as _share_out
 from .pool import thread_scratch as _thread_scratch
 
 __all__ = [
-    "ShadowScene", "visibility", "visibility_all", "shadow_rays", "ShadowRays", "reads_faces",
+    "ShadowScene", "visibility", "visibility_all", "shadow_rays", "ShadowRays",
+    "reads_faces",
     "STOP", "TFAR", "FIRST_BATCH", "RINGS", "ORIGIN_INT_SCALE", "ORIGIN_FLOAT_SCALE", "ORIGIN_THRESHOLD",
 ]
 
@@ -657,7 +658,8 @@ class ShadowScene:
         from normals._kernels import axis_bounds, index_range
 
         t0 = time.perf_counter()
-        checked, n_all, m_all = [], 0, 0
+        # each mesh's first vertex and first triangle in the buffers (mesh_faces)
+        checked, self._spans, n_all, m_all = [], [], 0, 0
         lo = np.full(3, np.inf)
         hi = np.full(3, -np.inf)
         for k, m in enumerate(meshes):
@@ -684,6 +686,7 @@ class ShadowScene:
                 if f_lo < 0 or f_hi >= len(v):
                     raise ValueError(f"mesh {k}: face index out of range")
             checked.append((v, f))
+            self._spans.append((n_all, m_all, len(f)))
             n_all += len(v)
             m_all += len(f)
         if n_all >= 2**31:
@@ -702,13 +705,6 @@ class ShadowScene:
         self.quality = quality or embree.build_quality(rays, self.n_triangles)
         self.compact = bool(compact)
         Vn, F = None, np.zeros((0, 3), np.uint32)
-        # each mesh's first vertex and first triangle in the buffers (mesh_faces)
-        self._spans = []
-        vo = fo = 0
-        for v, f in checked:
-            self._spans.append((vo, fo, len(f)))
-            vo += len(v)
-            fo += len(f)
         if m_all:
             # the normalised float32 vertices and uint32 triangles, written once, object by
             # object, into the buffers Embree shares (no float64 or int64 copy of the whole
@@ -716,9 +712,8 @@ class ShadowScene:
             Vn, F = embree.geometry_buffers(n_all, m_all)
             put = _geometry_kernel()
             for (v, f), (vo, fo, m) in zip(checked, self._spans):
-                if len(v):
-                    fi = f if f.dtype in (np.int32, np.int64) else f.astype(np.int64)
-                    put(v, fi, centre, float(self.scale), vo, Vn[vo:vo + len(v)],
+                if len(v):                    # f: int64 (checked above)
+                    put(v, f, centre, float(self.scale), vo, Vn[vo:vo + len(v)],
                         F[fo:fo + m])
         del checked
         self._buffers = (Vn, F)
