@@ -5,9 +5,12 @@ The rule (measurements in BENCHMARKS.md, "Normals: threads"):
 - at most two threads, and two only where this process may run on two physical
   cores (hardware threads of one core count once: they share its caches and load
   ports, which these memory-bound kernels use up);
-- two only for meshes of at least :data:`THRESHOLDS` faces for that kernel: sizes
-  where two threads were measured faster than one in every run (none so far, so
-  one thread by default); ``VBAKE_THREADS=1`` or ``2`` overrides the rule;
+- two only for meshes of at least :data:`THRESHOLDS` faces for that kernel (sizes where
+  two threads took at most 0.9 of one thread's time in every run on an idle machine),
+  and only where a second CPU is idle at the call (:func:`second_cpu_idle`, the
+  kernel's count of running tasks): with another process on the second core, two
+  threads were no faster, and on small meshes slower; ``VBAKE_THREADS=1`` or ``2``
+  overrides the rule;
 - parts are claimed, not assigned: each thread takes the next part not yet started,
   so a helper thread that is slow to start (its core busy) leaves its parts to the
   caller, who then waits only for a part already running.
@@ -29,14 +32,15 @@ from contextlib import contextmanager
 NEVER = 2 ** 62
 """A threshold no mesh reaches: the rule never gives that kernel two threads."""
 
-THRESHOLDS = {"vertex_normals": NEVER, "crease": NEVER, "face_normals": NEVER}
-"""Faces from which the rule gives a kernel two threads: where two were faster than one
-(median at most 0.9 of it) in every run of ``python -m bake.bench.normals --only
-threads`` on the 2-core machine of BENCHMARKS.md. None was at every load: vertex_normals
-on 1.3M faces took 0.88 and 0.89 of one thread's time in two runs and 1.14 in a third,
-split_creases 0.78-1.54, the face-normal kernel 0.84-1.46; on the issue's AMD EPYC
-vertex_normals took 1.4 times as long on two. So one thread by default;
-``VBAKE_THREADS=2`` asks for two."""
+THRESHOLDS = {"vertex_normals": 300_000, "crease": 1_000_000, "face_normals": NEVER}
+"""Faces from which the rule gives a kernel two threads (where a second CPU is idle):
+where two took at most 0.9 of one thread's time (medians) in every run of ``python -m
+bake.bench.normals --only threads`` on an idle 2-core AMD EPYC (Zen 4): vertex_normals
+0.62-0.84 at 328k faces and 0.68-0.78 at 1.3M, split_creases 0.85-0.88 at 1.3M (0.96-0.97
+at 328k), the face-normal kernel 0.91-1.52 at every size (so never). With a busy
+process on the second core the same sizes took 0.92-1.04 of one thread's time, 1.14-1.16
+at 20k-82k faces; on the shared Intel machine, whose second core was often busy, up to
+1.54. BENCHMARKS.md, "Normals: crease splitting and the thread rule"."""
 
 _POOL = None
 _POOL_LOCK = threading.Lock()
@@ -82,12 +86,42 @@ def max_threads() -> int:
 
 def threads_for(kernel: str, faces: int) -> int:
     """Threads for ``kernel`` (a key of :data:`THRESHOLDS`) on a mesh of ``faces`` faces:
-    ``VBAKE_THREADS`` if set (at any size), else two only with two physical cores and
-    from the kernel's threshold."""
+    ``VBAKE_THREADS`` if set (at any size), else two only with two physical cores, from
+    the kernel's threshold, and where :func:`second_cpu_idle`."""
     env = os.environ.get("VBAKE_THREADS", "").strip()
     if env.isdigit() and int(env) >= 1:
         return min(2, int(env))
-    return max_threads() if faces >= THRESHOLDS[kernel] else 1
+    if faces < THRESHOLDS[kernel] or max_threads() < 2:
+        return 1
+    return 2 if second_cpu_idle() else 1
+
+
+def others_running(path: str = "/proc/loadavg") -> int | None:
+    """Tasks the kernel counts as running or runnable right now, the calling thread not
+    counted: the numerator of the fourth field of ``path`` (an instantaneous count,
+    unlike the load averages beside it, which lag by a minute) minus one; None where it
+    cannot be read (not Linux).
+
+    >>> import tempfile
+    >>> with tempfile.NamedTemporaryFile("w", suffix="loadavg", delete=False) as fh:
+    ...     _ = fh.write("0.29 0.41 0.21 3/119 2755\\n")
+    >>> others_running(fh.name)
+    2
+    """
+    try:
+        with open(path, "rb") as fh:
+            running = fh.read().split()[3].split(b"/")[0]
+        return max(0, int(running) - 1)
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def second_cpu_idle() -> bool:
+    """Whether, besides the calling thread, one of the CPUs this process may use has no
+    task to run right now (:func:`others_running`); False where that cannot be read.
+    One reading, about 10 µs: taken only for meshes from a kernel's threshold."""
+    others = others_running()
+    return others is not None and others <= usable_cpus() - 2
 
 
 def _helper():

@@ -963,20 +963,55 @@ def test_thread_rule_threshold_and_override(monkeypatch):
     for kernel in T.THRESHOLDS:  # the rule's sizes, whatever they are
         monkeypatch.setitem(T.THRESHOLDS, kernel, 5000)
     monkeypatch.setattr(T, "physical_cores", lambda: 2)
+    monkeypatch.setattr(T, "usable_cpus", lambda: 2)
+    monkeypatch.setattr(T, "others_running", lambda: 0)  # the second CPU idle
     for kernel in T.THRESHOLDS:
         assert T.threads_for(kernel, 4999) == 1 and T.threads_for(kernel, 5000) == 2
+    monkeypatch.setattr(T, "others_running", lambda: 1)  # another task on it
+    assert all(T.threads_for(k, 10 ** 9) == 1 for k in T.THRESHOLDS)
+    monkeypatch.setattr(T, "others_running", lambda: None)  # unreadable: one thread
+    assert all(T.threads_for(k, 10 ** 9) == 1 for k in T.THRESHOLDS)
+    monkeypatch.setattr(T, "usable_cpus", lambda: 8)  # seven others running, one CPU idle
+    monkeypatch.setattr(T, "others_running", lambda: 6)
+    assert T.threads_for("crease", 10 ** 9) == 2
+    monkeypatch.setattr(T, "others_running", lambda: 7)
+    assert T.threads_for("crease", 10 ** 9) == 1
+    monkeypatch.setattr(T, "others_running", lambda: 0)
     monkeypatch.setattr(T, "physical_cores", lambda: 1)  # two hardware threads of one core
     assert T.threads_for("crease", 10 ** 9) == 1
-    monkeypatch.setenv("VBAKE_THREADS", "2")  # the override, at any size
+    monkeypatch.setenv("VBAKE_THREADS", "2")  # the override, at any size and load
+    monkeypatch.setattr(T, "others_running", lambda: 7)
     assert T.threads_for("crease", 10 ** 9) == 2 and T.threads_for("crease", 10) == 2
     monkeypatch.setenv("VBAKE_THREADS", "1")
     monkeypatch.setattr(T, "physical_cores", lambda: 8)
+    monkeypatch.setattr(T, "others_running", lambda: 0)
     assert T.threads_for("vertex_normals", 10 ** 9) == 1
     monkeypatch.undo()
-    # the committed rule: one thread for every kernel at any size unless asked
+    # the committed rule: two threads, on an idle second core, for vertex_normals from
+    # 300k faces (from where its two halves exist) and split_creases from 1M; never for
+    # the face normals
     monkeypatch.delenv("VBAKE_THREADS", raising=False)
-    assert all(T.threads_for(k, 10 ** 9) == 1 for k in T.THRESHOLDS)
+    monkeypatch.setattr(T, "physical_cores", lambda: 2)
+    monkeypatch.setattr(T, "usable_cpus", lambda: 2)
+    monkeypatch.setattr(T, "others_running", lambda: 0)
+    got = {k: (T.threads_for(k, 299_999), T.threads_for(k, 300_000), T.threads_for(k, 10 ** 6))
+           for k in T.THRESHOLDS}
+    assert got == {"vertex_normals": (1, 2, 2), "crease": (1, 1, 2), "face_normals": (1, 1, 1)}
     assert V.SPLIT_FACES <= T.THRESHOLDS["vertex_normals"]
+
+
+def test_others_running_reads_the_instantaneous_count(tmp_path):
+    """The fourth field of /proc/loadavg, less the reader; None where it is not there."""
+    from normals import threads as T
+
+    f = tmp_path / "loadavg"
+    for text, want in [("0.29 0.41 0.21 1/118 2707\n", 0), ("12.5 9.1 3.0 14/900 1\n", 13),
+                       ("0.00 0.00 0.00 0/5 1\n", 0), ("0.1 0.2\n", None), ("a b c x/y 1", None)]:
+        f.write_text(text)
+        assert T.others_running(str(f)) == want, text
+    assert T.others_running(str(tmp_path / "missing")) is None
+    if os.path.exists("/proc/loadavg"):  # this machine: at least the caller is running
+        assert T.others_running() >= 0
 
 
 def test_physical_cores_counts_hardware_threads_of_a_core_once(tmp_path):
