@@ -27,7 +27,6 @@ from normals import jit
 from normals.jit import intrinsic, nb
 from normals.threads import share_out
 import numpy as np
-from llvmlite import ir
 
 from .lights import KERNEL_LIGHT_TYPES, LIGHT_DIRECTIONAL, LIGHT_SPOT, Viewer, pack_lights
 from .material import Material
@@ -60,6 +59,8 @@ _H_TOL2_32 = np.float32((HALFWAY_FACTOR * float(np.finfo(np.float32).eps)) ** 2)
 # a vectorisable pow for bases in [0, 1]
 # --------------------------------------------------------------------------------------
 def _ir_float(bitwidth):
+    from llvmlite import ir  # only where numba compiles (no import a command)
+
     return ir.DoubleType() if bitwidth == 64 else ir.FloatType()
 
 
@@ -74,6 +75,7 @@ def _frexp(typingctx, x):
 
     From the bits (a few integer instructions that vectorise); ``x`` must be normal.
     """
+    from llvmlite import ir
     from numba.core import types
 
     if not isinstance(x, types.Float):
@@ -102,6 +104,7 @@ def _frexp(typingctx, x):
 @intrinsic
 def _exp2i(typingctx, k):
     """``2^k`` for an integral float ``k`` in its type's normal exponent range (from the bits)."""
+    from llvmlite import ir
     from numba.core import types
 
     if not isinstance(k, types.Float):
@@ -121,6 +124,7 @@ def _exp2i(typingctx, k):
 @intrinsic
 def _is_float64(typingctx, x):
     """True for a float64 argument: a constant, so LLVM keeps only one branch."""
+    from llvmlite import ir
     from numba.core import types
 
     if not isinstance(x, types.Float):

@@ -80,6 +80,27 @@ def source_digest() -> str:
 
 
 def _version(dist: str) -> str:
+    """The installed version of distribution ``dist``, or "none": read from the name of
+    its ``.dist-info`` folder (``{name}-{version}.dist-info``, the first on ``sys.path``,
+    as :mod:`importlib.metadata` finds it), else by :mod:`importlib.metadata`, whose
+    imports (email, zipfile, ...) cost 20-45 ms a command on the AMD machine of
+    BENCHMARKS.md.
+
+    >>> from importlib import metadata
+    >>> _version("numpy") == metadata.version("numpy"), _version("no-such-dist-x")
+    (True, 'none')
+    """
+    want = dist.lower().replace("-", "_").replace(".", "_")
+    for entry in sys.path:
+        try:
+            names = os.listdir(entry or ".")
+        except OSError:
+            continue
+        for name in names:
+            if name.endswith(".dist-info"):
+                pkg, _, ver = name[:-len(".dist-info")].partition("-")
+                if ver and pkg.lower().replace("-", "_").replace(".", "_") == want:
+                    return ver
     from importlib import metadata
 
     try:

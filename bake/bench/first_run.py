@@ -1,6 +1,7 @@
 """Section 9 of ``vbake bench``: what a user waits for, whole commands, first run included.
 
-Issue 18's figures, each a fresh process as a user runs it:
+Issue 18's figures, each a fresh process as a user runs it (``PYTHONDONTWRITEBYTECODE``
+unset, as by default: :func:`_user_env`):
 
 - **sphere over a plane** (:func:`sphere_scene`: a UV sphere above a grid, one point light
   with hard shadows, a diffuse grey; about 68k and 1M vertices): the whole ``vbake bake``
@@ -110,15 +111,28 @@ def sphere_scene(folder: Path, n_vertices: int) -> dict:
             "plane": folder / "plane.ply", "vertices": len(sv) + len(gv)}
 
 
+def _user_env(env=None) -> dict:
+    """``env`` (default ``os.environ``) as a user's Python has it: without
+    ``PYTHONDONTWRITEBYTECODE``, so that the first command writes the ``.pyc`` files of
+    vbake's sources (an editable install has none) and the next ones read them, as by
+    default. Where it is set (as on the machines of BENCHMARKS.md), every command would
+    compile vbake's sources again: 0.15-0.35 s a command on the AMD machine."""
+    env = dict(os.environ if env is None else env)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
+
+
 def _timed(cmd, env=None, cwd=None) -> dict:
-    """Run ``cmd`` in a child that reports its own peak RSS: wall s, CPU s, peak MB."""
+    """Run ``cmd`` in a child that reports its own peak RSS: wall s, CPU s, peak MB
+    (environment: :func:`_user_env` of ``env``)."""
     wrap = [sys.executable, "-c",
             "import resource, subprocess, sys, time\n"
             "t = time.perf_counter(); r = subprocess.run(sys.argv[1:])\n"
             "u = resource.getrusage(resource.RUSAGE_CHILDREN)\n"
             "print('VBAKE_RUN', time.perf_counter() - t, u.ru_utime + u.ru_stime, u.ru_maxrss / 1024,"
             " r.returncode)", *map(str, cmd)]
-    p = subprocess.run(wrap, env=env, cwd=cwd or _ROOT, capture_output=True, text=True, check=True)
+    p = subprocess.run(wrap, env=_user_env(env), cwd=cwd or _ROOT, capture_output=True, text=True,
+                       check=True)
     line = [x for x in p.stdout.splitlines() if x.startswith("VBAKE_RUN")][-1].split()
     if int(line[4]) != 0:
         raise RuntimeError(f"{cmd[:4]} failed: {p.stderr.strip()[-1000:]}")
@@ -164,7 +178,7 @@ def blender(paths: dict, out, repeats: int, bpy_python: str) -> dict:
         walls, bakes = [], []
         for k in range(repeats + 1):
             t0 = time.perf_counter()
-            p = subprocess.run(cmd, capture_output=True, text=True)
+            p = subprocess.run(cmd, capture_output=True, text=True, env=_user_env())
             wall = time.perf_counter() - t0
             if p.returncode != 0:
                 return {"error": p.stderr.strip()[-500:]}
