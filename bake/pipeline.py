@@ -553,20 +553,24 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
     lights = tuple(run.scene.lights)
     if not any(li.shadows for li in lights):
         return
-    from .rays import reads_faces, visibility_all
+    from .rays import contacts, facing, reads_faces, visibility_all
 
     # where no later stage searches again: the int64 faces dropped (_faces_to_rays), every
-    # object's contacts found, then their search tree freed before Embree's BVH is built:
-    # the two never take memory at once, except in a small scene, whose BVH is built
-    # meanwhile on a thread (_build_aside). A BVH built on this thread is built without
-    # the world positions and normals that _world_points makes again
+    # object's contacts found, at only the vertices a shadowed light may trace from, then
+    # their search tree freed before Embree's BVH is built: the two never take memory at
+    # once, except in a small scene, whose BVH is built meanwhile on a thread
+    # (_build_aside). A BVH built on this thread is built without the world positions and
+    # normals that _world_points makes again
     sscene = run.ray_scene(states, defer=True)
     later = _searches_later(run.scene, states)
     if not later:
         _faces_to_rays(states)
     t0 = time.perf_counter()
     build = _build_aside(sscene)
-    found = [run.ray_contacts(sscene, st) for st in states]
+    found = [run.ray_contacts(sscene, st) if later else
+             contacts(sscene, st.world_positions, st.world_normals,
+                      need=facing(st.world_positions, st.world_normals, lights))
+             for st in states]
     if not later:
         sscene.drop_contact_tree()
     run.tick("shadows", t0)

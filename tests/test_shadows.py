@@ -1239,3 +1239,77 @@ def test_a_released_ray_scene_keeps_only_its_triangles():
         sc.occluded(o, d)
     with pytest.raises(RuntimeError, match="released"):
         sc.contact_tree()
+
+
+def test_facing_holds_every_vertex_a_pass_traces():
+    """rays.facing is a superset of the vertices that trace rays, for every light type
+    (spot, sphere, directional), at grazing normals and at a vertex on the light, and
+    leaves out the ones that face away."""
+    from bake.lights import DirectionalLight, PointLight, SpotLight
+    from bake.rays import facing, shadow_rays
+
+    rng = np.random.default_rng(5)
+    V = rng.uniform(-1, 1, (300, 3))
+    F = rng.integers(0, 300, (200, 3))
+    sc = ShadowScene([(V, F)])
+    P = rng.uniform(-1, 1, (4000, 3))
+    N = rng.normal(size=(4000, 3))
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    lights = [DirectionalLight(direction=(0.3, -0.2, -1.0), shadows=True),
+              PointLight(position=(0.2, 0.1, 1.5), shadows=True),
+              PointLight(position=(-0.4, 0.3, 1.2), radius=0.3, samples=8, shadows=True),
+              SpotLight(position=(0.0, 0.0, 2.0), direction=(0, 0, -1), cutoff=30.0,
+                        shadows=True)]
+    for li in lights:
+        lw = li.ray_params(np.zeros(3), 1.0)[1]
+        d = lw if isinstance(li, DirectionalLight) else lw - P
+        Ng = N.copy()            # a third of the normals grazing: n·d within 1e-17 of 0
+        k = np.arange(0, 4000, 3)
+        dk = np.broadcast_to(d, P.shape)[k]
+        Ng[k] -= (np.einsum("ij,ij->i", Ng[k], dk) / np.einsum("ij,ij->i", dk, dk))[:, None] * dk
+        Ng[k] /= np.linalg.norm(Ng[k], axis=1, keepdims=True)
+        Pl = P.copy()
+        if not isinstance(li, DirectionalLight):
+            Pl[7] = lw           # a vertex on the light: no ray
+        mask = facing(Pl, Ng, [li])
+        traced = np.unique(shadow_rays(sc, Pl, Ng, li).vertex)
+        assert mask[traced].all(), type(li).__name__
+        dot = np.einsum("ij,ij->i", Ng, np.broadcast_to(d, P.shape) if isinstance(
+            li, DirectionalLight) else lw - Pl)
+        assert not mask[dot < -1e-9].any()                    # facing away: left out
+        assert 1000 < np.count_nonzero(mask) < 3900
+    assert not facing(P, N, [PointLight(position=(0, 0, 2))]).any()   # no shadows, no rays
+
+
+def test_the_contacts_are_found_only_where_a_shadowed_light_may_trace(monkeypatch, tmp_path):
+    """Where no later stage searches, the shadows stage looks for contact vertices only
+    among those facing a shadowed light (rays.facing): the box's bottom, on the floor and
+    facing away from both lights, is not searched, and the bake is the same bytes as
+    searching every vertex."""
+    import bake
+    import bake.rays as br
+
+    scene = bake.load_scene(_faces_scene(tmp_path))
+    calls = []
+    real = br.contacts
+
+    def spy(sc, P, N, need=None, **k):
+        c = real(sc, P, N, need=need, **k)
+        calls.append((len(P) if need is None else int(np.count_nonzero(need)),
+                      int(np.count_nonzero(c.index >= 0))))
+        return c
+
+    monkeypatch.setattr(br, "contacts", spy)
+    some = bake.bake(scene)
+    searched = list(calls)
+    calls.clear()
+    monkeypatch.setattr(br, "facing", lambda P, N, lights: np.ones(len(P), bool))
+    every = bake.bake(scene)
+    assert [a for a, _ in calls] == [len(o.positions) for o in every.objects]
+    assert all(a <= b for (a, _), (b, _) in zip(searched, calls))
+    box_some, box_every = searched[1], calls[1]
+    assert box_some[0] < box_every[0] and 0 < box_some[1] < box_every[1]   # bottom contacts skipped
+    for a, b in zip(some.objects, every.objects):
+        for f in ("colors", "positions", "normals"):
+            x, y = getattr(a, f), getattr(b, f)
+            assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), (a.name, f)

@@ -16,8 +16,8 @@ Importing this package loads neither numba nor Embree; the first pass does.
 """
 from .contact import Contacts, contacts
 from .occlusion import HemisphereResult, hemisphere, hemisphere_rays
-from .shadows import (ShadowRays, ShadowScene, reads_faces, shadow_rays, visibility,
+from .shadows import (ShadowRays, ShadowScene, facing, reads_faces, shadow_rays, visibility,
                       visibility_all)
 
 __all__ = ["ShadowScene", "ShadowRays", "visibility", "visibility_all", "shadow_rays",
-           "reads_faces", "HemisphereResult", "hemisphere", "hemisphere_rays", "Contacts", "contacts"]
+           "reads_faces", "facing", "HemisphereResult", "hemisphere", "hemisphere_rays", "Contacts", "contacts"]

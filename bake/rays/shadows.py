@@ -113,7 +113,7 @@ from .pool import thread_scratch as _thread_scratch
 
 __all__ = [
     "ShadowScene", "visibility", "visibility_all", "shadow_rays", "ShadowRays",
-    "reads_faces",
+    "reads_faces", "facing",
     "STOP", "TFAR", "FIRST_BATCH", "RINGS", "ORIGIN_INT_SCALE", "ORIGIN_FLOAT_SCALE", "ORIGIN_THRESHOLD",
 ]
 
@@ -147,6 +147,44 @@ def reads_faces(light) -> bool:
     kind, *_, samples = light.ray_params(np.zeros(3), 1.0)
     return (int(samples) > FIRST_BATCH and int(kind) != LIGHT_DIRECTIONAL
             and bool(getattr(light, "adaptive", False)))
+
+
+_FACING_ROWS = 1 << 16
+
+
+def facing(points, normals, lights) -> np.ndarray:
+    """The vertices one of the shadowed ``lights`` may trace a shadow ray from: (n,) bool,
+    True where the normal faces the light (``n·l > 0``, or ``n·(p_light - p) > 0``),
+    the first test of every pass (``_faces_light_py``), widened by far more than the
+    rounding of the three products, so a superset of the vertices the passes trace.
+    ``points``, ``normals``: (n, 3) float64, world space; a zero normal faces nothing.
+
+    >>> from bake.lights import DirectionalLight, PointLight
+    >>> P = np.zeros((3, 3)); N = np.array([[0., 0, 1], [0, 0, -1], [0, 0, 0]])
+    >>> facing(P, N, [DirectionalLight(direction=(0, 0, -1), shadows=True)]).tolist()
+    [True, False, False]
+    >>> facing(P, N, [PointLight(position=(0, 0, -2), shadows=True)]).tolist()
+    [False, True, False]
+    >>> facing(P, N, [PointLight(position=(0, 0, -2))]).tolist()   # no shadows: no rays
+    [False, False, False]
+    """
+    P = np.ascontiguousarray(points, np.float64)
+    N = np.ascontiguousarray(normals, np.float64)
+    out = np.zeros(len(P), bool)
+    for li in lights:
+        if not getattr(li, "shadows", False):
+            continue
+        kind, lw = li.ray_params(np.zeros(3), 1.0)[:2]
+        lw = np.asarray(lw, np.float64)
+        for a in range(0, len(P), _FACING_ROWS):     # bounded scratch
+            n = N[a:a + _FACING_ROWS]
+            d = np.broadcast_to(lw, n.shape) if int(kind) == LIGHT_DIRECTIONAL \
+                else lw - P[a:a + _FACING_ROWS]
+            with np.errstate(invalid="ignore", over="ignore"):
+                dot = np.einsum("ij,ij->i", n, d)
+                tol = 1e-12 * np.einsum("ij,ij->i", np.abs(n), np.abs(d))
+                out[a:a + _FACING_ROWS] |= (dot > -tol) & (tol > 0.0)
+    return out
 
 
 # --------------------------------------------------------------------------- kernels
