@@ -97,10 +97,17 @@ def _version(dist: str) -> str:
         except OSError:
             continue
         for name in names:
-            if name.endswith(".dist-info"):
-                pkg, _, ver = name[:-len(".dist-info")].partition("-")
-                if ver and pkg.lower().replace("-", "_").replace(".", "_") == want:
+            stem, dot, kind = name.rpartition(".")
+            if kind not in ("dist-info", "egg-info"):
+                continue
+            pkg, _, ver = stem.rpartition("-")
+            if ver and pkg.lower().replace("-", "_").replace(".", "_") == want:
+                if kind == "dist-info":
                     return ver
+                break          # an egg-info first: importlib.metadata reads it
+        else:
+            continue
+        break
     from importlib import metadata
 
     try:

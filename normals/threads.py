@@ -1,6 +1,6 @@
 """How many threads the normals kernels run on, and how their parts are shared out.
 
-The rule (measurements in BENCHMARKS.md, "Normals: threads"):
+The rule (measurements in BENCHMARKS.md, "Normals: crease splitting and the thread rule"):
 
 - at most two threads, and two only where this process may run on two physical
   cores (hardware threads of one core count once: they share its caches and load
@@ -102,26 +102,32 @@ def others_running(path: str = "/proc/loadavg") -> int | None:
     unlike the load averages beside it, which lag by a minute) minus one; None where it
     cannot be read (not Linux).
 
+    A count below one (the reader itself runs: some sandboxes write a fixed ``0/0``) is
+    no reading. The count is the whole system's (a container's host's), not this
+    process's CPUs', and knows no CPU quota: it can only make the rule take one thread.
+
     >>> import tempfile
     >>> with tempfile.NamedTemporaryFile("w", suffix="loadavg", delete=False) as fh:
     ...     _ = fh.write("0.29 0.41 0.21 3/119 2755\\n")
     >>> others_running(fh.name)
     2
+    >>> os.unlink(fh.name)
     """
     try:
         with open(path, "rb") as fh:
-            running = fh.read().split()[3].split(b"/")[0]
-        return max(0, int(running) - 1)
+            running = int(fh.read().split()[3].split(b"/")[0])
     except (OSError, IndexError, ValueError):
         return None
+    return running - 1 if running >= 1 else None
 
 
 def second_cpu_idle() -> bool:
-    """Whether, besides the calling thread, one of the CPUs this process may use has no
-    task to run right now (:func:`others_running`); False where that cannot be read.
+    """Whether the tasks running right now (:func:`others_running`, the calling thread
+    not counted) leave a second core free: at most the physical cores this process may
+    use, less two (this thread's and the helper's); False where that cannot be read.
     One reading, about 10 µs: taken only for meshes from a kernel's threshold."""
     others = others_running()
-    return others is not None and others <= usable_cpus() - 2
+    return others is not None and others <= min(usable_cpus(), physical_cores()) - 2
 
 
 def _helper():

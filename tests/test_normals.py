@@ -971,11 +971,17 @@ def test_thread_rule_threshold_and_override(monkeypatch):
     assert all(T.threads_for(k, 10 ** 9) == 1 for k in T.THRESHOLDS)
     monkeypatch.setattr(T, "others_running", lambda: None)  # unreadable: one thread
     assert all(T.threads_for(k, 10 ** 9) == 1 for k in T.THRESHOLDS)
-    monkeypatch.setattr(T, "usable_cpus", lambda: 8)  # seven others running, one CPU idle
+    monkeypatch.setattr(T, "usable_cpus", lambda: 8)  # 8 cores: six others running, one idle
+    monkeypatch.setattr(T, "physical_cores", lambda: 8)
     monkeypatch.setattr(T, "others_running", lambda: 6)
     assert T.threads_for("crease", 10 ** 9) == 2
     monkeypatch.setattr(T, "others_running", lambda: 7)
     assert T.threads_for("crease", 10 ** 9) == 1
+    monkeypatch.setattr(T, "physical_cores", lambda: 4)  # 4 cores of 2 hardware threads
+    monkeypatch.setattr(T, "others_running", lambda: 3)  # each core busy: one thread
+    assert T.threads_for("crease", 10 ** 9) == 1
+    monkeypatch.setattr(T, "others_running", lambda: 2)
+    assert T.threads_for("crease", 10 ** 9) == 2
     monkeypatch.setattr(T, "others_running", lambda: 0)
     monkeypatch.setattr(T, "physical_cores", lambda: 1)  # two hardware threads of one core
     assert T.threads_for("crease", 10 ** 9) == 1
@@ -1001,12 +1007,13 @@ def test_thread_rule_threshold_and_override(monkeypatch):
 
 
 def test_others_running_reads_the_instantaneous_count(tmp_path):
-    """The fourth field of /proc/loadavg, less the reader; None where it is not there."""
+    """The fourth field of /proc/loadavg, less the reader; None where it is not there
+    or counts no task (a sandbox's fixed 0/0)."""
     from normals import threads as T
 
     f = tmp_path / "loadavg"
     for text, want in [("0.29 0.41 0.21 1/118 2707\n", 0), ("12.5 9.1 3.0 14/900 1\n", 13),
-                       ("0.00 0.00 0.00 0/5 1\n", 0), ("0.1 0.2\n", None), ("a b c x/y 1", None)]:
+                       ("0.00 0.00 0.00 0/0 1\n", None), ("0.1 0.2\n", None), ("a b c x/y 1", None)]:
         f.write_text(text)
         assert T.others_running(str(f)) == want, text
     assert T.others_running(str(tmp_path / "missing")) is None

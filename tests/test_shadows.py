@@ -789,7 +789,7 @@ def test_parallel_trace_order_is_the_serial_one(coherent):
         inv = np.argsort(perm)
         world = [(V[perm], inv[F])]
     _, P, N, scene = build(Frame(1, 0), world)
-    setup, _, order_k = S._kernels()
+    setup, _, order_k = S._kernels()[:3]
     for li in [PointLight(position=(0.4, 0.2, 5.0), shadows=True),
                DirectionalLight(direction=(0.5, 0.3, -1.0), shadows=True)]:
         for need in [None, np.arange(len(P)) % 3 == 1]:
@@ -1242,7 +1242,7 @@ def test_a_released_ray_scene_keeps_only_its_triangles():
 
 
 def test_facing_holds_every_vertex_a_pass_traces():
-    """rays.facing is a superset of the vertices that trace rays, for every light type
+    """rays.facing holds every vertex that traces rays, for every light type
     (spot, sphere, directional), at grazing normals and at a vertex on the light, and
     leaves out the ones that face away."""
     from bake.lights import DirectionalLight, PointLight, SpotLight

@@ -121,12 +121,11 @@ def _tri_keys_py(V, F, keys):
     return 0
 
 
-def _tree_boxes_py(V, F, perm, L, B, lo, hi, normals, Nt, cone, ang):
+def _tree_boxes_py(V, F, perm, L, B, lo, hi, Nt, cone, ang):
     """Leaf ``j`` (node ``L + j``) holds triangles ``perm[j*B : (j+1)*B]``; node ``i``'s
     box is the union of nodes ``2i`` and ``2i + 1``'s (an implicit complete binary tree).
-    Writes Nt[t] = normals[perm[t]]: sorted triangle t's unit normal (float32; 0 if
-    degenerate), in the pass that reads its corners. ``ang`` (>= 2L,) float64: scratch
-    (each node's half-angle)."""
+    Nt[t]: sorted triangle t's unit normal (float32; 0 if degenerate). ``ang`` (>= 2L,)
+    float64: scratch (each node's half-angle)."""
     m = perm.shape[0]
     for nd in range(2 * L):
         for ax in range(3):
@@ -135,9 +134,6 @@ def _tree_boxes_py(V, F, perm, L, B, lo, hi, normals, Nt, cone, ang):
     for t in range(m):
         nd = L + t // B
         f = perm[t]
-        Nt[t, 0] = normals[f, 0]
-        Nt[t, 1] = normals[f, 1]
-        Nt[t, 2] = normals[f, 2]
         for k in range(3):
             for ax in range(3):
                 x = np.float64(V[F[f, k], ax])
@@ -759,13 +755,13 @@ class Tree:
                 # the codes are spent: their memory is the boxes' scratch (2L <= m for m >= 4)
                 ang = keys.view(np.float64) if m >= 2 * L else np.empty(2 * L)
                 del keys
-                Nt = np.empty((m, 3), np.float32)   # the normals in perm's order, made by
-                lo = np.empty((2 * L, 3), np.float32)   # the boxes' pass (a gather apart
-                hi = np.empty((2 * L, 3), np.float32)   # took 83 ms on 2.2M triangles)
+                Nt = self.normals[perm]
+                self.normals = None    # the grid is built: only the sorted copy is used
+                lo = np.empty((2 * L, 3), np.float32)
+                hi = np.empty((2 * L, 3), np.float32)
                 cone = np.empty((2 * L, 4), np.float64)
                 if m:
-                    ks[1](self.V, self.F, perm, L, self.B, lo, hi, self.normals, Nt, cone, ang)
-                self.normals = None    # the grid is built: only the sorted copy is used
+                    ks[1](self.V, self.F, perm, L, self.B, lo, hi, Nt, cone, ang)
                 del ang
                 self._boxes = (lo, hi, cone, perm, Nt)
         return self._boxes

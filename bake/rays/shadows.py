@@ -149,15 +149,12 @@ def reads_faces(light) -> bool:
             and bool(getattr(light, "adaptive", False)))
 
 
-_FACING_ROWS = 1 << 16
-
-
 def facing(points, normals, lights) -> np.ndarray:
     """The vertices one of the shadowed ``lights`` may trace a shadow ray from: (n,) bool,
-    True where the normal faces the light (``n·l > 0``, or ``n·(p_light - p) > 0``),
-    the first test of every pass (``_faces_light_py``), widened by far more than the
-    rounding of the three products, so a superset of the vertices the passes trace.
-    ``points``, ``normals``: (n, 3) float64, world space; a zero normal faces nothing.
+    True where the normal faces the light (``n·l > 0``, or ``n·(p_light - p) > 0``): every
+    pass's first test (``_faces_light_py``, the same compiled expression), so it holds
+    every vertex a pass traces. ``points``, ``normals``: (n, 3) float64, world space; a
+    zero or non-finite normal faces nothing.
 
     >>> from bake.lights import DirectionalLight, PointLight
     >>> P = np.zeros((3, 3)); N = np.array([[0., 0, 1], [0, 0, -1], [0, 0, 0]])
@@ -170,20 +167,13 @@ def facing(points, normals, lights) -> np.ndarray:
     """
     P = np.ascontiguousarray(points, np.float64)
     N = np.ascontiguousarray(normals, np.float64)
-    out = np.zeros(len(P), bool)
-    for li in lights:
-        if not getattr(li, "shadows", False):
-            continue
-        kind, lw = li.ray_params(np.zeros(3), 1.0)[:2]
-        lw = np.asarray(lw, np.float64)
-        for a in range(0, len(P), _FACING_ROWS):     # bounded scratch
-            n = N[a:a + _FACING_ROWS]
-            d = np.broadcast_to(lw, n.shape) if int(kind) == LIGHT_DIRECTIONAL \
-                else lw - P[a:a + _FACING_ROWS]
-            with np.errstate(invalid="ignore", over="ignore"):
-                dot = np.einsum("ij,ij->i", n, d)
-                tol = 1e-12 * np.einsum("ij,ij->i", np.abs(n), np.abs(d))
-                out[a:a + _FACING_ROWS] |= (dot > -tol) & (tol > 0.0)
+    out = np.zeros(len(P), np.bool_)
+    shadowed = [li for li in lights if getattr(li, "shadows", False)]
+    if shadowed and len(P):
+        kern = _kernels()[3]
+        for li in shadowed:
+            kind, lw = li.ray_params(np.zeros(3), 1.0)[:2]
+            kern(P, N, int(kind), float(lw[0]), float(lw[1]), float(lw[2]), out)
     return out
 
 
@@ -291,6 +281,15 @@ def _faces_light_py(P, Nrm, i, kind, lx, ly, lz):
 
 
 _faces_light = _faces_light_py
+
+
+def _facing_py(P, Nrm, kind, lx, ly, lz, out):
+    """out[i] = True where vertex i faces the light (``_faces_light_py``, every pass's
+    first test), left as it is elsewhere."""
+    for i in range(P.shape[0]):
+        if not out[i] and _faces_light(P, Nrm, i, kind, lx, ly, lz):
+            out[i] = True
+    return 0
 
 
 def _setup_py(P, Nrm, order, a, b, kind, lw, tn, axis, cos_cut, radius, samples, ks,
@@ -599,7 +598,8 @@ _K = None
 
 def _kernels():
     """Compile (or load from numba's disk cache) the set-up kernels, once:
-    ``(setup, reduce, order)`` (``order``: :func:`bake.rays.order._order_py`)."""
+    ``(setup, reduce, order, facing)`` (``order``: :func:`bake.rays.order._order_py`;
+    ``facing``: ``_facing_py``)."""
     global _K, _offset, _vertex_ray, _faces_light, _contact_ray, _put
     if _K is None:
         from normals.jit import nb
@@ -613,7 +613,7 @@ def _kernels():
         _put = jit_inline(_put_py)
         setup = nb.njit(cache=True, nogil=True)(_setup_py)
         reduce = nb.njit(cache=True, nogil=True)(_reduce_py)
-        _K = (setup, reduce, _order.kernels().order)
+        _K = (setup, reduce, _order.kernels().order, nb.njit(cache=True, nogil=True)(_facing_py))
     return _K
 
 
@@ -631,7 +631,7 @@ def _kernels_direct():
         ok = _order.kernels()
         _init_packet, _rtc_occ1, _rtc_occw, _morton24 = ek.init_packet, ek.occ1, ek.occw, ok.morton24
         _occluded_rays = ek.occluded_rays
-        setup, _, _ = _kernels()
+        setup = _kernels()[0]
         _setup_k = setup
         _KD = (nb.njit(cache=True, nogil=True)(_pass_py),
                ek.occluded_raw,
@@ -928,7 +928,7 @@ def shadow_rays(scene: ShadowScene, points, normals, light, *, need=None,
     """
     P, N, nd, use = _check_inputs(points, normals, need)
     cidx, corr = _contact_arrays(scene, P, N, need, contacts, None)
-    setup, _, order_k = _kernels()
+    setup, _, order_k = _kernels()[:3]
     kind, lw, tn, axis, cos_cut, radius, S = _light_params(scene, light)
     if order == "trace" and scene._rtc is not None:
         idx, m = _trace_order(P, N, nd, use, kind, lw, scene.centre, scene.scale, 1)[:2]
@@ -1024,7 +1024,8 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
     contacts : bake.rays.contact.Contacts, optional
         The contact vertices' origins of these points and normals
         (:func:`bake.rays.contact.contacts`, with a ``need`` that covers this one and,
-        for adaptive sampling, the vertices within three edges of it);
+        for adaptive sampling, the vertices within three edges of it, or one that
+        covers every vertex facing the light: :func:`facing`);
         default: found here (one point query per vertex). Pass them to share one
         search between passes over the same points.
     faces : (m, 3) int, optional
@@ -1294,7 +1295,7 @@ def _trace(scene, P, N, nd, use, kind, lw, tn, axis, cos_cut, radius, S, ks, ord
     ``report(done, m_tr)`` as vertices finish. Returns (chunks, vertices traced, rays,
     the order traced: empty for the vertex order).
     """
-    setup, reduce, order_k = _kernels()
+    setup, reduce, order_k = _kernels()[:3]
     n = len(P)
     nq = len(ks)
     cnt_k = np.zeros(0, np.int32) if cnt is None else cnt
