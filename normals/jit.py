@@ -97,7 +97,7 @@ def _version(dist: str) -> str:
         except OSError:
             continue
         for name in names:
-            stem, dot, kind = name.rpartition(".")
+            stem, _, kind = name.rpartition(".")
             if kind not in ("dist-info", "egg-info"):
                 continue
             pkg, _, ver = stem.rpartition("-")

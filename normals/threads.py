@@ -91,9 +91,10 @@ def threads_for(kernel: str, faces: int) -> int:
     env = os.environ.get("VBAKE_THREADS", "").strip()
     if env.isdigit() and int(env) >= 1:
         return min(2, int(env))
-    if faces < THRESHOLDS[kernel] or max_threads() < 2:
+    if faces < THRESHOLDS[kernel]:
         return 1
-    return 2 if second_cpu_idle() else 1
+    cores = physical_cores()      # read once (the topology files of every usable CPU)
+    return 2 if cores >= 2 and second_cpu_idle(cores) else 1
 
 
 def others_running(path: str = "/proc/loadavg") -> int | None:
@@ -121,13 +122,15 @@ def others_running(path: str = "/proc/loadavg") -> int | None:
     return running - 1 if running >= 1 else None
 
 
-def second_cpu_idle() -> bool:
+def second_cpu_idle(cores: int | None = None) -> bool:
     """Whether the tasks running right now (:func:`others_running`, the calling thread
     not counted) leave a second core free: at most the physical cores this process may
-    use, less two (this thread's and the helper's); False where that cannot be read.
-    One reading, about 10 µs: taken only for meshes from a kernel's threshold."""
+    use (``cores``, default :func:`physical_cores`), less two (this thread's and the
+    helper's); False where that cannot be read. One reading, about 10 µs: taken only for
+    meshes from a kernel's threshold."""
     others = others_running()
-    return others is not None and others <= min(usable_cpus(), physical_cores()) - 2
+    cores = physical_cores() if cores is None else cores
+    return others is not None and others <= cores - 2
 
 
 def _helper():
