@@ -454,11 +454,13 @@ def _oct_code(nx, ny, nz, ok):
     fy = math.copysign(1.0 - abs(x), y)
     x = fx if neg else x
     y = fy if neg else y
-    qx = min(max(np.int64(math.floor((x + 1.0) * 32767.5 + 0.5)), 0), 65535)
-    qy = min(max(np.int64(math.floor((y + 1.0) * 32767.5 + 0.5)), 0), 65535)
-    if qx == 0 and qy == 0:
-        qx = 65535
-        qy = 65535
+    # |x|, |y| <= 1, so (x + 1) * 32767.5 + 0.5 >= 0.5: truncation is the floor, and
+    # no clamp below is needed (the same codes as floor and clamp, in fewer steps)
+    qx = min(np.int64((x + 1.0) * 32767.5 + 0.5), 65535)
+    qy = min(np.int64((y + 1.0) * 32767.5 + 0.5), 65535)
+    corner = (qx == 0) & (qy == 0)
+    qx = 65535 if corner else qx
+    qy = 65535 if corner else qy
     return (qx - 32768) * 65536 + qy
 
 
