@@ -1313,3 +1313,56 @@ def test_the_contacts_are_found_only_where_a_shadowed_light_may_trace(monkeypatc
         for f in ("colors", "positions", "normals"):
             x, y = getattr(a, f), getattr(b, f)
             assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), (a.name, f)
+
+
+def test_a_pass_without_contacts_searches_only_the_vertices_facing_its_lights(monkeypatch):
+    """visibility_all, visibility and shadow_rays called without ``contacts`` look for
+    contact vertices only among the vertices facing the lights they trace (the box's
+    bottom, on the floor and facing away, is not searched) and give the same bytes as
+    with contacts searched at every vertex; a light without ``shadows`` passed to
+    visibility itself is traced, so its faced vertices are searched too."""
+    import trimesh
+
+    import bake.rays.contact as rc
+    from bake.rays import facing
+    from conftest import grid
+
+    fv, ff = grid(24, lo=-2.0, hi=2.0)
+    box = trimesh.creation.box((0.6, 0.6, 0.6)).subdivide().subdivide()
+    bv = np.asarray(box.vertices) + [0.0, 0.0, 0.3]            # standing on the floor
+    s = normals.split_creases(bv, box.faces, 30.0)
+    sc = ShadowScene([(fv, ff), (s.vertices, s.faces)])
+    P, N = s.vertices, s.normals
+    sun = DirectionalLight(direction=(-0.5, 0.2, -1.0), shadows=True)
+    lamp = PointLight(position=(0.3, 0.2, 3.0), radius=0.4, samples=16, shadows=True)
+    unlit = PointLight(position=(0.3, 0.2, 3.0))              # shadows off: traced if asked
+    every = rc.contacts(sc, P, N)
+    bottom = N[:, 2] < -0.5                                   # the bottom face's vertices
+    assert np.count_nonzero(every.index[bottom] >= 0) > 0     # on the floor: contacts
+    calls = []
+    real = rc.contacts
+
+    def spy(scene, p, n, *, need=None, threads=None):
+        calls.append(len(p) if need is None else int(np.count_nonzero(need)))
+        return real(scene, p, n, need=need, threads=threads)
+
+    monkeypatch.setattr(rc, "contacts", spy)
+    lit = facing(P, N, [lamp, sun])
+    assert not (lit & bottom).any() and len(P) // 3 < np.count_nonzero(lit) < len(P)
+    a = visibility_all(sc, P, N, [lamp, sun], faces=s.faces)
+    b = visibility_all(sc, P, N, [lamp, sun], faces=s.faces, contacts=every)
+    assert calls == [int(np.count_nonzero(lit))]
+    assert a.tobytes() == b.tobytes() and (a == 1).all()      # a convex box: all lit
+    # which takes the contacts: with the usual origins only, rays from the box's edges run
+    # into the next face
+    none = rc.Contacts(np.full(len(P), -1, np.int32), np.zeros((0, 3), np.float32))
+    assert (visibility_all(sc, P, N, [lamp, sun], faces=s.faces, contacts=none) < 1).any()
+    for li, as_shadowed in ((sun, sun), (unlit, PointLight(position=(0.3, 0.2, 3.0),
+                                                            shadows=True))):
+        calls.clear()
+        x = visibility(sc, P, N, li)
+        assert calls == [int(np.count_nonzero(facing(P, N, [as_shadowed])))]
+        assert x.tobytes() == visibility(sc, P, N, li, contacts=every).tobytes()
+        r1, r2 = shadow_rays(sc, P, N, li), shadow_rays(sc, P, N, li, contacts=every)
+        assert r1.origins.tobytes() == r2.origins.tobytes()
+        assert r1.vertex.tobytes() == r2.vertex.tobytes() and len(r1.vertex) > 0

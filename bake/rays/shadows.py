@@ -165,13 +165,18 @@ def facing(points, normals, lights) -> np.ndarray:
     >>> facing(P, N, [PointLight(position=(0, 0, -2))]).tolist()   # no shadows: no rays
     [False, False, False]
     """
+    return _facing(points, normals, [li for li in lights if getattr(li, "shadows", False)])
+
+
+def _facing(points, normals, lights) -> np.ndarray:
+    """:func:`facing` for every light of ``lights``, whether its ``shadows`` is set or not
+    (a pass called on a light traces it either way)."""
     P = np.ascontiguousarray(points, np.float64)
     N = np.ascontiguousarray(normals, np.float64)
     out = np.zeros(len(P), np.bool_)
-    shadowed = [li for li in lights if getattr(li, "shadows", False)]
-    if shadowed and len(P):
+    if lights and len(P):
         kern = _kernels()[3]
-        for li in shadowed:
+        for li in lights:
             kind, lw = li.ray_params(np.zeros(3), 1.0)[:2]
             kern(P, N, int(kind), float(lw[0]), float(lw[1]), float(lw[2]), out)
     return out
@@ -886,14 +891,19 @@ def _check_inputs(points, normals, need):
     return P, N, nd, use
 
 
-def _contact_arrays(scene, P, N, need, contacts, threads):
+def _contact_arrays(scene, P, N, need, contacts, threads, lights=None):
     """``(index, origins)`` of the contact vertices (:mod:`bake.rays.contact`): the given
-    ones, checked, or found now."""
+    ones, checked, or found now: at ``need`` (None: every vertex), and, for a shadow pass
+    (``lights``: the lights it traces), only where one of them is faced (:func:`_facing`:
+    no other vertex traces a shadow ray, so no other's origin is read)."""
     if scene._rtc is None and scene._embree is None:
         return np.zeros(0, np.int32), np.zeros((0, 3), np.float32)
     if contacts is None:
         from .contact import contacts as _find
 
+        if lights is not None:
+            lit = _facing(P, N, lights)
+            need = lit if need is None else lit & np.asarray(need, bool)
         contacts = _find(scene, P, N, need=need, threads=threads)
     idx = np.ascontiguousarray(contacts.index, np.int32)
     org = np.ascontiguousarray(contacts.origins, np.float32)
@@ -927,7 +937,7 @@ def shadow_rays(scene: ShadowScene, points, normals, light, *, need=None,
     :func:`bake.rays.order.cell_order` with embreex). ``contacts``: as for :func:`visibility`.
     """
     P, N, nd, use = _check_inputs(points, normals, need)
-    cidx, corr = _contact_arrays(scene, P, N, need, contacts, None)
+    cidx, corr = _contact_arrays(scene, P, N, need, contacts, None, [light])
     setup, _, order_k = _kernels()[:3]
     kind, lw, tn, axis, cos_cut, radius, S = _light_params(scene, light)
     if order == "trace" and scene._rtc is not None:
@@ -1061,7 +1071,8 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
     # the first batch is traced beyond ``need`` (its neighbours' answers decide): their
     # contact origins too, or a chunk's decision would see other counts than the whole's
     nd1 = _dilate(nd, F, RINGS + 1) if adaptive and use else nd
-    cidx, corr = _contact_arrays(scene, P, N, nd1 if use else None, contacts, nthreads)
+    cidx, corr = _contact_arrays(scene, P, N, nd1 if use else None, contacts, nthreads,
+                                 [light])
     m_all = int(np.count_nonzero(nd)) if use else n
     last = [-1]
 
@@ -1403,7 +1414,10 @@ def visibility_all(scene: ShadowScene, points, normals, lights, *, need=None,
                 getattr(li, "shadows", False) and reads_faces(li) for li in lights):
             # adaptive sampling traces its first batch beyond ``need`` (visibility)
             near = _dilate(np.asarray(need, bool), _check_faces(faces, n), RINGS + 1)
-        contacts = _find(scene, P, normals, need=near, threads=threads)
+        # only where a shadowed light is faced: no other vertex traces a shadow ray
+        Pc, Nc, nd, use = _check_inputs(P, normals, near)
+        lit = facing(Pc, Nc, lights)
+        contacts = _find(scene, Pc, Nc, need=lit & nd if use else lit, threads=threads)
     base = 0
     for i, li in enumerate(lights):
         st = {}
