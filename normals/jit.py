@@ -80,18 +80,31 @@ def source_digest() -> str:
 
 
 def _version(dist: str) -> str:
-    """The installed version of distribution ``dist``, or "none": read from the name of
-    its ``.dist-info`` folder (``{name}-{version}.dist-info``, the first on ``sys.path``,
-    as :mod:`importlib.metadata` finds it), else by :mod:`importlib.metadata`, whose
-    imports (email, zipfile, ...) cost 20-45 ms a command on the AMD machine of
-    BENCHMARKS.md.
+    """The installed version of distribution ``dist``, or "none" (:func:`_versions`).
 
     >>> from importlib import metadata
     >>> _version("numpy") == metadata.version("numpy"), _version("no-such-dist-x")
     (True, 'none')
     """
-    want = dist.lower().replace("-", "_").replace(".", "_")
+    return _versions((dist,))[dist]
+
+
+def _versions(dists) -> dict:
+    """The installed version of each distribution of ``dists`` (or "none"), in one scan
+    of ``sys.path``: read from the name of its ``.dist-info`` folder
+    (``{name}-{version}.dist-info``, the first on ``sys.path``, as :mod:`importlib.metadata`
+    finds it), else by :mod:`importlib.metadata`, whose imports (email, zipfile, ...)
+    cost 20-45 ms a command on the AMD machine of BENCHMARKS.md.
+
+    >>> v = _versions(("numba", "llvmlite"))
+    >>> sorted(v), v["numba"] == _version("numba")
+    (['llvmlite', 'numba'], True)
+    """
+    want = {d.lower().replace("-", "_").replace(".", "_"): d for d in dists}
+    found, ask = {}, []          # ask: an egg-info first, which importlib.metadata reads
     for entry in sys.path:
+        if len(found) + len(ask) == len(want):
+            break
         try:
             names = os.listdir(entry or ".")
         except OSError:
@@ -101,19 +114,23 @@ def _version(dist: str) -> str:
             if kind not in ("dist-info", "egg-info"):
                 continue
             pkg, _, ver = stem.rpartition("-")
-            if ver and pkg.lower().replace("-", "_").replace(".", "_") == want:
-                if kind == "dist-info":
-                    return ver
-                break          # an egg-info first: importlib.metadata reads it
-        else:
-            continue
-        break
-    from importlib import metadata
+            d = want.get(pkg.lower().replace("-", "_").replace(".", "_")) if ver else None
+            if d is None or d in found or d in ask:
+                continue
+            if kind == "dist-info":
+                found[d] = ver
+            else:
+                ask.append(d)
+    ask += [d for d in dists if d not in found and d not in ask]
+    if ask:
+        from importlib import metadata
 
-    try:
-        return metadata.version(dist)
-    except metadata.PackageNotFoundError:
-        return "none"
+        for d in ask:
+            try:
+                found[d] = metadata.version(d)
+            except metadata.PackageNotFoundError:
+                found[d] = "none"
+    return found
 
 
 def aot_stamp() -> str:
@@ -127,7 +144,8 @@ def aot_stamp() -> str:
     def mm(version):
         return ".".join(version.split(".")[:2])
 
-    return (f"{source_digest()}\nnumba {_version('numba')} llvmlite {mm(_version('llvmlite'))} "
+    v = _versions(("numba", "llvmlite"))
+    return (f"{source_digest()}\nnumba {v['numba']} llvmlite {mm(v['llvmlite'])} "
             f"numpy {mm(np.__version__)} python {sys.version_info[0]}.{sys.version_info[1]}")
 
 

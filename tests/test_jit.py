@@ -305,3 +305,23 @@ def test_after_numba_is_imported_no_stand_in_is_left(tmp_path):
         "same = all(np.array_equal(x.colors, y.colors) for x, y in zip(a.objects, b.objects))\n"
         "print(left, same)\n")
     assert _run(tmp_path, script) == ["[]", "True"]
+
+
+def test_versions_come_from_the_first_distribution_on_the_path(tmp_path, monkeypatch):
+    """The AOT stamp's versions, in one scan of sys.path: a ``.dist-info`` folder's name
+    gives the version; where an ``.egg-info`` comes first, importlib.metadata reads it
+    (as it would), a later folder of the same name does not count, and a distribution
+    found nowhere is "none"."""
+    first, later = tmp_path / "a", tmp_path / "b"
+    for d in (first, later):
+        d.mkdir()
+    (first / "vbake_fake_one-1.2.3.dist-info").mkdir()
+    egg = first / "vbake_fake_two-0.5.egg-info"
+    egg.mkdir()
+    (egg / "PKG-INFO").write_text("Metadata-Version: 1.0\nName: vbake-fake-two\nVersion: 0.5\n")
+    (later / "vbake_fake_one-9.9.dist-info").mkdir()
+    (later / "vbake_fake_two-9.9.dist-info").mkdir()
+    monkeypatch.setattr(sys, "path", [str(first), str(later)] + sys.path)
+    v = jit._versions(("vbake-fake-one", "vbake_fake_two", "vbake-fake-none"))
+    assert v == {"vbake-fake-one": "1.2.3", "vbake_fake_two": "0.5", "vbake-fake-none": "none"}
+    assert jit._version("vbake-fake-one") == "1.2.3"
