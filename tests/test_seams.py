@@ -312,6 +312,38 @@ def _leg_on_floor():
     return [(fr.p(fv), ff), (fr.p(lv), lf)], P, N
 
 
+def test_the_trees_boxes_are_the_same_bits_on_one_thread_and_two(monkeypatch):
+    """From _TREE_SPLIT triangles the tree's keys, sorted normals and boxes are made on
+    threads (the subtrees at depth 2, then the nodes above): the same bits as the whole
+    tree on one thread, and the same contacts."""
+    import bake.rays.contact as rc
+
+    meshes, P, N = _leg_on_floor()
+    monkeypatch.setattr(rc, "_TREE_SPLIT", 64)          # this small scene on threads too
+    built = {}
+    for th in (1, 2):
+        sc = ShadowScene(meshes)
+        t = sc.contact_tree(th)
+        assert t.threads == th and t.L >= 4
+        shared = []
+        real = rc._share_out
+
+        def spy(*a, **k):
+            shared.append(1)
+            return real(*a, **k)
+
+        monkeypatch.setattr(rc, "_share_out", spy)
+        built[th] = tuple(x.copy() for x in t._built()), contacts(sc, P, N, threads=th), shared
+        monkeypatch.setattr(rc, "_share_out", real)
+    (one, c1, s1), (two, c2, s2) = built[1], built[2]
+    assert not s1 and len(s2) >= 3                      # keys, normals, boxes shared out
+    for k, (a, b) in enumerate(zip(one, two)):       # lo, hi, cone (node 0 unused), perm, Nt
+        skip = 1 if k < 3 else 0
+        assert a.dtype == b.dtype and a[skip:].tobytes() == b[skip:].tobytes()
+    assert np.array_equal(c1.index, c2.index) and c1.origins.tobytes() == c2.origins.tobytes()
+    assert np.count_nonzero(c1.index >= 0) > 40
+
+
 def test_the_tree_is_built_only_for_vertices_the_grid_leaves():
     """The grid of normal cones is a shortcut: the contacts are the same with the tree's
     boxes built before the search, built by it, or without the grid at all; a scene

@@ -86,6 +86,7 @@ _SWEEPS = 8
 _MIN_THREADED = 65536             # smaller point sets run on the calling thread
 _MAX_LEAVES = 64                  # leaves _above_py looks at before it says "something above"
 _CHUNK = 16384
+_TREE_SPLIT = 1 << 16             # triangles from which the tree's boxes are built on threads
 
 
 class Contacts(NamedTuple):
@@ -103,10 +104,10 @@ class Contacts(NamedTuple):
 # --------------------------------------------------------------------------- kernels
 # Plain Python here; compiled with numba (cache=True) by _kernels() on first use.
 
-def _tri_keys_py(V, F, keys):
+def _tri_keys_py(V, F, a, b, keys):
     """keys[t] = the 30-bit Morton code of triangle t's centroid (10 bits an axis), above
-    bit 32, and t below it (for :func:`bake.rays.order._radix_py`)."""
-    for t in range(F.shape[0]):
+    bit 32, and t below it (for :func:`bake.rays.order._radix_py`), for t in a..b."""
+    for t in range(a, b):
         code = 0
         for ax in range(3):
             c = (np.float64(V[F[t, 0], ax]) + np.float64(V[F[t, 1], ax]) +
@@ -121,85 +122,110 @@ def _tri_keys_py(V, F, keys):
     return 0
 
 
-def _tree_boxes_py(V, F, perm, L, B, lo, hi, Nt, cone, ang):
+def _gather_rows_py(src, perm, a, b, out):
+    """out[t] = src[perm[t]] for t in a..b (rows of 3)."""
+    for t in range(a, b):
+        f = perm[t]
+        out[t, 0] = src[f, 0]
+        out[t, 1] = src[f, 1]
+        out[t, 2] = src[f, 2]
+    return 0
+
+
+def _tree_boxes_py(V, F, perm, L, B, lo, hi, Nt, cone, ang, s, e):
     """Leaf ``j`` (node ``L + j``) holds triangles ``perm[j*B : (j+1)*B]``; node ``i``'s
     box is the union of nodes ``2i`` and ``2i + 1``'s (an implicit complete binary tree).
     Nt[t]: sorted triangle t's unit normal (float32; 0 if degenerate). ``ang`` (>= 2L,)
-    float64: scratch (each node's half-angle)."""
+    float64: scratch (each node's half-angle).
+
+    The nodes made: the subtree of node ``s``, which is at depth ``e`` (``s = 1, e = 0``:
+    the whole tree); or, with ``s = 0``, the nodes above depth ``e`` (and node 0, unused),
+    once every node at depth ``e`` is made. Each node is made from its own triangles or
+    from its children alone, a depth at a time from the leaves up, so any split into
+    subtrees gives the same bits."""
     m = perm.shape[0]
-    for nd in range(2 * L):
-        for ax in range(3):
-            lo[nd, ax] = np.inf
-            hi[nd, ax] = -np.inf
-    for t in range(m):
-        nd = L + t // B
-        f = perm[t]
-        for k in range(3):
-            for ax in range(3):
-                x = np.float64(V[F[f, k], ax])
-                if x < lo[nd, ax]:
-                    lo[nd, ax] = x
-                if x > hi[nd, ax]:
-                    hi[nd, ax] = x
-    for nd in range(L - 1, 0, -1):
-        for ax in range(3):
-            lo[nd, ax] = min(lo[2 * nd, ax], lo[2 * nd + 1, ax])
-            hi[nd, ax] = max(hi[2 * nd, ax], hi[2 * nd + 1, ax])
-    # normal cones: axis (cone[:, :3]) and half-angle (ang) of every node's triangles'
-    # normals (degenerate ones left out); cone[:, 3] = cos(60 deg - half-angle), so that
-    # n·axis >= cone[:, 3] means every triangle below is within 60 degrees of n
-    for nd in range(2 * L):
-        ang[nd] = -1.0                 # -1: no triangle
-    for nd in range(2 * L):
-        cone[nd, 0] = 0.0
-        cone[nd, 1] = 0.0
-        cone[nd, 2] = 0.0
-    for t in range(m):
-        nd = L + t // B
-        for ax in range(3):
-            cone[nd, ax] += np.float64(Nt[t, ax])
-    for nd in range(2 * L - 1, 0, -1):   # axes bottom up (children before parents)
-        if nd >= L:
-            ax_, ay_, az_ = cone[nd, 0], cone[nd, 1], cone[nd, 2]
+    D = 0
+    while (1 << D) < L:
+        D += 1
+    if s == 0:
+        j_top, j_end = e - 1, 0
+        lo[0, 0] = lo[0, 1] = lo[0, 2] = np.inf
+        hi[0, 0] = hi[0, 1] = hi[0, 2] = -np.inf
+        cone[0, 0] = cone[0, 1] = cone[0, 2] = 0.0
+        cone[0, 3] = -np.inf
+        ang[0] = -1.0
+    else:
+        j_top, j_end = D, e
+    for j in range(j_top, j_end - 1, -1):      # a depth at a time, children before parents
+        a = (1 << j) if s == 0 else (s << (j - e))
+        b = (2 << j) if s == 0 else ((s + 1) << (j - e))
+        if j == D:                             # leaves: from their triangles
+            for nd in range(a, b):
+                for ax in range(3):
+                    lo[nd, ax] = np.inf
+                    hi[nd, ax] = -np.inf
+                    cone[nd, ax] = 0.0
+            for t in range((a - L) * B, min(m, (b - L) * B)):
+                nd = L + t // B
+                f = perm[t]
+                for k in range(3):
+                    for ax in range(3):
+                        x = np.float64(V[F[f, k], ax])
+                        if x < lo[nd, ax]:
+                            lo[nd, ax] = x
+                        if x > hi[nd, ax]:
+                            hi[nd, ax] = x
+                for ax in range(3):
+                    cone[nd, ax] += np.float64(Nt[t, ax])
         else:
-            ax_ = cone[2 * nd, 0] + cone[2 * nd + 1, 0]
-            ay_ = cone[2 * nd, 1] + cone[2 * nd + 1, 1]
-            az_ = cone[2 * nd, 2] + cone[2 * nd + 1, 2]
-        ln = math.sqrt(ax_ * ax_ + ay_ * ay_ + az_ * az_)
-        if ln > 0.0:
-            ax_ /= ln
-            ay_ /= ln
-            az_ /= ln
-        cone[nd, 0] = ax_
-        cone[nd, 1] = ay_
-        cone[nd, 2] = az_
-    for nd in range(2 * L - 1, 0, -1):   # half-angles bottom up (children before parents)
-        a = -1.0
-        if nd >= L:                      # the largest angle: that of the least n·axis
-            t0 = (nd - L) * B
-            dm = 2.0
-            for t in range(t0, min(m, t0 + B)):
-                if Nt[t, 0] == 0.0 and Nt[t, 1] == 0.0 and Nt[t, 2] == 0.0:
-                    continue
-                d = (cone[nd, 0] * Nt[t, 0] + cone[nd, 1] * Nt[t, 1] + cone[nd, 2] * Nt[t, 2])
-                dm = min(dm, d)
-            if dm < 2.0:
-                a = math.acos(min(1.0, max(-1.0, dm)))
-        else:
-            for ch in (2 * nd, 2 * nd + 1):
-                if ang[ch] < 0.0:
-                    continue
-                d = (cone[nd, 0] * cone[ch, 0] + cone[nd, 1] * cone[ch, 1] +
-                     cone[nd, 2] * cone[ch, 2])
-                a = max(a, math.acos(min(1.0, max(-1.0, d))) + ang[ch])
-        ang[nd] = a
-    for nd in range(1, 2 * L):
-        if ang[nd] < 0.0:
-            cone[nd, 3] = -np.inf          # no triangle: nothing below can be a contact
-        elif ang[nd] + 1e-6 < math.pi / 3.0:
-            cone[nd, 3] = math.cos(math.pi / 3.0 - ang[nd] - 1e-6)
-        else:
-            cone[nd, 3] = np.inf           # too wide to tell
+            for nd in range(a, b):
+                for ax in range(3):
+                    lo[nd, ax] = min(lo[2 * nd, ax], lo[2 * nd + 1, ax])
+                    hi[nd, ax] = max(hi[2 * nd, ax], hi[2 * nd + 1, ax])
+        # normal cones: axis (cone[:, :3]) and half-angle (ang) of every node's triangles'
+        # normals (degenerate ones left out); cone[:, 3] = cos(60 deg - half-angle), so
+        # that n·axis >= cone[:, 3] means every triangle below is within 60 degrees of n
+        for nd in range(a, b):
+            if j == D:
+                ax_, ay_, az_ = cone[nd, 0], cone[nd, 1], cone[nd, 2]
+            else:
+                ax_ = cone[2 * nd, 0] + cone[2 * nd + 1, 0]
+                ay_ = cone[2 * nd, 1] + cone[2 * nd + 1, 1]
+                az_ = cone[2 * nd, 2] + cone[2 * nd + 1, 2]
+            ln = math.sqrt(ax_ * ax_ + ay_ * ay_ + az_ * az_)
+            if ln > 0.0:
+                ax_ /= ln
+                ay_ /= ln
+                az_ /= ln
+            cone[nd, 0] = ax_
+            cone[nd, 1] = ay_
+            cone[nd, 2] = az_
+            h = -1.0                           # -1: no triangle
+            if j == D:                         # the largest angle: that of the least n·axis
+                t0 = (nd - L) * B
+                dm = 2.0
+                for t in range(t0, min(m, t0 + B)):
+                    if Nt[t, 0] == 0.0 and Nt[t, 1] == 0.0 and Nt[t, 2] == 0.0:
+                        continue
+                    d = (cone[nd, 0] * Nt[t, 0] + cone[nd, 1] * Nt[t, 1] +
+                         cone[nd, 2] * Nt[t, 2])
+                    dm = min(dm, d)
+                if dm < 2.0:
+                    h = math.acos(min(1.0, max(-1.0, dm)))
+            else:
+                for ch in (2 * nd, 2 * nd + 1):
+                    if ang[ch] < 0.0:
+                        continue
+                    d = (cone[nd, 0] * cone[ch, 0] + cone[nd, 1] * cone[ch, 1] +
+                         cone[nd, 2] * cone[ch, 2])
+                    h = max(h, math.acos(min(1.0, max(-1.0, d))) + ang[ch])
+            ang[nd] = h
+            if h < 0.0:
+                cone[nd, 3] = -np.inf          # no triangle: nothing below can be a contact
+            elif h + 1e-6 < math.pi / 3.0:
+                cone[nd, 3] = math.cos(math.pi / 3.0 - h - 1e-6)
+            else:
+                cone[nd, 3] = np.inf           # too wide to tell
     return 0
 
 
@@ -678,7 +704,7 @@ _K = None
 def _kernels():
     """Compile (or load from numba's disk cache) the kernels, once:
     ``(keys, boxes, contacts, above, grid_tris, grid_rows, grid_acc, grid_cones,
-    grid_mark)``."""
+    grid_mark, gather_rows)``."""
     global _K, _offset, _plane, _dist2, _through, _sides, _cell_range
     if _K is None:
         from normals.jit import nb
@@ -697,7 +723,7 @@ def _kernels():
         _cell_range = inline(_cell_range_py)
         _K = (jit(_tri_keys_py), jit(_tree_boxes_py), jit(_contacts_py), jit(_above_py),
               jit(_grid_tris_py), jit(_grid_rows_py), jit(_grid_acc_py), jit(_grid_cones_py),
-              jit(_grid_mark_py))
+              jit(_grid_mark_py), jit(_gather_rows_py))
     return _K
 
 
@@ -710,7 +736,8 @@ class Tree:
     (:meth:`boxes`), once, since the grid answers every vertex of a scene without
     contacts."""
 
-    def __init__(self, V, F, normals, grid, cell, G):
+    def __init__(self, V, F, normals, grid, cell, G, threads: int = 1):
+        self.threads = max(1, int(threads))   # for the boxes' build
         self.V = V                # (nv, 3) float32
         self.F = F                # (m, 3) int32
         self.normals = normals    # (m, 3) float32 unit normals, in F's order (0: degenerate;
@@ -748,20 +775,31 @@ class Tree:
             if self._boxes is None:
                 ks = _kernels()
                 L, m = self.L, len(self.F)
+                # on several threads from _TREE_SPLIT triangles: the keys and the sorted
+                # normals in triangle ranges, the boxes in the subtrees at depth 2 and
+                # then the three nodes above (the same bits on any number of threads)
+                nt = self.threads if m >= _TREE_SPLIT and L >= 4 else 1
+                ranges = [(a, min(m, a + -(-m // 8))) for a in range(0, m, -(-m // 8))] \
+                    if nt > 1 else [(0, m)]
                 keys = np.empty(m, np.int64)
-                ks[0](self.V, self.F, keys)
+                _each(lambda ab: ks[0](self.V, self.F, ab[0], ab[1], keys), ranges, nt)
                 perm = np.empty(m, np.int64)
                 _order.kernels().radix(keys, perm, 32, 4)   # np.argsort(codes, kind="stable")
                 # the codes are spent: their memory is the boxes' scratch (2L <= m for m >= 4)
                 ang = keys.view(np.float64) if m >= 2 * L else np.empty(2 * L)
                 del keys
-                Nt = self.normals[perm]
+                Nt = np.empty((m, 3), np.float32)
+                _each(lambda ab: ks[9](self.normals, perm, ab[0], ab[1], Nt), ranges, nt)
                 self.normals = None    # the grid is built: only the sorted copy is used
                 lo = np.empty((2 * L, 3), np.float32)
                 hi = np.empty((2 * L, 3), np.float32)
                 cone = np.empty((2 * L, 4), np.float64)
-                if m:
-                    ks[1](self.V, self.F, perm, L, self.B, lo, hi, Nt, cone, ang)
+                if m and nt > 1:
+                    _each(lambda sub: ks[1](self.V, self.F, perm, L, self.B, lo, hi, Nt, cone,
+                                            ang, sub, 2), [4, 5, 6, 7], nt)
+                    ks[1](self.V, self.F, perm, L, self.B, lo, hi, Nt, cone, ang, 0, 2)
+                elif m:
+                    ks[1](self.V, self.F, perm, L, self.B, lo, hi, Nt, cone, ang, 1, 0)
                 del ang
                 self._boxes = (lo, hi, cone, perm, Nt)
         return self._boxes
@@ -802,10 +840,7 @@ def _grid(V, F, G: int, threads: int | None):
     nthreads = _default_threads() if threads is None else max(1, int(threads))
 
     def each(work, bounds=bounds):     # work(chunk's number, (a, b))
-        items = list(enumerate(bounds))
-        if nthreads == 1 or len(items) < 2:
-            return [work(*it) for it in items]
-        return _share_out(lambda it: work(*it), items, nthreads, lambda rs: None)
+        return _each(lambda it: work(*it), list(enumerate(bounds)), nthreads)
 
     tot = sum(each(lambda j, ab: tris(V, F, ab[0], ab[1], G, normals, rng)))
     if tot > 16 * m + G ** 3:
@@ -841,7 +876,14 @@ def tree(V: np.ndarray, F: np.ndarray, threads: int | None = None) -> Tree:
     V = np.ascontiguousarray(V, np.float32)
     F = np.ascontiguousarray(F, np.int32)
     normals, grid, cell, G = _grid(V, F, GRID, threads)
-    return Tree(V, F, normals, grid, cell, G)
+    return Tree(V, F, normals, grid, cell, G, _default_threads() if threads is None else threads)
+
+
+def _each(work, items, nthreads: int) -> list:
+    """``[work(x) for x in items]`` on ``nthreads`` threads of the ray code's pool."""
+    if nthreads == 1 or len(items) < 2:
+        return [work(x) for x in items]
+    return _share_out(work, items, nthreads, lambda rs: None)
 
 
 def contacts(scene, points, normals, *, need=None, threads: int | None = None) -> Contacts:
