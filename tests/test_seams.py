@@ -333,9 +333,11 @@ def test_the_trees_boxes_are_the_same_bits_on_one_thread_and_two(monkeypatch):
             return real(*a, **k)
 
         monkeypatch.setattr(rc, "_share_out", spy)
-        built[th] = tuple(x.copy() for x in t._built()), contacts(sc, P, N, threads=th), shared
+        # both trees kept alive: the second's np.empty cannot get the first's memory back
+        built[th] = t._built(), contacts(sc, P, N, threads=th), shared, sc
         monkeypatch.setattr(rc, "_share_out", real)
-    (one, c1, s1), (two, c2, s2) = built[1], built[2]
+    (one, c1, s1, _), (two, c2, s2, _) = built[1], built[2]
+    assert all(a.ctypes.data != b.ctypes.data for a, b in zip(one, two))
     assert not s1 and len(s2) >= 3                      # keys, normals, boxes shared out
     for k, (a, b) in enumerate(zip(one, two)):       # lo, hi, cone (node 0 unused), perm, Nt
         skip = 1 if k < 3 else 0

@@ -147,13 +147,14 @@ def _tree_boxes_py(V, F, perm, L, B, lo, hi, Nt, cone, ang, s, e):
     D = 0
     while (1 << D) < L:
         D += 1
-    if s == 0:
-        j_top, j_end = e - 1, 0
+    if s == 0 or e == 0:                       # the root made here: node 0 too
         lo[0, 0] = lo[0, 1] = lo[0, 2] = np.inf
         hi[0, 0] = hi[0, 1] = hi[0, 2] = -np.inf
         cone[0, 0] = cone[0, 1] = cone[0, 2] = 0.0
         cone[0, 3] = -np.inf
         ang[0] = -1.0
+    if s == 0:
+        j_top, j_end = e - 1, 0
     else:
         j_top, j_end = D, e
     for j in range(j_top, j_end - 1, -1):      # a depth at a time, children before parents
@@ -872,7 +873,8 @@ def tree(V: np.ndarray, F: np.ndarray, threads: int | None = None) -> Tree:
     """The search over triangles ``F`` of the float32 normalised vertices ``V``: the grid
     of normal cones now, the tree (triangles sorted by the Morton code of their centroids,
     :data:`LEAF` to ``2 LEAF`` a leaf, an implicit complete binary tree of boxes above) on
-    first use."""
+    first use, on ``threads`` threads (default: the usable CPUs) whichever call first
+    uses it (the same bits on any number)."""
     V = np.ascontiguousarray(V, np.float32)
     F = np.ascontiguousarray(F, np.int32)
     normals, grid, cell, G = _grid(V, F, GRID, threads)

@@ -1035,9 +1035,10 @@ def visibility(scene: ShadowScene, points, normals, light, *, need=None,
         The contact vertices' origins of these points and normals
         (:func:`bake.rays.contact.contacts`, with a ``need`` that covers this one and,
         for adaptive sampling, the vertices within three edges of it, or one that
-        covers every vertex facing the light: :func:`facing`);
-        default: found here (one point query per vertex). Pass them to share one
-        search between passes over the same points.
+        covers every vertex facing the light: :func:`facing` of the light with
+        ``shadows`` set); default: found here, at those of them that face the light
+        (one point query per vertex). Pass them to share one search between passes
+        over the same points.
     faces : (m, 3) int, optional
         The mesh's triangles over these points: the neighbours of a sphere light's
         adaptive sampling (module docstring, "Adaptive soft shadows"), which applies
