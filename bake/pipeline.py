@@ -445,7 +445,8 @@ def stage_normals(run: BakeRun, states: list[ObjectState]) -> None:
         run.tick("normals", t0)
         run.report("normals", st.index + 1, len(states))
     nrm.release_workspace()  # the normals' kept buffers are not needed by the lighting
-    release_freed()          # nor the readers' and the normals' freed temporaries
+    # nor the readers' and the normals' freed temporaries, in a scene large enough
+    _trim_if_large(sum(len(st.world_faces) for st in states))
 
 
 _NO_ROWS = np.zeros((0, 3))
@@ -637,20 +638,20 @@ def _drop_world_points(states: list[ObjectState]) -> list[ObjectState]:
     return out
 
 
-#: Above this many triangles :meth:`BakeRun.ray_scene` hands the heap's freed pages back
-#: (:func:`bake.memory.release_freed`) after building the ray scene. Below it the normals
-#: stage has just trimmed, the ray scene's freed temporaries are a few MB that the contact
-#: tree and the later arrays reuse, and the trim (its walk of the heap and the pages
-#: faulted in again) cost the bake thread 9 ms of 75 ms on section 9's 68k sphere over a
-#: plane (134k triangles) for no lower peak RSS (BENCHMARKS.md section 9).
-TRIM_AFTER_RAY_SCENE_TRIANGLES = 1 << 18
+#: Above this many triangles the normals stage, :meth:`BakeRun.ray_scene` and the ray
+#: scene's release hand the heap's freed pages back (:func:`bake.memory.release_freed`).
+#: Below it the freed temporaries are a few MB that the later arrays reuse, and the trim
+#: (its walk of the heap and the pages faulted in again) costs more than it frees: 9 ms of
+#: 75 ms of the bake thread after the ray scene, and 4.4 ms of 47 after the normals
+#: stage, on section 9's 68k sphere over a plane (134k triangles), for no lower peak RSS
+#: (BENCHMARKS.md section 9).
+TRIM_TRIANGLES = 1 << 18
 
 
 def _trim_if_large(n_triangles: int) -> None:
-    """:func:`bake.memory.release_freed` after a ray-scene step of a scene of more than
-    :data:`TRIM_AFTER_RAY_SCENE_TRIANGLES` triangles (below it the trim costs more than
-    it frees)."""
-    if n_triangles > TRIM_AFTER_RAY_SCENE_TRIANGLES:
+    """:func:`bake.memory.release_freed` after a stage over a scene of more than
+    :data:`TRIM_TRIANGLES` triangles (below it the trim costs more than it frees)."""
+    if n_triangles > TRIM_TRIANGLES:
         release_freed()
 
 #: The most triangles whose BVH :func:`stage_shadows` builds while it finds the contacts.
