@@ -941,11 +941,7 @@ def contacts(scene, points, normals, *, need=None, threads: int | None = None) -
             if not nd.any():
                 break
             t.boxes()
-        if nthreads == 1 or n < _MIN_THREADED:
-            for ab in bounds:
-                work(ab, tree_too)
-        else:
-            _share_out(lambda ab, tt=tree_too: work(ab, tt), bounds, nthreads, lambda rs: None)
+        _each(lambda ab, tt=tree_too: work(ab, tt), bounds, 1 if n < _MIN_THREADED else nthreads)
     idx = np.flatnonzero(flag == 1)
     index[idx] = np.arange(len(idx), dtype=np.int32)
     return Contacts(index, np.ascontiguousarray(out[idx]))
@@ -980,9 +976,5 @@ def anything_above(scene, points, normals, idx, distance: float = np.inf,
         return run(t.V, t.F, t.perm, lo, hi, t.L, t.B, idx[ab[0]:ab[1]], P, N, centre, sc, d,
                    out[ab[0]:ab[1]])
 
-    if nthreads == 1 or len(idx) < _MIN_THREADED:
-        for ab in bounds:
-            work(ab)
-    else:
-        _share_out(work, bounds, nthreads, lambda rs: None)
+    _each(work, bounds, 1 if len(idx) < _MIN_THREADED else nthreads)
     return out.astype(bool)
