@@ -263,8 +263,9 @@ class ObjectState:
         identity transform (read only, as every stage treats them). From the shadows'
         contact search to :func:`stage_release_rays` (or the shading, where a caller
         keeps the ray scene) ``world_faces`` and ``geo.faces`` may be None
-        (``faces_in_rays``); during a BVH build on the bake's thread, so may the world
-        positions and normals of an object with ``world_from_geo`` (:func:`stage_shadows`).
+        (``faces_in_rays``); from a BVH build on the bake's thread to the ray scene's
+        release (or the shading), so may the world positions and normals of an object with
+        ``world_from_geo``, outside its own shadow pass (:func:`stage_shadows`).
     faces_in_rays : bool
         Its faces are held only by the ray scene (:meth:`bake.rays.ShadowScene.mesh_faces`;
         :func:`_faces_from_rays` puts them back).
@@ -325,7 +326,8 @@ class BakeRun:
 
     def ray_scene(self, states, defer: bool = False):
         """The one :class:`bake.rays.ShadowScene` over every object, built on first use,
-        with the BVH build quality the rays of :func:`planned_rays` repay; with ``defer``
+        with the BVH build quality the rays of :func:`planned_rays` (of which
+        :func:`planned_shadow_rays` shadow rays) repay; with ``defer``
         its Embree BVH is built by :meth:`commit_rays` (or on first use)."""
         if self.shadow_scene is None:
             from .rays import ShadowScene
@@ -334,6 +336,7 @@ class BakeRun:
             self.shadow_scene = ShadowScene([(st.world_positions, st.world_faces)
                                              for st in states],
                                             rays=planned_rays(self.scene, states),
+                                            shadow_rays=planned_shadow_rays(self.scene, states),
                                             defer=defer)
             _trim_if_large(self.shadow_scene.n_triangles)
             self.tick("bvh", t0)
@@ -375,9 +378,7 @@ def planned_rays(scene, states: list[ObjectState]) -> int:
     new vertices are not counted (how many is not known before it runs); they trace on
     the same scene, and only their speed depends on the quality."""
     n_all = sum(len(st.world_positions) for st in states)
-    per = sum(int(li.ray_params(np.zeros(3), 1.0)[6]) for li in scene.lights
-              if getattr(li, "shadows", False))
-    rays = per * n_all
+    rays = planned_shadow_rays(scene, states)
     plan = occlusion_plan(scene)
     if plan is not None:
         samples = plan[2]
@@ -386,6 +387,14 @@ def planned_rays(scene, states: list[ObjectState]) -> int:
                 len(st.world_positions)
     rays += int(getattr(scene, "bounces", 0)) * int(scene.bounce_samples) * n_all
     return int(rays)
+
+
+def planned_shadow_rays(scene, states: list[ObjectState]) -> int:
+    """The shadow rays of :func:`planned_rays`: each shadowed light's samples per vertex
+    (a sphere light's all, though adaptive sampling traces fewer)."""
+    n_all = sum(len(st.world_positions) for st in states)
+    return int(n_all * sum(int(li.ray_params(np.zeros(3), 1.0)[6]) for li in scene.lights
+                           if getattr(li, "shadows", False)))
 
 
 def stage_load(run: BakeRun, states: list[ObjectState]) -> None:
@@ -568,6 +577,7 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
         _faces_to_rays(states)
     t0 = time.perf_counter()
     build = _build_aside(sscene)
+    remade: list[ObjectState] = []
     found = [run.ray_contacts(sscene, st) if later else
              contacts(sscene, st.world_positions, st.world_normals,
                       need=facing(st.world_positions, st.world_normals, lights))
@@ -584,20 +594,33 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
         remade = [] if sscene.committed else _drop_world_points(states)
         _trim_if_large(sscene.n_triangles)   # the freed pages, before Embree's build
         run.commit_rays()
-        t0 = time.perf_counter()
-        for st in remade:
-            _world_points(st)
-        run.tick("bvh", t0)
+        if later:       # the stages after this one trace from them
+            t0 = time.perf_counter()
+            for st in remade:
+                _world_points(st)
+            run.tick("bvh", t0)
+            remade = []
+    # else each dropped object's world points are made for its own pass below and dropped
+    # again; stage_release_rays makes them once more for the shading, after Embree's BVH
+    # is freed: the two never take memory at once (on the 1.1M-vertex room, with a trim after
+    # each pass, about 30 MB less at the bake's peak: room for the low build, BENCHMARKS.md
+    # section 9)
+    lazy = {id(st) for st in remade}
     t0 = time.perf_counter()
     cb = (lambda d, t: run.report("shadows", d, t)) if run.progress else None
     reads = any(li.shadows and reads_faces(li) for li in lights)
     for k, (st, c) in enumerate(zip(states, found)):
+        if id(st) in lazy:
+            _world_points(st)
         faces = st.world_faces
         if st.faces_in_rays and reads:        # made for this object's call only
             faces = sscene.mesh_faces(k)
         st.visibility = visibility_all(sscene, st.world_positions, st.world_normals, lights,
                                        progress=cb, contacts=c, faces=faces)
         del faces
+        if id(st) in lazy:
+            st.world_positions = st.world_normals = None
+        _trim_if_large(sscene.n_triangles)   # this pass's freed temporaries
     run.tick("shadows", t0)
 
 
@@ -979,6 +1002,7 @@ def stage_shading(run: BakeRun, states: list[ObjectState]) -> None:
     ``sky`` are shaded apart too."""
     if run.shadow_scene is not None:    # a caller that keeps the ray scene (no release)
         _faces_from_rays(run.shadow_scene, states)
+        _world_points_back(run, states)
     t0 = time.perf_counter()
     for st in states:
         st.baked = finish_object(run, st, *shade_range(run, st, with_indirect=True))
@@ -1027,6 +1051,7 @@ def stage_release_rays(run: BakeRun, states: list[ObjectState]) -> None:
     new vertices on the same scene). On the 1.1M-vertex room of BENCHMARKS.md section 9
     that is 166 MB, which the shading's arrays and the file's rows used to add to."""
     if run.shadow_scene is None or _refines(states):
+        _world_points_back(run, states)
         return
     sscene, run.shadow_scene = run.shadow_scene, None
     m = sscene.n_triangles
@@ -1034,6 +1059,20 @@ def stage_release_rays(run: BakeRun, states: list[ObjectState]) -> None:
     sscene.release()        # Embree's BVH freed before the faces are made again
     _trim_if_large(m)
     _faces_from_rays(sscene, states)
+    _world_points_back(run, states)
+
+
+def _world_points_back(run: BakeRun, states: list[ObjectState]) -> None:
+    """The world positions and normals :func:`stage_shadows` left dropped (where no later
+    stage traces), made again for the shading (timed as its own)."""
+    t0 = time.perf_counter()
+    back = False
+    for st in states:
+        if st.world_positions is None and st.world_from_geo:
+            _world_points(st)
+            back = True
+    if back:
+        run.tick("shading", t0)
 
 
 #: The bake's stages in order; each takes (run, states) and fills in the states' fields.

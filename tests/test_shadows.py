@@ -947,11 +947,20 @@ def test_build_quality_follows_the_rays_per_triangle(monkeypatch):
     assert E.build_quality(t * 1000, 1000) == "low"
     assert E.build_quality(t * 1000 + 1, 1000) == "high"
     assert E.build_quality(None, 1000) == "high" and E.build_quality(5, 0) == "high"
+    # shadow rays count against their own threshold, the rest against LOW_QUALITY_RAYS
+    ts = E.LOW_QUALITY_SHADOW_RAYS
+    assert ts > t
+    assert E.build_quality(ts * 1000, 1000, shadow_rays=ts * 1000) == "low"
+    assert E.build_quality(ts * 1000 + 1, 1000, shadow_rays=ts * 1000 + 1) == "high"
+    assert E.build_quality(ts * 1000, 1000, shadow_rays=0) == "high"
+    assert E.build_quality(ts * 500 + t * 500, 1000, shadow_rays=ts * 500) == "low"
+    assert E.build_quality(ts * 500 + t * 500 + 1, 1000, shadow_rays=ts * 500) == "high"
     m = rect(-1, 1, -1, 1, 0, 11, 11)                       # 200 triangles
     assert ShadowScene([m]).quality == "high"
     lo = ShadowScene([m], rays=200 * t)
     assert lo.quality == "low" and lo._rtc.quality == "low"
     assert ShadowScene([m], rays=200 * t + 1)._rtc.quality == "high"
+    assert ShadowScene([m], rays=200 * ts, shadow_rays=200 * ts)._rtc.quality == "low"
     assert ShadowScene([m], rays=0, quality="medium")._rtc.quality == "medium"
     with pytest.raises(ValueError, match="quality"):
         ShadowScene([m], quality="best")
@@ -969,7 +978,8 @@ def test_the_bake_plans_its_rays_and_picks_the_quality(tmp_path, monkeypatch):
     import bake.rays.embree as E
     from bake import load_scene
     from bake.bench.end_to_end import write_ply
-    from bake.pipeline import STAGES, BakeRun, ObjectState, planned_rays, stage_normals
+    from bake.pipeline import (STAGES, BakeRun, ObjectState, planned_rays,
+                               planned_shadow_rays, stage_normals)
 
     V, F = rect(-1, 1, -1, 1, 0.0, 21, 21)                  # 441 vertices, 800 triangles
     write_ply(tmp_path / "p.ply", V.astype(np.float32), F.astype(np.int32))
@@ -993,15 +1003,19 @@ def test_the_bake_plans_its_rays_and_picks_the_quality(tmp_path, monkeypatch):
         states = [ObjectState(i, o) for i, o in enumerate(run.scene.objects)]
         for stage in STAGES[:STAGES.index(stage_normals) + 1]:
             stage(run, states)
-        return planned_rays(run.scene, states), run.ray_scene(states)
+        return (planned_rays(run.scene, states), planned_shadow_rays(run.scene, states),
+                run.ray_scene(states))
 
     monkeypatch.delenv(E.QUALITY_ENV, raising=False)
-    rays, sc = plan(hard)                                   # 0.55 rays per triangle
-    assert rays == 441 and sc.quality == "low" and 441 <= 800 * E.LOW_QUALITY_RAYS
-    rays, sc = plan(base)
-    assert rays == 441 * 17 and sc.quality == "high" and rays > 800 * E.LOW_QUALITY_RAYS
-    rays, sc = plan(heavy)
-    assert rays == 441 * (17 + 2 * 32 + 2 * 8) and sc.quality == "high"
+    rays, shadow, sc = plan(hard)                           # 0.55 rays per triangle
+    assert rays == shadow == 441 and sc.quality == "low" and 441 <= 800 * E.LOW_QUALITY_RAYS
+    # 9.4 shadow rays per triangle: more than LOW_QUALITY_RAYS, fewer than the shadow
+    # rays' threshold
+    rays, shadow, sc = plan(base)
+    assert rays == shadow == 441 * 17 and sc.quality == "low"
+    assert 800 * E.LOW_QUALITY_RAYS < rays <= 800 * E.LOW_QUALITY_SHADOW_RAYS
+    rays, shadow, sc = plan(heavy)
+    assert rays == 441 * (17 + 2 * 32 + 2 * 8) and shadow == 441 * 17 and sc.quality == "high"
 
 
 @pytest.mark.parametrize("quality", ["low", "medium"])
@@ -1152,15 +1166,16 @@ transform = [[0, -1.2, 0, -0.6], [1.2, 0, 0, -0.4], [0, 0, 1.2, 0.5], [0, 0, 0, 
 def test_the_ray_stages_hold_the_faces_once_and_give_them_back(monkeypatch, tmp_path):
     """Where no later stage searches, the shadows stage drops every object's int64 faces
     (the ray scene's uint32 triangles hold them) and, for a BVH built on the bake's
-    thread, the transformed objects' world positions and normals during the build; the
-    faces come back once Embree's BVH is freed, reversed again under the mirror. The same
-    bytes as keeping them all, and the sphere light still samples adaptively."""
+    thread, the transformed objects' world positions and normals from the build on, but
+    for each object's own pass; the faces and the world points come back once Embree's
+    BVH is freed, the faces reversed again under the mirror. The same bytes as keeping
+    them all, and the sphere light still samples adaptively."""
     import bake
     import bake.pipeline as pl
     import bake.rays as br
 
     scene = bake.load_scene(_faces_scene(tmp_path))
-    seen = {"held": [], "world": [], "faces": []}
+    seen = {"held": [], "world": [], "faces": [], "dropped": []}
     real_to, real_vis, real_commit = pl._faces_to_rays, br.visibility_all, ShadowScene.commit
 
     def to_rays(states):
@@ -1170,6 +1185,7 @@ def test_the_ray_stages_hold_the_faces_once_and_give_them_back(monkeypatch, tmp_
     def vis(*a, faces=None, **k):
         sts = seen.get("states", ())
         seen["held"].append([(st.world_faces, st.geo.faces) for st in sts])
+        seen["dropped"].append([st.world_positions is None for st in sts])
         seen["faces"].append(None if faces is None else (faces.dtype.name, faces.shape))
         return real_vis(*a, faces=faces, **k)
 
@@ -1184,6 +1200,8 @@ def test_the_ray_stages_hold_the_faces_once_and_give_them_back(monkeypatch, tmp_
     monkeypatch.setattr(pl, "BUILD_ASIDE_TRIANGLES", 0)      # built on the bake's thread
     parked = bake.bake(scene)
     assert seen["world"] == [[False, True, True]]            # the transformed ones, dropped
+    # ... and made again only for their own pass, until the shading
+    assert seen["dropped"] == [[False, True, True], [False, False, True], [False, True, False]]
     assert all(w is None and g is None for held in seen["held"] for w, g in held)
     sizes = [len(o.faces) for o in parked.objects]
     assert seen["faces"] == [("int64", (m, 3)) for m in sizes]

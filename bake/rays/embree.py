@@ -27,7 +27,8 @@ import numpy as np
 
 __all__ = ["build", "occluded", "kernels", "auto_trace", "trace_width", "query_args", "aligned",
            "build_quality", "geometry_buffers", "Embree4", "RTCScene", "TRACE_MODES", "PACKET",
-           "RTC_SCENE_FLAG_ROBUST", "RTC_SCENE_FLAG_COMPACT", "BUILD_QUALITIES", "LOW_QUALITY_RAYS", "QUALITY_ENV"]
+           "RTC_SCENE_FLAG_ROBUST", "RTC_SCENE_FLAG_COMPACT", "BUILD_QUALITIES", "LOW_QUALITY_RAYS",
+           "LOW_QUALITY_SHADOW_RAYS", "QUALITY_ENV"]
 
 RTC_SCENE_FLAG_ROBUST = 1 << 2           # rtcore_scene.h (Embree 4)
 #: rtcore_scene.h: a BVH of indexed triangles (read from the shared vertex buffer), not of
@@ -41,10 +42,13 @@ RTC_SCENE_FLAG_COMPACT = 1 << 1
 #: ``"high"`` with spatial splits. The answers do not depend on it (robust mode: every
 #: quality gives the same bytes); only the build and trace times do.
 BUILD_QUALITIES = {"low": 0, "medium": 1, "high": 2}
-#: :func:`build_quality`'s threshold: at most this many rays per triangle, the ``"low"``
-#: build's shorter commit outweighs its slower traces (measured with
+#: :func:`build_quality`'s thresholds: up to this many hemisphere or gathering rays per
+#: triangle (or :data:`LOW_QUALITY_SHADOW_RAYS` shadow rays), the ``"low"`` build's
+#: shorter commit outweighs its slower traces (measured with
 #: ``python -m bake.bench.build_quality``; BENCHMARKS.md, "4. Shadows").
 LOW_QUALITY_RAYS = 4.0
+#: The same for shadow rays (hard or a sphere light's), which a looser tree slows less.
+LOW_QUALITY_SHADOW_RAYS = 11.0
 QUALITY_ENV = "VBAKE_EMBREE_QUALITY"     # a BUILD_QUALITIES key: overrides build_quality
 _RTC_GEOMETRY_TYPE_TRIANGLE = 0           # rtcore_geometry.h
 _RTC_BUFFER_TYPE_INDEX, _RTC_BUFFER_TYPE_VERTEX = 0, 1   # rtcore_buffer.h
@@ -61,11 +65,15 @@ _AUTO_TRACE = None
 _QARGS: list = []
 
 
-def build_quality(rays: float | None, n_triangles: int) -> str:
+def build_quality(rays: float | None, n_triangles: int, shadow_rays: float = 0.0) -> str:
     """The BVH build quality for a scene of ``n_triangles`` that will trace about ``rays``
-    rays (None: not known): ``"low"`` where the rays per triangle are at most
-    :data:`LOW_QUALITY_RAYS` (a bake of hard shadows: one ray per vertex and light, about
-    half a ray per triangle), else ``"high"``; ``$VBAKE_EMBREE_QUALITY`` overrides it.
+    rays (None: not known), of which ``shadow_rays`` are shadow rays (towards a light):
+    ``"low"`` where the hemisphere and gathering rays per triangle, counted against
+    :data:`LOW_QUALITY_RAYS`, and the shadow rays per triangle, against
+    :data:`LOW_QUALITY_SHADOW_RAYS`, add up to at most 1 (a bake of hard shadows: one
+    ray per vertex and light, about half a ray per triangle; the room's three shadowed
+    lights, one a sphere light of 16 samples: 9 a triangle), else ``"high"``;
+    ``$VBAKE_EMBREE_QUALITY`` overrides it.
 
     On 2M triangles (section 9's sphere over a plane, ``python -m bake.bench.build_quality``)
     the low build takes 0.37 s CPU against 0.99 s high (1.22 s medium: no faster than
@@ -77,6 +85,8 @@ def build_quality(rays: float | None, n_triangles: int) -> str:
     --------
     >>> build_quality(2_000_000, 2_000_000), build_quality(10**9, 2_000_000)
     ('low', 'high')
+    >>> build_quality(18_000_000, 2_000_000, shadow_rays=18_000_000)
+    'low'
     >>> build_quality(None, 100)
     'high'
     """
@@ -88,7 +98,12 @@ def build_quality(rays: float | None, n_triangles: int) -> str:
         return env.lower()
     if rays is None or n_triangles <= 0:
         return "high"
-    return "low" if rays <= LOW_QUALITY_RAYS * n_triangles else "high"
+    shadow = min(max(float(shadow_rays), 0.0), float(rays))
+    other = float(rays) - shadow
+    # other / LOW_QUALITY_RAYS + shadow / LOW_QUALITY_SHADOW_RAYS <= n_triangles, in
+    # products (exact in float64 for whole numbers of rays)
+    cost = other * LOW_QUALITY_SHADOW_RAYS + shadow * LOW_QUALITY_RAYS
+    return "low" if cost <= LOW_QUALITY_RAYS * LOW_QUALITY_SHADOW_RAYS * n_triangles else "high"
 
 
 def auto_trace(coherent: bool = True) -> str:

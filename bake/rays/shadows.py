@@ -667,6 +667,9 @@ class ShadowScene:
         About how many rays the scene will trace (the bake's stages know): picks the BVH
         build quality by :func:`bake.rays.embree.build_quality` (``"low"``, the fast
         build, where a few rays per triangle do not repay a better one). None: ``"high"``.
+    shadow_rays : float, optional
+        How many of ``rays`` are shadow rays (towards a light), which repay a better
+        build later than hemisphere or gathering rays do. Default 0.
     quality : {"low", "medium", "high"}, optional
         The build quality itself, in place of ``rays``'s. The answers are the same
         bytes with any quality (robust mode); only the build and trace times differ.
@@ -697,7 +700,7 @@ class ShadowScene:
 
     def __init__(self, meshes: Sequence, *, robust: bool = True, backend: str | None = None,
                  rays: float | None = None, quality: str | None = None, compact: bool = False,
-                 defer: bool = False):
+                 defer: bool = False, shadow_rays: float = 0.0):
         from normals._kernels import axis_bounds, index_range
 
         t0 = time.perf_counter()
@@ -745,7 +748,7 @@ class ShadowScene:
         self.scale = 1.0 / half
         self.n_triangles = int(m_all)
         self.robust = bool(robust)
-        self.quality = quality or embree.build_quality(rays, self.n_triangles)
+        self.quality = quality or embree.build_quality(rays, self.n_triangles, shadow_rays)
         self.compact = bool(compact)
         Vn, F = None, np.zeros((0, 3), np.uint32)
         if m_all:
