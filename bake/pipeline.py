@@ -263,9 +263,10 @@ class ObjectState:
         identity transform (read only, as every stage treats them). From the shadows'
         contact search to :func:`stage_release_rays` (or the shading, where a caller
         keeps the ray scene) ``world_faces`` and ``geo.faces`` may be None
-        (``faces_in_rays``); from a BVH build on the bake's thread to the ray scene's
-        release (or the shading), so may the world positions and normals of an object with
-        ``world_from_geo``, outside its own shadow pass (:func:`stage_shadows`).
+        (``faces_in_rays``); where no later stage traces, from a BVH build on the bake's
+        thread to the ray scene's release (or the shading), so may the world positions and
+        normals of an object with ``world_from_geo``, outside its own shadow pass
+        (:func:`stage_shadows`).
     faces_in_rays : bool
         Its faces are held only by the ray scene (:meth:`bake.rays.ShadowScene.mesh_faces`;
         :func:`_faces_from_rays` puts them back).
@@ -606,6 +607,7 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
     # each pass, about 30 MB less at the bake's peak: room for the low build, BENCHMARKS.md
     # section 9)
     lazy = {id(st) for st in remade}
+    n_all = sum(len(st.geo.vertices) for st in states)
     t0 = time.perf_counter()
     cb = (lambda d, t: run.report("shadows", d, t)) if run.progress else None
     reads = any(li.shadows and reads_faces(li) for li in lights)
@@ -620,7 +622,8 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
         del faces
         if id(st) in lazy:
             st.world_positions = st.world_normals = None
-        _trim_if_large(sscene.n_triangles)   # this pass's freed temporaries
+        if 16 * len(st.geo.vertices) >= n_all:   # this pass's freed temporaries, after
+            _trim_if_large(sscene.n_triangles)   # at most 16 passes of a bake
     run.tick("shadows", t0)
 
 
@@ -661,8 +664,9 @@ def _drop_world_points(states: list[ObjectState]) -> list[ObjectState]:
     return out
 
 
-#: Above this many triangles the normals stage, :meth:`BakeRun.ray_scene` and the ray
-#: scene's release hand the heap's freed pages back (:func:`bake.memory.release_freed`).
+#: Above this many triangles the normals stage, :meth:`BakeRun.ray_scene`, the shadow
+#: passes of the larger objects and the ray scene's release hand the heap's freed pages
+#: back (:func:`bake.memory.release_freed`).
 #: Below it the freed temporaries are a few MB that the later arrays reuse, and the trim
 #: (its walk of the heap and the pages faulted in again) costs more than it frees: 9 ms of
 #: 75 ms of the bake thread after the ray scene, and 4.4 ms of 47 after the normals

@@ -937,8 +937,9 @@ def test_packets_are_never_wider_than_the_kernels_embree_runs(isa, widest):
 
 
 def test_build_quality_follows_the_rays_per_triangle(monkeypatch):
-    # low while the rays per triangle are at most LOW_QUALITY_RAYS, else high; None (not
-    # known): high; an explicit quality wins; $VBAKE_EMBREE_QUALITY overrides the rule;
+    # low while the hemisphere and gathering rays per triangle over LOW_QUALITY_RAYS and
+    # the shadow rays per triangle over LOW_QUALITY_SHADOW_RAYS add up to at most 1, else
+    # high; None (not known): high; an explicit quality wins; $VBAKE_EMBREE_QUALITY overrides the rule;
     # the direct binding builds what was asked for
     import bake.rays.embree as E
 
@@ -1016,6 +1017,11 @@ def test_the_bake_plans_its_rays_and_picks_the_quality(tmp_path, monkeypatch):
     assert 800 * E.LOW_QUALITY_RAYS < rays <= 800 * E.LOW_QUALITY_SHADOW_RAYS
     rays, shadow, sc = plan(heavy)
     assert rays == 441 * (17 + 2 * 32 + 2 * 8) and shadow == 441 * 17 and sc.quality == "high"
+    # 0.55 shadow rays and 4.4 hemisphere rays per triangle: high (as shadow rays all
+    # of them would be low)
+    rays, shadow, sc = plan(hard + '[occlusion]\nsamples = 8\n')
+    assert rays == 441 * 9 and shadow == 441 and sc.quality == "high"
+    assert rays <= 800 * E.LOW_QUALITY_SHADOW_RAYS
 
 
 @pytest.mark.parametrize("quality", ["low", "medium"])
@@ -1221,12 +1227,19 @@ def test_the_ray_stages_hold_the_faces_once_and_give_them_back(monkeypatch, tmp_
     monkeypatch.undo()
     aside = bake.bake(scene)                                 # the default path, as it is
     # a caller that keeps the ray scene (no stage_release_rays): the shading has the faces
+    # and, after a BVH built on the bake's thread, the world points again
+    monkeypatch.setattr(pl, "BUILD_ASIDE_TRIANGLES", 0)
     run = pl.BakeRun(scene)
     states = [pl.ObjectState(i, o) for i, o in enumerate(scene.objects)]
     for stage in pl.STAGES:
+        if stage is pl.stage_shading:
+            assert [st.world_positions is None for st in states] == [False, True, True]
         if stage is not pl.stage_release_rays:
             stage(run, states)
     assert run.shadow_scene is not None
+    assert all(st.world_positions is not None and st.world_normals is not None
+               for st in states)
+    monkeypatch.undo()
     for other in (kept, aside, pl.bake_result(run, states)):
         for a, b in zip(parked.objects, other.objects):
             for f in ("colors", "faces", "positions", "normals"):

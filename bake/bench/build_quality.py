@@ -10,7 +10,8 @@ wall and CPU seconds (this process, all threads) of interleaved rounds (the qual
 order rotates), CPU nanoseconds per ray, and whether every quality gave the same bytes
 as ``high`` in every round. From them, the rays per triangle at which a better build's
 faster traces repay its longer build, in CPU time
-(:data:`bake.rays.embree.LOW_QUALITY_RAYS` is set from it).
+(:data:`bake.rays.embree.LOW_QUALITY_SHADOW_RAYS` is set from the shadow workloads',
+:data:`bake.rays.embree.LOW_QUALITY_RAYS` from the hemisphere and gathering ones).
 
 Usage::
 
