@@ -267,6 +267,27 @@ def normalise(acc, hs, vertices, cancel_factor):
     return out, valid, boundary, r[0]
 
 
+@nb.njit(cache=True, nogil=True)
+def unit_rows(out):
+    """Every row of ``out`` (n, 3) float64 divided by its length, in place; a row whose
+    length is not above 0 (zero, NaN) becomes zero. The bits of numpy's
+    ``np.linalg.norm(out, axis=1)`` (the sum ``(x² + y²) + z²``, its square root) and
+    ``np.divide``, in one pass and no temporaries (:func:`normals.transform_normals`)."""
+    for i in range(out.shape[0]):
+        x = out[i, 0]
+        y = out[i, 1]
+        z = out[i, 2]
+        length = math.sqrt((x * x + y * y) + z * z)
+        if length > 0.0:
+            out[i, 0] = x / length
+            out[i, 1] = y / length
+            out[i, 2] = z / length
+        else:
+            out[i, 0] = 0.0
+            out[i, 1] = 0.0
+            out[i, 2] = 0.0
+
+
 @nb.njit(cache=True)
 def normalise_rows(acc, rows, out, valid, cancel_factor):
     """Renormalise only ``rows`` (after pooling a weld) in place."""

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import _kernels as K
+
 _EPS = np.finfo(np.float64).eps
 
 
@@ -87,7 +89,9 @@ def transform_points(points, matrix) -> np.ndarray:
     p = np.asarray(points, dtype=np.float64)
     if np.array_equal(m, np.eye(4)):
         return p.copy()
-    return p @ m[:3, :3].T + m[:3, 3]
+    out = p @ m[:3, :3].T
+    out += m[:3, 3]          # in place: the same sums as ``+``, without a second array
+    return out
 
 
 def transform_normals(normals, matrix) -> np.ndarray:
@@ -115,6 +119,9 @@ def transform_normals(normals, matrix) -> np.ndarray:
     if np.array_equal(m, np.eye(4)):
         return nrm.copy()
     out = nrm @ normal_matrix(m).T
+    if out.ndim == 2 and out.shape[1] == 3 and out.flags.c_contiguous:
+        K.unit_rows(out)     # numpy's lengths and divisions, bit for bit, in one pass
+        return out
     length = np.linalg.norm(out, axis=1)
     ok = (length > 0.0)[:, None]
     # in place, row by row (a boolean index's gather and scatter took 5x as long)

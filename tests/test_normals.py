@@ -1148,7 +1148,7 @@ def test_normal_matrix_and_helpers():
     # each row n M^-1 divided by its np.linalg.norm, bit for bit; zero, underflowing and
     # NaN rows give zero
     rng = np.random.default_rng(5)
-    n = rng.normal(size=(1000, 3))
+    n = rng.normal(size=(20000, 3)) * np.exp(rng.uniform(-300.0, 300.0, (20000, 1)))
     n[:3] = [[0.0, 0.0, 0.0], [1e-200, 0.0, 0.0], [np.nan, 0.0, 1.0]]
     with np.errstate(invalid="ignore"):
         want = n @ normals.normal_matrix(m).T
@@ -1158,8 +1158,8 @@ def test_normal_matrix_and_helpers():
         got = normals.transform_normals(n, m)
     assert got.tobytes() == want.tobytes()
     assert np.array_equal(got[:3], np.zeros((3, 3)))
-    p = np.array([[1.0, 2, 3]])
-    assert np.allclose(normals.transform_points(p, m), p @ m[:3, :3].T + m[:3, 3])
+    p = n[3:]
+    assert normals.transform_points(p, m).tobytes() == (p @ m[:3, :3].T + m[:3, 3]).tobytes()
     assert not normals.is_singular(np.diag([1e-9, 1e-9, 1e-9, 1.0]))
     assert normals.is_singular(np.diag([1.0, 1.0, 0.0, 1.0]))
     assert not normals.is_singular(np.diag([1e12, 1e12, 1e-9, 1.0]))  # flat, but invertible
