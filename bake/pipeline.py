@@ -604,8 +604,8 @@ def stage_shadows(run: BakeRun, states: list[ObjectState]) -> None:
     # else each dropped object's world points are made for its own pass below and dropped
     # again; stage_release_rays makes them once more for the shading, after Embree's BVH
     # is freed: the two never take memory at once (on the 1.1M-vertex room, with a trim after
-    # each pass, about 30 MB less at the bake's peak: room for the low build, BENCHMARKS.md
-    # section 9)
+    # each pass, about 30 MB less at the bake's peak: room for the low build; BENCHMARKS.md,
+    # "Contact vertices (seams)", "Taken since")
     lazy = {id(st) for st in remade}
     n_all = sum(len(st.geo.vertices) for st in states)
     t0 = time.perf_counter()

@@ -119,7 +119,7 @@ def transform_normals(normals, matrix) -> np.ndarray:
     if np.array_equal(m, np.eye(4)):
         return nrm.copy()
     out = nrm @ normal_matrix(m).T
-    if out.ndim == 2 and out.shape[1] == 3 and out.flags.c_contiguous:
+    if out.ndim == 2:        # (n, 3), C order: the product's own array
         K.unit_rows(out)     # numpy's lengths and divisions, bit for bit, in one pass
         return out
     length = np.linalg.norm(out, axis=1)

@@ -71,8 +71,8 @@ def build_quality(rays: float | None, n_triangles: int, shadow_rays: float = 0.0
     ``"low"`` where the hemisphere and gathering rays per triangle, counted against
     :data:`LOW_QUALITY_RAYS`, and the shadow rays per triangle, against
     :data:`LOW_QUALITY_SHADOW_RAYS`, add up to at most 1 (a bake of hard shadows: one
-    ray per vertex and light, about half a ray per triangle; the room's three shadowed
-    lights, one a sphere light of 16 samples: 9 a triangle), else ``"high"``;
+    ray per vertex and light, about half a ray per triangle; the 1.1M-vertex room's three
+    shadowed lights, one a sphere light of 16 samples: 9 a triangle), else ``"high"``;
     ``$VBAKE_EMBREE_QUALITY`` overrides it.
 
     On 2M triangles (section 9's sphere over a plane, ``python -m bake.bench.build_quality``)
