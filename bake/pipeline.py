@@ -1155,8 +1155,30 @@ def bake_result(run: BakeRun, states: list[ObjectState], layers=None) -> BakeRes
         from .scene import parse_layers
 
         layers = parse_layers(list(layers), key="--layers")
-    return BakeResult(tuple(st.baked for st in states), colorspace=scene.colorspace,
+    objects = tuple(st.baked for st in states)
+    _warn_if_black(scene, objects)
+    return BakeResult(objects, colorspace=scene.colorspace,
                       clamp=scene.clamp, timings=run.timings, layers=tuple(layers))
+
+
+def _warn_if_black(scene, objects) -> None:
+    """Warn when every baked vertex is exactly black: a bake that is not what anyone
+    wants, with exit status 0 (a glTF scene without lights: glTF has no ambient)."""
+    colours = [o.colors for o in objects if o.colors is not None and len(o.colors)]
+    if not colours or any(np.any(c[:, :3]) for c in colours):
+        return
+    from .errors import warn
+
+    if scene.lights or scene.skies:
+        why = ("no light reaches the front of any vertex (the lights' positions and "
+               "directions, the faces' winding?)")
+    elif str(scene.path).lower().endswith((".gltf", ".glb")):
+        why = ("the glTF scene has no lights (KHR_lights_punctual), and glTF has no ambient "
+               "light; add lights to it, or bake it from a TOML scene that names it as a mesh "
+               "(docs/scene-format.md)")
+    else:
+        why = "the scene has no lights, and its ambient and emission are zero"
+    warn(f"{scene.path}: every vertex baked black: {why}")
 
 
 @dataclass(frozen=True)

@@ -737,6 +737,10 @@ def load_scene(path, *, camera: str | None = None) -> Scene:
         from .io.gltf_scene import gltf_scene
 
         return gltf_scene(p, camera=camera)
+    if p.suffix.lower() not in (".toml", ".json"):
+        raise InputError(f"a scene file must be .toml, .json, .gltf or .glb, not "
+                         f"'{p.suffix or '(none)'}' (a mesh is baked from a scene file that "
+                         f"names it: docs/scene-format.md)", file=path)
     if camera is not None:
         raise InputError("applies to a glTF scene (.gltf or .glb); a TOML or JSON scene "
                          "sets its [viewer]", key="--camera")

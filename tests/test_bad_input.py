@@ -775,6 +775,34 @@ def test_no_lights_gives_ambient_and_emission(d):
     assert r.returncode == 0 and "under 0 light(s)" in r.stderr, r.stderr
 
 
+def test_a_bake_where_no_light_reaches_warns_black(d):
+    """Every vertex exactly black (a light behind the triangle, no ambient): exit status 0
+    with one warning that says why; the same scene with OpenGL's default ambient (0.2)
+    is not black and gets none."""
+    light = '[[lights]]\ntype = "point"\nposition = [0, 0, -1]\n'
+    s = write_scene(d, 'ambient = [0, 0, 0]\n' + light + OBJ)
+    r = vbake_inproc("bake", s, "-o", d / "black.ply")
+    assert r.returncode == 0, r.stderr
+    warned = [ln for ln in r.stderr.splitlines() if ln.startswith("vbake: WARNING:")]
+    assert len(warned) == 1 and "every vertex baked black" in warned[0], r.stderr
+    assert "no light reaches the front" in warned[0] and "scene.toml" in warned[0], warned
+    s = write_scene(d, 'ambient = [0, 0, 0]\n' + OBJ, name="none.toml")
+    r = vbake_inproc("bake", s, "-o", d / "none.ply")
+    assert r.returncode == 0 and "the scene has no lights, and its ambient" in r.stderr, r.stderr
+    s = write_scene(d, light + OBJ, name="grey.toml")
+    r = vbake_inproc("bake", s, "-o", d / "grey.ply")
+    assert r.returncode == 0 and "WARNING" not in r.stderr, r.stderr
+
+
+def test_a_mesh_given_as_the_scene_is_one_line_naming_what_is_taken(d):
+    """`vbake bake mesh.obj`: refused in one line that lists every scene format (glTF
+    included) and says a mesh needs a scene file; nothing written."""
+    r = vbake_inproc("bake", d / "tri.obj", "-o", d / "out.glb")
+    line = one_line_error(r, "tri.obj", ".toml, .json, .gltf or .glb", "not '.obj'",
+                          "scene file that names it")
+    assert "docs/scene-format.md" in line and not (d / "out.glb").exists()
+
+
 def test_lighting_beyond_float32_saturates_instead_of_nan(d):
     """A light diffuse of 1e39 is finite in the scene but beyond float32: the colour
     products saturate before the cast, so the float32 bake is finite and equals float64

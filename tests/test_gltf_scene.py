@@ -377,6 +377,26 @@ def test_gltf_light_has_no_ambient_and_its_colours_follow_intensity():
 # ------------------------------------------------------------------ the camera
 
 
+def test_a_scene_without_lights_bakes_black_and_says_so(tmp_path):
+    """glTF has no ambient light: a glTF scene without lights bakes black (exit status 0,
+    as docs/scene-format.md says), and the bake says so in one warning naming the file
+    and the way out; a lit one gets no such warning."""
+    src = scene_gltf(tmp_path / "dark.glb")
+    r = vbake("bake", src, "-o", tmp_path / "o.glb", one_thread=True)
+    assert r.returncode == 0, r.stderr
+    warned = [ln for ln in r.stderr.splitlines() if ln.startswith("vbake: WARNING:")]
+    assert len(warned) == 1, r.stderr
+    assert all(w in warned[0] for w in ("dark.glb", "every vertex baked black",
+                                        "no lights", "TOML scene")), warned
+    _, c = baked_colours(tmp_path / "o.glb")
+    assert len(c) and not c[:, :3].any()
+    lit = scene_gltf(tmp_path / "lit.glb", lights=[{"type": "point", "intensity": 5.0}],
+                     light_nodes=[light_node(translation=[0.0, 0.0, 2.0])])
+    r = vbake("bake", lit, "-o", tmp_path / "lit_o.glb", one_thread=True)
+    assert r.returncode == 0 and "WARNING" not in r.stderr, r.stderr
+    assert baked_colours(tmp_path / "lit_o.glb")[1][:, :3].min() > 0
+
+
 def test_first_camera_is_the_viewer_and_camera_picks_by_name(tmp_path):
     persp = {"type": "perspective", "perspective": {"yfov": 0.8, "znear": 0.1}}
     src = scene_gltf(tmp_path / "s.glb", cameras=[persp, dict(ORTHO, name="top")],
