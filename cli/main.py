@@ -85,7 +85,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--refine", metavar="TOL", type=float, default=None,
                    help="refine every object (except those with refine = false) until "
                         "Gouraud interpolation is within TOL 8-bit steps of the exact "
-                        "lighting, > 0 (default: the scene's refine key; none without it)")
+                        "lighting, > 0 (default: the scene's refine key; none without it); "
+                        "each object stops at its vertex budget (the scene's "
+                        "refine.max_vertices, default 2,000,000), which a hard shadow's "
+                        "edge always reaches")
     b.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="split the scene's vertices across the workers of this running Dask "
                         "scheduler, e.g. tcp://HOST:8786; the same bytes as one process "
