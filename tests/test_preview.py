@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import base64
 import dataclasses
+import importlib
 import json
 import logging
 import struct
@@ -15,11 +16,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bake import preview as pv_
+import bake
 from bake.colour import linear_to_srgb, srgb_to_linear
 from bake.errors import InputError
 from bake.io.gltf import glb_bytes, read_gltf
 from bake.result import BakedObject, BakeResult
+
+pv_ = importlib.import_module("bake.preview")  # the module (bake.preview is the function)
+
+
+def test_the_package_preview_stays_the_function():
+    """``bake.preview`` is the function on every look-up, also after its module (of the
+    same name) was imported, which sets the package's attribute to the module."""
+    first = bake.preview
+    importlib.import_module("bake.preview")
+    assert callable(bake.preview) and bake.preview is first is pv_.preview
+    from bake import preview
+    assert preview is first
 
 SIZE = (160, 120)  # small renders: fast, and the centre pixel is well inside the patch
 LIN128 = float(srgb_to_linear(128 / 255))  # 0.21586: sRGB byte 128
@@ -536,7 +549,6 @@ def test_glb_bytes_layout():
 _WINDOW_SCRIPT = r"""
 import sys
 import pyvista as pv
-from bake import preview as pv_
 
 shown = {}
 orig = pv.Plotter.show
