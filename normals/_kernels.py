@@ -569,7 +569,9 @@ def _soft_pair(x1, y1, z1, x2, y2, z2, all_soft, t_deg, ct, st, band):
 
     The angle is compared with the threshold ``t_deg`` (cosine ``ct``, sine ``st``)
     through the sign of ``sin(angle - t)``. Returns 1 (soft), 0 (hard) or 2: within
-    ``band`` of the threshold, where the reference's decision is taken (``_fan``).
+    ``band`` of the threshold, where the reference's decision is taken (``_fan``; it
+    counts a tie, an angle within rounding of the threshold, as soft). At 0 degrees only
+    exactly parallel normals are soft.
     """
     if (x1 == 0.0 and y1 == 0.0 and z1 == 0.0) or (x2 == 0.0 and y2 == 0.0 and z2 == 0.0):
         return 0  # a degenerate face

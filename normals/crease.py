@@ -26,6 +26,10 @@ class SplitMesh:
     vertex_map : (k,) int64
         The input vertex each new vertex came from.
     n_hard_edges : int
+        Edges shared by exactly two faces that stay hard: sharper than the crease
+        angle, or between faces wound against each other, or touching a degenerate face.
+        Boundary edges and edges of three or more faces are hard too (their corners are
+        not joined across them) but not counted.
     """
 
     vertices: np.ndarray
@@ -41,7 +45,9 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     """Smooth normals that stay hard across edges sharper than ``crease_angle``.
 
     An edge shared by two faces is soft when the angle between their normals is at
-    most ``crease_angle`` degrees; edges on a boundary, shared by more than two faces,
+    most ``crease_angle`` degrees (an angle within rounding of it, :func:`tie_degrees`,
+    counts as at most it, so that a symmetric mesh splits symmetrically however it is
+    turned); edges on a boundary, shared by more than two faces,
     between faces wound against each other, or touching a degenerate face are hard.
     The corners around each vertex fall into groups joined by soft edges; every group
     becomes a vertex of its own, whose normal is the weighted sum over the group.
@@ -107,8 +113,7 @@ def split_creases(vertices, faces, crease_angle: float, *, weighting: str = DEFA
     parts = list(zip(cuts[:-1], cuts[1:]))
     all_soft = bool(crease_angle >= 180.0)
     t_deg = float(crease_angle)
-    # beyond rounding of the angle test's terms (unit normals, cos and sin of the threshold)
-    band = 1e-9 * np.radians(t_deg) + 1e-13
+    band = _band(t_deg)
     spread2 = K.code_spread_limit(t_deg, band)
     keys, key_soft = np.zeros(0, np.int64), np.zeros(0, np.bool_)
     cnt = np.zeros(n, np.int64)
@@ -239,10 +244,33 @@ def _weld_ids(v, tolerance, bounds=None):
     return K.weld_groups_sparse(v, tolerance * diag, bounds[0, 0], bounds[0, 1], bounds[0, 2])
 
 
+def _band(t_deg: float) -> float:
+    """The fan pass's band around the threshold, in ``sin(angle - t)``: beyond the
+    rounding of the angle test's terms (unit normals, cos and sin of the threshold);
+    within it the decision is :func:`_exact_soft`'s."""
+    return 1e-9 * float(np.radians(t_deg)) + 1e-13
+
+
+def tie_degrees(crease_angle: float) -> float:
+    """How far above ``crease_angle`` (degrees) an angle still counts as at most it: half
+    the band within which the fan pass leaves the decision to :func:`_exact_soft`
+    (``1e-9`` of the angle in radians, plus ``1e-13``), far above the rounding of an
+    angle between two computed face normals (about 1e-14 degrees) and far below any
+    angle a modeller means. So an edge whose faces meet at exactly the threshold (a box at
+    90 degrees, an octagonal prism at 45) is soft however the mesh is turned or moved,
+    instead of soft or hard by the last bit of its rounding. (At 0 degrees there is no
+    tie: only faces whose normals are exactly parallel are soft.)
+
+    >>> 0.0 < tie_degrees(90.0) < 1e-7
+    True
+    """
+    return float(np.degrees(0.5 * _band(crease_angle)))
+
+
 def _exact_soft(vs, f, mode, pairs, t_deg):
     """The soft test of the reference (numpy) implementation on face pairs ``(lo, hi)``
-    of faces ``f`` (normals from the scaled vertices ``vs``, as in the fill): sorted keys
-    ``lo * m + hi`` and the decisions."""
+    of faces ``f`` (normals from the scaled vertices ``vs``, as in the fill), ties
+    (:func:`tie_degrees`) soft: sorted keys ``lo * m + hi`` and the decisions."""
     with T.numba_threads(T.threads_for("face_normals", len(pairs))):
         nf = K.corner_weights_kernel(vs, f[pairs[:, 0]], mode)[:, :3]
         ng = K.corner_weights_kernel(vs, f[pairs[:, 1]], mode)[:, :3]
@@ -251,7 +279,7 @@ def _exact_soft(vs, f, mode, pairs, t_deg):
     angle = np.degrees(np.arctan2(sinang, cosang))
     keys = pairs[:, 0] * len(f) + pairs[:, 1]
     order = np.argsort(keys)
-    return keys[order], (angle <= t_deg)[order]
+    return keys[order], (angle <= (t_deg + tie_degrees(t_deg) if t_deg > 0.0 else 0.0))[order]
 
 
 def flat_normals(vertices, faces) -> SplitMesh:

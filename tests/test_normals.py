@@ -676,7 +676,8 @@ def test_split_creases_keeps_unused_vertices_and_flags_them():
 
 def _reference_split_creases(vertices, faces, crease_angle, weighting="max", weld=True):
     """The first implementation of ``split_creases`` (numpy and scipy: edge pairs by a sort,
-    corner groups by connected components), kept as the reference for the fast one."""
+    corner groups by connected components), kept as the reference for the fast one; ties
+    within ``tie_degrees`` of the threshold are soft, as documented."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
@@ -694,7 +695,8 @@ def _reference_split_creases(vertices, faces, crease_angle, weighting="max", wel
     angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(nf, ng), axis=1),
                                   np.einsum("ij,ij->i", nf, ng)))
     nondegen = (np.abs(nf).sum(1) > 0) & (np.abs(ng).sum(1) > 0)
-    soft = ((angle <= crease_angle) | (crease_angle >= 180.0)) & ~p.same_direction & nondegen
+    tie = np.degrees(0.5 * (1e-9 * np.radians(crease_angle) + 1e-13)) if crease_angle > 0 else 0.0
+    soft = ((angle <= crease_angle + tie) | (crease_angle >= 180.0)) & ~p.same_direction & nondegen
     f_, k_, g_, l_ = p.f[soft], p.k[soft], p.g[soft], p.l[soft]
     c_a = np.r_[3 * f_ + k_, 3 * f_ + (k_ + 1) % 3]
     c_b = np.r_[3 * g_ + (l_ + 1) % 3, 3 * g_ + l_]
@@ -817,8 +819,38 @@ def test_split_creases_threshold_edges_decided_as_the_reference():
     c = trimesh.creation.cylinder(radius=1.0, height=2.0, sections=6)
     v, f = np.asarray(c.vertices), np.asarray(c.faces)
     counts = [len(normals.split_creases(v, f, a).vertices) for a in (59.9, 60.0, 60.1)]
-    assert counts[0] > counts[2]
+    assert counts[0] > counts[1] == counts[2]  # a tie is soft
     _assert_same_split(normals.split_creases(v, f, 60.0), _reference_split_creases(v, f, 60.0))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_split_creases_ties_are_soft_however_the_mesh_is_turned(seed):
+    """Faces meeting at exactly the crease angle (a box at 90 degrees, an octagonal prism
+    at 45) split the same way in any orientation and moved: the tie is soft, not soft or
+    hard by the last bit of its rounding (without the tie rule a turned box at 90 gave 0
+    to 4 hard edges, and the prism 19 or 20)."""
+    import trimesh
+
+    from normals.crease import tie_degrees
+
+    rng = np.random.default_rng(seed)
+    rot, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    shift = rng.uniform(-1e3, 1e3, 3)
+    box = trimesh.creation.box()
+    prism = trimesh.creation.cylinder(radius=1.0, height=2.0, sections=8)
+    for mesh, angle in ((box, 90.0), (prism, 45.0)):
+        v0, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+        flat = normals.split_creases(v0, f, angle)
+        turned = normals.split_creases(v0 @ rot.T + shift, f, angle)
+        assert len(turned.vertices) == len(flat.vertices) and turned.n_hard_edges == flat.n_hard_edges
+        assert np.array_equal(turned.vertex_map, flat.vertex_map)
+        _assert_same_split(turned, _reference_split_creases(v0 @ rot.T + shift, f, angle))
+    # the ties joined: the box's 8 corners each one vertex; the prism's sides one ring
+    # (its caps' rims stay hard: 90 degrees)
+    assert len(normals.split_creases(box.vertices @ rot.T, box.faces, 90.0).vertices) == 8
+    s = normals.split_creases(prism.vertices @ rot.T, prism.faces, 45.0)
+    assert s.n_hard_edges == 16
+    assert 0.0 < tie_degrees(45.0) < 1e-7
 
 
 def test_normal_codes_round_trip_within_their_bound():
