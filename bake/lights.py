@@ -241,8 +241,9 @@ class PointLight(_LightBase):
     Parameters
     ----------
     position : (3,) float
-    attenuation : (3,) float
-        ``(kc, kl, kq)``; ``att = 1 / (kc + kl d + kq d^2)``. Not all zero, none negative.
+    attenuation_factors : (3,) float
+        ``(kc, kl, kq)`` (default ``(1, 0, 0)``); ``att = 1 / (kc + kl d + kq d^2)``
+        (:meth:`attenuation`). Not all zero, none negative.
     radius : float
         Radius of the sphere light for soft shadows (0: a point).
     samples : int
@@ -412,7 +413,9 @@ class SpotLight(PointLight):
     direction : (3,) float
         The cone's axis, ``ŝ`` (need not be unit length; must not be zero).
     cutoff : float
-        The cone's half-angle in degrees, 0..90.
+        The cone's half-angle in degrees, 0..90 (default 45). OpenGL's 180 (no cone) is
+        not a spot light here: a scene file's spot with ``cutoff = 180``, or without a
+        cutoff, becomes a :class:`PointLight` (:meth:`from_scene`); make one for it.
     exponent : float
         ``spot = max(dot(-l, ŝ), 0) ** exponent`` inside the cone, 0 outside.
     inner_cutoff : float

@@ -513,7 +513,8 @@ def _report_invalid(path, geo: ObjectGeometry) -> None:
                     f"emission only")
     if degenerate:
         log.warning(f"{path}: {degenerate} vertices have no normal (all their faces are "
-                    f"degenerate or cancel); they get ambient and emission only")
+                    f"degenerate or cancel: two sheets back to back at the same positions need "
+                    f"a crease_angle below 180); they get ambient and emission only")
 
 
 def _exposed(mesh, path, exposure: float):

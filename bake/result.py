@@ -86,8 +86,9 @@ class BakedObject:
         :class:`Layers`, each array made when first read): ``direct`` (n, 3) float32,
         the colour without the sky and without ambient occlusion; ``occlusion`` (n,)
         float32, the occlusion factor ``A`` (1 where none was traced); ``sky`` (n, 3)
-        float32, the colour the skies alone give (0 without a sky). Empty for objects a
-        bake did not make.
+        float32, the colour the skies alone give (0 without a sky); ``indirect`` (n, 3)
+        float32, the bounced light alone (0 without bounces). Empty for objects a bake
+        did not make.
     refinement : bake.refine.Refinement or None
         Where each vertex came from, for an object the ``refine`` stage refined (its
         input vertices and weights, each face's input face); ``vertex_map`` then holds

@@ -712,7 +712,7 @@ def load_scene(path, *, camera: str | None = None) -> Scene:
     Parameters
     ----------
     path : str or Path
-        A ``.toml`` or ``.json`` file with the keys of ``scene.md``, or a glTF file
+        A ``.toml`` or ``.json`` file with the keys of ``docs/scene-format.md``, or a glTF file
         (``.gltf``, ``.glb``): its meshes, materials, ``KHR_lights_punctual`` lights and
         camera are the scene (:func:`bake.io.gltf_scene.gltf_scene`).
     camera : str, optional

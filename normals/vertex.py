@@ -328,6 +328,7 @@ def weld_groups(vertices, tolerance: float = DEFAULT_WELD_TOLERANCE, *, scale_fr
 
     Examples
     --------
+    >>> import numpy as np
     >>> g, k = weld_groups(np.array([[0., 0, 0], [1, 0, 0], [0, 0, 0]]))
     >>> g.tolist(), k
     ([0, 1, 0], 1)
@@ -402,7 +403,9 @@ def vertex_normals(vertices, faces, *, weighting: str = DEFAULT_WEIGHTING, weld:
     weld : bool
         Pool vertices at the same position (default True).
     weld_tolerance : float
-        Welding distance as a fraction of the bounding-box diagonal.
+        The welding grid's cell as a fraction of the bounding-box diagonal
+        (:func:`weld_groups`): bit-identical positions always pool; positions closer
+        than this but in two cells do not.
     return_info : bool
         Also return a :class:`NormalsInfo`.
 

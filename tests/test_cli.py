@@ -73,6 +73,24 @@ def test_normals_command_crease_splits_and_says_so(tmp_path):
     assert len(trimesh.load(out, process=False).vertices) == 24
 
 
+def test_normals_without_an_answer_says_what_each_format_got(tmp_path):
+    """A vertex no face uses has no normal: PLY gets the zero vector, glTF (0, 0, 1)
+    (it needs unit normals), and the summary line says which of the two was written."""
+    src = tmp_path / "tri.obj"
+    src.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 5 5 5\nf 1 2 3\n")
+    from bake.io.gltf import read_gltf
+
+    for out, words, normal in (("o.ply", "zero vector written", [0, 0, 0]),
+                               ("o.glb", "written as +z: glTF needs unit normals", [0, 0, 1])):
+        r = vbake("normals", src, "-o", tmp_path / out)
+        assert r.returncode == 0 and f"1 vertices have no normal ({words})" in r.stderr, r.stderr
+        if out.endswith(".ply"):
+            n = np.asarray(trimesh.load(tmp_path / out, process=False).vertex_normals)
+        else:
+            n = read_gltf(tmp_path / out).primitives()[0].normals
+        assert len(n) == 4 and np.array_equal(n[3], normal) and np.allclose(n[:3], [0, 0, 1]), n
+
+
 def test_normals_reports_flipped_faces(tmp_path):
     m = trimesh.creation.icosphere(subdivisions=2)
     f = m.faces.copy()
