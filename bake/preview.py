@@ -822,11 +822,42 @@ def _scene(meshes, size, *, off_screen: bool, show_normals: bool, wireframe: boo
     return pl
 
 
-def _displays(obj, faces, colors, normals, colorspace, compare) -> list[DisplayMesh]:
+def _displays(obj, faces, colors, normals, colorspace, compare, layer=None) -> list[DisplayMesh]:
     meshes = [display_mesh(obj, faces, colors, normals=normals, colorspace=colorspace)]
     if compare is not None:
         meshes.append(display_mesh(compare, colorspace=colorspace))
+    if layer is not None:
+        meshes = [_with_layer(m, src, layer) for m, src in zip(meshes, (obj, compare))]
     return meshes
+
+
+def _with_layer(dm: DisplayMesh, src, layer: str, key: str = "layer") -> DisplayMesh:
+    """``dm`` showing the bake's layer ``layer`` (:func:`read_layer` of a file, the
+    objects' ``layers`` of a bake; ``occlusion`` as grey) in place of its colours."""
+    from dataclasses import replace
+
+    from .result import BakedObject, BakeResult
+
+    _check_layer_name(layer, key)
+    if isinstance(src, (str, os.PathLike)):
+        values, where = read_layer(src, layer), os.fspath(src)
+    elif isinstance(src, (BakeResult, BakedObject)):
+        objects = src.objects if isinstance(src, BakeResult) else (src,)
+        missing = [str(o.name) for o in objects if layer not in (o.layers or {})]
+        if missing:
+            raise InputError(f"{dm.label}: no layer '{layer}' in {', '.join(missing)} (a bake "
+                             f"makes every layer; these objects were not baked)", key=key)
+        parts = [np.asarray(o.layers[layer], dtype=np.float64) for o in objects]
+        values, where = np.concatenate([q.reshape(len(q), -1) for q in parts]), None
+        values = values[:, 0] if values.shape[1] == 1 else values[:, :3]
+    else:
+        raise InputError("applies to a file or a bake (BakeResult, BakedObject), not to "
+                         "arrays", key=key)
+    rgb = _layer_rgb(values)
+    if len(rgb) != len(dm.positions):
+        raise InputError(f"layer '{layer}' has {len(rgb)} values for {len(dm.positions)} "
+                         f"vertices", file=where, key=key)
+    return replace(dm, rgb=rgb, grey=None)
 
 
 def _source(obj):
@@ -837,7 +868,7 @@ def _source(obj):
 def render(obj, faces=None, colors=None, *, normals=None, colorspace: str | None = None,
            size=None, compare=None, show_normals: bool = False, wireframe: bool = False,
            view="iso", focus=None, zoom: float = 1.0, azimuth: float = 0.0,
-           elevation: float = 0.0) -> np.ndarray:
+           elevation: float = 0.0, layer: str | None = None) -> np.ndarray:
     """Render off screen and return the picture, without writing a file.
 
     Parameters are those of :func:`preview`.
@@ -849,7 +880,7 @@ def render(obj, faces=None, colors=None, *, normals=None, colorspace: str | None
     """
     camera = _camera_options(view, focus, zoom, azimuth, elevation)
     _check_focus_source(obj, focus)
-    meshes = _displays(obj, faces, colors, normals, colorspace, compare)
+    meshes = _displays(obj, faces, colors, normals, colorspace, compare, layer)
     w, h = _check_size(size, len(meshes))
     return _render(meshes, (w, h), show_normals=show_normals, wireframe=wireframe,
                    camera=camera, source=_source(obj))
@@ -871,7 +902,8 @@ def _render(meshes, size, **kw) -> np.ndarray:
 def preview(obj, faces=None, colors=None, *, normals=None, colorspace: str | None = None,
             screenshot=None, size=None, compare=None, show_normals: bool = False,
             wireframe: bool = False, view="iso", focus=None, zoom: float = 1.0,
-            azimuth: float = 0.0, elevation: float = 0.0) -> Path | None:
+            azimuth: float = 0.0, elevation: float = 0.0,
+            layer: str | None = None) -> Path | None:
     """Show baked colours as they are: a window, or a PNG.
 
     Parameters
@@ -911,6 +943,10 @@ def preview(obj, faces=None, colors=None, *, normals=None, colorspace: str | Non
     elevation : float
         Degrees to raise the camera above the ``view`` direction, towards its view-up
         (negative: lower) (default 0; ``"front"`` with elevation -15 looks along -z).
+    layer : str, optional
+        Show this layer of the bake (one of :data:`LAYER_NAMES`; ``occlusion`` as grey)
+        instead of its colour, in ``obj`` and ``compare``: a file's (:func:`read_layer`)
+        or a bake's objects' ``layers``. Not for arrays.
 
     Returns
     -------
@@ -930,7 +966,7 @@ def preview(obj, faces=None, colors=None, *, normals=None, colorspace: str | Non
     paths = [os.fspath(x) for x in (obj, compare) if isinstance(x, (str, os.PathLike))]
     meshes = None
     if screenshot is None and has_display():
-        meshes = _displays(obj, faces, colors, normals, colorspace, compare)
+        meshes = _displays(obj, faces, colors, normals, colorspace, compare, layer)
         size = _check_size(size, len(meshes))
         title = "vbake preview: " + "  |  ".join(m.label for m in meshes)
         pl = _scene(meshes, size, off_screen=False, show_normals=show_normals,
@@ -964,7 +1000,7 @@ def preview(obj, faces=None, colors=None, *, normals=None, colorspace: str | Non
                          f"the file ({e.message}): pass --screenshot PNG",
                          file=os.fspath(obj)) from None
     if meshes is None:
-        meshes = _displays(obj, faces, colors, normals, colorspace, compare)
+        meshes = _displays(obj, faces, colors, normals, colorspace, compare, layer)
         size = _check_size(size, len(meshes))
     img = _render(meshes, size, show_normals=show_normals, wireframe=wireframe,
                   camera=camera, source=_source(obj))
@@ -979,6 +1015,12 @@ def preview(obj, faces=None, colors=None, *, normals=None, colorspace: str | Non
 LAYER_NAMES = ("direct", "occlusion", "sky", "indirect")
 
 
+def _check_layer_name(name, key: str) -> None:
+    if name not in LAYER_NAMES:
+        raise InputError(f"unknown layer '{name}' (expected "
+                         f"{', '.join(repr(x) for x in LAYER_NAMES)})", key=key)
+
+
 def read_layer(path, name: str) -> np.ndarray:
     """A layer a bake wrote into ``path``: (n,) or (n, 3) float64, linear, over the file's
     vertices in the order the preview reads them (glTF: the attribute ``_NAME`` of every
@@ -990,9 +1032,7 @@ def read_layer(path, name: str) -> np.ndarray:
         An unknown layer name, or a file without that layer (key ``--layer``).
     """
     p = Path(os.fspath(path))
-    if name not in LAYER_NAMES:
-        raise InputError(f"unknown layer '{name}' (expected "
-                         f"{', '.join(repr(x) for x in LAYER_NAMES)})", key="--layer")
+    _check_layer_name(name, "--layer")
     missing = InputError(f"has no layer '{name}' (bake it with --layers {name}, or "
                          f"layers = [\"{name}\"] in the scene)", file=p, key="--layer")
     ext = p.suffix.lower()
@@ -1080,15 +1120,8 @@ def preview_file(path, *, screenshot=None, size=None, compare=None, show_normals
     if compare is not None:
         _check_input(Path(os.fspath(compare)))
     if layer is not None:
-        from dataclasses import replace
-
         def shown(q):
-            dm = _load_file(q)
-            rgb = _layer_rgb(read_layer(q, layer))
-            if len(rgb) != len(dm.positions):
-                raise InputError(f"layer '{layer}' has {len(rgb)} values for "
-                                 f"{len(dm.positions)} vertices", file=q, key="--layer")
-            return replace(dm, rgb=rgb, grey=None)
+            return _with_layer(_load_file(q), q, layer, key="--layer")
 
         if screenshot is None and not has_display():
             screenshot = default_screenshot_path(p)

@@ -324,6 +324,30 @@ def test_layers_in_gltf_and_ply(tmp_path):
         read_layer(tmp_path / "n.glb", "sky")
 
 
+def test_preview_shows_a_layer_of_a_bake_and_of_its_file(tmp_path):
+    """bake.preview / render(layer=...) as vbake preview --layer: a bake's layer and the
+    same layer read from its file give the same picture, unlike the colour; arrays and an
+    unknown name are refused."""
+    from bake.preview import render
+
+    s = bake.load_scene(_scene(tmp_path, 'layers = ["occlusion"]\n[occlusion]\nsamples = 16\n'
+                               + SKY_TOML + '[[objects]]\nmesh = "ball.ply"\n'))
+    r = bake.bake(s)
+    bake.write(r, tmp_path / "o.glb")
+    kw = dict(size=(96, 72), view="front")
+    from_bake = render(r, layer="occlusion", **kw)
+    from_file = render(tmp_path / "o.glb", layer="occlusion", **kw)
+    assert np.array_equal(from_bake, from_file)
+    assert not np.array_equal(from_bake, render(r, **kw))
+    centre = from_bake[36, 48]
+    assert centre[0] == centre[1] == centre[2]  # a scalar layer shows grey
+    with pytest.raises(InputError, match="unknown layer 'shadow'"):
+        render(r, layer="shadow", **kw)
+    o = r.objects[0]
+    with pytest.raises(InputError, match="not to arrays"):
+        render(o.world_positions, o.world_faces, o.colors, layer="occlusion", **kw)
+
+
 def test_cli_layers_override_and_preview(tmp_path):
     from bake.io.gltf import read_gltf
 
