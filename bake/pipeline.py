@@ -1173,7 +1173,7 @@ def _warn_if_black(scene, objects) -> None:
     if scene.lights or scene.skies:
         why = ("no light reaches the front of any vertex (the lights' positions and "
                "directions, the faces' winding?)")
-    elif str(scene.path).lower().endswith((".gltf", ".glb")):
+    elif Path(scene.path).suffix.lower() in (".gltf", ".glb"):  # a Scene may hold a str
         why = ("the glTF scene has no lights (KHR_lights_punctual), and glTF has no ambient "
                "light; add lights to it, or bake it from a TOML scene that names it as a mesh "
                "(docs/scene-format.md)")

@@ -847,9 +847,8 @@ def _with_layer(dm: DisplayMesh, src, layer: str, key: str = "layer") -> Display
         if missing:
             raise InputError(f"{dm.label}: no layer '{layer}' in {', '.join(missing)} (a bake "
                              f"makes every layer; these objects were not baked)", key=key)
-        parts = [np.asarray(o.layers[layer], dtype=np.float64) for o in objects]
-        values, where = np.concatenate([q.reshape(len(q), -1) for q in parts]), None
-        values = values[:, 0] if values.shape[1] == 1 else values[:, :3]
+        values = np.concatenate([np.asarray(o.layers[layer], np.float64) for o in objects])
+        where = None
     else:
         raise InputError("applies to a file or a bake (BakeResult, BakedObject), not to "
                          "arrays", key=key)

@@ -160,7 +160,9 @@ def cmd_normals(args) -> int:
     if job.split:
         extra.append(f"creases split {job.n_vertices_in:,} vertices into {job.n_vertices_out:,}")
     if job.n_invalid:
-        gltf = str(args.output).lower().endswith((".glb", ".gltf"))  # glTF needs unit normals
+        from pathlib import Path
+
+        gltf = Path(args.output).suffix.lower() in (".glb", ".gltf")  # glTF needs unit normals
         written = "written as +z: glTF needs unit normals" if gltf else "zero vector written"
         extra.append(f"{job.n_invalid:,} vertices have no normal ({written})")
     _say(args, f"normals for {job.n_vertices_out:,} vertices, {job.n_faces:,} faces in "

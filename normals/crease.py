@@ -261,10 +261,10 @@ def tie_degrees(crease_angle: float) -> float:
     instead of soft or hard by the last bit of its rounding. (At 0 degrees there is no
     tie: only faces whose normals are exactly parallel are soft.)
 
-    >>> 0.0 < tie_degrees(90.0) < 1e-7
-    True
+    >>> 0.0 < tie_degrees(90.0) < 1e-7, tie_degrees(0.0)
+    (True, 0.0)
     """
-    return float(np.degrees(0.5 * _band(crease_angle)))
+    return float(np.degrees(0.5 * _band(crease_angle))) if crease_angle > 0.0 else 0.0
 
 
 def _exact_soft(vs, f, mode, pairs, t_deg):
@@ -279,7 +279,7 @@ def _exact_soft(vs, f, mode, pairs, t_deg):
     angle = np.degrees(np.arctan2(sinang, cosang))
     keys = pairs[:, 0] * len(f) + pairs[:, 1]
     order = np.argsort(keys)
-    return keys[order], (angle <= (t_deg + tie_degrees(t_deg) if t_deg > 0.0 else 0.0))[order]
+    return keys[order], (angle <= t_deg + tie_degrees(t_deg))[order]
 
 
 def flat_normals(vertices, faces) -> SplitMesh:
